@@ -17,6 +17,9 @@ __all__ = [
     "LCPError",
     "MeasurementError",
     "WorkspaceError",
+    "RunFailure",
+    "ConstraintRankError",
+    "ResultFileError",
 ]
 
 
@@ -48,19 +51,26 @@ class CompilationError(SiocError, RuntimeError):
     """Generating or compiling the C code of a model failed."""
 
 
-class ConvergenceError(SiocError, RuntimeError):
-    """The Newton iteration of a step did not converge.
+class ResultFileError(SiocError, ValueError):
+    """A results file that cannot be read back (missing, truncated, garbage, bad metadata)."""
+
+
+class RunFailure(SiocError, RuntimeError):
+    """Base of every failure during a run (a step, a controller, a plant).
 
     Attributes
     ----------
     step : int
-        Index k of the step that failed (advancing t_k -> t_{k+1}).
+        Index k of the step that failed (advancing t_k -> t_{k+1}); -1 if unknown.
     time : float
-        Time t_{k+1} in seconds the step was aiming at.
+        Time t_{k+1} in seconds the step was aiming at (NaN if unknown).
     residual : float
-        Infinity norm of the Newton residual at the last iterate.
+        Infinity norm of the Newton residual at the last iterate (NaN if not applicable).
     iterations : int
-        Number of iterations performed.
+        Number of iterations performed in the failing step.
+    result : Result or None
+        The partial result of the run up to the failing step, attached by
+        :func:`sioc.simulate` and :func:`sioc.experiments.run_closed_loop`.
     """
 
     def __init__(self, message: str, *, step: int = -1, time: float = float("nan"),
@@ -70,23 +80,37 @@ class ConvergenceError(SiocError, RuntimeError):
         self.time = time
         self.residual = residual
         self.iterations = iterations
+        self.result = None
 
 
-class LCPError(SiocError, RuntimeError):
-    """Lemke's algorithm ended on a ray or hit its pivot limit inside a controller."""
+class ConvergenceError(RunFailure):
+    """The Newton iteration of a step did not converge (see :class:`RunFailure`)."""
+
+
+class LCPError(RunFailure):
+    """Lemke's algorithm ended on a ray or hit its pivot limit inside a controller.
+
+    ``status`` names the C status (e.g. ``"LCP_RAY"``).
+    """
 
     def __init__(self, message: str, *, step: int = -1, time: float = float("nan"),
-                 status: str = ""):
-        super().__init__(message)
-        self.step = step
-        self.time = time
+                 status: str = "", residual: float = float("nan"), iterations: int = 0):
+        super().__init__(message, step=step, time=time, residual=residual, iterations=iterations)
         self.status = status
 
 
-class WorkspaceError(SiocError, RuntimeError):
+class WorkspaceError(RunFailure):
     """The reference left the reachable workspace of the mechanism."""
 
-    def __init__(self, message: str, *, step: int = -1, time: float = float("nan")):
-        super().__init__(message)
-        self.step = step
-        self.time = time
+
+class ConstraintRankError(RunFailure):
+    """The rank of the constraint Jacobian Phi_q changed along a run (the set of
+    independent constraint rows chosen at compile time is no longer independent).
+
+    ``joints`` lists the joints / constraints involved.
+    """
+
+    def __init__(self, message: str, *, joints=(), step: int = -1, time: float = float("nan"),
+                 residual: float = float("nan"), iterations: int = 0):
+        super().__init__(message, step=step, time=time, residual=residual, iterations=iterations)
+        self.joints = tuple(joints)

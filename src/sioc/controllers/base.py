@@ -5,14 +5,12 @@ A *plant* owns the true dynamics and reports measured states; a *controller* map
 """
 from __future__ import annotations
 
-from dataclasses import dataclass
-from typing import Protocol, runtime_checkable
-
 import numpy as np
 
 from ..errors import OptionsError
+from ..interfaces import Controller, Plant, PlantState, Status, StepStats
 
-__all__ = ["PlantState", "Controller", "Plant", "check_bounds", "as_weight_matrix", "as_bounds"]
+__all__ = ["PlantState", "Controller", "Plant", "Status", "StepStats", "check_bounds", "as_weight_matrix", "as_bounds"]
 
 
 def check_bounds(u_min, u_max) -> None:
@@ -27,38 +25,6 @@ def check_bounds(u_min, u_max) -> None:
         raise OptionsError(f"u_min and u_max have incompatible shapes {lo.shape}, {hi.shape}") from None
     if bad:
         raise OptionsError(f"infeasible bounds: u_min > u_max (u_min={lo.tolist()}, u_max={hi.tolist()})")
-
-
-@dataclass(frozen=True)
-class PlantState:
-    """A measured state at time t (s): q (n,), qdot (n,), optional momentum p (n,)."""
-
-    t: float
-    q: np.ndarray
-    qdot: np.ndarray
-    p: np.ndarray | None = None
-
-
-@runtime_checkable
-class Controller(Protocol):
-    """reset(state) before a run; step(t_k, state) -> u_{k+1} (m,) at every sampling instant."""
-
-    name: str
-
-    def reset(self, state: PlantState) -> None: ...
-
-    def step(self, t: float, state: PlantState) -> np.ndarray: ...
-
-
-@runtime_checkable
-class Plant(Protocol):
-    """reset() -> initial state; advance(u, t_k) -> state at t_k + eta (zero-order hold of u)."""
-
-    eta: float
-
-    def reset(self) -> PlantState: ...
-
-    def advance(self, u: np.ndarray) -> PlantState: ...
 
 
 def as_weight_matrix(value, size: int, what: str) -> np.ndarray:
