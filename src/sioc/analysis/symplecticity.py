@@ -74,17 +74,6 @@ def symplectic_form(dof: int) -> np.ndarray:
 
 
 # ---------------------------------------------------------------------------- charts
-def _qmul(a, b):
-    """Hamilton product of Euler parameters: A(a * b) = A(a) A(b) (CasADi or NumPy)."""
-    import casadi as cs
-    a0, a1, a2, a3 = a[0], a[1], a[2], a[3]
-    b0, b1, b2, b3 = b[0], b[1], b[2], b[3]
-    return cs.vertcat(a0 * b0 - a1 * b1 - a2 * b2 - a3 * b3,
-                      a0 * b1 + b0 * a1 + a2 * b3 - a3 * b2,
-                      a0 * b2 + b0 * a2 + a3 * b1 - a1 * b3,
-                      a0 * b3 + b0 * a3 + a1 * b2 - a2 * b1)
-
-
 def _rz(th):
     import casadi as cs
     c, s = cs.cos(th), cs.sin(th)
@@ -169,7 +158,7 @@ class JointAngleChart:
             c = cs.DM(self._c0[0]) if k == 0 else r_prev + cs.mtimes(R_prev, cs.DM(self._c0[k] - self._r0[k - 1]))
             r = c + cs.mtimes(R, cs.DM(self._r0[k] - self._c0[k]))
             ez = cs.vertcat(cs.cos(theta[k] / 2), 0, 0, cs.sin(theta[k] / 2))
-            parts += [r, _qmul(ez, cs.DM(self._e0[k]))]
+            parts += [r, quat.product(ez, cs.DM(self._e0[k]))]
             r_prev, R_prev = r, R
         return cs.vertcat(*parts)
 
@@ -203,7 +192,7 @@ class JointAngleChart:
         T = cs.SX.zeros(n, nb)
         for j in range(nb):
             T[7 * j:7 * j + 3, j] = zx(r[j] - c[j])
-            T[7 * j + 3:7 * j + 7, j] = 0.5 * _qmul(kz, e[j])
+            T[7 * j + 3:7 * j + 7, j] = 0.5 * quat.product(kz, e[j])
             for k in range(j + 1, nb):
                 T[7 * k:7 * k + 3, j] = zx(c[j + 1] - c[j])
         return T

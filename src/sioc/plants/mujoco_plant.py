@@ -58,13 +58,6 @@ def _rotvec_quat(v: np.ndarray) -> np.ndarray:
     return np.concatenate([np.cos(th / 2)[:, None], v * s[:, None]], axis=1)
 
 
-def _qmul_batch(a, b):
-    aw, ax, ay, az = a.T
-    bw, bx, by, bz = b.T
-    return np.stack([aw * bw - ax * bx - ay * by - az * bz, aw * bx + ax * bw + ay * bz - az * by,
-                     aw * by - ax * bz + ay * bw + az * bx, aw * bz + ax * by - ay * bx + az * bw], 1)
-
-
 class MujocoPlant:
     """A sioc model co-simulated in MuJoCo (plant interface of :mod:`sioc.controllers.base`).
 
@@ -266,7 +259,7 @@ class MujocoPlant:
         w = 2 * np.einsum("bij,bj->bi", Lm, V[:, 3:])
         Q[:, :3] += s * rng.standard_normal((B, 3))
         dq = _rotvec_quat((s / L) * rng.standard_normal((B, 3)))
-        En = _qmul_batch(E, dq)
+        En = quat.product(E, dq)
         En /= np.linalg.norm(En, axis=1, keepdims=True)
         Q[:, 3:] = En
         V[:, :3] += (s / T) * rng.standard_normal((B, 3))
