@@ -48,7 +48,7 @@ def main(argv=None) -> int:
     except (ImportError, OSError) as exc:
         return _unavailable(f"{type(exc).__name__}: {exc}")
     from sioc.compiled import compile_model
-    from sioc.compiled.kinematics import joint_space_model
+    from sioc.compiled.joint_space import joint_space_model
     from sioc.controllers.base import PlantState
     from sioc.controllers.references import Circle
     from sioc.robots import serial_arm

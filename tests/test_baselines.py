@@ -12,9 +12,11 @@ import pytest
 from _arm_reference import (THETA0, arm_state_from_joints, joint_ode, joint_torques, pinocchio_arm,
                             tip_from_joints)
 from sioc.compiled import compile_model, consistent_initial_state
-from sioc.compiled.kinematics import (inverse_kinematics, joint_space_model, joint_space_reference,
-                                      reference_configuration, revolute_angle_history, revolute_angles,
-                                      revolute_rates, wrap_angle)
+from sioc.compiled.inverse_kinematics import inverse_kinematics
+from sioc.compiled.joint_coordinates import (reference_configuration, revolute_angle_history, revolute_angles,
+                                             revolute_rates, wrap_angle)
+from sioc.compiled.joint_reference import joint_space_reference
+from sioc.compiled.joint_space import joint_space_model
 from sioc.controllers.base import PlantState
 from sioc.controllers.ioc import IOCOptions, SymplecticIOC
 from sioc.controllers.nmpc import NMPC1, NMPC2, NMPC1Options, NMPC2Options

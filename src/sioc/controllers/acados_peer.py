@@ -128,7 +128,8 @@ class AcadosNMPC1:
         acados_environment()
         from acados.acados_template import AcadosModel, AcadosOcp, AcadosOcpSolver
         import casadi as cs
-        from ..compiled.kinematics import joint_space_model, joint_space_expressions, revolute_rates_function
+        from ..compiled.joint_coordinates import revolute_rates_function
+        from ..compiled.joint_space import joint_space_expressions, joint_space_model
         from .references import make_reference
         if not (eta > 0 and horizon_steps >= 1 and u_min <= u_max):
             raise OptionsError("need eta > 0, horizon_steps >= 1, u_min <= u_max")
@@ -284,7 +285,7 @@ class AcadosNMPC1:
         since the RTI linearizes around the stored previous trajectory (a 2 pi jump there makes
         the QP fail).
         """
-        from ..compiled.kinematics import wrap_angle
+        from ..compiled.joint_coordinates import wrap_angle
         th, thd = self._rates(np.asarray(state.q, float), np.asarray(state.qdot, float))
         th = th.copy()
         if self._theta_prev is not None:      # keep theta continuous: the RTI iterate is stored

@@ -48,7 +48,9 @@ from dataclasses import dataclass
 import numpy as np
 
 from ..compiled.functions import CompiledModel
-from ..compiled.kinematics import CFunction, joint_space_model, revolute_rates_function
+from ..compiled.cfunction import CFunction
+from ..compiled.joint_coordinates import revolute_rates_function
+from ..compiled.joint_space import joint_space_model
 from ..errors import MeasurementError, OptionsError
 from .base import PlantState, as_bounds, as_weight_matrix, check_bounds
 from .references import Reference, make_reference

@@ -42,8 +42,8 @@ from typing import Literal
 import numpy as np
 
 from ..compiled.functions import CompiledModel
-from ..compiled.kinematics import (actuated_joint_indices, joint_space_reference, revolute_rates_function,
-                                   wrap_angle)
+from ..compiled.joint_coordinates import actuated_joint_indices, revolute_rates_function, wrap_angle
+from ..compiled.joint_reference import joint_space_reference
 from ..errors import MeasurementError, ModelError, OptionsError, WorkspaceError
 from .base import PlantState, as_bounds, as_weight_matrix, check_bounds
 from .references import Reference, make_reference

@@ -364,7 +364,8 @@ def compare_delta(out, *, t_final: float = 20.0, quick: bool = False, variant: s
 
 def _reachable_until(cm, reference, T, dt=0.01) -> float:
     """First time (s, to dt) at which the IK of ``reference`` fails, or T if it never does."""
-    from ..compiled.kinematics import inverse_kinematics, reference_configuration
+    from ..compiled.inverse_kinematics import inverse_kinematics
+    from ..compiled.joint_coordinates import reference_configuration
     from ..errors import WorkspaceError
     q = reference_configuration(cm)
     for t in np.arange(0.0, T + 1e-9, dt):

@@ -17,7 +17,7 @@ import numpy as np
 
 from ..compiled.functions import CompiledModel
 from ..compiled.initial_state import InitialState, check_vector, consistent_initial_state
-from ..compiled.kinematics import joint_space_model
+from ..compiled.joint_space import joint_space_model
 from ..controllers.base import PlantState
 from ..errors import ConvergenceError, OptionsError
 

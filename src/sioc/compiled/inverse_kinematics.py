@@ -1,0 +1,170 @@
+"""Inverse kinematics on the DAE model of any sioc model.
+
+:func:`inverse_kinematics` solves G(q) = [Phi(q, t); y(q) - y_target] = 0 by least-change
+Newton steps dq = -G_q^+ G (minimum-norm least squares, SVD), the Euler-parameter
+normalizations being rows of Phi.  When the number of rows is smaller than n (the delta
+robot's ``paper`` variant: 40 + 3 rows for 49 coordinates, 9 degrees of freedom but 3
+outputs) the minimum-norm step leaves the unconstrained directions - the unactuated platform
+rotations and bar spins - where the guess had them, to first order (least-change rule); with
+continuation along a path this keeps them from drifting.
+"""
+from __future__ import annotations
+
+import numpy as np
+
+from ..errors import WorkspaceError
+from .functions import CompiledModel
+from .initial_state import check_vector
+from .joint_coordinates import model_cache, revolute_functions
+
+__all__ = ["inverse_kinematics", "output_rates_to_velocities", "ik_functions", "output_functions"]
+
+
+def output_functions(cm: CompiledModel):
+    """CasADi function (q, v) -> d(y_q v)/dq v (the output's velocity-product term)."""
+    c = model_cache(cm)
+    if "output2" not in c:
+        import casadi as cs
+        q = cs.SX.sym("q", cm.sizes.n)
+        v = cs.SX.sym("v", cm.sizes.n)
+        yq = cs.jacobian(cm.model.symbolic_outputs(q), q)
+        c["output2"] = cs.Function("y_qq_vv", [q, v], [cs.mtimes(cs.jacobian(cs.mtimes(yq, v), q), v)])
+    return c["output2"]
+
+
+def _min_norm_solve(cs, J, b, square: bool):
+    """J^+ b for a full-row-rank J: solve(J, b) if square, J^T (J J^T)^-1 b otherwise."""
+    if square:
+        return cs.solve(J, b, "qr")
+    return cs.mtimes(J.T, cs.solve(cs.mtimes(J, J.T), b, "qr"))
+
+
+def ik_functions(cm: CompiledModel) -> dict:
+    """MX functions of the IK Newton step and of the rate / acceleration kinematics.
+
+    One call each (generated dense QR inside CasADi): ``newton(q, t, y) -> (G, dq)`` with
+    dq = [Phi_q; y_q]^+ G, and ``rates(q, t, y_dot, y_ddot, fext) -> (qdot, qddot, theta,
+    theta_dot, theta_ddot)``.
+    """
+    c = model_cache(cm)
+    if "ik" in c:
+        return c["ik"]
+    import casadi as cs
+    sz = cm.sizes
+    n, r = sz.n, sz.r
+    rows = sz.s + r
+    square = rows == n and getattr(cm, "constraint_rank", sz.s) == sz.s
+    redundant = getattr(cm, "constraint_rank", sz.s) < sz.s or rows > n
+    q = cs.MX.sym("q", n); t = cs.MX.sym("t"); y = cs.MX.sym("y", r)
+    yd = cs.MX.sym("yd", r); ydd = cs.MX.sym("ydd", r); fext = cs.MX.sym("fext", 3 * sz.nf)
+    G = cs.vertcat(cm.constraints(q, t), cm.output(q) - y)
+    J = cs.vertcat(cm.constraint_jacobian(q, t), cm.output_jacobian(q))
+    funcs = {"redundant": redundant}
+    if not redundant:
+        funcs["newton"] = cs.Function("ik_newton", [q, t, y], [G, _min_norm_solve(cs, J, G, square)])
+        qd = _min_norm_solve(cs, J, cs.vertcat(-cm.constraint_time_derivatives(q, t)[0], yd), square)
+        gamma = cm.velocity_terms(q, qd, t, fext)[1]
+        qdd = _min_norm_solve(cs, J, cs.vertcat(gamma, ydd - output_functions(cm)(q, qd)), square)
+        rf = revolute_functions(cm)
+        th, thd = rf["rates"](q, qd)
+        thdd = cs.mtimes(rf["J"](q), qdd) + rf["acc_term"](q, qd)
+        funcs["rates"] = cs.Function("ik_rates", [q, t, yd, ydd, fext], [qd, qdd, th, thd, thdd])
+    funcs["G"] = cs.Function("ik_G", [q, t, y], [G, J])
+    c["ik"] = funcs
+    return funcs
+
+
+def _newton_step(cm, funcs, q, t, y):
+    """(G, dq) at q; least squares (numpy) when the constraints are redundant."""
+    if "newton" in funcs:
+        try:
+            G, dq = funcs["newton"](q, t, y)
+            return np.array(G).ravel(), np.array(dq).ravel()
+        except RuntimeError:      # singular QR: fall back to the SVD least-squares step
+            pass
+    G, J = funcs["G"](q, t, y)
+    G = np.array(G).ravel()
+    return G, np.linalg.lstsq(np.array(J), G, rcond=None)[0]
+
+
+def _check_conditioning(cm, funcs, q, t, y_target, cond_max, target):
+    _, J = funcs["G"](q, t, y_target)
+    sv = np.linalg.svd(np.array(J), compute_uv=False)
+    k = min(cm.sizes.n, getattr(cm, "constraint_rank", cm.sizes.s) + cm.sizes.r)
+    if sv.size < k or sv[k - 1] < sv[0] / cond_max:
+        smin = sv[k - 1] if sv.size >= k else 0.0
+        raise WorkspaceError(f"target y = {target} of model {cm.model.name!r}: the kinematics "
+                             f"[Phi_q; y_q] is singular there (sigma_min/sigma_max = {smin / sv[0]:.2e}); "
+                             "the target is at the workspace boundary", time=float(t))
+
+
+def inverse_kinematics(cm: CompiledModel, y_target, q_guess, t: float = 0.0, *, tol: float = 1e-13,
+                       max_iter: int = 50, cond_max: float = 1e8,
+                       check_singular: bool = True) -> np.ndarray:
+    """Coordinates q (n,) with Phi(q, t) = 0 and y(q) = y_target, by least-change Newton.
+
+    Parameters
+    ----------
+    cm : CompiledModel
+    y_target : array_like (r,)
+        Output to reach (m).
+    q_guess : array_like (n,)
+        Starting point (e.g. the previous solution along a path).
+    t : float
+        Time (s) for rheonomic constraints.
+    tol : float
+        Convergence threshold on max |[Phi; y - y_target]|.
+    max_iter : int
+        Newton iteration cap.
+    cond_max : float
+        Largest accepted condition number of [Phi_q; y_q] (over its expected rank) at the
+        solution.
+    check_singular : bool
+        Check the conditioning at the solution (one SVD).
+
+    Raises
+    ------
+    WorkspaceError
+        When Newton does not converge (target out of reach) or the stacked Jacobian is
+        singular (a kinematic singularity); the message names the target.
+    """
+    sz = cm.sizes
+    y_target = check_vector(y_target, sz.r, "y_target")
+    q = check_vector(q_guess, sz.n, "q_guess").copy()
+    funcs = ik_functions(cm)
+    target = np.array2string(y_target, precision=6)
+    G, dq = _newton_step(cm, funcs, q, t, y_target)
+    res = np.abs(G).max()
+    for it in range(max_iter):
+        if res < tol:
+            break
+        if not np.all(np.isfinite(dq)):
+            raise WorkspaceError(f"target y = {target} of model {cm.model.name!r}: singular Newton "
+                                 f"matrix [Phi_q; y_q] at iteration {it}", time=float(t))
+        alpha = 1.0
+        for _ in range(30):          # backtracking on max |G|
+            q_new = q - alpha * dq
+            G_new, dq_new = _newton_step(cm, funcs, q_new, t, y_target)
+            res_new = np.abs(G_new).max()
+            if np.isfinite(res_new) and (res_new < res or res_new < tol):
+                break
+            alpha *= 0.5
+        else:
+            break
+        q, G, dq, res = q_new, G_new, dq_new, res_new
+    if not res < 1e3 * tol:
+        raise WorkspaceError(f"target y = {target} of model {cm.model.name!r} is unreachable: Newton on "
+                             f"[Phi; y - y_target] stopped at max residual {res:.3e} after {max_iter} "
+                             "iterations", time=float(t))
+    if check_singular:
+        _check_conditioning(cm, funcs, q, t, y_target, cond_max, target)
+    return q
+
+
+def output_rates_to_velocities(cm: CompiledModel, q, y_dot, t: float = 0.0) -> np.ndarray:
+    """qdot (n,) with Phi_q qdot + Phi_t = 0 and y_q qdot = y_dot (minimum norm if underdetermined)."""
+    q = check_vector(q, cm.sizes.n, "q")
+    y_dot = check_vector(y_dot, cm.sizes.r, "y_dot")
+    J = np.vstack([np.array(cm.constraint_jacobian(q, t)), np.array(cm.output_jacobian(q))])
+    Phi_t = np.array(cm.constraint_time_derivatives(q, t)[0]).ravel()
+    return np.linalg.lstsq(J, np.concatenate([-Phi_t, y_dot]), rcond=None)[0]
