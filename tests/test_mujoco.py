@@ -19,7 +19,7 @@ from sioc.errors import ModelError  # noqa: E402
 from sioc.experiments.closed_loop import run_closed_loop  # noqa: E402
 from sioc.model import (BodyTorque, JointDamping, JointTorque, Model, PointOutput,  # noqa: E402
                         RigidBody, quaternion as quat)
-from sioc.plants.mjcf import build_mujoco, to_mjcf  # noqa: E402
+from sioc.plants.mjcf_writer import build_mujoco, to_mjcf  # noqa: E402
 from sioc.plants.mujoco_plant import MujocoPlant, PlantDivergenceError  # noqa: E402
 from sioc.robots import delta_robot, serial_arm  # noqa: E402
 from sioc.testing import all_joints_model, random_model_state  # noqa: E402

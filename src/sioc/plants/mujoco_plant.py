@@ -42,7 +42,7 @@ from ..compiled.initial_state import InitialState, consistent_initial_state
 from ..controllers.base import PlantState
 from ..errors import ConvergenceError, OptionsError, ShapeError
 from ..model import quaternion as quat
-from .mjcf import INTEGRATORS, build_mujoco
+from .mjcf_writer import INTEGRATORS, build_mujoco
 
 __all__ = ["MujocoPlant", "PlantDivergenceError"]
 
