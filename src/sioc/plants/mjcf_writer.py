@@ -1,7 +1,8 @@
 """Any sioc model as MJCF (MuJoCo) text (:func:`to_mjcf`), loaded by :func:`build_mujoco`.
 
 The mapping (tree, joints, closures, actuators) is chosen by :func:`sioc.plants.mjcf_layout.mjcf_layout`;
-(q, qdot) <-> (qpos, qvel) is :class:`sioc.plants.mjcf_state.StateMap`.
+(q, qdot) <-> (qpos, qvel) is :class:`sioc.plants.mjcf_state.StateMap`.  Every attribute value
+is escaped (:func:`xml.sax.saxutils.quoteattr`), so names may contain any character.
 
 Constraint solver
 -----------------
@@ -39,6 +40,13 @@ __all__ = ["to_mjcf", "build_mujoco", "DEFAULT_SOLIMP", "INTEGRATORS"]
 
 INTEGRATORS = ("RK4", "implicitfast", "implicit", "Euler")
 DEFAULT_SOLIMP = (0.9999, 0.9999, 0.001, 0.5, 2.0)
+
+
+def _tag(indent: str, tag: str, attrs, end: str = "/>") -> str:
+    """One MJCF element ``<tag k="v" ...`` followed by ``end``; every value is escaped with
+    :func:`xml.sax.saxutils.quoteattr` (quotes, ``<``, ``&``, newlines), so a name cannot
+    close its attribute or inject another one.  ``attrs``: (key, value) pairs in order."""
+    return f"{indent}<{tag}" + "".join(f" {k}={quoteattr(str(v))}" for k, v in attrs) + end
 
 
 def _frame_z(z):
@@ -122,10 +130,11 @@ def to_mjcf(model, *, q=None, timestep: float = 2e-4,
     children: dict = {}
     for b in lay.bodies:
         children.setdefault(b.parent, []).append(b)
-    out = [f'<mujoco model={quoteattr(mdl.name)}>',
+    out = [_tag("", "mujoco", [("model", mdl.name)], ">"),
            '  <compiler angle="radian" inertiafromgeom="false" autolimits="true"/>',
-           f'  <option timestep="{timestep:.17g}" integrator="{integrator}" gravity="{format_floats(mdl.gravity)}" '
-           'solver="Newton" iterations="100" tolerance="1e-12" ls_iterations="50">',
+           _tag("  ", "option", [("timestep", f"{timestep:.17g}"), ("integrator", integrator),
+                                 ("gravity", format_floats(mdl.gravity)), ("solver", "Newton"),
+                                 ("iterations", "100"), ("tolerance", "1e-12"), ("ls_iterations", "50")], ">"),
            '    <flag contact="disable" autoreset="disable" diagexact="enable"/>',
            '  </option>',
            '  <visual><global offwidth="1280" offheight="960"/><map znear="0.01"/>'
@@ -143,50 +152,56 @@ def to_mjcf(model, *, q=None, timestep: float = 2e-4,
                    'rgb2="0.74 0.76 0.78" width="256" height="256"/><material name="grid" texture="grid" '
                    'texrepeat="8 8" reflectance="0"/></asset>')
         reach = ext + 2 * max([np.linalg.norm(p) for v in segs.values() for p in v] + [0.0])
-        out.append(f'    <geom name="floor" type="plane" size="{reach:.6g} {reach:.6g} 0.01" material="grid" '
-                   f'pos="{format_floats(c + (low - np.dot(up, c)) * up)}" quat="{format_floats(fq)}"/>')
-        out.append(f'    <light pos="{format_floats(c + np.array([0, -ext, 3 * ext]))}" dir="0 0.3 -1" diffuse="0.8 0.8 0.8" castshadow="false"/>')
-        out.append(f'    <light pos="{format_floats(c + np.array([ext, ext, 3 * ext]))}" dir="-0.3 -0.3 -1" diffuse="0.4 0.4 0.4" castshadow="false"/>')
+        out.append(_tag("    ", "geom", [("name", "floor"), ("type", "plane"), ("size", f"{reach:.6g} {reach:.6g} 0.01"),
+                                            ("material", "grid"), ("pos", format_floats(c + (low - np.dot(up, c)) * up)),
+                                            ("quat", format_floats(fq))]))
+        out.append(_tag("    ", "light", [("pos", format_floats(c + np.array([0, -ext, 3 * ext]))), ("dir", "0 0.3 -1"),
+                                             ("diffuse", "0.8 0.8 0.8"), ("castshadow", "false")]))
+        out.append(_tag("    ", "light", [("pos", format_floats(c + np.array([ext, ext, 3 * ext]))), ("dir", "-0.3 -0.3 -1"),
+                                             ("diffuse", "0.4 0.4 0.4"), ("castshadow", "false")]))
     for name, p, qs in lay.world_sites:
-        out.append(f'    <site name="{name}" pos="{format_floats(p)}" quat="{format_floats(qs)}"/>')
+        out.append(_tag("    ", "site", [("name", name), ("pos", format_floats(p)), ("quat", format_floats(qs))]))
     colors = ["0.20 0.45 0.80 1", "0.85 0.40 0.15 1", "0.20 0.65 0.30 1", "0.70 0.20 0.60 1",
               "0.55 0.55 0.55 1", "0.85 0.70 0.10 1", "0.15 0.65 0.70 1"]
 
     def emit(b: BodyLayout, depth: int, idx: list):
         ind = "  " * depth
-        out.append(f'{ind}<body name="{b.name}" pos="{format_floats(b.pos)}" quat="{format_floats(b.quat)}">')
+        out.append(_tag(ind, "body", [("name", b.name), ("pos", format_floats(b.pos)), ("quat", format_floats(b.quat))],
+                        ">"))
         J = b.inertia
-        out.append(f'{ind}  <inertial pos="0 0 0" mass="{b.mass:.17g}" '
-                   f'fullinertia="{format_floats([J[0, 0], J[1, 1], J[2, 2], J[0, 1], J[0, 2], J[1, 2]])}"/>')
+        out.append(_tag(ind + "  ", "inertial", [("pos", "0 0 0"), ("mass", f"{b.mass:.17g}"),
+                                                 ("fullinertia", format_floats([J[0, 0], J[1, 1], J[2, 2], J[0, 1],
+                                                                                J[0, 2], J[1, 2]]))]))
         for jt in b.joints:
             if jt.type == "free":
-                out.append(f'{ind}  <freejoint name="{jt.name}"/>')
+                out.append(_tag(ind + "  ", "freejoint", [("name", jt.name)]))
                 continue
-            attrs = f'name="{jt.name}" type="{jt.type}" pos="{format_floats(jt.anchor)}"'
+            attrs = [("name", jt.name), ("type", jt.type), ("pos", format_floats(jt.anchor))]
             if jt.type != "ball":
-                attrs += f' axis="{format_floats(jt.axis)}"'
+                attrs.append(("axis", format_floats(jt.axis)))
             d = fl = 0.0
             if jt.frictional:
                 d = damping + (damp.get(jt.sioc_joint, 0.0) if jt.type == "hinge" else 0.0)
                 fl = friction
             if d:
-                attrs += f' damping="{d:.17g}"'
+                attrs.append(("damping", f"{d:.17g}"))
             if fl:
-                attrs += f' frictionloss="{fl:.17g}"'
-            out.append(f'{ind}  <joint {attrs}/>')
+                attrs.append(("frictionloss", f"{fl:.17g}"))
+            out.append(_tag(ind + "  ", "joint", attrs))
         for name, p, qs in b.sites:
-            out.append(f'{ind}  <site name="{name}" pos="{format_floats(p)}" quat="{format_floats(qs)}"/>')
+            out.append(_tag(ind + "  ", "site", [("name", name), ("pos", format_floats(p)), ("quat", format_floats(qs))]))
         if visual and not b.aux:
             col = colors[idx[0] % len(colors)]
             idx[0] += 1
             pts = segs.get(b.name) or []
             if not pts:
-                out.append(f'{ind}  <geom type="sphere" size="{2 * rad:.6g}" rgba="{col}"/>')
+                out.append(_tag(ind + "  ", "geom", [("type", "sphere"), ("size", f"{2 * rad:.6g}"), ("rgba", col)]))
             for p in pts:
                 if np.linalg.norm(p) < 1e-9:
-                    out.append(f'{ind}  <geom type="sphere" size="{1.5 * rad:.6g}" rgba="{col}"/>')
+                    out.append(_tag(ind + "  ", "geom", [("type", "sphere"), ("size", f"{1.5 * rad:.6g}"), ("rgba", col)]))
                 else:
-                    out.append(f'{ind}  <geom type="capsule" fromto="0 0 0 {format_floats(p)}" size="{rad:.6g}" rgba="{col}"/>')
+                    out.append(_tag(ind + "  ", "geom", [("type", "capsule"), ("fromto", f"0 0 0 {format_floats(p)}"),
+                                                         ("size", f"{rad:.6g}"), ("rgba", col)]))
         for c_ in children.get(b.name, []):
             emit(c_, depth + 1, idx)
         out.append(f'{ind}</body>')
@@ -198,8 +213,8 @@ def to_mjcf(model, *, q=None, timestep: float = 2e-4,
     if lay.equalities:
         out.append('  <equality>')
         for typ, name, s1, s2 in lay.equalities:
-            out.append(f'    <{typ} name="eq_{name}" site1="{s1}" site2="{s2}" solref="{solref}" '
-                       f'solimp="{solimp_s}"/>')
+            out.append(_tag("    ", typ, [("name", f"eq_{name}"), ("site1", s1), ("site2", s2), ("solref", solref),
+                                         ("solimp", solimp_s)]))
         out.append('  </equality>')
     if lay.actuators:
         m = len(lay.actuators)
@@ -211,13 +226,12 @@ def to_mjcf(model, *, q=None, timestep: float = 2e-4,
                 raise ModelError(f"ctrl_range: lower bound above upper bound ({lo.tolist()}, {hi.tolist()})")
         out.append('  <actuator>')
         for k, (name, attrs) in enumerate(lay.actuators):
-            a = " ".join(f'{key}="{val}"' for key, val in attrs.items())
-            lim = ""
+            a = [("name", name)] + list(attrs.items())
             if lo is not None and np.isfinite(lo[k]) and np.isfinite(hi[k]):
-                lim = f' ctrllimited="true" ctrlrange="{lo[k]:.17g} {hi[k]:.17g}"'
+                a += [("ctrllimited", "true"), ("ctrlrange", f"{lo[k]:.17g} {hi[k]:.17g}")]
             elif lo is not None and (np.isfinite(lo[k]) or np.isfinite(hi[k])):
                 raise ModelError(f"actuator {name!r}: MuJoCo needs both bounds finite or both infinite")
-            out.append(f'    <motor name="{name}" {a}{lim}/>')
+            out.append(_tag("    ", "motor", a))
         out.append('  </actuator>')
     out.append('</mujoco>')
     return "\n".join(out) + "\n"
