@@ -22,10 +22,8 @@ from pathlib import Path
 import numpy as np
 
 from ..compiled import compile_model
-from ..controllers.nmpc import NMPC1, NMPC2, NMPC1Options, NMPC2Options
-from ..controllers.ioc import IOCOptions, SymplecticIOC
-from ..controllers.pd import PDController, paper_pd_options
 from ..controllers.references import Circle, Helix
+from ..controllers.registry import make_controller
 from ..errors import SiocError
 from ..integrators import StepOptions
 from ..plants import InternalPlant
@@ -46,21 +44,29 @@ DELTA_CONTROLLERS = ("IOC", "NMPC2", "PD+gravity", "PD+ID")
 _PAPER_KEY = {"IOC": "IOC", "PD+gravity": "PID", "PD+ID": "PID", "NMPC1": "NMPC1", "NMPC2": "NMPC2"}
 
 
-def _make(name, cm, reference, *, Q, bound, disturbance, known, T, jit):
+#: comparison label -> controller name in :mod:`sioc.controllers.registry`
+_REGISTRY_NAME = {"IOC": "ioc", "PD+gravity": "pd", "PD+ID": "pd", "NMPC1": "nmpc1", "NMPC2": "nmpc2"}
+
+
+def _options(name, *, Q, bound, known, T, jit) -> dict:
+    """The paper's tuning of controller ``name`` (see the module docstring) as registry options."""
     if name == "IOC":
-        return SymplecticIOC(cm, reference, IOCOptions(Q_hat=Q, R_hat=1.0, u_min=-bound, u_max=bound,
-                                                       eta=0.002, disturbance_known=known), disturbance=disturbance)
-    if name in ("PD+gravity", "PD+ID"):
-        ff = "gravity" if name == "PD+gravity" else "inverse_dynamics"
-        return PDController(cm, reference, paper_pd_options(cm, feedforward=ff, disturbance_known=known,
-                                                            precompute_s=T + 0.01), disturbance=disturbance)
+        return dict(Q_hat=Q, R_hat=1.0, u_min=-bound, u_max=bound, eta=0.002, disturbance_known=known)
+    if name in ("PD+gravity", "PD+ID"):      # the paper's gains for the robot (paper_pd_options)
+        return dict(feedforward="gravity" if name == "PD+gravity" else "inverse_dynamics",
+                    disturbance_known=known, precompute_s=T + 0.01)
     if name == "NMPC1":
-        return NMPC1(cm, reference, NMPC1Options(Q_hat=Q, R_hat=1.0, u_min=-bound, u_max=bound,
-                                                 disturbance_known=known), disturbance=disturbance)
+        return dict(Q_hat=Q, R_hat=1.0, u_min=-bound, u_max=bound, disturbance_known=known)
     if name == "NMPC2":
-        return NMPC2(cm, reference, NMPC2Options(Q_hat=Q, R_hat=1.0, u_min=-bound, u_max=bound,
-                                                 disturbance_known=known, jit=jit), disturbance=disturbance)
+        return dict(Q_hat=Q, R_hat=1.0, u_min=-bound, u_max=bound, disturbance_known=known, jit=jit)
     raise ValueError(f"unknown controller {name!r}; valid: {sorted(set(SERIAL_CONTROLLERS) | set(DELTA_CONTROLLERS))}")
+
+
+def _make(name, cm, reference, *, Q, bound, disturbance, known, T, jit):
+    """Controller ``name`` (a label of :data:`SERIAL_CONTROLLERS` / :data:`DELTA_CONTROLLERS`),
+    built by :func:`sioc.controllers.registry.make_controller`."""
+    opts = _options(name, Q=Q, bound=bound, known=known, T=T, jit=jit)
+    return make_controller(_REGISTRY_NAME[name], cm, reference, disturbance=disturbance, **opts)
 
 
 def _make_plant(kind, cm, disturbance):
