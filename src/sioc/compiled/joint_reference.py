@@ -51,7 +51,7 @@ class JointReference:
         IK coordinates and their rates on the constraint manifold.
     theta, theta_dot, theta_ddot : ndarray (N, k)
         Revolute joint angles (unwrapped, rad), rates (rad/s), accelerations (rad/s^2), joints
-        as in :func:`revolute_joints`.
+        as in :func:`sioc.compiled.joint_coordinates.revolute_joints`.
     complete : bool
         False when the path left the workspace (``partial=True``); ``message`` says where.
     """

@@ -122,7 +122,7 @@ class BodyLayout:
 
 @dataclass(frozen=True)
 class MjcfLayout:
-    """How a sioc model was mapped onto MJCF (input of :class:`StateMap`)."""
+    """How a sioc model was mapped onto MJCF (input of :class:`sioc.plants.mjcf_state.StateMap`)."""
 
     bodies: tuple[BodyLayout, ...]
     tree_joints: tuple[str, ...]
