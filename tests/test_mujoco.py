@@ -1,6 +1,6 @@
 """MuJoCo co-simulation: the MJCF export against the DAE, the state map, the plant's failure paths.
 
-Accuracy ladder (see sioc.plants.mjcf, "Constraint solver"):
+Accuracy ladder (see sioc.plants.mjcf_writer, "Constraint solver"):
 * open chains: mj_forward equals the DAE to round-off (no constraint rows);
 * closed chains: MuJoCo's model quantities in a hard KKT solve equal the DAE to
   round-off; mj_forward with the soft-constraint regularization iterated away

@@ -11,7 +11,7 @@ OCP (the cost of eq (37) over the paper's horizon)::
     s.t. x_{i+1} = ERK4(x_i, u_i, sigma_i; h),  x_0 = measured,  u_min <= u_i <= u_max
 
 with N = 5, h = 0.002 s, x = (theta, theta_dot) of the arm's joint-space ODE (the sioc model
-projected on its revolute joints, :func:`sioc.compiled.kinematics.joint_space_expressions`),
+projected on its revolute joints, :func:`sioc.compiled.joint_space.joint_space_expressions`),
 NONLINEAR_LS cost on [tip; u] with W = blockdiag(Q, R), Gauss-Newton Hessian, partial
 condensing HPIPM (condensed to one stage, ``qp_cond_N = 1``; mode SPEED_ABS, QP warm
 start), SQP_RTI (one QP per sampling

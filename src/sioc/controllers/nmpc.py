@@ -11,7 +11,7 @@ previous input is held (never an exception), and ``failures`` counts the events.
 
 :class:`NMPC1` (ref [18])
     The joint-space ODE of an open revolute chain (the serial arm), derived from the sioc
-    model by the explicit embedding q(theta) (:class:`sioc.compiled.kinematics.JointSpaceModel`),
+    model by the explicit embedding q(theta) (:class:`sioc.compiled.joint_space.JointSpaceModel`),
     discretized by backward Euler: x_{i+1} = x_i + h f(x_{i+1}, u_i, sigma(t_{i+1})).  Each
     implicit step is solved inside the CasADi graph by a ``fast_newton`` rootfinder from the
     explicit-Euler predictor (at most ``newton_iterations``, abstol 1e-12); the cost and its

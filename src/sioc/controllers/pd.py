@@ -3,9 +3,9 @@
     u = clip(u_ff + Kp wrap(theta_ref - theta) + Kd (theta_dot_ref - theta_dot), u_min, u_max)
 
 theta, theta_dot are the measured angles and rates of the joints driven by the inputs
-(:func:`sioc.compiled.kinematics.actuated_joint_indices`), theta_ref(t) etc. the joint
+(:func:`sioc.compiled.joint_coordinates.actuated_joint_indices`), theta_ref(t) etc. the joint
 reference obtained by inverse kinematics of y~(t) on the DAE model
-(:func:`sioc.compiled.kinematics.joint_space_reference`).  The paper's gains: serial arm
+(:func:`sioc.compiled.joint_reference.joint_space_reference`).  The paper's gains: serial arm
 Kp = Kd = 30 I2; delta robot Kd = 30 I3, Kp = 1.3e4 diag(5, 1, 1) (:func:`paper_pd_options`).
 
 Feedforward (all computed on the DAE model, not from robot-specific formulas):

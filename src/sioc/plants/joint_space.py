@@ -3,7 +3,7 @@ on the joint-space ODE.
 
 The ODE is derived from the sioc model itself - the explicit embedding q(theta) of the
 revolute tree and the Lagrangian projected onto joint coordinates
-(:class:`sioc.compiled.kinematics.JointSpaceModel`) - so the plant shares no code path with
+(:class:`sioc.compiled.joint_space.JointSpaceModel`) - so the plant shares no code path with
 the symplectic DAE step (and needs no Pinocchio).  The input u is held constant over each
 sampling period (zero-order hold); the disturbance sigma(t) is evaluated continuously inside
 the period.  States are reported in DAE coordinates (q, qdot, p = M(q) qdot) so every

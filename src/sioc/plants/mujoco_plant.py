@@ -64,7 +64,7 @@ class MujocoPlant:
     Parameters
     ----------
     cm : CompiledModel
-        The (nominal) model; the MJCF is generated from it (:func:`sioc.plants.mjcf.to_mjcf`).
+        The (nominal) model; the MJCF is generated from it (:func:`sioc.plants.mjcf_writer.to_mjcf`).
     eta : float
         Sampling period (s).
     substeps : int
