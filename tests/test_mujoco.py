@@ -200,9 +200,14 @@ class _Hold:
     """A controller that returns a constant input and can sabotage the plant at step k."""
 
     name = "hold"
+    eta = 0.002
+    reference = None
 
     def __init__(self, m, plant=None, at=None, action=None):
+        from sioc.interfaces import StepStats
         self.u = np.zeros(m)
+        self.u_min, self.u_max = np.full(m, -np.inf), np.full(m, np.inf)
+        self.stats = StepStats()
         self.plant, self.at, self.action, self.k = plant, at, action, 0
 
     def reset(self, state):

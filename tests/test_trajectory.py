@@ -73,7 +73,7 @@ def forced_reference():
 def _run(arm, st, eta, variant, t_final=1.0, forced=False, eps=None):
     opts = StepOptions(eta=eta, eps=newton_eps(eta) if eps is None else eps, variant=variant)
     kw = dict(inputs=lambda t: U_CONST, disturbance=sigma_paper) if forced else {}
-    return simulate(arm, t_final, options=opts, initial_state=st, **kw)
+    return simulate(arm, t_final, options=opts, initial_state=st, raise_on_failure=True, **kw)
 
 
 def _tip_errors(res, sol):

@@ -20,6 +20,8 @@ __all__ = [
     "RunFailure",
     "ConstraintRankError",
     "ResultFileError",
+    "RunInputError",
+    "RunMeasurementError",
 ]
 
 
@@ -114,3 +116,23 @@ class ConstraintRankError(RunFailure):
                  residual: float = float("nan"), iterations: int = 0):
         super().__init__(message, step=step, time=time, residual=residual, iterations=iterations)
         self.joints = tuple(joints)
+
+
+class RunInputError(ShapeError, RunFailure):
+    """A callback or component returned an unusable array during a run: a disturbance
+    sigma(t) that is a scalar, has the wrong shape or non-finite entries, an ``inputs(t)``
+    of the wrong shape, a controller output u that is not (m,) finite numbers.  Both a
+    :class:`ShapeError` (bad data) and a :class:`RunFailure` (step, time, ``.result``).
+
+    ``source`` names the callback (e.g. ``"disturbance"``).
+    """
+
+    def __init__(self, message: str, *, source: str = "", step: int = -1, time: float = float("nan"),
+                 residual: float = float("nan"), iterations: int = 0):
+        super().__init__(message, step=step, time=time, residual=residual, iterations=iterations)
+        self.source = source
+
+
+class RunMeasurementError(MeasurementError, RunFailure):
+    """A :class:`MeasurementError` raised by a controller during a run (the plant reported a
+    state the controller cannot use), with the step, time and partial ``.result`` of the run."""

@@ -11,7 +11,9 @@ agree on exactly one definition of
 * :class:`Plant` - ``reset() -> PlantState``, ``advance(u) -> PlantState`` (zero-order hold of u
   over one sampling period ``eta``), plus ``name``, ``model``, ``initial`` and ``phi_max``;
 * :class:`Status` - how a run ended (completed / failed / degraded / interrupted);
-* :class:`StepStats` - per-step counters a controller or plant reports.
+* :class:`StepStats` - per-step counters a controller or plant reports;
+* :func:`disturbance_value` - the one check of a disturbance callback's value, used by the
+  controllers' internal models, the plants, :func:`sioc.simulate` and the closed loop.
 """
 from __future__ import annotations
 
@@ -21,7 +23,9 @@ from typing import Any, Protocol, runtime_checkable
 
 import numpy as np
 
-__all__ = ["PlantState", "Controller", "Plant", "Status", "StepStats"]
+from .errors import RunInputError
+
+__all__ = ["PlantState", "Controller", "Plant", "Status", "StepStats", "disturbance_value"]
 
 
 class Status(str, enum.Enum):
@@ -121,3 +125,48 @@ class Plant(Protocol):
     def reset(self) -> PlantState: ...
 
     def advance(self, u: np.ndarray) -> PlantState: ...
+
+
+def disturbance_value(fun, t: float, d: int, *, owner: str = "", step: int = -1) -> np.ndarray:
+    """Evaluate a disturbance callback ``fun(t) -> sigma (d,)`` and check its value.
+
+    Parameters
+    ----------
+    fun : callable
+        The disturbance sigma(t) (N or N m per entry).
+    t : float
+        Time (s) at which it is evaluated.
+    d : int
+        Number of disturbance inputs of the model.
+    owner : str
+        Who evaluates it (``"IOC internal model"``, ``"InternalPlant"``...), for the message.
+    step : int
+        Index of the step being taken (-1 if unknown).
+
+    Returns
+    -------
+    ndarray (d,)
+
+    Raises
+    ------
+    RunInputError
+        (a :class:`~sioc.errors.ShapeError`) when the value is a scalar (never broadcast), has
+        another shape, or has non-finite entries; the message names the disturbance, the time
+        and the owner.
+    """
+    where = f" (evaluated by {owner})" if owner else ""
+    try:
+        arr = np.asarray(fun(t), dtype=float)
+    except (TypeError, ValueError) as exc:
+        raise RunInputError(f"disturbance sigma(t) at t = {t:.6g} s{where} did not return numbers: {exc}",
+                            source="disturbance", step=step, time=float(t)) from exc
+    if arr.shape != (d,):
+        kind = "a scalar" if arr.ndim == 0 else f"shape {arr.shape}"
+        raise RunInputError(f"disturbance sigma(t) at t = {t:.6g} s{where} returned {kind}; the model "
+                            f"has d = {d} disturbance inputs, so it must return shape ({d},)",
+                            source="disturbance", step=step, time=float(t))
+    if not np.all(np.isfinite(arr)):
+        bad = np.flatnonzero(~np.isfinite(arr)).tolist()
+        raise RunInputError(f"disturbance sigma(t) at t = {t:.6g} s{where} has non-finite entries at "
+                            f"indices {bad}", source="disturbance", step=step, time=float(t))
+    return arr

@@ -34,6 +34,7 @@ from pathlib import Path
 import numpy as np
 
 from ..errors import OptionsError
+from ..interfaces import StepStats, disturbance_value
 
 __all__ = ["acados_environment", "AcadosNMPC1", "acados_available"]
 
@@ -111,6 +112,8 @@ class AcadosNMPC1:
     Attributes
     ----------
     u_min, u_max : ndarray (m,)
+    name, eta, u_min, u_max, reference, stats
+        The :class:`sioc.interfaces.Controller` attributes.
     iterations : int
         QP iterations of the last RTI step.
     failures : int
@@ -239,6 +242,11 @@ class AcadosNMPC1:
         self._ybufs = [np.zeros(self.sizes.r + self.sizes.m) for _ in range(self.N)] + [np.zeros(self.sizes.r)]
         self._pbufs = [np.zeros(max(self.sizes.d, 1)) for _ in range(self.N + 1)]
 
+    @property
+    def stats(self) -> StepStats:
+        """Counters of the last step (RTI iterations)."""
+        return StepStats(iterations=int(self.iterations))
+
     def reset(self, state) -> None:
         self._theta_prev = None
         self.solver.reset()
@@ -263,7 +271,8 @@ class AcadosNMPC1:
             c["kset"](cfg, dims, nin, i, b"yref", yb.ctypes.data)
             if known:
                 pb = self._pbufs[i]
-                pb[:sz.d] = self.disturbance(t + i * h + h / 2)
+                pb[:sz.d] = disturbance_value(self.disturbance, t + i * h + h / 2, sz.d,
+                                              owner=f"{self.name} prediction")
                 c["pset"](c["cap"], i, cast(pb.ctypes.data, ptr), pb.size)
         status = c["solve"](c["cap"])
         ub = self._ubuf

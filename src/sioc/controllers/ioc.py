@@ -37,6 +37,7 @@ from ..compiled.functions import CompiledModel
 from ..compiled.initial_state import InitialState, project_positions, project_velocities
 from ..errors import ConvergenceError, LCPError, MeasurementError, OptionsError
 from ..integrators.symplectic import STATUS_MESSAGES, StepStatus, bind, validate_step_settings
+from ..interfaces import StepStats, disturbance_value
 from .base import PlantState, as_bounds, as_weight_matrix, check_bounds
 from .references import Reference, make_reference
 
@@ -100,6 +101,12 @@ class IOCOptions:
             elif not np.all(np.isfinite(a)):
                 raise OptionsError(f"{name} must be finite")
         check_bounds(self.u_min, self.u_max)
+        try:
+            tol = float(self.project_tol)
+        except (TypeError, ValueError):
+            raise OptionsError(f"project_tol must be a number >= 0 (m), got {self.project_tol!r}") from None
+        if not tol >= 0:        # also catches NaN
+            raise OptionsError(f"project_tol must be >= 0 (m; 0 projects every measurement), got {self.project_tol!r}")
 
     def resolved(self, m: int, r: int):
         """(Q (r,r), R (m,m), u_min (m,), u_max (m,)) checked against the model sizes."""
@@ -193,6 +200,18 @@ class SymplecticIOC:
         self.projections = 0
 
     # ------------------------------------------------------------------ interface
+    @property
+    def eta(self) -> float:
+        """Sampling period (s) = the internal model's step length."""
+        return self.options.eta
+
+    @property
+    def stats(self) -> StepStats:
+        """Counters of the last step (Newton iterations, Lemke pivots, relaxations) and the
+        number of measured states projected since ``reset``."""
+        return StepStats(iterations=self.iterations, pivots=self.pivots, relaxations=self.relaxations,
+                         projections=self.projections)
+
     def reset(self, state: PlantState | InitialState) -> None:
         """Start a run at ``state`` (lambda guess from an InitialState if given)."""
         self.k = 0
@@ -273,7 +292,8 @@ class SymplecticIOC:
         self._yref_time = t + eta
         if sz.d:
             if o.disturbance_known and self.disturbance is not None:
-                self._sig[:sz.d] = self.disturbance(t + eta / 2)
+                self._sig[:sz.d] = disturbance_value(self.disturbance, t + eta / 2, sz.d,
+                                                     owner="IOC internal model", step=self.k)
             else:
                 self._sig[:sz.d] = 0.0
         if sz.nf:
@@ -292,7 +312,8 @@ class SymplecticIOC:
                    f"after {self.iterations} iterations")
             if status in (StepStatus.LCP_RAY, StepStatus.LCP_PIVOT_LIMIT, StepStatus.LCP_INVALID,
                           StepStatus.LCP_NUMERICAL, StepStatus.BOUND_VIOLATION):
-                raise LCPError(msg, step=k, time=t + eta, status=status.name)
+                raise LCPError(msg, step=k, time=t + eta, status=status.name, residual=float(self._info[1]),
+                               iterations=self.iterations)
             raise ConvergenceError(msg, step=k, time=t + eta, residual=float(self._info[1]),
                                    iterations=self.iterations)
         np.copyto(self._lk, self._l1)   # warm start of lambda for the next step

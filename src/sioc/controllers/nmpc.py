@@ -50,6 +50,7 @@ import numpy as np
 from ..compiled.functions import CompiledModel
 from ..compiled.kinematics import CFunction, joint_space_model, revolute_rates_function
 from ..errors import MeasurementError, OptionsError
+from ..interfaces import StepStats, disturbance_value
 from .base import PlantState, as_bounds, as_weight_matrix, check_bounds
 from .references import Reference, make_reference
 
@@ -194,6 +195,16 @@ class _NMPCBase:
 
     name = "NMPC"
 
+    @property
+    def eta(self) -> float:
+        """Sampling period (s) = the prediction step h."""
+        return float(self.options.eta)
+
+    @property
+    def stats(self) -> StepStats:
+        """Counters of the last step (solver iterations)."""
+        return StepStats(iterations=int(self.iterations))
+
     def _setup(self, model, reference, options, disturbance):
         if not isinstance(model, CompiledModel):
             raise OptionsError(f"{type(self).__name__} needs a CompiledModel")
@@ -220,7 +231,7 @@ class _NMPCBase:
         if sz.d == 0:
             return np.zeros(0)
         if o.disturbance_known and self.disturbance is not None:
-            return np.asarray(self.disturbance(t), float)
+            return disturbance_value(self.disturbance, t, sz.d, owner=f"{self.name} prediction", step=self.k)
         return np.zeros(sz.d)
 
     def _fail(self, t, why: str) -> np.ndarray:

@@ -45,6 +45,7 @@ from ..compiled.functions import CompiledModel
 from ..compiled.kinematics import (actuated_joint_indices, joint_space_reference, revolute_rates_function,
                                    wrap_angle)
 from ..errors import MeasurementError, ModelError, OptionsError, WorkspaceError
+from ..interfaces import StepStats, disturbance_value
 from .base import PlantState, as_bounds, as_weight_matrix, check_bounds
 from .references import Reference, make_reference
 
@@ -191,7 +192,8 @@ class _ReferenceTable:
         sz = cm.sizes
         if self.ff is not None:
             N = tg.size
-            sig = (np.array([self.sigma_fun(tt) for tt in tg]).T if self.sigma_fun is not None and sz.d
+            sig = (np.array([disturbance_value(self.sigma_fun, float(tt), sz.d, owner="PD feedforward table")
+                             for tt in tg]).T if self.sigma_fun is not None and sz.d
                    else np.zeros((sz.d, N)))
             fext = (np.array([cm.point_force_values(tt) for tt in tg]).T if sz.nf else np.zeros((0, N)))
             if self.ff_kind == "inverse_dynamics":
@@ -235,7 +237,8 @@ class PDController:
 
     Attributes
     ----------
-    u_min, u_max : ndarray (m,)
+    name, eta, u_min, u_max, reference, stats
+        The :class:`sioc.interfaces.Controller` attributes (eta in s, bounds (m,) in N m).
     iterations : int
         Always 0 (no iterative solver).
     failures : int
@@ -261,6 +264,16 @@ class PDController:
         self.table = None
         self.k = 0
 
+    @property
+    def eta(self) -> float:
+        """Sampling period (s)."""
+        return self.options.eta
+
+    @property
+    def stats(self) -> StepStats:
+        """Counters of the last step (all zero: PD has no iterative solver)."""
+        return StepStats()
+
     def _sigma_fun(self):
         o = self.options
         return self.disturbance if (o.disturbance_known and self.disturbance is not None) else None
@@ -277,7 +290,8 @@ class PDController:
     def _measured_gravity(self, t, q):
         sz = self.model.sizes
         sf = self._sigma_fun()
-        sig = sf(t + self.options.eta / 2) if (sf is not None and sz.d) else np.zeros(sz.d)
+        sig = (disturbance_value(sf, t + self.options.eta / 2, sz.d, owner=self.name, step=self.k)
+               if (sf is not None and sz.d) else np.zeros(sz.d))
         zero = np.zeros(sz.n)
         return np.array(feedforward_function(self.model)(q, zero, zero, t, sig,
                                                          self.model.point_force_values(t))).ravel()

@@ -215,7 +215,7 @@ def reproduce_serial(out, *, quick: bool = False, progress: bool = True) -> dict
     runs["IOC tuned (Q=4e12, Qv=3e7)"] = tuned = run_ioc(cm, circle, t_final=T, progress=progress,
                                                          desc="IOC circle, tuned weights", **TUNED_WEIGHTS)
     rnd = run_ioc(cm, RandomPath(seed=0, duration=T), t_final=T, progress=progress, desc="IOC random path")
-    unc = simulate(cm, T, options=StepOptions(eta=0.002))
+    unc = simulate(cm, T, options=StepOptions(eta=0.002), raise_on_failure=True)
     tight = run_ioc(cm, circle, t_final=T, bound=15.0, progress=progress, desc="IOC circle, |u| <= 15")
     for name, res in list(runs.items()) + [("random", rnd), ("tight", tight)]:
         res.save(out / "runs" / name.replace(" ", "_").replace("(", "").replace(")", "").replace("|", ""))

@@ -18,7 +18,8 @@ def run_uncontrolled(out: Path, *, t_final: float = 20.0, eta: float = 0.002,
                      variant: str = "midpoint", progress: bool = True) -> dict:
     """Simulate the paper's arm from q0 at rest without input; write CSV/NPZ/JSON and a figure.
 
-    Returns a summary dict (max |Phi|, energy error, Newton iterations, wall time).
+    Returns a summary dict (status, max |Phi|, energy error, Newton iterations, wall time); a
+    failed step ends the run early with status "failed" in the summary and the saved files.
     """
     out = Path(out)
     cm = compile_model(serial_arm())
@@ -27,6 +28,7 @@ def run_uncontrolled(out: Path, *, t_final: float = 20.0, eta: float = 0.002,
     fig = plot_energy_constraints(res, out / "energy_constraints.png")
     dE = res.energy - res.energy[0]
     summary = {"t_final_s": t_final, "eta_s": eta, "variant": variant, "steps": res.metadata["steps"],
+               "status": str(res.status), "message": res.message,
                "max_abs_phi": float(res.phi_max.max()), "max_abs_energy_error_J": float(np.abs(dE).max()),
                "energy_J": float(res.energy[0]),
                "newton_iterations_median": float(np.median(res.iterations[1:])),

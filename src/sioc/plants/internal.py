@@ -3,15 +3,17 @@ from __future__ import annotations
 
 from ..compiled.functions import CompiledModel
 from ..compiled.initial_state import InitialState, consistent_initial_state
-from ..controllers.base import PlantState
+from ..errors import OptionsError
 from ..integrators.simulate import velocities_from_momenta
 from ..integrators.symplectic import StepOptions, SymplecticStepper
+from ..interfaces import PlantState, StepStats, disturbance_value
 
 __all__ = ["InternalPlant"]
 
 
 class InternalPlant:
-    """Plant simulated by the symplectic step at the sampling period.
+    """Plant simulated by the symplectic step at the sampling period
+    (a :class:`sioc.interfaces.Plant`).
 
     Parameters
     ----------
@@ -25,6 +27,14 @@ class InternalPlant:
         Default: the model's q0 at rest, projected.
     substeps : int
         Plant steps per sampling period (the input is held over all of them).
+
+    Attributes
+    ----------
+    name, eta, model, initial, phi_max
+        The :class:`~sioc.interfaces.Plant` attributes (eta in s; phi_max = max |Phi| after the
+        last advance).
+    stats : StepStats
+        Newton iterations of the last advance (summed over the substeps).
     """
 
     name = "internal"
@@ -33,6 +43,10 @@ class InternalPlant:
                  initial_state: InitialState | None = None, substeps: int = 1):
         self.model = model
         base = options if options is not None else StepOptions()
+        if not isinstance(base, StepOptions):
+            raise OptionsError("InternalPlant options must be a StepOptions")
+        if int(substeps) != substeps or substeps < 1:
+            raise OptionsError(f"substeps must be a positive integer, got {substeps!r}")
         self.substeps = int(substeps)
         self.eta = base.eta
         self.step_options = StepOptions(eta=base.eta / self.substeps, eps=base.eps,
@@ -43,6 +57,11 @@ class InternalPlant:
         self.phi_max = 0.0
         self.iterations = 0
         self.k = 0
+
+    @property
+    def stats(self) -> StepStats:
+        """Counters of the last advance (Newton iterations summed over the substeps)."""
+        return StepStats(iterations=self.iterations)
 
     def reset(self) -> PlantState:
         st = self.initial
@@ -56,7 +75,8 @@ class InternalPlant:
         for _ in range(self.substeps):
             sig = None
             if self.disturbance is not None and self.model.sizes.d:
-                sig = self.disturbance(self.t + h / 2)
+                sig = disturbance_value(self.disturbance, self.t + h / 2, self.model.sizes.d,
+                                        owner="InternalPlant", step=self.k)
             res = self.stepper.step(self.q, self.p, self.lam, self.t, u, sig, k=self.k)
             self.q, self.p, self.lam = res.q, res.p, res.lam
             self.t = self.t + h

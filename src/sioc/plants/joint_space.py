@@ -18,14 +18,15 @@ import numpy as np
 from ..compiled.functions import CompiledModel
 from ..compiled.initial_state import InitialState, check_vector, consistent_initial_state
 from ..compiled.kinematics import joint_space_model
-from ..controllers.base import PlantState
 from ..errors import ConvergenceError, OptionsError
+from ..interfaces import PlantState, StepStats, disturbance_value
 
 __all__ = ["JointSpacePlant"]
 
 
 class JointSpacePlant:
-    """Plant integrating the joint-space ODE with ``scipy.integrate.solve_ivp``.
+    """Plant integrating the joint-space ODE with ``scipy.integrate.solve_ivp``
+    (a :class:`sioc.interfaces.Plant`).
 
     Parameters
     ----------
@@ -52,6 +53,8 @@ class JointSpacePlant:
         Right-hand-side evaluations of the last period.
     phi_max : float
         max |Phi(q)| of the last reported q (round-off: the embedding satisfies Phi = 0).
+    stats : StepStats
+        ``iterations`` = right-hand-side evaluations of the last period.
     """
 
     name = "joint_space"
@@ -80,6 +83,11 @@ class JointSpacePlant:
         self.nfev = 0
         self.k = 0
 
+    @property
+    def stats(self) -> StepStats:
+        """Counters of the last period (iterations = solve_ivp right-hand-side evaluations)."""
+        return StepStats(iterations=self.nfev)
+
     def _state(self) -> PlantState:
         q, qd = self.js.dae_from_state(self.x)
         self.phi_max = float(np.abs(np.array(self.model.constraints(q, self.t))).max())
@@ -100,11 +108,15 @@ class JointSpacePlant:
         ------
         ConvergenceError
             If ``solve_ivp`` fails.
+        RunInputError
+            If the disturbance returns a scalar, another shape or non-finite values.
         """
         from scipy.integrate import solve_ivp
         u = check_vector(u, self._m, "u")
-        rhs, dist, zero = self._rhs, self.disturbance, self._zero_sigma
-        if dist is not None and self._d:
+        rhs, zero = self._rhs, self._zero_sigma
+        if self.disturbance is not None and self._d:
+            raw, d, k = self.disturbance, self._d, self.k
+            dist = lambda t: disturbance_value(raw, t, d, owner="JointSpacePlant", step=k)
             fun = lambda t, x: rhs(x, u, dist(t))[0].copy()
             jac = lambda t, x: self._jac(x, u, dist(t))[0].copy()
         else:

@@ -39,7 +39,7 @@ import numpy as np
 
 from ..compiled.functions import CompiledModel
 from ..compiled.initial_state import InitialState, consistent_initial_state
-from ..controllers.base import PlantState
+from ..interfaces import PlantState, StepStats, disturbance_value
 from ..errors import ConvergenceError, OptionsError, ShapeError
 from ..model import quaternion as quat
 from .mjcf import INTEGRATORS, build_mujoco
@@ -170,6 +170,11 @@ class MujocoPlant:
         self._q_prev = self.initial.q.copy()
 
     # ------------------------------------------------------------------ interface
+    @property
+    def stats(self) -> StepStats:
+        """Counters of the last period (iterations = MuJoCo substeps)."""
+        return StepStats(iterations=self.substeps if self.k else 0)
+
     def reset(self) -> PlantState:
         """Put MuJoCo at the initial state; return the measured state at t0."""
         mj = self._mj
@@ -201,10 +206,7 @@ class MujocoPlant:
                 tm = self.t + (i + 0.5) * self.h
                 d.qfrc_applied[:] = 0.0
                 if dist is not None:
-                    sig = np.asarray(dist(tm), float)
-                    if sig.shape != (sz.d,) or not np.all(np.isfinite(sig)):
-                        raise ShapeError(f"disturbance(t) must return {sz.d} finite numbers at t = {tm}, "
-                                         f"got {sig!r}")
+                    sig = disturbance_value(dist, tm, sz.d, owner="MujocoPlant", step=self.k)
                     if self._dist_dofs is not None:
                         d.qfrc_applied[self._dist_dofs[0]] = self._dist_dofs[1] * sig
                     else:
