@@ -192,10 +192,13 @@ def run_closed_loop(controller, plant, t_final: float, *, reference=None, distur
     if failure is not None:
         meta["failure"] = failure_metadata(failure)
     meta.update(metadata or {})
-    res = Result({"t": t[sl], "q": Q[sl], "p": P[sl], "y": y, "y_ref": yref, "error": err,
+    arrays = {"t": t[sl], "q": Q[sl], "p": P[sl], "y": y, "y_ref": yref, "error": err,
                   "u": U[sl], "sigma": sig, "iterations": its[sl], "pivots": piv[sl], "phi_max": phi[sl],
                   "cpu_s": cpu[sl], "spectral_radius": rho[sl], "bound_violations": viol[sl],
-                  "relaxations": rel[sl]}, meta)
+                  "relaxations": rel[sl]}
+    if last < N:      # a partial run: do not keep the full-length buffers alive
+        arrays = {key: np.array(v) for key, v in arrays.items()}
+    res = Result(arrays, meta)
     if interrupt is not None:
         interrupt.result = res
         raise interrupt

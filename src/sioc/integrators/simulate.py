@@ -434,9 +434,12 @@ def simulate(cm: CompiledModel, t_final: float, *, options: StepOptions | None =
                         f"interrupted (KeyboardInterrupt) after step {last}")}
     if failure is not None:
         meta["failure"] = failure_metadata(failure)
-    res = Result({"t": t[sl], "q": Q[sl], "p": P[sl], "lam": L[sl], "u": U[sl], "sigma": S[sl],
+    arrays = {"t": t[sl], "q": Q[sl], "p": P[sl], "lam": L[sl], "u": U[sl], "sigma": S[sl],
                   "iterations": its[sl], "phi_max": phi[sl], "y": y, "qdot": qd,
-                  "kinetic": T, "potential": V, "energy": E}, meta)
+                  "kinetic": T, "potential": V, "energy": E}
+    if last < N:      # a partial run: do not keep the full-length buffers alive
+        arrays = {key: np.array(v) for key, v in arrays.items()}
+    res = Result(arrays, meta)
     if interrupt is not None:
         interrupt.result = res
         raise interrupt
