@@ -286,7 +286,7 @@ def test_natural_frequency_matches_joint_space_linearization(theta):
     """At the equilibria of the arm (hanging, mixed, inverted) omega_max of the DAE linearization
     equals the largest |eigenvalue| of the joint-space ODE's Jacobian (an independent model)."""
     from sioc.compiled import compile_model
-    from sioc.compiled.kinematics import joint_space_model
+    from sioc.compiled.joint_space import joint_space_model
     from sioc.robots import serial_arm
     cm = compile_model(serial_arm(disturbances=False))
     js = joint_space_model(cm)
