@@ -323,7 +323,10 @@ def _check_variant(variant):
 
 
 def _check_eta(eta):
-    eta = float(eta)
+    try:
+        eta = float(eta)
+    except (TypeError, ValueError):
+        raise OptionsError(f"eta must be a positive step length in seconds, got {eta!r}") from None
     if not (np.isfinite(eta) and eta > 0):
         raise OptionsError(f"eta must be a positive step length in seconds, got {eta!r}")
     return eta

@@ -12,6 +12,18 @@ from ..errors import OptionsError, ShapeError
 __all__ = ["Reference", "Circle", "RandomPath", "Helix", "CallableReference", "make_reference"]
 
 
+def _finite(ref, *names) -> None:
+    """OptionsError unless every named field of ``ref`` is a finite number (or tuple of them)."""
+    for name in names:
+        value = getattr(ref, name)
+        try:
+            a = np.asarray(value, dtype=float)
+        except (TypeError, ValueError):
+            raise OptionsError(f"{type(ref).__name__}: {name} must be numeric, got {value!r}") from None
+        if not np.all(np.isfinite(a)):
+            raise OptionsError(f"{type(ref).__name__}: {name} must be finite, got {value!r}")
+
+
 class Reference:
     """Base: ``ref(t) -> (r,)`` in metres; subclasses implement ``_eval``."""
 
@@ -44,6 +56,11 @@ class Circle(Reference):
     size: int = 2
     name: str = "circle"
 
+    def __post_init__(self):
+        _finite(self, "radius", "omega", "phase", "center")
+        if np.shape(self.center) != (2,):
+            raise OptionsError(f"Circle: center must be 2 numbers, got {self.center!r}")
+
     def _eval(self, t):
         a = self.omega * t + self.phase
         return (self.center[0] + self.radius * np.cos(a), self.center[1] + self.radius * np.sin(a))
@@ -58,6 +75,9 @@ class Helix(Reference):
     z0: float = 0.3 * np.sqrt(3.0)
     size: int = 3
     name: str = "helix"
+
+    def __post_init__(self):
+        _finite(self, "radius", "rise", "z0")
 
     def _eval(self, t):
         return (self.radius * np.sin(t), self.radius - self.radius * np.cos(t), self.rise * t + self.z0)
@@ -93,12 +113,24 @@ class RandomPath(Reference):
 
     def __post_init__(self):
         from scipy.interpolate import CubicSpline
-        if not (0 < self.r_min < self.r_max) or self.spacing <= 0 or self.duration <= 0:
-            raise OptionsError("RandomPath needs 0 < r_min < r_max, spacing > 0, duration > 0")
+        _finite(self, "duration", "spacing", "start", "r_min", "r_max", "step")
+        if not (0 < self.r_min < self.r_max) or self.spacing <= 0 or self.duration <= 0 or self.step <= 0:
+            raise OptionsError("RandomPath needs 0 < r_min < r_max, spacing > 0, duration > 0, step > 0, got "
+                               f"r_min={self.r_min!r}, r_max={self.r_max!r}, spacing={self.spacing!r}, "
+                               f"duration={self.duration!r}, step={self.step!r}")
+        start = np.asarray(self.start, float)
+        if start.shape != (2,) or not (self.r_min <= np.linalg.norm(start) <= self.r_max):
+            raise OptionsError(f"RandomPath: start {self.start!r} must be 2 numbers with "
+                               f"r_min = {self.r_min} <= |start| <= r_max = {self.r_max}")
         rng = np.random.default_rng(self.seed)
-        pts = [np.asarray(self.start, float)]
+        pts = [start]
         n = int(np.ceil(self.duration / self.spacing))
+        tries = 0
         while len(pts) < n + 1:
+            tries += 1
+            if tries > 10_000 * (n + 1):   # the annulus is too thin for the step
+                raise OptionsError(f"RandomPath: no waypoint within step = {self.step} m of {pts[-1].tolist()} "
+                                   f"stays in the annulus [{self.r_min}, {self.r_max}] m")
             cand = pts[-1] + rng.uniform(-self.step, self.step, size=2)
             if self.r_min <= np.linalg.norm(cand) <= self.r_max:
                 pts.append(cand)
@@ -120,6 +152,12 @@ class CallableReference(Reference):
     def __init__(self, fun: Callable[[float], np.ndarray], size: int, name: str = "callable"):
         if not callable(fun):
             raise OptionsError("CallableReference needs a callable")
+        try:
+            bad = isinstance(size, bool) or int(size) != size or size < 1
+        except (TypeError, ValueError):
+            bad = True
+        if bad:
+            raise OptionsError(f"CallableReference needs a positive integer size, got {size!r}")
         self._fun = fun
         self.size = int(size)
         self.name = name

@@ -24,6 +24,7 @@ from pathlib import Path
 import numpy as np
 
 from ..compiled import compile_model
+from ..errors import SiocError
 from ..controllers.ioc import IOCOptions, SymplecticIOC
 from ..controllers.references import Circle, Helix, RandomPath
 from ..integrators import StepOptions
@@ -33,11 +34,23 @@ from ..results import atomic_write_text
 from ..robots import delta_robot, serial_arm
 from . import plots
 from .closed_loop import run_closed_loop
+from .uncontrolled import prepare_output_dir
 from .tables import fmt, markdown_table
 from .metrics import control_stats, tracking_stats
 
 __all__ = ["cosim_serial", "cosim_delta", "run_pair", "render_scene", "ROBUSTNESS_CASES",
            "PAPER_DELTA_VIRTUAL_ERROR_M"]
+
+class MujocoUnavailableError(SiocError, RuntimeError):
+    """The co-simulation needs the optional package ``mujoco``, which cannot be imported."""
+
+
+def _require_mujoco() -> None:
+    try:
+        import mujoco  # noqa: F401
+    except ImportError as exc:
+        raise MujocoUnavailableError(f"cosim needs the Python package 'mujoco' (pip install mujoco): {exc}") from None
+
 
 #: The paper's statement on its V-rep virtual experiment of the delta robot (sec. V.B)
 PAPER_DELTA_VIRTUAL_ERROR_M = 1e-3
@@ -399,8 +412,8 @@ def cosim_serial(out, *, quick: bool = False, progress: bool = True, integrator:
         Run the robustness cases.
     """
     from .serial import paper_disturbance
-    out = Path(out)
-    out.mkdir(parents=True, exist_ok=True)
+    _require_mujoco()
+    out = prepare_output_dir(out)
     T = 4.5 if quick else 20.0
     t0, t1 = 4.0, T
     names = ["M1", "M2"]
@@ -519,8 +532,8 @@ def cosim_delta(out, *, quick: bool = False, variants=("translational", "paper")
     robustness : bool
         Run the robustness cases (on the first variant).
     """
-    out = Path(out)
-    out.mkdir(parents=True, exist_ok=True)
+    _require_mujoco()
+    out = prepare_output_dir(out)
     T = 1.5 if quick else 15.0
     t0, t1 = 1.0, T
     names = ["M1", "M2", "M3"]

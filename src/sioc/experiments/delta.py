@@ -292,7 +292,8 @@ def reproduce_delta(out, *, quick: bool = False, progress: bool = True, t_final:
     beyond : float
         A longer translational run asked to go to this time, to show the workspace limit.
     """
-    out = Path(out); out.mkdir(parents=True, exist_ok=True)
+    from .uncontrolled import prepare_output_dir
+    out = prepare_output_dir(out)
     T = 3.0 if quick else t_final
     summary = {"quick": quick, "t_final_s": T, "figures": {}}
     variants = {"translational": dict(variant="translational"),

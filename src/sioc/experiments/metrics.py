@@ -8,7 +8,11 @@ eq (57) is a misprint.  :func:`paper_eq57_rms` computes it for the record.
 """
 from __future__ import annotations
 
+import math
+
 import numpy as np
+
+from ..errors import OptionsError
 
 __all__ = ["rms", "paper_eq57_rms", "tracking_stats", "control_stats", "chatter_index",
            "iteration_histogram"]
@@ -25,6 +29,13 @@ def paper_eq57_rms(x, axis=0):
 
 
 def _window(res, t0, t1):
+    """Mask of the samples with t0 <= t <= t1 (s); OptionsError unless t0 <= t1 are numbers."""
+    try:
+        a, b = float(t0), float(t1)
+    except (TypeError, ValueError):
+        raise OptionsError(f"metrics window needs numbers t0 <= t1, got t0={t0!r}, t1={t1!r}") from None
+    if math.isnan(a) or math.isnan(b) or a > b:
+        raise OptionsError(f"metrics window needs t0 <= t1 (s), got t0={t0!r}, t1={t1!r}")
     return (res.t >= t0 - 1e-9) & (res.t <= t1 + 1e-9)
 
 

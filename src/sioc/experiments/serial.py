@@ -196,8 +196,8 @@ def reproduce_serial(out, *, quick: bool = False, progress: bool = True) -> dict
     quick : bool
         Short runs (6 s, statistics over 4-6 s, coarse sweep) for tests.
     """
-    out = Path(out)
-    out.mkdir(parents=True, exist_ok=True)
+    from .uncontrolled import prepare_output_dir
+    out = prepare_output_dir(out)
     T = 6.0 if quick else 20.0
     t0, t1 = 4.0, T
     cm = compile_model(serial_arm())

@@ -1,17 +1,36 @@
 """The uncontrolled serial arm (a chaotic double pendulum): energy and constraint drift."""
 from __future__ import annotations
 
+import os
 from pathlib import Path
 
 import numpy as np
 
 from ..compiled import compile_model
+from ..errors import OptionsError
 from ..integrators import StepOptions, simulate
 from ..results import atomic_write_text
 from ..robots import serial_arm
 from .plots import plot_energy_constraints
 
-__all__ = ["run_uncontrolled"]
+__all__ = ["run_uncontrolled", "prepare_output_dir"]
+
+
+def prepare_output_dir(out) -> Path:
+    """Create the output folder ``out`` and check that files can be written there, before
+    any simulation runs; an unusable path is an OptionsError naming it (not an OSError
+    after the run)."""
+    if out is None or str(out) == "":
+        raise OptionsError("the output folder (--out) must be a non-empty path")
+    out = Path(out)
+    probe = out / f".sioc_write_probe.{os.getpid()}"
+    try:
+        out.mkdir(parents=True, exist_ok=True)
+        probe.write_bytes(b"")
+        probe.unlink()
+    except OSError as exc:
+        raise OptionsError(f"cannot write results to {str(out)!r}: {exc.strerror or exc}") from None
+    return out
 
 
 def run_uncontrolled(out: Path, *, t_final: float = 20.0, eta: float = 0.002,
@@ -20,7 +39,7 @@ def run_uncontrolled(out: Path, *, t_final: float = 20.0, eta: float = 0.002,
 
     Returns a summary dict (max |Phi|, energy error, Newton iterations, wall time).
     """
-    out = Path(out)
+    out = prepare_output_dir(out)
     cm = compile_model(serial_arm())
     res = simulate(cm, t_final, options=StepOptions(eta=eta, variant=variant), progress=progress)
     files = res.save(out / "trajectory")

@@ -1,7 +1,10 @@
 """The paper's robots as plain model data, and a registry by name."""
 from __future__ import annotations
 
+import inspect
 from typing import Callable
+
+from ..errors import ModelError
 
 from .delta import DELTA_GEOMETRY, DELTA_TABLE_III, delta_robot
 from .serial_arm import SERIAL_ARM_Q0, serial_arm
@@ -17,6 +20,10 @@ def get_robot(name, **options):
         return name(**options)
     try:
         builder = ROBOTS[name]
-    except KeyError:
-        raise ValueError(f"unknown robot {name!r}; valid: {sorted(ROBOTS)}") from None
+    except (KeyError, TypeError):
+        raise ModelError(f"unknown robot {name!r}; valid: {sorted(ROBOTS)}") from None
+    valid = inspect.signature(builder).parameters
+    unknown = sorted(set(options) - set(valid))
+    if unknown:
+        raise ModelError(f"robot {name!r} has no option(s) {unknown}; valid: {sorted(valid)}")
     return builder(**options)

@@ -57,6 +57,16 @@ def serial_arm(*, actuation: Literal["relative", "absolute"] = "relative",
     """
     if actuation not in ("relative", "absolute"):
         raise ModelError(f"unknown actuation {actuation!r}; valid: 'relative', 'absolute'")
+    for what, value, lower in (("length", length, ">"), ("mass", mass, ">"), ("bar_radius", bar_radius, ">"),
+                               ("joint_damping", joint_damping, ">="), ("gravity", gravity, "")):
+        try:
+            x = float(value)
+        except (TypeError, ValueError):
+            x = float("nan")
+        if (isinstance(value, bool) or not np.isfinite(x) or (lower == ">" and x <= 0)
+                or (lower == ">=" and x < 0)):
+            raise ModelError(f"serial_arm: {what} must be a finite number{' ' + lower + ' 0' if lower else ''}, "
+                             f"got {value!r}")
     m = Model("serial_arm" if actuation == "relative" else "serial_arm_abs",
               gravity=(0.0, -gravity, 0.0))
     q0 = SERIAL_ARM_Q0
