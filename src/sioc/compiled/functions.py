@@ -32,19 +32,40 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from ..errors import ModelError
+from ..errors import ConstraintRankError, ModelError, ShapeError
 from ..model.assembly import Model
 from . import cbuild
 
-__all__ = ["compile_model", "CompiledModel", "Sizes", "VARIANTS"]
+__all__ = ["compile_model", "CompiledModel", "Sizes", "VARIANTS", "RANK_RTOL", "RANK_CHECK_RTOL",
+           "check_vector"]
 
 VARIANTS = ("midpoint", "start")
+
+#: Relative tolerance of every rank decision on Phi_q (compile-time row selection and
+#: :meth:`CompiledModel.check_constraint_rank`): a pivot |R_ii| <= RANK_RTOL * max(1, |R_00|)
+#: of the QR factorization counts as zero.
+RANK_RTOL = 1e-9
+
+
+def check_vector(value, size: int, what: str, error=ShapeError) -> np.ndarray:
+    """Finite float vector of shape (size,) or a typed error naming ``what``."""
+    try:
+        arr = np.asarray(value, dtype=float)
+    except (TypeError, ValueError):
+        raise error(f"{what} must be {size} numbers, got {type(value).__name__}") from None
+    if arr.shape != (size,):
+        raise error(f"{what} must have shape ({size},), got {arr.shape}")
+    if not np.all(np.isfinite(arr)):
+        bad = np.flatnonzero(~np.isfinite(arr))
+        raise error(f"{what} has non-finite entries at indices {bad.tolist()}")
+    return arr
 
 
 @dataclass(frozen=True)
 class Sizes:
-    """Problem sizes: n coordinates, s constraints, m inputs, r outputs, d disturbances,
-    nf point forces, dof = n - rank(Phi_q(q0))."""
+    """Problem sizes, read from the compiled functions: n coordinates, s independent
+    constraint rows (the rows kept at compile time, see :class:`CompiledModel`), m inputs,
+    r outputs, d disturbances, nf point forces, dof = n - rank(Phi_q(q0)) = n - s."""
 
     n: int
     s: int
@@ -59,44 +80,143 @@ class Sizes:
                 f"r={self.r} outputs, d={self.d} disturbances, {self.dof} degrees of freedom")
 
 
+#: Default relative tolerance of :meth:`CompiledModel.check_constraint_rank` along a run
+#: (looser than :data:`RANK_RTOL`: configurations merely near a singularity still pass).
+RANK_CHECK_RTOL = 1e-7
+
+
+def _rank_ratio(J: np.ndarray, R: np.ndarray | None = None) -> float:
+    """min |R_ii| / max |R_ii| of the QR factorization of J^T (J: rows x n, rows <= n);
+    0 for a rank-deficient J (also when J has more rows than columns)."""
+    if J.shape[0] > J.shape[1]:
+        return 0.0
+    if R is None:
+        R = np.linalg.qr(J.T, mode="r")
+    d = np.abs(np.diag(R))
+    return float(d.min() / d.max()) if d.size and d.max() > 0 else 0.0
+
+
 def _sym(name, k):
     import casadi as cs
     return cs.SX.sym(name, k, 1)
 
 
+def _independent_rows(J: np.ndarray, n_norm: int, rtol: float = RANK_RTOL):
+    """Split the rows of J (s, n) into independent (kept) and dependent (dropped) ones.
+
+    The first ``n_norm`` rows (the Euler-parameter normalizations, one per body, on
+    disjoint coordinates) are always kept.  The other rows are first made orthogonal
+    to them, then a rank-revealing QR factorization with column pivoting of their
+    transpose, J_rest^T P = Q R (LAPACK geqp3 through scipy.linalg.qr), selects them:
+    the first ``rank`` pivots are kept, the others dropped.  Column pivoting keeps the
+    best-conditioned subset (each pivot is the row farthest from the span of those
+    already chosen).
+
+    Returns
+    -------
+    kept, dropped : ndarray of int
+        Sorted row indices into J.
+    diag : ndarray
+        |R_ii| of the pivoted factorization (for messages).
+    """
+    import scipy.linalg
+    s = J.shape[0]
+    rest = J[n_norm:]
+    if rest.shape[0] == 0:
+        return np.arange(s), np.zeros(0, int), np.zeros(0)
+    if n_norm:
+        Qn, _ = np.linalg.qr(J[:n_norm].T)
+        rest = rest - (rest @ Qn) @ Qn.T
+    _, R, piv = scipy.linalg.qr(rest.T, mode="economic", pivoting=True)
+    diag = np.abs(np.diag(R))
+    scale = max(1.0, float(np.abs(J).max()) if J.size else 1.0)
+    rank = int(np.sum(diag > rtol * scale))
+    kept = np.concatenate([np.arange(n_norm), n_norm + np.sort(piv[:rank])])
+    dropped = n_norm + np.sort(piv[rank:])
+    return kept.astype(int), dropped.astype(int), diag
+
+
 class CompiledModel:
-    """Numeric functions of one model (immutable once built).
+    """Numeric functions of one frozen model.
+
+    Redundant constraints
+    ---------------------
+    Dependent rows of Phi_q (a planar loop modelled with 3-D joints, two identical
+    hinges, CAD/URDF mechanisms) make the Newton matrix (eq 34), the index-1 system
+    and the projections singular.  As in Adams, Simpack or MBDyn they are removed once,
+    at compile time: the rows of Phi_q(q0, 0) (q0 with normalized Euler parameters)
+    are split by a rank-revealing QR factorization with column pivoting of
+    Phi_q(q0)^T (:func:`scipy.linalg.qr`, Euler-parameter normalizations always kept),
+    and every function of this object - ``constraints``, ``constraint_jacobian``,
+    ``constraint_hessian``, ``constraint_time_derivatives``, the velocity terms, the
+    discrete residual (f3 and the constraint impulse of eq 30) and the C code
+    (``sioc_gen_phi``, the Newton step) - uses only the ``s`` kept rows, so lambda has
+    ``s`` entries.  The dropped rows are implied by the kept ones near q0 (same
+    manifold while the rank of Phi_q stays constant); their multipliers are not
+    unique and are taken as zero, so constraint forces are the minimal set carried by
+    the kept rows.  :meth:`check_constraint_rank` verifies along a run that the kept
+    rows stay independent and the dropped rows stay implied; it is called by the
+    symplectic stepper whenever the C core reports a singular Newton matrix, and by
+    :meth:`accelerations` on a singular index-1 matrix; a run driver may call it at
+    any step (it costs one evaluation of the full Phi and Phi_q and a QR of Phi_q^T).
 
     Attributes
     ----------
     model : Model
-        The model it was built from (do not modify it afterwards).
+        The frozen snapshot it was built from (:meth:`sioc.model.Model.freeze`).
     sizes : Sizes
-        Problem sizes.
+        Problem sizes, taken from the compiled functions (s = kept rows).
+    constraint_rank : int
+        Rank of the full Phi_q at q0 (= sizes.s).
+    full_constraint_count : int
+        Number of rows of the model's full Phi (normalizations + joints + custom).
+    kept_rows, dropped_rows : tuple of int
+        Indices into :meth:`Model.constraint_rows` of the rows used / eliminated.
+    dropped_constraint_rows : tuple of ConstraintRow
+        The eliminated rows with their owner (joint / constraint) names.
+    full_constraints, full_constraint_jacobian : casadi.Function
+        Phi(q, t) and Phi_q(q, t) with every row of the model (for checks).
     """
 
     def __init__(self, model: Model):
         import casadi as cs
-        model.validate()
+        if not isinstance(model, Model):
+            raise ModelError(f"CompiledModel expects a sioc.model.Model, got {type(model).__name__}")
+        model = model.freeze()
         self.model = model
-        n, s, m, r, d = model.n, model.s, model.m, model.r, model.d
+        n = model.n
+        nb = len(model.bodies)
         nf = len(model.point_forces)
         self._nf = nf
         q = _sym("q", n)
         v = _sym("v", n)
-        lam = _sym("lam", s)
         t = cs.SX.sym("t")
         fext = _sym("fext", 3 * nf)
+        F = cs.Function
+        # ---- constraint rows: eliminate the dependent ones at q0 (see class docstring)
+        Phi_full = model.symbolic_constraints(q, t)
+        self.full_constraint_count = int(Phi_full.numel())
+        self.full_constraints = F("Phi_full", [q, t], [Phi_full])
+        self.full_constraint_jacobian = F("Phi_q_full", [q, t], [cs.jacobian(Phi_full, q)])
+        self._full_rows = tuple(model.constraint_rows())
+        J0 = np.array(self.full_constraint_jacobian(self._normalized_q0(), 0.0)).reshape(
+            self.full_constraint_count, n)
+        kept, dropped, _ = _independent_rows(J0, nb)
+        self.kept_rows = tuple(int(k) for k in kept)
+        self.dropped_rows = tuple(int(k) for k in dropped)
+        self.dropped_constraint_rows = tuple(self._full_rows[k] for k in dropped)
+        self.constraint_rank = len(kept)
+        s = len(kept)
+        lam = _sym("lam", s)
         M = model.symbolic_mass_matrix(q)
         Mv = cs.mtimes(M, v)
         U = model.symbolic_potential(q)
-        Phi = model.symbolic_constraints(q, t)
+        Phi = self._symbolic_phi(q, t, Phi_full)
         Phi_q = cs.jacobian(Phi, q)
         A = model.symbolic_input_matrix(q)
         W = model.symbolic_disturbance_matrix(q)
         y = model.symbolic_outputs(q)
         Qa = model.symbolic_applied_forces(q, v, fext)
-        F = cs.Function
         self.mass_matrix = F("M", [q], [M])
         self.momentum_jacobian = F("G", [q, v], [cs.jacobian(Mv, q)])            # eq (17)
         self.potential = F("U", [q], [U])
@@ -126,21 +246,48 @@ class CompiledModel:
                                 [-cs.gradient(U, q) + Qa + c, gamma])
         self._sym = dict(q=q, v=v, lam=lam, t=t, fext=fext)
         self._libs = {}
-        self.sizes = Sizes(n, s, m, r, d, nf, self._dof())
+        self.sizes = self._sizes_from_functions()
+
+    def _symbolic_phi(self, q, t, full=None):
+        """The kept rows of Phi(q, t) as a CasADi SX column (s x 1); the model's own
+        expression when nothing was dropped (so the generated code is unchanged)."""
+        full = self.model.symbolic_constraints(q, t) if full is None else full
+        if not self.dropped_rows:
+            return full
+        return full[list(self.kept_rows)]
+
+    def _sizes_from_functions(self) -> Sizes:
+        """Sizes read from the compiled functions, checked against the model."""
+        n = int(self.mass_matrix.size1_out(0))
+        s = int(self.constraints.size1_out(0))
+        m = int(self.input_matrix.size2_out(0))
+        r = int(self.output.size1_out(0))
+        d = int(self.disturbance_matrix.size2_out(0))
+        nf = int(self.applied_forces.size1_in(2)) // 3
+        mdl = self.model
+        expected = (mdl.n, self.constraint_rank, mdl.m, mdl.r, mdl.d, len(mdl.point_forces))
+        if (n, s, m, r, d, nf) != expected:          # pragma: no cover - internal consistency
+            raise ModelError(f"model {mdl.name!r}: compiled sizes {(n, s, m, r, d, nf)} differ from "
+                             f"the model's {expected}")
+        return Sizes(n, s, m, r, d, nf, n - s)
 
     # ------------------------------------------------------------ analysis
-    def _dof(self) -> int:
-        Jq = np.array(self.constraint_jacobian(self._normalized_q0(), 0.0))
-        rank = np.linalg.matrix_rank(Jq, tol=1e-9 * max(1.0, np.abs(Jq).max())) if Jq.size else 0
-        self.constraint_rank = int(rank)
-        return self.model.n - int(rank)
+    def constraint_rows(self) -> list:
+        """Owner of each row of :attr:`constraints` (the kept rows), as ConstraintRow."""
+        return [self._full_rows[k] for k in self.kept_rows]
 
     def redundant_constraints(self, q=None, tol=1e-9) -> list[str]:
-        """Names of the joints / constraints involved in linearly dependent rows of Phi_q
-        at q (default: q0 with normalized Euler parameters): every row with a non-zero
-        entry in the left null space of Phi_q (SVD)."""
-        q = self._normalized_q0() if q is None else np.asarray(q, dtype=float)
-        Jq = np.array(self.constraint_jacobian(q, 0.0))
+        """Names of the joints / constraints involved in linearly dependent rows of the
+        model's full Phi_q at q (default: q0 with normalized Euler parameters): every row
+        with a non-zero entry in the left null space of the full Phi_q (SVD); bodies (owners
+        of Euler-parameter normalization rows) only if no joint is involved.  These are the
+        joints of the loop(s) whose dependent rows were eliminated at compile time."""
+        q = self._normalized_q0() if q is None else check_vector(q, self.model.n, "q", ModelError)
+        Jq = np.array(self.full_constraint_jacobian(q, 0.0)).reshape(self.full_constraint_count, -1)
+        return self._dependent_owners(Jq, self._full_rows, tol)
+
+    @staticmethod
+    def _dependent_owners(Jq, rows, tol=1e-9) -> list[str]:
         s = Jq.shape[0]
         if s == 0:
             return []
@@ -149,9 +296,9 @@ class CompiledModel:
         if rank == s:
             return []
         N = U[:, rank:]
-        rows = self.model.constraint_rows()
         involved = np.flatnonzero(np.abs(N).max(axis=1) > 1e-8)
-        return sorted({rows[k].owner for k in involved})
+        joints = sorted({rows[k].owner for k in involved if rows[k].kind != "normalization"})
+        return joints or sorted({rows[k].owner for k in involved})
 
     def _normalized_q0(self) -> np.ndarray:
         q0 = self.model.q0().copy()
@@ -159,6 +306,89 @@ class CompiledModel:
             e = q0[7 * b + 3:7 * b + 7]
             q0[7 * b + 3:7 * b + 7] = e / np.linalg.norm(e)
         return q0
+
+    def _describe_rows(self, idx) -> str:
+        rows = [self._full_rows[k] for k in idx]
+        return ", ".join(f"{r.owner} ({r.kind} row {r.index})" for r in rows)
+
+    def check_constraint_rank(self, q, t: float = 0.0, *, step: int = -1, time: float = float("nan"),
+                              rtol: float | None = None, value_tol: float = 1e-8) -> None:
+        """Check that the rows chosen at compile time are still the right ones at (q, t).
+
+        Two conditions, checked with one evaluation of the full Phi_q (and Phi, if rows
+        were dropped) and one QR factorization of the kept Phi_q^T (n, s) - about
+        0.1-0.5 ms from Python for the bundled robots, i.e. several C steps: call it on a
+        failure and every few hundred steps rather than at every step:
+
+        * the kept rows are independent: min |R_ii| / max |R_ii| of the QR of
+          Phi_q,kept^T exceeds ``rtol`` (a singular configuration of a loop, a drive
+          that locks the mechanism, ...).  Since sigma_min <= |R_ii| <= sigma_max this
+          ratio bounds the conditioning from above: a small ratio proves near-dependence
+          (it is ~0.25-0.5 at q0 for the bundled robots);
+        * the dropped rows are still implied: the part of each dropped gradient outside
+          the span of the kept gradients is below ``rtol`` relative to its norm, and
+          |Phi_dropped(q, t)| <= value_tol + 100 |Phi_kept(q, t)|_inf (m, or
+          dimensionless for orientation rows).
+
+        Parameters
+        ----------
+        q : array_like (n,)
+            Coordinates.
+        t : float
+            Time (s).
+        step, time : int, float
+            Step index and time (s) reported in the error.
+        rtol, value_tol : float
+            Tolerances described above (default rtol: :data:`RANK_CHECK_RTOL`).
+
+        Raises
+        ------
+        ConstraintRankError
+            Naming the joints / constraints involved (``exc.joints``); ``exc.residual``
+            holds the offending ratio or residual.
+        """
+        rtol = RANK_CHECK_RTOL if rtol is None else float(rtol)
+        n = self.model.n
+        q = check_vector(q, n, "q")
+        Jf = np.array(self.full_constraint_jacobian(q, t)).reshape(self.full_constraint_count, n)
+        kept = list(self.kept_rows)
+        Jk = Jf[kept]
+        where = f"at step {step} (t = {time:.6g} s)" if step >= 0 else f"at t = {t:.6g} s"
+        if Jk.size:
+            if self.dropped_rows:
+                Qk, Rk = np.linalg.qr(Jk.T)
+            else:
+                Qk, Rk = None, np.linalg.qr(Jk.T, mode="r")
+            ratio = _rank_ratio(Jk, Rk)
+            if not ratio > rtol:
+                owners = self._dependent_owners(Jk, [self._full_rows[k] for k in kept], tol=rtol)
+                raise ConstraintRankError(
+                    f"model {self.model.name!r}: the {len(kept)} independent constraint rows chosen at "
+                    f"q0 have become dependent {where} (min/max |R_ii| of Phi_q^T = {ratio:.2e} <= "
+                    f"{rtol:g}): a singular configuration involving {owners}",
+                    joints=owners, step=step, time=time, residual=ratio)
+        else:
+            Qk = np.zeros((n, 0))
+        if not self.dropped_rows:
+            return
+        drop = list(self.dropped_rows)
+        Jd = Jf[drop]
+        out = Jd.T - Qk @ (Qk.T @ Jd.T)
+        rel = np.linalg.norm(out, axis=0) / np.maximum(np.linalg.norm(Jd, axis=1), 1e-300)
+        phi = np.array(self.full_constraints(q, t)).ravel()
+        kres = float(np.abs(phi[kept]).max()) if kept else 0.0
+        dres = np.abs(phi[drop])
+        bad = np.flatnonzero((rel > rtol) | (dres > value_tol + 100.0 * kres))
+        if bad.size:
+            owners = sorted({self._full_rows[drop[i]].owner for i in bad})
+            worst = int(bad[np.argmax(rel[bad])])
+            raise ConstraintRankError(
+                f"model {self.model.name!r}: constraint rows eliminated at compile time as redundant "
+                f"are no longer implied by the others {where}: "
+                f"{self._describe_rows([drop[i] for i in bad])} (gradient outside the kept span "
+                f"{rel[worst]:.2e} relative, |Phi| up to {dres[bad].max():.2e}); the rank of Phi_q "
+                f"changed - joints {owners}",
+                joints=owners, step=step, time=time, residual=float(max(rel[bad].max(), dres[bad].max())))
 
     # ------------------------------------------------------------ evaluation helpers
     def point_force_values(self, t: float) -> np.ndarray:
@@ -170,18 +400,42 @@ class CompiledModel:
     def accelerations(self, q, qdot, t=0.0, u=None, sigma=None, fext=None):
         """Solve the index-1 system [M Phi_q^T; Phi_q 0][qdd; lam] = [Q; gamma].
 
+        Phi_q holds the ``s`` independent rows kept at compile time, so the matrix is
+        regular wherever their rank holds (else :meth:`check_constraint_rank` names
+        the joints).
+
+        Parameters
+        ----------
+        q, qdot : array_like (n,)
+            Coordinates and velocities.
+        t : float
+            Time (s).
+        u : array_like (m,), optional
+            Inputs (N m or N); default zero.
+        sigma : array_like (d,), optional
+            Disturbances; default zero.
+        fext : array_like (3 nf,), optional
+            Point-force values (N); default: the model's forces at t.
+
         Returns
         -------
         qdd : ndarray (n,)
             Generalized accelerations.
         lam : ndarray (s,)
-            Lagrange multipliers (N, N m).
+            Lagrange multipliers of the kept rows (N, N m).
+
+        Raises
+        ------
+        ShapeError
+            For arguments of the wrong size or with non-finite entries.
+        ConstraintRankError
+            If the index-1 matrix is singular (the kept rows became dependent).
         """
         n, s, m, d = self.sizes.n, self.sizes.s, self.sizes.m, self.sizes.d
-        q = np.asarray(q, float); qdot = np.asarray(qdot, float)
-        u = np.zeros(m) if u is None else np.asarray(u, float)
-        sigma = np.zeros(d) if sigma is None else np.asarray(sigma, float)
-        fext = self.point_force_values(t) if fext is None else np.asarray(fext, float)
+        q = check_vector(q, n, "q"); qdot = check_vector(qdot, n, "qdot")
+        u = np.zeros(m) if u is None else check_vector(u, m, "u")
+        sigma = np.zeros(d) if sigma is None else check_vector(sigma, d, "sigma")
+        fext = self.point_force_values(t) if fext is None else check_vector(fext, 3 * self._nf, "fext")
         Q, gamma = self.velocity_terms(q, qdot, t, fext)
         Q = np.array(Q).ravel()
         if m:
@@ -189,9 +443,17 @@ class CompiledModel:
         if d:
             Q = Q + np.array(self.disturbance_matrix(q)) @ sigma
         M = np.array(self.mass_matrix(q))
-        Jq = np.array(self.constraint_jacobian(q, t))
+        Jq = np.array(self.constraint_jacobian(q, t)).reshape(s, n)
+        if s and not _rank_ratio(Jq) > RANK_CHECK_RTOL:   # a singular configuration: name it
+            self.check_constraint_rank(q, t, time=float(t))
         K = np.block([[M, Jq.T], [Jq, np.zeros((s, s))]])
-        sol = np.linalg.solve(K, np.concatenate([Q, np.array(gamma).ravel()]))
+        try:
+            sol = np.linalg.solve(K, np.concatenate([Q, np.array(gamma).ravel()]))
+        except np.linalg.LinAlgError:
+            self.check_constraint_rank(q, t, time=float(t))
+            raise ConstraintRankError(
+                f"model {self.model.name!r}: the index-1 matrix [M Phi_q^T; Phi_q 0] is singular at "
+                f"t = {float(t):.6g} s although Phi_q has full row rank", time=float(t)) from None
         return sol[:n], sol[n:]
 
     # ------------------------------------------------------------ discrete scheme
@@ -199,7 +461,8 @@ class CompiledModel:
         """CasADi function (qk, pk, x, tk, eta, sigma, fext) -> (F, J, p_{k+1}).
 
         F is eq (30) without the input term, J = dF/dx its exact Jacobian (eq 34),
-        x = (q_{k+1}, lambda_{k+1}); p_{k+1} is the momentum update.
+        x = (q_{k+1}, lambda_{k+1}) with lambda over the ``s`` kept constraint rows
+        (f3 and the impulse use the same rows); p_{k+1} is the momentum update.
         """
         if variant not in VARIANTS:
             raise ModelError(f"unknown scheme variant {variant!r}; valid: {VARIANTS}")
@@ -230,7 +493,7 @@ class CompiledModel:
             Jc = self.constraint_jacobian(qk, tk)
             impulse = eta * cs.mtimes(Jc.T, lam)
         f1 = pk + D1 + (eta / 2) * forces - impulse
-        f3 = mdl.symbolic_constraints(q1, tk + eta)
+        f3 = self._symbolic_phi(q1, tk + eta)
         x = cs.vertcat(q1, lam)
         Fres = cs.vertcat(f1, -(eta / 2) * f3)
         J = cs.densify(cs.jacobian(Fres, x))
@@ -265,7 +528,7 @@ def _build_c_library(cm: CompiledModel, variant: str) -> ctypes.CDLL:
     inputs = cs.Function("sioc_gen_inputs", [q], [cs.densify(A), cs.densify(W)])
     y = cm.model.symbolic_outputs(q)
     outputs = cs.Function("sioc_gen_output", [q], [cs.densify(y), cs.densify(cs.jacobian(y, q))])
-    phi = cs.Function("sioc_gen_phi", [q, sym["t"]], [cm.model.symbolic_constraints(q, sym["t"])])
+    phi = cs.Function("sioc_gen_phi", [q, sym["t"]], [cm._symbolic_phi(q, sym["t"])])   # kept rows
     funcs = [newton, momentum, inputs, outputs, phi]
     cg = cs.CodeGenerator("sioc_model.c", {"with_header": False, "casadi_int": "long long int"})
     for f in funcs:
@@ -287,14 +550,20 @@ def _build_c_library(cm: CompiledModel, variant: str) -> ctypes.CDLL:
 
 
 def compile_model(model: Model) -> CompiledModel:
-    """Compile ``model`` into numeric functions (see :class:`CompiledModel`)."""
+    """Compile a snapshot of ``model`` into numeric functions (see :class:`CompiledModel`).
+
+    The model is frozen first (:meth:`sioc.model.Model.freeze`): changing the builder
+    afterwards changes nothing compiled.  Dependent constraint rows are eliminated
+    (see :class:`CompiledModel`) with one ``UserWarning`` naming them.
+    """
     if not isinstance(model, Model):
         raise ModelError(f"compile_model expects a sioc.model.Model, got {type(model).__name__}")
     cm = CompiledModel(model)
-    redundant = cm.redundant_constraints()
-    if redundant:
+    if cm.dropped_rows:
         import warnings
-        warnings.warn(f"model {model.name!r}: redundant constraints at q0 (rank "
-                      f"{cm.constraint_rank} < s = {cm.sizes.s}) involving {redundant}; "
-                      "the Newton matrix may be singular", UserWarning, stacklevel=2)
+        warnings.warn(f"model {cm.model.name!r}: redundant constraints at q0: rank of Phi_q is "
+                      f"{cm.constraint_rank} < {cm.full_constraint_count} rows; the loop involves "
+                      f"{cm.redundant_constraints()}; dropped {len(cm.dropped_rows)} dependent "
+                      f"row(s): {cm._describe_rows(cm.dropped_rows)}; s = {cm.sizes.s} independent "
+                      "rows are used", UserWarning, stacklevel=2)
     return cm

@@ -221,6 +221,10 @@ class SymplecticStepper:
             st = self._cstep(qk, pk, lk, t, o.eta, a[5], a[6], a[7], o.eps, a[9], 1, q1, l1, p1, a[14])
         self.iterations = int(self._info[0])
         self.status = StepStatus(st)
+        if st == StepStatus.SINGULAR:   # a rank change of Phi_q names the joints (ConstraintRankError)
+            qk_now = self._qk if qk is None else np.ctypeslib.as_array(
+                (ctypes.c_double * self.sizes.n).from_address(qk)).copy()
+            self.model.check_constraint_rank(qk_now, t, step=k, time=t + o.eta)
         if st != 0:
             raise ConvergenceError(
                 f"symplectic step {k} (t = {t:.6g} s -> {t + o.eta:.6g} s) failed: "

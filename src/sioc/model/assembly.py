@@ -4,9 +4,23 @@ Coordinates: body ``b`` (in the order added) owns ``q[7b:7b+3]`` (centroid
 position r, m) and ``q[7b+3:7b+7]`` (Euler parameters e).  n = 7 * bodies.
 Constraint rows, in order: one Euler-parameter normalization ``e.e - 1`` per
 body, then the rows of each joint and custom constraint in the order added.
+
+Builder and snapshot
+--------------------
+A :class:`Model` is a builder: ``add_body``, ``revolute``, ... grow it.
+:meth:`Model.freeze` returns an immutable snapshot (``frozen`` is True): every
+mutator of the snapshot raises :class:`~sioc.errors.ModelError`, its item lists
+refuse changes, and changing the builder afterwards does not change the
+snapshot.  :func:`sioc.compiled.compile_model` compiles such a snapshot, so
+everything compiled (CasADi functions, sizes, the C library built lazily later)
+describes one fixed model.  The items (bodies, joints, forces, outputs) are
+immutable values with private read-only arrays, so the snapshot shares them with
+the builder; only the containers are copied.  (A :class:`CustomConstraint` or
+:class:`PointForce` callable is shared as given: it must not change its behaviour.)
 """
 from __future__ import annotations
 
+import functools
 from dataclasses import dataclass
 
 import numpy as np
@@ -20,6 +34,39 @@ from .joints import (CustomConstraint, Fixed, Joint, Orientation, Prismatic, Rev
 from .outputs import PointOutput
 
 __all__ = ["Model", "Kinematics", "ConstraintRow"]
+
+_ITEM_LISTS = ("bodies", "joints", "constraints", "actuators", "disturbances", "point_forces",
+               "dampings", "outputs")
+
+
+class _FrozenList(list):
+    """A list of a frozen model: reads like a list, every mutation raises ModelError."""
+
+    def __init__(self, items, model_name: str, what: str):
+        super().__init__(items)
+        self._args = (model_name, what)
+        self._what = f"{what} of the frozen model {model_name!r}"
+
+    def __reduce__(self):
+        return (_FrozenList, (list(self),) + self._args)
+
+    def _refuse(self, *args, **kwargs):
+        raise ModelError(f"the {self._what} cannot be changed; change the builder Model and "
+                         "compile it again")
+
+    append = extend = insert = remove = pop = clear = sort = reverse = _refuse
+    __setitem__ = __delitem__ = __iadd__ = __imul__ = _refuse
+
+
+def _mutator(method):
+    """Decorate a Model method that changes the model: refused on a frozen snapshot."""
+    @functools.wraps(method)
+    def wrapper(self, *args, **kwargs):
+        if self.frozen:
+            raise ModelError(f"model {self.name!r} is frozen (compiled); {method.__name__}() is not "
+                             "allowed: change the builder Model and compile it again")
+        return method(self, *args, **kwargs)
+    return wrapper
 
 
 @dataclass(frozen=True)
@@ -127,6 +174,63 @@ class Model:
         self.dampings: list[JointDamping] = []
         self.outputs: list[PointOutput] = []
         self._names: set[str] = set()
+        self._frozen = False
+
+    # ---------------------------------------------------------------- snapshot
+    @property
+    def frozen(self) -> bool:
+        """True for an immutable snapshot made by :meth:`freeze`."""
+        return self.__dict__.get("_frozen", False)
+
+    def __setattr__(self, key, value):
+        if self.__dict__.get("_frozen", False):
+            raise ModelError(f"model {self.name!r} is frozen (compiled); attribute {key!r} cannot be set")
+        object.__setattr__(self, key, value)
+
+    def __delattr__(self, key):
+        if self.__dict__.get("_frozen", False):
+            raise ModelError(f"model {self.name!r} is frozen (compiled); attribute {key!r} cannot be deleted")
+        object.__delattr__(self, key)
+
+    def freeze(self) -> "Model":
+        """An immutable snapshot of this model (``self`` if it is already frozen).
+
+        The snapshot has its own item lists (which refuse changes) and gravity
+        array; the immutable items are shared.  Adding bodies, joints or
+        constraints to ``self`` afterwards leaves the snapshot unchanged.
+
+        Raises
+        ------
+        ModelError
+            If the model is not complete enough to compile (see :meth:`validate`).
+        """
+        if self.frozen:
+            return self
+        self.validate()
+        snap = object.__new__(type(self))
+        d = dict(self.__dict__)
+        for key in _ITEM_LISTS:
+            d[key] = _FrozenList(d[key], self.name, key)
+        g = np.array(self.gravity, dtype=float)
+        g.setflags(write=False)
+        d["gravity"] = g
+        d["_names"] = frozenset(self._names)
+        d["_frozen"] = True
+        snap.__dict__.update(d)
+        return snap
+
+    def __copy__(self):
+        if self.frozen:
+            return self          # immutable: a copy is the snapshot itself
+        new = object.__new__(type(self))
+        new.__dict__.update(self.__dict__)
+        for key in _ITEM_LISTS:
+            new.__dict__[key] = list(self.__dict__[key])
+        new.__dict__["_names"] = set(self._names)
+        return new
+
+    def __deepcopy__(self, memo):
+        return self.__copy__()   # the items are immutable values
 
     # ---------------------------------------------------------------- sizes
     @property
@@ -170,6 +274,7 @@ class Model:
                 return j
         raise ModelError(f"unknown joint {name!r}; joints are {[j.name for j in self.joints]}")
 
+    @_mutator
     def _claim(self, name: str, what: str):
         if name in self._names:
             raise ModelError(f"{what} name {name!r} is already used in model {self.name!r}")
@@ -186,6 +291,7 @@ class Model:
             raise ModelError(f"{what}: {exc}") from None
 
     # ---------------------------------------------------------------- building
+    @_mutator
     def add_body(self, body: RigidBody) -> str:
         if not isinstance(body, RigidBody):
             raise ModelError(f"add_body expects a RigidBody, got {type(body).__name__}")
@@ -193,6 +299,7 @@ class Model:
         self.bodies.append(body)
         return body.name
 
+    @_mutator
     def add_joint(self, joint: Joint) -> str:
         if not isinstance(joint, Joint):
             raise ModelError(f"add_joint expects a Joint, got {type(joint).__name__}")
@@ -202,6 +309,7 @@ class Model:
         self.joints.append(joint)
         return joint.name
 
+    @_mutator
     def add_constraint(self, constraint: CustomConstraint) -> str:
         if not isinstance(constraint, CustomConstraint):
             raise ModelError("add_constraint expects a CustomConstraint")
@@ -226,14 +334,17 @@ class Model:
         where.append(item)
         return item.name
 
+    @_mutator
     def add_actuator(self, actuator: Generalized) -> str:
         """Add a control input (a column of A(q)); inputs are ordered as added."""
         return self._add_generalized(actuator, self.actuators, "actuator")
 
+    @_mutator
     def add_disturbance(self, disturbance: Generalized) -> str:
         """Add a disturbance input sigma_k (a column of W(q), eq 56)."""
         return self._add_generalized(disturbance, self.disturbances, "disturbance")
 
+    @_mutator
     def add_force(self, force) -> str:
         if isinstance(force, PointForce):
             self._check_body(force.body, f"force {force.name!r}", allow_ground=False)
@@ -248,6 +359,7 @@ class Model:
             raise ModelError(f"add_force expects PointForce or JointDamping, got {type(force).__name__}")
         return force.name
 
+    @_mutator
     def add_output(self, output: PointOutput) -> str:
         if not isinstance(output, PointOutput):
             raise ModelError("add_output expects a PointOutput")
@@ -272,6 +384,7 @@ class Model:
         _, A = self._pose0(body)
         return A.T @ np.asarray(a, dtype=float)
 
+    @_mutator
     def revolute(self, name, body_i, body_j, *, point, axis) -> str:
         """Add a revolute joint through global ``point`` about global ``axis`` at q0."""
         point = as_vector(point, 3, f"joint {name!r}: point")
@@ -283,6 +396,7 @@ class Model:
                                        axis_i=self._local_vector(body_i, axis),
                                        axis_j=self._local_vector(body_j, axis)))
 
+    @_mutator
     def spherical(self, name, body_i, body_j, *, point) -> str:
         """Add a spherical joint at global ``point`` at q0."""
         point = as_vector(point, 3, f"joint {name!r}: point")
@@ -291,6 +405,7 @@ class Model:
                                         point_i=self._local_point(body_i, point),
                                         point_j=self._local_point(body_j, point)))
 
+    @_mutator
     def universal(self, name, body_i, body_j, *, point, axis_i, axis_j) -> str:
         """Add a universal joint at ``point`` with cross axes (global at q0) fixed in i and j."""
         point = as_vector(point, 3, f"joint {name!r}: point")
@@ -305,6 +420,7 @@ class Model:
                                         axis_i=self._local_vector(body_i, ai),
                                         axis_j=self._local_vector(body_j, aj)))
 
+    @_mutator
     def prismatic(self, name, body_i, body_j, *, point, axis) -> str:
         """Add a prismatic joint along global ``axis`` through ``point`` at q0."""
         point = as_vector(point, 3, f"joint {name!r}: point")
@@ -321,6 +437,7 @@ class Model:
                                         axis_i=ai, axis_j=self._local_vector(body_j, axis),
                                         ref_j=self._local_vector(body_j, Ai @ f)))
 
+    @_mutator
     def fixed(self, name, body_i, body_j, *, point) -> str:
         """Weld body j to body i at global ``point`` with their relative orientation at q0."""
         point = as_vector(point, 3, f"joint {name!r}: point")
@@ -332,6 +449,7 @@ class Model:
                                     point_j=self._local_point(body_j, point),
                                     frame_j=Aj.T @ Ai))
 
+    @_mutator
     def orientation_lock(self, name, body_i, body_j) -> str:
         """Keep body j's orientation relative to body i as it is at q0 (3 rows)."""
         self._check_body(body_i, f"joint {name!r}"); self._check_body(body_j, f"joint {name!r}", allow_ground=False)

@@ -1,4 +1,9 @@
-"""Rigid bodies: mass, centroidal inertia in body axes, initial pose."""
+"""Rigid bodies: mass, centroidal inertia in body axes, initial pose.
+
+A :class:`RigidBody` is an immutable value: its arrays are private read-only
+copies of what the caller passed, so a model snapshot (:meth:`Model.freeze`) can
+share bodies with the builder it came from.
+"""
 from __future__ import annotations
 
 from dataclasses import dataclass, field
@@ -7,20 +12,42 @@ import numpy as np
 
 from ..errors import ModelError
 
-__all__ = ["RigidBody", "as_vector"]
+__all__ = ["RigidBody", "as_vector", "as_number", "TRIANGLE_RTOL"]
+
+#: Relative tolerance of the triangle inequality of the principal moments of inertia,
+#: I1 + I2 >= I3 (1 - TRIANGLE_RTOL) for every permutation.  A flat plate sits exactly
+#: on the boundary (I3 = I1 + I2); 1e-6 accepts such data rounded to single precision
+#: (7 significant digits) and rejects anything physically impossible by more than that.
+TRIANGLE_RTOL = 1e-6
 
 
 def as_vector(value, size: int, what: str) -> np.ndarray:
-    """Convert ``value`` to a finite float vector of shape (size,) or raise ModelError."""
+    """A private, read-only, finite float copy of ``value`` with shape (size,), or ModelError."""
     try:
-        arr = np.asarray(value, dtype=float)
+        arr = np.array(value, dtype=float)
     except (TypeError, ValueError):
         raise ModelError(f"{what} must be {size} numbers, got {value!r}") from None
     if arr.shape != (size,):
         raise ModelError(f"{what} must have shape ({size},), got {arr.shape}")
     if not np.all(np.isfinite(arr)):
         raise ModelError(f"{what} must be finite, got {arr.tolist()}")
+    arr.setflags(write=False)
     return arr
+
+
+def as_number(value, what: str, *, positive: bool = False, nonnegative: bool = False) -> float:
+    """A finite float from ``value`` (optionally > 0 or >= 0), or ModelError naming ``what``."""
+    if isinstance(value, (str, bytes)):
+        raise ModelError(f"{what} must be a finite number, got {value!r}")
+    try:
+        x = float(value)
+    except (TypeError, ValueError):
+        raise ModelError(f"{what} must be a finite number, got {value!r}") from None
+    if not np.isfinite(x) or (positive and x <= 0) or (nonnegative and x < 0):
+        req = "a positive finite number" if positive else ("a finite number >= 0" if nonnegative
+                                                            else "a finite number")
+        raise ModelError(f"{what} must be {req}, got {value!r}")
+    return x
 
 
 @dataclass(frozen=True)
@@ -52,15 +79,9 @@ class RigidBody:
     def __post_init__(self):
         if not isinstance(self.name, str) or not self.name or self.name == "ground":
             raise ModelError(f"body name must be a non-empty string other than 'ground', got {self.name!r}")
+        mass = as_number(self.mass, f"body {self.name!r}: mass", positive=True)
         try:
-            mass = float(self.mass)
-        except (TypeError, ValueError):
-            raise ModelError(f"body {self.name!r}: mass must be a positive finite number, "
-                             f"got {self.mass!r}") from None
-        if not np.isfinite(mass) or mass <= 0:
-            raise ModelError(f"body {self.name!r}: mass must be a positive finite number, got {self.mass!r}")
-        try:
-            J = np.asarray(self.inertia, dtype=float)
+            J = np.array(self.inertia, dtype=float)
         except (TypeError, ValueError):
             raise ModelError(f"body {self.name!r}: inertia must be a numeric (3, 3) matrix") from None
         if J.shape == (3,):
@@ -75,6 +96,13 @@ class RigidBody:
         if eig.min() <= 0:
             raise ModelError(f"body {self.name!r}: inertia must be positive definite "
                              f"(eigenvalues {eig.tolist()})")
+        # principal moments of a real mass distribution: I1 + I2 >= I3 (eig is ascending,
+        # so the binding permutation is the two smallest against the largest)
+        if eig[0] + eig[1] < eig[2] * (1.0 - TRIANGLE_RTOL):
+            raise ModelError(f"body {self.name!r}: inertia is physically impossible: principal moments "
+                             f"{eig.tolist()} break the triangle inequality I1 + I2 >= I3 "
+                             f"({eig[0]:.6g} + {eig[1]:.6g} < {eig[2]:.6g}; relative tolerance "
+                             f"{TRIANGLE_RTOL:g})")
         pos = as_vector(self.position, 3, f"body {self.name!r}: position")
         e = as_vector(self.euler_parameters, 4, f"body {self.name!r}: euler_parameters")
         if np.linalg.norm(e) < 0.5:
@@ -87,7 +115,13 @@ class RigidBody:
 
     @staticmethod
     def cylinder(name: str, mass: float, length: float, radius: float, position, euler_parameters):
-        """Homogeneous solid cylinder (bar) whose long axis is the local z axis."""
+        """Homogeneous solid cylinder (bar) whose long axis is the local z axis.
+
+        ``mass`` in kg, ``length`` and ``radius`` in m, both > 0.
+        """
+        mass = as_number(mass, f"body {name!r}: mass", positive=True)
+        length = as_number(length, f"body {name!r}: cylinder length", positive=True)
+        radius = as_number(radius, f"body {name!r}: cylinder radius", positive=True)
         It = mass * (3 * radius ** 2 + length ** 2) / 12.0
         Ia = mass * radius ** 2 / 2.0
         return RigidBody(name, mass, np.diag([It, It, Ia]), position, euler_parameters)

@@ -24,7 +24,7 @@ from typing import Callable
 import numpy as np
 
 from ..errors import ModelError
-from .bodies import as_vector
+from .bodies import as_number, as_vector
 
 __all__ = ["JointTorque", "BodyTorque", "PointForce", "JointDamping", "Generalized"]
 
@@ -118,9 +118,8 @@ class JointDamping:
     coefficient: float
 
     def __post_init__(self):
-        c = float(self.coefficient)
-        if not np.isfinite(c) or c < 0:
-            raise ModelError(f"damping {self.name!r}: coefficient must be finite and >= 0")
+        c = as_number(self.coefficient, f"damping {self.name!r}: coefficient (finite and >= 0)",
+                      nonnegative=True)
         object.__setattr__(self, "coefficient", c)
 
     def generalized_force(self, kin, model, v):

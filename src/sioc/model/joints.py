@@ -6,6 +6,9 @@ and the global direction of a vector fixed in a body, ``kin.vector(body, a)``
 (``body`` None is the ground, whose frame is the global frame).  Each joint only
 supplies its residual rows; the Jacobians and Hessians follow by automatic
 differentiation (CasADi) and are checked against finite differences in the tests.
+
+Joints are immutable values (frozen dataclasses holding read-only copies of the
+caller's arrays), so a frozen model snapshot may share them with its builder.
 """
 from __future__ import annotations
 
@@ -53,6 +56,11 @@ class Joint:
     def __post_init__(self):
         if not isinstance(self.name, str) or not self.name:
             raise ModelError(f"joint name must be a non-empty string, got {self.name!r}")
+        for which in ("body_i", "body_j"):
+            b = getattr(self, which)
+            if b is not None and (not isinstance(b, str) or not b):
+                raise ModelError(f"joint {self.name!r}: {which} must be a body name (str) or None "
+                                 f"for the ground, got {b!r}")
         if self.body_j is None:
             raise ModelError(f"joint {self.name!r}: body_j must be a body (the ground may only be body_i)")
         if self.body_i == self.body_j:
@@ -68,9 +76,15 @@ def _dot(a, b):
 
 
 def _rotation_matrix_frame(F, name):
-    F = np.asarray(F, dtype=float)
-    if F.shape != (3, 3) or not np.allclose(F.T @ F, np.eye(3), atol=1e-8):
-        raise ModelError(f"joint {name!r}: frame_j must be a 3x3 rotation matrix")
+    try:
+        F = np.array(F, dtype=float)
+    except (TypeError, ValueError):
+        raise ModelError(f"joint {name!r}: frame_j must be a numeric 3x3 rotation matrix") from None
+    if F.shape != (3, 3) or not np.all(np.isfinite(F)):
+        raise ModelError(f"joint {name!r}: frame_j must be a finite 3x3 rotation matrix")
+    if not np.allclose(F.T @ F, np.eye(3), atol=1e-8) or np.linalg.det(F) < 0:
+        raise ModelError(f"joint {name!r}: frame_j must be a 3x3 rotation matrix (orthonormal, det +1)")
+    F.setflags(write=False)
     return F
 
 
@@ -239,10 +253,14 @@ class CustomConstraint:
     kind = "custom"
 
     def __post_init__(self):
+        if not isinstance(self.name, str) or not self.name:
+            raise ModelError(f"constraint name must be a non-empty string, got {self.name!r}")
         if not callable(self.function):
             raise ModelError(f"constraint {self.name!r}: function must be callable")
-        if int(self.n_rows) <= 0:
-            raise ModelError(f"constraint {self.name!r}: n_rows must be positive")
+        k = self.n_rows
+        if isinstance(k, bool) or not isinstance(k, (int, np.integer)) or int(k) <= 0:
+            raise ModelError(f"constraint {self.name!r}: n_rows must be a positive integer, got {k!r}")
+        object.__setattr__(self, "n_rows", int(k))
 
     def rows(self, kin, t):
         import casadi as cs

@@ -26,7 +26,11 @@ class PointOutput:
 
     def __post_init__(self):
         object.__setattr__(self, "point", as_vector(self.point, 3, f"output {self.name!r}: point"))
-        comps = tuple(int(c) for c in self.components)
+        try:
+            comps = tuple(int(c) for c in self.components)
+        except (TypeError, ValueError):
+            raise ModelError(f"output {self.name!r}: components must be distinct values in (0, 1, 2), "
+                             f"got {self.components!r}") from None
         if not comps or any(c not in (0, 1, 2) for c in comps) or len(set(comps)) != len(comps):
             raise ModelError(f"output {self.name!r}: components must be distinct values in (0, 1, 2), "
                              f"got {self.components!r}")

@@ -157,7 +157,7 @@ class MujocoPlant:
         fast = all(isinstance(it, JointTorque) and it.joint in self.map.dof_sign for it in self._dist_items)
         self._dist_dofs = (np.array([self.map.dof_sign[it.joint][0] for it in self._dist_items], int),
                            np.array([self.map.dof_sign[it.joint][1] for it in self._dist_items])) if fast else None
-        self._rows = cm.model.constraint_rows()
+        self._rows = cm.constraint_rows()     # owners of the kept rows of cm.constraints
         self.phi_max = 0.0
         self.iterations = 0
         self.k = 0
