@@ -97,7 +97,86 @@ def test_diagonal_inertia_and_valid_body_are_accepted():
     assert not b.inertia.flags.writeable
 
 
+@pytest.mark.parametrize("moments", [(1.0, 1.0, 3.0), (0.1, 0.2, 0.31), (5.0, 0.5, 0.5)])
+def test_inertia_breaking_the_triangle_inequality_is_rejected(moments):
+    with _raises(ModelError, "'forearm'", "triangle inequality", "I1 + I2 >= I3"):
+        RigidBody("forearm", 1.0, moments)
+    # the same principal moments in rotated body axes
+    R = quat.rotation_matrix(quat.from_axis_angle((1, 2, 3) / np.sqrt(14), 0.7))
+    with _raises(ModelError, "'forearm'", "triangle inequality"):
+        RigidBody("forearm", 1.0, R @ np.diag(moments) @ R.T)
+
+
+def test_flat_plate_on_the_triangle_boundary_is_accepted():
+    # a thin plate: I3 = I1 + I2 exactly, and rounded to single precision
+    RigidBody("plate", 1.0, (1.0, 2.0, 3.0))
+    RigidBody("plate32", 1.0, np.array([1 / 3, 2 / 3, 1.0], dtype=np.float32).astype(float))
+    with _raises(ModelError, "'plate_bad'", "triangle"):
+        RigidBody("plate_bad", 1.0, (1.0, 2.0, 3.0 * (1 + 1e-5)))
+
+
+@pytest.mark.parametrize("kwargs, field", [
+    (dict(length=0.0), "length"), (dict(length=-1.0), "length"), (dict(length=np.nan), "length"),
+    (dict(radius=0.0), "radius"), (dict(radius=-0.01), "radius"), (dict(mass=0.0), "mass"),
+    (dict(length="long"), "length"),
+])
+def test_cylinder_dimensions_must_be_positive(kwargs, field):
+    args = dict(mass=1.0, length=1.0, radius=0.01) | kwargs
+    with _raises(ModelError, "'forearm'", field):
+        RigidBody.cylinder("forearm", args["mass"], args["length"], args["radius"], (0, 0, 0), (1, 0, 0, 0))
+
+
+def test_serial_arm_with_zero_length_is_a_model_error():
+    with _raises(ModelError, "'bar1'", "length"):
+        serial_arm(length=0)
+
+
 # ---------------------------------------------------------------- joints / forces
+@pytest.mark.parametrize("cls, kwargs, field", [
+    (Revolute, dict(point_i=(0, 0, 0), point_j=(0, 0, 0), axis_i=(0, 0, 1), axis_j=(0, 0, 0)), "axis_j"),
+    (Revolute, dict(point_i=(0, np.nan, 0), point_j=(0, 0, 0), axis_i=(0, 0, 1), axis_j=(0, 0, 1)),
+     "point_i"),
+    (Revolute, dict(point_i=(0, 0, 0), point_j=(0, 0, 0), axis_i=(0, 0, np.inf), axis_j=(0, 0, 1)),
+     "axis_i"),
+    (Spherical, dict(point_i=(0, 0, 0), point_j=None), "point_j"),
+])
+def test_joint_geometry_must_be_finite_and_axes_non_zero(cls, kwargs, field):
+    with _raises(ModelError, "'elbow'", field):
+        cls("elbow", None, "link", **kwargs)
+
+
+@pytest.mark.parametrize("frame", [np.diag([1.0, 1.0, -1.0]), np.full((3, 3), np.nan), np.eye(2), "I"])
+def test_fixed_joint_frame_must_be_a_rotation(frame):
+    from sioc.model import Fixed
+    with _raises(ModelError, "'weld'", "frame_j"):
+        Fixed("weld", None, "link", point_i=(0, 0, 0), point_j=(0, 0, 0), frame_j=frame)
+
+
+@pytest.mark.parametrize("body_i, body_j", [(3, "link"), ("link", ""), (None, ["link"])])
+def test_joint_body_names_must_be_strings(body_i, body_j):
+    with _raises(ModelError, "'elbow'", "body_"):
+        Spherical("elbow", body_i, body_j, point_i=(0, 0, 0), point_j=(0, 0, 0))
+
+
+@pytest.mark.parametrize("n_rows", [0, -1, 2.5, "3", True, None])
+def test_custom_constraint_rows_must_be_a_positive_integer(n_rows):
+    from sioc.model import CustomConstraint
+    with _raises(ModelError, "'drive'", "n_rows"):
+        CustomConstraint("drive", lambda kin, t: [0], n_rows)
+    with _raises(ModelError, "constraint name"):
+        CustomConstraint(None, lambda kin, t: [0], 1)
+
+
+def test_non_numeric_force_and_output_data_are_model_errors():
+    with _raises(ModelError, "'damper'", "coefficient"):
+        JointDamping("damper", "hinge", "a lot")
+    with _raises(ModelError, "'damper'", "coefficient"):
+        JointDamping("damper", "hinge", np.nan)
+    with _raises(ModelError, "'tip'", "components"):
+        PointOutput("tip", "link", (0, 0, 0), components=("x",))
+
+
+
 def test_joint_with_unknown_body_names_the_body_and_the_joint(one_link):
     with _raises(ModelError, "'ghost'", "'elbow'"):
         one_link.revolute("elbow", None, "ghost", point=(0, 0, 0), axis=(0, 0, 1))
@@ -224,7 +303,9 @@ def _compile_recording(model):
 
 def test_duplicate_hinge_is_redundant_and_both_joints_are_named():
     cm, messages = _compile_recording(_double_hinge())
-    assert cm.sizes.dof == 1 and cm.constraint_rank == 6 and cm.sizes.s == 11
+    # s counts the independent rows kept; the 5 rows of the second hinge are dropped
+    assert cm.sizes.dof == 1 and cm.constraint_rank == 6 and cm.sizes.s == 6
+    assert cm.full_constraint_count == 11 and len(cm.dropped_rows) == 5
     assert len(messages) == 1
     assert "hingeA" in messages[0] and "hingeB" in messages[0]
     assert cm.redundant_constraints() == ["hingeA", "hingeB"]
@@ -235,8 +316,10 @@ def test_planar_four_bar_is_redundant_in_3d_and_all_loop_joints_are_named():
     assert len(messages) == 1
     for name in ("jA", "jB", "jC", "jD"):
         assert re.search(rf"\b{name}\b", messages[0]), (name, messages[0])
-    assert cm.sizes.n == 21 and cm.sizes.s == 23
+    assert cm.sizes.n == 21 and cm.full_constraint_count == 23 and cm.sizes.s == 20
     assert cm.constraint_rank == 20 and cm.sizes.dof == 1     # 3 redundant rows, mobility 1
+    assert len(cm.dropped_rows) == 3 and {r.owner for r in cm.dropped_constraint_rows} <= {
+        "jA", "jB", "jC", "jD"}
     assert cm.redundant_constraints() == ["jA", "jB", "jC", "jD"]
 
 
@@ -276,7 +359,10 @@ def test_velocities_are_projected_onto_the_constraint_tangent(arm):
 def test_rheonomic_initial_state_satisfies_the_time_dependent_constraint():
     cm = compile_model(all_joints_model("all_joints_init"))
     t0 = 0.8
-    st = consistent_initial_state(cm, qdot0=np.ones(cm.sizes.n), t0=t0)
+    # q0 is assembled for t = 0: starting at t0 = 0.8 s moves the drive by 7.2 cm
+    with _raises(InitialStateError, "|dq| = 0.107", "allow_large_projection"):
+        consistent_initial_state(cm, qdot0=np.ones(cm.sizes.n), t0=t0)
+    st = consistent_initial_state(cm, qdot0=np.ones(cm.sizes.n), t0=t0, allow_large_projection=True)
     assert np.abs(np.array(cm.constraints(st.q, t0))).max() < 1e-12
     Phi_t = np.array(cm.constraint_time_derivatives(st.q, t0)[0]).ravel()
     assert Phi_t[-1] != 0
@@ -313,19 +399,59 @@ def test_impossible_closed_loop_cannot_be_projected_and_the_joints_are_named():
     assert isinstance(info.value, ModelError)
 
 
-def test_q0_far_from_a_pinning_joint_is_projected_and_the_large_correction_reported(arm):
-    """Bars 10 m away from the joint J1 that pins bar 1 at the origin.  The system is
-    still solvable, so the projection succeeds; the correction it reports (> 10 m) is
-    what lets a caller tell this from the ~1e-5 rounding correction of the paper's q0."""
+def test_q0_far_from_a_pinning_joint_is_refused_naming_the_correction(arm):
+    """Bars 10 m away from the joint J1 that pins bar 1 at the origin: the projection
+    would move q by 14.2 (Euclidean, bar centroids 10 m back; 19.9 summed over the
+    coordinates); it is refused unless asked for."""
     q0 = SERIAL_ARM_Q0.copy()
     q0[0] += 10.0
     q0[7] += 10.0
     assert np.abs(np.array(arm.constraints(q0, 0.0))).max() > 9.0
-    st = consistent_initial_state(arm, q0)
+    with _raises(InitialStateError, "|dq| = 14.2", "max_correction = 0.01", "bar1", "serial_arm"):
+        consistent_initial_state(arm, q0)
+    st = consistent_initial_state(arm, q0, allow_large_projection=True)
     assert np.abs(np.array(arm.constraints(st.q, 0.0))).max() < 1e-12
     assert st.q_correction == pytest.approx(np.linalg.norm(st.q - q0))
     assert st.q_correction > 10.0
     assert "|dq| = 1." in st.report()
+
+
+def test_projection_tolerance_covers_the_bundled_robots(arm, delta_tr, delta_paper):
+    """The default max_correction (1e-2) accepts every bundled q0 (the delta's Table III
+    q0 needs |dq| = 1.43e-3), and a tighter one refuses the delta's rounding."""
+    from sioc.compiled import MAX_PROJECTION
+    assert MAX_PROJECTION == 1e-2
+    for cm, lo, hi in ((arm, 9e-6, 1e-5), (delta_tr, 1.4e-3, 1.45e-3), (delta_paper, 1.4e-3, 1.45e-3)):
+        assert lo < consistent_initial_state(cm).q_correction < hi
+    with _raises(InitialStateError, "|dq| = 0.00143", "max_correction = 0.001"):
+        consistent_initial_state(delta_tr, max_correction=1e-3)
+
+
+@pytest.mark.parametrize("bad", [0.0, -1.0, np.nan, "big"])
+def test_projection_tolerance_is_validated(arm, bad):
+    with _raises(InitialStateError, "max_correction"):
+        consistent_initial_state(arm, max_correction=bad)
+
+
+def test_measurement_projection_policy(arm):
+    from sioc.compiled import project_measurement
+    from sioc.errors import MeasurementError
+    st = consistent_initial_state(arm)
+    rng = np.random.default_rng(2)
+    noisy = st.q + 1e-6 * rng.standard_normal(st.q.size)
+    q, qd, corr = project_measurement(arm, noisy, 0.3, st.qdot + 1e-6)
+    assert corr < 1e-5 and np.abs(np.array(arm.constraints(q, 0.3))).max() < 1e-12
+    assert np.abs(np.array(arm.constraint_jacobian(q, 0.3)) @ qd).max() < 1e-12
+    far = st.q.copy(); far[0] += 10.0; far[7] += 10.0
+    with _raises(MeasurementError, "measured q at t = 0.3", "|dq| = 14.2"):
+        project_measurement(arm, far, 0.3)
+    q, qd, corr = project_measurement(arm, far, 0.3, allow_large_projection=True)
+    assert corr > 10 and qd is None
+    with _raises(MeasurementError, "non-finite"):
+        project_measurement(arm, np.full(14, np.nan), 0.3)
+    bad = st.q.copy(); bad[3:7] = 0.0; bad[:3] += 50.0
+    with pytest.raises(MeasurementError):
+        project_measurement(arm, bad, 0.3)
 
 
 # ---------------------------------------------------------------- options and stepping

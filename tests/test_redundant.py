@@ -10,6 +10,7 @@ form of a bar pendulum.
 """
 from __future__ import annotations
 
+import re
 import warnings
 
 import numpy as np
@@ -124,6 +125,17 @@ def fb():
     return _compile(four_bar)[0]
 
 
+def _named_rows(message):
+    """{(owner, kind, index)} of the rows named as 'owner (kind rows 0-4)' / '(kind row 3)'
+    / '(kind rows 3, 4)' in ``message``."""
+    found = set()
+    for owner, kind, spec in re.findall(r"(\w+) \((\w+) rows? ([0-9][0-9, -]*)\)", message):
+        for part in spec.split(","):
+            a, _, b = part.strip().partition("-")
+            found |= {(owner, kind, k) for k in range(int(a), int(b or a) + 1)}
+    return found
+
+
 def _full_kkt_min_norm(cm, q, qd, u=None):
     """Independent accelerations: minimum-norm (pseudo-inverse) solution of the FULL,
     rank-deficient but consistent KKT system built from every row of the model."""
@@ -164,8 +176,7 @@ def test_dependent_rows_are_dropped_and_named_once(case):
     assert np.linalg.matrix_rank(Jf) == cm.sizes.s
     # one warning, naming every dropped row by its owner
     assert len(msgs) == 1
-    for row in cm.dropped_constraint_rows:
-        assert f"{row.owner} ({row.kind} row {row.index})" in msgs[0]
+    assert _named_rows(msgs[0]) == {(r.owner, r.kind, r.index) for r in cm.dropped_constraint_rows}
     assert [cm.constraint_rows()[i] for i in range(cm.sizes.s)] == \
         [cm.model.constraint_rows()[k] for k in cm.kept_rows]
     # normalization rows are always kept

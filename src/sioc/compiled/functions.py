@@ -308,8 +308,21 @@ class CompiledModel:
         return q0
 
     def _describe_rows(self, idx) -> str:
-        rows = [self._full_rows[k] for k in idx]
-        return ", ".join(f"{r.owner} ({r.kind} row {r.index})" for r in rows)
+        """'jD (revolute rows 3, 4), forty (custom rows 0-39)' for row indices ``idx``."""
+        groups: dict = {}
+        for k in idx:
+            r = self._full_rows[k]
+            groups.setdefault((r.owner, r.kind), []).append(r.index)
+        parts = []
+        for (owner, kind), ks in groups.items():
+            ks = sorted(ks)
+            if len(ks) == 1:
+                parts.append(f"{owner} ({kind} row {ks[0]})")
+            elif len(ks) > 3 and ks == list(range(ks[0], ks[-1] + 1)):
+                parts.append(f"{owner} ({kind} rows {ks[0]}-{ks[-1]})")
+            else:
+                parts.append(f"{owner} ({kind} rows {', '.join(map(str, ks))})")
+        return ", ".join(parts)
 
     def check_constraint_rank(self, q, t: float = 0.0, *, step: int = -1, time: float = float("nan"),
                               rtol: float | None = None, value_tol: float = 1e-8) -> None:

@@ -3,9 +3,9 @@ onto Phi_q qdot + Phi_t = 0 (the paper's tables print q0 with rounded digits).
 
 Projection policy
 -----------------
-A projection is meant to repair rounding, not to pick another configuration: a
-q0 10 m away from a pinning joint is otherwise "projected" onto a configuration
-19.9 m away.  :func:`consistent_initial_state` therefore refuses (typed
+A projection is meant to repair rounding, not to pick another configuration: the
+serial arm's q0 with both bars 10 m away from the pinning joint is otherwise
+"projected" onto a different configuration (|dq| = 14.2).  :func:`consistent_initial_state` therefore refuses (typed
 :class:`~sioc.errors.InitialStateError` naming the size of the correction) when
 the Euclidean norm of the position correction |q - q0| exceeds
 ``max_correction`` (default :data:`MAX_PROJECTION` = 1e-2, in the mixed units of
@@ -95,6 +95,29 @@ def _largest_moves(q_new: np.ndarray, q_old: np.ndarray, cm: CompiledModel, k: i
     return ", ".join(f"{names[b]} ({per[b]:.3g})" for b in order if per[b] > 0)
 
 
+def _dropped_rows_hold(cm: CompiledModel, q: np.ndarray, t: float, res: np.ndarray,
+                       value_tol: float = 1e-8) -> np.ndarray:
+    """Return q if the rows dropped as redundant also vanish there, else InitialStateError.
+
+    A row whose gradient depends on the kept ones but whose value does not vanish
+    (a joint placed inconsistently with another on the same body points) makes the
+    constraints contradictory, not redundant."""
+    if not cm.dropped_rows:
+        return q
+    drop = list(cm.dropped_rows)
+    phi = np.array(cm.full_constraints(q, t)).ravel()[drop]
+    kres = float(np.abs(res).max()) if res.size else 0.0
+    bad = np.flatnonzero(~(np.abs(phi) <= value_tol + 100.0 * kres))
+    if bad.size:
+        rows = [cm.model.constraint_rows()[drop[i]] for i in bad]
+        worst = ", ".join(f"{r.owner} ({r.kind} row {r.index}: {phi[i]:.2e})" for r, i in zip(rows, bad))
+        raise InitialStateError(
+            f"the constraints of model {cm.model.name!r} are contradictory: rows dropped at compile time "
+            f"as redundant do not vanish on the manifold of the others: {worst} (involving "
+            f"{cm.redundant_constraints()})")
+    return q
+
+
 def project_positions(cm: CompiledModel, q0, t: float = 0.0, tol: float = 1e-13,
                       max_iter: int = 50) -> np.ndarray:
     """Least-change Newton projection: q <- q - Phi_q^+ Phi until |Phi| < tol.
@@ -130,7 +153,7 @@ def project_positions(cm: CompiledModel, q0, t: float = 0.0, tol: float = 1e-13,
     start = np.abs(res).max() if res.size else 0.0
     for _ in range(max_iter):
         if res.size == 0 or np.abs(res).max() < tol:
-            return q
+            return _dropped_rows_hold(cm, q, t, res)
         Jq = np.array(cm.constraint_jacobian(q, t)).reshape(res.size, n)
         dq, *_ = np.linalg.lstsq(Jq, res, rcond=None)
         q = q - dq
@@ -138,7 +161,7 @@ def project_positions(cm: CompiledModel, q0, t: float = 0.0, tol: float = 1e-13,
         if not np.all(np.isfinite(res)) or np.abs(res).max() > 1e3 * max(1.0, start):
             break
     if res.size and np.all(np.isfinite(res)) and np.abs(res).max() < 1e3 * tol:
-        return q
+        return _dropped_rows_hold(cm, q, t, res)
     raise InitialStateError(
         f"q0 cannot be projected onto the constraints of model {cm.model.name!r}: "
         f"largest residuals after {max_iter} Newton iterations: {_row_owners(cm, res)}")
