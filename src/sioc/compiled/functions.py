@@ -24,6 +24,27 @@ factor eta instead of eta/2 keeps lambda the physical multiplier).  The input
 term (eta/2) A(q_k) u_{k+1} (zero-order hold, eq 13) is added by the C core as
 B(q_k) u (eq 32).  After convergence p_{k+1} = 2 M(q~) v~ - p_k (+ eta
 Phi_q(q_k)^T lambda for the start variant).
+
+Frozen model.  The compiled object holds an immutable snapshot of the builder
+(:meth:`sioc.model.Model.freeze`); the sizes are read from the CasADi functions
+built here, and the C library, built lazily, is generated from the same snapshot.
+
+Redundant constraints.  Dependent rows of Phi_q (planar loops modelled with 3-D
+joints, duplicated joints) are eliminated once, at compile time, by a
+rank-revealing QR factorization with column pivoting of Phi_q(q0)^T at q0 with
+normalized Euler parameters (Euler-parameter normalizations are always kept).
+Everything - Phi, Phi_q, the constraint Hessian, Phi_t, the index-1 system, the
+projections, momenta -> velocities and the Newton step of eqs (30)-(34) - uses
+only the s independent rows; lambda has s entries, and the multipliers of the
+dropped rows (not unique) are zero.  This is what Adams, Simpack and MBDyn do; the
+alternatives (a least-squares / pseudo-inverse Newton step, or a regularized
+KKT matrix) change the Newton iteration of the paper's scheme and its cost at
+every step, whereas the elimination keeps the square, regular system of eq (34).
+The choice is valid while the rank of Phi_q stays what it is at q0:
+:meth:`CompiledModel.check_constraint_rank` checks that (the stepper calls it
+when the C core reports a singular Newton matrix; :meth:`CompiledModel.accelerations`
+when the kept rows look dependent) and raises
+:class:`~sioc.errors.ConstraintRankError` naming the joints.
 """
 from __future__ import annotations
 
