@@ -356,9 +356,9 @@ class CompiledModel:
 
         * the kept rows are independent: min |R_ii| / max |R_ii| of the QR of
           Phi_q,kept^T exceeds ``rtol`` (a singular configuration of a loop, a drive
-          that locks the mechanism, ...).  Since sigma_min <= |R_ii| <= sigma_max this
-          ratio bounds the conditioning from above: a small ratio proves near-dependence
-          (it is ~0.25-0.5 at q0 for the bundled robots);
+          that locks the mechanism, ...).  Since sigma_min <= |R_ii| <= sigma_max the
+          ratio is >= 1 / cond(Phi_q,kept), so a small ratio proves near-dependence
+          (it is 0.24-0.5 at q0 for the bundled robots);
         * the dropped rows are still implied: the part of each dropped gradient outside
           the span of the kept gradients is below ``rtol`` relative to its norm, and
           |Phi_dropped(q, t)| <= value_tol + 100 |Phi_kept(q, t)|_inf (m, or
@@ -380,6 +380,13 @@ class CompiledModel:
         ConstraintRankError
             Naming the joints / constraints involved (``exc.joints``); ``exc.residual``
             holds the offending ratio or residual.
+
+        Notes
+        -----
+        Called by :class:`sioc.integrators.SymplecticStepper` when the C core reports a
+        singular Newton matrix (status SINGULAR, before the ConvergenceError), and by
+        :meth:`accelerations` when the kept rows look dependent.  Run drivers
+        (``simulate``, plants, controllers) may call it on any failure or periodically.
         """
         rtol = RANK_CHECK_RTOL if rtol is None else float(rtol)
         n = self.model.n
