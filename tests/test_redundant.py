@@ -303,17 +303,21 @@ def _parallelogram(crank_deg):
     return m
 
 
+def _flattened(q60):
+    """Coordinates of the 60-degree parallelogram moved to its change point: crank and
+    rocker rotated by -60 degrees about their pivots, the coupler translated."""
+    Rz = quat.rotation_matrix(quat.from_axis_angle((0, 0, 1), -np.pi / 3))
+    flat = q60.copy()
+    for b, pivot in ((0, np.zeros(3)), (2, np.array([2.0, 0, 0]))):
+        flat[7 * b:7 * b + 3] = pivot + Rz @ (q60[7 * b:7 * b + 3] - pivot)
+        flat[7 * b + 3:7 * b + 7] = quat.from_rotation_matrix(Rz @ quat.rotation_matrix(q60[7 * b + 3:7 * b + 7]))
+    flat[7:10] += np.array([1.0, 0, 0]) - np.array([0.5, np.sqrt(3) / 2, 0])
+    return flat
+
+
 def test_singular_configuration_raises_constraint_rank_error_naming_the_loop():
     cm, _ = _compile(lambda: _parallelogram(60.0))
-    # rotate crank and rocker by -60 degrees about their pivots, translate the coupler
-    Rz = quat.rotation_matrix(quat.from_axis_angle((0, 0, 1), -np.pi / 3))
-    q0 = cm._normalized_q0()
-    flat = q0.copy()
-    for b, pivot in ((0, np.zeros(3)), (2, np.array([2.0, 0, 0]))):
-        flat[7 * b:7 * b + 3] = pivot + Rz @ (q0[7 * b:7 * b + 3] - pivot)
-        A = Rz @ quat.rotation_matrix(q0[7 * b + 3:7 * b + 7])
-        flat[7 * b + 3:7 * b + 7] = quat.from_rotation_matrix(A)
-    flat[7:10] += np.array([1.0, 0, 0]) - np.array([0.5, np.sqrt(3) / 2, 0])
+    flat = _flattened(cm._normalized_q0())
     assert np.abs(np.array(cm.constraints(flat, 0.0))).max() < 1e-12
     cm.check_constraint_rank(cm._normalized_q0())  # fine at q0
     with pytest.raises(ConstraintRankError) as info:
@@ -346,3 +350,22 @@ def test_dropped_row_that_stops_being_implied_raises():
     with pytest.raises(ConstraintRankError, match="xlock") as info:
         cm.check_constraint_rank(q, 0.1, step=100, time=0.1)
     assert info.value.joints == ("xlock",)
+
+
+def test_a_singular_newton_matrix_is_explained_by_the_rank_check():
+    """When the C core reports SINGULAR (status 3), the stepper runs the rank check at
+    q_k first: at the parallelogram's change point the error names the loop; at a
+    regular configuration it stays a ConvergenceError.  (The C status is forced here:
+    at the exact change point round-off keeps the LU pivots non-zero.)"""
+    from sioc.errors import ConvergenceError
+    cm, _ = _compile(lambda: _parallelogram(60.0))
+    st = consistent_initial_state(cm)
+    stepper = SymplecticStepper(cm, StepOptions(eta=1e-3))
+    stepper._cstep = lambda *args: 3
+    with pytest.raises(ConvergenceError, match="singular"):
+        stepper.step(st.q, st.p, st.lam, 0.0, k=4)
+    flat = _flattened(st.q)
+    with pytest.raises(ConstraintRankError) as info:
+        stepper.step(flat, np.zeros(cm.sizes.n), np.zeros(cm.sizes.s), 0.5, k=7)
+    assert info.value.step == 7 and info.value.time == pytest.approx(0.501)
+    assert info.value.joints == ("jA", "jB", "jC", "jD")
