@@ -30,11 +30,13 @@ def test_simulate_writes_csv_and_figure(tmp_path, capsys):
     assert data.shape[0] == 501
     res = Result.load(out / "trajectory")
     assert res.q.shape == (501, 14) and res.metadata["eta"] == 0.002
+    assert json.loads((out / "run.json").read_text())["status"] == "completed"
 
 
 def test_reproduce_serial_quick(tmp_path):
     assert main(["reproduce", "serial", "--quick", "--quiet", "--no-baselines", "--out", str(tmp_path)]) == 0
     d = tmp_path / "serial"
+    assert json.loads((d / "run.json").read_text())["status"] == "completed"
     summary = json.loads((d / "summary.json").read_text())
     for fig in summary["figures"].values():
         assert fig.endswith((".png", ".gif")), fig

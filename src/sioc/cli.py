@@ -1,14 +1,159 @@
-"""Command-line interface: ``sioc <command>``; every table and figure has a command."""
+"""Command-line interface: ``sioc <command>``; every table and figure has a command.
+
+Run directories
+---------------
+Every command that writes files (``simulate``, ``demo``, ``reproduce``, ``cosim``)
+writes into one run directory (``--out``; ``reproduce`` and ``cosim`` use
+``--out/<target>``) and keeps a marker ``run.json`` in it:
+
+* written first, with ``"status": "running"`` (so an unwritable ``--out`` is found
+  before anything is simulated);
+* replaced at the end by ``"status": "completed"`` and the list of every file of
+  the run with its size and SHA-256, or by ``"failed"`` / ``"interrupted"`` with
+  the error.
+
+A run directory is complete **only** if its ``run.json`` says ``completed``; a
+SIGKILL at any point leaves ``running`` (or, before the marker exists, an empty
+directory), which reads as incomplete.
+
+An existing non-empty run directory is never mixed with a new run: the command
+refuses, unless ``--overwrite`` is given, which first clears it.  ``--overwrite``
+only clears directories that hold a sioc ``run.json`` (never an arbitrary folder)
+and never one that a live sioc process is still writing.
+
+Exit codes: 0 success; 1 the run failed (a :class:`~sioc.errors.RunFailure`,
+a compilation error, a write error); 2 bad usage or input (unknown robot, bad
+``--out``, existing output directory, missing optional dependency); 130
+interrupted.  Errors print one line ``sioc: error: <Type>: <text>``, never a traceback.
+"""
 from __future__ import annotations
 
 import argparse
+import datetime
+import hashlib
 import json
+import os
+import shutil
+import socket
 import sys
 from pathlib import Path
 
-__all__ = ["main"]
+from .errors import SiocError
+
+__all__ = ["main", "build_parser", "RUN_MARKER", "run_status"]
+
+#: name of the marker file in every run directory
+RUN_MARKER = "run.json"
+_RUN_FORMAT = "sioc-run"
 
 
+class UsageError(SiocError, ValueError):
+    """A command line that cannot run (bad --out, existing output, missing extra)."""
+
+
+def _now() -> str:
+    return datetime.datetime.now(datetime.timezone.utc).isoformat(timespec="seconds")
+
+
+def run_status(directory) -> str:
+    """Status of a run directory: the ``status`` in its ``run.json`` (``"completed"``,
+    ``"running"``, ``"failed"``, ``"interrupted"``), or ``"none"`` when it has no
+    readable sioc marker."""
+    try:
+        marker = json.loads((Path(directory) / RUN_MARKER).read_text())
+    except (OSError, ValueError):
+        return "none"
+    if not isinstance(marker, dict) or marker.get("format") != _RUN_FORMAT:
+        return "none"
+    return str(marker.get("status", "none"))
+
+
+def _pid_alive(pid) -> bool:
+    try:
+        os.kill(int(pid), 0)
+    except (ProcessLookupError, ValueError, TypeError, OverflowError):
+        return False
+    except PermissionError:
+        return True
+    return True
+
+
+class RunDirectory:
+    """The run directory of one CLI command and its ``run.json`` marker (module docstring)."""
+
+    def __init__(self, path: Path, argv, *, overwrite: bool):
+        self.path = Path(path)
+        self.argv = list(argv)
+        self.overwrite = overwrite
+        self.started = _now()
+        self.owned = False      # True once this process has written the 'running' marker
+
+    def _marker(self, status: str, **extra) -> dict:
+        return {"format": _RUN_FORMAT, "status": status, "command": ["sioc", *self.argv],
+                "started": self.started, "pid": os.getpid(), "host": socket.gethostname(), **extra}
+
+    def _write_marker(self, status: str, **extra) -> None:
+        from .results import atomic_write_text
+        atomic_write_text(self.path / RUN_MARKER, json.dumps(self._marker(status, **extra), indent=2) + "\n")
+
+    def prepare(self) -> None:
+        """Check the directory, clear it if allowed, write the ``running`` marker."""
+        p = self.path
+        if p.exists() and not p.is_dir():
+            raise UsageError(f"--out {p} exists and is not a directory")
+        entries = sorted(p.iterdir()) if p.is_dir() else []
+        if entries:
+            status = run_status(p)
+            if not self.overwrite:
+                what = (f"a previous sioc run, status {status!r}" if status != "none"
+                        else "not a sioc run directory")
+                raise UsageError(f"output directory {p} is not empty ({what}); pass --overwrite to "
+                                 "replace it, or choose another --out")
+            if status == "none":
+                raise UsageError(f"output directory {p} is not empty and has no sioc {RUN_MARKER}; "
+                                 "--overwrite only clears sioc run directories, remove it yourself")
+            marker = json.loads((p / RUN_MARKER).read_text())
+            if (status == "running" and marker.get("host") == socket.gethostname()
+                    and marker.get("pid") != os.getpid() and _pid_alive(marker.get("pid"))):
+                raise UsageError(f"output directory {p} is being written by a running sioc "
+                                 f"(pid {marker.get('pid')}); not clearing it")
+        try:
+            p.mkdir(parents=True, exist_ok=True)
+            self._write_marker("running")            # the write probe: fails before any work
+            self.owned = True
+            for e in entries:                        # clear only after the marker says 'running'
+                if e.name == RUN_MARKER:
+                    continue
+                if e.is_dir() and not e.is_symlink():
+                    shutil.rmtree(e)
+                else:
+                    e.unlink()
+        except OSError as exc:
+            raise UsageError(f"cannot write to --out {p}: {exc.strerror or exc}") from None
+
+    def _inventory(self) -> list[dict]:
+        files = []
+        for f in sorted(self.path.rglob("*")):
+            if not f.is_file() or f.name == RUN_MARKER:
+                continue
+            h = hashlib.sha256()
+            with open(f, "rb") as fh:
+                for block in iter(lambda: fh.read(1 << 20), b""):
+                    h.update(block)
+            files.append({"path": f.relative_to(self.path).as_posix(), "bytes": f.stat().st_size,
+                          "sha256": h.hexdigest()})
+        return files
+
+    def finish(self, status: str, *, error: str | None = None) -> None:
+        extra = {"finished": _now()}
+        if error is not None:
+            extra["error"] = error
+        if status == "completed":
+            extra["files"] = self._inventory()
+        self._write_marker(status, **extra)
+
+
+# ------------------------------------------------------------------ commands
 def _cmd_info(args):
     from .compiled import compile_model
     from .robots import get_robot
@@ -20,40 +165,40 @@ def _cmd_info(args):
 
 def _cmd_simulate(args):
     from .experiments.uncontrolled import run_uncontrolled
-    out = run_uncontrolled(Path(args.out), t_final=args.t_final, eta=args.eta, variant=args.variant,
+    out = run_uncontrolled(args.run_dir, t_final=args.t_final, eta=args.eta, variant=args.variant,
                            progress=not args.quiet)
     print(json.dumps(out, indent=2))
     return 0
 
 
 def _reproduce(target: str, out: Path, *, quick: bool, progress: bool, baselines: bool) -> dict:
-    """One paper reproduction (IOC runs, then the baselines side by side)."""
+    """One paper reproduction (IOC runs, then the baselines side by side) into ``out``."""
     if target == "serial":
         from .experiments.comparison import compare_serial as compare
         from .experiments.serial import reproduce_serial as reproduce
     else:
         from .experiments.comparison import compare_delta as compare
         from .experiments.delta import reproduce_delta as reproduce
-    summary = reproduce(out / target, quick=quick, progress=progress)
+    summary = reproduce(out, quick=quick, progress=progress)
     if baselines:
-        summary["baselines"] = compare(out / target / "baselines", quick=quick, progress=progress)
+        summary["baselines"] = compare(out / "baselines", quick=quick, progress=progress)
     return summary
 
 
 def _cmd_demo(args):
     from .experiments.uncontrolled import run_uncontrolled
-    out = Path(args.out)
+    out = args.run_dir
     kw = dict(quick=args.quick, progress=not args.quiet, baselines=not args.no_baselines)
     summary = {"uncontrolled": run_uncontrolled(out / "uncontrolled", t_final=20.0, progress=not args.quiet),
-               "serial": _reproduce("serial", out, **kw)}
+               "serial": _reproduce("serial", out / "serial", **kw)}
     if not args.no_delta:
-        summary["delta"] = _reproduce("delta", out, **kw)
+        summary["delta"] = _reproduce("delta", out / "delta", **kw)
     print(json.dumps(summary, indent=2, default=str))
     return 0
 
 
 def _cmd_reproduce(args):
-    summary = _reproduce(args.target, Path(args.out), quick=args.quick, progress=not args.quiet,
+    summary = _reproduce(args.target, args.run_dir, quick=args.quick, progress=not args.quiet,
                          baselines=not args.no_baselines)
     print(json.dumps(summary, indent=2, default=str))
     return 0
@@ -69,63 +214,133 @@ def _cmd_symplecticity(args):
     return 0
 
 
+def _check_mujoco(args):
+    try:
+        import mujoco  # noqa: F401
+    except ImportError as exc:
+        raise UsageError(f"sioc cosim needs MuJoCo, which cannot be imported ({exc}); install the "
+                         "'cosim' extra: pip install 'sioc[cosim]'") from None
+
+
 def _cmd_cosim(args):
     from .experiments.cosim import cosim_delta, cosim_serial
-    out = Path(args.out) / args.robot
     if args.robot == "serial":
-        summary = cosim_serial(out, quick=args.quick, progress=not args.quiet)
+        summary = cosim_serial(args.run_dir, quick=args.quick, progress=not args.quiet)
     else:
-        summary = cosim_delta(out, quick=args.quick, progress=not args.quiet)
+        summary = cosim_delta(args.run_dir, quick=args.quick, progress=not args.quiet)
     print(json.dumps(summary, indent=2, default=str))
     return 0
 
 
+def _add_out(s, default, what):
+    s.add_argument("--out", default=default, help=f"{what} (default: %(default)s)")
+    s.add_argument("--overwrite", action="store_true",
+                   help="clear an existing sioc run directory first (default: refuse to write into "
+                        "a non-empty directory)")
+
+
 def build_parser() -> argparse.ArgumentParser:
-    p = argparse.ArgumentParser(prog="sioc", description=__doc__)
+    p = argparse.ArgumentParser(prog="sioc", description=__doc__.split("\n\n")[0],
+                                epilog="Each writing command keeps run.json in its run directory: "
+                                       "'running' while it works, 'completed' plus the file list when "
+                                       "done. Exit codes: 0 ok, 1 run failed, 2 bad usage or input, "
+                                       "130 interrupted.")
     sub = p.add_subparsers(dest="command", required=True)
     s = sub.add_parser("info", help="print a robot's sizes and degrees of freedom")
     s.add_argument("robot", help="registered robot name, e.g. serial_arm")
     s.set_defaults(func=_cmd_info)
     s = sub.add_parser("simulate", help="uncontrolled serial arm: energy / constraint figure and CSV")
-    s.add_argument("--t-final", type=float, default=20.0, help="end time [s]")
-    s.add_argument("--eta", type=float, default=0.002, help="step length [s]")
-    s.add_argument("--variant", choices=("midpoint", "start"), default="midpoint")
-    s.add_argument("--out", default="results/uncontrolled")
+    s.add_argument("--t-final", type=float, default=20.0, help="end time [s] (default: %(default)s)")
+    s.add_argument("--eta", type=float, default=0.002, help="step length [s] (default: %(default)s)")
+    s.add_argument("--variant", choices=("midpoint", "start"), default="midpoint",
+                   help="discretization (default: %(default)s)")
+    _add_out(s, "results/uncontrolled", "run directory")
     s.add_argument("--quiet", action="store_true")
-    s.set_defaults(func=_cmd_simulate)
+    s.set_defaults(func=_cmd_simulate, run_dir_of=lambda a: Path(a.out))
     s = sub.add_parser("demo", help="the main job: uncontrolled arm, serial-arm and delta reproductions")
-    s.add_argument("--out", default="results/demo")
+    _add_out(s, "results/demo", "run directory")
     s.add_argument("--no-delta", action="store_true", help="skip the delta-robot reproduction")
     s.add_argument("--no-baselines", action="store_true", help="skip PD+FF / NMPC1 / NMPC2 side by side")
     s.add_argument("--quick", action="store_true", help="short runs (for tests)")
     s.add_argument("--quiet", action="store_true")
-    s.set_defaults(func=_cmd_demo)
+    s.set_defaults(func=_cmd_demo, run_dir_of=lambda a: Path(a.out))
     s = sub.add_parser("reproduce", help="reproduce the paper's tables and figures")
     s.add_argument("target", choices=("serial", "delta"))
-    s.add_argument("--out", default="results")
+    _add_out(s, "results", "parent of the run directory <out>/<target>")
     s.add_argument("--quick", action="store_true")
     s.add_argument("--no-baselines", action="store_true",
                    help="IOC only (skip PD+FF, NMPC1, NMPC2 side by side)")
     s.add_argument("--quiet", action="store_true")
-    s.set_defaults(func=_cmd_reproduce)
+    s.set_defaults(func=_cmd_reproduce, run_dir_of=lambda a: Path(a.out) / a.target)
     s = sub.add_parser("symplecticity", help="symplecticity defect of both schemes vs eta (Theorem, eqs 19-29)")
     s.set_defaults(func=_cmd_symplecticity)
     s = sub.add_parser("cosim", help="virtual experiment: the IOC against a MuJoCo plant (paper V.B, Fig 5)")
     s.add_argument("robot", choices=("serial", "delta"))
-    s.add_argument("--out", default="results/cosim")
+    _add_out(s, "results/cosim", "parent of the run directory <out>/<robot>")
     s.add_argument("--quick", action="store_true")
     s.add_argument("--quiet", action="store_true")
-    s.set_defaults(func=_cmd_cosim)
+    s.set_defaults(func=_cmd_cosim, run_dir_of=lambda a: Path(a.out) / a.robot, precheck=_check_mujoco)
     return p
 
 
+def _one_line(exc: BaseException, run: RunDirectory | None) -> str:
+    lines = [ln for ln in str(exc).splitlines() if ln.strip()] or [""]
+    text = lines[0]
+    if len(lines) > 1:
+        text += (f" [{len(lines) - 1} more lines in {run.path / RUN_MARKER}]" if run is not None
+                 else " | " + " | ".join(lines[1:]))
+    return f"sioc: error: {type(exc).__name__}: {text}"
+
+
+def _exit_code(exc: BaseException) -> int:
+    return 2 if isinstance(exc, ValueError) else 1
+
+
 def main(argv=None) -> int:
+    argv = list(sys.argv[1:] if argv is None else argv)
     args = build_parser().parse_args(argv)
+    run = None
     try:
-        return args.func(args)
-    except (ValueError, RuntimeError) as exc:
-        print(f"sioc: error: {type(exc).__name__}: {exc}", file=sys.stderr)
-        return 2
+        if getattr(args, "precheck", None):
+            args.precheck(args)
+        if getattr(args, "run_dir_of", None):
+            if not args.out.strip():
+                raise UsageError("--out must name a directory, got an empty string")
+            run = RunDirectory(args.run_dir_of(args), argv, overwrite=args.overwrite)
+            run.prepare()
+            args.run_dir = run.path
+        code = args.func(args)
+    except KeyboardInterrupt:
+        _finish_quietly(run, "interrupted", "KeyboardInterrupt")
+        print("sioc: interrupted" + (f"; {run.path} is incomplete" if run and run.owned else ""),
+              file=sys.stderr)
+        return 130
+    except (SiocError, ValueError, RuntimeError, OSError) as exc:
+        wrote = _finish_quietly(run, "failed", f"{type(exc).__name__}: {exc}")
+        print(_one_line(exc, run if wrote else None), file=sys.stderr)
+        return _exit_code(exc)
+    except BaseException as exc:   # a bug: keep the traceback, but never leave 'running' behind
+        _finish_quietly(run, "failed", f"{type(exc).__name__}: {exc}")
+        raise
+    if run is not None:
+        try:
+            run.finish("completed" if code == 0 else "failed",
+                       error=None if code == 0 else f"exit code {code}")
+        except OSError as exc:
+            print(_one_line(exc, None) + f" (while marking {run.path} completed)", file=sys.stderr)
+            return 1
+    return code
+
+
+def _finish_quietly(run: RunDirectory | None, status: str, error: str) -> bool:
+    """Mark a run this process started as ``status``; True if the marker was written."""
+    if run is None or not run.owned:
+        return False
+    try:
+        run.finish(status, error=error)
+    except OSError:
+        return False
+    return True
 
 
 if __name__ == "__main__":  # pragma: no cover
