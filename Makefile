@@ -20,7 +20,7 @@ $(TESTSTAMP): $(STAMP)
 	touch $@
 
 demo: $(STAMP)
-	$(BIN)/sioc demo --out results/demo
+	$(BIN)/sioc demo --out results/demo --overwrite
 
 test: $(TESTSTAMP)
 	$(BIN)/python -m pytest -q -n 2
