@@ -10,6 +10,7 @@ import re
 import subprocess
 import sys
 import textwrap
+import time
 from pathlib import Path
 
 import pytest
@@ -173,8 +174,11 @@ def test_stale_build_temporaries_are_removed(cache):
     proc = subprocess.run([sys.executable, "-c", "import os; print(os.getpid())"], capture_output=True, text=True)
     stale = cache / f".x.so.{int(proc.stdout)}-abcdef.tmp"
     stale.write_bytes(b"\x7fELF half")
+    fresh = cache / f".y.so.{int(proc.stdout)}-abcdef.tmp"      # maybe a peer host's write
+    fresh.write_bytes(b"\x7fELF half")
+    os.utime(stale, (time.time() - 3600, time.time() - 3600))
     cbuild.build_library(_TINY, "tmp")
-    assert not stale.exists()
+    assert not stale.exists() and fresh.exists()
 
 
 def test_compile_error_is_typed(cache):

@@ -264,3 +264,12 @@ def test_table_csv_quotes_fields(tmp_path):
     assert all(len(r) == len(header) for r in back)
     assert back[1] == rows[0]
     assert back[2] == ["PD+FF", "random,path", "1.5", "nan", "multi\nline"]
+
+
+def test_legacy_result_needs_verify_false(tmp_path):
+    """A result written before manifests existed (plain metadata .json, no save id)."""
+    np.savez_compressed(tmp_path / "r.npz", t=np.arange(3.0), __metadata__=np.array('{"eta": 0.002}'))
+    (tmp_path / "r.json").write_text('{"eta": 0.002}\n')
+    with pytest.raises(ResultFileError, match="verify=False"):
+        Result.load(tmp_path / "r")
+    assert Result.load(tmp_path / "r", verify=False).metadata["eta"] == 0.002

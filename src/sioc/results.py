@@ -84,12 +84,16 @@ def _tmp_name(path: Path) -> Path:
     return path.with_name(f".{path.name}.{os.getpid()}-{uuid.uuid4().hex[:12]}.tmp")
 
 
-def clean_stale_temporaries(folder: Path) -> list[Path]:
+def clean_stale_temporaries(folder: Path, *, min_age: float = 0.0) -> list[Path]:
     """Delete temporaries (``.<name>.<pid>-<id>.tmp``) in ``folder`` left by killed writers.
 
-    Only files whose writing process no longer exists are removed, so concurrent
-    writers are never disturbed.  Returns the removed paths.
+    Only files whose writing process no longer exists (on this host) are removed, so
+    concurrent writers are never disturbed; ``min_age`` (seconds since the last
+    modification) also spares writers on other hosts of a shared folder.  Returns the
+    removed paths.
     """
+    import time
+    now = time.time()
     removed = []
     try:
         entries = list(Path(folder).iterdir())
@@ -99,6 +103,8 @@ def clean_stale_temporaries(folder: Path) -> list[Path]:
         m = _TMP_RE.match(p.name)
         if m and not _pid_alive(int(m["pid"])):
             try:
+                if min_age and now - p.stat().st_mtime < min_age:
+                    continue
                 p.unlink()
                 removed.append(p)
             except OSError:
@@ -389,7 +395,9 @@ class Result:
                                       "Result.load(..., verify=False) to read it anyway")
             raise ResultFileError(f"{npz}: no such result file")
         if man.get("format") != FORMAT:
-            raise ResultFileError(f"{jpath}: not a sioc result manifest (format={man.get('format')!r})")
+            raise ResultFileError(f"{jpath}: not a sioc result manifest (format={man.get('format')!r}); "
+                                  "a result saved before sioc wrote manifests loads with "
+                                  "Result.load(..., verify=False)")
         if man.get("version") != FORMAT_VERSION:
             raise ResultFileError(f"{jpath}: result format version {man.get('version')!r} is not "
                                   f"supported (this sioc reads version {FORMAT_VERSION})")

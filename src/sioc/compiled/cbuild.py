@@ -229,7 +229,7 @@ def _compile(sources: dict[str, str], name: str, cc: str, lib_path: Path, key: s
                "cflags": list(CFLAGS), "compiler": _compiler_version(cc),
                "bytes": len(data), "sha256": hashlib.sha256(data).hexdigest()}
     try:
-        clean_stale_temporaries(lib_path.parent)
+        clean_stale_temporaries(lib_path.parent, min_age=600.0)   # spare NFS peers
         atomic_write_bytes(lib_path, data)
         atomic_write_text(_sidecar(lib_path), json.dumps(sidecar, indent=2) + "\n")
     except OSError as exc:
