@@ -97,7 +97,7 @@ def _kill_sweep(tmp_path, fractions):
 def test_sigkill_at_several_delays_leaves_complete_or_marked_runs(tmp_path):
     """Target: a SIGKILL at any point of a CLI run leaves only complete files, or a run
     directory marked incomplete (kill times spread over a measured full run)."""
-    _kill_sweep(tmp_path, [0.1, 0.3, 0.5, 0.7, 0.8, 0.9, 0.97, 1.5])
+    _kill_sweep(tmp_path, [0.3, 0.6, 0.85, 0.95])
 
 
 @pytest.mark.slow

@@ -79,7 +79,8 @@ def _native_target(cc: str) -> str:
     """What ``cc`` resolves ``-march=native`` to on this machine (gcc: the cc1 line with
     ``-march=<cpu>`` and every ``-m<feature>``; clang: ``-target-cpu`` / ``-target-feature``)."""
     try:
-        proc = subprocess.run([cc, *CFLAGS, "-###", "-E", "-x", "c", os.devnull],
+        arch = [f for f in CFLAGS if f.startswith(("-march=", "-mcpu=", "-mtune="))]
+        proc = subprocess.run([cc, *arch, "-###", "-E", "-x", "c", os.devnull],
                               capture_output=True, text=True, timeout=30)
     except (OSError, subprocess.SubprocessError):
         return ""
