@@ -16,7 +16,6 @@ import pytest
 
 from sioc.compiled import compile_model
 from sioc.integrators import StepOptions, SymplecticStepper
-from sioc.integrators.symplectic import bind
 from sioc.model import quaternion as quat
 from sioc.robots import serial_arm
 from sioc.testing import (all_joints_model, check_jacobian, finite_difference_jacobian,
@@ -335,34 +334,21 @@ def test_newton_jacobian_eq34(case, variant):
 @pytest.mark.parametrize("variant", VARIANTS)
 def test_c_library_matches_casadi(case, variant):
     name, cm, rng, t, q, qdot = case
-    lib = bind(cm.library(variant))
+    lib = cm.library(variant)
+    ws = lib.workspace()
     n, s = cm.sizes.n, cm.sizes.s
-    nx = n + s
     qk, pk, x, tk, eta, sigma, fext = _newton_inputs(cm, rng, t, q, qdot)
     F_ref, J_ref, _ = (arr(a) for a in cm.step_residual(variant)(qk, pk, x, tk, eta, sigma, fext))
-    F_c = np.full(nx, np.nan)
-    J_c = np.full(nx * nx, np.nan)
-    buf = [np.ascontiguousarray(a, dtype=float) for a in (qk, pk, x, sigma, fext)]
-    ptr = lambda a: a.ctypes.data if a.size else None
-    lib.sioc_eval_newton(ptr(buf[0]), ptr(buf[1]), ptr(buf[2]), tk, eta, ptr(buf[3]), ptr(buf[4]),
-                         F_c.ctypes.data, J_c.ctypes.data)
-    J_c = J_c.reshape(nx, nx, order="F")
+    F_c, J_c = lib.eval_newton(ws, qk, pk, x, tk, eta, np.ravel(sigma), np.ravel(fext))
     np.testing.assert_allclose(F_c, F_ref.ravel(), rtol=1e-12, atol=1e-12 * np.abs(F_ref).max())
     np.testing.assert_allclose(J_c, J_ref, rtol=1e-12, atol=1e-12 * np.abs(J_ref).max())
     # the C inputs / outputs functions agree as well
-    A_c = np.full(n * max(1, cm.sizes.m), np.nan)
-    W_c = np.full(n * max(1, cm.sizes.d), np.nan)
-    lib.sioc_eval_inputs(buf[0].ctypes.data, A_c.ctypes.data, W_c.ctypes.data)
-    np.testing.assert_allclose(A_c[:n * cm.sizes.m].reshape(n, -1, order="F"), arr(cm.input_matrix(qk)),
-                               rtol=1e-12, atol=1e-14)
-    np.testing.assert_allclose(W_c[:n * cm.sizes.d].reshape(n, -1, order="F"),
-                               arr(cm.disturbance_matrix(qk)), rtol=1e-12, atol=1e-14)
-    r = cm.sizes.r
-    y_c, Y_c = np.full(r, np.nan), np.full(r * n, np.nan)
-    lib.sioc_eval_output(buf[0].ctypes.data, y_c.ctypes.data, Y_c.ctypes.data)
+    A_c, W_c = lib.eval_inputs(ws, qk)
+    np.testing.assert_allclose(A_c, arr(cm.input_matrix(qk)), rtol=1e-12, atol=1e-14)
+    np.testing.assert_allclose(W_c, arr(cm.disturbance_matrix(qk)), rtol=1e-12, atol=1e-14)
+    y_c, Y_c = lib.eval_output(ws, qk)
     np.testing.assert_allclose(y_c, flat(cm.output(qk)), rtol=1e-12, atol=1e-14)
-    np.testing.assert_allclose(Y_c.reshape(r, n, order="F"), arr(cm.output_jacobian(qk)),
-                               rtol=1e-12, atol=1e-14)
+    np.testing.assert_allclose(Y_c, arr(cm.output_jacobian(qk)), rtol=1e-12, atol=1e-14)
 
 
 @pytest.mark.parametrize("variant", VARIANTS)

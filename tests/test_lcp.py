@@ -523,14 +523,17 @@ def test_pivot_limit():
         assert lemke(M, q, max_pivots=full.pivots - 1).status is LCPStatus.PIVOT_LIMIT
 
 
-def test_solve_ioc_qp_raises_lcperror_on_pivot_limit():
+def test_solve_ioc_qp_pivot_limit_falls_back_to_verified_active_set():
+    """Lemke stopped by its pivot limit: the verified active-set fallback still returns the
+    exact saturated optimum (the QP is feasible, so a pivot limit is no reason to fail)."""
     zeta2 = np.eye(2)
     e = np.array([10.0, -10.0])
-    with pytest.raises(LCPError) as info:
-        solve_ioc_qp(zeta2, e, np.eye(2), np.eye(2), -np.ones(2), np.ones(2), max_pivots=1)
-    assert info.value.status == "PIVOT_LIMIT"
+    u1, res1 = solve_ioc_qp(zeta2, e, np.eye(2), np.eye(2), -np.ones(2), np.ones(2), max_pivots=1)
+    assert res1.method == "active-set" and res1.solved
     u, res = solve_ioc_qp(zeta2, e, np.eye(2), np.eye(2), -np.ones(2), np.ones(2))
+    assert res.method == "lemke"
     np.testing.assert_array_equal(u, [1.0, -1.0])   # u_unc = (5, -5) saturates
+    np.testing.assert_array_equal(u1, u)
 
 
 @pytest.mark.parametrize("q", [np.zeros(3), np.array([1.0, 0.0, 2.0]), np.array([3.0])])
@@ -549,8 +552,9 @@ def test_unconstrained_ioc_inside_box_is_trivial():
     e = rng.standard_normal(3)
     lcp = ioc_qp_to_lcp(zeta2, e, np.eye(3), np.eye(2), -1e3 * np.ones(2), 1e3 * np.ones(2))
     u, res = solve_ioc_qp(zeta2, e, np.eye(3), np.eye(2), -1e3 * np.ones(2), 1e3 * np.ones(2))
-    assert res.pivots == 0
-    np.testing.assert_array_equal(u, lcp.u_unc)
+    assert res.pivots == 0 and res.method == "unconstrained"
+    # u_unc by the C Cholesky solve vs scipy's: the same to rounding (cond(H) ~ 10)
+    np.testing.assert_allclose(u, lcp.u_unc, rtol=1e-14, atol=0)
 
 
 # --------------------------------------------------------------------------
@@ -599,29 +603,19 @@ def test_bounds_order_and_weights():
 
 def test_c_entry_point_rejects_invalid_input():
     lib = lcpmod._library()
-    assert lib.sioc_lemke_work_size(4) >= 4 * 4 and lib.sioc_lemke_iwork_size(4) >= 4
-    n = 2
-    DP = ctypes.POINTER(ctypes.c_double)
-    IP = ctypes.POINTER(ctypes.c_int)
-    work = np.zeros(lib.sioc_lemke_work_size(n))
-    iwork = np.zeros(lib.sioc_lemke_iwork_size(n), dtype=np.intc)
-    z = np.zeros(n)
-    w = np.zeros(n)
-    piv = ctypes.c_int(-7)
-
-    def call(M, q, nn=n):
-        M = np.asfortranarray(M, dtype=float)
-        q = np.ascontiguousarray(q, dtype=float)
-        return lib.sioc_lemke(nn, M.ctypes.data_as(DP), q.ctypes.data_as(DP),
-                              z.ctypes.data_as(DP), w.ctypes.data_as(DP), 0,
-                              work.ctypes.data_as(DP), iwork.ctypes.data_as(IP),
-                              ctypes.byref(piv))
-
-    assert call(np.array([[1.0, np.nan], [0, 1]]), [-1.0, -1.0]) == 3
-    assert piv.value == 0
-    assert call(np.eye(2), [-1.0, np.inf]) == 3
-    assert call(np.eye(2), [-1.0, -1.0], nn=0) == 3
-    assert call(np.eye(2), [-1.0, -2.0]) == 0
+    assert lib.work_size(4) >= 4 * 4 and lib.iwork_size(4) >= 4
+    rc, z, w, piv = lib.lemke(np.array([[1.0, np.nan], [0, 1]]), np.array([-1.0, -1.0]))
+    assert rc == 3 and piv == 0
+    assert lib.lemke(np.eye(2), np.array([-1.0, np.inf]))[0] == 3
+    rc, z, w, piv = lib.lemke(np.eye(2), np.array([-1.0, -2.0]))
+    assert rc == 0
     np.testing.assert_array_equal(z, [1.0, 2.0])
     np.testing.assert_array_equal(w, [0.0, 0.0])
-    assert piv.value == 3
+    assert piv == 3
+    # the typed binder refuses arrays of the wrong shape or dtype before C sees them
+    with pytest.raises(ShapeError):
+        lib.lemke(np.eye(3), np.array([-1.0, -2.0]))
+    with pytest.raises(ctypes.ArgumentError):
+        lib._lemke(2, np.eye(2, dtype=np.float32, order="F"), np.zeros(2), np.zeros(2),
+                   np.zeros(2), 0, np.zeros(16), np.zeros(8, dtype=np.intc),
+                   np.zeros(1, dtype=np.intc))

@@ -22,7 +22,6 @@ solve_ioc_qp
 """
 from __future__ import annotations
 
-import ctypes
 import enum
 import threading
 from dataclasses import dataclass
@@ -42,13 +41,18 @@ class LCPStatus(enum.Enum):
     SOLVED = 0
     """A complementary solution was found."""
     RAY_TERMINATION = 1
-    """Secondary ray: for copositive-plus ``M`` (e.g. PSD) the LCP is infeasible."""
+    """Lemke ended on a secondary ray.  In exact arithmetic, for copositive-plus ``M``
+    (e.g. PSD) this proves the LCP infeasible; in floating point it also happens on
+    feasible but ill-conditioned problems, so it proves nothing by itself.  Callers that
+    know their LCP is feasible (pass ``known_feasible=True``; the IOC solvers always do)
+    get :attr:`NUMERICAL_FAILURE` instead."""
     PIVOT_LIMIT = 2
     """The pivot limit was reached before termination."""
     NUMERICAL_FAILURE = 4
-    """Lemke terminated, but no attempt gave a solution passing the accuracy
-    check (normwise backward error <= 1e-9); only seen for very
-    ill-conditioned or knife-edge problems."""
+    """No solution passing the accuracy check was found (normwise backward error
+    <= 1e-9 for :func:`lemke`; the KKT check for :func:`solve_ioc_qp`), although
+    one may exist: a numerical failure on an ill-conditioned or knife-edge
+    problem, never a proof of infeasibility."""
 
 
 @dataclass(frozen=True)
@@ -65,12 +69,18 @@ class LCPResult:
         Number of pivots performed (0 when ``q >= 0``).
     status : LCPStatus
         How the algorithm ended.
+    method : str
+        ``"lemke"``; for :func:`solve_ioc_qp` also ``"unconstrained"`` (u_unc feasible,
+        no pivots) or ``"active-set"`` (Lemke's answer failed the KKT check and the
+        verified primal active-set fallback of ``csrc/iocqp.c`` solved the QP; z then
+        holds that solution's multipliers).
     """
 
     z: np.ndarray
     w: np.ndarray
     pivots: int
     status: LCPStatus
+    method: str = "lemke"
 
     @property
     def solved(self) -> bool:
@@ -80,13 +90,20 @@ class LCPResult:
 
 @dataclass(frozen=True)
 class IOCLCP:
-    """The LCP of an IOC box QP, eqs. (45)-(50).
+    """The LCP of an IOC box QP, eqs. (45)-(50), over the finite bounds only.
+
+    Row j belongs to input ``rows[j]`` and its upper (``signs[j] = +1``) or lower
+    (``-1``) bound; upper-bound rows come first.  With all 2m bounds finite this is
+    exactly the paper's LCP.  Infinite bounds never become active and get no row
+    (a huge finite stand-in would spoil the relative tolerances of Lemke's method).
 
     Attributes
     ----------
-    M : ndarray, shape (2m, 2m)
-        ``[[K1, -K1], [-K1, K1]]`` (symmetric positive semidefinite, singular).
-    q : ndarray, shape (2m,)
+    M : ndarray, shape (L, L), L <= 2m
+        ``M_jk = s_j s_k K1[a_j, a_k]``; for all-finite bounds ``[[K1, -K1], [-K1, K1]]``
+        (symmetric positive semidefinite).
+    q : ndarray, shape (L,)
+        ``q_j = s_j (b_j - u_unc[a_j])``; for all-finite bounds
         ``[u_max - u_unc; u_unc - u_min]``.
     K1 : ndarray, shape (m, m)
         ``H^{-1} / 2`` with ``H = zeta2^T Q zeta2 + R``.
@@ -94,6 +111,10 @@ class IOCLCP:
         ``2 K1 zeta2^T Q``.
     u_unc : ndarray, shape (m,)
         Unconstrained minimiser ``K2 e``.
+    rows : ndarray of int, shape (L,)
+        Input index a_j of each row.
+    signs : ndarray of float, shape (L,)
+        +1 for an upper-bound row, -1 for a lower-bound row.
     """
 
     M: np.ndarray
@@ -101,29 +122,26 @@ class IOCLCP:
     K1: np.ndarray
     K2: np.ndarray
     u_unc: np.ndarray
+    rows: np.ndarray
+    signs: np.ndarray
 
 
 _LIB = None
 _LIB_LOCK = threading.Lock()
-_DPTR = ctypes.POINTER(ctypes.c_double)
-_IPTR = ctypes.POINTER(ctypes.c_int)
 
 
-def _library() -> ctypes.CDLL:
-    """The compiled Lemke library (built on first use, then cached)."""
+def _library():
+    """The compiled Lemke + IOC-QP library, typed by :class:`sioc.compiled.binder.LCPLibrary`
+    (built on first use, then cached)."""
     global _LIB
     if _LIB is None:
         with _LIB_LOCK:
             if _LIB is None:
-                lib = build_library({"lemke.c": core_source("lemke.c")}, "sioc_lemke")
-                lib.sioc_lemke.restype = ctypes.c_int
-                lib.sioc_lemke.argtypes = [ctypes.c_int, _DPTR, _DPTR, _DPTR, _DPTR,
-                                           ctypes.c_int, _DPTR, _IPTR, _IPTR]
-                lib.sioc_lemke_work_size.restype = ctypes.c_int
-                lib.sioc_lemke_work_size.argtypes = [ctypes.c_int]
-                lib.sioc_lemke_iwork_size.restype = ctypes.c_int
-                lib.sioc_lemke_iwork_size.argtypes = [ctypes.c_int]
-                _LIB = lib
+                from .compiled.binder import LCPLibrary
+                lib = build_library({"lcp.c": '#include "lemke.inc"\n#include "iocqp.inc"\n',
+                                     "lemke.inc": core_source("lemke.c"),
+                                     "iocqp.inc": core_source("iocqp.c")}, "sioc_lcp")
+                _LIB = LCPLibrary(lib)
     return _LIB
 
 
@@ -146,7 +164,7 @@ def _as_vector(name: str, a, n: int) -> np.ndarray:
     return arr
 
 
-def lemke(M, q, *, max_pivots: int = 0) -> LCPResult:
+def lemke(M, q, *, max_pivots: int = 0, known_feasible: bool = False) -> LCPResult:
     """Solve the standard LCP ``w = M z + q, w >= 0, z >= 0, z^T w = 0``.
 
     Lemke's complementary pivoting method with covering vector ``e = 1`` and a
@@ -164,6 +182,9 @@ def lemke(M, q, *, max_pivots: int = 0) -> LCPResult:
         Pivot limit; ``<= 0`` selects the default ``50 (n + 1) + 100``.  It
         bounds the total over the (rare) restarts the C code makes after a
         ray or an inaccurate result (see ``sioc/csrc/lemke.c``).
+    known_feasible : bool, optional
+        The caller knows the LCP has a solution: a ray is then reported as
+        :attr:`LCPStatus.NUMERICAL_FAILURE`.
 
     Returns
     -------
@@ -187,21 +208,48 @@ def lemke(M, q, *, max_pivots: int = 0) -> LCPResult:
     n = M.shape[0]
     M = _as_matrix("M", M)
     q = _as_vector("q", q, n)
-    Mf = np.asfortranarray(M)
-    qc = np.ascontiguousarray(q)
-    lib = _library()
-    z = np.zeros(n)
-    w = np.zeros(n)
-    work = np.empty(max(1, lib.sioc_lemke_work_size(n)))
-    iwork = np.empty(max(1, lib.sioc_lemke_iwork_size(n)), dtype=np.intc)
-    piv = ctypes.c_int(0)
-    rc = lib.sioc_lemke(n, Mf.ctypes.data_as(_DPTR), qc.ctypes.data_as(_DPTR),
-                        z.ctypes.data_as(_DPTR), w.ctypes.data_as(_DPTR),
-                        int(max_pivots), work.ctypes.data_as(_DPTR),
-                        iwork.ctypes.data_as(_IPTR), ctypes.byref(piv))
+    rc, z, w, piv = _library().lemke(M, q, int(max_pivots))
     if rc == 3:  # pragma: no cover - inputs were validated above
         raise ShapeError("sioc_lemke rejected its input (non-finite or empty)")
-    return LCPResult(z=z, w=w, pivots=int(piv.value), status=LCPStatus(rc))
+    status = LCPStatus(rc)
+    if known_feasible and status is LCPStatus.RAY_TERMINATION:
+        status = LCPStatus.NUMERICAL_FAILURE
+    return LCPResult(z=z, w=w, pivots=piv, status=status)
+
+
+def _as_bounds(u_min, u_max, m):
+    lo = np.asarray(u_min, dtype=float)
+    hi = np.asarray(u_max, dtype=float)
+    for name, a in (("u_min", lo), ("u_max", hi)):
+        if a.shape != (m,):
+            raise ShapeError(f"{name} must have shape ({m},), got {a.shape}")
+        if np.any(np.isnan(a)):
+            raise ShapeError(f"{name} must not contain NaN")
+    if np.any(lo == np.inf) or np.any(hi == -np.inf):
+        raise OptionsError("u_min must be < +inf and u_max > -inf (an input bounded by an "
+                           "infinite value on the wrong side has no admissible value)")
+    bad = np.flatnonzero(lo > hi)
+    if bad.size:
+        i = int(bad[0])
+        raise OptionsError(f"u_min must not exceed u_max: input {i} has u_min = "
+                           f"{lo[i]!r} > u_max = {hi[i]!r}")
+    return lo, hi
+
+
+def _qp_data(zeta2, e, Q_hat, R_hat):
+    zeta2 = _as_matrix("zeta2", zeta2)
+    r, m = zeta2.shape
+    if m == 0 or r == 0:
+        raise ShapeError(f"zeta2 must have shape (r, m) with r, m >= 1, got {zeta2.shape}")
+    e = _as_vector("e", e, r)
+    Q = _as_matrix("Q_hat", Q_hat, (r, r))
+    R = _as_matrix("R_hat", R_hat, (m, m))
+    Qs = 0.5 * (Q + Q.T)
+    Rs = 0.5 * (R + R.T)
+    ZQ = zeta2.T @ Qs                       # (m, r)
+    H = ZQ @ zeta2 + Rs
+    H = 0.5 * (H + H.T)
+    return zeta2, e, ZQ, H, m
 
 
 def ioc_qp_to_lcp(zeta2, e, Q_hat, R_hat, u_min, u_max) -> IOCLCP:
@@ -232,12 +280,14 @@ def ioc_qp_to_lcp(zeta2, e, Q_hat, R_hat, u_min, u_max) -> IOCLCP:
     R_hat : array_like, shape (m, m)
         Input weight (symmetric; ``H`` must be positive definite).
     u_min, u_max : array_like, shape (m,)
-        Finite input bounds with ``u_min <= u_max``.
+        Input bounds with ``u_min <= u_max``; ``-inf`` / ``+inf`` entries (one- or
+        two-sided) are allowed and get no LCP row.
 
     Returns
     -------
     IOCLCP
-        ``M`` (2m, 2m), ``q`` (2m,), ``K1`` (m, m), ``K2`` (m, r), ``u_unc`` (m,).
+        ``M`` (L, L), ``q`` (L,), ``K1`` (m, m), ``K2`` (m, r), ``u_unc`` (m,),
+        ``rows``, ``signs`` (L,), L = number of finite bounds.
 
     Raises
     ------
@@ -246,25 +296,8 @@ def ioc_qp_to_lcp(zeta2, e, Q_hat, R_hat, u_min, u_max) -> IOCLCP:
     OptionsError
         If ``u_min > u_max`` for some input, or ``H`` is not positive definite.
     """
-    zeta2 = _as_matrix("zeta2", zeta2)
-    r, m = zeta2.shape
-    if m == 0 or r == 0:
-        raise ShapeError(f"zeta2 must have shape (r, m) with r, m >= 1, got {zeta2.shape}")
-    e = _as_vector("e", e, r)
-    Q = _as_matrix("Q_hat", Q_hat, (r, r))
-    R = _as_matrix("R_hat", R_hat, (m, m))
-    u_min = _as_vector("u_min", u_min, m)
-    u_max = _as_vector("u_max", u_max, m)
-    bad = np.flatnonzero(u_min > u_max)
-    if bad.size:
-        i = int(bad[0])
-        raise OptionsError(f"u_min must not exceed u_max: input {i} has u_min = "
-                           f"{u_min[i]!r} > u_max = {u_max[i]!r}")
-    Qs = 0.5 * (Q + Q.T)
-    Rs = 0.5 * (R + R.T)
-    ZQ = zeta2.T @ Qs                       # (m, r)
-    H = ZQ @ zeta2 + Rs
-    H = 0.5 * (H + H.T)
+    zeta2, e, ZQ, H, m = _qp_data(zeta2, e, Q_hat, R_hat)
+    u_min, u_max = _as_bounds(u_min, u_max, m)
     try:
         cho = scipy.linalg.cho_factor(H, lower=True, check_finite=False)
     except np.linalg.LinAlgError as exc:
@@ -276,14 +309,26 @@ def ioc_qp_to_lcp(zeta2, e, Q_hat, R_hat, u_min, u_max) -> IOCLCP:
     u_unc = scipy.linalg.cho_solve(cho, ZQ @ e, check_finite=False)
     if not (np.all(np.isfinite(K1)) and np.all(np.isfinite(u_unc))):
         raise OptionsError("H = zeta2^T Q_hat zeta2 + R_hat is numerically singular")
-    M = np.block([[K1, -K1], [-K1, K1]])
-    q = np.concatenate([u_max - u_unc, u_unc - u_min])
-    return IOCLCP(M=M, q=q, K1=K1, K2=K2, u_unc=u_unc)
+    up = np.flatnonzero(np.isfinite(u_max))
+    lo = np.flatnonzero(np.isfinite(u_min))
+    rows = np.concatenate([up, lo]).astype(int)
+    signs = np.concatenate([np.ones(up.size), -np.ones(lo.size)])
+    M = signs[:, None] * signs[None, :] * K1[np.ix_(rows, rows)]
+    b = np.concatenate([u_max[up], u_min[lo]])
+    q = signs * (b - u_unc[rows])
+    return IOCLCP(M=M, q=q, K1=K1, K2=K2, u_unc=u_unc, rows=rows, signs=signs)
 
 
 def solve_ioc_qp(zeta2, e, Q_hat, R_hat, u_min, u_max, *,
                  max_pivots: int = 0) -> tuple[np.ndarray, LCPResult]:
-    """Solve the input-saturated IOC QP of eq. (37) through its LCP.
+    """Solve the input-saturated IOC QP of eq. (37) exactly as the controller does.
+
+    The QP data H = zeta2^T Q zeta2 + R, g = zeta2^T Q e go to the same C routine
+    the controller core calls in every IOC iteration (``sioc_ioc_qp`` in
+    ``sioc/csrc/iocqp.c``): Cholesky of H, u_unc = H^-1 g; if u_unc violates a
+    bound, Lemke's algorithm on the LCP of eqs. (48)-(50) over the finite bounds
+    (see :func:`ioc_qp_to_lcp`), the free inputs re-solved on Lemke's active set,
+    a KKT check, and a verified primal active-set fallback if that check fails.
 
     Parameters
     ----------
@@ -296,41 +341,49 @@ def solve_ioc_qp(zeta2, e, Q_hat, R_hat, u_min, u_max, *,
     R_hat : array_like, shape (m, m)
         Input weight.
     u_min, u_max : array_like, shape (m,)
-        Input bounds, ``u_min <= u_max``.
+        Input bounds, ``u_min <= u_max``; +-inf allowed.
     max_pivots : int, optional
-        Pivot limit handed to :func:`lemke` (``<= 0``: default).
+        Pivot limit of Lemke's algorithm (``<= 0``: default); when it is hit, the
+        verified active-set fallback solves the QP.
 
     Returns
     -------
     u : ndarray, shape (m,)
-        Optimal inputs, eq. (46).  Inputs with a positive multiplier are set
-        exactly to their bound and the others are clipped into
-        ``[u_min, u_max]``, so the bounds hold exactly despite rounding.
+        Optimal inputs, eq. (46).  Inputs at an active bound equal it exactly; the
+        others lie within ``[u_min, u_max]``.
     result : LCPResult
-        The LCP result, ``z = [beta_upper; beta_lower]`` of shape (2m,).
+        ``z`` (L,) in the row order of :func:`ioc_qp_to_lcp` (the multipliers
+        ``[beta_upper; beta_lower]`` of the finite bounds), ``w`` (L,) the slacks
+        ``s_j (b_j - u)`` of the returned u (exactly zero at active bounds),
+        pivots, status and ``method``.
 
     Raises
     ------
     ShapeError, OptionsError
-        As :func:`ioc_qp_to_lcp`.
+        As :func:`ioc_qp_to_lcp` (OptionsError also when H is not positive definite).
     LCPError
-        If Lemke's algorithm does not find a solution (only possible through
-        the pivot limit or a numerically broken problem, since the QP is
-        feasible and ``M`` is PSD).  Fixed inputs (``u_min == u_max``) make
-        the LCP knife-edge (its feasible set has an empty interior); with
-        ``cond(H) >~ 1e7`` this can end in ``NUMERICAL_FAILURE``.
+        If neither Lemke nor the fallback yields a solution passing the KKT check
+        (status NUMERICAL_FAILURE: the QP is feasible, so this is never reported as
+        infeasibility).
     """
-    lcp = ioc_qp_to_lcp(zeta2, e, Q_hat, R_hat, u_min, u_max)
-    res = lemke(lcp.M, lcp.q, max_pivots=max_pivots)
-    if not res.solved:
-        raise LCPError(f"Lemke's algorithm failed on the IOC problem: {res.status.name} "
-                       f"after {res.pivots} pivots", status=res.status.name)
-    m = lcp.u_unc.shape[0]
-    beta = res.z[:m] - res.z[m:]
-    u = lcp.u_unc - lcp.K1 @ beta
-    lo = np.asarray(u_min, dtype=float)
-    hi = np.asarray(u_max, dtype=float)
-    # A positive multiplier means w_i = 0, i.e. the input sits exactly on its
-    # bound; snap it there and clip the rounding of the others into the box.
-    u = np.where(res.z[:m] > 0, hi, np.where(res.z[m:] > 0, lo, np.clip(u, lo, hi)))
-    return u, res
+    zeta2, e, ZQ, H, m = _qp_data(zeta2, e, Q_hat, R_hat)
+    lo, hi = _as_bounds(u_min, u_max, m)
+    g = ZQ @ e
+    st, u, u_unc, z2, info = _library().ioc_qp(H, g, lo, hi, max_pivots)
+    if st == 7:
+        raise OptionsError("H = zeta2^T Q_hat zeta2 + R_hat is not (numerically) positive "
+                           "definite; choose a positive definite R_hat")
+    if st == 8:  # pragma: no cover - inputs were validated above
+        raise ShapeError("sioc_ioc_qp rejected its input")
+    up = np.flatnonzero(np.isfinite(hi))
+    low = np.flatnonzero(np.isfinite(lo))
+    pivots = int(info[0])
+    if st != 0:
+        raise LCPError(f"IOC QP not solved: neither Lemke's algorithm (return code "
+                       f"{int(info[3])}, {pivots} pivots) nor the active-set fallback passed "
+                       "the KKT check (ill-conditioned H; the QP itself is feasible)",
+                       status=LCPStatus.NUMERICAL_FAILURE.name)
+    z = np.concatenate([z2[:m][up], z2[m:][low]])
+    w = np.concatenate([hi[up] - u[up], u[low] - lo[low]])
+    method = ("unconstrained", "lemke", "active-set")[int(info[2])]
+    return u, LCPResult(z=z, w=w, pivots=pivots, status=LCPStatus.SOLVED, method=method)

@@ -32,7 +32,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from ..errors import ModelError
+from ..errors import CompilationError, ModelError
 from ..model.assembly import Model
 from . import cbuild
 
@@ -242,30 +242,56 @@ class CompiledModel:
         self._libs[key] = fun
         return fun
 
-    def library(self, variant: str = "midpoint") -> ctypes.CDLL:
-        """Shared library with the generated model code and the C core for ``variant``."""
+    def library(self, variant: str = "midpoint"):
+        """The compiled model library for ``variant``: generated model code + the C core,
+        bound with checked signatures (:class:`sioc.compiled.binder.ModelLibrary`).
+
+        Raises
+        ------
+        CompilationError
+            If the library's compiled sizes (``sioc_sizes``) differ from :attr:`sizes`.
+        """
         key = ("lib", variant)
         if key not in self._libs:
-            self._libs[key] = _build_c_library(self, variant)
+            from .binder import ModelLibrary
+            raw = _build_c_library(self, variant)
+            self._libs[key] = ModelLibrary(raw, self.sizes, variant, self.model.name)
         return self._libs[key]
 
 
 def _build_c_library(cm: CompiledModel, variant: str) -> ctypes.CDLL:
+    """Generate and compile the model library of ``cm`` for ``variant``.
+
+    Everything comes from what the CompiledModel holds (its CasADi functions), never from
+    the Model builder, and the size macros are read off the generated functions, so
+    ``sioc_sizes`` reports what the code really computes (checked at load against
+    ``cm.sizes``)."""
     import casadi as cs
-    n, s, m, r, d, nf = (cm.sizes.n, cm.sizes.s, cm.sizes.m, cm.sizes.r, cm.sizes.d, cm.sizes.nf)
     res = cm.step_residual(variant)
-    sym = cm._sym
-    q = sym["q"]
     sx_in = res.sx_in()
     outs = res(*sx_in)
     newton = cs.Function("sioc_gen_newton", sx_in, outs[:2])
     momentum = cs.Function("sioc_gen_momentum", sx_in, [outs[2]])
-    A = cm.model.symbolic_input_matrix(q)
-    W = cm.model.symbolic_disturbance_matrix(q)
+    n = res.size1_in(0)
+    s = res.size1_in(2) - n
+    d = res.size1_in(5)
+    nf = res.size1_in(6) // 3
+    q = cs.SX.sym("q", n)
+    t = cs.SX.sym("t")
+    A = cm.input_matrix(q)
+    W = cm.disturbance_matrix(q)
     inputs = cs.Function("sioc_gen_inputs", [q], [cs.densify(A), cs.densify(W)])
-    y = cm.model.symbolic_outputs(q)
-    outputs = cs.Function("sioc_gen_output", [q], [cs.densify(y), cs.densify(cs.jacobian(y, q))])
-    phi = cs.Function("sioc_gen_phi", [q, sym["t"]], [cm.model.symbolic_constraints(q, sym["t"])])
+    y = cm.output(q)
+    outputs = cs.Function("sioc_gen_output", [q], [cs.densify(y), cs.densify(cm.output_jacobian(q))])
+    phi = cs.Function("sioc_gen_phi", [q, t], [cs.densify(cm.constraints(q, t))])
+    m = inputs.size2_out(0)
+    r = outputs.size1_out(0)
+    if phi.size1_out(0) != s or (n, s, m, r, d, nf) != tuple(
+            getattr(cm.sizes, k) for k in ("n", "s", "m", "r", "d", "nf")):
+        raise CompilationError(
+            f"model {cm.model.name!r}: the generated step has n={n}, s={s} (Phi: "
+            f"{phi.size1_out(0)} rows), m={m}, r={r}, d={d}, nf={nf}, but the CompiledModel has "
+            f"{cm.sizes}; the model was changed after compile_model (compile it again)")
     funcs = [newton, momentum, inputs, outputs, phi]
     cg = cs.CodeGenerator("sioc_model.c", {"with_header": False, "casadi_int": "long long int"})
     for f in funcs:
@@ -279,11 +305,11 @@ def _build_c_library(cm: CompiledModel, variant: str) -> ctypes.CDLL:
         defines += [f"#define {up}_SZ_ARG {f.sz_arg()}", f"#define {up}_SZ_RES {f.sz_res()}",
                     f"#define {up}_SZ_IW {max(1, f.sz_iw())}", f"#define {up}_SZ_W {max(1, f.sz_w())}"]
     text = gen + "\n/* ---- sioc sizes ---- */\n" + "\n".join(defines) + "\n"
-    sources = {"model.c": text + '#include "core.inc"\n#include "lemke.inc"\n',
+    sources = {"model.c": text + '#include "lemke.inc"\n#include "iocqp.inc"\n#include "core.inc"\n',
                "core.inc": cbuild.core_source("core.c"),
+               "iocqp.inc": cbuild.core_source("iocqp.c"),
                "lemke.inc": cbuild.core_source("lemke.c")}
-    lib = cbuild.build_library(sources, f"sioc_{cm.model.name}_{variant}")
-    return lib
+    return cbuild.build_library(sources, f"sioc_{cm.model.name}_{variant}")
 
 
 def compile_model(model: Model) -> CompiledModel:

@@ -36,11 +36,11 @@ import numpy as np
 from ..compiled.functions import CompiledModel
 from ..compiled.initial_state import InitialState, project_positions, project_velocities
 from ..errors import ConvergenceError, LCPError, MeasurementError, OptionsError
-from ..integrators.symplectic import STATUS_MESSAGES, StepStatus, bind, validate_step_settings
+from ..integrators.symplectic import STATUS_MESSAGES, StepStatus, validate_step_settings
 from .base import PlantState, as_bounds, as_weight_matrix, check_bounds
 from .references import Reference, make_reference
 
-__all__ = ["IOCOptions", "SymplecticIOC"]
+__all__ = ["IOCOptions", "SymplecticIOC", "IOCQPDebug"]
 
 
 @dataclass(frozen=True)
@@ -162,7 +162,8 @@ class SymplecticIOC:
         self.Q, self.R, self.u_min, self.u_max, self.Qv = self.options.resolved(sz.m, sz.r)
         self.reference: Reference = make_reference(reference, sz.r)
         self.disturbance = disturbance
-        self.lib = bind(model.library(self.options.variant))
+        self.lib = model.library(self.options.variant)
+        self._ws = self.lib.workspace()      # own C workspace: controllers may run in threads
         eta = self.options.eta
         # the C core takes Q + Qv/eta^2 and Qv/eta^2 (see set_velocity_term in core.c)
         self._Qvf = np.asfortranarray(self.Qv / eta ** 2)
@@ -176,16 +177,14 @@ class SymplecticIOC:
         self._info = np.zeros(8)
         self._M = model.mass_matrix
         o = self.options
-        ptr = lambda a: a.ctypes.data
-        self._args = [ptr(self._qk), ptr(self._pk), ptr(self._lk), 0.0, o.eta, ptr(self._yref),
-                      ptr(self._sig), ptr(self._fext), ptr(self._Qf), ptr(self._Rf),
-                      ptr(self._lo), ptr(self._hi), o.eps, int(o.max_iter), 1,
-                      ptr(self._q1), ptr(self._l1), ptr(self._p1), ptr(self._u), ptr(self._info),
-                      ptr(self._Qvf), ptr(self._yref_k)]
-        self._cstep = self.lib.sioc_ioc_step
+        # sioc_ioc_step with its buffer addresses resolved once (see sioc.compiled.binder)
+        self._hot = self.lib.ioc_step_call(
+            self._ws, self._qk, self._pk, self._lk, self._yref, self._sig, self._fext, self._Qf,
+            self._Rf, self._lo, self._hi, self._q1, self._l1, self._p1, self._u, self._info,
+            self._Qvf, self._yref_k, eta=o.eta, eps=o.eps, max_iter=o.max_iter)
         self._velocity_term = bool(np.any(self.Qv != 0))
         self._yref_time = None      # time of the reference held in self._yref
-        self._phi_max = self.lib.sioc_phi_max
+        self._phi_max = self.lib.phi_max_call(self._ws)   # f(q address, t), q checked by caller
         self.k = 0
         self.iterations = 0
         self.pivots = 0
@@ -278,9 +277,7 @@ class SymplecticIOC:
                 self._sig[:sz.d] = 0.0
         if sz.nf:
             self._fext[:3 * sz.nf] = self.model.point_force_values(t + eta / 2)
-        args = self._args
-        args[3] = t
-        st = self._cstep(*args)
+        st = self._hot(t)
         self.iterations = int(self._info[0])
         self.pivots = int(self._info[3])
         self.relaxations = int(self._info[5])
@@ -315,21 +312,118 @@ class SymplecticIOC:
         sz, o = self.sizes, self.options
         N = sz.n + sz.s
         x0 = np.concatenate([self._q1, self._l1])
-        xo = np.zeros(N); uo = np.zeros(sz.m)
         Jpsi = np.zeros((N, N))
-        p = lambda a: a.ctypes.data
         # psi uses the same q_k, p_k, reference and disturbance as the last step
         def psi(x):
-            xx = np.ascontiguousarray(x)
-            st = self.lib.sioc_ioc_psi(p(self._qk), p(self._pk), p(xx), t, o.eta, p(self._yref),
-                                       p(self._sig), p(self._fext), p(self._Qf), p(self._Rf),
-                                       p(self._lo), p(self._hi), p(xo), p(uo), p(self._Qvf), p(self._yref_k))
+            st, xo, _ = self.lib.ioc_psi(self._ws, self._qk, self._pk, x, t, o.eta, self._yref,
+                                         self._sig, self._fext, self._Qf, self._Rf, self._lo,
+                                         self._hi, self._Qvf, self._yref_k)
             if st != 0:
                 raise ConvergenceError(f"psi evaluation failed at t = {t}: {STATUS_MESSAGES[StepStatus(st)]}")
-            return xo.copy()
+            return xo
         for i in range(N):
             h = rel_step * max(1.0, abs(x0[i]))
             xp = x0.copy(); xp[i] += h
             xm = x0.copy(); xm[i] -= h
             Jpsi[:, i] = (psi(xp) - psi(xm)) / (2 * h)
         return float(np.abs(np.linalg.eigvals(Jpsi)).max())
+
+    @property
+    def qp_fallbacks(self) -> int:
+        """QPs of the last step solved by the verified active-set fallback instead of Lemke
+        (see ``sioc/csrc/iocqp.c``; 0 on normal steps)."""
+        return int(self._info[7])
+
+    def debug_qp(self, t: float, state, x=None) -> "IOCQPDebug":
+        """The IOC QP of eq (37) exactly as the C core forms and solves it at one iterate.
+
+        Parameters
+        ----------
+        t : float
+            Sampling time t_k (s).
+        state : PlantState
+            Measured state at t_k (processed as by :meth:`step`: projection, momentum).
+        x : array_like (n+s,), optional
+            Newton iterate x^(j) = (q^(j), lambda^(j)); default x^(0) = (q_k, lambda_k).
+
+        Returns
+        -------
+        IOCQPDebug
+            H, g, u_unc, z, u and the data zeta2, e, vd of that iteration.  Overwrites the
+            controller's measurement buffers (like :meth:`step`) but does not advance it.
+        """
+        sz, o = self.sizes, self.options
+        self._measured(t, state)
+        yref = np.array(self.reference(t + o.eta), dtype=float).reshape(sz.r)
+        yref_k = np.array(self.reference(t), dtype=float).reshape(sz.r)
+        sig = np.zeros(max(1, sz.d))
+        if sz.d and o.disturbance_known and self.disturbance is not None:
+            sig[:sz.d] = self.disturbance(t + o.eta / 2)
+        fext = np.zeros(max(1, 3 * sz.nf))
+        if sz.nf:
+            fext[:3 * sz.nf] = self.model.point_force_values(t + o.eta / 2)
+        if x is None:
+            x = np.concatenate([self._qk, self._lk])
+        x = np.asarray(x, dtype=float)
+        if x.shape != (sz.n + sz.s,):
+            raise OptionsError(f"x must have shape ({sz.n + sz.s},), got {x.shape}")
+        out = self.lib.ioc_debug(self._ws, self._qk, self._pk, x, t, o.eta, yref, sig, fext,
+                                 self._Qf, self._Rf, self._lo, self._hi, self._Qvf, yref_k)
+        info = out["qpinfo"]
+        return IOCQPDebug(
+            status=StepStatus(out["status"]), H=out["H"], g=out["g"], u_unc=out["u_unc"],
+            z=out["z"], u=out["u"], zeta2=out["zeta2"], e=out["e"], vd=out["vd"],
+            x_new=out["x_new"], Q=np.array(self._Qf), Qv=np.array(self._Qvf), R=np.array(self._Rf),
+            u_min=self._lo.copy(), u_max=self._hi.copy(), q_k=self._qk.copy(), y_ref=yref,
+            y_ref_k=yref_k, pivots=int(info[0]), lcp_rows=int(info[1]),
+            method=("unconstrained", "lemke", "active-set")[int(info[2])])
+
+
+@dataclass(frozen=True)
+class IOCQPDebug:
+    """One IOC iteration's QP as solved by the C core (from :meth:`SymplecticIOC.debug_qp`).
+
+    The QP is  min_u u' H u - 2 g' u  s.t.  u_min <= u <= u_max, i.e. eq (37) with the
+    velocity term:  |e - zeta2 u|^2_{Q - Qv} + |e - d_k - zeta2 u|^2_{Qv} + |u|^2_R  with
+    ``Q`` here the core's Q_hat + Qv (Qv = Qv_hat / eta^2) and Qv d_k = vd.
+
+    Attributes
+    ----------
+    status : StepStatus
+    H : ndarray (m, m)       zeta2' Q zeta2 + R
+    g : ndarray (m,)         zeta2' Q e - zeta2' vd
+    u_unc : ndarray (m,)     H^-1 g, the unconstrained optimum
+    z : ndarray (2m,)        [beta_upper; beta_lower] (zero for infinite bounds)
+    u : ndarray (m,)         the QP solution (before any relaxation of the input update)
+    zeta2 : ndarray (r, m)   output sensitivity (eq 40) at the iterate
+    e : ndarray (r,)         zeta1 - y~_{k+1} (eq 39), m
+    vd : ndarray (r,)        Qv (y(q_k) - y~_k) of the velocity term (zero when Qv = 0)
+    x_new : ndarray (n+s,)   x^(j+1) = xi1 - xi2 u (eq 35)
+    Q, Qv, R, u_min, u_max   the weights and bounds the core used
+    q_k, y_ref, y_ref_k      measured q_k, y~(t_k + eta), y~(t_k)
+    pivots : int             Lemke pivots
+    lcp_rows : int           rows of the LCP (finite bounds only)
+    method : str             "unconstrained", "lemke" or "active-set" (verified fallback)
+    """
+
+    status: StepStatus
+    H: np.ndarray
+    g: np.ndarray
+    u_unc: np.ndarray
+    z: np.ndarray
+    u: np.ndarray
+    zeta2: np.ndarray
+    e: np.ndarray
+    vd: np.ndarray
+    x_new: np.ndarray
+    Q: np.ndarray
+    Qv: np.ndarray
+    R: np.ndarray
+    u_min: np.ndarray
+    u_max: np.ndarray
+    q_k: np.ndarray
+    y_ref: np.ndarray
+    y_ref_k: np.ndarray
+    pivots: int
+    lcp_rows: int
+    method: str

@@ -282,48 +282,44 @@ class _RpropLibrary:
     """The RPROP loop in C around the generated cost+gradient function (one ctypes call per step)."""
 
     def __init__(self, F, nu: int):
-        import ctypes
         import casadi as cs
         from ..compiled import cbuild
+        from ..compiled.binder import RpropLibrary
         cg = cs.CodeGenerator("sioc_nmpc1.c", {"with_header": False, "casadi_int": "long long int"})
         cg.add(F)
         nx = F.nnz_out(2)
         defs = (f"#define SIOC_SZ_ARG {max(1, F.sz_arg())}\n#define SIOC_SZ_RES {max(1, F.sz_res())}\n"
                 f"#define SIOC_NU {nu}\n#define SIOC_NX {nx}\n")
         lib = cbuild.build_library({"sioc_nmpc1.c": cg.dump() + defs + _RPROP_C}, "sioc_nmpc1_rprop")
-        fn = lib.sioc_nmpc1_rprop
-        d, i = ctypes.c_double, ctypes.c_int
-        vp = ctypes.c_void_p
-        fn.argtypes = [vp, vp, vp, vp, vp, vp, i, d, d, d, d, d, vp, vp, vp, vp]
-        fn.restype = i
-        self._lib, self._fn = lib, fn
-        self._iw = np.zeros(max(1, F.sz_iw()), dtype=np.int64)
-        self._w = np.zeros(max(1, F.sz_w()))
-        self._J = np.zeros(1)
-        self._its = np.zeros(1, dtype=np.int32)
+        if F.nnz_in(1) != nu:
+            raise OptionsError(f"NMPC1: the cost function takes {F.nnz_in(1)} inputs, expected {nu}")
+        self._bind = RpropLibrary(lib, F.nnz_in(0), nu, F.nnz_in(2), F.nnz_in(3), F.sz_iw(), F.sz_w())
         self._bufs = {}
 
     def _f(self, name, a):
-        """A C-contiguous column-major float copy of ``a`` kept alive in a named buffer."""
+        """A C-contiguous column-major float copy of ``a`` kept alive in a named buffer,
+        sized as the binder declares (an empty disturbance is one zero)."""
         b = self._bufs.get(name)
         flat = np.ravel(a, order="F")
-        if b is None or b.size != flat.size:
-            b = np.empty(flat.size)
+        size = self._bind.sizes[name]
+        if b is None:
+            b = np.zeros(size)
             self._bufs[name] = b
-        b[:] = flat
+        if flat.size != size and not (name == "S" and flat.size == 0):
+            raise OptionsError(f"NMPC1: {name} has {flat.size} entries, the cost function "
+                               f"expects {size}")
+        b[:flat.size] = flat
         return b
 
     def run(self, x0, U, Yr, S, lo, hi, o):
         """RPROP in place on U (m, N); returns (status, iterations, final cost)."""
         Ub = self._f("U", U)
-        args = [self._f("x0", x0).ctypes.data, Ub.ctypes.data, self._f("Y", Yr).ctypes.data,
-                self._f("S", S).ctypes.data if np.size(S) else self._f("S", np.zeros(1)).ctypes.data,
-                self._f("lo", lo).ctypes.data, self._f("hi", hi).ctypes.data]
-        st = self._fn(*args, int(o.rprop_iterations), o.rprop_step_init, o.rprop_step_min, o.rprop_step_max,
-                      o.rprop_increase, o.rprop_decrease, self._J.ctypes.data, self._its.ctypes.data,
-                      self._iw.ctypes.data, self._w.ctypes.data)
+        st, its, J = self._bind.run(self._f("x0", x0), Ub, self._f("Y", Yr), self._f("S", S),
+                                    self._f("lo", lo), self._f("hi", hi), o.rprop_iterations,
+                                    o.rprop_step_init, o.rprop_step_min, o.rprop_step_max,
+                                    o.rprop_increase, o.rprop_decrease)
         U[:] = Ub.reshape(U.shape[1], U.shape[0]).T
-        return int(st), int(self._its[0]), float(self._J[0])
+        return st, its, J
 
 
 class NMPC1(_NMPCBase):

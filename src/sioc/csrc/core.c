@@ -7,9 +7,12 @@
  *   sioc_gen_inputs(q)                                  -> A(q), W(q)
  *   sioc_gen_output(q)                                  -> y(q), dy/dq
  *   sioc_gen_phi(q, t)                                  -> Phi(q, t)
- * and the size macros SIOC_N, SIOC_S, SIOC_M, SIOC_R, SIOC_D, SIOC_NF.
- * All matrices are dense, column-major.  No allocation: static scratch only
- * (one library instance is not re-entrant across threads).
+ * and the size macros SIOC_N, SIOC_S, SIOC_M, SIOC_R, SIOC_D, SIOC_NF; lemke.c and
+ * iocqp.c (the IOC QP of eq 37 through the LCP of eqs 48-50) are included before it.
+ * All matrices are dense, column-major.  No allocation and no static data: every
+ * exported function takes a caller-allocated workspace (sioc_workspace_size() bytes,
+ * 8-byte aligned) as its first argument, so the library is re-entrant: concurrent
+ * calls are safe as long as each thread passes its own workspace.
  */
 #include <math.h>
 #include <string.h>
@@ -21,97 +24,96 @@
 #define SIOC_R1 SIOC_MAX1(SIOC_R)
 #define SIOC_D1 SIOC_MAX1(SIOC_D)
 
-int sioc_lemke(int n, const double* M, const double* q, double* z, double* w,
-               int max_pivots, double* work, int* iwork, int* pivots);
 int sioc_lemke_work_size(int n);
 int sioc_lemke_iwork_size(int n);
 
-/* status codes shared with Python (sioc.integrators / sioc.controllers) */
-enum { SIOC_OK = 0, SIOC_NOT_CONVERGED = 1, SIOC_NONFINITE = 2, SIOC_SINGULAR = 3,
-       SIOC_LCP_RAY = 4, SIOC_LCP_PIVOT_LIMIT = 5, SIOC_BOUND_VIOLATION = 6,
-       SIOC_SINGULAR_H = 7, SIOC_LCP_INVALID = 8, SIOC_LCP_NUMERICAL = 9 };
+/* Caller-allocated workspace: every scratch array of one caller (a stepper or a
+ * controller).  Nothing here is static, so one library serves any number of threads
+ * as long as each passes its own workspace (sioc_workspace_size() bytes, 8-aligned). */
+typedef struct {
+  double F[SIOC_NX];
+  double J[SIOC_NX * SIOC_NX];
+  double Jc[SIOC_NX * SIOC_NX];      /* copy of J (bench_phase) */
+  int piv[SIOC_NX];
+  double x[SIOC_NX];
+  double xn[SIOC_NX];
+  double dx[SIOC_NX];
+  double A[SIOC_N * SIOC_M1];
+  double W[SIOC_N * SIOC_D1];
+  double B[SIOC_NX * SIOC_M1];
+  double xi2[SIOC_NX * SIOC_M1];
+  double y[SIOC_R1];
+  double Yq[SIOC_R1 * SIOC_N];
+  double phi[SIOC_MAX1(SIOC_S)];
+  double vd[SIOC_R1];      /* Qv' (y(q_k) - y~_k) of the velocity term (zero when Qv = 0) */
+  double yk[SIOC_R1], Yk[SIOC_R1 * SIOC_N];
+  double dummy[4];
+  /* IOC QP of one iteration */
+  double zeta1[SIOC_R1], zeta2[SIOC_R1 * SIOC_M1], e[SIOC_R1], QZ[SIOC_R1 * SIOC_M1];
+  double H[SIOC_M1 * SIOC_M1], g[SIOC_M1], uunc[SIOC_M1], z[2 * SIOC_M1], uqp[SIOC_M1];
+  double uprev[SIOC_M1];
+  double qpinfo[8];
+  double qp_work[SIOC_IOC_QP_WORK(SIOC_M1)];
+  int qp_iwork[SIOC_IOC_QP_IWORK(SIOC_M1)];
+  /* CasADi work arrays */
+  long long int iw_newton[SIOC_GEN_NEWTON_SZ_IW];
+  double w_newton[SIOC_GEN_NEWTON_SZ_W];
+  long long int iw_mom[SIOC_GEN_MOMENTUM_SZ_IW];
+  double w_mom[SIOC_GEN_MOMENTUM_SZ_W];
+  long long int iw_inp[SIOC_GEN_INPUTS_SZ_IW];
+  double w_inp[SIOC_GEN_INPUTS_SZ_W];
+  long long int iw_out[SIOC_GEN_OUTPUT_SZ_IW];
+  double w_out[SIOC_GEN_OUTPUT_SZ_W];
+  long long int iw_phi[SIOC_GEN_PHI_SZ_IW];
+  double w_phi[SIOC_GEN_PHI_SZ_W];
+} sioc_ws;
 
-static double g_F[SIOC_NX];
-static double g_J[SIOC_NX * SIOC_NX];
-static int g_piv[SIOC_NX];
-static double g_x[SIOC_NX];
-static double g_xn[SIOC_NX];
-static double g_dx[SIOC_NX];
-static double g_A[SIOC_N * SIOC_M1];
-static double g_W[SIOC_N * SIOC_D1];
-static double g_B[SIOC_NX * SIOC_M1];
-static double g_xi2[SIOC_NX * SIOC_M1];
-static double g_y[SIOC_R1];
-static double g_Yq[SIOC_R1 * SIOC_N];
-static double g_phi[SIOC_MAX1(SIOC_S)];
-static double g_vd[SIOC_R1];      /* Qv' e_k of the velocity term (zero when Qv = 0) */
-static double g_yk[SIOC_R1], g_Yk[SIOC_R1 * SIOC_N];
-static double g_dummy[4];
-
-static long long int g_iw_newton[SIOC_GEN_NEWTON_SZ_IW];
-static double g_w_newton[SIOC_GEN_NEWTON_SZ_W];
-static long long int g_iw_mom[SIOC_GEN_MOMENTUM_SZ_IW];
-static double g_w_mom[SIOC_GEN_MOMENTUM_SZ_W];
-static long long int g_iw_inp[SIOC_GEN_INPUTS_SZ_IW];
-static double g_w_inp[SIOC_GEN_INPUTS_SZ_W];
-static long long int g_iw_out[SIOC_GEN_OUTPUT_SZ_IW];
-static double g_w_out[SIOC_GEN_OUTPUT_SZ_W];
-static long long int g_iw_phi[SIOC_GEN_PHI_SZ_IW];
-static double g_w_phi[SIOC_GEN_PHI_SZ_W];
-
-#define LCP_N (2 * SIOC_M1)
-static double g_lcp_M[LCP_N * LCP_N];
-static double g_lcp_q[LCP_N];
-static double g_lcp_z[LCP_N];
-static double g_lcp_w[LCP_N];
-static double g_lcp_work[(2 * LCP_N + 4) * (2 * LCP_N + 4) + 8 * LCP_N + 64];
-static int g_lcp_iwork[8 * LCP_N + 64];
-
-static const double* ptr_or_dummy(const double* p) { return p ? p : g_dummy; }
+static const double* ptr_or_dummy(sioc_ws* ws, const double* p) { return p ? p : ws->dummy; }
 
 /* ------------------------------------------------------------------ model calls */
-static void eval_newton(const double* qk, const double* pk, const double* x, double tk,
-                        double eta, const double* sigma, const double* fext,
+static void eval_newton(sioc_ws* ws, const double* qk, const double* pk, const double* x,
+                        double tk, double eta, const double* sigma, const double* fext,
                         double* F, double* J) {
   const double* arg[SIOC_GEN_NEWTON_SZ_ARG];
   double* res[SIOC_GEN_NEWTON_SZ_RES];
   arg[0] = qk; arg[1] = pk; arg[2] = x; arg[3] = &tk; arg[4] = &eta;
-  arg[5] = ptr_or_dummy(sigma); arg[6] = ptr_or_dummy(fext);
+  arg[5] = ptr_or_dummy(ws, sigma); arg[6] = ptr_or_dummy(ws, fext);
   res[0] = F; res[1] = J;
-  sioc_gen_newton(arg, res, g_iw_newton, g_w_newton, 0);
+  sioc_gen_newton(arg, res, ws->iw_newton, ws->w_newton, 0);
 }
 
-static void eval_momentum(const double* qk, const double* pk, const double* x, double tk,
-                          double eta, const double* sigma, const double* fext, double* p1) {
+static void eval_momentum(sioc_ws* ws, const double* qk, const double* pk, const double* x,
+                          double tk, double eta, const double* sigma, const double* fext,
+                          double* p1) {
   const double* arg[SIOC_GEN_MOMENTUM_SZ_ARG];
   double* res[SIOC_GEN_MOMENTUM_SZ_RES];
   arg[0] = qk; arg[1] = pk; arg[2] = x; arg[3] = &tk; arg[4] = &eta;
-  arg[5] = ptr_or_dummy(sigma); arg[6] = ptr_or_dummy(fext);
+  arg[5] = ptr_or_dummy(ws, sigma); arg[6] = ptr_or_dummy(ws, fext);
   res[0] = p1;
-  sioc_gen_momentum(arg, res, g_iw_mom, g_w_mom, 0);
+  sioc_gen_momentum(arg, res, ws->iw_mom, ws->w_mom, 0);
 }
 
-static void eval_inputs(const double* q, double* A, double* W) {
+static void eval_inputs(sioc_ws* ws, const double* q, double* A, double* W) {
   const double* arg[SIOC_GEN_INPUTS_SZ_ARG];
   double* res[SIOC_GEN_INPUTS_SZ_RES];
   arg[0] = q; res[0] = A; res[1] = W;
-  sioc_gen_inputs(arg, res, g_iw_inp, g_w_inp, 0);
+  sioc_gen_inputs(arg, res, ws->iw_inp, ws->w_inp, 0);
 }
 
-static void eval_output(const double* q, double* y, double* Yq) {
+static void eval_output(sioc_ws* ws, const double* q, double* y, double* Yq) {
   const double* arg[SIOC_GEN_OUTPUT_SZ_ARG];
   double* res[SIOC_GEN_OUTPUT_SZ_RES];
   arg[0] = q; res[0] = y; res[1] = Yq;
-  sioc_gen_output(arg, res, g_iw_out, g_w_out, 0);
+  sioc_gen_output(arg, res, ws->iw_out, ws->w_out, 0);
 }
 
-static double eval_phi_max(const double* q, double t) {
+static double eval_phi_max(sioc_ws* ws, const double* q, double t) {
   const double* arg[SIOC_GEN_PHI_SZ_ARG];
   double* res[SIOC_GEN_PHI_SZ_RES];
   double m = 0.0;
-  arg[0] = q; arg[1] = &t; res[0] = g_phi;
-  sioc_gen_phi(arg, res, g_iw_phi, g_w_phi, 0);
-  for (int i = 0; i < SIOC_S; i++) { double a = fabs(g_phi[i]); if (!(a <= m)) m = a; }
+  arg[0] = q; arg[1] = &t; res[0] = ws->phi;
+  sioc_gen_phi(arg, res, ws->iw_phi, ws->w_phi, 0);
+  for (int i = 0; i < SIOC_S; i++) { double a = fabs(ws->phi[i]); if (!(a <= m)) m = a; }
   return m;
 }
 
@@ -178,40 +180,46 @@ static double norm_inf(const double* v, int N) {
 }
 
 /* B(q_k) = (eta/2) [I; 0] A(q_k)  (eq 32), stored NX x M */
-static void build_B(double eta) {
-  memset(g_B, 0, sizeof(g_B));
+static void build_B(sioc_ws* ws, double eta) {
+  memset(ws->B, 0, sizeof(ws->B));
   for (int c = 0; c < SIOC_M; c++)
-    for (int i = 0; i < SIOC_N; i++) g_B[i + c * SIOC_NX] = 0.5 * eta * g_A[i + c * SIOC_N];
+    for (int i = 0; i < SIOC_N; i++) ws->B[i + c * SIOC_NX] = 0.5 * eta * ws->A[i + c * SIOC_N];
 }
 
 /* ------------------------------------------------------------------ exported API */
+/* Sizes compiled into this library: n, s, m, r, d, nf, variant (1 = start). */
 int sioc_sizes(int* out) {
   out[0] = SIOC_N; out[1] = SIOC_S; out[2] = SIOC_M; out[3] = SIOC_R; out[4] = SIOC_D;
   out[5] = SIOC_NF; out[6] = SIOC_VARIANT_START;
   return 0;
 }
 
+/* Bytes of one workspace (allocate with 8-byte alignment, e.g. a float64 array). */
+int sioc_workspace_size(void) { return (int)sizeof(sioc_ws); }
+
 int sioc_noop(void) { return 0; }
 
-int sioc_eval_newton(const double* qk, const double* pk, const double* x, double tk, double eta,
-                     const double* sigma, const double* fext, double* F, double* J) {
-  eval_newton(qk, pk, x, tk, eta, sigma, fext, F, J);
+int sioc_eval_newton(void* wsp, const double* qk, const double* pk, const double* x, double tk,
+                     double eta, const double* sigma, const double* fext, double* F, double* J) {
+  eval_newton((sioc_ws*)wsp, qk, pk, x, tk, eta, sigma, fext, F, J);
   return 0;
 }
 
-int sioc_eval_inputs(const double* q, double* A, double* W) {
-  eval_inputs(q, A ? A : g_A, W ? W : g_W);
+int sioc_eval_inputs(void* wsp, const double* q, double* A, double* W) {
+  sioc_ws* ws = (sioc_ws*)wsp;
+  eval_inputs(ws, q, A ? A : ws->A, W ? W : ws->W);
   return 0;
 }
 
-int sioc_eval_output(const double* q, double* y, double* Yq) {
-  eval_output(q, y, Yq);
+int sioc_eval_output(void* wsp, const double* q, double* y, double* Yq) {
+  eval_output((sioc_ws*)wsp, q, y, Yq);
   return 0;
 }
 
-int sioc_lu_solve(double* J, double* b) {
-  if (lu_factor(J, g_piv, SIOC_NX)) return SIOC_SINGULAR;
-  lu_solve(J, g_piv, b, SIOC_NX);
+int sioc_lu_solve(void* wsp, double* J, double* b) {
+  sioc_ws* ws = (sioc_ws*)wsp;
+  if (lu_factor(J, ws->piv, SIOC_NX)) return SIOC_SINGULAR;
+  lu_solve(J, ws->piv, b, SIOC_NX);
   return 0;
 }
 
@@ -220,83 +228,89 @@ int sioc_lu_solve(double* J, double* b) {
  * test (51) ||x^(j+1) - x^(j)|| / ||x^(j+1)|| < eps, then the momentum update.
  * info[0] iterations, info[1] inf-norm of F^ at the last evaluated iterate,
  * info[2] last relative change, info[3] max |Phi(q_{k+1})| (if want_phi).        */
-int sioc_step(const double* qk, const double* pk, const double* lamk, double tk, double eta,
-              const double* u, const double* sigma, const double* fext, double eps, int maxit,
-              int want_phi, double* q1, double* lam1, double* p1, double* info) {
+int sioc_step(void* wsp, const double* qk, const double* pk, const double* lamk, double tk,
+              double eta, const double* u, const double* sigma, const double* fext, double eps,
+              int maxit, int want_phi, double* q1, double* lam1, double* p1, double* info) {
+  sioc_ws* ws = (sioc_ws*)wsp;
   double Bu[SIOC_N];
   memset(Bu, 0, sizeof(Bu));
   if (SIOC_M > 0) {
-    eval_inputs(qk, g_A, g_W);
+    eval_inputs(ws, qk, ws->A, ws->W);
     for (int c = 0; c < SIOC_M; c++)
-      for (int i = 0; i < SIOC_N; i++) Bu[i] += 0.5 * eta * g_A[i + c * SIOC_N] * u[c];
+      for (int i = 0; i < SIOC_N; i++) Bu[i] += 0.5 * eta * ws->A[i + c * SIOC_N] * u[c];
   }
-  memcpy(g_x, qk, sizeof(double) * SIOC_N);
-  memcpy(g_x + SIOC_N, lamk, sizeof(double) * SIOC_S);
+  double* x = ws->x;
+  memcpy(x, qk, sizeof(double) * SIOC_N);
+  memcpy(x + SIOC_N, lamk, sizeof(double) * SIOC_S);
   int status = SIOC_NOT_CONVERGED, it = 0;
   double res = NAN, rel = NAN;
   for (it = 1; it <= maxit; it++) {
-    eval_newton(qk, pk, g_x, tk, eta, sigma, fext, g_F, g_J);
-    for (int i = 0; i < SIOC_N; i++) g_F[i] += Bu[i];
-    res = norm_inf(g_F, SIOC_NX);
+    eval_newton(ws, qk, pk, x, tk, eta, sigma, fext, ws->F, ws->J);
+    for (int i = 0; i < SIOC_N; i++) ws->F[i] += Bu[i];
+    res = norm_inf(ws->F, SIOC_NX);
     if (!isfinite(res)) { status = SIOC_NONFINITE; break; }
-    if (lu_factor(g_J, g_piv, SIOC_NX)) { status = SIOC_SINGULAR; break; }
-    for (int i = 0; i < SIOC_NX; i++) g_dx[i] = -g_F[i];
-    lu_solve(g_J, g_piv, g_dx, SIOC_NX);
-    for (int i = 0; i < SIOC_NX; i++) g_x[i] += g_dx[i];
-    double nx = norm2(g_x, SIOC_NX);
-    rel = norm2(g_dx, SIOC_NX) / (nx > 0.0 ? nx : 1.0);
+    if (lu_factor(ws->J, ws->piv, SIOC_NX)) { status = SIOC_SINGULAR; break; }
+    for (int i = 0; i < SIOC_NX; i++) ws->dx[i] = -ws->F[i];
+    lu_solve(ws->J, ws->piv, ws->dx, SIOC_NX);
+    for (int i = 0; i < SIOC_NX; i++) x[i] += ws->dx[i];
+    double nx = norm2(x, SIOC_NX);
+    rel = norm2(ws->dx, SIOC_NX) / (nx > 0.0 ? nx : 1.0);
     if (!isfinite(rel)) { status = SIOC_NONFINITE; break; }
     if (rel < eps) { status = SIOC_OK; break; }
   }
   if (it > maxit) it = maxit;
   info[0] = it; info[1] = res; info[2] = rel; info[3] = 0.0;
-  memcpy(q1, g_x, sizeof(double) * SIOC_N);
-  memcpy(lam1, g_x + SIOC_N, sizeof(double) * SIOC_S);
+  memcpy(q1, x, sizeof(double) * SIOC_N);
+  memcpy(lam1, x + SIOC_N, sizeof(double) * SIOC_S);
   if (status == SIOC_OK) {
-    eval_momentum(qk, pk, g_x, tk, eta, sigma, fext, p1);
-    if (want_phi) info[3] = eval_phi_max(q1, tk + eta);
+    eval_momentum(ws, qk, pk, x, tk, eta, sigma, fext, p1);
+    if (want_phi) info[3] = eval_phi_max(ws, q1, tk + eta);
   }
   return status;
 }
 
 /* One IOC iteration (eqs 35-46) from x^(j): xi1, xi2 (eq 36) from the factorized
  * Jacobian, the output linearized at q^(j) (zeta1 = y(q^j) + C (xi1 - x^j),
- * zeta2 = C xi2 with C = [dy/dq, 0]; eq 38-40), the QP of eq (37) through the LCP
- * of eqs (48)-(50) with K1 = (zeta2' Q zeta2 + R)^-1 / 2 (eq 45 corrected),
- * u from eq (46), and x^(j+1) = xi1 - xi2 u (eq 35).  g_B must hold B(q_k). */
-static int ioc_iteration(const double* qk, const double* pk, const double* x, double tk,
-                         double eta, const double* sigma, const double* fext,
+ * zeta2 = C xi2 with C = [dy/dq, 0]; eq 38-40), the QP of eq (37)
+ * (H = zeta2' Q zeta2 + R, g = zeta2' Q e - zeta2' vd) solved by sioc_ioc_qp (iocqp.c:
+ * the LCP of eqs (48)-(50) over the finite bounds, Lemke, verified), u from eq (46)
+ * (relaxed by alpha, see sioc_ioc_step), and x^(j+1) = xi1 - xi2 u (eq 35).
+ * ws->B must hold B(q_k) and ws->vd the velocity term.  Leaves H, g, u_unc, z, zeta2,
+ * e and the QP's u in ws (read by sioc_ioc_debug). */
+static int ioc_iteration(sioc_ws* ws, const double* qk, const double* pk, const double* x,
+                         double tk, double eta, const double* sigma, const double* fext,
                          const double* yref, const double* Q, const double* R,
-                         const double* umin, const double* umax, double alpha, const double* uprev,
-                         double* xnew, double* u, int* pivots, double* resnorm) {
+                         const double* umin, const double* umax, double alpha,
+                         const double* uprev, double* xnew, double* u, int* pivots,
+                         int* fallbacks, double* resnorm) {
   const int N = SIOC_NX, n = SIOC_N, m = SIOC_M, r = SIOC_R;
-  double zeta1[SIOC_R1], zeta2[SIOC_R1 * SIOC_M1], e[SIOC_R1], QZ[SIOC_R1 * SIOC_M1];
-  double H[SIOC_M1 * SIOC_M1], Hinv[SIOC_M1 * SIOC_M1], g[SIOC_M1], uunc[SIOC_M1];
-  eval_newton(qk, pk, x, tk, eta, sigma, fext, g_F, g_J);
-  *resnorm = norm_inf(g_F, N);
+  double* zeta2 = ws->zeta2; double* e = ws->e; double* QZ = ws->QZ;
+  double* H = ws->H; double* g = ws->g;
+  eval_newton(ws, qk, pk, x, tk, eta, sigma, fext, ws->F, ws->J);
+  *resnorm = norm_inf(ws->F, N);
   if (!isfinite(*resnorm)) return SIOC_NONFINITE;
-  if (lu_factor(g_J, g_piv, N)) return SIOC_SINGULAR;
+  if (lu_factor(ws->J, ws->piv, N)) return SIOC_SINGULAR;
   /* xi1 = x - J^-1 F, stored in xnew */
-  for (int i = 0; i < N; i++) g_dx[i] = -g_F[i];
-  lu_solve(g_J, g_piv, g_dx, N);
-  for (int i = 0; i < N; i++) xnew[i] = x[i] + g_dx[i];
+  for (int i = 0; i < N; i++) ws->dx[i] = -ws->F[i];
+  lu_solve(ws->J, ws->piv, ws->dx, N);
+  for (int i = 0; i < N; i++) xnew[i] = x[i] + ws->dx[i];
   /* xi2 = J^-1 B */
-  memcpy(g_xi2, g_B, sizeof(double) * N * m);
-  for (int c = 0; c < m; c++) lu_solve(g_J, g_piv, g_xi2 + c * N, N);
+  memcpy(ws->xi2, ws->B, sizeof(double) * N * m);
+  for (int c = 0; c < m; c++) lu_solve(ws->J, ws->piv, ws->xi2 + c * N, N);
   /* output linearization at q^(j) */
-  eval_output(x, g_y, g_Yq);
+  eval_output(ws, x, ws->y, ws->Yq);
   for (int i = 0; i < r; i++) {
-    double s1 = g_y[i];
-    for (int k = 0; k < n; k++) s1 += g_Yq[i + k * r] * g_dx[k];
-    zeta1[i] = s1;
+    double s1 = ws->y[i];
+    for (int k = 0; k < n; k++) s1 += ws->Yq[i + k * r] * ws->dx[k];
+    ws->zeta1[i] = s1;
     e[i] = s1 - yref[i];
     for (int c = 0; c < m; c++) {
       double s2 = 0.0;
-      for (int k = 0; k < n; k++) s2 += g_Yq[i + k * r] * g_xi2[k + c * N];
+      for (int k = 0; k < n; k++) s2 += ws->Yq[i + k * r] * ws->xi2[k + c * N];
       zeta2[i + c * r] = s2;
     }
   }
-  /* QZ = Q zeta2; H = zeta2' Q zeta2 + R; g = zeta2' Q e */
+  /* QZ = Q zeta2; H = zeta2' Q zeta2 + R; g = zeta2' Q e - zeta2' vd */
   for (int c = 0; c < m; c++)
     for (int i = 0; i < r; i++) {
       double s = 0.0;
@@ -305,7 +319,7 @@ static int ioc_iteration(const double* qk, const double* pk, const double* x, do
     }
   for (int a = 0; a < m; a++) {
     double s = 0.0;
-    for (int i = 0; i < r; i++) s += QZ[i + a * r] * e[i] - zeta2[i + a * r] * g_vd[i];
+    for (int i = 0; i < r; i++) s += QZ[i + a * r] * e[i] - zeta2[i + a * r] * ws->vd[i];
     g[a] = s;
     for (int b = 0; b < m; b++) {
       double h = R[a + b * m];
@@ -313,67 +327,13 @@ static int ioc_iteration(const double* qk, const double* pk, const double* x, do
       H[a + b * m] = h;
     }
   }
-  /* Hinv by Gauss-Jordan with partial pivoting (m is small) */
-  {
-    double Aug[SIOC_M1 * SIOC_M1];
-    memcpy(Aug, H, sizeof(double) * m * m);
-    for (int i = 0; i < m; i++) for (int j = 0; j < m; j++) Hinv[i + j * m] = (i == j);
-    for (int k = 0; k < m; k++) {
-      int p = k; double amax = fabs(Aug[k + k * m]);
-      for (int i = k + 1; i < m; i++) if (fabs(Aug[i + k * m]) > amax) { amax = fabs(Aug[i + k * m]); p = i; }
-      if (!(amax > 0.0)) return SIOC_SINGULAR_H;
-      if (p != k) for (int j = 0; j < m; j++) {
-        double t = Aug[k + j * m]; Aug[k + j * m] = Aug[p + j * m]; Aug[p + j * m] = t;
-        t = Hinv[k + j * m]; Hinv[k + j * m] = Hinv[p + j * m]; Hinv[p + j * m] = t;
-      }
-      double inv = 1.0 / Aug[k + k * m];
-      for (int j = 0; j < m; j++) { Aug[k + j * m] *= inv; Hinv[k + j * m] *= inv; }
-      for (int i = 0; i < m; i++) if (i != k) {
-        double f = Aug[i + k * m];
-        if (f != 0.0) for (int j = 0; j < m; j++) {
-          Aug[i + j * m] -= f * Aug[k + j * m]; Hinv[i + j * m] -= f * Hinv[k + j * m];
-        }
-      }
-    }
-  }
-  /* unconstrained optimum u_unc = K2 e = H^-1 zeta2' Q e (eq 46 with beta = 0) */
+  const int st = sioc_ioc_qp(m, H, g, umin, umax, 0, ws->uqp, ws->uunc, ws->z, ws->qpinfo,
+                             ws->qp_work, ws->qp_iwork);
+  *pivots += (int)ws->qpinfo[0];
+  if (ws->qpinfo[2] == 2.0) ++*fallbacks;
+  if (st != SIOC_OK) return st;
   for (int a = 0; a < m; a++) {
-    double s = 0.0;
-    for (int b = 0; b < m; b++) s += Hinv[a + b * m] * g[b];
-    uunc[a] = s;
-  }
-  /* LCP (eqs 48-50) in standard form w = M z + q, M = [[K1,-K1],[-K1,K1]],
-   * q = [u_max - u_unc; u_unc - u_min], z = [beta_upper; beta_lower]. */
-  const int L = 2 * m;
-  for (int a = 0; a < m; a++) {
-    /* infinite bounds never activate: a huge finite slack is equivalent */
-    const double hi = isfinite(umax[a]) ? umax[a] : 1e30, lo = isfinite(umin[a]) ? umin[a] : -1e30;
-    g_lcp_q[a] = hi - uunc[a];
-    g_lcp_q[a + m] = uunc[a] - lo;
-    for (int b = 0; b < m; b++) {
-      double k1 = 0.5 * 0.5 * (Hinv[a + b * m] + Hinv[b + a * m]);
-      g_lcp_M[a + b * L] = k1;
-      g_lcp_M[(a + m) + (b + m) * L] = k1;
-      g_lcp_M[a + (b + m) * L] = -k1;
-      g_lcp_M[(a + m) + b * L] = -k1;
-    }
-  }
-  int piv = 0;
-  int st = sioc_lemke(L, g_lcp_M, g_lcp_q, g_lcp_z, g_lcp_w, 0, g_lcp_work, g_lcp_iwork, &piv);
-  *pivots += piv;
-  if (st == 1) return SIOC_LCP_RAY;
-  if (st == 2) return SIOC_LCP_PIVOT_LIMIT;
-  if (st == 4) return SIOC_LCP_NUMERICAL;
-  if (st != 0) return SIOC_LCP_INVALID;
-  for (int a = 0; a < m; a++) {
-    double s = uunc[a];
-    for (int b = 0; b < m; b++) s -= 0.5 * Hinv[a + b * m] * (g_lcp_z[b] - g_lcp_z[b + m]);
-    /* complementarity: beta_upper > 0 means alpha_upper = 0, i.e. u = u_max exactly */
-    if (g_lcp_z[a] > 0.0) s = umax[a];
-    if (g_lcp_z[a + m] > 0.0) s = umin[a];
-    const double tol = 1e-9 * (1.0 + fabs(umax[a]) + fabs(umin[a]));
-    if (s > umax[a]) { if (s - umax[a] > tol) return SIOC_BOUND_VIOLATION; s = umax[a]; }
-    if (s < umin[a]) { if (umin[a] - s > tol) return SIOC_BOUND_VIOLATION; s = umin[a]; }
+    double s = ws->uqp[a];
     /* safeguard (not in the paper): relaxed input update u = u_prev + alpha (u_QP - u_prev),
      * a convex combination, so the bounds still hold exactly */
     if (alpha < 1.0 && uprev) s = (alpha > 0.0) ? uprev[a] + alpha * (s - uprev[a]) : uprev[a];
@@ -382,7 +342,7 @@ static int ioc_iteration(const double* qk, const double* pk, const double* x, do
   /* x^(j+1) = xi1 - xi2 u  (eq 35) */
   for (int c = 0; c < m; c++) {
     const double uc = u[c];
-    const double* col = g_xi2 + c * N;
+    const double* col = ws->xi2 + c * N;
     for (int i = 0; i < N; i++) xnew[i] -= col[i] * uc;
   }
   return SIOC_OK;
@@ -390,48 +350,54 @@ static int ioc_iteration(const double* qk, const double* pk, const double* x, do
 
 /* Velocity term (extension, see sioc.controllers.ioc): with Qv' = Qv / eta^2 the cost adds
  * |(y_{k+1} - y_k)/eta - (y~_{k+1} - y~_k)/eta|^2_Qv; the caller passes Q + Qv' as Q, and
- * the constant part is g_vd = Qv' (y(q_k) - y~_k). */
-static void set_velocity_term(const double* qk, const double* Qv, const double* yref_k) {
-  memset(g_vd, 0, sizeof(g_vd));
+ * the constant part is vd = Qv' (y(q_k) - y~_k). */
+static void set_velocity_term(sioc_ws* ws, const double* qk, const double* Qv,
+                              const double* yref_k) {
+  memset(ws->vd, 0, sizeof(ws->vd));
   if (!Qv || !yref_k) return;
   int any = 0;
   for (int i = 0; i < SIOC_R * SIOC_R; i++) if (Qv[i] != 0.0) { any = 1; break; }
   if (!any) return;
-  eval_output(qk, g_yk, g_Yk);
+  eval_output(ws, qk, ws->yk, ws->Yk);
   for (int i = 0; i < SIOC_R; i++) {
     double s = 0.0;
-    for (int k = 0; k < SIOC_R; k++) s += Qv[i + k * SIOC_R] * (g_yk[k] - yref_k[k]);
-    g_vd[i] = s;
+    for (int k = 0; k < SIOC_R; k++) s += Qv[i + k * SIOC_R] * (ws->yk[k] - yref_k[k]);
+    ws->vd[i] = s;
   }
 }
 
 /* Full IOC step at t_{k+1} = tk + eta (Newton iteration with the IOC inside).
  * info[0] iterations, info[1] inf-norm of F at the last iterate (without B u),
- * info[2] last relative change, info[3] LCP pivots (sum), info[4] max |Phi(q_{k+1})|. */
-int sioc_ioc_step(const double* qk, const double* pk, const double* lamk, double tk, double eta,
-                  const double* yref, const double* sigma, const double* fext,
+ * info[2] last relative change, info[3] LCP pivots (sum), info[4] max |Phi(q_{k+1})|,
+ * info[5] relaxations, info[6] final alpha, info[7] QPs solved by the verified
+ * active-set fallback instead of Lemke (see iocqp.c). */
+int sioc_ioc_step(void* wsp, const double* qk, const double* pk, const double* lamk, double tk,
+                  double eta, const double* yref, const double* sigma, const double* fext,
                   const double* Q, const double* R, const double* umin, const double* umax,
                   double eps, int maxit, int want_phi,
                   double* q1, double* lam1, double* p1, double* u, double* info,
                   const double* Qv, const double* yref_k) {
-  eval_inputs(qk, g_A, g_W);
-  build_B(eta);
-  set_velocity_term(qk, Qv, yref_k);
-  memcpy(g_x, qk, sizeof(double) * SIOC_N);
-  memcpy(g_x + SIOC_N, lamk, sizeof(double) * SIOC_S);
-  int status = SIOC_NOT_CONVERGED, it = 0, pivots = 0, relaxations = 0;
+  sioc_ws* ws = (sioc_ws*)wsp;
+  eval_inputs(ws, qk, ws->A, ws->W);
+  build_B(ws, eta);
+  set_velocity_term(ws, qk, Qv, yref_k);
+  double* x = ws->x;
+  double* xn = ws->xn;
+  double* uprev = ws->uprev;
+  memcpy(x, qk, sizeof(double) * SIOC_N);
+  memcpy(x + SIOC_N, lamk, sizeof(double) * SIOC_S);
+  int status = SIOC_NOT_CONVERGED, it = 0, pivots = 0, relaxations = 0, fallbacks = 0;
   double res = NAN, rel = NAN, rel_prev = INFINITY, alpha = 1.0;
-  double uprev[SIOC_M1];
   for (it = 1; it <= maxit; it++) {
-    int st = ioc_iteration(qk, pk, g_x, tk, eta, sigma, fext, yref, Q, R, umin, umax,
-                           alpha, it > 1 ? uprev : 0, g_xn, u, &pivots, &res);
+    int st = ioc_iteration(ws, qk, pk, x, tk, eta, sigma, fext, yref, Q, R, umin, umax,
+                           alpha, it > 1 ? uprev : 0, xn, u, &pivots, &fallbacks, &res);
     if (st != SIOC_OK) { status = st; break; }
     memcpy(uprev, u, sizeof(double) * SIOC_M);
     double nd = 0.0, nx = 0.0;
     for (int i = 0; i < SIOC_NX; i++) {
-      double dd = g_xn[i] - g_x[i];
-      nd += dd * dd; nx += g_xn[i] * g_xn[i];
-      g_x[i] = g_xn[i];
+      double dd = xn[i] - x[i];
+      nd += dd * dd; nx += xn[i] * xn[i];
+      x[i] = xn[i];
     }
     rel = sqrt(nd) / (nx > 0.0 ? sqrt(nx) : 1.0);
     if (!isfinite(rel)) { status = SIOC_NONFINITE; break; }
@@ -445,46 +411,83 @@ int sioc_ioc_step(const double* qk, const double* pk, const double* lamk, double
   }
   if (it > maxit) it = maxit;
   info[0] = it; info[1] = res; info[2] = rel; info[3] = pivots; info[4] = 0.0;
-  info[5] = relaxations; info[6] = alpha;
-  memcpy(q1, g_x, sizeof(double) * SIOC_N);
-  memcpy(lam1, g_x + SIOC_N, sizeof(double) * SIOC_S);
+  info[5] = relaxations; info[6] = alpha; info[7] = fallbacks;
+  memcpy(q1, x, sizeof(double) * SIOC_N);
+  memcpy(lam1, x + SIOC_N, sizeof(double) * SIOC_S);
   if (status == SIOC_OK) {
-    eval_momentum(qk, pk, g_x, tk, eta, sigma, fext, p1);
-    if (want_phi) info[4] = eval_phi_max(q1, tk + eta);
+    eval_momentum(ws, qk, pk, x, tk, eta, sigma, fext, p1);
+    if (want_phi) info[4] = eval_phi_max(ws, q1, tk + eta);
   }
   return status;
 }
 
 /* The closed-loop map psi of Remark 2 (eqs 52-53): one IOC iteration from x. */
-int sioc_ioc_psi(const double* qk, const double* pk, const double* x, double tk, double eta,
-                 const double* yref, const double* sigma, const double* fext,
+int sioc_ioc_psi(void* wsp, const double* qk, const double* pk, const double* x, double tk,
+                 double eta, const double* yref, const double* sigma, const double* fext,
                  const double* Q, const double* R, const double* umin, const double* umax,
                  double* xnew, double* u, const double* Qv, const double* yref_k) {
-  int piv = 0; double res = 0.0;
-  eval_inputs(qk, g_A, g_W);
-  build_B(eta);
-  set_velocity_term(qk, Qv, yref_k);
-  return ioc_iteration(qk, pk, x, tk, eta, sigma, fext, yref, Q, R, umin, umax, 1.0, 0, xnew, u,
-                       &piv, &res);
+  sioc_ws* ws = (sioc_ws*)wsp;
+  int piv = 0, fb = 0; double res = 0.0;
+  eval_inputs(ws, qk, ws->A, ws->W);
+  build_B(ws, eta);
+  set_velocity_term(ws, qk, Qv, yref_k);
+  return ioc_iteration(ws, qk, pk, x, tk, eta, sigma, fext, yref, Q, R, umin, umax, 1.0, 0,
+                       xnew, u, &piv, &fb, &res);
 }
 
-/* Benchmark helper: median-free mean time (ns) of `reps` calls of one phase inside C,
- * free of interpreter overhead.  kind 0: model evaluation (F, J); 1: LU factor + solve. */
-double sioc_bench_phase(int kind, int reps, const double* qk, const double* pk, const double* x,
-                        double tk, double eta, const double* sigma, const double* fext) {
+/* Debug entry point: one IOC iteration from the iterate x (as sioc_ioc_psi) exposing the
+ * QP the controller solves: H = zeta2' Q zeta2 + R (m x m), g = zeta2' Q e - zeta2' vd
+ * (m), u_unc = H^-1 g (m), z = [beta_upper; beta_lower] (2m; zero for infinite bounds),
+ * u the QP solution (m), zeta2 (r x m), e = zeta1 - y~ (r), vd (r), x^(j+1) (n+s) and
+ * qpinfo (5, see iocqp.c).  Returns the status of the iteration. */
+int sioc_ioc_debug(void* wsp, const double* qk, const double* pk, const double* x, double tk,
+                   double eta, const double* yref, const double* sigma, const double* fext,
+                   const double* Q, const double* R, const double* umin, const double* umax,
+                   const double* Qv, const double* yref_k, double* H, double* g, double* uunc,
+                   double* z, double* u, double* zeta2, double* e, double* vd, double* xnew,
+                   double* qpinfo) {
+  sioc_ws* ws = (sioc_ws*)wsp;
+  memset(ws->qpinfo, 0, sizeof(ws->qpinfo));
+  memset(ws->H, 0, sizeof(ws->H)); memset(ws->g, 0, sizeof(ws->g));
+  memset(ws->uunc, 0, sizeof(ws->uunc)); memset(ws->z, 0, sizeof(ws->z));
+  memset(ws->uqp, 0, sizeof(ws->uqp));
+  double ubuf[SIOC_M1];
+  int piv = 0, fb = 0; double res = 0.0;
+  eval_inputs(ws, qk, ws->A, ws->W);
+  build_B(ws, eta);
+  set_velocity_term(ws, qk, Qv, yref_k);
+  const int st = ioc_iteration(ws, qk, pk, x, tk, eta, sigma, fext, yref, Q, R, umin, umax,
+                               1.0, 0, xnew, ubuf, &piv, &fb, &res);
+  memcpy(H, ws->H, sizeof(double) * SIOC_M * SIOC_M);
+  memcpy(g, ws->g, sizeof(double) * SIOC_M);
+  memcpy(uunc, ws->uunc, sizeof(double) * SIOC_M);
+  memcpy(z, ws->z, sizeof(double) * 2 * SIOC_M);
+  memcpy(u, ws->uqp, sizeof(double) * SIOC_M);
+  memcpy(zeta2, ws->zeta2, sizeof(double) * SIOC_R * SIOC_M);
+  memcpy(e, ws->e, sizeof(double) * SIOC_R);
+  memcpy(vd, ws->vd, sizeof(double) * SIOC_R);
+  memcpy(qpinfo, ws->qpinfo, sizeof(double) * 5);
+  return st;
+}
+
+/* Benchmark helper: mean time (ns) of `reps` calls of one phase inside C, free of
+ * interpreter overhead.  kind 0: model evaluation (F, J); 1: LU factor + solve. */
+double sioc_bench_phase(void* wsp, int kind, int reps, const double* qk, const double* pk,
+                        const double* x, double tk, double eta, const double* sigma,
+                        const double* fext) {
+  sioc_ws* ws = (sioc_ws*)wsp;
   struct timespec t0, t1;
-  static double Jc[SIOC_NX * SIOC_NX];
-  eval_newton(qk, pk, x, tk, eta, sigma, fext, g_F, g_J);
-  memcpy(Jc, g_J, sizeof(Jc));
+  eval_newton(ws, qk, pk, x, tk, eta, sigma, fext, ws->F, ws->J);
+  memcpy(ws->Jc, ws->J, sizeof(ws->Jc));
   clock_gettime(CLOCK_MONOTONIC, &t0);
   for (int k = 0; k < reps; k++) {
     if (kind == 0) {
-      eval_newton(qk, pk, x, tk, eta, sigma, fext, g_F, g_J);
+      eval_newton(ws, qk, pk, x, tk, eta, sigma, fext, ws->F, ws->J);
     } else {
-      memcpy(g_J, Jc, sizeof(Jc));
-      lu_factor(g_J, g_piv, SIOC_NX);
-      for (int i = 0; i < SIOC_NX; i++) g_dx[i] = g_F[i];
-      lu_solve(g_J, g_piv, g_dx, SIOC_NX);
+      memcpy(ws->J, ws->Jc, sizeof(ws->Jc));
+      lu_factor(ws->J, ws->piv, SIOC_NX);
+      for (int i = 0; i < SIOC_NX; i++) ws->dx[i] = ws->F[i];
+      lu_solve(ws->J, ws->piv, ws->dx, SIOC_NX);
     }
   }
   clock_gettime(CLOCK_MONOTONIC, &t1);
@@ -492,4 +495,6 @@ double sioc_bench_phase(int kind, int reps, const double* qk, const double* pk, 
 }
 
 /* max |Phi(q, t)| (used to decide whether a measured q needs projecting). */
-double sioc_phi_max(const double* q, double t) { return eval_phi_max(q, t); }
+double sioc_phi_max(void* wsp, const double* q, double t) {
+  return eval_phi_max((sioc_ws*)wsp, q, t);
+}

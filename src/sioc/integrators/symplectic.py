@@ -10,8 +10,9 @@ model code + ``sioc/csrc/core.c``); Python only copies inputs and outputs.
 """
 from __future__ import annotations
 
-import ctypes
 import enum
+import math
+import numbers
 from dataclasses import dataclass
 from typing import Literal
 
@@ -21,11 +22,10 @@ from ..compiled.functions import VARIANTS, CompiledModel
 from ..compiled.initial_state import check_vector
 from ..errors import ConvergenceError, OptionsError
 
-__all__ = ["StepOptions", "StepStatus", "SymplecticStepper", "StepResult", "STATUS_MESSAGES"]
+__all__ = ["StepOptions", "StepStatus", "SymplecticStepper", "StepResult", "STATUS_MESSAGES",
+           "validate_step_settings"]
 
-_dp = ctypes.c_void_p
-_d = ctypes.c_double
-_i = ctypes.c_int
+_INT_MAX = 2 ** 31 - 1     # max_iter is a C int in the core
 
 
 class StepStatus(enum.IntEnum):
@@ -47,23 +47,34 @@ STATUS_MESSAGES = {
     StepStatus.NOT_CONVERGED: "Newton iteration did not converge within the iteration cap",
     StepStatus.NONFINITE: "Newton iteration produced non-finite values (diverged)",
     StepStatus.SINGULAR: "Newton matrix (eq 34) is singular",
-    StepStatus.LCP_RAY: "Lemke's algorithm ended on a secondary ray (LCP has no solution)",
+    StepStatus.LCP_RAY: "Lemke's algorithm ended on a secondary ray",
     StepStatus.LCP_PIVOT_LIMIT: "Lemke's algorithm hit its pivot limit",
     StepStatus.BOUND_VIOLATION: "LCP solution violates the input bounds beyond round-off",
     StepStatus.SINGULAR_H: "IOC Hessian zeta2' Q zeta2 + R is singular",
     StepStatus.LCP_INVALID: "LCP data is not finite",
-    StepStatus.LCP_NUMERICAL: "Lemke's algorithm could not verify its solution (ill-conditioned LCP)",
+    StepStatus.LCP_NUMERICAL: ("neither Lemke's algorithm nor the active-set fallback produced a QP "
+                               "solution passing the KKT check (ill-conditioned IOC QP; the QP is "
+                               "feasible, so this is a numerical failure, not infeasibility)"),
 }
 
 
 def validate_step_settings(eta, eps, max_iter, variant) -> None:
-    """Shared checks of the step length, tolerance, iteration cap and scheme variant."""
-    if not (np.isfinite(eta) and eta > 0):
+    """Shared checks of the step length (s), tolerance, iteration cap and scheme variant.
+
+    Raises OptionsError unless eta is a finite positive real, eps a real in (0, 1),
+    max_iter an integer (not bool, not float) in [1, 2**31 - 1] (it is a C int), and
+    variant one of VARIANTS."""
+    def real(v):
+        return isinstance(v, numbers.Real) and not isinstance(v, bool)
+    if not (real(eta) and math.isfinite(eta) and eta > 0):
         raise OptionsError(f"eta must be a positive step length in seconds, got {eta!r}")
-    if not (0 < eps < 1):
-        raise OptionsError(f"eps must lie in (0, 1), got {eps!r}")
-    if int(max_iter) != max_iter or max_iter < 1:
-        raise OptionsError(f"max_iter must be a positive integer, got {max_iter!r}")
+    if not (real(eps) and 0 < eps < 1):     # NaN fails the comparison
+        raise OptionsError(f"eps must be a real number in (0, 1), got {eps!r}")
+    if not isinstance(max_iter, numbers.Integral) or isinstance(max_iter, bool):
+        raise OptionsError(f"max_iter must be an integer, got {max_iter!r} "
+                           f"({type(max_iter).__name__})")
+    if not (1 <= max_iter <= _INT_MAX):
+        raise OptionsError(f"max_iter must lie in [1, {_INT_MAX}], got {max_iter!r}")
     if variant not in VARIANTS:
         raise OptionsError(f"variant must be one of {VARIANTS}, got {variant!r}")
 
@@ -106,30 +117,6 @@ class StepResult:
     phi_max: float
 
 
-def bind(lib: ctypes.CDLL):
-    """Declare the C core's signatures on a loaded library (idempotent)."""
-    lib.sioc_step.argtypes = [_dp, _dp, _dp, _d, _d, _dp, _dp, _dp, _d, _i, _i, _dp, _dp, _dp, _dp]
-    lib.sioc_step.restype = _i
-    lib.sioc_ioc_step.argtypes = ([_dp, _dp, _dp, _d, _d] + [_dp] * 7 + [_d, _i, _i] + [_dp] * 7)
-    lib.sioc_ioc_step.restype = _i
-    lib.sioc_ioc_psi.argtypes = [_dp, _dp, _dp, _d, _d] + [_dp] * 11
-    lib.sioc_ioc_psi.restype = _i
-    lib.sioc_eval_newton.argtypes = [_dp, _dp, _dp, _d, _d, _dp, _dp, _dp, _dp]
-    lib.sioc_eval_inputs.argtypes = [_dp, _dp, _dp]
-    lib.sioc_eval_output.argtypes = [_dp, _dp, _dp]
-    lib.sioc_lu_solve.argtypes = [_dp, _dp]
-    lib.sioc_bench_phase.argtypes = [_i, _i, _dp, _dp, _dp, _d, _d, _dp, _dp]
-    lib.sioc_bench_phase.restype = _d
-    lib.sioc_noop.argtypes = []
-    lib.sioc_phi_max.argtypes = [_dp, _d]
-    lib.sioc_phi_max.restype = _d
-    return lib
-
-
-def _ptr(a: np.ndarray) -> int:
-    return a.ctypes.data
-
-
 class SymplecticStepper:
     """Stepper of the paper's symplectic scheme for one compiled model.
 
@@ -142,8 +129,9 @@ class SymplecticStepper:
 
     Notes
     -----
-    ``step`` validates its inputs and copies them into persistent buffers; the C
-    core is not re-entrant, so do not share one stepper across threads.
+    ``step`` validates its inputs and copies them into persistent buffers.  Each stepper
+    owns its C workspace, so steppers on the same model may run in different threads;
+    one stepper must not be shared across threads.
     """
 
     def __init__(self, model: CompiledModel, options: StepOptions | None = None):
@@ -151,9 +139,10 @@ class SymplecticStepper:
             raise OptionsError("SymplecticStepper needs a CompiledModel (see sioc.compiled.compile_model)")
         self.model = model
         self.options = options if options is not None else StepOptions()
-        self.lib = bind(model.library(self.options.variant))
+        self.lib = model.library(self.options.variant)
         sz = model.sizes
         self.sizes = sz
+        self._ws = self.lib.workspace()
         self._qk = np.zeros(sz.n); self._pk = np.zeros(sz.n); self._lk = np.zeros(sz.s)
         self._u = np.zeros(max(1, sz.m)); self._sig = np.zeros(max(1, sz.d))
         self._fext = np.zeros(max(1, 3 * sz.nf))
@@ -162,12 +151,10 @@ class SymplecticStepper:
         self.iterations = 0
         self.status = StepStatus.OK
         o = self.options
-        # argument list of sioc_step with buffer addresses resolved once (ctypes
-        # conversion of array.ctypes.data costs ~1 us per argument otherwise)
-        self._args = [_ptr(self._qk), _ptr(self._pk), _ptr(self._lk), 0.0, o.eta, _ptr(self._u),
-                      _ptr(self._sig), _ptr(self._fext), o.eps, int(o.max_iter), 1,
-                      _ptr(self._q1), _ptr(self._l1), _ptr(self._p1), _ptr(self._info)]
-        self._cstep = self.lib.sioc_step
+        # sioc_step with its buffer addresses resolved once (see sioc.compiled.binder)
+        self._hot = self.lib.step_call(self._ws, self._qk, self._pk, self._lk, self._u, self._sig,
+                                       self._fext, self._q1, self._l1, self._p1, self._info,
+                                       eta=o.eta, eps=o.eps, max_iter=o.max_iter)
 
     def step(self, q, p, lam, t: float, u=None, sigma=None, fext=None, *, k: int = -1) -> StepResult:
         """Advance from t_k = ``t`` to t_{k+1} = t + eta.
@@ -211,14 +198,14 @@ class SymplecticStepper:
                           float(self._info[3]))
 
     def _raw(self, t: float, k: int, q1=None, l1=None, p1=None, qk=None, pk=None, lk=None):
-        """Call the C step on buffers (pointers given as ints) and check the status."""
+        """Call the C step and check the status.  Without buffers it works on the stepper's
+        own; otherwise q1, l1, p1, qk, pk, lk are raw addresses of float64 rows the caller
+        owns and has sized (n, s, n, n, n, s), e.g. rows of a trajectory array."""
         o = self.options
-        a = self._args
-        a[3] = t
         if q1 is None:
-            st = self._cstep(*a)
+            st = self._hot(t)
         else:
-            st = self._cstep(qk, pk, lk, t, o.eta, a[5], a[6], a[7], o.eps, a[9], 1, q1, l1, p1, a[14])
+            st = self._hot.call_replacing(t, {1: qk, 2: pk, 3: lk, 12: q1, 13: l1, 14: p1})
         self.iterations = int(self._info[0])
         self.status = StepStatus(st)
         if st != 0:

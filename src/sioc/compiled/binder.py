@@ -1,0 +1,426 @@
+"""The one place where sioc declares the C signatures it calls through ctypes.
+
+Every compiled library of sioc is bound here:
+
+* the model library (generated model code + ``csrc/core.c`` + ``csrc/iocqp.c`` +
+  ``csrc/lemke.c``, one per model and scheme variant): :class:`ModelLibrary`;
+* the standalone LCP library (``csrc/lemke.c`` + ``csrc/iocqp.c``) of
+  :mod:`sioc.lcp`: :class:`LCPLibrary`;
+* NMPC1's RPROP loop around a generated cost function: :class:`RpropLibrary`.
+
+Two kinds of calls:
+
+Typed calls
+    Arguments are declared with ``np.ctypeslib.ndpointer`` (float64, contiguous,
+    with the exact shape the C code reads), so a wrong array raises a ``TypeError``
+    from ctypes (turned into :class:`sioc.errors.ShapeError` by the wrappers) instead
+    of corrupting memory.  Used for everything off the hot path.
+Hot calls (:class:`HotCall`)
+    The per-step C calls (``sioc_step``, ``sioc_ioc_step``, ``sioc_phi_max``) with
+    their buffer addresses resolved once; converting ``ndarray.ctypes.data`` per
+    argument would cost about a microsecond each.  The raw addresses live only in
+    :class:`HotCall`, which also keeps the buffers alive; the buffers are checked
+    (dtype, contiguity, shape) when the call is built.
+
+The C core is re-entrant: all scratch memory lives in a caller-owned workspace
+(:meth:`ModelLibrary.workspace`), so one library serves any number of steppers and
+controllers, in any threads (ctypes releases the GIL during a call), as long as each
+owns its workspace.
+"""
+from __future__ import annotations
+
+import ctypes
+from dataclasses import dataclass
+from typing import Sequence
+
+import numpy as np
+
+from ..errors import CompilationError, ShapeError
+
+__all__ = ["vec", "mat", "ivec", "HotCall", "ModelLibrary", "LCPLibrary", "RpropLibrary",
+           "check_buffer"]
+
+_d, _i, _vp = ctypes.c_double, ctypes.c_int, ctypes.c_void_p
+
+
+def vec(n: int | None = None, dtype=np.float64):
+    """ndpointer type of a C-contiguous 1-D array (of length ``n`` if given)."""
+    if n is None:
+        return np.ctypeslib.ndpointer(dtype=dtype, ndim=1, flags="C_CONTIGUOUS")
+    return np.ctypeslib.ndpointer(dtype=dtype, ndim=1, shape=(int(n),), flags="C_CONTIGUOUS")
+
+
+def ivec(n: int | None = None):
+    """ndpointer type of a C-contiguous 1-D array of C ints."""
+    return vec(n, np.intc)
+
+
+def mat(rows: int, cols: int):
+    """ndpointer type of a column-major (Fortran-contiguous) float64 matrix."""
+    return np.ctypeslib.ndpointer(dtype=np.float64, ndim=2, shape=(int(rows), int(cols)),
+                                  flags="F_CONTIGUOUS")
+
+
+def check_buffer(a: np.ndarray, size: int, name: str, dtype=np.float64) -> None:
+    """Raise ShapeError unless ``a`` is a contiguous ``dtype`` array of ``size`` elements."""
+    if not isinstance(a, np.ndarray) or a.dtype != dtype or a.size != size or not (
+            a.flags.c_contiguous or a.flags.f_contiguous):
+        got = (f"{type(a).__name__}" if not isinstance(a, np.ndarray)
+               else f"{a.dtype} array of shape {a.shape}")
+        raise ShapeError(f"buffer {name} must be a contiguous {np.dtype(dtype)} array of "
+                         f"{size} elements, got {got}")
+
+
+def _typed(lib: ctypes.CDLL, name: str, argtypes, restype=_i):
+    """A fresh function object for symbol ``name`` with the given (typed) signature."""
+    f = lib[name]          # indexing gives a new object, independent of attribute access
+    f.argtypes = list(argtypes)
+    f.restype = restype
+    return f
+
+
+class HotCall:
+    """A C function called with pre-resolved buffer addresses (the hot path).
+
+    Parameters
+    ----------
+    func : ctypes function
+        Declared with ``c_void_p`` / ``c_double`` / ``c_int`` arguments.
+    args : sequence
+        Arguments; ndarrays are replaced by their addresses (and kept alive).
+    time_index : int
+        Position of the time argument, set by each call.
+
+    Calling ``hot(t)`` returns the C return value.  ``args`` is the resolved list
+    (benchmarks call ``hot.func(*hot.args)`` to time the bare ctypes call).
+    """
+
+    __slots__ = ("func", "args", "_keep", "_ti")
+
+    def __init__(self, func, args: Sequence, time_index: int):
+        keep, out = [], []
+        for a in args:
+            if isinstance(a, np.ndarray):
+                if not a.flags.c_contiguous and not a.flags.f_contiguous:
+                    raise ShapeError("hot-path buffers must be contiguous")
+                keep.append(a)
+                out.append(a.ctypes.data)
+            else:
+                out.append(a)
+        self.func, self.args, self._keep, self._ti = func, out, keep, time_index
+
+    def __call__(self, t: float) -> int:
+        a = self.args
+        a[self._ti] = t
+        return self.func(*a)
+
+    def call_replacing(self, t: float, replace: dict[int, int]) -> int:
+        """Call with some arguments replaced by raw addresses (e.g. rows of a trajectory
+        array the caller owns and has checked)."""
+        a = list(self.args)
+        a[self._ti] = t
+        for i, v in replace.items():
+            a[i] = v
+        return self.func(*a)
+
+
+# --------------------------------------------------------------------------- model library
+@dataclass(frozen=True)
+class LibrarySizes:
+    """Sizes compiled into a model library (``sioc_sizes``)."""
+
+    n: int
+    s: int
+    m: int
+    r: int
+    d: int
+    nf: int
+    variant: str
+
+
+class ModelLibrary:
+    """Typed binding of one model library (model code + C core).
+
+    Parameters
+    ----------
+    lib : ctypes.CDLL
+        The loaded library.
+    sizes : object with n, s, m, r, d, nf
+        The CompiledModel's sizes; checked against ``sioc_sizes`` of the library.
+    variant : {"midpoint", "start"}
+        Scheme variant the library must have been built for.
+    name : str
+        Model name (for messages).
+
+    Raises
+    ------
+    CompilationError
+        If the library's compiled sizes differ from ``sizes`` (a model changed after
+        ``compile_model``, or a stale library).
+    """
+
+    def __init__(self, lib: ctypes.CDLL, sizes, variant: str, name: str = "model"):
+        self.lib = lib
+        self.name = name
+        f = _typed(lib, "sioc_sizes", [ivec(8)])
+        out = np.zeros(8, dtype=np.intc)
+        f(out)
+        got = LibrarySizes(*(int(v) for v in out[:6]), "start" if out[6] else "midpoint")
+        want = LibrarySizes(int(sizes.n), int(sizes.s), int(sizes.m), int(sizes.r), int(sizes.d),
+                            int(sizes.nf), variant)
+        if got != want:
+            raise CompilationError(
+                f"model {name!r}: the compiled C library has sizes {got} but the CompiledModel "
+                f"has {want}; the model was changed after compile_model (compile it again)")
+        self.sizes = want
+        n, s, m, r, d, nf = want.n, want.s, want.m, want.r, want.d, want.nf
+        self.nx = nx = n + s
+        m1, d1, f1, r1 = max(1, m), max(1, d), max(1, 3 * nf), max(1, r)
+        self._dims = dict(n=n, s=s, m=m, r=r, d=d, nf=nf, m1=m1, d1=d1, f1=f1)
+        nbytes = int(_typed(lib, "sioc_workspace_size", [])())
+        if nbytes <= 0:
+            raise CompilationError(f"model {name!r}: sioc_workspace_size returned {nbytes}")
+        self.workspace_words = (nbytes + 7) // 8
+        W = vec(self.workspace_words)
+        # typed (non-hot) entry points
+        self._eval_newton = _typed(lib, "sioc_eval_newton",
+                                   [W, vec(n), vec(n), vec(nx), _d, _d, vec(d1), vec(f1),
+                                    vec(nx), mat(nx, nx)])
+        self._eval_inputs = _typed(lib, "sioc_eval_inputs", [W, vec(n), mat(n, m1), mat(n, d1)])
+        self._eval_output = _typed(lib, "sioc_eval_output", [W, vec(n), vec(r1), mat(r1, n)])
+        self._lu_solve = _typed(lib, "sioc_lu_solve", [W, mat(nx, nx), vec(nx)])
+        self._bench = _typed(lib, "sioc_bench_phase",
+                             [W, _i, _i, vec(n), vec(n), vec(nx), _d, _d, vec(d1), vec(f1)], _d)
+        self._phi_typed = _typed(lib, "sioc_phi_max", [W, vec(n), _d], _d)
+        ioc_common = [W, vec(n), vec(n), vec(nx), _d, _d, vec(r1), vec(d1), vec(f1),
+                      mat(r1, r1), mat(m1, m1), vec(m1), vec(m1)]
+        self._psi = _typed(lib, "sioc_ioc_psi", ioc_common + [vec(nx), vec(m1), mat(r1, r1), vec(r1)])
+        self._debug = _typed(lib, "sioc_ioc_debug", ioc_common + [
+            mat(r1, r1), vec(r1), mat(m1, m1), vec(m1), vec(m1), vec(2 * m1), vec(m1),
+            mat(r1, m1), vec(r1), vec(r1), vec(nx), vec(5)])
+        self.noop = _typed(lib, "sioc_noop", [])
+        # hot entry points (raw addresses, see HotCall)
+        self._step_raw = _typed(lib, "sioc_step", [_vp, _vp, _vp, _vp, _d, _d, _vp, _vp, _vp, _d,
+                                                   _i, _i, _vp, _vp, _vp, _vp])
+        self._ioc_raw = _typed(lib, "sioc_ioc_step", [_vp, _vp, _vp, _vp, _d, _d] + [_vp] * 7
+                               + [_d, _i, _i] + [_vp] * 7)
+        self._phi_raw = _typed(lib, "sioc_phi_max", [_vp, _vp, _d], _d)
+
+    # ------------------------------------------------------------------ workspaces
+    def workspace(self) -> np.ndarray:
+        """A fresh workspace (float64 buffer) for one caller; never share it across threads."""
+        return np.zeros(self.workspace_words)
+
+    def _check(self, arrays: dict, shapes: dict) -> None:
+        for key, a in arrays.items():
+            want = shapes[key]
+            if not isinstance(a, np.ndarray) or a.dtype != np.float64 or a.shape != want:
+                got = a.shape if isinstance(a, np.ndarray) else type(a).__name__
+                raise ShapeError(f"{self.name}: {key} must be a float64 array of shape {want}, got {got}")
+
+    # ------------------------------------------------------------------ typed calls
+    def eval_newton(self, ws, qk, pk, x, tk, eta, sigma=None, fext=None):
+        """(F (n+s,), J (n+s, n+s)) of eq (30) without the input term and eq (34)."""
+        dm = self._dims
+        nx = self.nx
+        sig = _padded(sigma, dm["d"], dm["d1"], "sigma")
+        fe = _padded(fext, 3 * dm["nf"], dm["f1"], "fext")
+        F = np.zeros(nx)
+        J = np.zeros((nx, nx), order="F")
+        self._eval_newton(ws, _v(qk), _v(pk), _v(x), float(tk), float(eta), sig, fe, F, J)
+        return F, J
+
+    def eval_inputs(self, ws, q):
+        """(A (n, m), W (n, d)) at q."""
+        dm = self._dims
+        A = np.zeros((dm["n"], dm["m1"]), order="F")
+        W = np.zeros((dm["n"], dm["d1"]), order="F")
+        self._eval_inputs(ws, _v(q), A, W)
+        return A[:, :dm["m"]], W[:, :dm["d"]]
+
+    def eval_output(self, ws, q):
+        """(y (r,), dy/dq (r, n)) at q."""
+        dm = self._dims
+        r1 = max(1, dm["r"])
+        y = np.zeros(r1)
+        Y = np.zeros((r1, dm["n"]), order="F")
+        self._eval_output(ws, _v(q), y, Y)
+        return y[:dm["r"]], Y[:dm["r"]]
+
+    def lu_solve(self, ws, J, b) -> np.ndarray:
+        """Solve J x = b by the core's dense LU; ShapeError-free status as int."""
+        Jf = np.array(J, dtype=float, order="F")
+        x = np.array(b, dtype=float)
+        st = self._lu_solve(ws, Jf, x)
+        return st, x
+
+    def bench_phase(self, ws, kind, reps, qk, pk, x, tk, eta, sigma=None, fext=None) -> float:
+        """Mean time (ns) of one phase inside C (0: F, J evaluation; 1: LU factor + solve)."""
+        dm = self._dims
+        sig = _padded(sigma, dm["d"], dm["d1"], "sigma")
+        fe = _padded(fext, 3 * dm["nf"], dm["f1"], "fext")
+        return float(self._bench(ws, int(kind), int(reps), _v(qk), _v(pk), _v(x), float(tk),
+                                 float(eta), sig, fe))
+
+    def phi_max(self, ws, q, t) -> float:
+        """max |Phi(q, t)|."""
+        return float(self._phi_typed(ws, _v(q), float(t)))
+
+    def ioc_psi(self, ws, qk, pk, x, tk, eta, yref, sigma, fext, Q, R, lo, hi, Qv, yref_k):
+        """One IOC iteration from x (the map psi of Remark 2): (status, x_new, u)."""
+        xo = np.zeros(self.nx)
+        uo = np.zeros(self._dims["m1"])
+        st = self._psi(ws, qk, pk, _v(x), float(tk), float(eta), yref, sigma, fext, Q, R, lo, hi,
+                       xo, uo, Qv, yref_k)
+        return int(st), xo, uo[:self._dims["m"]]
+
+    def ioc_debug(self, ws, qk, pk, x, tk, eta, yref, sigma, fext, Q, R, lo, hi, Qv, yref_k):
+        """One IOC iteration from x exposing its QP: dict of H, g, u_unc, z, u, zeta2, e, vd,
+        x_new, qpinfo and the status (see ``sioc_ioc_debug`` in core.c)."""
+        dm = self._dims
+        m, r, m1, r1 = dm["m"], dm["r"], dm["m1"], max(1, dm["r"])
+        H = np.zeros((m1, m1), order="F"); g = np.zeros(m1); uu = np.zeros(m1)
+        z = np.zeros(2 * m1); u = np.zeros(m1); Z = np.zeros((r1, m1), order="F")
+        e = np.zeros(r1); vd = np.zeros(r1); xn = np.zeros(self.nx); info = np.zeros(5)
+        st = self._debug(ws, qk, pk, _v(x), float(tk), float(eta), yref, sigma, fext, Q, R, lo,
+                         hi, Qv, yref_k, H, g, uu, z, u, Z, e, vd, xn, info)
+        return dict(status=int(st), H=H[:m, :m].copy(), g=g[:m].copy(), u_unc=uu[:m].copy(),
+                    z=np.concatenate([z[:m], z[m:2 * m]]), u=u[:m].copy(), zeta2=Z[:r, :m].copy(),
+                    e=e[:r].copy(), vd=vd[:r].copy(), x_new=xn, qpinfo=info)
+
+    # ------------------------------------------------------------------ hot calls
+    def step_call(self, ws, qk, pk, lamk, u, sigma, fext, q1, lam1, p1, info, *, eta, eps,
+                  max_iter, want_phi=1) -> HotCall:
+        """Pre-resolved ``sioc_step`` on the given buffers; call it with t_k."""
+        dm = self._dims
+        n, s = dm["n"], dm["s"]
+        for a, k, nm in ((ws, self.workspace_words, "workspace"), (qk, n, "qk"), (pk, n, "pk"),
+                         (lamk, s, "lamk"), (u, dm["m1"], "u"), (sigma, dm["d1"], "sigma"),
+                         (fext, dm["f1"], "fext"), (q1, n, "q1"), (lam1, s, "lam1"),
+                         (p1, n, "p1"), (info, 8, "info")):
+            check_buffer(a, k, nm)
+        return HotCall(self._step_raw, [ws, qk, pk, lamk, 0.0, float(eta), u, sigma, fext,
+                                        float(eps), int(max_iter), int(want_phi), q1, lam1, p1,
+                                        info], time_index=4)
+
+    def ioc_step_call(self, ws, qk, pk, lamk, yref, sigma, fext, Q, R, lo, hi, q1, lam1, p1, u,
+                      info, Qv, yref_k, *, eta, eps, max_iter, want_phi=1) -> HotCall:
+        """Pre-resolved ``sioc_ioc_step`` on the given buffers; call it with t_k."""
+        dm = self._dims
+        n, s, m, r = dm["n"], dm["s"], dm["m"], dm["r"]
+        for a, k, nm in ((ws, self.workspace_words, "workspace"), (qk, n, "qk"), (pk, n, "pk"),
+                         (lamk, s, "lamk"), (yref, r, "yref"), (sigma, dm["d1"], "sigma"),
+                         (fext, dm["f1"], "fext"), (Q, r * r, "Q"), (R, m * m, "R"),
+                         (lo, m, "u_min"), (hi, m, "u_max"), (q1, n, "q1"), (lam1, s, "lam1"),
+                         (p1, n, "p1"), (u, m, "u"), (info, 8, "info"), (Qv, r * r, "Qv"),
+                         (yref_k, r, "yref_k")):
+            check_buffer(a, k, nm)
+        for a, nm in ((Q, "Q"), (R, "R"), (Qv, "Qv")):
+            if not a.flags.f_contiguous:
+                raise ShapeError(f"{nm} must be column-major")
+        return HotCall(self._ioc_raw, [ws, qk, pk, lamk, 0.0, float(eta), yref, sigma, fext, Q, R,
+                                       lo, hi, float(eps), int(max_iter), int(want_phi), q1, lam1,
+                                       p1, u, info, Qv, yref_k], time_index=4)
+
+    def phi_max_call(self, ws):
+        """``f(q_address, t) -> max |Phi(q, t)|`` on workspace ``ws`` (q: n float64, contiguous,
+        checked by the caller)."""
+        check_buffer(ws, self.workspace_words, "workspace")
+        f, w = self._phi_raw, ws.ctypes.data
+
+        def phi_max(q_address: int, t: float, _f=f, _w=w, _keep=ws) -> float:
+            return _f(_w, q_address, t)
+        return phi_max
+
+
+def _v(a) -> np.ndarray:
+    return np.ascontiguousarray(a, dtype=np.float64)
+
+
+def _padded(a, k: int, k1: int, name: str) -> np.ndarray:
+    out = np.zeros(k1)
+    if a is not None and k:
+        a = np.asarray(a, dtype=float)
+        if a.shape != (k,):
+            raise ShapeError(f"{name} must have shape ({k},), got {a.shape}")
+        out[:k] = a
+    return out
+
+
+# --------------------------------------------------------------------------- LCP library
+class LCPLibrary:
+    """Typed binding of the standalone Lemke / IOC-QP library (sizes vary per call, so
+    shapes are checked in the wrappers)."""
+
+    def __init__(self, lib: ctypes.CDLL):
+        self.lib = lib
+        self.work_size = _typed(lib, "sioc_lemke_work_size", [_i])
+        self.iwork_size = _typed(lib, "sioc_lemke_iwork_size", [_i])
+        self.qp_work_size = _typed(lib, "sioc_ioc_qp_work_size", [_i])
+        self.qp_iwork_size = _typed(lib, "sioc_ioc_qp_iwork_size", [_i])
+        V, IV = vec(), ivec()
+        F2 = np.ctypeslib.ndpointer(dtype=np.float64, ndim=2, flags="F_CONTIGUOUS")
+        self._lemke = _typed(lib, "sioc_lemke", [_i, F2, V, V, V, _i, V, IV, IV])
+        self._qp = _typed(lib, "sioc_ioc_qp", [_i, F2, V, V, V, _i, V, V, V, V, V, IV])
+
+    def lemke(self, M: np.ndarray, q: np.ndarray, max_pivots: int = 0):
+        """(return code, z, w, pivots) of ``sioc_lemke`` on M (n, n), q (n,)."""
+        n = q.shape[0]
+        if M.shape != (n, n) or q.ndim != 1:
+            raise ShapeError(f"sioc_lemke: M must be ({n}, {n}), got {M.shape}")
+        Mf = np.asfortranarray(M, dtype=np.float64)
+        qc = np.ascontiguousarray(q, dtype=np.float64)
+        z, w = np.zeros(n), np.zeros(n)
+        work = np.zeros(max(1, self.work_size(n)))
+        iwork = np.zeros(max(1, self.iwork_size(n)), dtype=np.intc)
+        piv = np.zeros(1, dtype=np.intc)
+        rc = self._lemke(n, Mf, qc, z, w, int(max_pivots), work, iwork, piv)
+        return int(rc), z, w, int(piv[0])
+
+    def ioc_qp(self, H: np.ndarray, g: np.ndarray, lo: np.ndarray, hi: np.ndarray,
+               max_pivots: int = 0):
+        """(status, u, u_unc, z (2m,), info (5,)) of ``sioc_ioc_qp`` (see csrc/iocqp.c)."""
+        m = g.shape[0]
+        if H.shape != (m, m) or lo.shape != (m,) or hi.shape != (m,):
+            raise ShapeError(f"sioc_ioc_qp: inconsistent shapes H {H.shape}, g {g.shape}, "
+                             f"u_min {lo.shape}, u_max {hi.shape}")
+        Hf = np.asfortranarray(H, dtype=np.float64)
+        u, uu, z, info = np.zeros(m), np.zeros(m), np.zeros(2 * m), np.zeros(5)
+        work = np.zeros(max(1, self.qp_work_size(m)))
+        iwork = np.zeros(max(1, self.qp_iwork_size(m)), dtype=np.intc)
+        st = self._qp(m, Hf, _v(g), _v(lo), _v(hi), int(max_pivots), u, uu, z, info, work, iwork)
+        return int(st), u, uu, z, info
+
+
+# --------------------------------------------------------------------------- NMPC1 RPROP
+class RpropLibrary:
+    """Typed binding of NMPC1's ``sioc_nmpc1_rprop`` (see sioc.controllers.nmpc).
+
+    Parameters
+    ----------
+    lib : ctypes.CDLL
+    nx0, nu, ny, ns : int
+        Lengths of the initial state, the stacked inputs U (m*N), the stacked reference
+        and the stacked disturbance (at least 1).
+    n_iw, n_w : int
+        CasADi work sizes of the generated cost function.
+    """
+
+    def __init__(self, lib: ctypes.CDLL, nx0: int, nu: int, ny: int, ns: int, n_iw: int, n_w: int):
+        self.lib = lib
+        self.sizes = dict(x0=nx0, U=nu, Y=ny, S=max(1, ns), lo=nu, hi=nu)
+        self._iw = np.zeros(max(1, n_iw), dtype=np.int64)
+        self._w = np.zeros(max(1, n_w))
+        self._J = np.zeros(1)
+        self._its = np.zeros(1, dtype=np.intc)
+        sz = self.sizes
+        self._fn = _typed(lib, "sioc_nmpc1_rprop",
+                          [vec(sz["x0"]), vec(nu), vec(sz["Y"]), vec(sz["S"]), vec(nu), vec(nu),
+                           _i, _d, _d, _d, _d, _d, vec(1), ivec(1), vec(self._iw.size, np.int64),
+                           vec(self._w.size)])
+
+    def run(self, x0, U, Y, S, lo, hi, iters, step0, smin, smax, inc, dec):
+        """RPROP in place on the flat U buffer; returns (status, iterations, cost)."""
+        st = self._fn(x0, U, Y, S, lo, hi, int(iters), float(step0), float(smin), float(smax),
+                      float(inc), float(dec), self._J, self._its, self._iw, self._w)
+        return int(st), int(self._its[0]), float(self._J[0])
