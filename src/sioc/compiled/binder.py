@@ -79,6 +79,14 @@ def _typed(lib: ctypes.CDLL, name: str, argtypes, restype=_i):
     return f
 
 
+def _call(f, *args):
+    """Call a typed C function; a rejected argument becomes a ShapeError naming it."""
+    try:
+        return f(*args)
+    except ctypes.ArgumentError as exc:
+        raise ShapeError(f"{f.__name__}: {exc}") from None
+
+
 class HotCall:
     """A C function called with pre-resolved buffer addresses (the hot path).
 
@@ -227,7 +235,7 @@ class ModelLibrary:
         fe = _padded(fext, 3 * dm["nf"], dm["f1"], "fext")
         F = np.zeros(nx)
         J = np.zeros((nx, nx), order="F")
-        self._eval_newton(ws, _v(qk), _v(pk), _v(x), float(tk), float(eta), sig, fe, F, J)
+        _call(self._eval_newton, ws, _v(qk), _v(pk), _v(x), float(tk), float(eta), sig, fe, F, J)
         return F, J
 
     def eval_inputs(self, ws, q):
@@ -235,7 +243,7 @@ class ModelLibrary:
         dm = self._dims
         A = np.zeros((dm["n"], dm["m1"]), order="F")
         W = np.zeros((dm["n"], dm["d1"]), order="F")
-        self._eval_inputs(ws, _v(q), A, W)
+        _call(self._eval_inputs, ws, _v(q), A, W)
         return A[:, :dm["m"]], W[:, :dm["d"]]
 
     def eval_output(self, ws, q):
@@ -244,14 +252,14 @@ class ModelLibrary:
         r1 = max(1, dm["r"])
         y = np.zeros(r1)
         Y = np.zeros((r1, dm["n"]), order="F")
-        self._eval_output(ws, _v(q), y, Y)
+        _call(self._eval_output, ws, _v(q), y, Y)
         return y[:dm["r"]], Y[:dm["r"]]
 
     def lu_solve(self, ws, J, b) -> np.ndarray:
         """Solve J x = b by the core's dense LU; ShapeError-free status as int."""
         Jf = np.array(J, dtype=float, order="F")
         x = np.array(b, dtype=float)
-        st = self._lu_solve(ws, Jf, x)
+        st = _call(self._lu_solve, ws, Jf, x)
         return st, x
 
     def bench_phase(self, ws, kind, reps, qk, pk, x, tk, eta, sigma=None, fext=None) -> float:
@@ -259,18 +267,18 @@ class ModelLibrary:
         dm = self._dims
         sig = _padded(sigma, dm["d"], dm["d1"], "sigma")
         fe = _padded(fext, 3 * dm["nf"], dm["f1"], "fext")
-        return float(self._bench(ws, int(kind), int(reps), _v(qk), _v(pk), _v(x), float(tk),
+        return float(_call(self._bench, ws, int(kind), int(reps), _v(qk), _v(pk), _v(x), float(tk),
                                  float(eta), sig, fe))
 
     def phi_max(self, ws, q, t) -> float:
         """max |Phi(q, t)|."""
-        return float(self._phi_typed(ws, _v(q), float(t)))
+        return float(_call(self._phi_typed, ws, _v(q), float(t)))
 
     def ioc_psi(self, ws, qk, pk, x, tk, eta, yref, sigma, fext, Q, R, lo, hi, Qv, yref_k):
         """One IOC iteration from x (the map psi of Remark 2): (status, x_new, u)."""
         xo = np.zeros(self.nx)
         uo = np.zeros(self._dims["m1"])
-        st = self._psi(ws, qk, pk, _v(x), float(tk), float(eta), yref, sigma, fext, Q, R, lo, hi,
+        st = _call(self._psi, ws, qk, pk, _v(x), float(tk), float(eta), yref, sigma, fext, Q, R, lo, hi,
                        xo, uo, Qv, yref_k)
         return int(st), xo, uo[:self._dims["m"]]
 
@@ -282,7 +290,7 @@ class ModelLibrary:
         H = np.zeros((m1, m1), order="F"); g = np.zeros(m1); uu = np.zeros(m1)
         z = np.zeros(2 * m1); u = np.zeros(m1); Z = np.zeros((r1, m1), order="F")
         e = np.zeros(r1); vd = np.zeros(r1); xn = np.zeros(self.nx); info = np.zeros(5)
-        st = self._debug(ws, qk, pk, _v(x), float(tk), float(eta), yref, sigma, fext, Q, R, lo,
+        st = _call(self._debug, ws, qk, pk, _v(x), float(tk), float(eta), yref, sigma, fext, Q, R, lo,
                          hi, Qv, yref_k, H, g, uu, z, u, Z, e, vd, xn, info)
         return dict(status=int(st), H=H[:m, :m].copy(), g=g[:m].copy(), u_unc=uu[:m].copy(),
                     z=np.concatenate([z[:m], z[m:2 * m]]), u=u[:m].copy(), zeta2=Z[:r, :m].copy(),
@@ -374,7 +382,7 @@ class LCPLibrary:
         work = np.zeros(max(1, self.work_size(n)))
         iwork = np.zeros(max(1, self.iwork_size(n)), dtype=np.intc)
         piv = np.zeros(1, dtype=np.intc)
-        rc = self._lemke(n, Mf, qc, z, w, int(max_pivots), work, iwork, piv)
+        rc = _call(self._lemke, n, Mf, qc, z, w, int(max_pivots), work, iwork, piv)
         return int(rc), z, w, int(piv[0])
 
     def ioc_qp(self, H: np.ndarray, g: np.ndarray, lo: np.ndarray, hi: np.ndarray,
@@ -388,7 +396,7 @@ class LCPLibrary:
         u, uu, z, info = np.zeros(m), np.zeros(m), np.zeros(2 * m), np.zeros(5)
         work = np.zeros(max(1, self.qp_work_size(m)))
         iwork = np.zeros(max(1, self.qp_iwork_size(m)), dtype=np.intc)
-        st = self._qp(m, Hf, _v(g), _v(lo), _v(hi), int(max_pivots), u, uu, z, info, work, iwork)
+        st = _call(self._qp, m, Hf, _v(g), _v(lo), _v(hi), int(max_pivots), u, uu, z, info, work, iwork)
         return int(st), u, uu, z, info
 
 
@@ -421,6 +429,6 @@ class RpropLibrary:
 
     def run(self, x0, U, Y, S, lo, hi, iters, step0, smin, smax, inc, dec):
         """RPROP in place on the flat U buffer; returns (status, iterations, cost)."""
-        st = self._fn(x0, U, Y, S, lo, hi, int(iters), float(step0), float(smin), float(smax),
+        st = _call(self._fn, x0, U, Y, S, lo, hi, int(iters), float(step0), float(smin), float(smax),
                       float(inc), float(dec), self._J, self._its, self._iw, self._w)
         return int(st), int(self._its[0]), float(self._J[0])

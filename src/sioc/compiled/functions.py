@@ -286,11 +286,13 @@ def _build_c_library(cm: CompiledModel, variant: str) -> ctypes.CDLL:
     phi = cs.Function("sioc_gen_phi", [q, t], [cs.densify(cm.constraints(q, t))])
     m = inputs.size2_out(0)
     r = outputs.size1_out(0)
-    if phi.size1_out(0) != s or (n, s, m, r, d, nf) != tuple(
+    nres = (newton.size1_out(0), newton.size2_out(0), newton.size1_out(1), newton.size2_out(1),
+            momentum.size1_out(0))
+    if nres != (n + s, 1, n + s, n + s, n) or phi.size1_out(0) != s or (n, s, m, r, d, nf) != tuple(
             getattr(cm.sizes, k) for k in ("n", "s", "m", "r", "d", "nf")):
         raise CompilationError(
-            f"model {cm.model.name!r}: the generated step has n={n}, s={s} (Phi: "
-            f"{phi.size1_out(0)} rows), m={m}, r={r}, d={d}, nf={nf}, but the CompiledModel has "
+            f"model {cm.model.name!r}: the generated step has n={n}, s={s} (residual: "
+            f"{nres[0]} rows, Phi: {phi.size1_out(0)} rows), m={m}, r={r}, d={d}, nf={nf}, but the CompiledModel has "
             f"{cm.sizes}; the model was changed after compile_model (compile it again)")
     funcs = [newton, momentum, inputs, outputs, phi]
     cg = cs.CodeGenerator("sioc_model.c", {"with_header": False, "casadi_int": "long long int"})
