@@ -38,23 +38,23 @@ def main():
         for k in range(len(res.t) - 1):
             ctrl._qk[:] = res.q[k]; ctrl._pk[:] = res.p[k]
             ctrl._yref[:] = ctrl.reference(res.t[k] + 0.002)
-            args = list(ctrl._args); args[3] = res.t[k]
+            args = list(ctrl._hot.args); args[4] = res.t[k]
             lam_k = ctrl._lk.copy()
             if res.t[k] >= 1.0:
                 for _ in range(10):
                     ctrl._lk[:] = lam_k
-                    t0 = pc(); ctrl._cstep(*args); times.append(pc() - t0)
+                    t0 = pc(); ctrl._hot.func(*args); times.append(pc() - t0)
                 its.append(int(ctrl._info[0]))
             else:
-                ctrl._cstep(*args)
+                ctrl._hot.func(*args)
             ctrl._lk[:] = ctrl._l1
         times = np.array(times) / 1e3
-        lib = ctrl.lib
-        P = lambda a: a.ctypes.data
+        lib = ctrl.lib                 # sioc.compiled.binder.ModelLibrary
+        ws = lib.workspace()
         q, p = res.q[600].copy(), res.p[600].copy()
-        x = np.concatenate([q, ctrl._l1]); sig = np.zeros(1); fe = np.zeros(1)
-        ev = lib.sioc_bench_phase(0, 20000, P(q), P(p), P(x), 0.0, 0.002, P(sig), P(fe)) / 1e3
-        lu = lib.sioc_bench_phase(1, 5000, P(q), P(p), P(x), 0.0, 0.002, P(sig), P(fe)) / 1e3
+        x = np.concatenate([q, ctrl._l1])
+        ev = lib.bench_phase(ws, 0, 20000, q, p, x, 0.0, 0.002) / 1e3
+        lu = lib.bench_phase(ws, 1, 5000, q, p, x, 0.0, 0.002) / 1e3
         med = float(np.median(times))
         print(f"delta robot ({variant}): n={n}, s={s}, Newton matrix {n+s}x{n+s}")
         print(f"  IOC step (C via ctypes)  median {med:8.2f} us   p99 {np.percentile(times, 99):8.2f} us"

@@ -52,34 +52,34 @@ def main(argv=None):
     lam = np.array(st0.lam)
 
     stepper = SymplecticStepper(cm, StepOptions(eta=0.002))
-    lib = stepper.lib
-    P = lambda a: a.ctypes.data
+    lib = stepper.lib                  # sioc.compiled.binder.ModelLibrary
+    ws = lib.workspace()
     out = {}
 
     # --- uncontrolled step: the raw C call, then the Python wrapper (validation + copies)
     q, p = res.q[ks[0]].copy(), res.p[ks[0]].copy()
     np.copyto(stepper._qk, q); np.copyto(stepper._pk, p); np.copyto(stepper._lk, lam)
-    args = list(stepper._args); args[3] = res.t[ks[0]]
-    cfun = stepper._cstep
+    hot = stepper._hot                 # pre-resolved sioc_step (binder.HotCall)
+    cfun, args = hot.func, list(hot.args)
+    args[4] = res.t[ks[0]]
     out["step_c_us"], out["step_c_p99_us"] = median_us(lambda: cfun(*args))
     iters = int(stepper._info[0]) if cfun(*args) == 0 else -1
     out["step_iterations"] = iters
+    out["step_hotcall_us"], _ = median_us(lambda: hot(res.t[ks[0]]))
     out["step_python_us"], _ = median_us(lambda: stepper.step(q, p, lam, res.t[ks[0]]), reps=5000)
-    x = np.concatenate([q, lam]); sig = np.zeros(2); fe = np.zeros(1)
+    x = np.concatenate([q, lam]); sig = np.zeros(2)
     reps = 200000
-    out["eval_F_J_ns"] = lib.sioc_bench_phase(0, reps, P(q), P(p), P(x), 0.0, 0.002, P(sig), P(fe))
-    out["lu_factor_solve_ns"] = lib.sioc_bench_phase(1, reps, P(q), P(p), P(x), 0.0, 0.002, P(sig), P(fe))
-    out["ctypes_call_ns"] = median_us(lib.sioc_noop)[0] * 1e3
-    F = np.zeros(n + s); J = np.zeros((n + s) * (n + s))
-    lib.sioc_eval_newton(P(q), P(p), P(x), 0.0, 0.002, P(sig), P(fe), P(F), P(J))
-    Jm = J.reshape(n + s, n + s, order="F")
+    out["eval_F_J_ns"] = lib.bench_phase(ws, 0, reps, q, p, x, 0.0, 0.002, sig)
+    out["lu_factor_solve_ns"] = lib.bench_phase(ws, 1, reps, q, p, x, 0.0, 0.002, sig)
+    out["ctypes_call_ns"] = median_us(lib.noop)[0] * 1e3
+    F, Jm = lib.eval_newton(ws, q, p, x, 0.0, 0.002, sig)
     out["scipy_lu_factor_us"], _ = median_us(lambda: sla.lu_factor(Jm, check_finite=False), reps=5000)
     out["scipy_lu_factor_solve_us"], _ = median_us(
         lambda: sla.lu_solve(sla.lu_factor(Jm, check_finite=False), F, check_finite=False), reps=5000)
 
     # --- full IOC step (Newton + LCP) on closed-loop states: for each recorded state
     # (q_k, p_k, lambda_k) replay the controller's step; time only the C call
-    ifun = ctrl._cstep
+    ifun = ctrl._hot.func
     times, its = [], []
     pc = time.perf_counter_ns
     # lambda_k guesses: re-run the loop's sequence of controller steps
@@ -87,7 +87,7 @@ def main(argv=None):
     for k in range(len(res.t) - 1):
         ctrl._qk[:] = res.q[k]; ctrl._pk[:] = res.p[k]
         ctrl._yref[:] = ctrl.reference(res.t[k] + 0.002); ctrl._sig[:2] = dist(res.t[k] + 0.001)
-        iargs = list(ctrl._args); iargs[3] = res.t[k]
+        iargs = list(ctrl._hot.args); iargs[4] = res.t[k]
         lam_k = ctrl._lk.copy()
         if k >= ks[0]:
             reps = 50
@@ -117,6 +117,7 @@ def main(argv=None):
     print(f"    model evaluation F, J (in C)   {out['eval_F_J_ns']/1e3:7.2f} us per iteration")
     print(f"    LU factor + solve (in C)       {out['lu_factor_solve_ns']/1e3:7.2f} us per iteration")
     print(f"    ctypes call overhead           {out['ctypes_call_ns']/1e3:7.2f} us")
+    print(f"    via binder HotCall(t)          {out['step_hotcall_us']:7.2f} us")
     print(f"    Python wrapper step()          {out['step_python_us']:7.2f} us (validation + copies)")
     print(f"  scipy.linalg.lu_factor same J    {out['scipy_lu_factor_us']:7.2f} us"
           f"  (factor+solve {out['scipy_lu_factor_solve_us']:.2f} us)")
