@@ -2,6 +2,7 @@
 exact infinite bounds, and the controller's own IOC QP against BVLS (issue 10)."""
 from __future__ import annotations
 
+import os
 import subprocess
 import sys
 import textwrap
@@ -141,7 +142,7 @@ def test_model_changed_after_compile_is_a_compilation_error_not_a_segfault():
             print("COMPILATION_ERROR")
     """)
     proc = subprocess.run([sys.executable, "-c", script], capture_output=True, text=True,
-                          cwd=ROOT, env={**__import__("os").environ,
+                          cwd=ROOT, env={**os.environ,
                                          "PYTHONPATH": str(ROOT / "src")}, timeout=600)
     assert proc.returncode == 0, (proc.returncode, proc.stderr[-2000:])
     assert proc.stdout.strip().splitlines()[-1] in ("STEPPED", "COMPILATION_ERROR")

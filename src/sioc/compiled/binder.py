@@ -256,7 +256,8 @@ class ModelLibrary:
         return y[:dm["r"]], Y[:dm["r"]]
 
     def lu_solve(self, ws, J, b) -> np.ndarray:
-        """Solve J x = b by the core's dense LU; ShapeError-free status as int."""
+        """Solve J x = b (J (n+s, n+s), b (n+s,)) by the core's dense LU: (status, x),
+        status 0 or 3 (singular)."""
         Jf = np.array(J, dtype=float, order="F")
         x = np.array(b, dtype=float)
         st = _call(self._lu_solve, ws, Jf, x)

@@ -9,8 +9,12 @@ iteration of the symplectic step (section IV): per iteration j the C core
    zeta2 = C xi2 with C = [dy/dq, 0] (for an output linear in q this is the
    paper's constant C, eqs 38-40),
 4. solves the QP of eq (37) through the LCP of eqs (48)-(50) with Lemke's
-   algorithm, K1 = (zeta2' Q zeta2 + R)^-1 / 2 (eq 45 has a misprint: zeta1),
-5. takes u from eq (46) and x^(j+1) = xi1 - xi2 u (eq 35),
+   algorithm, K1 = (zeta2' Q zeta2 + R)^-1 / 2 (eq 45 has a misprint: zeta1); the
+   LCP has rows only for the finite bounds (+-inf bounds never activate), and the
+   answer is checked against the QP's KKT conditions, with a verified active-set
+   fallback (``sioc/csrc/iocqp.c``, shared with :func:`sioc.lcp.solve_ioc_qp`),
+5. takes u from eq (46) (free inputs re-solved on Lemke's active set, active
+   ones exactly at their bound) and x^(j+1) = xi1 - xi2 u (eq 35),
 
 until the test (51) holds; then p_{k+1} follows.  The bounds hold exactly: where
 the LCP marks a bound active, u equals the bound.
@@ -143,7 +147,11 @@ class SymplecticIOC:
     ---
     * closed loop with a plant: ``reset(state)`` then ``u = step(t_k, state)`` each step;
       ``state`` is a :class:`PlantState` (q, qdot and optionally the momentum p);
-    * ``last`` holds the internal prediction (q_{k+1}, lambda_{k+1}, p_{k+1}) and counters.
+    * ``prediction`` holds the internal prediction (q_{k+1}, lambda_{k+1}, p_{k+1});
+    * ``debug_qp(t, state)`` exposes the QP the C core solves (tests against BVLS).
+
+    Each controller owns its C workspace: controllers on one CompiledModel may run in
+    different threads (one controller must not be shared across threads).
     """
 
     name = "IOC"
