@@ -361,7 +361,7 @@ def test_a_singular_newton_matrix_is_explained_by_the_rank_check():
     cm, _ = _compile(lambda: _parallelogram(60.0))
     st = consistent_initial_state(cm)
     stepper = SymplecticStepper(cm, StepOptions(eta=1e-3))
-    stepper._cstep = lambda *args: 3
+    stepper._hot = lambda *args: 3          # the pre-bound C call of sioc_step
     with pytest.raises(ConvergenceError, match="singular"):
         stepper.step(st.q, st.p, st.lam, 0.0, k=4)
     flat = _flattened(st.q)
