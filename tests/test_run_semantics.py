@@ -301,10 +301,10 @@ def test_natural_frequency_matches_joint_space_linearization(theta):
 def test_step_size_check(arm):
     st = consistent_initial_state(arm)
     w = natural_frequency_max(arm, st.q, st.lam)
-    with pytest.raises(OptionsError, match=r"eta \* omega_max = 1.36\) exceeds 0.3"):
+    with pytest.raises(OptionsError, match=r"eta \* omega_max = 1.36\) exceeds 1"):
         simulate(arm, 2.0, options=StepOptions(eta=1.0))
     with pytest.raises(OptionsError, match="omega_max"):
-        run_closed_loop(_ioc(arm, eta=0.25), _plant(arm, eta=0.25, disturbance=paper_disturbance), 1.0)
+        run_closed_loop(_ioc(arm, eta=1.0), _plant(arm, eta=1.0, disturbance=paper_disturbance), 3.0)
     eta_warn = 2 * ETA_OMEGA_WARN / w
     assert eta_warn * w < ETA_OMEGA_MAX
     with pytest.warns(RuntimeWarning, match="energy errors of several percent"):

@@ -41,9 +41,9 @@ __all__ = ["simulate", "velocities_from_momenta", "energies", "outputs", "natura
 CHUNK = 2048
 
 #: eta * omega_max above which :func:`check_step_size` warns (RuntimeWarning) ...
-ETA_OMEGA_WARN = 0.03
+ETA_OMEGA_WARN = 0.05
 #: ... and above which it refuses the step length (OptionsError).  See :func:`check_step_size`.
-ETA_OMEGA_MAX = 0.3
+ETA_OMEGA_MAX = 1.0
 
 
 # ---------------------------------------------------------------------- chunked post-processing
@@ -260,8 +260,8 @@ def check_step_size(cm: CompiledModel, q, lam, eta: float, t: float = 0.0, *, wh
     time scale of the dynamics; a motion started away from equilibrium reaches faster rates, so
     the thresholds are calibrated on such a motion, below).
 
-    * eta * omega_max > ``limit`` (default :data:`ETA_OMEGA_MAX` = 0.3): OptionsError;
-    * eta * omega_max > ``warn`` (default :data:`ETA_OMEGA_WARN` = 0.03): RuntimeWarning.
+    * eta * omega_max > ``limit`` (default :data:`ETA_OMEGA_MAX` = 1.0): OptionsError;
+    * eta * omega_max > ``warn`` (default :data:`ETA_OMEGA_WARN` = 0.05): RuntimeWarning.
 
     Calibration (``benchmarks/eta_sweep.py``): the uncontrolled serial arm from the paper's q0
     (omega_max = 1.355 rad/s there; 7.18 rad/s at the hanging equilibrium), 10 s, midpoint
@@ -279,8 +279,12 @@ def check_step_size(cm: CompiledModel, q, lam, eta: float, t: float = 0.0, *, wh
     1.0      1.36            0.43 over 10 steps (meaningless)
     ======== =============== ==================
 
-    The warning fires where the energy error passes ~0.3 % (eta omega_max = 0.03), the refusal
-    where it is of order one and the Newton iteration starts to fail (0.3).  Pass
+    The warning fires where the energy error of this chaotic swing reaches several percent
+    (eta omega_max = 0.05).  The refusal is set where the midpoint rule no longer resolves even
+    a linear oscillator (eta omega = 1: its discrete frequency (2/eta) atan(eta omega / 2) is
+    already 7 % low), not at the swing's Newton failure (0.27): omega_max at rest says nothing
+    about the closed loop, and a hard limit tuned to one chaotic motion would refuse stiff but
+    well-posed user models.  Pass
     ``check_eta=False`` to :func:`simulate` / ``run_closed_loop`` to skip the check.
     """
     wmax = natural_frequency_max(cm, q, lam, t)
@@ -289,11 +293,11 @@ def check_step_size(cm: CompiledModel, q, lam, eta: float, t: float = 0.0, *, wh
            f"omega_max = {wmax:.4g} rad/s of model {cm.model.name!r} at the initial state "
            f"(eta * omega_max = {x:.3g})")
     if x > limit:
-        raise OptionsError(msg + f" exceeds {limit:g}: the step cannot resolve the motion (on the serial arm the "
-                           f"energy error is of order 100 % there); use eta <= {warn / wmax:.3g} s")
+        raise OptionsError(msg + f" exceeds {limit:g}: the step cannot resolve the motion (the midpoint rule "
+                           f"misses even a linear oscillator's frequency by > 7 % there); use eta <= {warn / wmax:.3g} s")
     if x > warn:
         warnings.warn(msg + f" exceeds {warn:g}: expect energy errors of several percent; "
-                      f"eta <= {warn / wmax:.3g} s keeps them below ~0.3 % on the serial arm", RuntimeWarning, stacklevel=3)
+                      f"eta <= {warn / wmax:.3g} s keeps them below ~10 % on the serial arm's chaotic swing", RuntimeWarning, stacklevel=3)
     return x
 
 
