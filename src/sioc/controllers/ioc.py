@@ -38,7 +38,8 @@ from typing import Literal
 import numpy as np
 
 from ..compiled.functions import CompiledModel
-from ..compiled.initial_state import InitialState, project_positions, project_velocities
+from ..compiled.initial_state import (MAX_PROJECTION, InitialState, project_measurement,
+                                      project_velocities)
 from ..errors import ConvergenceError, LCPError, MeasurementError, OptionsError
 from ..integrators.symplectic import STATUS_MESSAGES, StepStatus, validate_step_settings
 from ..interfaces import StepStats, disturbance_value
@@ -81,6 +82,13 @@ class IOCOptions:
         v~_{k+1} = (y~_{k+1} - y~_k)/eta (the paper notes outputs may include
         velocities).  It damps the one-step greedy law (the start-up relay under
         saturation) while leaving the steady tracking error nearly unchanged.
+    max_projection : float
+        Largest accepted correction |q_projected - q| (Euclidean, units of q) of a measured q
+        that is off the manifold; a larger one (a corrupted or wrong measurement, which would
+        otherwise flip the sign of u) raises MeasurementError.  Default
+        :data:`sioc.compiled.initial_state.MAX_PROJECTION`.
+    allow_large_projection : bool
+        Accept any correction (the policy of :func:`sioc.compiled.project_measurement`).
     """
 
     Q_hat: object = 1e12
@@ -94,11 +102,17 @@ class IOCOptions:
     variant: Literal["midpoint", "start"] = "midpoint"
     project_tol: float = 1e-7
     Qv_hat: object = 0.0
+    max_projection: float = MAX_PROJECTION
+    allow_large_projection: bool = False
 
     def __post_init__(self):
         validate_step_settings(self.eta, self.eps, self.max_iter, self.variant)
         for name in ("Q_hat", "R_hat", "u_min", "u_max", "Qv_hat"):
-            a = np.asarray(getattr(self, name), dtype=float)
+            try:
+                a = np.asarray(getattr(self, name), dtype=float)
+            except (TypeError, ValueError):
+                raise OptionsError(f"{name} must be a number or an array of numbers, "
+                                   f"got {getattr(self, name)!r}") from None
             if name in ("u_min", "u_max"):
                 if np.any(np.isnan(a)):
                     raise OptionsError(f"{name} must not contain NaN")
@@ -111,6 +125,11 @@ class IOCOptions:
             raise OptionsError(f"project_tol must be a number >= 0 (m), got {self.project_tol!r}") from None
         if not tol >= 0:        # also catches NaN
             raise OptionsError(f"project_tol must be >= 0 (m; 0 projects every measurement), got {self.project_tol!r}")
+        if isinstance(self.max_projection, bool) or not isinstance(self.max_projection, (int, float)) \
+                or not self.max_projection > 0:
+            raise OptionsError(f"max_projection must be a number > 0 (units of q), got {self.max_projection!r}")
+        if not isinstance(self.allow_large_projection, bool):
+            raise OptionsError(f"allow_large_projection must be a bool, got {self.allow_large_projection!r}")
 
     def resolved(self, m: int, r: int):
         """(Q (r,r), R (m,m), u_min (m,), u_max (m,)) checked against the model sizes."""
@@ -240,11 +259,9 @@ class SymplecticIOC:
         phi = self._phi_max(q.ctypes.data, t) if q.flags.c_contiguous else np.inf
         projected = phi > self.options.project_tol
         if projected:
-            try:
-                q = project_positions(self.model, q, t)
-            except ValueError as exc:
-                raise MeasurementError(f"measured q at t = {t} is off the constraint manifold "
-                                       f"(max |Phi| = {phi:.3e}) and cannot be projected: {exc}") from exc
+            o = self.options
+            q, _, _ = project_measurement(self.model, q, t, max_correction=o.max_projection,
+                                          allow_large_projection=o.allow_large_projection)
             self.projections += 1
         if p is not None and not projected:
             p = np.asarray(p, dtype=float)
@@ -312,6 +329,8 @@ class SymplecticIOC:
         k = self.k
         if st != 0:
             status = StepStatus(st)
+            if status == StepStatus.SINGULAR:     # a rank change of Phi_q names the joints
+                self.model.check_constraint_rank(self._qk, t, step=k, time=t + eta)
             msg = (f"IOC step {k} (t = {t:.6g} s -> {t + eta:.6g} s) failed: {STATUS_MESSAGES[status]}; "
                    f"residual |F|_inf = {self._info[1]:.3e}, last relative change {self._info[2]:.3e} "
                    f"after {self.iterations} iterations")
