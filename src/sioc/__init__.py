@@ -12,6 +12,7 @@ Layers (each depends only on the ones before it)::
 from .compiled import compile_model, consistent_initial_state
 from .errors import (CompilationError, ConvergenceError, InitialStateError, LCPError,
                      MeasurementError, ModelError, OptionsError, ShapeError, SiocError)
+from .model import ModelFileError, load_mjcf, load_urdf
 from .integrators import StepOptions, SymplecticStepper, simulate
 from .results import Result
 
@@ -19,4 +20,5 @@ __version__ = "0.1.0"
 
 __all__ = ["compile_model", "consistent_initial_state", "StepOptions", "SymplecticStepper",
            "simulate", "Result", "SiocError", "ModelError", "InitialStateError", "ShapeError",
-           "OptionsError", "ConvergenceError", "LCPError", "MeasurementError", "CompilationError"]
+           "OptionsError", "ConvergenceError", "LCPError", "MeasurementError", "CompilationError",
+           "load_urdf", "load_mjcf", "ModelFileError"]

@@ -1,0 +1,155 @@
+"""What model files add to a :class:`~sioc.model.Model`: named frames, joint limits, input
+bounds, and the helpers both importers share (composite inertia of welded links, joint
+coordinates for coupling constraints).
+
+An imported model carries these plain attributes besides the usual model data:
+
+``frames`` : dict[str, Frame]
+    One frame per URDF link / MJCF body (merged ones included), by name.
+``joint_limits`` : dict[str, JointLimits]
+    Position, velocity and effort limits per movable joint (sioc joint name).
+``input_bounds`` : tuple of two ndarray (m,)
+    Default actuator bounds (u_min, u_max) in N m or N (+-inf: unbounded), for
+    ``u_min`` / ``u_max`` of the controllers.
+``joint_names`` : dict[str, str]
+    File joint name -> sioc joint name (they differ only where a joint has the name of
+    a link: the joint is then ``<name>_joint``).
+``source`` : str
+    The file the model was read from.
+"""
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import numpy as np
+
+from ..errors import ModelError
+from . import quaternion as quat
+from .outputs import PointOutput
+
+__all__ = ["Frame", "JointLimits", "ModelFileError", "composite_inertia", "joint_coordinate"]
+
+try:  # issue 10 may add the class to sioc.errors; use it when it is there
+    from ..errors import ModelFileError  # type: ignore[attr-defined]
+except ImportError:  # pragma: no cover - depends on the errors module of the branch
+    class ModelFileError(ModelError):
+        """A model file (URDF / MJCF) that cannot be read or describes no valid model.
+
+        The message names the file and the element (link, joint, body, actuator) concerned.
+        """
+
+
+@dataclass(frozen=True)
+class Frame:
+    """A frame fixed in a body (a URDF link or MJCF body, merged or not).
+
+    Attributes
+    ----------
+    name : str
+        Link / body name in the file.
+    body : str or None
+        The sioc body carrying the frame (None: the ground).
+    position : ndarray (3,)
+        Origin of the frame in the body frame (m), measured from the body centroid
+        (for the ground: global coordinates).
+    rotation : ndarray (3, 3)
+        The frame's axes (columns) in the body frame.
+    """
+
+    name: str
+    body: str | None
+    position: np.ndarray
+    rotation: np.ndarray
+
+    def point_output(self, name: str | None = None, components=(0, 1, 2), offset=(0.0, 0.0, 0.0)) -> PointOutput:
+        """A :class:`PointOutput` tracking the frame origin (plus ``offset``, in frame axes, m)."""
+        if self.body is None:
+            raise ModelError(f"frame {self.name!r} is fixed to the ground; it cannot be an output")
+        p = self.position + self.rotation @ np.asarray(offset, float)
+        return PointOutput(name or self.name, self.body, p, components)
+
+
+@dataclass(frozen=True)
+class JointLimits:
+    """Limits of one movable joint as given in the file (rad or m; rad/s or m/s; N m or N).
+
+    ``lower``/``upper``/``velocity``/``effort`` are +-inf where the file gives none.
+    ``damping`` (N m s/rad or N s/m) and ``friction`` (N m or N) are the file's values.
+    """
+
+    joint: str
+    kind: str
+    lower: float = -math.inf
+    upper: float = math.inf
+    velocity: float = math.inf
+    effort: float = math.inf
+    damping: float = 0.0
+    friction: float = 0.0
+
+
+def composite_inertia(parts, what: str):
+    """Mass, centroid and inertia of rigidly joined parts.
+
+    Parameters
+    ----------
+    parts : iterable of (mass, centroid (3,), inertia (3, 3))
+        Each part's mass (kg), global centroid (m) and centroidal inertia in global axes (kg m^2).
+    what : str
+        Name for messages.
+
+    Returns
+    -------
+    mass : float
+    centroid : ndarray (3,)
+    inertia : ndarray (3, 3)
+        About the composite centroid, global axes (parallel-axis theorem).
+    """
+    parts = [(float(m), np.asarray(c, float), np.asarray(J, float)) for m, c, J in parts if m > 0]
+    mass = sum(p[0] for p in parts)
+    if mass <= 0:
+        raise ModelFileError(f"{what}: no mass")
+    c = sum(m * r for m, r, _ in parts) / mass
+    J = np.zeros((3, 3))
+    for m, r, Jp in parts:
+        d = r - c
+        J += Jp + m * (d @ d * np.eye(3) - np.outer(d, d))
+    return mass, c, 0.5 * (J + J.T)
+
+
+def _qmul(a, b):
+    import casadi as cs
+    return cs.vertcat(a[0] * b[0] - a[1] * b[1] - a[2] * b[2] - a[3] * b[3],
+                      a[0] * b[1] + a[1] * b[0] + a[2] * b[3] - a[3] * b[2],
+                      a[0] * b[2] - a[1] * b[3] + a[2] * b[0] + a[3] * b[1],
+                      a[0] * b[3] + a[1] * b[2] - a[2] * b[1] + a[3] * b[0])
+
+
+def joint_coordinate(model, joint_name: str, kin):
+    """The coordinate of a revolute (rad) or prismatic (m) joint as a CasADi expression.
+
+    Zero at the model's q0.  Revolute: the angle theta of the relative rotation
+    A_i^T A_j = Rot(axis_i, theta) A_i0^T A_j0, theta = atan2(g . R f, f . R f) with
+    (f, g, axis_i) orthonormal (sign-invariant in the Euler parameters, branch cut at
+    +-pi).  Prismatic: (P_j - P_i) . a with a the global slide axis.
+    """
+    import casadi as cs
+    from .joints import perpendicular_pair
+    j = model.joint(joint_name)
+    if j.kind == "prismatic":
+        d = kin.point(j.body_j, j.point_j) - kin.point(j.body_i, j.point_i)
+        return cs.dot(d, kin.vector(j.body_i, j.axis_i))
+    if j.kind != "revolute":
+        raise ModelError(f"joint {joint_name!r} is {j.kind}; a coordinate needs revolute or prismatic")
+
+    def pose0(body):
+        if body is None:
+            return np.eye(3)
+        b = model.body(body)
+        return quat.rotation_matrix(b.euler_parameters / np.linalg.norm(b.euler_parameters))
+    C = pose0(j.body_i).T @ pose0(j.body_j)
+    f, g = perpendicular_pair(j.axis_i)
+    # R f with R = A_i^T A_j C^T: f, g in body i's frame
+    Af = kin.vector(j.body_j, C.T @ f)                 # A_j C^T f, global
+    fi, gi = kin.vector(j.body_i, f), kin.vector(j.body_i, g)
+    return cs.atan2(cs.dot(gi, Af), cs.dot(fi, Af))
