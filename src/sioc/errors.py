@@ -9,6 +9,7 @@ from __future__ import annotations
 __all__ = [
     "SiocError",
     "ModelError",
+    "ModelFileError",
     "InitialStateError",
     "ShapeError",
     "OptionsError",
@@ -29,6 +30,11 @@ class SiocError(Exception):
 
 class ModelError(SiocError, ValueError):
     """A malformed model: bad mass, inertia, joint definition, unknown body..."""
+
+
+class ModelFileError(ModelError):
+    """A model file (URDF / MJCF) that cannot be read or describes no valid model; the
+    message names the file and the element (link, joint, body, actuator) concerned."""
 
 
 class InitialStateError(ModelError):

@@ -30,14 +30,7 @@ from .outputs import PointOutput
 
 __all__ = ["Frame", "JointLimits", "ModelFileError", "composite_inertia", "joint_coordinate"]
 
-try:  # issue 10 may add the class to sioc.errors; use it when it is there
-    from ..errors import ModelFileError  # type: ignore[attr-defined]
-except ImportError:  # pragma: no cover - depends on the errors module of the branch
-    class ModelFileError(ModelError):
-        """A model file (URDF / MJCF) that cannot be read or describes no valid model.
-
-        The message names the file and the element (link, joint, body, actuator) concerned.
-        """
+from ..errors import ModelFileError  # noqa: F401  (re-exported)
 
 
 @dataclass(frozen=True)
