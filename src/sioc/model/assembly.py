@@ -17,7 +17,7 @@ from .bodies import RigidBody, as_vector
 from .forces import BodyTorque, Generalized, JointDamping, JointTorque, PointForce
 from .joints import (CustomConstraint, Fixed, Joint, Orientation, Prismatic, Revolute, Spherical,
                      Universal, perpendicular_pair)
-from .outputs import PointOutput
+from .outputs import Output, PointOutput
 
 __all__ = ["Model", "Kinematics", "ConstraintRow"]
 
@@ -125,7 +125,7 @@ class Model:
         self.disturbances: list[Generalized] = []
         self.point_forces: list[PointForce] = []
         self.dampings: list[JointDamping] = []
-        self.outputs: list[PointOutput] = []
+        self.outputs: list[Output] = []
         self._names: set[str] = set()
 
     # ---------------------------------------------------------------- sizes
@@ -248,10 +248,11 @@ class Model:
             raise ModelError(f"add_force expects PointForce or JointDamping, got {type(force).__name__}")
         return force.name
 
-    def add_output(self, output: PointOutput) -> str:
-        if not isinstance(output, PointOutput):
-            raise ModelError("add_output expects a PointOutput")
-        self._check_body(output.body, f"output {output.name!r}", allow_ground=False)
+    def add_output(self, output: Output) -> str:
+        """Add a tracked output (PointOutput, FrameOutput, JointOutput); stacked as added."""
+        if not isinstance(output, Output):
+            raise ModelError("add_output expects a PointOutput, FrameOutput or JointOutput")
+        output = output.bind(self)
         self._claim(output.name, "output")
         self.outputs.append(output)
         return output.name

@@ -26,7 +26,7 @@ import numpy as np
 
 from ..errors import ModelError
 from . import quaternion as quat
-from .outputs import PointOutput
+from .outputs import PointOutput, joint_coordinate  # noqa: F401  (joint_coordinate re-exported)
 
 __all__ = ["Frame", "JointLimits", "ModelFileError", "composite_inertia", "joint_coordinate"]
 
@@ -108,41 +108,3 @@ def composite_inertia(parts, what: str):
         d = r - c
         J += Jp + m * (d @ d * np.eye(3) - np.outer(d, d))
     return mass, c, 0.5 * (J + J.T)
-
-
-def _qmul(a, b):
-    import casadi as cs
-    return cs.vertcat(a[0] * b[0] - a[1] * b[1] - a[2] * b[2] - a[3] * b[3],
-                      a[0] * b[1] + a[1] * b[0] + a[2] * b[3] - a[3] * b[2],
-                      a[0] * b[2] - a[1] * b[3] + a[2] * b[0] + a[3] * b[1],
-                      a[0] * b[3] + a[1] * b[2] - a[2] * b[1] + a[3] * b[0])
-
-
-def joint_coordinate(model, joint_name: str, kin):
-    """The coordinate of a revolute (rad) or prismatic (m) joint as a CasADi expression.
-
-    Zero at the model's q0.  Revolute: the angle theta of the relative rotation
-    A_i^T A_j = Rot(axis_i, theta) A_i0^T A_j0, theta = atan2(g . R f, f . R f) with
-    (f, g, axis_i) orthonormal (sign-invariant in the Euler parameters, branch cut at
-    +-pi).  Prismatic: (P_j - P_i) . a with a the global slide axis.
-    """
-    import casadi as cs
-    from .joints import perpendicular_pair
-    j = model.joint(joint_name)
-    if j.kind == "prismatic":
-        d = kin.point(j.body_j, j.point_j) - kin.point(j.body_i, j.point_i)
-        return cs.dot(d, kin.vector(j.body_i, j.axis_i))
-    if j.kind != "revolute":
-        raise ModelError(f"joint {joint_name!r} is {j.kind}; a coordinate needs revolute or prismatic")
-
-    def pose0(body):
-        if body is None:
-            return np.eye(3)
-        b = model.body(body)
-        return quat.rotation_matrix(b.euler_parameters / np.linalg.norm(b.euler_parameters))
-    C = pose0(j.body_i).T @ pose0(j.body_j)
-    f, g = perpendicular_pair(j.axis_i)
-    # R f with R = A_i^T A_j C^T: f, g in body i's frame
-    Af = kin.vector(j.body_j, C.T @ f)                 # A_j C^T f, global
-    fi, gi = kin.vector(j.body_i, f), kin.vector(j.body_i, g)
-    return cs.atan2(cs.dot(gi, Af), cs.dot(fi, Af))
