@@ -43,9 +43,12 @@ class PinReference:
             model = pin.buildModelFromUrdf(path, pin.JointModelFreeFlyer(), mimic=mimic)
         else:
             model = pin.buildModelFromUrdf(path, mimic=mimic)
-        if locked:
-            ids = [model.getJointId(n) for n in locked]
-            model = pin.buildReducedModel(model, ids, pin.neutral(model))
+        if locked:                                  # names (locked at 0) or {name: value}
+            values = locked if isinstance(locked, dict) else dict.fromkeys(locked, 0.0)
+            q_ref = pin.neutral(model)
+            for nme, val in values.items():
+                q_ref[model.joints[model.getJointId(nme)].idx_q] = val
+            model = pin.buildReducedModel(model, [model.getJointId(n) for n in values], q_ref)
         self.model, self.data = model, model.createData()
         self.sm, self.cm = sioc_model, cm
         self.links = []

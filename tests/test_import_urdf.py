@@ -38,6 +38,7 @@ def _robots_dir():
 
 ROBOTS = {
     "double_pendulum": "double_pendulum_description/urdf/double_pendulum.urdf",
+    "double_pendulum_continuous": "double_pendulum_description/urdf/double_pendulum_continuous.urdf",
     "ur5": "ur_description/urdf/ur5_robot.urdf",
     "panda": "panda_description/urdf/panda.urdf",
     "so100": "so_arm_description/urdf/so100.urdf",
@@ -47,10 +48,13 @@ FINGERS = ["panda_finger_joint1", "panda_finger_joint2"]
 # (robot, load_urdf options, PinReference options)
 CASES = {
     "double_pendulum": ("double_pendulum", {}, {}),
+    "double_pendulum_continuous": ("double_pendulum_continuous", {}, {}),
     "ur5": ("ur5", {}, {}),
     "panda_hand_merged": ("panda", {"locked_joints": FINGERS}, {"locked": FINGERS}),
     "panda_hand_fixed": ("panda", {"locked_joints": FINGERS, "merge_fixed": False}, {"locked": FINGERS}),
     "panda_mimic_fingers": ("panda", {}, {"mimic": True}),
+    "panda_hand_open": ("panda", {"locked_joints": {"panda_finger_joint1": 0.03}},
+                        {"locked": {"panda_finger_joint1": 0.03, "panda_finger_joint2": 0.03}}),
     "so100": ("so100", {}, {}),
 }
 

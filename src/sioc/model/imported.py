@@ -11,6 +11,8 @@ An imported model carries these plain attributes besides the usual model data:
 ``input_bounds`` : tuple of two ndarray (m,)
     Default actuator bounds (u_min, u_max) in N m or N (+-inf: unbounded), for
     ``u_min`` / ``u_max`` of the controllers.
+``ctrl_scale`` : ndarray (m,)  (MJCF only)
+    MuJoCo ``ctrl = u / ctrl_scale`` (|gear| * gain of each motor).
 ``joint_names`` : dict[str, str]
     File joint name -> sioc joint name (they differ only where a joint has the name of
     a link: the joint is then ``<name>_joint``).

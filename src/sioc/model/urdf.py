@@ -36,6 +36,16 @@ Mapping
   ``model.frames["tool0"].point_output()`` tracks the tool point.
 
 The zero configuration of the file (all joint coordinates zero) is the model's q0.
+
+Parser
+------
+``yourdfpy`` (maintained, on PyPI): it reads a URDF without touching its meshes
+(``load_meshes=False``) and hands back origins as 4x4 matrices and inertias as 3x3
+tensors, with mimic, limit and dynamics data.  ``urdf-parser-py`` (last release 2021)
+would serve as well but is ROS-oriented and unmaintained.  yourdfpy is lenient (an
+unknown joint type or a zero axis parses), so every such check is made here; a
+well-formedness pass with ``xml.etree`` comes first so that malformed XML is reported
+with its line instead of the parser's internal error.
 """
 from __future__ import annotations
 
