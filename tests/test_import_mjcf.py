@@ -256,14 +256,15 @@ def test_weld_reproduces_a_nested_body(tmp_path):
     for key, xml in (("nested", nested), ("welded", welded), ("sites", sites)):
         p = tmp_path / f"{key}.xml"
         p.write_text(xml)
-        models[key] = compile_model(load_mjcf(p))
+        mdl = load_mjcf(p)
+        models[key] = (mdl, compile_model(mdl))
         if key == "nested":
             mjm = mujoco.MjModel.from_xml_path(str(p))
-    assert [j.kind for j in models["welded"].model.joints] == ["revolute", "fixed"]
-    assert [j.kind for j in models["sites"].model.joints] == ["revolute", "fixed"]
-    assert len(models["nested"].model.bodies) == 1
+    assert [j.kind for j in models["welded"][0].joints] == ["revolute", "fixed"]
+    assert [j.kind for j in models["sites"][0].joints] == ["revolute", "fixed"]
+    assert len(models["nested"][0].bodies) == 1
     # every model's state from the nested MuJoCo model's kinematics (bodies 'pend' and 'w')
-    refs = {k: MjReference(c.model, c, mjm) for k, c in models.items()}
+    refs = {k: MjReference(mdl, c, mjm) for k, (mdl, c) in models.items()}
     rng = np.random.default_rng(4)
     worst = phi = 0.0
     for _ in range(N_STATES):

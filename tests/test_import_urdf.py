@@ -179,7 +179,8 @@ def test_panda_accelerations_match_mujoco_on_the_exported_mjcf():
 
 # ------------------------------------------------------------------ model data
 def test_frames_name_every_link_and_follow_pinocchio():
-    m, cm, ref = loaded("ur5")
+    _, _, ref = loaded("ur5")
+    m = load_urdf(path_of("ur5"))                            # its own copy: outputs are added
     names = {ln.get("name") for ln in ET.parse(path_of("ur5")).getroot().findall("link")}
     assert set(m.frames) == names
     assert m.frames["world"].body is None and m.frames["base_link"].body is None
