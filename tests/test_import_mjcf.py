@@ -103,16 +103,18 @@ def _null_space(J, tol=1e-9):
     return Vt[rank:].T, rank
 
 
-@pytest.mark.parametrize("robot", ["serial_arm", "delta"])
+@pytest.mark.parametrize("robot", ["serial_arm", "serial_arm_absolute", "delta"])
 def test_round_trip_reproduces_the_model(robot, tmp_path):
-    m0 = serial_arm() if robot == "serial_arm" else delta_robot()
+    """(serial_arm_absolute: BodyTorque inputs, written as site-transmission motors.)"""
+    m0 = {"serial_arm": serial_arm, "delta": delta_robot,
+          "serial_arm_absolute": lambda: serial_arm(actuation="absolute")}[robot]()
     cm0 = compile_model(m0)
     path = tmp_path / f"{robot}.xml"
     path.write_text(to_mjcf(cm0))
     m1 = load_mjcf(path)
     cm1 = compile_model(m1)
     assert sorted(b.name for b in m1.bodies) == sorted(b.name for b in m0.bodies)
-    assert [a.name for a in m1.actuators] == [a.name for a in m0.actuators]
+    assert [(a.name, type(a)) for a in m1.actuators] == [(a.name, type(a)) for a in m0.actuators]
     assert np.array_equal(m1.gravity, m0.gravity)
     assert cm1.sizes.dof == cm0.sizes.dof
     perm = np.concatenate([np.arange(7 * m0.body_index(b.name), 7 * m0.body_index(b.name) + 7)
@@ -306,6 +308,9 @@ def test_missing_and_malformed_files(tmp_path):
      '</worldbody></mujoco>', r"body 'a' has 3 joints \(x, y, z\)"),
     (f'<mujoco><worldbody>{ARM}</worldbody><actuator><position name="p" joint="j"/></actuator></mujoco>',
      "actuator 'p' is not a motor"),
+    (f'<mujoco><worldbody>{ARM.replace("</body>", '<site name="s"/></body>')}</worldbody>'
+     '<actuator><motor name="p" site="s" gear="0 0 0 0 0 1"/></actuator></mujoco>',
+     "actuator 'p': a site transmission is loaded only as a pure torque .* with a refsite"),
     (f'<mujoco><worldbody><body name="a"><freejoint name="f"/><inertial pos="0 0 0" mass="1" diaginertia="1 1 1"/>'
      '</body></worldbody><actuator><motor name="p" joint="f"/></actuator></mujoco>',
      "actuator 'p' drives mjJNT_FREE joint 'f'"),

@@ -22,7 +22,10 @@ Mapping
   sites; ``joint`` -> a :class:`~sioc.model.CustomConstraint` with MuJoCo's polynomial.
   Equalities that are inactive at start are skipped with a warning.
 * ``motor`` actuators on a hinge or slide -> :class:`~sioc.model.JointTorque`, in file
-  order.  The sioc input is the joint torque (force) ``u = |gear| * gain * ctrl``; a
+  order; a motor with a site transmission that is a pure torque (gear 0 0 0 a) with a
+  ``refsite`` -> :class:`~sioc.model.BodyTorque` about a (fixed in the refsite's frame)
+  on the site's body, with the reaction on the refsite's body (what
+  :func:`sioc.plants.to_mjcf` writes for a BodyTorque or a loop-closing revolute motor).  The sioc input is the joint torque (force) ``u = |gear| * gain * ctrl``; a
   negative gear reverses the sioc joint's axis, so that +u acts like +ctrl.
   ``model.ctrl_scale`` holds |gear| * gain per input (ctrl = u / ctrl_scale) and
   ``model.input_bounds`` the ctrlrange (and forcerange) in units of u.
@@ -45,7 +48,7 @@ from ..errors import ModelError
 from . import quaternion as quat
 from .assembly import Model
 from .bodies import RigidBody
-from .forces import JointDamping, JointTorque
+from .forces import BodyTorque, JointDamping, JointTorque
 from .imported import Frame, JointLimits, ModelFileError, composite_inertia, joint_coordinate
 from .joints import CustomConstraint, Fixed, Spherical, Universal
 
@@ -206,16 +209,26 @@ def load_mjcf(path, *, name: str | None = None) -> Model:
         if trn == int(mujoco.mjtTrn.mjTRN_TENDON):
             raise ModelFileError(f"{where}: actuator {an!r} drives tendon "
                                  f"{nm(Obj.mjOBJ_TENDON, mj.actuator_trnid[k, 0], '?')!r}; sioc models no tendons")
+        if (mj.actuator_dyntype[k] != int(mujoco.mjtDyn.mjDYN_NONE) or mj.actuator_gaintype[k] != int(mujoco.mjtGain.mjGAIN_FIXED)
+                or mj.actuator_biastype[k] != int(mujoco.mjtBias.mjBIAS_NONE) or mj.actuator_gainprm[k, 0] <= 0):
+            raise ModelFileError(f"{where}: actuator {an!r} is not a motor (only <motor> is loaded)")
+        if trn == int(mujoco.mjtTrn.mjTRN_SITE):
+            # a torque about gear[3:6], fixed in the refsite's frame, on the site's body with
+            # the reaction on the refsite's body: a BodyTorque
+            site, ref = int(mj.actuator_trnid[k, 0]), int(mj.actuator_trnid[k, 1])
+            g6 = np.array(mj.actuator_gear[k, :6], float)
+            if ref < 0 or np.abs(g6[:3]).max() > 0 or np.linalg.norm(g6[3:]) == 0:
+                raise ModelFileError(f"{where}: actuator {an!r}: a site transmission is loaded only as a pure "
+                                     "torque (gear = 0 0 0 ax ay az) with a refsite")
+            acts.append((an, ("site", site, ref, g6[3:]), np.linalg.norm(g6[3:]) * float(mj.actuator_gainprm[k, 0]), k))
+            continue
         if trn != int(mujoco.mjtTrn.mjTRN_JOINT):
             raise ModelFileError(f"{where}: actuator {an!r} has transmission {mujoco.mjtTrn(trn).name}; "
-                                 "sioc loads joint transmissions only")
+                                 "sioc loads joint and site transmissions only")
         j = int(mj.actuator_trnid[k, 0])
         if mj.jnt_type[j] not in (int(JT.mjJNT_HINGE), int(JT.mjJNT_SLIDE)):
             raise ModelFileError(f"{where}: actuator {an!r} drives {JT(mj.jnt_type[j]).name} joint "
                                  f"{jname[j]!r}; sioc needs a hinge or slide")
-        if (mj.actuator_dyntype[k] != int(mujoco.mjtDyn.mjDYN_NONE) or mj.actuator_gaintype[k] != int(mujoco.mjtGain.mjGAIN_FIXED)
-                or mj.actuator_biastype[k] != int(mujoco.mjtBias.mjBIAS_NONE) or mj.actuator_gainprm[k, 0] <= 0):
-            raise ModelFileError(f"{where}: actuator {an!r} is not a motor (only <motor> is loaded)")
         gear = float(mj.actuator_gear[k, 0])
         if gear == 0:
             raise ModelFileError(f"{where}: actuator {an!r} has gear 0")
@@ -351,14 +364,24 @@ def load_mjcf(path, *, name: str | None = None) -> Model:
     # ---- actuators
     lo, hi, scale = [], [], []
     for an, j, sc, k in acts:
-        jn = sjoint[j]
         if an in used:
             an = f"{an}_motor"
-        model.add_actuator(JointTorque(an, joint=jn))
+        if isinstance(j, tuple):                      # site transmission
+            _, site, ref, ax = j
+            sb, rb = int(mj.site_bodyid[site]), int(mj.site_bodyid[ref])
+            if sbody(sb) is None or sbody(sb) == sbody(rb):
+                raise ModelFileError(f"{where}: actuator {an!r}: its site and refsite are on the same rigid body "
+                                     "or the site is on the ground")
+            axis = local_rot(rb, quat.rotation_matrix(mj.site_quat[ref])) @ (ax / np.linalg.norm(ax))
+            model.add_actuator(BodyTorque(an, body=sbody(sb), axis=axis, reaction_body=sbody(rb)))
+            jn = None
+        else:
+            jn = sjoint[j]
+            model.add_actuator(JointTorque(an, joint=jn))
         used.add(an)
         lim = (mj.actuator_ctrlrange[k] * sc) if mj.actuator_ctrllimited[k] else np.array([-math.inf, math.inf])
         if mj.actuator_forcelimited[k]:
-            fr = mj.actuator_forcerange[k] * abs(float(mj.actuator_gear[k, 0]))
+            fr = mj.actuator_forcerange[k] * (sc / float(mj.actuator_gainprm[k, 0]))   # |gear| f
             lim = np.array([max(lim[0], fr[0]), min(lim[1], fr[1])])
         lo.append(float(lim[0])); hi.append(float(lim[1])); scale.append(sc)
         if jn in limits:
