@@ -308,7 +308,7 @@ def test_missing_and_malformed_files(tmp_path):
      '</worldbody></mujoco>', r"body 'a' has 3 joints \(x, y, z\)"),
     (f'<mujoco><worldbody>{ARM}</worldbody><actuator><position name="p" joint="j"/></actuator></mujoco>',
      "actuator 'p' is not a motor"),
-    (f'<mujoco><worldbody>{ARM.replace("</body>", '<site name="s"/></body>')}</worldbody>'
+    ('<mujoco><worldbody>' + ARM.replace("</body>", '<site name="s"/></body>') + '</worldbody>'
      '<actuator><motor name="p" site="s" gear="0 0 0 0 0 1"/></actuator></mujoco>',
      "actuator 'p': a site transmission is loaded only as a pure torque .* with a refsite"),
     (f'<mujoco><worldbody><body name="a"><freejoint name="f"/><inertial pos="0 0 0" mass="1" diaginertia="1 1 1"/>'
