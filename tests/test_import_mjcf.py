@@ -340,3 +340,30 @@ def test_tendon_driving_an_actuator_is_an_error(tmp_path):
         with warnings.catch_warnings():
             warnings.simplefilter("ignore")
             load_mjcf(p)
+
+
+def test_joint_equality_is_a_polynomial_coupling(tmp_path):
+    """<equality><joint> (y - y0 = c0 + c1 x + c2 x^2, x = joint2 - x0) as a CustomConstraint:
+    its residual at MuJoCo's own kinematics is exactly the polynomial's."""
+    xml = ('<mujoco><worldbody><body name="a"><joint name="ja" type="hinge" axis="0 1 0" ref="0.3"/>'
+           '<inertial pos="0.2 0 0" mass="1" diaginertia="0.01 0.02 0.03"/>'
+           '<body name="b" pos="0.4 0 0"><joint name="jb" type="slide" axis="1 0 0"/>'
+           '<inertial pos="0.1 0 0" mass="0.5" diaginertia="0.01 0.01 0.01"/></body></body></worldbody>'
+           '<equality><joint name="couple" joint1="ja" joint2="jb" polycoef="0.1 2 -3 0 0"/></equality></mujoco>')
+    p = _mjcf(tmp_path, xml)
+    m = load_mjcf(p)
+    cm = compile_model(m)
+    assert [c.name for c in m.constraints] == ["couple"] and cm.sizes.dof == 1
+    mjm = mujoco.MjModel.from_xml_path(str(p))
+    ref = MjReference(m, cm, mjm)
+    rng = np.random.default_rng(6)
+    worst = 0.0
+    for _ in range(10):
+        x = rng.uniform(-0.5, 0.5)
+        y = rng.uniform(-1.0, 1.0)
+        qpos = mjm.qpos0 + [y, x]
+        Q, _, _, _ = ref.dae_state(qpos, np.zeros(2))
+        res = np.array(cm.constraints(Q, 0.0)).ravel()
+        want = y - (0.1 + 2 * x - 3 * x ** 2)
+        worst = max(worst, abs(res[-1] - want), np.abs(res[:-1]).max())
+    assert worst < 1e-12, f"joint-equality residual vs the polynomial: {worst:.2e}"
