@@ -249,6 +249,10 @@ def _urdf(tmp_path, body):
      r"joint 'j' has unknown type 'screw'"),
     (LINK.format("a") + LINK.format("b") + JOINT.format("j", "planar", "a", "b", "0 0 1"),
      r"joint 'j' has type 'planar'"),
+    (LINK.format("a") + LINK.format("b") + LINK.format("c") + JOINT.format("j", "floating", "a", "b", "0 0 1")
+     + '<joint name="m" type="revolute"><parent link="b"/><child link="c"/><axis xyz="0 0 1"/>'
+       '<mimic joint="j"/></joint>',
+     r"joint 'm' mimics 'j', which is not a movable joint"),
     (LINK.format("a") + '<link name="b"/>' + JOINT.format("j", "revolute", "a", "b", "0 0 1"),
      r"link 'b' has no inertia .* moved by joint 'j'"),
     (LINK.format("a") + LINK.format("b") + JOINT.format("j", "revolute", "a", "b", "0 0 0"),
@@ -286,3 +290,26 @@ def test_floating_base_without_mass_is_an_error(tmp_path):
     assert len(load_urdf(p).bodies) == 1                     # fixed base: 'a' is the ground
     with pytest.raises(ModelFileError, match="link 'a' has no inertia .* floating base"):
         load_urdf(p, floating_base=True)
+
+
+def test_floating_joint_makes_a_free_body(tmp_path):
+    """A URDF ``floating`` joint: the child is a free body (Pinocchio: a free-flyer joint)."""
+    body = (LINK.format("a") + LINK.format("b") + LINK.format("c")
+            + '<joint name="f" type="floating"><parent link="a"/><child link="b"/><origin xyz="0 0 1"/></joint>'
+            + '<joint name="r" type="revolute"><parent link="b"/><child link="c"/><origin xyz="0.3 0 0" rpy="0.1 0.2 0.3"/>'
+              '<axis xyz="0 1 0"/><limit effort="7" velocity="1" lower="-1" upper="1"/></joint>')
+    p = _urdf(tmp_path, body)
+    m = load_urdf(p)
+    cm = compile_model(m)
+    assert [b.name for b in m.bodies] == ["b", "c"] and [j.name for j in m.joints] == ["r"]
+    assert [a.name for a in m.actuators] == ["r_motor"] and cm.sizes.dof == 7
+    ref = PinReference(m, cm, p)
+    assert ref.model.nv == 7
+    rng = np.random.default_rng(8)
+    worst = 0.0
+    for _ in range(N_STATES):
+        q, v = ref.random_state(rng)
+        u = rng.normal(0.0, 2.0, 1)
+        a, _ = ref.sioc_joint_accelerations(q, v, u)
+        worst = max(worst, rel_err(a, pin.aba(ref.model, ref.data, q, v, ref.torques(u))))
+    assert worst < TOL, f"floating joint: ABA relative error {worst:.2e}"

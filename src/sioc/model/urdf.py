@@ -19,6 +19,8 @@ Mapping
 * The root link's group is the ground unless ``floating_base=True``, in which case it
   is a free body (no joint to the ground; contacts are out of scope).  This matches
   ``pinocchio.buildModelFromUrdf`` without / with a free-flyer root joint.
+* ``floating`` -> no joint (the child is a free body, not actuated); ``planar`` is not
+  loaded.
 * ``revolute`` and ``continuous`` -> :class:`~sioc.model.Revolute`, ``prismatic`` ->
   :class:`~sioc.model.Prismatic`, at the joint origin along the joint axis; the
   positive sense is the URDF's.  Every movable joint that is not a ``mimic``
@@ -65,7 +67,7 @@ from .joints import CustomConstraint
 
 __all__ = ["load_urdf"]
 
-_KINDS = ("revolute", "continuous", "prismatic", "fixed")
+_KINDS = ("revolute", "continuous", "prismatic", "fixed", "floating")
 
 
 def _parse(path):
@@ -82,7 +84,7 @@ def _parse(path):
     for j in root.findall("joint"):
         kind = j.get("type")
         if j.get("name") is not None and kind not in _KINDS:
-            if kind in ("floating", "planar"):
+            if kind == "planar":
                 raise ModelFileError(f"URDF file {path!r}: joint {j.get('name')!r} has type {kind!r}, "
                                      f"which sioc does not load (supported: {', '.join(_KINDS)})")
             raise ModelFileError(f"URDF file {path!r}: joint {j.get('name')!r} has unknown type {kind!r} "
@@ -185,12 +187,14 @@ def load_urdf(path, *, merge_fixed: bool = True, floating_base: bool = False, lo
     for k in locked:
         if k not in by_name:
             raise ModelFileError(f"{where}: locked joint {k!r} does not exist; joints are {list(by_name)}")
-        if by_name[k].type == "fixed":
-            raise ModelFileError(f"{where}: locked joint {k!r} is already fixed")
+        if by_name[k].type in ("fixed", "floating"):
+            raise ModelFileError(f"{where}: joint {k!r} is {by_name[k].type}; only revolute, continuous "
+                                 "and prismatic joints can be locked")
     for j in joints:
         if j.mimic is not None:
             lead = j.mimic.joint
-            if lead not in by_name or by_name[lead].type == "fixed":
+            if lead not in by_name or by_name[lead].type in ("fixed", "floating") \
+                    or j.type not in ("revolute", "continuous", "prismatic"):
                 raise ModelFileError(f"{where}: joint {j.name!r} mimics {lead!r}, which is not a movable joint")
             if by_name[lead].mimic is not None:
                 raise ModelFileError(f"{where}: joint {j.name!r} mimics {lead!r}, itself a mimic follower")
@@ -203,7 +207,7 @@ def load_urdf(path, *, merge_fixed: bool = True, floating_base: bool = False, lo
     # ---- axes and joint motion at q0
     axes = {}
     for j in joints:
-        if j.type == "fixed":
+        if j.type in ("fixed", "floating"):
             continue
         a = np.asarray(j.axis if j.axis is not None else (1.0, 0.0, 0.0), float)
         if a.shape != (3,) or not np.all(np.isfinite(a)) or np.linalg.norm(a) < 1e-12:
@@ -315,6 +319,8 @@ def load_urdf(path, *, merge_fixed: bool = True, floating_base: bool = False, lo
             if j.type == "fixed" or j.name in locked:
                 model.fixed(nm, bi, bj, point=point)
                 continue
+            if j.type == "floating":
+                continue                               # a free body: no joint rows
             axis = pose[ln][:3, :3] @ axes[j.name]
             if j.type in ("revolute", "continuous"):
                 model.revolute(nm, bi, bj, point=point, axis=axis)
@@ -323,7 +329,7 @@ def load_urdf(path, *, merge_fixed: bool = True, floating_base: bool = False, lo
         except ModelError as exc:
             raise ModelFileError(f"{where}: joint {j.name!r}: {exc}") from None
     for j in joints:                                   # file order for the inputs
-        if not movable(j):
+        if not movable(j) or j.type == "floating":
             continue
         nm = names[j.name]
         lim = j.limit
