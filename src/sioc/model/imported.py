@@ -26,13 +26,10 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from ..errors import ModelError
-from . import quaternion as quat
-from .outputs import PointOutput, joint_coordinate  # noqa: F401  (joint_coordinate re-exported)
+from ..errors import ModelError, ModelFileError
+from .outputs import PointOutput, joint_coordinate
 
 __all__ = ["Frame", "JointLimits", "ModelFileError", "composite_inertia", "joint_coordinate"]
-
-from ..errors import ModelFileError  # noqa: F401  (re-exported)
 
 
 @dataclass(frozen=True)
