@@ -223,17 +223,15 @@ def test_closed_chain_simulates(name):
     """Brief symplectic simulation of the loaded closed chain under constant motor torque.
 
     The planar loops have one redundant constraint row in 3-D; where the compiler keeps it,
-    the KKT matrix of the initial state is singular (issue 10 eliminates such rows)."""
+    compile_model eliminates it (pivoted QR at q0), so the KKT matrix stays regular."""
     m = _load(name)
     with warnings.catch_warnings():
         warnings.simplefilter("ignore")
         cm = compile_model(m)
-    try:
-        st = consistent_initial_state(cm)
-        res = simulate(cm, 0.02, options=StepOptions(eta=1e-3), initial_state=st,
-                       inputs=lambda t: 0.5 * np.ones(cm.sizes.m))
-    except np.linalg.LinAlgError as exc:
-        pytest.xfail(f"redundant constraint rows not eliminated by compile_model on this branch: {exc}")
+    assert cm.full_constraint_count - cm.sizes.s >= 1, f"{name}: no redundant row was dropped"
+    st = consistent_initial_state(cm)
+    res = simulate(cm, 0.02, options=StepOptions(eta=1e-3), initial_state=st,
+                   inputs=lambda t: 0.5 * np.ones(cm.sizes.m), raise_on_failure=True)
     assert res.phi_max.max() < 1e-10
     moved = np.abs(res.q[-1] - res.q[0]).max()
     assert moved > 1e-4, f"{name}: the mechanism did not move ({moved:.2e})"

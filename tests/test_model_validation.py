@@ -127,7 +127,9 @@ def test_cylinder_dimensions_must_be_positive(kwargs, field):
 
 
 def test_serial_arm_with_zero_length_is_a_model_error():
-    with _raises(ModelError, "'bar1'", "length"):
+    # the robot checks its own parameters before building bodies (the cylinder check above
+    # would name 'bar1'); either way a ModelError naming the length
+    with _raises(ModelError, "serial_arm", "length"):
         serial_arm(length=0)
 
 
