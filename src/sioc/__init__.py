@@ -4,6 +4,7 @@ Layers (each depends only on the ones before it)::
 
     sioc.model        bodies, joints, forces, outputs -> Model (plain data)
     sioc.compiled     Model -> CompiledModel: CasADi AD functions + generated C
+    sioc.dynamics     forward / inverse dynamics, holding torques, joint coordinates
     sioc.integrators  the symplectic step (eqs 9-18, 30-34) and an open-loop simulator
     sioc.controllers  the symplectic IOC (eqs 35-53), baselines
     sioc.plants       internal DAE plant, MuJoCo co-simulation
@@ -15,10 +16,11 @@ from .errors import (CompilationError, ConvergenceError, InitialStateError, LCPE
 from .model import ModelFileError, load_mjcf, load_urdf
 from .integrators import StepOptions, SymplecticStepper, simulate
 from .results import Result
+from . import dynamics
 
 __version__ = "0.1.0"
 
 __all__ = ["compile_model", "consistent_initial_state", "StepOptions", "SymplecticStepper",
            "simulate", "Result", "SiocError", "ModelError", "InitialStateError", "ShapeError",
            "OptionsError", "ConvergenceError", "LCPError", "MeasurementError", "CompilationError",
-           "load_urdf", "load_mjcf", "ModelFileError"]
+           "load_urdf", "load_mjcf", "ModelFileError", "dynamics"]

@@ -8,7 +8,7 @@ reference obtained by inverse kinematics of y~(t) on the DAE model
 (:func:`sioc.compiled.joint_reference.joint_space_reference`).  The paper's gains: serial arm
 Kp = Kd = 30 I2; delta robot Kd = 30 I3, Kp = 1.3e4 diag(5, 1, 1) (:func:`paper_pd_options`).
 
-Feedforward (all computed on the DAE model, not from robot-specific formulas):
+Feedforward (all computed on the DAE model by :mod:`sioc.dynamics`, not from robot-specific formulas):
 
 ``"gravity"``
     Static torques that hold a configuration at rest: solve
@@ -35,7 +35,6 @@ of the zero-order-hold interval).
 """
 from __future__ import annotations
 
-import weakref
 from dataclasses import dataclass
 from typing import Literal
 
@@ -123,35 +122,14 @@ def paper_pd_options(cm: CompiledModel, **overrides) -> PDOptions:
     return PDOptions(**kw)
 
 
-_FF_CACHE: "weakref.WeakKeyDictionary[CompiledModel, object]" = weakref.WeakKeyDictionary()
-
-
 def feedforward_function(cm: CompiledModel):
     """CasADi function (q, qdot, qddot, t, sigma, fext) -> u (m,): the input for which the
     index-1 DAE has the accelerations qddot at (q, qdot) (exact when [A, -Phi_q^T] is square
     and regular, least squares otherwise).  With qdot = qddot = 0 it is the static
-    gravity-holding torque."""
-    if cm in _FF_CACHE:
-        return _FF_CACHE[cm]
-    import casadi as cs
-    sz = cm.sizes
-    n, s, m, d = sz.n, sz.s, sz.m, sz.d
-    if m == 0:
-        raise ModelError(f"model {cm.model.name!r} has no inputs")
-    q = cs.MX.sym("q", n); qd = cs.MX.sym("qd", n); qdd = cs.MX.sym("qdd", n); t = cs.MX.sym("t")
-    sig = cs.MX.sym("sigma", d); fext = cs.MX.sym("fext", 3 * sz.nf)
-    Q = cm.velocity_terms(q, qd, t, fext)[0]
-    b = cs.mtimes(cm.mass_matrix(q), qdd) - Q
-    if d:
-        b = b - cs.mtimes(cm.disturbance_matrix(q), sig)
-    B = cs.horzcat(cm.input_matrix(q), -cm.constraint_jacobian(q, t).T)
-    if m + s == n and getattr(cm, "constraint_rank", s) == s:
-        z = cs.solve(B, b, "qr")
-    else:
-        z = cs.solve(cs.mtimes(B.T, B) + 1e-12 * cs.MX.eye(m + s), cs.mtimes(B.T, b), "qr")
-    f = cs.Function("feedforward", [q, qd, qdd, t, sig, fext], [z[:m]])
-    _FF_CACHE[cm] = f
-    return f
+    gravity-holding torque.  This is :func:`sioc.dynamics.inverse_dynamics_function` (cached
+    per model), equal to :func:`sioc.dynamics.inverse_dynamics` where u is unique."""
+    from ..dynamics import inverse_dynamics_function
+    return inverse_dynamics_function(cm)
 
 
 class _ReferenceTable:

@@ -33,17 +33,17 @@ __all__ = ["reproduce_delta", "holding_torques", "holding_torques_virtual_work",
 
 # ----------------------------------------------------------------------------- statics
 def holding_torques(cm: CompiledModel, q: np.ndarray, t: float = 0.0):
-    """Static inputs at q: least squares of Q_g + A u - Phi_q^T lambda = 0.
+    """Static inputs at q: least squares of Q_g + A u - Phi_q^T lambda = 0 (eqs 1, 6 at rest).
 
-    Returns (u (m,), residual) where residual is the norm of the unbalanced generalized
+    A thin wrapper of :func:`sioc.dynamics.holding_torques` (the least-norm, least-squares
+    solution on the tangent space; unique for both delta variants).
+
+    Returns (u (m,) in N m, residual) where residual is the norm of the unbalanced generalized
     force (zero when the actuators can hold the configuration).
     """
-    A = np.array(cm.input_matrix(q))
-    Jq = np.array(cm.constraint_jacobian(q, t))
-    Qg = -np.array(cm.potential_gradient(q)).ravel()
-    K = np.hstack([A, -Jq.T])
-    sol, *_ = np.linalg.lstsq(K, -Qg, rcond=None)
-    return sol[:A.shape[1]], float(np.linalg.norm(K @ sol + Qg))
+    from ..dynamics import holding_torques as _holding
+    res = _holding(cm, q, t)
+    return res.u, res.residual
 
 
 def _solve_with_arm_angles(cm: CompiledModel, q_start, thetas, joints, q_ref):
