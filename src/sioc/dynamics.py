@@ -519,13 +519,14 @@ def _tree_parents(model):
                          "state_from_joint_coordinates needs a tree robot")
     parent = {}
     for j in model.joints:
-        if j.kind not in ("revolute", "prismatic", "fixed"):
-            raise ModelError(f"model {model.name!r}: joint {j.name!r} is {j.kind}; "
-                             "state_from_joint_coordinates needs revolute, prismatic or fixed joints")
         if j.body_j in parent:
             raise ModelError(f"model {model.name!r}: body {j.body_j!r} has two parent joints "
                              f"({parent[j.body_j].name!r}, {j.name!r}): a closed chain, not a tree")
         parent[j.body_j] = j
+    for j in model.joints:
+        if j.kind not in ("revolute", "prismatic", "fixed"):
+            raise ModelError(f"model {model.name!r}: joint {j.name!r} is {j.kind}; "
+                             "state_from_joint_coordinates needs revolute, prismatic or fixed joints")
     names = [b.name for b in model.bodies]
     missing = [b for b in names if b not in parent]
     if missing:
