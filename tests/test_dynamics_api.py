@@ -429,6 +429,12 @@ def test_bad_input_is_typed(fourbar, arm):
         dy.state_from_joint_coordinates(cm, np.zeros(len(dy.coordinate_joints(cm))))
     with pytest.raises(ModelError, match="CompiledModel"):
         dy.holding_torques(cm.model, np.zeros(n))
+    with pytest.raises(ShapeError, match="no samples"):
+        dy.holding_torques(cm, np.zeros((0, n)))
+    bad_ref = consistent_initial_state(cm).q.copy()
+    bad_ref[0] += 0.1
+    with pytest.raises(ModelError, match="reference configuration violates"):
+        dy.joint_coordinates(cm, consistent_initial_state(cm).q, reference=bad_ref)
     k = len(dy.coordinate_joints(arm))
     with pytest.raises(ShapeError, match="q_joint"):
         dy.state_from_joint_coordinates(arm, np.zeros(k + 1))

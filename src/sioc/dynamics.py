@@ -161,6 +161,8 @@ def _states(cm, q, what="q"):
         shape = None if arr is None else arr.shape
         raise ShapeError(f"{what} must have shape ({n},) or (N, {n}), got {shape}")
     single = arr.ndim == 1
+    if not single and arr.shape[0] == 0:
+        raise ShapeError(f"{what} has no samples (shape {arr.shape})")
     return _rows(arr, 1 if single else arr.shape[0], n, what, single), single
 
 
@@ -188,6 +190,37 @@ def _id_terms(cm):
         c["id_terms"] = cs.Function("sioc_id_terms", [q, qd, qdd, t, sig, fext],
                                     [b, cs.densify(cm.input_matrix(q)), cs.densify(cm.constraint_jacobian(q, t))])
     return c["id_terms"]
+
+
+_CHUNK = 64
+
+
+def _evaluate_terms(cm, N, Q, QD, QDD, tt, SIG, FX):
+    """b (N, n), A (N, n, m), Phi_q (N, s, n) at N samples: one call for N = 1, else a
+    cached ``map`` over chunks of _CHUNK samples (the last one padded)."""
+    sz = cm.sizes
+    n, s, m = sz.n, sz.s, sz.m
+    f = _id_terms(cm)
+    if N == 1:
+        out = f(Q[0], QD[0], QDD[0], tt[0], SIG[0], FX[0])
+        return (np.array(out[0]).reshape(1, n), np.array(out[1]).reshape(1, n, m),
+                np.array(out[2]).reshape(1, s, n))
+    c = model_cache(cm)
+    if "id_terms_map" not in c:
+        c["id_terms_map"] = f.map(_CHUNK)
+    F = c["id_terms_map"]
+    b, A, J = np.empty((N, n)), np.empty((N, n, m)), np.empty((N, s, n))
+    cols = [Q, QD, QDD, tt[:, None], SIG, FX]
+    for k0 in range(0, N, _CHUNK):
+        k1 = min(N, k0 + _CHUNK)
+        idx = np.minimum(np.arange(k0, k0 + _CHUNK), N - 1)
+        out = F(*[x[idx].T for x in cols])
+        w = k1 - k0
+        # dense CasADi outputs, column-major nonzeros: sample-major blocks
+        b[k0:k1] = np.array(out[0].nonzeros()).reshape(_CHUNK, n)[:w]
+        A[k0:k1] = np.array(out[1].nonzeros()).reshape(_CHUNK, m, n)[:w].transpose(0, 2, 1)
+        J[k0:k1] = np.array(out[2].nonzeros()).reshape(_CHUNK, n, s)[:w].transpose(0, 2, 1)
+    return b, A, J
 
 
 def _fext_rows(cm, fext, tt, single):
@@ -286,16 +319,8 @@ def inverse_dynamics(cm: CompiledModel, q, qdot, qddot, t=0.0, sigma=None, fext=
     tt = _times(t, N, single)
     SIG = _rows(sigma, N, d, "sigma", single)
     FX = _fext_rows(cm, fext, tt, single)
-    f = _id_terms(cm)
-    if N == 1:
-        out = f(Q[0], QD[0], QDD[0], tt[0], SIG[0], FX[0])
-    else:
-        out = f.map(N)(Q.T, QD.T, QDD.T, tt[None, :], SIG.T, FX.T)
-    b = np.array(out[0]).reshape(n, N).T                                       # (N, n)
-    A = np.array(out[1]).reshape(n, N, m).transpose(1, 0, 2)                  # (N, n, m)
-    J = np.array(out[2]).reshape(s, N, n).transpose(1, 0, 2)                  # (N, s, n)
-    Qf, R = np.linalg.qr(J.transpose(0, 2, 1), mode="complete")              # Phi_q^T = Qf R
-    R1 = R[:, :s, :]
+    b, A, J = _evaluate_terms(cm, N, Q, QD, QDD, tt, SIG, FX)               # (N,n), (N,n,m), (N,s,n)
+    Y, R1 = np.linalg.qr(J.transpose(0, 2, 1))                               # Phi_q^T = Y R1
     if s:
         dR = np.abs(np.diagonal(R1, axis1=1, axis2=2))
         ratio = dR.min(axis=1) / np.maximum(dR.max(axis=1), 1e-300)
@@ -305,9 +330,11 @@ def inverse_dynamics(cm: CompiledModel, q, qdot, qddot, t=0.0, sigma=None, fext=
             cm.check_constraint_rank(Q[k], float(tt[k]), time=float(tt[k]))
             raise ConstraintRankError(f"model {cm.model.name!r}: Phi_q is singular at sample {k} "
                                       f"(t = {tt[k]:.6g} s)", time=float(tt[k]), residual=float(ratio[k]))
-    Y, Z = Qf[:, :, :s], Qf[:, :, s:]
-    ZA = np.einsum("kni,knj->kij", Z, A)                                     # (N, dof, m)
-    Zb = np.einsum("kni,kn->ki", Z, b)                                       # (N, dof)
+    # tangent-space parts P A, P b with P = Z Z^T = I - Y Y^T: same least-squares problem,
+    # singular values and residual as Z^T A u = Z^T b (Z has orthonormal columns)
+    Yt = Y.transpose(0, 2, 1)
+    ZA = A - Y @ (Yt @ A)                                                    # (N, n, m)
+    Zb = b - (Y @ (Yt @ b[..., None]))[..., 0]                               # (N, n)
     if m:
         U_, S, Vt = np.linalg.svd(ZA, full_matrices=False)
         Smax = S[:, :1] if S.shape[1] else np.zeros((N, 1))
@@ -317,10 +344,9 @@ def inverse_dynamics(cm: CompiledModel, q, qdot, qddot, t=0.0, sigma=None, fext=
         u = np.einsum("kji,kj->ki", Vt, inv * np.einsum("kij,ki->kj", U_, Zb))
     else:
         u = np.zeros((N, 0)); rank = np.zeros(N, int)
-    Au_b = np.einsum("knm,km->kn", A, u) - b                                 # = Phi_q^T lambda
-    lam = (np.linalg.solve(R1, np.einsum("kni,kn->ki", Y, Au_b)[..., None])[..., 0] if s
-           else np.zeros((N, 0)))
-    resid = np.linalg.norm(np.einsum("kij,kj->ki", ZA, u) - Zb, axis=1)
+    Au_b = (A @ u[..., None])[..., 0] - b                                    # = Phi_q^T lambda
+    lam = np.linalg.solve(R1, Yt @ Au_b[..., None])[..., 0] if s else np.zeros((N, 0))
+    resid = np.linalg.norm((ZA @ u[..., None])[..., 0] - Zb, axis=1)
     scale = np.linalg.norm(Zb, axis=1)
     rel = np.where(scale > 0, resid / np.where(scale > 0, scale, 1.0), 0.0)
     unique = bool(np.all(rank == m))
@@ -404,6 +430,13 @@ def _reference_q(cm, reference):
         if ne < 1e-12:
             raise ModelError(f"reference configuration: body {cm.model.bodies[b].name!r} has zero Euler parameters")
         r[7 * b + 3:7 * b + 7] = e / ne
+    phi = np.abs(np.array(cm.full_constraints(r, 0.0))).ravel()
+    if phi.size and phi.max() > 1e-8:
+        rows = cm.model.constraint_rows()
+        worst = int(np.argmax(phi))
+        raise ModelError(f"reference configuration violates the constraints of model {cm.model.name!r} by "
+                         f"{phi.max():.3g} (row {worst} of {rows[worst].owner!r}); project it first "
+                         "(sioc.compiled.project_positions)")
     return r, r.tobytes()
 
 
