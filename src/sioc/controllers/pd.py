@@ -43,7 +43,7 @@ import numpy as np
 from ..compiled.functions import CompiledModel
 from ..compiled.joint_coordinates import actuated_joint_indices, revolute_rates_function, wrap_angle
 from ..compiled.joint_reference import joint_space_reference
-from ..errors import MeasurementError, ModelError, OptionsError, WorkspaceError
+from ..errors import MeasurementError, OptionsError, WorkspaceError
 from ..interfaces import StepStats, disturbance_value
 from .base import PlantState, as_bounds, as_weight_matrix, check_bounds
 from .references import Reference, make_reference
