@@ -13,7 +13,8 @@ doing the bad thing with the shared compiled models of ``ctx``, and what must ha
 * ``Works(check)``: the call returns and ``check(result)`` holds (mechanisms the issue
   says must be handled, e.g. redundant constraints);
 * ``Fails(exc, *words)``: a run either raises ``exc`` or returns a Result with status
-  ``"failed"`` whose message contains the words (never ``"completed"``);
+  ``"failed"`` (never ``"completed"``) whose ``metadata["failure"]`` names ``exc`` or a
+  subclass of it, with step, time and residual, and whose message contains the words;
 * ``SafeOrRefused(exc, check)``: typed refusal, or success with ``check`` true;
 * ``Cli(*words)``: the action runs the ``sioc`` console script; it must exit non-zero
   (not by a signal), print no ``Traceback``, and its last stderr line must say
@@ -545,7 +546,7 @@ def _same_loops(pair):
 
 
 def _mjcf_injection(ctx):
-    from sioc.plants.mjcf import to_mjcf
+    from sioc.plants import to_mjcf      # the writer moved to plants/mjcf_writer.py in the module split
     m = Model("cat_inject", gravity=(0, -9.8, 0))
     m.add_body(_bar('bar" gravcomp="1', (0.5, 0, 0), E_X))
     m.revolute("hinge", None, 'bar" gravcomp="1', point=(0, 0, 0), axis=(0, 0, 1))
@@ -807,9 +808,21 @@ add("step_max_iter_2_40", "8", step_opts(max_iter=2 ** 40), raises(OptionsError,
 add("step_max_iter_bool", "8", step_opts(max_iter=True), raises(OptionsError, "max_iter"))
 add("step_max_iter_string", "api", step_opts(max_iter="50"), raises(OptionsError, "max_iter"))
 add("step_variant_unknown", "api", step_opts(variant="rk4"), raises(OptionsError, "variant"))
-add("step_eta_1s_warns", "8", sim(2.0, options=StepOptions(eta=1.0)), Warns(Warning, "eta"))
-add("plant_eta_1s_warns", "8", lambda ctx: ctx.plant(eta=1.0), Warns(Warning, "eta"))
-add("ioc_eta_1s_warns", "8", lambda ctx: ctx.ioc(eta=1.0).step(0.0, ctx.state()), Warns(Warning, "eta"))
+# Point 8 "eta = 1 s is accepted": the merged step-size check (check_step_size, run by simulate
+# and run_closed_loop before any step) *refuses* eta * omega_max > 1 with an OptionsError and
+# warns above 0.05.  On the serial arm (omega_max = 1.355 rad/s at q0) eta = 1 s gives 1.36, so
+# these rows expect the refusal, and eta = 0.05 s (0.068) the warning.  The check is made where a
+# run starts: an InternalPlant or an IOC on its own is not a run (run_closed_loop compares the
+# controller's and the plant's eta, then checks the plant's), so the plant / IOC rows go
+# through run_closed_loop.
+add("step_eta_1s_refused", "8", sim(2.0, options=StepOptions(eta=1.0)), raises(OptionsError, "eta", "omega_max"))
+add("step_eta_warns", "8", sim(0.1, options=StepOptions(eta=0.05)), Warns(RuntimeWarning, ("eta", "omega_max")))
+add("loop_eta_1s_refused", "8",
+    lambda ctx: ctx.loop(2.0, controller=ctx.ioc(eta=1.0), plant=ctx.plant(eta=1.0)),
+    raises(OptionsError, "eta", "omega_max"))
+add("loop_eta_warns", "8",
+    lambda ctx: ctx.loop(0.1, controller=ctx.ioc(eta=0.05), plant=ctx.plant(eta=0.05)),
+    Warns(RuntimeWarning, ("eta", "omega_max")))
 add("stepper_not_a_model", "api", lambda ctx: SymplecticStepper(_pendulum()), raises(OptionsError, "CompiledModel"))
 add("stepper_q_wrong_shape", "api", stepper_step(q=np.zeros(3)), raises(ShapeError, "q"))
 add("stepper_q_nan", "api", stepper_step(q=np.full(14, NAN)), raises(ShapeError, "q"))
@@ -886,6 +899,16 @@ add("ioc_measured_q_10m_off", "8", ioc_step(lambda ctx: ctx.state(q=ctx.off())),
 add("ioc_measured_no_velocity", "api", ioc_step(lambda ctx: PlantState(0.0, ctx.arm0.q.copy(), None)),
     raises(MeasurementError, "qdot"))
 add("pd_measured_q_nan", "api", pd_step(lambda ctx: ctx.state(q=np.full(14, NAN))), raises(MeasurementError))
+def _cfunction_broadcast(ctx):
+    import casadi as cs
+    from sioc.compiled.cfunction import CFunction
+    x = cs.SX.sym("x", 3)
+    f = CFunction(cs.Function("cat_square", [x], [x * x]), "cat_square")
+    assert np.allclose(f(np.array([1.0, 2.0, 3.0]))[0], [1.0, 4.0, 9.0])
+    return f(2.0)          # a scalar for a (3,) input: was broadcast silently
+
+
+add("cfunction_input_broadcast", "api", _cfunction_broadcast, raises(ShapeError, "3 entries"))
 add("pd_measured_q_wrong_shape", "api", pd_step(lambda ctx: ctx.state(q=np.zeros(5))),
     raises(MeasurementError, "q"))
 
@@ -1113,9 +1136,19 @@ def test_bad_input(case: C, ctx):
             assert isinstance(exc, exp.exc), f"expected {exp.exc.__name__}, got {type(exc).__name__}: {exc}"
             _check_words(str(exc), exp.words, f"{type(exc).__name__} message")
         else:
+            # A run (simulate, run_closed_loop) returns the failed Result instead of raising
+            # (the merged run semantics, raise_on_failure=False): the failure it carries, named
+            # in metadata["failure"] with step, time and residual, must be the expected class
+            # or a subclass (e.g. RunInputError is a ShapeError and a RunFailure).
             assert isinstance(out, Result), f"returned {type(out).__name__}"
             assert out.status == "failed", f"silently accepted: status {out.status!r}"
-            _check_words(out.message, (exp.exc.__name__,) + exp.words, "failure message")
+            fail = out.metadata.get("failure")
+            assert isinstance(fail, dict), f"failed Result without metadata['failure']: {out.metadata}"
+            cls = getattr(sioc.errors, str(fail.get("type")), None)
+            assert isinstance(cls, type) and issubclass(cls, exp.exc), (
+                f"failure type {fail.get('type')!r} is not a {exp.exc.__name__}")
+            assert {"step", "time", "residual"} <= set(fail), f"failure record lacks step/time/residual: {fail}"
+            _check_words(out.message, (str(fail["type"]),) + exp.words, "failure message")
     elif isinstance(exp, SafeOrRefused):
         if exc is not None:
             assert isinstance(exc, SiocError), _untyped(exc)

@@ -145,8 +145,26 @@ def _library():
     return _LIB
 
 
+def _floats(name: str, a) -> np.ndarray:
+    """``a`` as a float array, or a ShapeError naming ``name`` (strings, ragged lists...)."""
+    try:
+        return np.asarray(a, dtype=float)
+    except (TypeError, ValueError):
+        raise ShapeError(f"{name} must be an array of numbers, got {type(a).__name__} "
+                         f"{str(a)[:60]!r}") from None
+
+
+def _pivot_cap(max_pivots) -> int:
+    """``max_pivots`` as a C int (<= 0: the default limit), or an OptionsError."""
+    if (not isinstance(max_pivots, (int, np.integer)) or isinstance(max_pivots, (bool, np.bool_))
+            or not -2 ** 31 <= max_pivots <= 2 ** 31 - 1):
+        raise OptionsError(f"max_pivots must be an integer in [-2**31, 2**31 - 1] "
+                           f"(<= 0: default limit), got {max_pivots!r}")
+    return int(max_pivots)
+
+
 def _as_matrix(name: str, a, shape: tuple[int, int] | None = None) -> np.ndarray:
-    arr = np.asarray(a, dtype=float)
+    arr = _floats(name, a)
     if arr.ndim != 2 or (shape is not None and arr.shape != shape):
         want = "(rows, cols)" if shape is None else str(shape)
         raise ShapeError(f"{name} must have shape {want}, got {arr.shape}")
@@ -156,7 +174,7 @@ def _as_matrix(name: str, a, shape: tuple[int, int] | None = None) -> np.ndarray
 
 
 def _as_vector(name: str, a, n: int) -> np.ndarray:
-    arr = np.asarray(a, dtype=float)
+    arr = _floats(name, a)
     if arr.shape != (n,):
         raise ShapeError(f"{name} must have shape ({n},), got {arr.shape}")
     if not np.all(np.isfinite(arr)):
@@ -200,7 +218,7 @@ def lemke(M, q, *, max_pivots: int = 0, known_feasible: bool = False) -> LCPResu
         If ``M`` is not square (n, n) with n >= 1, ``q`` is not of shape (n,),
         or either has non-finite entries.
     """
-    M = np.asarray(M, dtype=float)
+    M = _floats("M", M)
     if M.ndim != 2 or M.shape[0] != M.shape[1]:
         raise ShapeError(f"M must have shape (n, n), got {M.shape}")
     if M.shape[0] == 0:
@@ -208,7 +226,7 @@ def lemke(M, q, *, max_pivots: int = 0, known_feasible: bool = False) -> LCPResu
     n = M.shape[0]
     M = _as_matrix("M", M)
     q = _as_vector("q", q, n)
-    rc, z, w, piv = _library().lemke(M, q, int(max_pivots))
+    rc, z, w, piv = _library().lemke(M, q, _pivot_cap(max_pivots))
     if rc == 3:  # pragma: no cover - inputs were validated above
         raise ShapeError("sioc_lemke rejected its input (non-finite or empty)")
     status = LCPStatus(rc)
@@ -218,8 +236,8 @@ def lemke(M, q, *, max_pivots: int = 0, known_feasible: bool = False) -> LCPResu
 
 
 def _as_bounds(u_min, u_max, m):
-    lo = np.asarray(u_min, dtype=float)
-    hi = np.asarray(u_max, dtype=float)
+    lo = _floats("u_min", u_min)
+    hi = _floats("u_max", u_max)
     for name, a in (("u_min", lo), ("u_max", hi)):
         if a.shape != (m,):
             raise ShapeError(f"{name} must have shape ({m},), got {a.shape}")
@@ -369,7 +387,7 @@ def solve_ioc_qp(zeta2, e, Q_hat, R_hat, u_min, u_max, *,
     zeta2, e, ZQ, H, m = _qp_data(zeta2, e, Q_hat, R_hat)
     lo, hi = _as_bounds(u_min, u_max, m)
     g = ZQ @ e
-    st, u, u_unc, z2, info = _library().ioc_qp(H, g, lo, hi, max_pivots)
+    st, u, u_unc, z2, info = _library().ioc_qp(H, g, lo, hi, _pivot_cap(max_pivots))
     if st == 7:
         raise OptionsError("H = zeta2^T Q_hat zeta2 + R_hat is not (numerically) positive "
                            "definite; choose a positive definite R_hat")

@@ -6,7 +6,9 @@ Every compiled library of sioc is bound here:
   ``csrc/lemke.c``, one per model and scheme variant): :class:`ModelLibrary`;
 * the standalone LCP library (``csrc/lemke.c`` + ``csrc/iocqp.c``) of
   :mod:`sioc.lcp`: :class:`LCPLibrary`;
-* NMPC1's RPROP loop around a generated cost function: :class:`RpropLibrary`.
+* NMPC1's RPROP loop around a generated cost function: :class:`RpropLibrary`;
+* single CasADi-generated functions (joint rates, the joint-space ODE, NMPC1's cost),
+  used by :class:`sioc.compiled.cfunction.CFunction`: :class:`GeneratedFunction`.
 
 Two kinds of calls:
 
@@ -38,7 +40,7 @@ import numpy as np
 from ..errors import CompilationError, ShapeError
 
 __all__ = ["vec", "mat", "ivec", "HotCall", "ModelLibrary", "LCPLibrary", "RpropLibrary",
-           "check_buffer"]
+           "GeneratedFunction", "check_buffer"]
 
 _d, _i, _vp = ctypes.c_double, ctypes.c_int, ctypes.c_void_p
 
@@ -433,3 +435,62 @@ class RpropLibrary:
         st = _call(self._fn, x0, U, Y, S, lo, hi, int(iters), float(step0), float(smin), float(smax),
                       float(inc), float(dec), self._J, self._its, self._iw, self._w)
         return int(st), int(self._its[0]), float(self._J[0])
+
+
+# --------------------------------------------------------------------------- generated functions
+class GeneratedFunction:
+    """Typed binding of one CasADi-generated C function with dense inputs and outputs,
+    ``int name(const casadi_real** arg, casadi_real** res, casadi_int* iw, casadi_real* w,
+    int mem)`` with ``casadi_int`` = ``long long int`` (the CodeGenerator option sioc uses).
+
+    The binding owns every buffer: one float64 input buffer per input (``inputs[i]``, nnz_in(i)
+    entries, column-major for matrices), one output buffer per output (``outputs[i]``), the
+    pointer tables ``arg`` / ``res`` (uintp arrays holding the buffers' addresses; the raw
+    addresses exist only here) and the CasADi work arrays ``iw`` (int64) and ``w``.
+
+    Two entry points, as for the model library:
+
+    * :meth:`call_checked`: ``sioc``'s typed declaration (``ndpointer`` of the exact lengths
+      of the pointer tables and work arrays); used once at construction to check that the
+      symbol evaluates;
+    * :meth:`call`: the hot call with the same arguments resolved once (about 1 us).
+
+    Parameters
+    ----------
+    lib : ctypes.CDLL
+    name : str
+        The C symbol.
+    nnz_in, nnz_out : sequence of int
+        Lengths of the dense inputs / outputs.
+    sz_arg, sz_res, sz_iw, sz_w : int
+        CasADi's ``sz_arg()``, ``sz_res()``, ``sz_iw()``, ``sz_w()`` of the function.
+    """
+
+    def __init__(self, lib: ctypes.CDLL, name: str, nnz_in: Sequence[int], nnz_out: Sequence[int],
+                 sz_arg: int, sz_res: int, sz_iw: int, sz_w: int):
+        if len(nnz_in) > max(1, sz_arg) or len(nnz_out) > max(1, sz_res):
+            raise CompilationError(f"{name}: {len(nnz_in)} inputs / {len(nnz_out)} outputs do not "
+                                   f"fit sz_arg = {sz_arg} / sz_res = {sz_res}")
+        self.lib, self.name = lib, name
+        self.inputs = [np.zeros(int(k)) for k in nnz_in]
+        self.outputs = [np.zeros(int(k)) for k in nnz_out]
+        self._arg = np.zeros(max(1, int(sz_arg)), dtype=np.uintp)
+        self._res = np.zeros(max(1, int(sz_res)), dtype=np.uintp)
+        for i, b in enumerate(self.inputs):
+            self._arg[i] = b.ctypes.data
+        for i, b in enumerate(self.outputs):
+            self._res[i] = b.ctypes.data
+        self._iw = np.zeros(max(1, int(sz_iw)), dtype=np.int64)
+        self._w = np.zeros(max(1, int(sz_w)))
+        self._typed = _typed(lib, name, [vec(self._arg.size, np.uintp), vec(self._res.size, np.uintp),
+                                         vec(self._iw.size, np.int64), vec(self._w.size), _i])
+        raw = _typed(lib, name, [_vp, _vp, _vp, _vp, _i])
+        self._hot = HotCall(raw, [self._arg, self._res, self._iw, self._w, 0], time_index=4)
+
+    def call_checked(self) -> int:
+        """Evaluate through the typed declaration; the C return value (0: success)."""
+        return int(_call(self._typed, self._arg, self._res, self._iw, self._w, 0))
+
+    def call(self) -> int:
+        """Evaluate on the current input buffers (hot path); the C return value (0: success)."""
+        return self._hot(0)

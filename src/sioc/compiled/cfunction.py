@@ -7,7 +7,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from ..errors import ModelError
+from ..errors import ModelError, ShapeError
 
 __all__ = ["CFunction"]
 
@@ -33,9 +33,9 @@ class CFunction:
     """
 
     def __init__(self, f, name: str, *, expand: bool = True):
-        import ctypes
         import casadi as cs
         from . import cbuild
+        from .binder import GeneratedFunction
         if f.is_a("SXFunction") or expand:
             if not f.is_a("SXFunction"):
                 f = f.expand()
@@ -47,33 +47,44 @@ class CFunction:
         cg = cs.CodeGenerator(f"{name}.c", {"with_header": False, "casadi_int": "long long int"})
         cg.add(fd)
         lib = cbuild.build_library({f"{name}.c": cg.dump()}, f"sioc_fn_{name}")
-        fun = getattr(lib, name)
-        fun.argtypes = [ctypes.c_void_p, ctypes.c_void_p, ctypes.c_void_p, ctypes.c_void_p, ctypes.c_int]
-        fun.restype = ctypes.c_int
-        self._lib = lib
-        self._fun = fun
         self.name = name
         self.n_in, self.n_out = fd.n_in(), fd.n_out()
-        self._in = [np.zeros(fd.nnz_in(i)) for i in range(self.n_in)]
-        self._out_flat = [np.zeros(fd.nnz_out(i)) for i in range(self.n_out)]
+        # every ctypes declaration and raw address lives in the binder
+        self._bind = GeneratedFunction(lib, name, [fd.nnz_in(i) for i in range(self.n_in)],
+                                       [fd.nnz_out(i) for i in range(self.n_out)],
+                                       fd.sz_arg(), fd.sz_res(), fd.sz_iw(), fd.sz_w())
+        self._in = self._bind.inputs
+        self.in_shapes = [tuple(fd.size_in(i)) for i in range(self.n_in)]
         shapes = [fd.size_out(i) for i in range(self.n_out)]
-        self._out = [b if c == 1 else b.reshape(c, r).T for b, (r, c) in zip(self._out_flat, shapes)]
-        arg = (ctypes.c_void_p * max(1, fd.sz_arg()))()
-        res = (ctypes.c_void_p * max(1, fd.sz_res()))()
-        for i, b in enumerate(self._in):
-            arg[i] = b.ctypes.data
-        for i, b in enumerate(self._out_flat):
-            res[i] = b.ctypes.data
-        self._iw = np.zeros(max(1, fd.sz_iw()), dtype=np.int64)
-        self._w = np.zeros(max(1, fd.sz_w()))
-        self._arg, self._res = arg, res
-        self._args = (ctypes.addressof(arg), ctypes.addressof(res), self._iw.ctypes.data, self._w.ctypes.data, 0)
+        self._out = [b if c == 1 else b.reshape(c, r).T
+                     for b, (r, c) in zip(self._bind.outputs, shapes)]
+        if self._bind.call_checked() != 0:      # the typed path once: the symbol evaluates
+            raise ModelError(f"{name}: evaluation at zero inputs failed")
 
     def __call__(self, *inputs):
+        """Evaluate at ``inputs`` (one array per input: a vector (k,), a matrix (rows, cols),
+        or any array with rows*cols entries in column-major order; a scalar only for a
+        1-entry input).  Returns the tuple of output arrays (reused buffers).
+
+        Raises
+        ------
+        ModelError
+            Wrong number of inputs, or the generated code reports a failure.
+        ShapeError
+            An input whose number of entries differs from the function's (no broadcasting),
+            or that is not numeric.
+        """
         if len(inputs) != self.n_in:
             raise ModelError(f"{self.name}: expected {self.n_in} inputs, got {len(inputs)}")
-        for buf, a in zip(self._in, inputs):
-            buf[:] = np.ravel(a, order="F") if np.ndim(a) > 1 else a
-        if self._fun(*self._args) != 0:
+        for i, (buf, a) in enumerate(zip(self._in, inputs)):
+            try:
+                flat = np.ravel(np.asarray(a, dtype=float), order="F")
+            except (TypeError, ValueError):
+                raise ShapeError(f"{self.name}: input {i} must be numeric, got {type(a).__name__}") from None
+            if flat.size != buf.size:
+                raise ShapeError(f"{self.name}: input {i} must have {buf.size} entries "
+                                 f"(shape {self.in_shapes[i]}), got shape {np.shape(a)}")
+            buf[:] = flat
+        if self._bind.call() != 0:
             raise ModelError(f"{self.name}: evaluation failed")
         return tuple(self._out)

@@ -49,16 +49,17 @@ when the kept rows look dependent) and raises
 from __future__ import annotations
 
 import ctypes
+import math
 from dataclasses import dataclass
 
 import numpy as np
 
-from ..errors import CompilationError, ConstraintRankError, ModelError, ShapeError
+from ..errors import CompilationError, ConstraintRankError, ModelError, OptionsError, ShapeError
 from ..model.assembly import Model
 from . import cbuild
 
 __all__ = ["compile_model", "CompiledModel", "Sizes", "VARIANTS", "RANK_RTOL", "RANK_CHECK_RTOL",
-           "check_vector"]
+           "check_vector", "check_time"]
 
 VARIANTS = ("midpoint", "start")
 
@@ -80,6 +81,20 @@ def check_vector(value, size: int, what: str, error=ShapeError) -> np.ndarray:
         bad = np.flatnonzero(~np.isfinite(arr))
         raise error(f"{what} has non-finite entries at indices {bad.tolist()}")
     return arr
+
+
+def check_time(value, what: str = "t", error=OptionsError) -> float:
+    """A finite time in seconds as a float, or a typed error naming ``what``."""
+    try:
+        if isinstance(value, (str, bytes, bool, np.bool_)):
+            raise TypeError
+        t = float(value)
+    except (TypeError, ValueError):
+        raise error(f"{what} must be a finite time in seconds, got {type(value).__name__} "
+                    f"{str(value)[:40]!r}") from None
+    if not math.isfinite(t):
+        raise error(f"{what} must be a finite time in seconds, got {t!r}")
+    return t
 
 
 @dataclass(frozen=True)

@@ -28,8 +28,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from ..errors import InitialStateError, MeasurementError
-from .functions import CompiledModel, check_vector
+from ..errors import InitialStateError, MeasurementError, OptionsError
+from .functions import CompiledModel, check_time, check_vector
 
 __all__ = ["InitialState", "consistent_initial_state", "project_positions", "project_velocities",
            "project_measurement", "check_vector", "MAX_PROJECTION"]
@@ -224,7 +224,13 @@ def consistent_initial_state(cm: CompiledModel, q0=None, qdot0=None, t0: float =
     InitialStateError
         For malformed inputs, a q0 that cannot be projected, or a correction larger
         than ``max_correction`` (the message gives its size).
+    OptionsError
+        If ``cm`` is not a :class:`CompiledModel` or ``t0`` is not a finite number.
     """
+    if not isinstance(cm, CompiledModel):
+        raise OptionsError(f"consistent_initial_state needs a CompiledModel (see sioc.compile_model), "
+                           f"got {type(cm).__name__}")
+    t0 = check_time(t0, "t0")
     n = cm.sizes.n
     q_raw = cm.model.q0() if q0 is None else check_vector(q0, n, "q0", InitialStateError)
     q, corr = _projected_within(cm, q_raw, t0, max_correction, allow_large_projection,

@@ -61,11 +61,19 @@ __all__ = ["NMPC1Options", "NMPC2Options", "NMPC1", "NMPC2"]
 _SOLVERS: "weakref.WeakKeyDictionary[CompiledModel, dict]" = weakref.WeakKeyDictionary()
 
 
+def _check_int(value, name: str, low: int, high: int = 2 ** 31 - 1) -> None:
+    """OptionsError unless ``value`` is an integer (not bool, not float) in [low, high]
+    (counts reach CasADi / IPOPT as C ints, hence the default upper limit)."""
+    if not isinstance(value, (int, np.integer)) or isinstance(value, (bool, np.bool_)):
+        raise OptionsError(f"{name} must be an integer, got {value!r} ({type(value).__name__})")
+    if not low <= value <= high:
+        raise OptionsError(f"{name} must lie in [{low}, {high}], got {value!r}")
+
+
 def _validate_common(o):
     if not (np.isfinite(o.eta) and o.eta > 0):
         raise OptionsError(f"eta must be a positive sampling period in seconds, got {o.eta!r}")
-    if int(o.horizon_steps) != o.horizon_steps or o.horizon_steps < 1:
-        raise OptionsError(f"horizon_steps must be a positive integer, got {o.horizon_steps!r}")
+    _check_int(o.horizon_steps, "horizon_steps", 1)
     for name in ("Q_hat", "R_hat"):
         if not np.all(np.isfinite(np.asarray(getattr(o, name), float))):
             raise OptionsError(f"{name} must be finite")
@@ -130,10 +138,8 @@ class NMPC1Options:
 
     def __post_init__(self):
         _validate_common(self)
-        if int(self.rprop_iterations) != self.rprop_iterations or self.rprop_iterations < 0:
-            raise OptionsError(f"rprop_iterations must be a non-negative integer, got {self.rprop_iterations!r}")
-        if int(self.newton_iterations) != self.newton_iterations or self.newton_iterations < 1:
-            raise OptionsError(f"newton_iterations must be a positive integer, got {self.newton_iterations!r}")
+        _check_int(self.rprop_iterations, "rprop_iterations", 0)
+        _check_int(self.newton_iterations, "newton_iterations", 1)
         if not (0 < self.rprop_step_min <= self.rprop_step_init <= self.rprop_step_max):
             raise OptionsError("need 0 < rprop_step_min <= rprop_step_init <= rprop_step_max")
         if not (self.rprop_increase > 1 and 0 < self.rprop_decrease < 1):
@@ -176,8 +182,7 @@ class NMPC2Options:
 
     def __post_init__(self):
         _validate_common(self)
-        if int(self.max_iter) != self.max_iter or self.max_iter < 0:
-            raise OptionsError(f"max_iter must be a non-negative integer, got {self.max_iter!r}")
+        _check_int(self.max_iter, "max_iter", 0)
         if not (np.isfinite(self.baumgarte) and self.baumgarte >= 0):
             raise OptionsError(f"baumgarte must be finite and >= 0, got {self.baumgarte!r}")
         if not (0 < self.tol < 1):

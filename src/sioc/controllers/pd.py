@@ -103,7 +103,11 @@ class PDOptions:
         if not (self.precompute_s >= 0 and self.chunk_s > 0):
             raise OptionsError("precompute_s must be >= 0 and chunk_s > 0")
         for name in ("Kp", "Kd"):
-            a = np.asarray(getattr(self, name), dtype=float)
+            try:
+                a = np.asarray(getattr(self, name), dtype=float)
+            except (TypeError, ValueError):
+                raise OptionsError(f"{name} must be a number or an array of numbers (N m/rad, "
+                                   f"N m s/rad), got {getattr(self, name)!r:.60}") from None
             if not np.all(np.isfinite(a)):
                 raise OptionsError(f"{name} must be finite")
         check_bounds(self.u_min, self.u_max)
@@ -300,8 +304,15 @@ class PDController:
         """u_{k+1} (m,) for [t, t + eta] from the measured state at t (within the bounds)."""
         if self.table is None:
             self.reset(state)
-        q = np.asarray(state.q, dtype=float)
-        qd = np.asarray(state.qdot, dtype=float)
+        n = self.model.sizes.n
+        try:
+            q = np.asarray(state.q, dtype=float)
+            qd = np.asarray(state.qdot, dtype=float)
+        except (TypeError, ValueError):
+            raise MeasurementError(f"measured q and qdot at t = {t} must be arrays of numbers") from None
+        for name, a in (("q", q), ("qdot", qd)):
+            if a.shape != (n,):
+                raise MeasurementError(f"measured {name} must have shape ({n},), got {a.shape}")
         if not (np.all(np.isfinite(q)) and np.all(np.isfinite(qd))):
             raise MeasurementError(f"measured state at t = {t} has non-finite entries")
         tab, o = self.table, self.options

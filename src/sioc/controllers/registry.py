@@ -79,11 +79,11 @@ def make_controller(name_or_class, cm, reference, *, disturbance=None, **options
             cls, _ = _peer_class(key)
             return cls(cm, reference, disturbance=disturbance, **options)
         else:
-            raise ValueError(f"unknown controller {name_or_class!r}; valid: {controller_names()}")
+            raise OptionsError(f"unknown controller {name_or_class!r}; valid: {controller_names()}")
     elif isinstance(name_or_class, type):
         cls = name_or_class
     else:
-        raise ValueError(f"controller must be a name or a class, got {name_or_class!r}; "
+        raise OptionsError(f"controller must be a name or a class, got {name_or_class!r}; "
                          f"valid names: {controller_names()}")
     if cls is PDController:
         opts = paper_pd_options(cm, **options)

@@ -19,9 +19,9 @@ from typing import Literal
 
 import numpy as np
 
-from ..compiled.functions import VARIANTS, CompiledModel
+from ..compiled.functions import VARIANTS, CompiledModel, check_time
 from ..compiled.initial_state import check_vector
-from ..errors import ConvergenceError, OptionsError
+from ..errors import ConvergenceError, OptionsError, ShapeError
 
 __all__ = ["StepOptions", "StepStatus", "SymplecticStepper", "StepResult", "STATUS_MESSAGES",
            "validate_step_settings"]
@@ -179,10 +179,14 @@ class SymplecticStepper:
 
         Raises
         ------
+        ShapeError
+            For a q, p, lam, u, sigma or fext of the wrong shape or with non-finite entries,
+            or a non-finite t.
         ConvergenceError
             When Newton does not converge; carries step, time and residual.
         """
         sz = self.sizes
+        t = check_time(t, "t", ShapeError)
         np.copyto(self._qk, check_vector(q, sz.n, "q"))
         np.copyto(self._pk, check_vector(p, sz.n, "p"))
         np.copyto(self._lk, check_vector(lam, sz.s, "lam"))
