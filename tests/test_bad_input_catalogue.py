@@ -1070,6 +1070,20 @@ def _under_a_file(ctx):
 
 add("cli_out_unwritable", "9", cli("simulate", "--t-final", "0.01", "--quiet", "--out", _under_a_file),
     Cli(("plain_file",)))
+def _cli_failed_simulate(ctx):
+    """``sioc simulate`` whose simulate() *returns* a failed Result: eta = 0.2 s (eta omega_max =
+    0.27: warned, not refused) makes Newton fail at step 45 of the 10 s swing (the calibration
+    table of check_step_size).  The run must exit 1 with run.json "failed", not "completed"."""
+    out = ctx.dir("cli_failed") / "run"
+    proc = cli("simulate", "--t-final", "10", "--eta", "0.2", "--quiet", "--out", str(out))(ctx)
+    marker = json.loads((out / "run.json").read_text())
+    assert marker["status"] == "failed", f"run.json says {marker['status']!r} for a failed simulate"
+    assert marker["failed_runs"] and "ConvergenceError" in marker["error"], marker
+    assert (out / "trajectory.npz").exists() or any(out.rglob("*.npz")), "partial result not saved"
+    return proc
+
+
+add("cli_simulate_failed_result", "7", _cli_failed_simulate, Cli(("RunFailedError", "ConvergenceError")))
 add("cli_reproduce_unknown_target", "9", cli("reproduce", "moon"), Cli(("moon",)))
 add("cli_cosim_without_mujoco", "9", script("""
     import sys

@@ -10,7 +10,13 @@ writes into one run directory (``--out``; ``reproduce`` and ``cosim`` use
   before anything is simulated);
 * replaced at the end by ``"status": "completed"`` and the list of every file of
   the run with its size and SHA-256, or by ``"failed"`` / ``"interrupted"`` with
-  the error.
+  the error.  A run whose simulation or closed loop *returned* a Result with status
+  ``"failed"`` (the library's default run semantics: the partial Result is saved
+  instead of raising) is marked ``"failed"`` too and exits 1, with the failed runs
+  listed under ``"failed_runs"`` - except inside the exploratory sections of a
+  reproduction (:data:`EXPLORATORY_SECTIONS`: baselines, weight sweeps, the run
+  deliberately taken past the workspace), where a failing run is a finding of the
+  comparison; those are listed under ``"failed_runs"`` of a completed marker.
 
 A run directory is complete **only** if its ``run.json`` says ``completed``; a
 SIGKILL at any point leaves ``running`` (or, before the marker exists, an empty
@@ -38,13 +44,40 @@ import socket
 import sys
 from pathlib import Path
 
-from .errors import SiocError
+from .errors import RunFailure, SiocError
 
-__all__ = ["main", "build_parser", "RUN_MARKER", "run_status"]
+__all__ = ["main", "build_parser", "RUN_MARKER", "run_status", "failed_runs", "EXPLORATORY_SECTIONS",
+           "RunFailedError"]
 
 #: name of the marker file in every run directory
 RUN_MARKER = "run.json"
 _RUN_FORMAT = "sioc-run"
+
+
+#: Summary sections of ``reproduce`` / ``demo`` / ``cosim`` whose runs may fail as a finding
+#: (a baseline losing the reference, an extreme weight of a sweep, the delta run asked to go
+#: beyond the helix's reachable time); a failed run anywhere else fails the CLI run.
+EXPLORATORY_SECTIONS = ("baselines", "weight_sweep", "velocity_weight_sweep", "run_beyond_workspace")
+
+
+def failed_runs(summary, path: tuple = ()) -> list[tuple[str, str]]:
+    """(path, message) of every run in a (nested) summary dict whose ``status`` is
+    ``"failed"``; ``path`` joins the keys with ``/`` (``"run"`` for the top level)."""
+    out = []
+    if isinstance(summary, dict):
+        if summary.get("status") == "failed":
+            out.append(("/".join(path) or "run", str(summary.get("message", ""))))
+        for k, v in summary.items():
+            out += failed_runs(v, path + (str(k),))
+    elif isinstance(summary, (list, tuple)):
+        for i, v in enumerate(summary):
+            out += failed_runs(v, path + (str(i),))
+    return out
+
+
+class RunFailedError(RunFailure):
+    """A CLI run whose simulation or closed loop returned a Result with status ``"failed"``
+    (the partial results are saved; see the module docstring)."""
 
 
 class UsageError(SiocError, ValueError):
@@ -144,16 +177,33 @@ class RunDirectory:
                           "sha256": h.hexdigest()})
         return files
 
-    def finish(self, status: str, *, error: str | None = None) -> None:
+    def finish(self, status: str, *, error: str | None = None, failed_runs=None) -> None:
         extra = {"finished": _now()}
         if error is not None:
             extra["error"] = error
+        if failed_runs:
+            extra["failed_runs"] = list(failed_runs)
         if status == "completed":
             extra["files"] = self._inventory()
         self._write_marker(status, **extra)
 
 
 # ------------------------------------------------------------------ commands
+def _report(args, summary: dict) -> int:
+    """Print a command's summary; raise :class:`RunFailedError` if a run in it failed outside
+    the :data:`EXPLORATORY_SECTIONS` (the run directory is then marked failed, exit 1).
+    Failed exploratory runs are recorded for the completed marker."""
+    print(json.dumps(summary, indent=2, default=str))
+    failed = failed_runs(summary)
+    real = [(p, m) for p, m in failed if not set(p.split("/")) & set(EXPLORATORY_SECTIONS)]
+    args.failed_runs = [{"run": p, "message": m} for p, m in failed]
+    if real:
+        path, msg = real[0]
+        more = f" (and {len(real) - 1} more failed runs)" if len(real) > 1 else ""
+        raise RunFailedError(f"{path} failed{more}: {msg}")
+    return 0
+
+
 def _cmd_info(args):
     from .compiled import compile_model
     from .robots import get_robot
@@ -167,8 +217,7 @@ def _cmd_simulate(args):
     from .experiments.uncontrolled import run_uncontrolled
     out = run_uncontrolled(args.run_dir, t_final=args.t_final, eta=args.eta, variant=args.variant,
                            progress=not args.quiet)
-    print(json.dumps(out, indent=2))
-    return 0
+    return _report(args, out)
 
 
 def _reproduce(target: str, out: Path, *, quick: bool, progress: bool, baselines: bool) -> dict:
@@ -193,15 +242,13 @@ def _cmd_demo(args):
                "serial": _reproduce("serial", out / "serial", **kw)}
     if not args.no_delta:
         summary["delta"] = _reproduce("delta", out / "delta", **kw)
-    print(json.dumps(summary, indent=2, default=str))
-    return 0
+    return _report(args, summary)
 
 
 def _cmd_reproduce(args):
     summary = _reproduce(args.target, args.run_dir, quick=args.quick, progress=not args.quiet,
                          baselines=not args.no_baselines)
-    print(json.dumps(summary, indent=2, default=str))
-    return 0
+    return _report(args, summary)
 
 
 def _cmd_symplecticity(args):
@@ -228,8 +275,7 @@ def _cmd_cosim(args):
         summary = cosim_serial(args.run_dir, quick=args.quick, progress=not args.quiet)
     else:
         summary = cosim_delta(args.run_dir, quick=args.quick, progress=not args.quiet)
-    print(json.dumps(summary, indent=2, default=str))
-    return 0
+    return _report(args, summary)
 
 
 def _add_out(s, default, what):
@@ -316,7 +362,8 @@ def main(argv=None) -> int:
               file=sys.stderr)
         return 130
     except (SiocError, ValueError, RuntimeError, OSError) as exc:
-        wrote = _finish_quietly(run, "failed", f"{type(exc).__name__}: {exc}")
+        wrote = _finish_quietly(run, "failed", f"{type(exc).__name__}: {exc}",
+                                getattr(args, "failed_runs", None))
         print(_one_line(exc, run if wrote else None), file=sys.stderr)
         return _exit_code(exc)
     except BaseException as exc:   # a bug: keep the traceback, but never leave 'running' behind
@@ -325,19 +372,20 @@ def main(argv=None) -> int:
     if run is not None:
         try:
             run.finish("completed" if code == 0 else "failed",
-                       error=None if code == 0 else f"exit code {code}")
+                       error=None if code == 0 else f"exit code {code}",
+                       failed_runs=getattr(args, "failed_runs", None))
         except OSError as exc:
             print(_one_line(exc, None) + f" (while marking {run.path} completed)", file=sys.stderr)
             return 1
     return code
 
 
-def _finish_quietly(run: RunDirectory | None, status: str, error: str) -> bool:
+def _finish_quietly(run: RunDirectory | None, status: str, error: str, failed_runs=None) -> bool:
     """Mark a run this process started as ``status``; True if the marker was written."""
     if run is None or not run.owned:
         return False
     try:
-        run.finish(status, error=error)
+        run.finish(status, error=error, failed_runs=failed_runs)
     except OSError:
         return False
     return True
