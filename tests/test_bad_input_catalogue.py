@@ -1196,3 +1196,62 @@ def test_catalogue_size_and_coverage():
     for p in ("1", "2", "3", "4", "5", "6", "7", "8", "9", "10"):
         assert p in points, f"issue point {p} has no row"
     assert sum(isinstance(c.expect, Cli) for c in CASES) >= 8
+
+
+# ============================================================================ run failures (target 7)
+def _pd_leaving_workspace(ctx):
+    """PD on a circle that leaves the arm's reach (|y| = 2 m) at t ~ 0.18 s: the reference
+    table extends chunk by chunk during the run, so the WorkspaceError comes from a step."""
+    from sioc.controllers.pd import PDController, paper_pd_options
+    from sioc.controllers.references import Circle
+    ref = Circle(radius=1.0, omega=10.0, phase=-np.pi / 2, center=(0.0, 1.5))
+    return PDController(ctx.arm, ref, paper_pd_options(ctx.arm, precompute_s=0.02)), ctx.plant()
+
+
+def _ioc_lcp_failure(ctx):
+    """IOC whose C step reports LCP_RAY at step 3 (forced: with the exact finite-bound QP the
+    status no longer occurs on the paper's problems; this checks the typing and the record)."""
+    from sioc.controllers.ioc import IOCOptions, SymplecticIOC
+    from sioc.integrators.symplectic import StepStatus
+
+    class Forced(SymplecticIOC):
+        def step(self, t, state):
+            if self.k == 3:
+                self._hot = lambda t: int(StepStatus.LCP_RAY)
+            return super().step(t, state)
+    return Forced(ctx.arm, "circle", IOCOptions()), ctx.plant()
+
+
+RUN_FAILURES = {
+    # name: (run(ctx, raise_on_failure) -> Result, class, step)
+    "convergence_simulate": (lambda ctx, r: simulate(ctx.arm, 0.02, inputs=_failing_inputs, raise_on_failure=r),
+                             ConvergenceError, 3),
+    "workspace_closed_loop": (lambda ctx, r: ctx.loop(0.3, *_pd_leaving_workspace(ctx), raise_on_failure=r),
+                              sioc.errors.WorkspaceError, 91),
+    "lcp_closed_loop": (lambda ctx, r: ctx.loop(0.02, *_ioc_lcp_failure(ctx), raise_on_failure=r),
+                        LCPError, 3),
+    "input_closed_loop": (lambda ctx, r: ctx.loop(0.02, plant=ctx.plant(disturbance=lambda t: 0.5),
+                                                  raise_on_failure=r), sioc.errors.RunInputError, 0),
+}
+
+
+@pytest.mark.parametrize("name", sorted(RUN_FAILURES))
+def test_run_failure_is_typed_with_step_time_residual_and_partial_result(name, ctx):
+    """Issue 10 target: every failure is a typed error with step, time and residual as
+    attributes and the partial Result attached; the default returns that Result, failed,
+    with the same facts in ``metadata["failure"]``."""
+    run, cls, step = RUN_FAILURES[name]
+    eta = 0.002
+    res = run(ctx, False)
+    f = res.metadata["failure"]
+    assert res.status == "failed" and f["type"] == cls.__name__ and res.message.startswith(cls.__name__)
+    assert f["step"] == step and f["time"] == pytest.approx(eta * (step + 1))
+    assert len(res.t) == step + 1 and np.all(np.isfinite(res.q))
+    with pytest.raises(cls) as info:
+        run(ctx, True)
+    exc = info.value
+    assert isinstance(exc, RunFailure)
+    assert exc.step == step and exc.time == pytest.approx(eta * (step + 1))
+    assert isinstance(exc.residual, float) and isinstance(exc.iterations, int)
+    assert isinstance(exc.result, Result) and exc.result.status == "failed"
+    assert np.array_equal(exc.result.q, res.q)
