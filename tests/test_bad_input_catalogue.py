@@ -46,7 +46,7 @@ import pytest
 import sioc
 from sioc import compile_model, consistent_initial_state, simulate
 from sioc.compiled import project_positions
-from sioc.errors import (CompilationError, ConvergenceError, InitialStateError, LCPError,
+from sioc.errors import (CompilationError, ConstraintRankError, ConvergenceError, InitialStateError, LCPError,
                          MeasurementError, ModelError, OptionsError, ResultFileError, RunFailure,
                          ShapeError, SiocError)
 from sioc.integrators import StepOptions, SymplecticStepper
@@ -716,6 +716,23 @@ add("redundant_accelerations", "2",
     Works(_accel_ok))
 add("redundant_simulate_hinge", "2", sim(0.02, model=lambda ctx: ctx.hinge), Works(_completed))
 add("redundant_simulate_four_bar", "2", sim(0.02, model=lambda ctx: ctx.four_bar), Works(_completed))
+def _xlock_pendulum():
+    """A pendulum hinged at the origin plus a custom row 'centroid x = 0.5': at q0 (bar along
+    +X) its gradient lies in the span of the hinge rows, so compile_model drops it, but it is
+    not implied; once the bar swings the rank of Phi_q changes."""
+    m = _one_link("cat_xlock")
+    m.revolute("pin", None, "link", point=(0, 0, 0), axis=(0, 0, 1))
+    m.add_constraint(CustomConstraint("xlock", lambda kin, t: [kin.coordinates("link")[0][0] - 0.5], 1))
+    return _quiet_compile(m)
+
+
+# Long runs of the redundant mechanisms keep completing (the periodic rank check along the run
+# must not fire on rows that stay implied) ...
+add("redundant_simulate_four_bar_long", "2", sim(0.5, model=lambda ctx: ctx.four_bar), Works(_completed))
+# ... but a dropped row that stops being implied ended in status "completed" (the run silently
+# ignored the constraint): the stepper now re-checks the chosen rows every RANK_CHECK_EVERY steps.
+add("redundant_rank_change_in_simulate", "2", sim(0.5, model=lambda ctx: _xlock_pendulum()),
+    Fails(ConstraintRankError, "xlock"))
 add("redundant_internal_plant", "2", _hinge_plant, Works(lambda st: np.all(np.isfinite(st.q))))
 add("model_grown_after_compile", "3", script("""
     from sioc import compile_model

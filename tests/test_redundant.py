@@ -344,12 +344,18 @@ def test_dropped_row_that_stops_being_implied_raises():
     st = consistent_initial_state(cm)
     stepper = SymplecticStepper(cm, StepOptions(eta=1e-3))
     q, p, lam = st.q, st.p, st.lam
-    for k in range(100):
+    for k in range(99):
         r = stepper.step(q, p, lam, k * 1e-3, k=k)
         q, p, lam = r.q, r.p, r.lam
     with pytest.raises(ConstraintRankError, match="xlock") as info:
-        cm.check_constraint_rank(q, 0.1, step=100, time=0.1)
+        cm.check_constraint_rank(q, 0.099, step=99, time=0.099)
     assert info.value.joints == ("xlock",)
+    # the stepper itself re-checks every RANK_CHECK_EVERY = 100 steps along a run
+    from sioc.integrators.symplectic import RANK_CHECK_EVERY
+    assert RANK_CHECK_EVERY == 100
+    with pytest.raises(ConstraintRankError, match="xlock") as info:
+        stepper.step(q, p, lam, 0.099, k=99)
+    assert info.value.joints == ("xlock",) and info.value.step == 99
 
 
 def test_a_singular_newton_matrix_is_explained_by_the_rank_check():

@@ -28,6 +28,12 @@ __all__ = ["StepOptions", "StepStatus", "SymplecticStepper", "StepResult", "STAT
 
 _INT_MAX = 2 ** 31 - 1     # max_iter is a C int in the core
 
+#: Steps between two checks of the constraint rows chosen at compile time
+#: (:meth:`CompiledModel.check_constraint_rank`) along a run, for models whose redundant rows
+#: were dropped (never for the others: their rank is checked when the Newton matrix turns
+#: singular).  A check costs 0.1-0.5 ms, i.e. a few microseconds per step at this period.
+RANK_CHECK_EVERY = 100
+
 
 class StepStatus(enum.IntEnum):
     """Status codes of the C core (shared by the stepper and the IOC controller)."""
@@ -151,6 +157,8 @@ class SymplecticStepper:
         self._info = np.zeros(8)
         self.iterations = 0
         self.status = StepStatus.OK
+        self._rank_every = RANK_CHECK_EVERY if model.dropped_rows else 0
+        self._since_rank = 0
         o = self.options
         # sioc_step with its buffer addresses resolved once (see sioc.compiled.binder)
         self._hot = self.lib.step_call(self._ws, self._qk, self._pk, self._lk, self._u, self._sig,
@@ -223,4 +231,11 @@ class SymplecticStepper:
                 f"{STATUS_MESSAGES[self.status]}; residual |F|_inf = {self._info[1]:.3e}, "
                 f"last relative change {self._info[2]:.3e} after {self.iterations} iterations",
                 step=k, time=t + o.eta, residual=float(self._info[1]), iterations=self.iterations)
+        if self._rank_every:      # dropped rows must stay implied along the run (issue 10)
+            self._since_rank += 1
+            if self._since_rank >= self._rank_every:
+                self._since_rank = 0
+                q_new = self._q1 if q1 is None else np.ctypeslib.as_array(
+                    (ctypes.c_double * self.sizes.n).from_address(q1)).copy()
+                self.model.check_constraint_rank(q_new, t + o.eta, step=k, time=t + o.eta)
         return float(self._info[3])
