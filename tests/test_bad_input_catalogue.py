@@ -1272,3 +1272,22 @@ def test_run_failure_is_typed_with_step_time_residual_and_partial_result(name, c
     assert isinstance(exc.residual, float) and isinstance(exc.iterations, int)
     assert isinstance(exc.result, Result) and exc.result.status == "failed"
     assert np.array_equal(exc.result.q, res.q)
+
+
+def test_cli_failed_runs_tell_findings_from_failures():
+    """`sioc reproduce` / `cosim` summaries hold many runs: a failed one fails the CLI run,
+    except in an exploratory section (a baseline losing track) or below an entry with a
+    ``failure_expected`` reason (the under-actuated delta variant tipping over)."""
+    from sioc.cli import EXPLORATORY_SECTIONS, failed_runs
+    assert "baselines" in EXPLORATORY_SECTIONS
+    summary = {"status": "completed",
+               "translational": {"status": "failed", "message": "ConvergenceError: a"},
+               "paper": {"failure_expected": "tips over", "status": "failed", "message": "b",
+                         "nested": {"status": "failed", "message": "c"}},
+               "baselines": {"stats": {"PD": {"status": "failed", "message": "d"}}},
+               "weight_sweep": [{"status": "completed"}, {"status": "failed", "message": "e"}]}
+    got = {p: (m, e) for p, m, e in failed_runs(summary)}
+    assert got == {"translational": ("ConvergenceError: a", False), "paper": ("b", True),
+                   "paper/nested": ("c", True), "baselines/stats/PD": ("d", True),
+                   "weight_sweep/1": ("e", True)}
+    assert failed_runs({"status": "failed", "message": "x"}) == [("run", "x", False)]

@@ -13,10 +13,12 @@ writes into one run directory (``--out``; ``reproduce`` and ``cosim`` use
   the error.  A run whose simulation or closed loop *returned* a Result with status
   ``"failed"`` (the library's default run semantics: the partial Result is saved
   instead of raising) is marked ``"failed"`` too and exits 1, with the failed runs
-  listed under ``"failed_runs"`` - except inside the exploratory sections of a
-  reproduction (:data:`EXPLORATORY_SECTIONS`: baselines, weight sweeps, the run
-  deliberately taken past the workspace), where a failing run is a finding of the
-  comparison; those are listed under ``"failed_runs"`` of a completed marker.
+  listed under ``"failed_runs"`` - except where a failing run is a finding of the
+  study: inside the exploratory sections of a reproduction
+  (:data:`EXPLORATORY_SECTIONS`: baselines, weight sweeps, robustness cases, the run
+  deliberately taken past the workspace) and in summary entries that carry a
+  ``"failure_expected"`` reason (the under-actuated ``paper`` delta variant, whose
+  platform tips over); those are listed under ``"failed_runs"`` of a completed marker.
 
 A run directory is complete **only** if its ``run.json`` says ``completed``; a
 SIGKILL at any point leaves ``running`` (or, before the marker exists, an empty
@@ -57,21 +59,25 @@ _RUN_FORMAT = "sioc-run"
 #: Summary sections of ``reproduce`` / ``demo`` / ``cosim`` whose runs may fail as a finding
 #: (a baseline losing the reference, an extreme weight of a sweep, the delta run asked to go
 #: beyond the helix's reachable time); a failed run anywhere else fails the CLI run.
-EXPLORATORY_SECTIONS = ("baselines", "weight_sweep", "velocity_weight_sweep", "run_beyond_workspace")
+EXPLORATORY_SECTIONS = ("baselines", "weight_sweep", "velocity_weight_sweep", "run_beyond_workspace",
+                        "robustness")
 
 
-def failed_runs(summary, path: tuple = ()) -> list[tuple[str, str]]:
-    """(path, message) of every run in a (nested) summary dict whose ``status`` is
-    ``"failed"``; ``path`` joins the keys with ``/`` (``"run"`` for the top level)."""
+def failed_runs(summary, path: tuple = (), expected: bool = False) -> list[tuple[str, str, bool]]:
+    """(path, message, expected) of every run in a (nested) summary dict whose ``status`` is
+    ``"failed"``; ``path`` joins the keys with ``/`` (``"run"`` for the top level).
+    ``expected`` is true inside an :data:`EXPLORATORY_SECTIONS` key or below an entry with a
+    ``"failure_expected"`` reason."""
     out = []
     if isinstance(summary, dict):
+        expected = expected or bool(summary.get("failure_expected"))
         if summary.get("status") == "failed":
-            out.append(("/".join(path) or "run", str(summary.get("message", ""))))
+            out.append(("/".join(path) or "run", str(summary.get("message", "")), expected))
         for k, v in summary.items():
-            out += failed_runs(v, path + (str(k),))
+            out += failed_runs(v, path + (str(k),), expected or str(k) in EXPLORATORY_SECTIONS)
     elif isinstance(summary, (list, tuple)):
         for i, v in enumerate(summary):
-            out += failed_runs(v, path + (str(i),))
+            out += failed_runs(v, path + (str(i),), expected)
     return out
 
 
@@ -195,8 +201,8 @@ def _report(args, summary: dict) -> int:
     Failed exploratory runs are recorded for the completed marker."""
     print(json.dumps(summary, indent=2, default=str))
     failed = failed_runs(summary)
-    real = [(p, m) for p, m in failed if not set(p.split("/")) & set(EXPLORATORY_SECTIONS)]
-    args.failed_runs = [{"run": p, "message": m} for p, m in failed]
+    real = [(p, m) for p, m, expected in failed if not expected]
+    args.failed_runs = [{"run": p, "message": m, "expected": e} for p, m, e in failed]
     if real:
         path, msg = real[0]
         more = f" (and {len(real) - 1} more failed runs)" if len(real) > 1 else ""

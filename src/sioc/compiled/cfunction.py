@@ -1,7 +1,10 @@
 """A CasADi function generated as C and called through ctypes (:class:`CFunction`).
 
 Used by the per-step hot paths of the baselines (joint rates, the joint-space ODE, NMPC1),
-where a CasADi call from Python costs tens of microseconds.
+where a CasADi call from Python costs tens of microseconds.  The ctypes declarations (typed
+``ndpointer`` arguments) and the raw buffer addresses live in
+:class:`sioc.compiled.binder.GeneratedFunction`; this module only generates the code and
+checks the inputs (entry counts, no broadcasting).
 """
 from __future__ import annotations
 

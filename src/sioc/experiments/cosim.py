@@ -560,6 +560,8 @@ def cosim_delta(out, *, quick: bool = False, variants=("translational", "paper")
         summary["runs"][variant] = {"internal": si, "mujoco": sm, "mujoco_meets_targets": target,
                                     "mujoco_within_paper_1e-3_m": bool(sm["status"] == "completed" and
                                                                        sm["max_true_error_after_1s_m"] <= 1e-3)}
+        if cm.sizes.dof > 3:     # the platform of the under-actuated variant may tip over (README)
+            summary["runs"][variant]["failure_expected"] = "under-actuated variant: platform rotation uncontrolled"
         for plant_name, s in (("internal", si), ("MuJoCo", sm)):
             tr = s["tracking_true"]["norm"]
             rows.append([variant, plant_name, fmt(tr["rms_m"]), fmt(tr["max_abs_m"]), fmt(s["max_true_error_after_1s_m"]),

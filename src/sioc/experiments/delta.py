@@ -327,6 +327,8 @@ def reproduce_delta(out, *, quick: bool = False, progress: bool = True, t_final:
             "controller_step_cpu_median_us": float(np.nanmedian(r.cpu_s) * 1e6),
             "relaxed_steps": int((r.relaxations > 0).sum())})
         if cm.sizes.dof > 3:
+            entry["failure_expected"] = ("under-actuated variant: the IOC does not control the platform "
+                                         "rotation, which may tip over (a finding, not a failed reproduction)")
             rot = platform_rotation_deg(cm, r); spin = bar_spin_deg(cm, r)
             entry["platform_rotation_max_deg"] = float(rot.max())
             entry["platform_rotation_at_end_deg"] = float(rot[-1])
