@@ -781,14 +781,34 @@ _CACHE_BUILD = """
 """
 
 
-def _corrupt_cache(mode):
-    def body_(ctx, d):
-        cache = d / "cache"
-        env = _env(SIOC_CACHE_DIR=cache)
+_CACHE_SEED: dict = {}
+
+
+def _seed_cache(ctx) -> list[Path]:
+    """The probe model's cache entries (library + sidecar), built in the test session's cache
+    (persistent: usually no compile at all); each corruption row copies them into a fresh
+    cache of its own and corrupts the copy."""
+    key = id(ctx)
+    if key not in _CACHE_SEED:
+        d = ctx.dir("cache_seed")
         code = _PROLOGUE.format(body=textwrap.indent(textwrap.dedent(_CACHE_BUILD), "    "))
         first = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=90,
-                               cwd=d, env=env)
+                               cwd=d, env=_env())
         assert first.returncode == 0, first.stderr[-2000:]
+        from sioc.compiled.cbuild import cache_dir
+        _CACHE_SEED[key] = sorted(p for p in cache_dir().glob("*cat_cache_probe*") if p.is_file())
+    return _CACHE_SEED[key]
+
+
+def _corrupt_cache(mode):
+    def body_(ctx, d):
+        import shutil
+        cache = d / "cache"
+        cache.mkdir(parents=True)
+        for p in _seed_cache(ctx):
+            shutil.copy2(p, cache / p.name)
+        env = _env(SIOC_CACHE_DIR=cache)
+        code = _PROLOGUE.format(body=textwrap.indent(textwrap.dedent(_CACHE_BUILD), "    "))
         libs = [p for p in cache.rglob("*") if p.is_file() and p.suffix in (".so", ".dylib", ".dll")]
         assert libs, f"no library in {cache}"
         for p in libs:

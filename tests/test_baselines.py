@@ -162,7 +162,9 @@ def test_pd_options_are_validated():
 
 # ------------------------------------------------------------------ tracking, bounds
 @pytest.mark.parametrize("name, tol", [("IOC", 1e-2), ("PD+gravity", 0.25), ("PD+ID", 0.25),
-                                       ("NMPC1", 1e-4), ("NMPC2", 1e-4)])
+                                       ("NMPC1", 1e-4),
+                                       # 20-50 s; NMPC2's fast instance: test_nmpc2_tracks_the_delta_helix
+                                       pytest.param("NMPC2", 1e-4, marks=pytest.mark.slow)])
 def test_controllers_track_the_circle_within_bounds(arm, name, tol):
     dist = paper_disturbance
     if name == "IOC":

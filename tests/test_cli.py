@@ -46,7 +46,8 @@ def test_reproduce_serial_quick(tmp_path):
     assert summary["inverse_dynamics_check"]["relative_max_abs_diff_Nm"] < 5e-3
 
 
-def test_reproduce_delta_quick(tmp_path):
+@pytest.mark.slow       # 45-175 s; the CLI reproduce path keeps its fast instance (serial), the
+def test_reproduce_delta_quick(tmp_path):   # delta figures theirs in test_delta.py
     assert main(["reproduce", "delta", "--quick", "--quiet", "--no-baselines", "--out", str(tmp_path)]) == 0
     summary = json.loads((tmp_path / "delta" / "summary.json").read_text())
     assert summary["translational"]["status"] == "completed"

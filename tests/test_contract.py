@@ -38,6 +38,8 @@ def test_controller_contract(robot, controller):
         opts.update(Q_hat=Q, R_hat=1.0)
     if controller == "nmpc1" and name != "serial_arm":
         pytest.skip("NMPC1 is the paper's joint-space baseline of the serial arm only")
+    if controller == "pd":
+        opts["precompute_s"] = 0.1     # the reference table for this 0.05 s run, not 20 s of IK
     ctrl = make_controller(controller, cm, ref, **opts)
     plant = InternalPlant(cm, StepOptions(eta=0.002, eps=1e-10))
     res = run_closed_loop(ctrl, plant, 0.05, reference=ref)
@@ -88,6 +90,8 @@ def test_controller_follows_interfaces(robot, controller):
     if controller == "nmpc1" and name != "serial_arm":
         pytest.skip("NMPC1 is the paper's joint-space baseline of the serial arm only")
     opts = dict(u_min=-bound, u_max=bound)
+    if controller == "pd":
+        opts["precompute_s"] = 0.1     # the reference table for this 0.01 s run, not 20 s of IK
     ctrl = make_controller(controller, cm, ref, **opts)
     _check_controller(ctrl, cm)
     plant = InternalPlant(cm, StepOptions(eta=0.002, eps=1e-10))

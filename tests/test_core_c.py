@@ -338,7 +338,7 @@ def _chain_case(k):
     return cm, ref, opts
 
 
-@pytest.mark.parametrize("k", [1, 3, 8])
+@pytest.mark.parametrize("k", [1, 3])      # m = 8 (> 60 s: an 8-link chain) runs with -m slow below
 def test_chain_controller_qp_equals_bvls(k):
     cm, ref, opts = _chain_case(k)
     assert cm.sizes.m == k
@@ -355,6 +355,6 @@ def test_chain_controller_qp_equals_bvls(k):
 
 
 @pytest.mark.slow
-@pytest.mark.parametrize("k", [2, 4, 5, 6, 7])
+@pytest.mark.parametrize("k", [2, 4, 5, 6, 7, 8])
 def test_chain_controller_qp_equals_bvls_all_m(k):
     test_chain_controller_qp_equals_bvls(k)
