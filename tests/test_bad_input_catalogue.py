@@ -13,7 +13,8 @@ doing the bad thing with the shared compiled models of ``ctx``, and what must ha
 * ``Works(check)``: the call returns and ``check(result)`` holds (mechanisms the issue
   says must be handled, e.g. redundant constraints);
 * ``Fails(exc, *words)``: a run either raises ``exc`` or returns a Result with status
-  ``"failed"`` whose message contains the words (never ``"completed"``);
+  ``"failed"`` (never ``"completed"``) whose ``metadata["failure"]`` names ``exc`` or a
+  subclass of it, with step, time and residual, and whose message contains the words;
 * ``SafeOrRefused(exc, check)``: typed refusal, or success with ``check`` true;
 * ``Cli(*words)``: the action runs the ``sioc`` console script; it must exit non-zero
   (not by a signal), print no ``Traceback``, and its last stderr line must say
@@ -45,7 +46,7 @@ import pytest
 import sioc
 from sioc import compile_model, consistent_initial_state, simulate
 from sioc.compiled import project_positions
-from sioc.errors import (CompilationError, ConvergenceError, InitialStateError, LCPError,
+from sioc.errors import (CompilationError, ConstraintRankError, ConvergenceError, InitialStateError, LCPError,
                          MeasurementError, ModelError, OptionsError, ResultFileError, RunFailure,
                          ShapeError, SiocError)
 from sioc.integrators import StepOptions, SymplecticStepper
@@ -545,7 +546,7 @@ def _same_loops(pair):
 
 
 def _mjcf_injection(ctx):
-    from sioc.plants.mjcf import to_mjcf
+    from sioc.plants import to_mjcf      # the writer moved to plants/mjcf_writer.py in the module split
     m = Model("cat_inject", gravity=(0, -9.8, 0))
     m.add_body(_bar('bar" gravcomp="1', (0.5, 0, 0), E_X))
     m.revolute("hinge", None, 'bar" gravcomp="1', point=(0, 0, 0), axis=(0, 0, 1))
@@ -715,6 +716,23 @@ add("redundant_accelerations", "2",
     Works(_accel_ok))
 add("redundant_simulate_hinge", "2", sim(0.02, model=lambda ctx: ctx.hinge), Works(_completed))
 add("redundant_simulate_four_bar", "2", sim(0.02, model=lambda ctx: ctx.four_bar), Works(_completed))
+def _xlock_pendulum():
+    """A pendulum hinged at the origin plus a custom row 'centroid x = 0.5': at q0 (bar along
+    +X) its gradient lies in the span of the hinge rows, so compile_model drops it, but it is
+    not implied; once the bar swings the rank of Phi_q changes."""
+    m = _one_link("cat_xlock")
+    m.revolute("pin", None, "link", point=(0, 0, 0), axis=(0, 0, 1))
+    m.add_constraint(CustomConstraint("xlock", lambda kin, t: [kin.coordinates("link")[0][0] - 0.5], 1))
+    return _quiet_compile(m)
+
+
+# Long runs of the redundant mechanisms keep completing (the periodic rank check along the run
+# must not fire on rows that stay implied) ...
+add("redundant_simulate_four_bar_long", "2", sim(0.5, model=lambda ctx: ctx.four_bar), Works(_completed))
+# ... but a dropped row that stops being implied ended in status "completed" (the run silently
+# ignored the constraint): the stepper now re-checks the chosen rows every RANK_CHECK_EVERY steps.
+add("redundant_rank_change_in_simulate", "2", sim(0.5, model=lambda ctx: _xlock_pendulum()),
+    Fails(ConstraintRankError, "xlock"))
 add("redundant_internal_plant", "2", _hinge_plant, Works(lambda st: np.all(np.isfinite(st.q))))
 add("model_grown_after_compile", "3", script("""
     from sioc import compile_model
@@ -763,14 +781,34 @@ _CACHE_BUILD = """
 """
 
 
-def _corrupt_cache(mode):
-    def body_(ctx, d):
-        cache = d / "cache"
-        env = _env(SIOC_CACHE_DIR=cache)
+_CACHE_SEED: dict = {}
+
+
+def _seed_cache(ctx) -> list[Path]:
+    """The probe model's cache entries (library + sidecar), built in the test session's cache
+    (persistent: usually no compile at all); each corruption row copies them into a fresh
+    cache of its own and corrupts the copy."""
+    key = id(ctx)
+    if key not in _CACHE_SEED:
+        d = ctx.dir("cache_seed")
         code = _PROLOGUE.format(body=textwrap.indent(textwrap.dedent(_CACHE_BUILD), "    "))
         first = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=90,
-                               cwd=d, env=env)
+                               cwd=d, env=_env())
         assert first.returncode == 0, first.stderr[-2000:]
+        from sioc.compiled.cbuild import cache_dir
+        _CACHE_SEED[key] = sorted(p for p in cache_dir().glob("*cat_cache_probe*") if p.is_file())
+    return _CACHE_SEED[key]
+
+
+def _corrupt_cache(mode):
+    def body_(ctx, d):
+        import shutil
+        cache = d / "cache"
+        cache.mkdir(parents=True)
+        for p in _seed_cache(ctx):
+            shutil.copy2(p, cache / p.name)
+        env = _env(SIOC_CACHE_DIR=cache)
+        code = _PROLOGUE.format(body=textwrap.indent(textwrap.dedent(_CACHE_BUILD), "    "))
         libs = [p for p in cache.rglob("*") if p.is_file() and p.suffix in (".so", ".dylib", ".dll")]
         assert libs, f"no library in {cache}"
         for p in libs:
@@ -807,9 +845,21 @@ add("step_max_iter_2_40", "8", step_opts(max_iter=2 ** 40), raises(OptionsError,
 add("step_max_iter_bool", "8", step_opts(max_iter=True), raises(OptionsError, "max_iter"))
 add("step_max_iter_string", "api", step_opts(max_iter="50"), raises(OptionsError, "max_iter"))
 add("step_variant_unknown", "api", step_opts(variant="rk4"), raises(OptionsError, "variant"))
-add("step_eta_1s_warns", "8", sim(2.0, options=StepOptions(eta=1.0)), Warns(Warning, "eta"))
-add("plant_eta_1s_warns", "8", lambda ctx: ctx.plant(eta=1.0), Warns(Warning, "eta"))
-add("ioc_eta_1s_warns", "8", lambda ctx: ctx.ioc(eta=1.0).step(0.0, ctx.state()), Warns(Warning, "eta"))
+# Point 8 "eta = 1 s is accepted": the merged step-size check (check_step_size, run by simulate
+# and run_closed_loop before any step) *refuses* eta * omega_max > 1 with an OptionsError and
+# warns above 0.05.  On the serial arm (omega_max = 1.355 rad/s at q0) eta = 1 s gives 1.36, so
+# these rows expect the refusal, and eta = 0.05 s (0.068) the warning.  The check is made where a
+# run starts: an InternalPlant or an IOC on its own is not a run (run_closed_loop compares the
+# controller's and the plant's eta, then checks the plant's), so the plant / IOC rows go
+# through run_closed_loop.
+add("step_eta_1s_refused", "8", sim(2.0, options=StepOptions(eta=1.0)), raises(OptionsError, "eta", "omega_max"))
+add("step_eta_warns", "8", sim(0.1, options=StepOptions(eta=0.05)), Warns(RuntimeWarning, ("eta", "omega_max")))
+add("loop_eta_1s_refused", "8",
+    lambda ctx: ctx.loop(2.0, controller=ctx.ioc(eta=1.0), plant=ctx.plant(eta=1.0)),
+    raises(OptionsError, "eta", "omega_max"))
+add("loop_eta_warns", "8",
+    lambda ctx: ctx.loop(0.1, controller=ctx.ioc(eta=0.05), plant=ctx.plant(eta=0.05)),
+    Warns(RuntimeWarning, ("eta", "omega_max")))
 add("stepper_not_a_model", "api", lambda ctx: SymplecticStepper(_pendulum()), raises(OptionsError, "CompiledModel"))
 add("stepper_q_wrong_shape", "api", stepper_step(q=np.zeros(3)), raises(ShapeError, "q"))
 add("stepper_q_nan", "api", stepper_step(q=np.full(14, NAN)), raises(ShapeError, "q"))
@@ -886,6 +936,16 @@ add("ioc_measured_q_10m_off", "8", ioc_step(lambda ctx: ctx.state(q=ctx.off())),
 add("ioc_measured_no_velocity", "api", ioc_step(lambda ctx: PlantState(0.0, ctx.arm0.q.copy(), None)),
     raises(MeasurementError, "qdot"))
 add("pd_measured_q_nan", "api", pd_step(lambda ctx: ctx.state(q=np.full(14, NAN))), raises(MeasurementError))
+def _cfunction_broadcast(ctx):
+    import casadi as cs
+    from sioc.compiled.cfunction import CFunction
+    x = cs.SX.sym("x", 3)
+    f = CFunction(cs.Function("cat_square", [x], [x * x]), "cat_square")
+    assert np.allclose(f(np.array([1.0, 2.0, 3.0]))[0], [1.0, 4.0, 9.0])
+    return f(2.0)          # a scalar for a (3,) input: was broadcast silently
+
+
+add("cfunction_input_broadcast", "api", _cfunction_broadcast, raises(ShapeError, "3 entries"))
 add("pd_measured_q_wrong_shape", "api", pd_step(lambda ctx: ctx.state(q=np.zeros(5))),
     raises(MeasurementError, "q"))
 
@@ -1047,6 +1107,20 @@ def _under_a_file(ctx):
 
 add("cli_out_unwritable", "9", cli("simulate", "--t-final", "0.01", "--quiet", "--out", _under_a_file),
     Cli(("plain_file",)))
+def _cli_failed_simulate(ctx):
+    """``sioc simulate`` whose simulate() *returns* a failed Result: eta = 0.2 s (eta omega_max =
+    0.27: warned, not refused) makes Newton fail at step 45 of the 10 s swing (the calibration
+    table of check_step_size).  The run must exit 1 with run.json "failed", not "completed"."""
+    out = ctx.dir("cli_failed") / "run"
+    proc = cli("simulate", "--t-final", "10", "--eta", "0.2", "--quiet", "--out", str(out))(ctx)
+    marker = json.loads((out / "run.json").read_text())
+    assert marker["status"] == "failed", f"run.json says {marker['status']!r} for a failed simulate"
+    assert marker["failed_runs"] and "ConvergenceError" in marker["error"], marker
+    assert (out / "trajectory.npz").exists() or any(out.rglob("*.npz")), "partial result not saved"
+    return proc
+
+
+add("cli_simulate_failed_result", "7", _cli_failed_simulate, Cli(("RunFailedError", "ConvergenceError")))
 add("cli_reproduce_unknown_target", "9", cli("reproduce", "moon"), Cli(("moon",)))
 add("cli_cosim_without_mujoco", "9", script("""
     import sys
@@ -1113,9 +1187,19 @@ def test_bad_input(case: C, ctx):
             assert isinstance(exc, exp.exc), f"expected {exp.exc.__name__}, got {type(exc).__name__}: {exc}"
             _check_words(str(exc), exp.words, f"{type(exc).__name__} message")
         else:
+            # A run (simulate, run_closed_loop) returns the failed Result instead of raising
+            # (the merged run semantics, raise_on_failure=False): the failure it carries, named
+            # in metadata["failure"] with step, time and residual, must be the expected class
+            # or a subclass (e.g. RunInputError is a ShapeError and a RunFailure).
             assert isinstance(out, Result), f"returned {type(out).__name__}"
             assert out.status == "failed", f"silently accepted: status {out.status!r}"
-            _check_words(out.message, (exp.exc.__name__,) + exp.words, "failure message")
+            fail = out.metadata.get("failure")
+            assert isinstance(fail, dict), f"failed Result without metadata['failure']: {out.metadata}"
+            cls = getattr(sioc.errors, str(fail.get("type")), None)
+            assert isinstance(cls, type) and issubclass(cls, exp.exc), (
+                f"failure type {fail.get('type')!r} is not a {exp.exc.__name__}")
+            assert {"step", "time", "residual"} <= set(fail), f"failure record lacks step/time/residual: {fail}"
+            _check_words(out.message, (str(fail["type"]),) + exp.words, "failure message")
     elif isinstance(exp, SafeOrRefused):
         if exc is not None:
             assert isinstance(exc, SiocError), _untyped(exc)
@@ -1149,3 +1233,81 @@ def test_catalogue_size_and_coverage():
     for p in ("1", "2", "3", "4", "5", "6", "7", "8", "9", "10"):
         assert p in points, f"issue point {p} has no row"
     assert sum(isinstance(c.expect, Cli) for c in CASES) >= 8
+
+
+# ============================================================================ run failures (target 7)
+def _pd_leaving_workspace(ctx):
+    """PD on a circle that leaves the arm's reach (|y| = 2 m) at t ~ 0.18 s: the reference
+    table extends chunk by chunk during the run, so the WorkspaceError comes from a step."""
+    from sioc.controllers.pd import PDController, paper_pd_options
+    from sioc.controllers.references import Circle
+    ref = Circle(radius=1.0, omega=10.0, phase=-np.pi / 2, center=(0.0, 1.5))
+    return PDController(ctx.arm, ref, paper_pd_options(ctx.arm, precompute_s=0.02)), ctx.plant()
+
+
+def _ioc_lcp_failure(ctx):
+    """IOC whose C step reports LCP_RAY at step 3 (forced: with the exact finite-bound QP the
+    status no longer occurs on the paper's problems; this checks the typing and the record)."""
+    from sioc.controllers.ioc import IOCOptions, SymplecticIOC
+    from sioc.integrators.symplectic import StepStatus
+
+    class Forced(SymplecticIOC):
+        def step(self, t, state):
+            if self.k == 3:
+                self._hot = lambda t: int(StepStatus.LCP_RAY)
+            return super().step(t, state)
+    return Forced(ctx.arm, "circle", IOCOptions()), ctx.plant()
+
+
+RUN_FAILURES = {
+    # name: (run(ctx, raise_on_failure) -> Result, class, step)
+    "convergence_simulate": (lambda ctx, r: simulate(ctx.arm, 0.02, inputs=_failing_inputs, raise_on_failure=r),
+                             ConvergenceError, 3),
+    "workspace_closed_loop": (lambda ctx, r: ctx.loop(0.3, *_pd_leaving_workspace(ctx), raise_on_failure=r),
+                              sioc.errors.WorkspaceError, 91),
+    "lcp_closed_loop": (lambda ctx, r: ctx.loop(0.02, *_ioc_lcp_failure(ctx), raise_on_failure=r),
+                        LCPError, 3),
+    "input_closed_loop": (lambda ctx, r: ctx.loop(0.02, plant=ctx.plant(disturbance=lambda t: 0.5),
+                                                  raise_on_failure=r), sioc.errors.RunInputError, 0),
+}
+
+
+@pytest.mark.parametrize("name", sorted(RUN_FAILURES))
+def test_run_failure_is_typed_with_step_time_residual_and_partial_result(name, ctx):
+    """Issue 10 target: every failure is a typed error with step, time and residual as
+    attributes and the partial Result attached; the default returns that Result, failed,
+    with the same facts in ``metadata["failure"]``."""
+    run, cls, step = RUN_FAILURES[name]
+    eta = 0.002
+    res = run(ctx, False)
+    f = res.metadata["failure"]
+    assert res.status == "failed" and f["type"] == cls.__name__ and res.message.startswith(cls.__name__)
+    assert f["step"] == step and f["time"] == pytest.approx(eta * (step + 1))
+    assert len(res.t) == step + 1 and np.all(np.isfinite(res.q))
+    with pytest.raises(cls) as info:
+        run(ctx, True)
+    exc = info.value
+    assert isinstance(exc, RunFailure)
+    assert exc.step == step and exc.time == pytest.approx(eta * (step + 1))
+    assert isinstance(exc.residual, float) and isinstance(exc.iterations, int)
+    assert isinstance(exc.result, Result) and exc.result.status == "failed"
+    assert np.array_equal(exc.result.q, res.q)
+
+
+def test_cli_failed_runs_tell_findings_from_failures():
+    """`sioc reproduce` / `cosim` summaries hold many runs: a failed one fails the CLI run,
+    except in an exploratory section (a baseline losing track) or below an entry with a
+    ``failure_expected`` reason (the under-actuated delta variant tipping over)."""
+    from sioc.cli import EXPLORATORY_SECTIONS, failed_runs
+    assert "baselines" in EXPLORATORY_SECTIONS
+    summary = {"status": "completed",
+               "translational": {"status": "failed", "message": "ConvergenceError: a"},
+               "paper": {"failure_expected": "tips over", "status": "failed", "message": "b",
+                         "nested": {"status": "failed", "message": "c"}},
+               "baselines": {"stats": {"PD": {"status": "failed", "message": "d"}}},
+               "weight_sweep": [{"status": "completed"}, {"status": "failed", "message": "e"}]}
+    got = {p: (m, e) for p, m, e in failed_runs(summary)}
+    assert got == {"translational": ("ConvergenceError: a", False), "paper": ("b", True),
+                   "paper/nested": ("c", True), "baselines/stats/PD": ("d", True),
+                   "weight_sweep/1": ("e", True)}
+    assert failed_runs({"status": "failed", "message": "x"}) == [("run", "x", False)]

@@ -19,14 +19,20 @@ from typing import Literal
 
 import numpy as np
 
-from ..compiled.functions import VARIANTS, CompiledModel
+from ..compiled.functions import VARIANTS, CompiledModel, check_time
 from ..compiled.initial_state import check_vector
-from ..errors import ConvergenceError, OptionsError
+from ..errors import ConvergenceError, OptionsError, ShapeError
 
 __all__ = ["StepOptions", "StepStatus", "SymplecticStepper", "StepResult", "STATUS_MESSAGES",
            "validate_step_settings"]
 
 _INT_MAX = 2 ** 31 - 1     # max_iter is a C int in the core
+
+#: Steps between two checks of the constraint rows chosen at compile time
+#: (:meth:`CompiledModel.check_constraint_rank`) along a run, for models whose redundant rows
+#: were dropped (never for the others: their rank is checked when the Newton matrix turns
+#: singular).  A check costs 0.1-0.5 ms, i.e. a few microseconds per step at this period.
+RANK_CHECK_EVERY = 100
 
 
 class StepStatus(enum.IntEnum):
@@ -151,6 +157,8 @@ class SymplecticStepper:
         self._info = np.zeros(8)
         self.iterations = 0
         self.status = StepStatus.OK
+        self._rank_every = RANK_CHECK_EVERY if model.dropped_rows else 0
+        self._since_rank = 0
         o = self.options
         # sioc_step with its buffer addresses resolved once (see sioc.compiled.binder)
         self._hot = self.lib.step_call(self._ws, self._qk, self._pk, self._lk, self._u, self._sig,
@@ -179,10 +187,14 @@ class SymplecticStepper:
 
         Raises
         ------
+        ShapeError
+            For a q, p, lam, u, sigma or fext of the wrong shape or with non-finite entries,
+            or a non-finite t.
         ConvergenceError
             When Newton does not converge; carries step, time and residual.
         """
         sz = self.sizes
+        t = check_time(t, "t", ShapeError)
         np.copyto(self._qk, check_vector(q, sz.n, "q"))
         np.copyto(self._pk, check_vector(p, sz.n, "p"))
         np.copyto(self._lk, check_vector(lam, sz.s, "lam"))
@@ -219,4 +231,11 @@ class SymplecticStepper:
                 f"{STATUS_MESSAGES[self.status]}; residual |F|_inf = {self._info[1]:.3e}, "
                 f"last relative change {self._info[2]:.3e} after {self.iterations} iterations",
                 step=k, time=t + o.eta, residual=float(self._info[1]), iterations=self.iterations)
+        if self._rank_every:      # dropped rows must stay implied along the run (issue 10)
+            self._since_rank += 1
+            if self._since_rank >= self._rank_every:
+                self._since_rank = 0
+                q_new = self._q1 if q1 is None else np.ctypeslib.as_array(
+                    (ctypes.c_double * self.sizes.n).from_address(q1)).copy()
+                self.model.check_constraint_rank(q_new, t + o.eta, step=k, time=t + o.eta)
         return float(self._info[3])
