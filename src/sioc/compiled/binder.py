@@ -124,14 +124,52 @@ class HotCall:
         a[self._ti] = t
         return self.func(*a)
 
-    def call_replacing(self, t: float, replace: dict[int, int]) -> int:
-        """Call with some arguments replaced by raw addresses (e.g. rows of a trajectory
-        array the caller owns and has checked)."""
-        a = list(self.args)
-        a[self._ti] = t
-        for i, v in replace.items():
-            a[i] = v
-        return self.func(*a)
+    def on_rows(self, rows_in: dict, rows_out: dict) -> "RowCall":
+        """A call of this function on rows of caller-owned trajectory arrays (see :class:`RowCall`)."""
+        return RowCall(self, rows_in, rows_out)
+
+
+class RowCall:
+    """A :class:`HotCall` whose state arguments are rows of trajectory arrays.
+
+    ``rows_in`` / ``rows_out`` map argument positions to 2-D float64 C-contiguous arrays
+    (checked once here); ``call(t, k)`` passes row k of each input array and row k + 1 of
+    each output array, so the addresses never leave the binder.  The caller keeps the
+    arrays alive (they are referenced here too).
+    """
+
+    __slots__ = ("hot", "_arrays", "_in", "_out", "_rows")
+
+    def __init__(self, hot: HotCall, rows_in: dict, rows_out: dict):
+        self.hot = hot
+        self._arrays, self._in, self._out = [], [], []
+        rows = None
+        for table, target in ((rows_in, self._in), (rows_out, self._out)):
+            for i, a in table.items():
+                if not (isinstance(a, np.ndarray) and a.dtype == np.float64 and a.ndim == 2
+                        and a.flags.c_contiguous):
+                    raise ShapeError(f"argument {i}: trajectory rows need a C-contiguous float64 "
+                                     f"2-D array, got {type(a).__name__} "
+                                     f"{getattr(a, 'dtype', '')} {getattr(a, 'shape', '')}")
+                if rows is not None and a.shape[0] != rows:
+                    raise ShapeError(f"argument {i}: {a.shape[0]} rows, expected {rows}")
+                rows = a.shape[0]
+                self._arrays.append(a)
+                target.append((i, a.ctypes.data, a.strides[0]))
+        self._rows = rows or 0
+
+    def call(self, t: float, k: int) -> int:
+        """Run the function from row k (inputs) to row k + 1 (outputs)."""
+        if not 0 <= k < self._rows - 1:
+            raise ShapeError(f"row {k} out of range for trajectories of {self._rows} rows")
+        hot = self.hot
+        a = list(hot.args)
+        a[hot._ti] = t
+        for i, base, stride in self._in:
+            a[i] = base + k * stride
+        for i, base, stride in self._out:
+            a[i] = base + (k + 1) * stride
+        return hot.func(*a)
 
 
 # --------------------------------------------------------------------------- model library
@@ -334,13 +372,16 @@ class ModelLibrary:
                                        p1, u, info, Qv, yref_k], time_index=4)
 
     def phi_max_call(self, ws):
-        """``f(q_address, t) -> max |Phi(q, t)|`` on workspace ``ws`` (q: n float64, contiguous,
-        checked by the caller)."""
+        """``f(q, t) -> max |Phi(q, t)|`` on workspace ``ws``; q must be a float64 array of
+        shape (n,) (the caller has checked its shape and finiteness); a non-contiguous q
+        is copied."""
         check_buffer(ws, self.workspace_words, "workspace")
         f, w = self._phi_raw, ws.ctypes.data
 
-        def phi_max(q_address: int, t: float, _f=f, _w=w, _keep=ws) -> float:
-            return _f(_w, q_address, t)
+        def phi_max(q: np.ndarray, t: float, _f=f, _w=w, _keep=ws) -> float:
+            if not q.flags.c_contiguous:
+                q = np.ascontiguousarray(q)
+            return _f(_w, q.ctypes.data, t)
         return phi_max
 
 

@@ -218,7 +218,7 @@ class SymplecticIOC:
             self._Qvf, self._yref_k, eta=o.eta, eps=o.eps, max_iter=o.max_iter)
         self._velocity_term = bool(np.any(self.Qv != 0))
         self._yref_time = None      # time of the reference held in self._yref
-        self._phi_max = self.lib.phi_max_call(self._ws)   # f(q address, t), q checked by caller
+        self._phi_max = self.lib.phi_max_call(self._ws)   # f(q, t), q checked by the caller
         self.k = 0
         self.iterations = 0
         self.pivots = 0
@@ -256,7 +256,7 @@ class SymplecticIOC:
                                    f"{np.flatnonzero(~np.isfinite(q)).tolist()}")
         p = getattr(state, "p", None)
         qd = getattr(state, "qdot", None)
-        phi = self._phi_max(q.ctypes.data, t) if q.flags.c_contiguous else np.inf
+        phi = self._phi_max(q, t)
         projected = phi > self.options.project_tol
         if projected:
             o = self.options

@@ -376,8 +376,7 @@ def simulate(cm: CompiledModel, t_final: float, *, options: StepOptions | None =
     its, phi = A["iterations"], A["phi_max"]
     Q[0], P[0], L[0] = st.q, st.p, st.lam
     phi[0] = np.abs(np.array(cm.constraints(st.q, st.t))).max() if s else 0.0
-    rowb = 8 * n; rowl = 8 * s
-    qb, pb, lb = Q.ctypes.data, P.ctypes.data, L.ctypes.data
+    stepper.bind_trajectory(Q, P, L)
     bar = None
     if progress:
         from tqdm import tqdm
@@ -405,9 +404,7 @@ def simulate(cm: CompiledModel, t_final: float, *, options: StepOptions | None =
                 stepper._sig[:d] = S[k + 1]
             if sz.nf:
                 stepper._fext[:3 * sz.nf] = cm.point_force_values(tk + eta / 2)
-            phi[k + 1] = stepper._raw(tk, k, q1=qb + (k + 1) * rowb, l1=lb + (k + 1) * rowl,
-                                      p1=pb + (k + 1) * rowb, qk=qb + k * rowb, pk=pb + k * rowb,
-                                      lk=lb + k * rowl)
+            phi[k + 1] = stepper._raw(tk, k, row=k)
             its[k + 1] = stepper.iterations
             if bar is not None and (k & 255) == 0:
                 bar.update(min(256, N - bar.n))

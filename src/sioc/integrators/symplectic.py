@@ -10,7 +10,6 @@ model code + ``sioc/csrc/core.c``); Python only copies inputs and outputs.
 """
 from __future__ import annotations
 
-import ctypes
 import enum
 import math
 import numbers
@@ -210,20 +209,26 @@ class SymplecticStepper:
         return StepResult(self._q1.copy(), self._l1.copy(), self._p1.copy(), self.iterations,
                           float(self._info[3]))
 
-    def _raw(self, t: float, k: int, q1=None, l1=None, p1=None, qk=None, pk=None, lk=None):
-        """Call the C step and check the status.  Without buffers it works on the stepper's
-        own; otherwise q1, l1, p1, qk, pk, lk are raw addresses of float64 rows the caller
-        owns and has sized (n, s, n, n, n, s), e.g. rows of a trajectory array."""
+    def bind_trajectory(self, Q: np.ndarray, P: np.ndarray, L: np.ndarray) -> None:
+        """Step on rows of trajectory arrays Q, P (N+1, n) and L (N+1, s) owned by the
+        caller: :meth:`_raw` with ``row=k`` advances row k to row k + 1 in place (the
+        addresses stay inside :mod:`sioc.compiled.binder`)."""
+        self._traj = (Q, P, L)
+        self._rows = self._hot.on_rows({1: Q, 2: P, 3: L}, {12: Q, 13: L, 14: P})
+
+    def _raw(self, t: float, k: int, row: int | None = None):
+        """Call the C step and check the status.  With ``row=None`` it works on the stepper's
+        own buffers; with ``row=k`` on rows k -> k + 1 of the arrays given to
+        :meth:`bind_trajectory`."""
         o = self.options
-        if q1 is None:
+        if row is None:
             st = self._hot(t)
         else:
-            st = self._hot.call_replacing(t, {1: qk, 2: pk, 3: lk, 12: q1, 13: l1, 14: p1})
+            st = self._rows.call(t, row)
         self.iterations = int(self._info[0])
         self.status = StepStatus(st)
         if st == StepStatus.SINGULAR:   # a rank change of Phi_q names the joints (ConstraintRankError)
-            qk_now = self._qk if qk is None else np.ctypeslib.as_array(
-                (ctypes.c_double * self.sizes.n).from_address(qk)).copy()
+            qk_now = self._qk if row is None else self._traj[0][row].copy()
             self.model.check_constraint_rank(qk_now, t, step=k, time=t + o.eta)
         if st != 0:
             raise ConvergenceError(
@@ -235,7 +240,6 @@ class SymplecticStepper:
             self._since_rank += 1
             if self._since_rank >= self._rank_every:
                 self._since_rank = 0
-                q_new = self._q1 if q1 is None else np.ctypeslib.as_array(
-                    (ctypes.c_double * self.sizes.n).from_address(q1)).copy()
+                q_new = self._q1 if row is None else self._traj[0][row + 1].copy()
                 self.model.check_constraint_rank(q_new, t + o.eta, step=k, time=t + o.eta)
         return float(self._info[3])
