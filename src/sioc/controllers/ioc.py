@@ -51,7 +51,15 @@ __all__ = ["IOCOptions", "SymplecticIOC", "IOCQPDebug"]
 
 @dataclass(frozen=True)
 class IOCOptions:
-    """Options of the symplectic IOC (validated on construction, frozen).
+    """Options of the symplectic IOC (frozen).
+
+    Checked on construction: the step settings (eta, eps, max_iter, variant), that the
+    weights and bounds are numbers (weights finite; bounds may be +-inf, never NaN),
+    the bounds as given, and the projection settings.  The checks that need the model's
+    sizes - shapes against (r, m), Q_hat / Qv_hat symmetric positive semidefinite,
+    R_hat positive definite - run only when :class:`SymplecticIOC` is built, so
+    ``IOCOptions(Q_hat=-1)`` constructs and the controller raises
+    :class:`~sioc.errors.OptionsError` ("Q_hat must be positive semidefinite").
 
     Parameters
     ----------

@@ -7,8 +7,8 @@ reference, disturbance and disturbance knowledge, tuned as the paper says:
 * PD: Kp = Kd = 30 I2 (arm); Kd = 30 I3, Kp = 1.3e4 diag(5, 1, 1) (delta); both
   feedforwards (gravity compensation, inverse dynamics of the reference).
 
-``sioc compare serial`` / ``sioc compare delta`` would call :func:`compare_serial` /
-:func:`compare_delta`; every number of the written tables comes from runs made in the same
+``sioc reproduce serial`` / ``sioc reproduce delta`` (without ``--no-baselines``) call
+:func:`compare_serial` / :func:`compare_delta` into ``<out>/baselines``; every number of the written tables comes from runs made in the same
 call (CPU times too: median and p99 of the controller's ``step`` per sampling instant,
 measured by :func:`sioc.experiments.closed_loop.run_closed_loop`).  Statistics over 4-20 s,
 ordinary RMS (see :mod:`sioc.experiments.metrics` on the printed eq (57)).

@@ -293,6 +293,12 @@ class Model:
     # ---------------------------------------------------------------- building
     @_mutator
     def add_body(self, body: RigidBody) -> str:
+        """Add a rigid body (its q0 pose, mass and inertia; paper sec. II.A).
+
+        Each body adds 7 coordinates to q (centroid r in m, Euler parameters e) and one
+        normalization row |e|^2 - 1 = 0 to Phi.  Returns the body's name; raises
+        :class:`~sioc.errors.ModelError` for a non-RigidBody or a name already used.
+        """
         if not isinstance(body, RigidBody):
             raise ModelError(f"add_body expects a RigidBody, got {type(body).__name__}")
         self._claim(body.name, "body")
@@ -301,6 +307,13 @@ class Model:
 
     @_mutator
     def add_joint(self, joint: Joint) -> str:
+        """Add a joint between ``joint.body_i`` (a body or ``None`` for the ground) and
+        ``joint.body_j``; its holonomic constraint rows join Phi(q) (paper sec. II.B).
+
+        Joints built with ``*.at(model, ...)`` take their local points and axes from the
+        bodies' q0 poses.  Returns the joint's name; raises
+        :class:`~sioc.errors.ModelError` for an unknown body or a name already used.
+        """
         if not isinstance(joint, Joint):
             raise ModelError(f"add_joint expects a Joint, got {type(joint).__name__}")
         self._check_body(joint.body_i, f"joint {joint.name!r}")
@@ -311,6 +324,9 @@ class Model:
 
     @_mutator
     def add_constraint(self, constraint: CustomConstraint) -> str:
+        """Add a user constraint Phi_c(q, t) = 0 (a :class:`CustomConstraint`, possibly
+        rheonomic); its rows are appended to Phi after the joints' rows.  Returns its name.
+        """
         if not isinstance(constraint, CustomConstraint):
             raise ModelError("add_constraint expects a CustomConstraint")
         self._claim(constraint.name, "constraint")
@@ -346,6 +362,10 @@ class Model:
 
     @_mutator
     def add_force(self, force) -> str:
+        """Add an applied force that is not an input: a :class:`PointForce` (a constant or
+        time-dependent force in N at a body point, part of Q_a) or a :class:`JointDamping`
+        (viscous torque -c * theta_dot at a revolute joint, N m s/rad).  Returns its name.
+        """
         if isinstance(force, PointForce):
             self._check_body(force.body, f"force {force.name!r}", allow_ground=False)
             self._claim(force.name, "force")

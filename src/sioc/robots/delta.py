@@ -86,7 +86,11 @@ def delta_robot(*, variant: Literal["paper", "translational"] = "paper", gravity
     Parameters
     ----------
     variant : {"paper", "translational"}
-        Joint variant (see module docstring).
+        Joint variant: ``"paper"`` (spherical joints at both bar ends, as printed: 9 dof,
+        the platform's rotations unactuated; it does not track with gravity -Z) or
+        ``"translational"`` (universal elbows and a platform orientation lock, the effect
+        of a real delta's parallelograms: 3 dof, the variant that tracks; the CLI's
+        default).  See :mod:`sioc.robots.delta`.
     gravity : float
         Gravity along Z in m/s^2 (default -9.8: platform above the base; +9.8 for a
         hanging delta).

@@ -43,7 +43,9 @@ def serial_arm(*, actuation: Literal["relative", "absolute"] = "relative",
     Parameters
     ----------
     actuation : {"relative", "absolute"}
-        Actuator layout (see module docstring).
+        Actuator layout: ``"relative"`` (physical motors, M1 between ground and bar 1 at
+        J1, M2 between bar 1 and bar 2 at J2) or ``"absolute"`` (M1, M2 torques from the
+        ground on bar 1 and bar 2; matches the paper's Table II NMPC column).
     disturbances : bool
         Add the two joint disturbance inputs sigma1, sigma2 (eq 55, 56).
     bar_radius : float
