@@ -38,7 +38,7 @@ from .uncontrolled import prepare_output_dir
 from .tables import fmt, markdown_table
 from .metrics import control_stats, tracking_stats
 
-__all__ = ["cosim_serial", "cosim_delta", "run_pair", "render_scene", "ROBUSTNESS_CASES",
+__all__ = ["cosim_serial", "cosim_delta", "cosim_delta_controllers", "FIG7_MUJOCO_CONTROLLERS", "run_pair", "render_scene", "ROBUSTNESS_CASES",
            "PAPER_DELTA_VIRTUAL_ERROR_M"]
 
 class MujocoUnavailableError(SiocError, RuntimeError):
@@ -624,3 +624,84 @@ def cosim_delta(out, *, quick: bool = False, variants=("translational", "paper")
             limits=((-0.8, 0.8), (-0.8, 0.8), (-0.1, 0.9)), anim_T=None if not quick else T)
     atomic_write_text(out / "summary.json", json.dumps(summary, indent=2, default=str) + "\n")
     return summary
+
+
+#: controllers of the Fig 7 analogue in MuJoCo (labels of :mod:`sioc.experiments.comparison`)
+FIG7_MUJOCO_CONTROLLERS = ("IOC", "NMPC2", "PD+gravity")
+
+
+def cosim_delta_controllers(out, *, t_final: float = 15.0, controllers=FIG7_MUJOCO_CONTROLLERS,
+                            progress: bool = True, jit: bool = False) -> dict:
+    """Fig 7 analogue of the virtual experiment: IOC, NMPC2 and PD on the MuJoCo delta.
+
+    The paper's Fig 7 shows IOC, NMPC2 and PID in its V-rep experiment; here each
+    controller (the paper's tuning, :mod:`sioc.experiments.comparison`: Q = 1e13 I3,
+    R = I3, |u| <= 200 N m; PD Kd = 30 I3, Kp = 1.3e4 diag(5, 1, 1) with gravity
+    feedforward) runs through ``step()`` against :class:`MujocoPlant` (translational
+    variant, helix of eq 58, ``t_final`` s).  Errors are those of the true MuJoCo state.
+    Writes ``fig7_mujoco_controllers.png``, ``fig7_mujoco_controllers.md`` and
+    ``summary_fig7_mujoco.json`` into ``out``; returns the summary dict (per controller:
+    max / RMS error after 1 s in m, max |u| in N m, status, controller CPU median in us).
+    """
+    from .comparison import _make
+    _require_mujoco()
+    out = prepare_output_dir(out)
+    cm = compile_model(delta_robot(variant="translational"))
+    helix = Helix()
+    T = float(t_final)
+    runs, summary = {}, {"robot": "delta (translational)", "plant": "MuJoCo", "t_final_s": T,
+                         "controllers": {}}
+    for name in controllers:
+        ctrl = _make(name, cm, helix, Q=1e13, bound=200.0, disturbance=None, known=True, T=T, jit=jit)
+        plant = MujocoPlant(cm, eta=0.002, u_bound=200.0)
+        res = run_closed_loop(ctrl, plant, T, reference=helix, progress=progress,
+                              desc=f"{name} | MuJoCo delta", metadata={"controller_label": name})
+        hist = plant.history()
+        n = min(len(res.t), len(hist["y"]))
+        err = np.full_like(res.y, np.nan)
+        err[:n] = hist["y"][:n] - res.y_ref[:n]
+        runs[name] = (res, err)
+        w = res.t >= 1.0
+        e = np.linalg.norm(err[w], axis=1) if w.any() else np.array([np.nan])
+        cpu = res.cpu_s[1:][np.isfinite(res.cpu_s[1:])]
+        summary["controllers"][name] = {
+            "status": str(res.status), "message": res.message, "reached_s": float(res.t[-1]),
+            "max_error_after_1s_m": float(np.nanmax(e)), "rms_error_after_1s_m": float(np.sqrt(np.nanmean(e ** 2))),
+            "max_abs_u_Nm": float(np.abs(res.u[1:]).max()) if len(res.u) > 1 else 0.0,
+            "controller_cpu_median_us": float(np.median(cpu) * 1e6) if cpu.size else float("nan")}
+        res.save(out / "runs_fig7_mujoco" / _tag(name))
+    summary["figure"] = str(_fig7_mujoco(out, runs))
+    rows = [[k, v["status"], f"{v['reached_s']:.2f}", fmt(v["max_error_after_1s_m"]),
+             fmt(v["rms_error_after_1s_m"]), f"{v['max_abs_u_Nm']:.1f}", f"{v['controller_cpu_median_us']:.0f}"]
+            for k, v in summary["controllers"].items()]
+    atomic_write_text(out / "fig7_mujoco_controllers.md",
+                      "# Fig 7 analogue: IOC, NMPC2, PD on the MuJoCo delta (helix, eq 58)\n\n"
+                      + markdown_table(rows, ["controller", "status", "reached [s]", "max |E| after 1 s [m]",
+                                              "RMS |E| after 1 s [m]", "max |u| [N m]", "CPU median [us]"]))
+    atomic_write_text(out / "summary_fig7_mujoco.json", json.dumps(summary, indent=2, default=str) + "\n")
+    return summary
+
+
+def _fig7_mujoco(out, runs):
+    """One 3-D path panel per controller, and the error norms on a log axis."""
+    from .delta import _few_ticks
+    p = plots.plt()
+    n = len(runs)
+    fig = p.figure(figsize=(5.0 * n, 8.6))
+    gs = fig.add_gridspec(2, n, height_ratios=(1.4, 1))
+    for i, (name, (res, err)) in enumerate(runs.items()):
+        ax = fig.add_subplot(gs[0, i], projection="3d")
+        yr = res.y_ref
+        y = yr + err
+        ax.plot(yr[:, 0], yr[:, 1], yr[:, 2], "k--", lw=1.0, label="reference (eq 58)")
+        ax.plot(y[:, 0], y[:, 1], y[:, 2], color=f"C{i}", lw=1.0, label=f"{name} (MuJoCo)")
+        ax.set_xlabel("X [m]"); ax.set_ylabel("Y [m]"); ax.set_zlabel("Z [m]"); _few_ticks(ax)
+        ax.set_title(f"{name}: {res.status}, to {res.t[-1]:.2f} s", fontsize=9)
+        ax.legend(fontsize=7, loc="upper left")
+    ax = fig.add_subplot(gs[1, :])
+    for i, (name, (res, err)) in enumerate(runs.items()):
+        ax.semilogy(res.t, np.maximum(np.linalg.norm(err, axis=1), 1e-12), lw=0.7, color=f"C{i}", label=name)
+    ax.set_xlabel("t [s]"); ax.set_ylabel("|y - y~| [m] (true MuJoCo state)"); ax.grid(alpha=0.3, which="both")
+    ax.legend(fontsize=8, loc="upper left", bbox_to_anchor=(1.01, 1.0))
+    fig.suptitle("Fig 7 analogue, virtual experiment: delta robot in MuJoCo, IOC / NMPC2 / PD")
+    return plots.save(fig, out / "fig7_mujoco_controllers.png")

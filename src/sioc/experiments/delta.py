@@ -199,18 +199,33 @@ def bar_spin_deg(cm, res) -> np.ndarray:
 
 
 # ----------------------------------------------------------------------------- figures
-def _fig7a(out, runs, ref_t):
+def _fig7a(out, runs, ref_t, name="fig7a_trajectory.png", title="Fig 7a"):
+    """Fig 7a: the platform centroid against the helix, one 3-D panel per run, each on
+    its own axes (a failing run cannot hide the one that tracks); returns the path."""
     p = plots.plt()
-    fig = p.figure(figsize=(7, 6))
-    ax = fig.add_subplot(111, projection="3d")
-    yr = Helix().sample(ref_t)
-    ax.plot(yr[:, 0], yr[:, 1], yr[:, 2], "k--", lw=1.2, label="reference (eq 58)")
-    for i, (name, r) in enumerate(runs.items()):
-        ax.plot(r.y[:, 0], r.y[:, 1], r.y[:, 2], lw=1.0, color=f"C{i}", label=name)
-    ax.set_xlabel("X [m]"); ax.set_ylabel("Y [m]"); ax.set_zlabel("Z [m]")
-    ax.set_title("Fig 7a: platform centroid P_r against the helix")
-    ax.legend(fontsize=7)
-    return plots.save(fig, out / "fig7a_trajectory.png")
+    n = len(runs)
+    fig = p.figure(figsize=(5.2 * n, 5.4))
+    for i, (label, r) in enumerate(runs.items()):
+        ax = fig.add_subplot(1, n, i + 1, projection="3d")
+        yr = Helix().sample(r.t if len(r.t) else ref_t)
+        ax.plot(yr[:, 0], yr[:, 1], yr[:, 2], "k--", lw=1.2, label="reference (eq 58)")
+        ax.plot(r.y[:, 0], r.y[:, 1], r.y[:, 2], lw=1.0, color=f"C{i}", label=label)
+        ax.set_xlabel("X [m]"); ax.set_ylabel("Y [m]"); ax.set_zlabel("Z [m]")
+        _few_ticks(ax)
+        err = np.linalg.norm(r.error[r.t >= 1.0], axis=1) if np.any(r.t >= 1.0) else np.array([np.nan])
+        ax.set_title(f"{label}\n{r.status}, to {r.t[-1]:.2f} s, max error after 1 s {np.nanmax(err):.1e} m",
+                     fontsize=8)
+        ax.legend(fontsize=7, loc="upper left")
+    fig.suptitle(f"{title}: platform centroid P_r against the helix (each run on its own axes)")
+    return plots.save(fig, out / name)
+
+
+def _few_ticks(ax, n=4):
+    """At most ``n`` ticks per axis of a 3-D panel (the default ones overlap)."""
+    from matplotlib.ticker import MaxNLocator
+    for a in (ax.xaxis, ax.yaxis, ax.zaxis):
+        a.set_major_locator(MaxNLocator(n))
+        a.set_tick_params(labelsize=7)
 
 
 def _fig7b(out, runs):
@@ -221,7 +236,8 @@ def _fig7b(out, runs):
             ax.plot(r.t[1:], r.u[1:, i], lw=0.8, label=f"M{i+1}")
         ax.axhline(200, color="r", ls="--", lw=1, label="+-200 N m"); ax.axhline(-200, color="r", ls="--", lw=1)
         ax.set_ylabel("torque [N m]"); ax.set_title(f"Fig 7b: control inputs, {name}"); ax.grid(alpha=0.3)
-        ax.legend(fontsize=7, ncol=4)
+        ax.set_ylim(-230, 230)
+        ax.legend(fontsize=7, loc="upper left", bbox_to_anchor=(1.01, 1.0))
     axes[-1, 0].set_xlabel("t [s]")
     return plots.save(fig, out / "fig7b_inputs.png")
 
@@ -232,7 +248,8 @@ def _fig6(out, runs):
     for i, (name, r) in enumerate(runs.items()):
         ax.plot(r.t[1:], r.iterations[1:], lw=0.8, color=f"C{i}", label=name, drawstyle="steps-post")
     ax.set_xlabel("t [s]"); ax.set_ylabel("iterations"); ax.set_ylim(0, None)
-    ax.set_title("Fig 6: Newton iterations per step (delta robot, IOC)"); ax.legend(fontsize=7); ax.grid(alpha=0.3)
+    ax.set_title("Fig 6: Newton iterations per step (delta robot, IOC)")
+    ax.legend(fontsize=7, loc="upper left", bbox_to_anchor=(1.01, 1.0)); ax.grid(alpha=0.3)
     return plots.save(fig, out / "fig6_iterations.png")
 
 
@@ -243,7 +260,7 @@ def _fig_errors(out, runs):
         ax.semilogy(r.t, np.maximum(np.linalg.norm(r.error, axis=1), 1e-12), lw=0.7, color=f"C{i}", label=name)
     ax.axhline(1e-4, color="k", ls=":", lw=1, label="1e-4 m target")
     ax.set_xlabel("t [s]"); ax.set_ylabel("|y - y~| [m]"); ax.set_title("Tracking error of P_r (delta robot)")
-    ax.legend(fontsize=7); ax.grid(alpha=0.3, which="both")
+    ax.legend(fontsize=7, loc="upper left", bbox_to_anchor=(1.01, 1.0)); ax.grid(alpha=0.3, which="both")
     return plots.save(fig, out / "tracking_error.png")
 
 
@@ -259,6 +276,7 @@ def _fig_mechanism(out, cm, res, times):
         ax.plot(res.y[:k + 1, 0], res.y[:k + 1, 1], res.y[:k + 1, 2], color="C1", lw=1)
         ax.set_xlim(-0.8, 0.8); ax.set_ylim(-0.8, 0.8); ax.set_zlim(-0.3, 1.0)
         ax.set_xlabel("X [m]"); ax.set_ylabel("Y [m]"); ax.set_zlabel("Z [m]")
+        _few_ticks(ax)
         ax.set_title(f"t = {res.t[k]:.2f} s")
     fig.suptitle("Delta robot following the helix (cf. Fig 7a configurations)")
     return plots.save(fig, out / "mechanism_0_4.02_15s.png")

@@ -120,30 +120,41 @@ def _fig_paths(out, circle, random, uncontrolled):
             a.plot(uncontrolled.y[:, 0], uncontrolled.y[:, 1], color="0.75", lw=0.5, label="no control")
         a.plot(*res.y[0], "ko", ms=4)
         a.set_aspect("equal"); a.set_xlabel("X [m]"); a.set_ylabel("Y [m]"); a.set_title(title)
-        a.legend(loc="lower left", fontsize=8); a.grid(alpha=0.3)
+        a.legend(loc="upper left", bbox_to_anchor=(0.0, -0.12), ncol=3, fontsize=8); a.grid(alpha=0.3)
     return plots.save(fig, out / "fig2_paths.png")
 
 
 def _fig_errors_inputs(out, res, bound, name="fig3_errors_inputs.png", title="Fig 3", inv_dyn=None):
+    """Fig 3: errors on a linear axis (zoomed to t >= 1 s), |E| on a log axis (the 1e-5 m
+    steady error is visible there), and the inputs with their bounds; legends sit outside
+    the axes so they never cover data."""
     p = plots.plt()
-    fig, ax = p.subplots(2, 1, figsize=(10, 7), sharex=True)
+    fig, ax = p.subplots(3, 1, figsize=(10, 9), sharex=True, height_ratios=(1, 1, 1.2))
     ax[0].plot(res.t, res.error[:, 0], lw=0.8, label="E_x")
     ax[0].plot(res.t, res.error[:, 1], lw=0.8, label="E_y")
     w = res.t >= 1.0
     lim = 1.2 * np.abs(res.error[w]).max() if np.any(w) else None
     if lim:
         ax[0].set_ylim(-lim, lim)
-    ax[0].set_ylabel("tracking error [m]"); ax[0].legend(); ax[0].grid(alpha=0.3)
-    ax[0].set_title(f"{title}a: tracking errors (y-axis zoomed to t >= 1 s)")
+    ax[0].set_ylabel("tracking error [m]"); ax[0].grid(alpha=0.3)
+    ax[0].legend(loc="upper left", bbox_to_anchor=(1.01, 1.0), fontsize=8)
+    ax[0].set_title(f"{title}a: tracking errors (linear, y-axis zoomed to t >= 1 s)")
+    for i, lab in enumerate(("|E_x|", "|E_y|")):
+        ax[1].semilogy(res.t, np.maximum(np.abs(res.error[:, i]), 1e-12), lw=0.6, label=lab)
+    ax[1].set_ylabel("|error| [m] (log)"); ax[1].grid(alpha=0.3, which="both")
+    ax[1].legend(loc="upper left", bbox_to_anchor=(1.01, 1.0), fontsize=8)
+    ax[1].set_title(f"{title}a (log scale): start-up transient and steady error")
     for i in range(res.u.shape[1]):
-        ax[1].plot(res.t[1:], res.u[1:, i], lw=0.8, label=f"M{i+1}")
+        ax[2].plot(res.t[1:], res.u[1:, i], lw=0.8, label=f"M{i+1}")
     if inv_dyn is not None:
         for i in range(inv_dyn.shape[1]):
-            ax[1].plot(res.t, inv_dyn[:, i], "k:", lw=0.8, label="closed-form inverse dynamics" if i == 0 else None)
-    ax[1].axhline(bound, color="r", ls="--", lw=1, label=f"bounds +-{bound:g} N m")
-    ax[1].axhline(-bound, color="r", ls="--", lw=1)
-    ax[1].set_ylabel("input [N m]"); ax[1].set_xlabel("t [s]"); ax[1].legend(fontsize=8, ncol=2)
-    ax[1].grid(alpha=0.3); ax[1].set_title(f"{title}b: control inputs")
+            ax[2].plot(res.t, inv_dyn[:, i], "k:", lw=0.8, label="closed-form inverse dynamics" if i == 0 else None)
+    ax[2].axhline(bound, color="r", ls="--", lw=1, label=f"bounds +-{bound:g} N m")
+    ax[2].axhline(-bound, color="r", ls="--", lw=1)
+    ax[2].set_ylim(-1.15 * bound, 1.15 * bound)
+    ax[2].set_ylabel("input [N m]"); ax[2].set_xlabel("t [s]")
+    ax[2].legend(loc="upper left", bbox_to_anchor=(1.01, 1.0), fontsize=8)
+    ax[2].grid(alpha=0.3); ax[2].set_title(f"{title}b: control inputs")
     return plots.save(fig, out / name)
 
 
