@@ -1,11 +1,12 @@
-# Quick start: `make demo` then `make test`. Both create .venv when missing.
+# Quick start: `make demo` (about 2 min of run time), `make test`, `make docs`. Each creates .venv when missing.
 PY ?= python3
 VENV := .venv
 BIN := $(VENV)/bin
 STAMP := $(VENV)/.installed
 TESTSTAMP := $(VENV)/.installed-test
+DOCSTAMP := $(VENV)/.installed-docs
 
-.PHONY: demo test test-slow bench bench-peers clean
+.PHONY: demo reproduce test test-slow docs bench bench-peers clean
 
 $(BIN)/python:
 	$(PY) -m venv $(VENV)
@@ -19,8 +20,21 @@ $(TESTSTAMP): $(STAMP)
 	$(BIN)/pip install -q -e '.[test,anim]'
 	touch $@
 
+$(DOCSTAMP): $(STAMP)
+	$(BIN)/pip install -q -e '.[docs]'
+	touch $@
+
+# the headline results in about 2 minutes; prints a summary and the path of results/demo/index.md
 demo: $(STAMP)
-	$(BIN)/sioc demo --out results/demo --overwrite
+	$(BIN)/sioc demo --out results/demo --overwrite --quiet
+
+# every table and figure of the paper (about an hour on 2 cores)
+reproduce: $(TESTSTAMP)
+	$(BIN)/sioc reproduce all --out results --overwrite
+
+# the documentation site into site/, warnings are errors
+docs: $(DOCSTAMP)
+	NO_MKDOCS_2_WARNING=1 $(BIN)/mkdocs build --strict --quiet
 
 test: $(TESTSTAMP)
 	$(BIN)/python -m pytest -q -n 2
@@ -39,4 +53,4 @@ bench-peers: $(TESTSTAMP)
 	$(BIN)/python benchmarks/bench_controllers.py
 
 clean:
-	rm -rf $(VENV) results .sioc_cache
+	rm -rf $(VENV) results .sioc_cache site

@@ -154,10 +154,23 @@ class RunDirectory:
 
 
 # ------------------------------------------------------------------ commands
+#: robot names of the CLI (``sioc.robots.ROBOTS``) and the aliases it also accepts
+ROBOT_ALIASES = {"serial": "serial_arm"}
+ROBOT_NAMES = ("serial_arm", "delta")
+#: run-directory name of each robot under --out (``reproduce``, ``cosim``)
+_RUN_DIR = {"serial_arm": "serial", "delta": "delta", "all": "all"}
+
+
+def _robot_name(text: str) -> str:
+    """argparse type: a robot name, ``serial`` accepted for ``serial_arm``."""
+    return ROBOT_ALIASES.get(text, text)
+
+
 def _cmd_info(args):
     from .compiled import compile_model
     from .robots import get_robot
-    cm = compile_model(get_robot(args.robot))
+    opts = {"variant": args.variant} if args.robot == "delta" else {}
+    cm = compile_model(get_robot(args.robot, **opts))
     print(cm.model.summary())
     print(cm.sizes)
     return 0
@@ -173,7 +186,7 @@ def _cmd_simulate(args):
 
 def _reproduce(target: str, out: Path, *, quick: bool, progress: bool, baselines: bool) -> dict:
     """One paper reproduction (IOC runs, then the baselines side by side) into ``out``."""
-    if target == "serial":
+    if target == "serial_arm":
         from .experiments.comparison import compare_serial as compare
         from .experiments.serial import reproduce_serial as reproduce
     else:
@@ -186,22 +199,44 @@ def _reproduce(target: str, out: Path, *, quick: bool, progress: bool, baselines
 
 
 def _cmd_demo(args):
-    from .experiments.uncontrolled import run_uncontrolled
-    out = args.run_dir
-    kw = dict(quick=args.quick, progress=not args.quiet, baselines=not args.no_baselines)
-    summary = {"uncontrolled": run_uncontrolled(out / "uncontrolled", t_final=20.0, progress=not args.quiet),
-               "serial": _reproduce("serial", out / "serial", **kw)}
-    if not args.no_delta:
-        summary["delta"] = _reproduce("delta", out / "delta", **kw)
-    print(json.dumps(summary, indent=2, default=str))
+    from .experiments.demo import run_demo, summary_lines
+    summary = run_demo(args.run_dir, progress=not args.quiet)
+    print("\n".join(summary_lines(summary)))
     return 0
+
+
+def _reproduce_all(out: Path, *, quick: bool, progress: bool, baselines: bool) -> dict:
+    """Every reproduction into ``out``: uncontrolled arm, serial arm and delta (with the
+    baselines), both co-simulations, the Fig 7 analogue in MuJoCo with NMPC2."""
+    from .experiments.cosim import cosim_delta, cosim_delta_controllers, cosim_serial
+    from .experiments.uncontrolled import run_uncontrolled
+    summary = {"uncontrolled": run_uncontrolled(out / "uncontrolled", t_final=20.0, progress=progress)}
+    for target in ROBOT_NAMES:
+        summary[_RUN_DIR[target]] = _reproduce(target, out / _RUN_DIR[target], quick=quick,
+                                               progress=progress, baselines=baselines)
+    summary["cosim_serial"] = cosim_serial(out / "cosim" / "serial", quick=quick, progress=progress)
+    summary["cosim_delta"] = cosim_delta(out / "cosim" / "delta", quick=quick, progress=progress)
+    summary["fig7_mujoco"] = cosim_delta_controllers(out / "cosim" / "fig7", t_final=3.0 if quick else 15.0,
+                                                     progress=progress, jit=not quick)
+    return summary
 
 
 def _cmd_reproduce(args):
-    summary = _reproduce(args.target, args.run_dir, quick=args.quick, progress=not args.quiet,
-                         baselines=not args.no_baselines)
-    print(json.dumps(summary, indent=2, default=str))
+    kw = dict(quick=args.quick, progress=not args.quiet, baselines=not args.no_baselines)
+    if args.target == "all":
+        summary = _reproduce_all(args.run_dir, **kw)
+    else:
+        summary = _reproduce(args.target, args.run_dir, **kw)
+    _print_summary(summary, args)
     return 0
+
+
+def _print_summary(summary: dict, args) -> None:
+    """The summary as JSON with --json, else where it was written."""
+    if getattr(args, "json", False):
+        print(json.dumps(summary, indent=2, default=str))
+    else:
+        print(f"done: {args.run_dir} (summary.json, figures and tables there; --json prints the summary)")
 
 
 def _cmd_symplecticity(args):
@@ -218,68 +253,88 @@ def _check_mujoco(args):
     try:
         import mujoco  # noqa: F401
     except ImportError as exc:
-        raise UsageError(f"sioc cosim needs MuJoCo, which cannot be imported ({exc}); install the "
-                         "'cosim' extra: pip install 'sioc[cosim]'") from None
+        raise UsageError(f"sioc cosim needs MuJoCo, which cannot be imported ({exc}); it is a base "
+                         "dependency of sioc: pip install mujoco (or pip install 'sioc[cosim]')") from None
 
 
 def _cmd_cosim(args):
     from .experiments.cosim import cosim_delta, cosim_serial
-    if args.robot == "serial":
+    if args.robot == "serial_arm":
         summary = cosim_serial(args.run_dir, quick=args.quick, progress=not args.quiet)
     else:
         summary = cosim_delta(args.run_dir, quick=args.quick, progress=not args.quiet)
-    print(json.dumps(summary, indent=2, default=str))
+    _print_summary(summary, args)
     return 0
 
 
 def _add_out(s, default, what):
-    s.add_argument("--out", default=default, help=f"{what} (default: %(default)s)")
+    s.add_argument("--out", default=default, help=what)
     s.add_argument("--overwrite", action="store_true",
-                   help="clear an existing sioc run directory first (default: refuse to write into "
-                        "a non-empty directory)")
+                   help="clear an existing sioc run directory first (without it, a non-empty "
+                        "directory is refused)")
+
+
+def _add_quiet(s):
+    s.add_argument("--quiet", action="store_true", help="no progress bars (results are still printed)")
+
+
+def _add_json(s):
+    s.add_argument("--json", action="store_true", help="print the whole summary as JSON")
 
 
 def build_parser() -> argparse.ArgumentParser:
-    p = argparse.ArgumentParser(prog="sioc", description=__doc__.split("\n\n")[0],
-                                epilog="Each writing command keeps run.json in its run directory: "
-                                       "'running' while it works, 'completed' plus the file list when "
-                                       "done. Exit codes: 0 ok, 1 run failed, 2 bad usage or input, "
-                                       "130 interrupted.")
-    sub = p.add_subparsers(dest="command", required=True)
-    s = sub.add_parser("info", help="print a robot's sizes and degrees of freedom")
-    s.add_argument("robot", help="registered robot name, e.g. serial_arm")
+    fmt = argparse.ArgumentDefaultsHelpFormatter
+    p = argparse.ArgumentParser(prog="sioc", description="sioc: symplectic instantaneous optimal control of robots modelled as multibody DAEs. Every table and figure of the paper has a command.", formatter_class=fmt,
+                                epilog="Robots: serial_arm (alias serial), delta. Each writing command "
+                                       "keeps run.json in its run directory: 'running' while it works, "
+                                       "'completed' plus the file list when done. Exit codes: 0 ok, 1 run "
+                                       "failed, 2 bad usage or input, 130 interrupted.")
+    sub = p.add_subparsers(dest="command", required=True, metavar="COMMAND")
+    s = sub.add_parser("info", help="print a robot's sizes and degrees of freedom", formatter_class=fmt)
+    s.add_argument("robot", type=_robot_name, help="robot name: serial_arm (alias serial) or delta")
+    s.add_argument("--variant", choices=("translational", "paper"), default="translational",
+                   help="delta joint variant (translational tracks; paper is the printed one)")
     s.set_defaults(func=_cmd_info)
-    s = sub.add_parser("simulate", help="uncontrolled serial arm: energy / constraint figure and CSV")
-    s.add_argument("--t-final", type=float, default=20.0, help="end time [s] (default: %(default)s)")
-    s.add_argument("--eta", type=float, default=0.002, help="step length [s] (default: %(default)s)")
-    s.add_argument("--variant", choices=("midpoint", "start"), default="midpoint",
-                   help="discretization (default: %(default)s)")
+    s = sub.add_parser("simulate", help="uncontrolled serial arm: energy / constraint figure and CSV",
+                       formatter_class=fmt)
+    s.add_argument("--t-final", type=float, default=20.0, help="end time [s]")
+    s.add_argument("--eta", type=float, default=0.002, help="step length [s]")
+    s.add_argument("--variant", choices=("midpoint", "start"), default="midpoint", help="discretization")
     _add_out(s, "results/uncontrolled", "run directory")
-    s.add_argument("--quiet", action="store_true")
+    _add_quiet(s)
     s.set_defaults(func=_cmd_simulate, run_dir_of=lambda a: Path(a.out))
-    s = sub.add_parser("demo", help="the main job: uncontrolled arm, serial-arm and delta reproductions")
+    s = sub.add_parser("demo", help="the paper's headline results in about 2 minutes, with an index page",
+                       formatter_class=fmt,
+                       description="Uncontrolled arm, IOC on the serial arm's circle (20 s) and the delta's "
+                                   "helix (15 s), IOC and PD on the MuJoCo delta; prints ~15 lines and the "
+                                   "path of index.md (every figure and table). The full reproduction is "
+                                   "'sioc reproduce all'.")
     _add_out(s, "results/demo", "run directory")
-    s.add_argument("--no-delta", action="store_true", help="skip the delta-robot reproduction")
-    s.add_argument("--no-baselines", action="store_true", help="skip PD+FF / NMPC1 / NMPC2 side by side")
-    s.add_argument("--quick", action="store_true", help="short runs (for tests)")
-    s.add_argument("--quiet", action="store_true")
+    _add_quiet(s)
     s.set_defaults(func=_cmd_demo, run_dir_of=lambda a: Path(a.out))
-    s = sub.add_parser("reproduce", help="reproduce the paper's tables and figures")
-    s.add_argument("target", choices=("serial", "delta"))
-    _add_out(s, "results", "parent of the run directory <out>/<target>")
-    s.add_argument("--quick", action="store_true")
+    s = sub.add_parser("reproduce", help="reproduce the paper's tables and figures (target all: everything)",
+                       formatter_class=fmt)
+    s.add_argument("target", type=_robot_name, choices=(*ROBOT_NAMES, "all"),
+                   help="serial_arm (alias serial): sec. V.A; delta: sec. V.B; all: both, the uncontrolled "
+                        "arm and the MuJoCo virtual experiments")
+    _add_out(s, "results", "parent of the run directory <out>/serial, <out>/delta or <out>/all")
+    s.add_argument("--quick", action="store_true", help="short runs (for tests)")
     s.add_argument("--no-baselines", action="store_true",
                    help="IOC only (skip PD+FF, NMPC1, NMPC2 side by side)")
-    s.add_argument("--quiet", action="store_true")
-    s.set_defaults(func=_cmd_reproduce, run_dir_of=lambda a: Path(a.out) / a.target)
-    s = sub.add_parser("symplecticity", help="symplecticity defect of both schemes vs eta (Theorem, eqs 19-29)")
+    _add_quiet(s)
+    _add_json(s)
+    s.set_defaults(func=_cmd_reproduce, run_dir_of=lambda a: Path(a.out) / _RUN_DIR[a.target])
+    s = sub.add_parser("symplecticity", help="symplecticity defect of both schemes vs eta (Theorem, eqs 19-29)",
+                       formatter_class=fmt)
     s.set_defaults(func=_cmd_symplecticity)
-    s = sub.add_parser("cosim", help="virtual experiment: the IOC against a MuJoCo plant (paper V.B, Fig 5)")
-    s.add_argument("robot", choices=("serial", "delta"))
-    _add_out(s, "results/cosim", "parent of the run directory <out>/<robot>")
-    s.add_argument("--quick", action="store_true")
-    s.add_argument("--quiet", action="store_true")
-    s.set_defaults(func=_cmd_cosim, run_dir_of=lambda a: Path(a.out) / a.robot, precheck=_check_mujoco)
+    s = sub.add_parser("cosim", help="virtual experiment: the IOC against a MuJoCo plant (paper V.B, Fig 5)",
+                       formatter_class=fmt)
+    s.add_argument("robot", type=_robot_name, choices=ROBOT_NAMES, help="serial_arm (alias serial) or delta")
+    _add_out(s, "results/cosim", "parent of the run directory <out>/serial or <out>/delta")
+    s.add_argument("--quick", action="store_true", help="short runs (for tests)")
+    _add_quiet(s)
+    _add_json(s)
+    s.set_defaults(func=_cmd_cosim, run_dir_of=lambda a: Path(a.out) / _RUN_DIR[a.robot], precheck=_check_mujoco)
     return p
 
 

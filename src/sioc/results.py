@@ -240,7 +240,9 @@ class Result:
         JSON-serializable facts about the run (model, options, status, message...);
         see the module docstring for what round-trips exactly.
 
-    Attributes are the arrays: ``res.t``, ``res.q``...  ``res.status`` and
+    Notes
+    -----
+    The arrays are attributes (``res.t``, ``res.q``, ...); ``res.status`` and
     ``res.message`` come from the metadata.
     """
 

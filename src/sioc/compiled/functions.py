@@ -439,7 +439,7 @@ class CompiledModel:
         return np.concatenate([f.value(t) for f in self.model.point_forces])
 
     def accelerations(self, q, qdot, t=0.0, u=None, sigma=None, fext=None):
-        """Solve the index-1 system [M Phi_q^T; Phi_q 0][qdd; lam] = [Q; gamma].
+        """Solve the index-1 system ``[M Phi_q^T; Phi_q 0] [qdd; lam] = [Q; gamma]``.
 
         Phi_q holds the ``s`` independent rows kept at compile time, so the matrix is
         regular wherever their rank holds (else :meth:`check_constraint_rank` names

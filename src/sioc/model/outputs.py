@@ -123,9 +123,11 @@ class FrameOutput(Output):
     parts : {"pose", "position", "orientation"}
         Which rows: all six (default), the position only, or the orientation only.
 
-    The orientation rows are ``2 w v`` of e_r = e_ref^* (x) e_frame = (w, v), i.e.
-    ``sin(theta) a`` in the reference axes (see the module docstring); the map is
-    one-to-one for |theta| < pi/2.
+    Notes
+    -----
+    The orientation rows are ``2 w v`` of ``e_r = e_ref^* (x) e_frame = (w, v)``,
+    that is ``sin(theta) a`` in the reference axes (see the module docstring); the
+    map is one-to-one for ``|theta| < pi/2``.
     """
 
     name: str
