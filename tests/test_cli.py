@@ -67,3 +67,88 @@ def test_symplecticity_table(capsys):
               for line in out.splitlines() if line.startswith("slope")}
     assert abs(slopes["midpoint0"] - 3.0) < 0.4      # eta^3 defect of the paper's scheme
     assert abs(slopes["midpoint0.5"] - 1.0) < 0.2    # damping breaks symplecticity at first order
+
+
+# ------------------------------------------------------------------ help, names, demo, reproduce all
+def test_help_shows_defaults_and_quiet():
+    from sioc.cli import build_parser
+    p = build_parser()
+    sub = {a.dest: a for a in p._actions}["command"].choices
+    assert "(default: results)" in sub["reproduce"].format_help()
+    assert "(default: results/demo)" in sub["demo"].format_help()
+    for name in ("simulate", "demo", "reproduce", "cosim"):
+        text = sub[name].format_help()
+        assert "--quiet" in text and "no progress bars" in text, name
+
+
+def test_serial_alias_and_one_robot_name(capsys):
+    assert main(["info", "serial"]) == 0
+    assert "model 'serial_arm'" in capsys.readouterr().out
+    from sioc.cli import build_parser
+    sub = {a.dest: a for a in build_parser()._actions}["command"].choices
+    for name in ("reproduce", "cosim"):
+        usage = sub[name].format_usage()
+        assert "serial_arm" in usage and "{serial," not in usage, usage
+
+
+def test_info_delta_defaults_to_the_variant_that_tracks(capsys):
+    assert main(["info", "delta"]) == 0
+    out = capsys.readouterr().out
+    assert "delta_translational" in out and "3 degrees of freedom" in out
+    assert main(["info", "delta", "--variant", "paper"]) == 0
+    assert "9 degrees of freedom" in capsys.readouterr().out
+
+
+def test_reproduce_all_runs_every_part(tmp_path, monkeypatch, capsys):
+    """`reproduce all` runs uncontrolled, both reproductions (with baselines), both
+    co-simulations and the MuJoCo Fig 7 analogue, each in its own folder of <out>/all."""
+    import sioc.cli as cli
+    import sioc.experiments.comparison as cmp
+    import sioc.experiments.cosim as co
+    import sioc.experiments.delta as dl
+    import sioc.experiments.serial as ser
+    import sioc.experiments.uncontrolled as unc
+    calls = []
+
+    def fake(tag):
+        def f(out, **kw):
+            out = tmp_path / "x" if out is None else out
+            out.mkdir(parents=True, exist_ok=True)
+            (out / "summary.json").write_text("{}")
+            calls.append((tag, out.relative_to(tmp_path / "all").as_posix()))
+            return {}
+        return f
+    for mod, name in ((ser, "reproduce_serial"), (dl, "reproduce_delta"), (cmp, "compare_serial"),
+                      (cmp, "compare_delta"), (co, "cosim_serial"), (co, "cosim_delta"),
+                      (co, "cosim_delta_controllers"), (unc, "run_uncontrolled")):
+        monkeypatch.setattr(mod, name, fake(name))
+    assert main(["reproduce", "all", "--quiet", "--out", str(tmp_path)]) == 0
+    assert sorted(calls) == sorted([
+        ("run_uncontrolled", "uncontrolled"), ("reproduce_serial", "serial"),
+        ("compare_serial", "serial/baselines"), ("reproduce_delta", "delta"),
+        ("compare_delta", "delta/baselines"), ("cosim_serial", "cosim/serial"),
+        ("cosim_delta", "cosim/delta"), ("cosim_delta_controllers", "cosim/fig7")])
+    assert cli.run_status(tmp_path / "all") == "completed"
+
+
+@pytest.mark.slow
+def test_demo_prints_summary_and_index(tmp_path, capsys):
+    """`sioc demo`: about 15 lines ending with the index page, which embeds every figure
+    and table the demo wrote."""
+    out = tmp_path / "demo"
+    assert main(["demo", "--quiet", "--out", str(out)]) == 0
+    lines = capsys.readouterr().out.strip().splitlines()
+    assert 10 <= len(lines) <= 20
+    assert lines[-1].endswith(str(out / "index.md"))
+    index = (out / "index.md").read_text()
+    pngs = sorted(p.relative_to(out).as_posix() for p in out.rglob("*.png"))
+    assert len(pngs) >= 10
+    for png in pngs:
+        assert f"]({png})" in index, png
+    for md in out.rglob("*.md"):
+        if md.name != "index.md":
+            assert md.relative_to(out).as_posix() in index, md
+    summary = json.loads((out / "summary.json").read_text())
+    assert summary["serial"]["E_x_rms_m"] <= 3 * 1.44e-5
+    assert summary["delta"]["max_error_after_1s_m"] <= 3 * 8.9e-7
+    assert summary["mujoco"]["IOC"]["max_error_after_1s_m"] <= 3 * 8.94e-7
