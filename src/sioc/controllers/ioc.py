@@ -355,7 +355,10 @@ class SymplecticIOC:
     # ------------------------------------------------------------------ predictions / analysis
     @property
     def prediction(self):
-        """Internal prediction (q_{k+1}, lambda_{k+1}, p_{k+1}) of the last step."""
+        """The internal model's prediction of the last ``step()``: a tuple of copies
+        ``(q_{k+1} (n,), lambda_{k+1} (s,), p_{k+1} (n,))`` - the converged positions
+        (m and Euler parameters), constraint multipliers and discrete momenta of eq (35)'s
+        final iterate.  There is no ``last`` attribute; this property is the prediction."""
         return self._q1.copy(), self._l1.copy(), self._p1.copy()
 
     @property
