@@ -138,7 +138,7 @@ def test_demo_prints_summary_and_index(tmp_path, capsys):
     out = tmp_path / "demo"
     assert main(["demo", "--quiet", "--out", str(out)]) == 0
     lines = capsys.readouterr().out.strip().splitlines()
-    assert 10 <= len(lines) <= 20
+    assert 10 <= len(lines) <= 20 and lines[0].startswith("sioc demo:")
     assert lines[-1].endswith(str(out / "index.md"))
     index = (out / "index.md").read_text()
     pngs = sorted(p.relative_to(out).as_posix() for p in out.rglob("*.png"))

@@ -200,6 +200,8 @@ def _reproduce(target: str, out: Path, *, quick: bool, progress: bool, baselines
 
 def _cmd_demo(args):
     from .experiments.demo import run_demo, summary_lines
+    print(f"sioc demo: uncontrolled arm, serial arm, delta robot, MuJoCo delta into {args.run_dir} "
+          "(1-3 min) ...", flush=True)
     summary = run_demo(args.run_dir, progress=not args.quiet)
     print("\n".join(summary_lines(summary)))
     return 0
