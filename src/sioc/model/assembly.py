@@ -293,7 +293,7 @@ class Model:
     # ---------------------------------------------------------------- building
     @_mutator
     def add_body(self, body: RigidBody) -> str:
-        """Add a rigid body (its q0 pose, mass and inertia; paper sec. II.A).
+        """Add a rigid body (its q0 pose, mass and inertia; paper sec. II).
 
         Each body adds 7 coordinates to q (centroid r in m, Euler parameters e) and one
         normalization row |e|^2 - 1 = 0 to Phi.  Returns the body's name; raises
@@ -308,7 +308,7 @@ class Model:
     @_mutator
     def add_joint(self, joint: Joint) -> str:
         """Add a joint between ``joint.body_i`` (a body or ``None`` for the ground) and
-        ``joint.body_j``; its holonomic constraint rows join Phi(q) (paper sec. II.B).
+        ``joint.body_j``; its holonomic constraint rows join Phi(q) (paper sec. II).
 
         Joints built with ``*.at(model, ...)`` take their local points and axes from the
         bodies' q0 poses.  Returns the joint's name; raises
