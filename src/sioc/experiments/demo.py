@@ -159,7 +159,7 @@ def summary_lines(summary: dict, *, index: bool = True) -> list[str]:
         "sioc demo: paper sec. V.A (serial arm) and V.B (delta robot), eta = 2 ms",
         f"uncontrolled arm, 20 s:     max |Phi| {u['max_abs_phi']:.1e}, max |E - E0| {u['max_abs_energy_error_J']:.1e} J",
         f"serial arm, IOC on circle:  E_x / E_y RMS {s['E_x_rms_m']:.2e} / {s['E_y_rms_m']:.2e} m (4-20 s)",
-        f"                            paper Table I IOC: 5e-06 / 1e-05 m",
+        "                            paper Table I IOC: 5e-06 / 1e-05 m",
         f"  inputs M1 / M2 RMS        {s['M1_rms_Nm']:.2f} / {s['M2_rms_Nm']:.2f} N m "
         f"(closed-form inverse dynamics within {s['inverse_dynamics_max_diff_Nm']:.0e} N m)",
         f"  spectral radius of psi    max {s['spectral_radius_max']:.1e} (< 1: Remark 2); "
