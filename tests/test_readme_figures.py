@@ -82,7 +82,7 @@ def test_serial_circle_inverse_dynamics_and_solver(circle_run):
     assert np.abs(rel.u[w] - inv[w]).max() <= 3 * 8e-4
     rho = rel.spectral_radius[w]
     rho = rho[np.isfinite(rho)]
-    assert rho.size > 100 and rho.max() <= 3 * 1.5e-4
+    assert rho.size >= 80 and rho.max() <= 3 * 1.5e-4     # every 100th step of 4-20 s
     assert np.median(rel.iterations[1:]) <= 4
     assert np.nanmax(rel.phi_max) <= 3 * 4.4e-16
     assert int(rel.bound_violations.sum()) == 0
