@@ -51,7 +51,15 @@ __all__ = ["IOCOptions", "SymplecticIOC", "IOCQPDebug"]
 
 @dataclass(frozen=True)
 class IOCOptions:
-    """Options of the symplectic IOC (validated on construction, frozen).
+    """Options of the symplectic IOC (frozen).
+
+    Checked on construction: the step settings (eta, eps, max_iter, variant), that the
+    weights and bounds are numbers (weights finite; bounds may be +-inf, never NaN),
+    the bounds as given, and the projection settings.  The checks that need the model's
+    sizes - shapes against (r, m), Q_hat / Qv_hat symmetric positive semidefinite,
+    R_hat positive definite - run only when :class:`SymplecticIOC` is built, so
+    ``IOCOptions(Q_hat=-1)`` constructs and the controller raises
+    :class:`~sioc.errors.OptionsError` ("Q_hat must be positive semidefinite").
 
     Parameters
     ----------
@@ -347,7 +355,10 @@ class SymplecticIOC:
     # ------------------------------------------------------------------ predictions / analysis
     @property
     def prediction(self):
-        """Internal prediction (q_{k+1}, lambda_{k+1}, p_{k+1}) of the last step."""
+        """The internal model's prediction of the last ``step()``: a tuple of copies
+        ``(q_{k+1} (n,), lambda_{k+1} (s,), p_{k+1} (n,))`` - the converged positions
+        (m and Euler parameters), constraint multipliers and discrete momenta of eq (35)'s
+        final iterate.  There is no ``last`` attribute; this property is the prediction."""
         return self._q1.copy(), self._l1.copy(), self._p1.copy()
 
     @property
