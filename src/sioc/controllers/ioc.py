@@ -37,7 +37,7 @@ from typing import Literal
 
 import numpy as np
 
-from ..compiled.functions import CompiledModel
+from ..compiled.functions import CompiledModel, compile_model
 from ..compiled.initial_state import (MAX_PROJECTION, InitialState, project_measurement,
                                       project_velocities)
 from ..errors import ConvergenceError, LCPError, MeasurementError, OptionsError
@@ -46,7 +46,84 @@ from ..interfaces import StepStats, disturbance_value
 from .base import PlantState, as_bounds, as_weight_matrix, check_bounds
 from .references import Reference, make_reference
 
-__all__ = ["IOCOptions", "SymplecticIOC", "IOCQPDebug"]
+__all__ = ["IOCOptions", "SymplecticIOC", "IOCQPDebug", "output_sensitivity_rank", "with_posture_outputs"]
+
+
+def output_sensitivity(cm: CompiledModel, q=None, t: float = 0.0) -> np.ndarray:
+    """S (r, m) = y_q d(qdd)/du at rest at q (default: the model's reference configuration): the
+    constrained accelerations per unit input (KKT [[M, Phi_q^T], [Phi_q, 0]]) seen by the output.
+    zeta2 of eq (40) is S eta^2 / 2 to first order, so rank S is the rank of the one-step problem."""
+    from ..compiled.joint_coordinates import reference_configuration
+    q = reference_configuration(cm) if q is None else np.asarray(q, float)
+    M = np.array(cm.mass_matrix(q)); G = np.array(cm.constraint_jacobian(q, t)).reshape(-1, q.size)
+    B = np.array(cm.input_matrix(q)).reshape(q.size, -1)
+    s = G.shape[0]
+    K = np.block([[M, G.T], [G, np.zeros((s, s))]])
+    acc = np.linalg.lstsq(K, np.vstack([B, np.zeros((s, B.shape[1]))]), rcond=None)[0][:q.size]
+    return np.array(cm.output_jacobian(q)).reshape(-1, q.size) @ acc
+
+
+def output_sensitivity_rank(cm: CompiledModel, q=None, t: float = 0.0, rtol: float = 1e-9,
+                            samples: int = 3, seed: int = 0) -> int:
+    """Numerical rank of :func:`output_sensitivity` (singular values above rtol * the largest).
+
+    With ``q`` None the generic rank: the largest over the reference configuration and
+    ``samples`` seeded random configurations (q_ref + N(0, 0.05^2) projected onto Phi = 0), so
+    that a singular reference configuration (a stretched arm) does not lower it."""
+    from ..compiled.initial_state import project_positions
+    from ..compiled.joint_coordinates import reference_configuration
+
+    def rank(qq):
+        sv = np.linalg.svd(output_sensitivity(cm, qq, t), compute_uv=False)
+        return int(np.sum(sv > rtol * sv[0])) if sv.size and sv[0] > 0 else 0
+    if q is not None:
+        return rank(np.asarray(q, float))
+    q0 = reference_configuration(cm)
+    best = rank(q0)
+    rng = np.random.default_rng(seed)
+    for _ in range(samples):
+        if best >= min(cm.sizes.r, cm.sizes.m):
+            break
+        try:
+            qq = project_positions(cm, q0 + 0.05 * rng.standard_normal(q0.size), t)
+        except Exception:         # a projection that fails says nothing about the rank
+            continue
+        best = max(best, rank(qq))
+    return best
+
+
+def posture_joints(model) -> list[str]:
+    """Joints of the model's JointTorque actuators on revolute / prismatic joints, in input order."""
+    from ..model.forces import JointTorque
+    out = []
+    for a in model.actuators:
+        if isinstance(a, JointTorque) and model.joint(a.joint).kind in ("revolute", "prismatic") \
+                and a.joint not in out:
+            out.append(a.joint)
+    return out
+
+
+def with_posture_outputs(model, joints=None):
+    """A new (unfrozen) Model: ``model`` with one :class:`~sioc.model.JointOutput`
+    ``posture_<joint>`` (rad or m, zero at q0) appended per joint (default :func:`posture_joints`)."""
+    from ..model import JointOutput
+    from ..model.assembly import _ITEM_LISTS
+    joints = posture_joints(model) if joints is None else list(joints)
+    if not joints:
+        raise OptionsError(f"model {model.name!r}: the posture task needs JointTorque actuators on revolute "
+                           "or prismatic joints (none found); pass posture=False")
+    new = object.__new__(type(model))
+    d = dict(model.__dict__)
+    for key in _ITEM_LISTS:
+        d[key] = list(d[key])
+    d["_names"] = set(d["_names"])
+    d["gravity"] = np.array(d["gravity"], dtype=float)
+    d["_frozen"] = False
+    d["name"] = f"{model.name}_posture"
+    new.__dict__.update(d)
+    for j in joints:
+        new.add_output(JointOutput(f"posture_{j}", j))
+    return new
 
 
 @dataclass(frozen=True)
@@ -82,6 +159,19 @@ class IOCOptions:
         v~_{k+1} = (y~_{k+1} - y~_k)/eta (the paper notes outputs may include
         velocities).  It damps the one-step greedy law (the start-up relay under
         saturation) while leaving the steady tracking error nearly unchanged.
+    posture : {"auto", True, False}
+        Posture task for redundant actuation (module docstring): ``"auto"`` (default) adds it
+        when the output sensitivity has rank < m, ``True`` always, ``False`` never (a
+        RuntimeWarning names the rank and m when the rank is deficient).
+    posture_weight : float
+        Weight (per rad^2 or m^2 of joint error) of the posture rows in Q (>= 0).  Default 1e6,
+        1e-6 of the default Q_hat: it moves the tracked outputs by about posture_weight /
+        Q_hat times the posture error.
+    posture_damping : float
+        Weight of the posture rows in Qv (damping of the joint velocities, >= 0; default 0).
+    posture_nominal : array (k,), optional
+        Nominal joint coordinates (rad or m, zero at the model's q0) of :func:`posture_joints`;
+        default: those of the state given to ``reset``.
     max_projection : float
         Largest accepted correction |q_projected - q| (Euclidean, units of q) of a measured q
         that is off the manifold; a larger one (a corrupted or wrong measurement, which would
@@ -104,6 +194,10 @@ class IOCOptions:
     Qv_hat: object = 0.0
     max_projection: float = MAX_PROJECTION
     allow_large_projection: bool = False
+    posture: object = "auto"
+    posture_weight: float = 1e6
+    posture_damping: float = 1e3
+    posture_nominal: object = None
 
     def __post_init__(self):
         validate_step_settings(self.eta, self.eps, self.max_iter, self.variant)
@@ -130,6 +224,20 @@ class IOCOptions:
             raise OptionsError(f"max_projection must be a number > 0 (units of q), got {self.max_projection!r}")
         if not isinstance(self.allow_large_projection, bool):
             raise OptionsError(f"allow_large_projection must be a bool, got {self.allow_large_projection!r}")
+        if not (self.posture == "auto" or isinstance(self.posture, bool)):
+            raise OptionsError(f"posture must be 'auto', True or False, got {self.posture!r}")
+        for name in ("posture_weight", "posture_damping"):
+            v = getattr(self, name)
+            if isinstance(v, bool) or not isinstance(v, (int, float)) or not (math.isfinite(v) and v >= 0):
+                raise OptionsError(f"{name} must be a finite number >= 0, got {v!r}")
+        if self.posture_nominal is not None:
+            try:
+                a = np.asarray(self.posture_nominal, dtype=float)
+            except (TypeError, ValueError):
+                a = np.array([np.nan])
+            if a.ndim != 1 or not np.all(np.isfinite(a)):
+                raise OptionsError(f"posture_nominal must be a finite 1-D array (rad or m), got "
+                                   f"{self.posture_nominal!r}")
 
     def resolved(self, m: int, r: int):
         """(Q (r,r), R (m,m), u_min (m,), u_max (m,)) checked against the model sizes."""
@@ -186,22 +294,52 @@ class SymplecticIOC:
                  disturbance=None):
         if not isinstance(model, CompiledModel):
             raise OptionsError("SymplecticIOC needs a CompiledModel")
-        self.model = model
         self.options = options if options is not None else IOCOptions()
         sz = model.sizes
         if sz.m == 0 or sz.r == 0:
             raise OptionsError(f"model {model.model.name!r} needs actuators and outputs for IOC "
                                f"(m={sz.m}, r={sz.r})")
-        self.sizes = sz
+        self.user_model = model
         self.Q, self.R, self.u_min, self.u_max, self.Qv = self.options.resolved(sz.m, sz.r)
         self.reference: Reference = make_reference(reference, sz.r)
+        self.output_rank = output_sensitivity_rank(model)
+        self.posture_joints: list[str] = []
+        Qc, Qvc, self._ref_internal = self.Q, self.Qv, self.reference
+        o = self.options
+        if o.posture is True or (o.posture == "auto" and self.output_rank < sz.m):
+            self.posture_joints = posture_joints(model.model)
+            k = len(self.posture_joints)
+            if o.posture_nominal is not None and np.size(o.posture_nominal) != k:
+                raise OptionsError(f"posture_nominal has {np.size(o.posture_nominal)} entries; the posture "
+                                   f"joints are {self.posture_joints} ({k})")
+            model = compile_model(with_posture_outputs(model.model, self.posture_joints))
+            Qc = np.zeros((sz.r + k, sz.r + k)); Qc[:sz.r, :sz.r] = self.Q
+            Qc[sz.r:, sz.r:] = o.posture_weight * np.eye(k)
+            Qvc = np.zeros_like(Qc); Qvc[:sz.r, :sz.r] = self.Qv
+            Qvc[sz.r:, sz.r:] = o.posture_damping * np.eye(k)
+            self._posture_value = (np.zeros(k) if o.posture_nominal is None
+                                   else np.asarray(o.posture_nominal, dtype=float).copy())
+            user_ref, r_user = self.reference, sz.r
+
+            def internal(t, _ref=user_ref, _self=self):
+                return np.concatenate([_ref(t), _self._posture_value])
+            self._ref_internal = make_reference(internal, sz.r + k)
+            sz = model.sizes
+        elif self.output_rank < sz.m:
+            import warnings
+            warnings.warn(f"model {model.model.name!r}: the output sensitivity has rank {self.output_rank} < "
+                          f"m = {sz.m} inputs and the posture task is off: {sz.m - self.output_rank} input "
+                          "direction(s) are seen by no output and drift (IOCOptions(posture='auto') adds it)",
+                          RuntimeWarning, stacklevel=2)
+        self.model = model
+        self.sizes = sz
         self.disturbance = disturbance
         self.lib = model.library(self.options.variant)
         self._ws = self.lib.workspace()      # own C workspace: controllers may run in threads
         eta = self.options.eta
         # the C core takes Q + Qv/eta^2 and Qv/eta^2 (see set_velocity_term in core.c)
-        self._Qvf = np.asfortranarray(self.Qv / eta ** 2)
-        self._Qf = np.asfortranarray(self.Q + self._Qvf); self._Rf = np.asfortranarray(self.R)
+        self._Qvf = np.asfortranarray(Qvc / eta ** 2)
+        self._Qf = np.asfortranarray(Qc + self._Qvf); self._Rf = np.asfortranarray(self.R)
         self._yref_k = np.zeros(sz.r)
         self._lo = self.u_min.copy(); self._hi = self.u_max.copy()
         self._qk = np.zeros(sz.n); self._pk = np.zeros(sz.n); self._lk = np.zeros(sz.s)
@@ -216,7 +354,7 @@ class SymplecticIOC:
             self._ws, self._qk, self._pk, self._lk, self._yref, self._sig, self._fext, self._Qf,
             self._Rf, self._lo, self._hi, self._q1, self._l1, self._p1, self._u, self._info,
             self._Qvf, self._yref_k, eta=o.eta, eps=o.eps, max_iter=o.max_iter)
-        self._velocity_term = bool(np.any(self.Qv != 0))
+        self._velocity_term = bool(np.any(Qvc != 0))
         self._yref_time = None      # time of the reference held in self._yref
         self._phi_max = self.lib.phi_max_call(self._ws)   # f(q address, t), q checked by caller
         self.k = 0
@@ -245,6 +383,14 @@ class SymplecticIOC:
         self._lk[:] = 0.0 if lam is None else lam
         self.projections = 0
         self._yref_time = None
+        if self.posture_joints and self.options.posture_nominal is None:
+            q = np.asarray(state.q, dtype=float)
+            self._posture_value[:] = np.array(self.model.output(q)).ravel()[self.user_model.sizes.r:]
+
+    @property
+    def posture_nominal(self) -> np.ndarray | None:
+        """Nominal coordinates (k,) of :attr:`posture_joints` (None without the posture task)."""
+        return self._posture_value.copy() if self.posture_joints else None
 
     def _measured(self, t: float, state) -> None:
         sz = self.sizes
@@ -311,8 +457,8 @@ class SymplecticIOC:
             if self._yref_time == t:
                 np.copyto(self._yref_k, self._yref)
             else:
-                np.copyto(self._yref_k, self.reference(t))
-        np.copyto(self._yref, self.reference(t + eta))
+                np.copyto(self._yref_k, self._ref_internal(t))
+        np.copyto(self._yref, self._ref_internal(t + eta))
         self._yref_time = t + eta
         if sz.d:
             if o.disturbance_known and self.disturbance is not None:
@@ -402,8 +548,8 @@ class SymplecticIOC:
         """
         sz, o = self.sizes, self.options
         self._measured(t, state)
-        yref = np.array(self.reference(t + o.eta), dtype=float).reshape(sz.r)
-        yref_k = np.array(self.reference(t), dtype=float).reshape(sz.r)
+        yref = np.array(self._ref_internal(t + o.eta), dtype=float).reshape(sz.r)
+        yref_k = np.array(self._ref_internal(t), dtype=float).reshape(sz.r)
         sig = np.zeros(max(1, sz.d))
         if sz.d and o.disturbance_known and self.disturbance is not None:
             sig[:sz.d] = self.disturbance(t + o.eta / 2)

@@ -1,4 +1,8 @@
-"""Reference paths y~(t) for the tracked output: circle (eq 54), random spline, helix (eq 58)."""
+"""Reference paths y~(t) for the tracked output: circle (eq 54), random spline, helix (eq 58),
+and for imported robots a pose path (:class:`PosePath`: a position path such as
+:class:`CirclePath3D`, with a constant or slerped orientation, in the row layout of
+:class:`sioc.model.FrameOutput`), joint trajectories (:class:`JointTrajectory`, SciPy splines)
+and the concatenation of references (:class:`StackedReference`)."""
 from __future__ import annotations
 
 import math
@@ -9,7 +13,8 @@ import numpy as np
 
 from ..errors import OptionsError, ShapeError
 
-__all__ = ["Reference", "Circle", "RandomPath", "Helix", "CallableReference", "make_reference"]
+__all__ = ["Reference", "Circle", "RandomPath", "Helix", "CallableReference", "make_reference",
+           "CirclePath3D", "PosePath", "JointTrajectory", "StackedReference", "ConstantReference"]
 
 
 def _finite(ref, *names) -> None:
@@ -164,6 +169,237 @@ class CallableReference(Reference):
 
     def _eval(self, t):
         return self._fun(t)
+
+
+def _unit(v, what):
+    v = np.asarray(v, dtype=float)
+    if v.shape != (3,) or not np.all(np.isfinite(v)) or np.linalg.norm(v) < 1e-12:
+        raise OptionsError(f"{what} must be 3 finite numbers, not all zero, got {v.tolist()!r}")
+    return v / np.linalg.norm(v)
+
+
+class CirclePath3D(Reference):
+    """A circle in a (tilted) plane: p(t) = c + radius (cos(a) e1 + sin(a) e2), a = 2 pi t / period + phase.
+
+    Parameters
+    ----------
+    center : array_like (3,)
+        Centre c (m).
+    radius : float
+        Radius (m), > 0.
+    period : float
+        Period T (s), > 0 (negative: clockwise about ``normal``).
+    normal : array_like (3,)
+        Normal of the plane (any length).  e1 is the direction of ``start_direction``
+        projected on the plane (default: the global axis least aligned with the normal), e2 =
+        normal x e1.
+    phase : float
+        Angle (rad) at t = 0.
+    """
+
+    name = "circle3d"
+    size = 3
+
+    def __init__(self, center, radius: float, period: float, normal=(0.0, 0.0, 1.0), phase: float = 0.0,
+                 start_direction=None):
+        c = np.asarray(center, dtype=float)
+        if c.shape != (3,) or not np.all(np.isfinite(c)):
+            raise OptionsError(f"CirclePath3D: center must be 3 finite numbers (m), got {center!r}")
+        if not (math.isfinite(radius) and radius > 0):
+            raise OptionsError(f"CirclePath3D: radius must be > 0 (m), got {radius!r}")
+        if not (math.isfinite(period) and period != 0):
+            raise OptionsError(f"CirclePath3D: period must be finite and non-zero (s), got {period!r}")
+        if not math.isfinite(phase):
+            raise OptionsError(f"CirclePath3D: phase must be finite (rad), got {phase!r}")
+        nrm = _unit(normal, "CirclePath3D: normal")
+        d = np.eye(3)[np.argmin(np.abs(nrm))] if start_direction is None else _unit(start_direction,
+                                                                                    "CirclePath3D: start_direction")
+        e1 = d - nrm * (nrm @ d)
+        if np.linalg.norm(e1) < 1e-9:
+            raise OptionsError("CirclePath3D: start_direction is parallel to the normal")
+        e1 /= np.linalg.norm(e1)
+        self.center, self.radius, self.period, self.phase = c, float(radius), float(period), float(phase)
+        self.normal, self.e1, self.e2 = nrm, e1, np.cross(nrm, e1)
+
+    @classmethod
+    def through(cls, point, radius: float, period: float, normal=(0.0, 0.0, 1.0), start_direction=None):
+        """The circle that starts at ``point`` (m) at t = 0, its centre at point - radius e1."""
+        probe = cls(np.zeros(3), radius, period, normal, 0.0, start_direction)
+        return cls(np.asarray(point, float) - radius * probe.e1, radius, period, normal, 0.0, start_direction)
+
+    @property
+    def omega(self) -> float:
+        """Angular rate 2 pi / period (rad/s)."""
+        return 2 * np.pi / self.period
+
+    def _eval(self, t):
+        a = self.omega * t + self.phase
+        return self.center + self.radius * (np.cos(a) * self.e1 + np.sin(a) * self.e2)
+
+    def velocity(self, t: float) -> np.ndarray:
+        """dp/dt (3,) (m/s)."""
+        a = self.omega * t + self.phase
+        return self.radius * self.omega * (-np.sin(a) * self.e1 + np.cos(a) * self.e2)
+
+
+def _as_rotation(spec, what):
+    """scipy Rotation of a 3x3 rotation matrix or unit Euler parameters (w, x, y, z)."""
+    from scipy.spatial.transform import Rotation
+    a = np.asarray(spec, dtype=float)
+    if a.shape == (3, 3):
+        if not np.all(np.isfinite(a)) or not np.allclose(a.T @ a, np.eye(3), atol=1e-9) or np.linalg.det(a) < 0:
+            raise OptionsError(f"{what} must be a rotation matrix")
+        return Rotation.from_matrix(a)
+    if a.shape == (4,) and np.all(np.isfinite(a)) and abs(np.linalg.norm(a) - 1) < 1e-9:
+        return Rotation.from_quat([a[1], a[2], a[3], a[0]])
+    raise OptionsError(f"{what} must be a 3x3 rotation matrix or unit Euler parameters (w, x, y, z), "
+                       f"got shape {a.shape}")
+
+
+class PosePath(Reference):
+    """A pose path in the row layout of :class:`sioc.model.FrameOutput` (``parts="pose"``).
+
+    y~(t) = (p~(t), 2 w v) with (w, v) = e_out^* (x) e~(t): the position path (m) then the
+    orientation rows that the FrameOutput would show if the frame had the orientation e~(t)
+    (``sin(theta) a`` of the rotation from the output's reference orientation e_out to e~(t)).
+
+    Parameters
+    ----------
+    position : Reference or callable
+        p~(t) (3,) (m), e.g. a :class:`CirclePath3D`.
+    output_reference : array_like (3, 3) or (4,)
+        The FrameOutput's ``reference`` orientation (global).
+    orientation : array_like (3, 3) or (4,), optional
+        Constant desired orientation (default: ``output_reference``, i.e. zero orientation rows).
+    key_times, key_orientations : sequence, optional
+        Key frames (s; rotation matrices or Euler parameters) slerped by
+        :class:`scipy.spatial.transform.Slerp`; held constant before the first and after the
+        last key time.  Exclusive with ``orientation``.
+    """
+
+    size = 6
+    name = "pose"
+
+    def __init__(self, position, output_reference, orientation=None, key_times=None, key_orientations=None):
+        from scipy.spatial.transform import Rotation, Slerp
+        self.position = position if isinstance(position, Reference) else CallableReference(position, 3, "position")
+        if self.position.size != 3:
+            raise ShapeError(f"PosePath: the position path must have size 3, got {self.position.size}")
+        self._out = _as_rotation(output_reference, "PosePath: output_reference")
+        self._slerp = None
+        if key_times is not None or key_orientations is not None:
+            if orientation is not None:
+                raise OptionsError("PosePath: give either orientation or key_times/key_orientations")
+            kt = np.asarray(key_times, dtype=float)
+            if kt.ndim != 1 or kt.size < 2 or not np.all(np.isfinite(kt)) or np.any(np.diff(kt) <= 0):
+                raise OptionsError("PosePath: key_times must be at least 2 increasing finite times (s)")
+            if key_orientations is None or len(key_orientations) != kt.size:
+                raise OptionsError(f"PosePath: need {kt.size} key_orientations for {kt.size} key_times")
+            rots = Rotation.concatenate([_as_rotation(o, f"PosePath: key_orientations[{i}]")
+                                         for i, o in enumerate(key_orientations)])
+            self._slerp = Slerp(kt, rots)
+            self._kt = (kt[0], kt[-1])
+            self._const = None
+        else:
+            self._const = self._out if orientation is None else _as_rotation(orientation, "PosePath: orientation")
+            self._const_rows = self._rows(self._const)
+
+    def _rows(self, rot):
+        rel = (self._out.inv() * rot).as_quat()          # (x, y, z, w), scalar last
+        return 2.0 * rel[3] * rel[:3]
+
+    def orientation(self, t: float):
+        """Desired orientation at t (scipy Rotation)."""
+        if self._slerp is None:
+            return self._const
+        return self._slerp(min(max(float(t), self._kt[0]), self._kt[1]))
+
+    def _eval(self, t):
+        rows = self._const_rows if self._slerp is None else self._rows(self.orientation(t))
+        return np.concatenate([self.position(t), rows])
+
+
+class JointTrajectory(Reference):
+    """Joint-space reference through waypoints: a SciPy spline per joint (rad or m).
+
+    Parameters
+    ----------
+    times : array_like (N,)
+        Increasing knot times (s), N >= 2.
+    waypoints : array_like (N, k)
+        Joint values at the knots.
+    kind : {"cubic", "quintic"}
+        ``"cubic"``: :class:`scipy.interpolate.CubicSpline` with zero end velocities (clamped);
+        ``"quintic"``: :func:`scipy.interpolate.make_interp_spline` of degree 5 with zero end
+        velocities and accelerations.
+    Before the first and after the last knot the trajectory holds the end values.
+    """
+
+    name = "joint trajectory"
+
+    def __init__(self, times, waypoints, kind: str = "cubic"):
+        from scipy.interpolate import CubicSpline, make_interp_spline
+        t = np.asarray(times, dtype=float)
+        W = np.asarray(waypoints, dtype=float)
+        if t.ndim != 1 or t.size < 2 or not np.all(np.isfinite(t)) or np.any(np.diff(t) <= 0):
+            raise OptionsError("JointTrajectory: times must be at least 2 increasing finite times (s)")
+        if W.ndim == 1:
+            W = W[:, None]
+        if W.ndim != 2 or W.shape[0] != t.size or not np.all(np.isfinite(W)):
+            raise ShapeError(f"JointTrajectory: waypoints must be finite with shape ({t.size}, k), got "
+                             f"{np.shape(waypoints)}")
+        if kind == "cubic":
+            self._spline = CubicSpline(t, W, bc_type="clamped")
+        elif kind == "quintic":
+            if t.size < 2:
+                raise OptionsError("JointTrajectory: a quintic needs at least 2 knots")
+            z = [(1, np.zeros(W.shape[1])), (2, np.zeros(W.shape[1]))]
+            self._spline = make_interp_spline(t, W, k=5, bc_type=(z, z))
+        else:
+            raise OptionsError(f"JointTrajectory: kind must be 'cubic' or 'quintic', got {kind!r}")
+        self.kind = kind
+        self.times = t
+        self.size = W.shape[1]
+
+    def _eval(self, t):
+        return self._spline(min(max(t, self.times[0]), self.times[-1]))
+
+    def derivative(self, t: float, order: int = 1) -> np.ndarray:
+        """d^order y~/dt^order at t (zero outside the knot interval)."""
+        if t < self.times[0] or t > self.times[-1]:
+            return np.zeros(self.size)
+        return np.asarray(self._spline(t, order), dtype=float)
+
+
+class ConstantReference(Reference):
+    """A constant y~ (e.g. a nominal posture)."""
+
+    name = "constant"
+
+    def __init__(self, value):
+        v = np.asarray(value, dtype=float).ravel()
+        if v.size == 0 or not np.all(np.isfinite(v)):
+            raise OptionsError("ConstantReference needs finite values")
+        self.value = v
+        self.size = v.size
+
+    def _eval(self, t):
+        return self.value
+
+
+class StackedReference(Reference):
+    """The concatenation (r1 + r2 + ...,) of references, in order (e.g. a pose and a posture)."""
+
+    name = "stacked"
+
+    def __init__(self, *parts):
+        if not parts or not all(isinstance(p, Reference) for p in parts):
+            raise OptionsError("StackedReference needs Reference parts")
+        self.parts = parts
+        self.size = sum(p.size for p in parts)
+
+    def _eval(self, t):
+        return np.concatenate([p(t) for p in self.parts])
 
 
 _REFS = {"circle": Circle, "random": RandomPath, "helix": Helix}

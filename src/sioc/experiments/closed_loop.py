@@ -53,7 +53,8 @@ def check_pairing(controller, plant) -> None:
 def run_closed_loop(controller, plant, t_final: float, *, reference=None, disturbance=None,
                     spectral_radius_every: int = 0, progress: bool = False,
                     desc: str | None = None, metadata: dict | None = None,
-                    raise_on_failure: bool = False, check_eta: bool = True) -> Result:
+                    raise_on_failure: bool = False, check_eta: bool = True,
+                    error_threshold: float | None = None, error_after: float = 0.0) -> Result:
     """Run ``controller`` against ``plant`` from the plant's initial state to ``t_final``.
 
     Parameters
@@ -81,6 +82,11 @@ def run_closed_loop(controller, plant, t_final: float, *, reference=None, distur
     check_eta : bool
         Check the plant's eta against its model's highest natural frequency
         (:func:`sioc.integrators.simulate.check_step_size`).
+    error_threshold : float, optional
+        Degradation criterion: if any |y_i - y~_i| (units of the output row: m, rad) exceeds
+        it at a sample time t >= ``error_after`` (s), a run that otherwise completed ends
+        with status ``degraded`` and a message naming the row, the time and the value
+        (``metadata["degraded"]`` holds them).  None (default): no criterion.
 
     Returns
     -------
@@ -93,6 +99,13 @@ def run_closed_loop(controller, plant, t_final: float, *, reference=None, distur
         holds type, step, time, residual and iterations of the error.
     """
     check_pairing(controller, plant)
+    if error_threshold is not None:
+        if isinstance(error_threshold, bool) or not isinstance(error_threshold, (int, float)) \
+                or not (math.isfinite(error_threshold) and error_threshold > 0):
+            raise OptionsError(f"error_threshold must be a finite number > 0 (units of the outputs), "
+                               f"got {error_threshold!r}")
+        if not (isinstance(error_after, (int, float)) and math.isfinite(error_after)):
+            raise OptionsError(f"error_after must be a finite time (s), got {error_after!r}")
     if spectral_radius_every and not hasattr(controller, "psi_spectral_radius"):
         raise OptionsError(f"spectral_radius_every needs a controller with psi_spectral_radius; "
                            f"{controller.name!r} has none")
@@ -186,11 +199,29 @@ def run_closed_loop(controller, plant, t_final: float, *, reference=None, distur
               else Status.COMPLETED)
     message = ("" if status == Status.COMPLETED else f"{type(failure).__name__}: {failure}" if failure is not None
                else f"interrupted (KeyboardInterrupt) after step {last}")
+    degraded = None
+    if status == Status.COMPLETED and error_threshold is not None and r:
+        window = t[sl] >= error_after - 1e-12 * max(1.0, abs(error_after))
+        absd = np.where(window[:, None], np.abs(err), 0.0)
+        absd = np.where(np.isnan(absd), np.inf, absd)
+        j, i = np.unravel_index(int(np.argmax(absd)), absd.shape)
+        if absd[j, i] > error_threshold:
+            over = np.flatnonzero(np.any(absd > error_threshold, axis=1))
+            names = [nm for o in cm.model.outputs for nm in ([o.name] * o.size)]
+            degraded = {"row": int(i), "output": names[i] if i < len(names) else str(i),
+                        "first_time": float(t[over[0]]), "worst_time": float(t[j]),
+                        "worst_error": float(absd[j, i]), "threshold": float(error_threshold)}
+            status = Status.DEGRADED
+            message = (f"tracking error exceeded error_threshold = {error_threshold:.3g}: |y - y~| of output "
+                       f"row {i} ({degraded['output']!r}) first above it at t = {t[over[0]]:.6g} s, worst "
+                       f"{absd[j, i]:.3e} at t = {t[j]:.6g} s")
     meta = {"model": cm.model.name, "controller": controller.name, "plant": plant.name, "eta": eta,
             "t_final": float(t_final), "steps": last, "status": status, "message": message, "wall_time_s": wall,
             "bound_violations": int(viol[sl].sum())}
     if failure is not None:
         meta["failure"] = failure_metadata(failure)
+    if degraded is not None:
+        meta["degraded"] = degraded
     meta.update(metadata or {})
     arrays = {"t": t[sl], "q": Q[sl], "p": P[sl], "y": y, "y_ref": yref, "error": err,
                   "u": U[sl], "sigma": sig, "iterations": its[sl], "pivots": piv[sl], "phi_max": phi[sl],

@@ -1,0 +1,311 @@
+"""Track a Cartesian pose path with the IOC on a user's robot (issue 9, part 6).
+
+:func:`track` loads a URDF or MJCF file (or takes a :class:`~sioc.model.Model`), adds a
+:class:`~sioc.model.FrameOutput` on the named frame (its reference orientation is the frame's
+orientation at the start posture, so the orientation rows are ``sin(theta) a`` of the
+orientation error, well away from their branch at theta = pi/2), starts on the path at rest
+in the joints' start posture plus the path's velocity, and runs the
+:class:`~sioc.controllers.ioc.SymplecticIOC` against the internal plant and against MuJoCo
+(:class:`~sioc.plants.MujocoPlant`), under the model's input bounds (a URDF's effort limits).
+Each run is written as a Result, with a figure of the position / orientation error (log
+scale, m and rad), the inputs with their bounds (N m) and, with a posture task, the posture
+deviation (rad).  ``sioc track MODEL_FILE --frame tool0 --path circle`` is the same from the
+command line.
+
+:func:`run_tracking` is the model-agnostic part (a compiled model, a reference, an initial
+state), used by the examples.
+"""
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+import numpy as np
+
+from ..compiled import compile_model, consistent_initial_state
+from ..compiled.initial_state import InitialState
+from ..compiled.inverse_kinematics import output_rates_to_velocities
+from ..compiled.joint_reference import reference_derivatives
+from ..compiled.joint_space import joint_space_model
+from ..controllers.ioc import IOCOptions, SymplecticIOC
+from ..controllers.references import CirclePath3D, PosePath
+from ..errors import OptionsError, WorkspaceError
+from ..integrators import StepOptions
+from ..model import FrameOutput, JointOutput, PointOutput
+from ..model import quaternion as quat
+from .closed_loop import run_closed_loop
+
+__all__ = ["joint_state", "run_tracking", "track", "output_row_kinds", "load_model_file"]
+
+
+def joint_state(cm, theta, theta_dot=None, *, reference=None, t0: float = 0.0) -> InitialState:
+    """A consistent DAE state of a revolute tree from joint angles (rad, zero at the model's q0).
+
+    Parameters
+    ----------
+    cm : CompiledModel
+        A tree of revolute joints (:class:`sioc.compiled.joint_space.JointSpaceModel`).
+    theta : array_like (k,)
+        Joint angles (rad) of :func:`sioc.compiled.joint_coordinates.revolute_joints`.
+    theta_dot : array_like (k,), optional
+        Joint rates (rad/s); default zero.  Exclusive with ``reference``.
+    reference : callable, optional
+        y~(t) (r,): the velocities are then the minimum-norm qdot with y_q qdot = dy~/dt(t0)
+        (5-point differences), so that a run starts on the path with the path's velocity.
+    """
+    js = joint_space_model(cm)
+    theta = np.asarray(theta, dtype=float)
+    if theta.shape != (js.k,):
+        raise OptionsError(f"joint_state: theta must have {js.k} entries for the joints {list(js.joints)}, "
+                           f"got shape {theta.shape}")
+    thd = np.zeros(js.k) if theta_dot is None else np.asarray(theta_dot, dtype=float)
+    q, qd = js.dae_from_state(np.concatenate([theta, thd]))
+    if reference is not None:
+        if theta_dot is not None:
+            raise OptionsError("joint_state: give theta_dot or reference, not both")
+        _, yd, _ = reference_derivatives(reference, t0)
+        qd = output_rates_to_velocities(cm, q, yd, t0)
+    return consistent_initial_state(cm, q, qd, t0)
+
+
+def output_row_kinds(model) -> list[str]:
+    """Kind of every output row: 'position' (m), 'orientation' (rad), 'joint' (rad or m)."""
+    kinds = []
+    for o in model.outputs:
+        if isinstance(o, FrameOutput):
+            kinds += (["position"] * 3 if o.parts in ("pose", "position") else []) + \
+                     (["orientation"] * 3 if o.parts in ("pose", "orientation") else [])
+        elif isinstance(o, JointOutput):
+            kinds.append("joint")
+        else:
+            kinds += ["position"] * o.size
+    return kinds
+
+
+def _summary(res, controller, cm, after: float) -> dict:
+    """Error figures of one run: worst norms after ``after`` s, bound violations, posture."""
+    kinds = np.array(output_row_kinds(cm.model))
+    w = res.t >= after - 1e-12
+    out = {"status": str(res.status), "message": res.message, "after_s": after,
+           "bound_violations": int(np.sum(res.bound_violations)), "steps": int(len(res.t) - 1)}
+    err = np.asarray(res.error)
+    for kind, key in (("position", "position_error_m"), ("orientation", "orientation_error_rad"),
+                      ("joint", "joint_error")):
+        rows = kinds == kind
+        if rows.any() and w.any():
+            e = np.linalg.norm(err[w][:, rows], axis=1)
+            if kind == "orientation":     # the rows are sin(theta) a of the orientation error
+                e = np.arcsin(np.minimum(e, 1.0))
+            out[key] = float(np.max(e))
+    cpu = np.asarray(res.cpu_s)[1:]
+    out["step_time_us_median"] = float(np.nanmedian(cpu) * 1e6) if cpu.size else float("nan")
+    lo, hi = controller.u_min, controller.u_max
+    out["saturated_fraction"] = float(np.mean(np.any((np.abs(res.u[1:] - hi) < 1e-9) |
+                                                     (np.abs(res.u[1:] - lo) < 1e-9), axis=1)))
+    if controller.posture_joints:
+        r = cm.sizes.r
+        full = np.array([np.array(controller.model.output(q)).ravel()[r:] for q in res.q])
+        dev = np.abs(full - controller.posture_nominal)
+        out["posture_deviation_rad"] = float(dev.max())
+        out["posture_joints"] = list(controller.posture_joints)
+    out["output_rank"] = int(controller.output_rank)
+    return out
+
+
+def _figure(res, controller, cm, summary, path: Path, title: str) -> Path:
+    from .plots import plt, save
+    kinds = np.array(output_row_kinds(cm.model))
+    t = res.t
+    panels = [k for k in ("position", "orientation", "joint") if (kinds == k).any()]
+    has_posture = bool(controller.posture_joints)
+    n = len(panels) + 1 + int(has_posture)
+    fig, axes = plt().subplots(n, 1, figsize=(7.5, 2.3 * n), sharex=True)
+    axes = np.atleast_1d(axes)
+    units = {"position": "m", "orientation": "rad", "joint": "rad or m"}
+    for ax, k in zip(axes, panels):
+        e = np.linalg.norm(res.error[:, kinds == k], axis=1)
+        ax.semilogy(t, np.maximum(e, 1e-16), lw=1)
+        ax.set_ylabel(f"|{k} error| ({units[k]})")
+        ax.axvline(summary["after_s"], color="0.6", ls=":", lw=1)
+        ax.grid(True, which="both", alpha=0.3)
+    ax = axes[len(panels)]
+    lo, hi = controller.u_min, controller.u_max
+    for i in range(res.u.shape[1]):
+        line, = ax.plot(t[1:], res.u[1:, i], lw=1, label=f"u{i + 1}")
+        for b in (lo[i], hi[i]):
+            if np.isfinite(b):
+                ax.axhline(b, color=line.get_color(), ls="--", lw=0.6)
+    ax.set_ylabel("input u (N m or N)\n(dashed: bounds)")
+    ax.legend(fontsize=6, ncol=min(7, res.u.shape[1]), loc="upper right")
+    ax.grid(True, alpha=0.3)
+    if has_posture:
+        ax = axes[-1]
+        r = cm.sizes.r
+        full = np.array([np.array(controller.model.output(q)).ravel()[r:] for q in res.q])
+        for i, j in enumerate(controller.posture_joints):
+            ax.plot(t, full[:, i] - controller.posture_nominal[i], lw=1, label=j)
+        ax.axhline(0.1, color="k", ls="--", lw=0.6); ax.axhline(-0.1, color="k", ls="--", lw=0.6)
+        ax.set_ylabel("posture - nominal (rad)\n(dashed: +-0.1)")
+        ax.legend(fontsize=6, ncol=4)
+        ax.grid(True, alpha=0.3)
+    axes[-1].set_xlabel("t (s)")
+    axes[0].set_title(title, fontsize=9)
+    return save(fig, path)
+
+
+def run_tracking(cm, reference, initial: InitialState, options: IOCOptions | None = None, *,
+                 t_final: float = 4.0, plants=("internal", "mujoco"), out=None, after: float = 1.0,
+                 error_threshold: float | None = 1e-3, mujoco_substeps: int = 10, progress: bool = False,
+                 name: str | None = None) -> dict:
+    """Run the IOC on ``cm`` tracking ``reference`` from ``initial`` against each plant.
+
+    Parameters
+    ----------
+    cm : CompiledModel
+        Controller and plant model (its outputs are the tracked rows).
+    reference : Reference
+        y~(t) (r,).
+    initial : InitialState
+        Start state (on the path: see :func:`joint_state`).
+    options : IOCOptions
+        Weights, bounds (default: the model's ``input_bounds`` when they exist), eta.
+    t_final : float
+        End time (s).
+    plants : sequence of {"internal", "mujoco"}
+        The internal symplectic plant (same model, eps 1e-10) and/or MuJoCo (RK4,
+        ``mujoco_substeps`` steps per sampling period, ctrlrange = the bounds).
+    out : path, optional
+        Folder for ``<plant>.json/.npz`` Results, ``<plant>.png`` figures and ``summary.json``.
+    after : float
+        Start (s) of the window of the error figures.
+    error_threshold : float, optional
+        The degradation criterion of :func:`run_closed_loop` (after ``after``).
+
+    Returns
+    -------
+    dict plant -> (Result, summary dict)
+    """
+    opts = options if options is not None else IOCOptions()
+    name = name or cm.model.name
+    runs = {}
+    for plant_name in plants:
+        ctrl = SymplecticIOC(cm, reference, opts)
+        if plant_name == "internal":
+            from ..plants import InternalPlant
+            plant = InternalPlant(cm, StepOptions(eta=opts.eta, eps=1e-10, max_iter=50), initial_state=initial)
+        elif plant_name == "mujoco":
+            from ..plants import MujocoPlant
+            bound = np.maximum(np.abs(ctrl.u_min), np.abs(ctrl.u_max))
+            plant = MujocoPlant(cm, eta=opts.eta, substeps=mujoco_substeps, initial_state=initial, u_bound=bound)
+        else:
+            raise OptionsError(f"unknown plant {plant_name!r}; valid: 'internal', 'mujoco'")
+        res = run_closed_loop(ctrl, plant, t_final, progress=progress, error_threshold=error_threshold,
+                              error_after=after, metadata={"experiment": "track", "robot": name})
+        summary = _summary(res, ctrl, cm, after)
+        summary.update(Q_hat=_weight(opts.Q_hat), R_hat=_weight(opts.R_hat), Qv_hat=_weight(opts.Qv_hat),
+                       eta=opts.eta, posture_weight=opts.posture_weight, t_final=float(t_final))
+        runs[plant_name] = (res, summary)
+        if out is not None:
+            folder = Path(out)
+            folder.mkdir(parents=True, exist_ok=True)
+            res.save(folder / plant_name)
+            _figure(res, ctrl, cm, summary, folder / f"{plant_name}.png",
+                    f"{name}: IOC on the {plant_name} plant, status {res.status}")
+    if out is not None:
+        (Path(out) / "summary.json").write_text(json.dumps({k: v[1] for k, v in runs.items()}, indent=2,
+                                                           default=str))
+    return runs
+
+
+def _weight(w):
+    a = np.asarray(w, dtype=float)
+    return float(a) if a.ndim == 0 else a.tolist()
+
+
+def load_model_file(path, *, locked_joints=None):
+    """A Model from a ``.urdf`` or MJCF (``.xml``/``.mjcf``) file."""
+    from ..model.mjcf_import import load_mjcf
+    from ..model.urdf import load_urdf
+    p = Path(path)
+    if p.suffix.lower() == ".urdf":
+        return load_urdf(p, locked_joints=locked_joints)
+    if locked_joints:
+        raise OptionsError("locked_joints applies to URDF files only")
+    return load_mjcf(p)
+
+
+def track(model, frame: str, *, path: str = "circle", radius: float = 0.1, period: float = 4.0,
+          normal=(0.0, 0.5, 1.0), q0=None, t_final: float = 4.0, plants=("internal", "mujoco"),
+          options: IOCOptions | None = None, out=None, after: float = 1.0,
+          error_threshold: float | None = 1e-3, locked_joints=None, mujoco_substeps: int = 10,
+          progress: bool = False) -> dict:
+    """Track a pose path of frame ``frame`` of a robot with the IOC (module docstring).
+
+    Parameters
+    ----------
+    model : path or Model
+        A URDF / MJCF file or a sioc Model (a tree of revolute joints with JointTorque motors).
+    frame : str
+        Name in ``model.frames`` (e.g. ``"tool0"``) or a body name.
+    path : {"circle", "hold"}
+        ``"circle"``: the frame's origin runs a circle of ``radius`` (m) and ``period`` (s) in
+        the plane of normal ``normal`` (tilted by default) through its start point, at constant
+        orientation; ``"hold"``: the start pose.
+    q0 : array_like (k,), optional
+        Start posture: joint values (rad) of the revolute joints, zero = the file's zero
+        configuration (default).
+    options : IOCOptions, optional
+        Default: Q_hat = 1e13, Qv_hat = 0, R_hat = 1, eta = 2 ms, bounds = the model's
+        ``input_bounds`` (a URDF's effort limits; +-inf where unbounded).
+    Other parameters as in :func:`run_tracking`.
+
+    Returns
+    -------
+    dict plant -> (Result, summary)
+    """
+    from ..model import Model
+    if not isinstance(model, Model):
+        model = load_model_file(model, locked_joints=locked_joints)
+    if model.outputs:
+        raise OptionsError(f"model {model.name!r} already has outputs {[o.name for o in model.outputs]}; "
+                           "track adds the frame output itself")
+    frames = getattr(model, "frames", {}) or {}
+    if frame in frames:
+        fr = frames[frame]
+        body, point, rot = fr.body, np.asarray(fr.position, float), np.asarray(fr.rotation, float)
+    else:
+        try:
+            model.body(frame)
+        except Exception:
+            raise OptionsError(f"model {model.name!r} has no frame or body {frame!r}; frames: "
+                               f"{sorted(frames)}") from None
+        body, point, rot = frame, np.zeros(3), np.eye(3)
+    cm0 = compile_model(model)
+    js = joint_space_model(cm0)
+    theta0 = np.zeros(js.k) if q0 is None else np.asarray(q0, dtype=float)
+    if theta0.shape != (js.k,):
+        raise OptionsError(f"q0 must have {js.k} entries (joints {list(js.joints)}), got shape {theta0.shape}")
+    q, _ = js.dae_from_state(np.concatenate([theta0, np.zeros(js.k)]))
+    i = cm0.model.body_index(body)
+    e = q[7 * i + 3:7 * i + 7]
+    R_frame = quat.rotation_matrix(e / np.linalg.norm(e)) @ rot
+    p_frame = q[7 * i:7 * i + 3] + quat.rotation_matrix(e / np.linalg.norm(e)) @ point
+    model.add_output(FrameOutput(f"{frame}_pose", body, point, rot, R_frame))
+    cm = compile_model(model)
+    if path == "circle":
+        pos = CirclePath3D.through(p_frame, radius, period, normal)
+    elif path == "hold":
+        pos = CirclePath3D.through(p_frame, radius, 1e300, normal)    # a constant point, numerically
+    else:
+        raise OptionsError(f"unknown path {path!r}; valid: 'circle', 'hold'")
+    ref = PosePath(pos, R_frame)
+    init = joint_state(cm, theta0, reference=ref)
+    y0 = np.array(cm.output(init.q)).ravel()
+    if np.abs(y0 - ref(0.0)).max() > 1e-9:
+        raise WorkspaceError(f"start pose of {frame!r} is off the path by {np.abs(y0 - ref(0.0)).max():.2e}")
+    if options is None:
+        lo, hi = getattr(model, "input_bounds", None) or (-np.inf, np.inf)
+        options = IOCOptions(Q_hat=1e13, R_hat=1.0, u_min=lo, u_max=hi, eta=0.002)
+    return run_tracking(cm, ref, init, options, t_final=t_final, plants=plants, out=out, after=after,
+                        error_threshold=error_threshold, mujoco_substeps=mujoco_substeps, progress=progress,
+                        name=model.name)
