@@ -18,7 +18,8 @@ import numpy as np
 import sioc
 from sioc.controllers.ioc import IOCOptions
 from sioc.controllers.references import Circle
-from sioc.experiments.track import joint_state, run_tracking
+from sioc.controllers.ioc import posture_joints
+from sioc.experiments.track import joint_state, nominal_posture, run_tracking
 from sioc.model import JointTorque, Model, PointOutput, RigidBody
 from sioc.model import quaternion as quat
 
@@ -55,9 +56,12 @@ def main(argv=None) -> dict:
     radius, omega = 0.1, 2 * np.pi / 4.0
     ref = Circle(radius=radius, omega=omega, phase=0.0, center=(tip[0] - radius, tip[1]))
     init = joint_state(cm, THETA0, reference=ref)
-    opts = IOCOptions(Q_hat=1e13, R_hat=1.0, u_min=-60.0, u_max=60.0, eta=0.002,
-                      posture=False if a.no_posture else "auto")
     t_final = 1.2 if a.quick else 4.0
+    # posture task (default "auto": on, since rank 2 < m = 3); its nominal follows the path's
+    # least-change inverse kinematics, so the posture rows do not contradict the point path
+    nominal = None if a.no_posture else nominal_posture(cm, ref, init, t_final, posture_joints(cm.model))
+    opts = IOCOptions(Q_hat=1e13, R_hat=1.0, u_min=-60.0, u_max=60.0, eta=0.002,
+                      posture=False if a.no_posture else "auto", posture_nominal=nominal)
     runs = run_tracking(cm, ref, init, opts, t_final=t_final, plants=("internal",), out=Path(a.out),
                         after=1.0)
     for name, (res, summary) in runs.items():

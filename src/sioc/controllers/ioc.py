@@ -164,14 +164,20 @@ class IOCOptions:
         when the output sensitivity has rank < m, ``True`` always, ``False`` never (a
         RuntimeWarning names the rank and m when the rank is deficient).
     posture_weight : float
-        Weight (per rad^2 or m^2 of joint error) of the posture rows in Q (>= 0).  Default 1e6,
-        1e-6 of the default Q_hat: it moves the tracked outputs by about posture_weight /
-        Q_hat times the posture error.
+        Weight (per rad^2 or m^2 of joint error) of the posture rows in Q (>= 0).  Default 1e8,
+        1e-4 of the default Q_hat (measured: on the Panda pose circle 1e6 lets the self-motion
+        drift 1.3 rad, 1e7 0.06 rad, 1e8 0.005 rad, with the pose error unchanged at 2.7e-6 m;
+        a constant nominal that the path contradicts moves the tracked outputs by about
+        posture_weight / Q_hat times the posture error - 1.4e-5 m on the 3-link arm circle).
     posture_damping : float
-        Weight of the posture rows in Qv (damping of the joint velocities, >= 0; default 0).
-    posture_nominal : array (k,), optional
-        Nominal joint coordinates (rad or m, zero at the model's q0) of :func:`posture_joints`;
-        default: those of the state given to ``reset``.
+        Weight of the posture rows in Qv (damping of the joint velocities toward the nominal's,
+        >= 0; default 1e3: holding a point with the 3-link arm it lowers the peak null-space
+        joint rate from 0.9 to 0.06 rad/s, the error unchanged).
+    posture_nominal : array (k,) or callable, optional
+        Nominal joint coordinates (rad or m, zero at the model's q0) of :func:`posture_joints`,
+        constant or a function of time t (s) -> (k,) (e.g. a
+        :class:`~sioc.controllers.references.JointTrajectory` of the path's inverse kinematics);
+        default: the constant coordinates of the state given to ``reset``.
     max_projection : float
         Largest accepted correction |q_projected - q| (Euclidean, units of q) of a measured q
         that is off the manifold; a larger one (a corrupted or wrong measurement, which would
@@ -195,7 +201,7 @@ class IOCOptions:
     max_projection: float = MAX_PROJECTION
     allow_large_projection: bool = False
     posture: object = "auto"
-    posture_weight: float = 1e6
+    posture_weight: float = 1e8
     posture_damping: float = 1e3
     posture_nominal: object = None
 
@@ -230,7 +236,7 @@ class IOCOptions:
             v = getattr(self, name)
             if isinstance(v, bool) or not isinstance(v, (int, float)) or not (math.isfinite(v) and v >= 0):
                 raise OptionsError(f"{name} must be a finite number >= 0, got {v!r}")
-        if self.posture_nominal is not None:
+        if self.posture_nominal is not None and not callable(self.posture_nominal):
             try:
                 a = np.asarray(self.posture_nominal, dtype=float)
             except (TypeError, ValueError):
@@ -309,7 +315,13 @@ class SymplecticIOC:
         if o.posture is True or (o.posture == "auto" and self.output_rank < sz.m):
             self.posture_joints = posture_joints(model.model)
             k = len(self.posture_joints)
-            if o.posture_nominal is not None and np.size(o.posture_nominal) != k:
+            self._posture_fun = o.posture_nominal if callable(o.posture_nominal) else None
+            if self._posture_fun is not None:
+                k_fun = np.size(self._posture_fun(0.0))
+                if k_fun != k:
+                    raise OptionsError(f"posture_nominal(t) returns {k_fun} entries; the posture joints are "
+                                       f"{self.posture_joints} ({k})")
+            elif o.posture_nominal is not None and np.size(o.posture_nominal) != k:
                 raise OptionsError(f"posture_nominal has {np.size(o.posture_nominal)} entries; the posture "
                                    f"joints are {self.posture_joints} ({k})")
             model = compile_model(with_posture_outputs(model.model, self.posture_joints))
@@ -317,12 +329,13 @@ class SymplecticIOC:
             Qc[sz.r:, sz.r:] = o.posture_weight * np.eye(k)
             Qvc = np.zeros_like(Qc); Qvc[:sz.r, :sz.r] = self.Qv
             Qvc[sz.r:, sz.r:] = o.posture_damping * np.eye(k)
-            self._posture_value = (np.zeros(k) if o.posture_nominal is None
-                                   else np.asarray(o.posture_nominal, dtype=float).copy())
+            self._posture_value = (np.asarray(o.posture_nominal, dtype=float).copy()
+                                   if o.posture_nominal is not None and self._posture_fun is None else np.zeros(k))
             user_ref, r_user = self.reference, sz.r
 
             def internal(t, _ref=user_ref, _self=self):
-                return np.concatenate([_ref(t), _self._posture_value])
+                post = _self._posture_value if _self._posture_fun is None else _self._posture_fun(t)
+                return np.concatenate([_ref(t), post])
             self._ref_internal = make_reference(internal, sz.r + k)
             sz = model.sizes
         elif self.output_rank < sz.m:
@@ -387,10 +400,12 @@ class SymplecticIOC:
             q = np.asarray(state.q, dtype=float)
             self._posture_value[:] = np.array(self.model.output(q)).ravel()[self.user_model.sizes.r:]
 
-    @property
-    def posture_nominal(self) -> np.ndarray | None:
-        """Nominal coordinates (k,) of :attr:`posture_joints` (None without the posture task)."""
-        return self._posture_value.copy() if self.posture_joints else None
+    def posture_nominal(self, t: float = 0.0) -> np.ndarray | None:
+        """Nominal coordinates (k,) of :attr:`posture_joints` at t (s) (None without the posture task)."""
+        if not self.posture_joints:
+            return None
+        return (self._posture_value.copy() if self._posture_fun is None
+                else np.asarray(self._posture_fun(t), dtype=float).ravel())
 
     def _measured(self, t: float, state) -> None:
         sz = self.sizes

@@ -329,7 +329,8 @@ class JointTrajectory(Reference):
     waypoints : array_like (N, k)
         Joint values at the knots.
     kind : {"cubic", "quintic"}
-        ``"cubic"``: :class:`scipy.interpolate.CubicSpline` with zero end velocities (clamped);
+        ``"cubic"``: :class:`scipy.interpolate.CubicSpline` with boundary condition ``bc_type``
+        (default ``"clamped"``: zero end velocities; ``"not-a-knot"`` to sample a moving path);
         ``"quintic"``: :func:`scipy.interpolate.make_interp_spline` of degree 5 with zero end
         velocities and accelerations.
     Before the first and after the last knot the trajectory holds the end values.
@@ -337,7 +338,7 @@ class JointTrajectory(Reference):
 
     name = "joint trajectory"
 
-    def __init__(self, times, waypoints, kind: str = "cubic"):
+    def __init__(self, times, waypoints, kind: str = "cubic", bc_type="clamped"):
         from scipy.interpolate import CubicSpline, make_interp_spline
         t = np.asarray(times, dtype=float)
         W = np.asarray(waypoints, dtype=float)
@@ -349,7 +350,10 @@ class JointTrajectory(Reference):
             raise ShapeError(f"JointTrajectory: waypoints must be finite with shape ({t.size}, k), got "
                              f"{np.shape(waypoints)}")
         if kind == "cubic":
-            self._spline = CubicSpline(t, W, bc_type="clamped")
+            try:
+                self._spline = CubicSpline(t, W, bc_type=bc_type)
+            except ValueError as exc:
+                raise OptionsError(f"JointTrajectory: bad bc_type {bc_type!r}: {exc}") from None
         elif kind == "quintic":
             if t.size < 2:
                 raise OptionsError("JointTrajectory: a quintic needs at least 2 knots")

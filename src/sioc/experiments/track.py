@@ -18,6 +18,7 @@ state), used by the examples.
 from __future__ import annotations
 
 import json
+from dataclasses import replace
 from pathlib import Path
 
 import numpy as np
@@ -105,7 +106,7 @@ def _summary(res, controller, cm, after: float) -> dict:
     if controller.posture_joints:
         r = cm.sizes.r
         full = np.array([np.array(controller.model.output(q)).ravel()[r:] for q in res.q])
-        dev = np.abs(full - controller.posture_nominal)
+        dev = np.abs(full - np.array([controller.posture_nominal(tt) for tt in res.t]))
         out["posture_deviation_rad"] = float(dev.max())
         out["posture_joints"] = list(controller.posture_joints)
     out["output_rank"] = int(controller.output_rank)
@@ -142,8 +143,9 @@ def _figure(res, controller, cm, summary, path: Path, title: str) -> Path:
         ax = axes[-1]
         r = cm.sizes.r
         full = np.array([np.array(controller.model.output(q)).ravel()[r:] for q in res.q])
+        nominal = np.array([controller.posture_nominal(tt) for tt in t])
         for i, j in enumerate(controller.posture_joints):
-            ax.plot(t, full[:, i] - controller.posture_nominal[i], lw=1, label=j)
+            ax.plot(t, full[:, i] - nominal[:, i], lw=1, label=j)
         ax.axhline(0.1, color="k", ls="--", lw=0.6); ax.axhline(-0.1, color="k", ls="--", lw=0.6)
         ax.set_ylabel("posture - nominal (rad)\n(dashed: +-0.1)")
         ax.legend(fontsize=6, ncol=4)
@@ -215,6 +217,23 @@ def run_tracking(cm, reference, initial: InitialState, options: IOCOptions | Non
         (Path(out) / "summary.json").write_text(json.dumps({k: v[1] for k, v in runs.items()}, indent=2,
                                                            default=str))
     return runs
+
+
+def nominal_posture(cm, reference, initial: InitialState, t_final: float, joints, dt: float = 0.02):
+    """The path's least-change inverse kinematics as a joint trajectory (rad) of ``joints``.
+
+    :func:`sioc.compiled.joint_reference.joint_space_reference` solves the IK of ``reference``
+    on a grid of ``dt`` s from ``initial.q`` with continuation (the minimum-norm Newton step
+    leaves the self-motion where the previous sample had it); the joint angles become a
+    :class:`JointTrajectory` (not-a-knot cubic splines).  Used as the moving nominal of the
+    posture task of a redundant robot, whose joints must move with the path.
+    """
+    from ..compiled.joint_reference import joint_space_reference
+    from ..controllers.references import JointTrajectory
+    grid = np.arange(0.0, t_final + 2 * dt, dt)
+    jr = joint_space_reference(cm, reference, grid, q_guess=initial.q)
+    idx = [list(jr.joints).index(j) for j in joints]
+    return JointTrajectory(jr.t, jr.theta[:, idx], bc_type="not-a-knot")
 
 
 def _weight(w):
@@ -306,6 +325,11 @@ def track(model, frame: str, *, path: str = "circle", radius: float = 0.1, perio
     if options is None:
         lo, hi = getattr(model, "input_bounds", None) or (-np.inf, np.inf)
         options = IOCOptions(Q_hat=1e13, R_hat=1.0, u_min=lo, u_max=hi, eta=0.002)
+    if options.posture is not False and options.posture_nominal is None and path != "hold":
+        from ..controllers.ioc import output_sensitivity_rank, posture_joints
+        if options.posture is True or output_sensitivity_rank(cm) < cm.sizes.m:
+            options = replace(options, posture_nominal=nominal_posture(cm, ref, init, t_final,
+                                                                       posture_joints(cm.model)))
     return run_tracking(cm, ref, init, options, t_final=t_final, plants=plants, out=out, after=after,
                         error_threshold=error_threshold, mujoco_substeps=mujoco_substeps, progress=progress,
                         name=model.name)
