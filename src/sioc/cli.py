@@ -232,6 +232,21 @@ def _cmd_cosim(args):
     return 0
 
 
+def _cmd_track(args):
+    from .controllers.ioc import IOCOptions
+    from .experiments.track import load_model_file, track
+    model = load_model_file(args.model_file, locked_joints=args.lock or None)
+    lo, hi = getattr(model, "input_bounds", None) or (-float("inf"), float("inf"))
+    opts = IOCOptions(Q_hat=args.Q_hat, Qv_hat=args.Qv_hat, R_hat=args.R_hat, u_min=lo, u_max=hi, eta=args.eta,
+                      posture=not args.no_posture and "auto")
+    t_final = min(args.t_final, 1.2) if args.quick else args.t_final
+    runs = track(model, args.frame, path=args.path, radius=args.radius, period=args.period, normal=args.normal,
+                 q0=args.q0, t_final=t_final, plants=args.plants, options=opts, out=args.run_dir,
+                 error_threshold=args.error_threshold, progress=not args.quiet)
+    print(json.dumps({k: v[1] for k, v in runs.items()}, indent=2, default=str))
+    return 0 if all(v[0].status == "completed" for v in runs.values()) else 1
+
+
 def _add_out(s, default, what):
     s.add_argument("--out", default=default, help=f"{what} (default: %(default)s)")
     s.add_argument("--overwrite", action="store_true",
@@ -280,6 +295,31 @@ def build_parser() -> argparse.ArgumentParser:
     s.add_argument("--quick", action="store_true")
     s.add_argument("--quiet", action="store_true")
     s.set_defaults(func=_cmd_cosim, run_dir_of=lambda a: Path(a.out) / a.robot, precheck=_check_mujoco)
+    s = sub.add_parser("track", help="track a pose path of a URDF / MJCF robot's frame with the IOC "
+                                     "(internal plant and MuJoCo)")
+    s.add_argument("model_file", help="a .urdf or MJCF .xml file")
+    s.add_argument("--frame", required=True, help="frame (link) to track, e.g. tool0")
+    s.add_argument("--path", choices=("circle", "hold"), default="circle",
+                   help="circle through the start pose at constant orientation, or hold it (default: %(default)s)")
+    s.add_argument("--radius", type=float, default=0.1, help="circle radius [m] (default: %(default)s)")
+    s.add_argument("--period", type=float, default=4.0, help="circle period [s] (default: %(default)s)")
+    s.add_argument("--normal", type=float, nargs=3, default=(0.0, 0.5, 1.0), metavar=("NX", "NY", "NZ"),
+                   help="normal of the circle's plane (default: %(default)s, tilted)")
+    s.add_argument("--q0", type=float, nargs="+", help="start joint angles [rad] (default: zero configuration)")
+    s.add_argument("--lock", action="append", metavar="JOINT", help="URDF joint to lock at zero (repeatable)")
+    s.add_argument("--t-final", type=float, default=4.0, help="end time [s] (default: %(default)s)")
+    s.add_argument("--eta", type=float, default=0.002, help="sampling period [s] (default: %(default)s)")
+    s.add_argument("--Q-hat", type=float, default=1e13, help="output weight (default: %(default)s)")
+    s.add_argument("--Qv-hat", type=float, default=0.0, help="output-velocity weight (default: %(default)s)")
+    s.add_argument("--R-hat", type=float, default=1.0, help="input weight (default: %(default)s)")
+    s.add_argument("--no-posture", action="store_true", help="no posture task for redundant robots")
+    s.add_argument("--plants", nargs="+", choices=("internal", "mujoco"), default=["internal", "mujoco"])
+    s.add_argument("--error-threshold", type=float, default=1e-3,
+                   help="status 'degraded' when an output error exceeds this after 1 s [m, rad] (default: %(default)s)")
+    _add_out(s, "results/track", "run directory")
+    s.add_argument("--quick", action="store_true", help="at most 1.2 s")
+    s.add_argument("--quiet", action="store_true")
+    s.set_defaults(func=_cmd_track, run_dir_of=lambda a: Path(a.out))
     return p
 
 
