@@ -234,7 +234,7 @@ def _cmd_cosim(args):
 
 def _cmd_track(args):
     from .controllers.ioc import IOCOptions
-    from .experiments.track import load_model_file, track
+    from .experiments.track import load_model_file, public, track
     model = load_model_file(args.model_file, locked_joints=args.lock or None)
     lo, hi = getattr(model, "input_bounds", None) or (-float("inf"), float("inf"))
     opts = IOCOptions(Q_hat=args.Q_hat, Qv_hat=args.Qv_hat, R_hat=args.R_hat, u_min=lo, u_max=hi, eta=args.eta,
@@ -243,7 +243,7 @@ def _cmd_track(args):
     runs = track(model, args.frame, path=args.path, radius=args.radius, period=args.period, normal=args.normal,
                  q0=args.q0, t_final=t_final, plants=args.plants, options=opts, out=args.run_dir,
                  error_threshold=args.error_threshold, progress=not args.quiet)
-    print(json.dumps({k: v[1] for k, v in runs.items()}, indent=2, default=str))
+    print(json.dumps({k: public(v[1]) for k, v in runs.items()}, indent=2, default=str))
     return 0 if all(v[0].status == "completed" for v in runs.values()) else 1
 
 

@@ -185,7 +185,7 @@ def run_tracking(cm, reference, initial: InitialState, options: IOCOptions | Non
 
     Returns
     -------
-    dict plant -> (Result, summary dict)
+    dict plant -> (Result, summary dict); ``summary["_controller"]`` is the run's controller.
     """
     opts = options if options is not None else IOCOptions()
     name = name or cm.model.name
@@ -207,6 +207,7 @@ def run_tracking(cm, reference, initial: InitialState, options: IOCOptions | Non
         summary.update(Q_hat=_weight(opts.Q_hat), R_hat=_weight(opts.R_hat), Qv_hat=_weight(opts.Qv_hat),
                        eta=opts.eta, posture_weight=opts.posture_weight, t_final=float(t_final))
         runs[plant_name] = (res, summary)
+        summary["_controller"] = ctrl        # for benchmarks / inspection; not written to JSON
         if out is not None:
             folder = Path(out)
             folder.mkdir(parents=True, exist_ok=True)
@@ -214,8 +215,8 @@ def run_tracking(cm, reference, initial: InitialState, options: IOCOptions | Non
             _figure(res, ctrl, cm, summary, folder / f"{plant_name}.png",
                     f"{name}: IOC on the {plant_name} plant, status {res.status}")
     if out is not None:
-        (Path(out) / "summary.json").write_text(json.dumps({k: v[1] for k, v in runs.items()}, indent=2,
-                                                           default=str))
+        (Path(out) / "summary.json").write_text(json.dumps({k: public(v[1]) for k, v in runs.items()},
+                                                           indent=2, default=str))
     return runs
 
 
@@ -234,6 +235,11 @@ def nominal_posture(cm, reference, initial: InitialState, t_final: float, joints
     jr = joint_space_reference(cm, reference, grid, q_guess=initial.q)
     idx = [list(jr.joints).index(j) for j in joints]
     return JointTrajectory(jr.t, jr.theta[:, idx], bc_type="not-a-knot")
+
+
+def public(summary: dict) -> dict:
+    """The JSON-serializable part of a run summary (keys not starting with '_')."""
+    return {k: v for k, v in summary.items() if not k.startswith("_")}
 
 
 def _weight(w):
