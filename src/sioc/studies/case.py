@@ -1,0 +1,280 @@
+"""One study case: a pure function of its :class:`~sioc.studies.spec.CaseParams` -> one row.
+
+:func:`run_case` builds the robot, the (possibly perturbed) plant model and the controller,
+runs :func:`sioc.experiments.run_closed_loop` with ``raise_on_failure=False`` and reduces the
+Result to a flat row of metrics.  Typed sioc errors of the run (a failed step, bad options)
+become a row with ``status = "failed"`` and the failure reason; an unavailable peer
+controller (acados outside ``.venv-peers``) a row with ``status = "skipped"`` and the reason.
+Anything else propagates, so the executor can retry the case.
+
+Compiled models are cached per worker process (:func:`compiled_model`), so a worker pays
+the C build of a perturbed model once per distinct perturbation.
+"""
+from __future__ import annotations
+
+import copy
+import dataclasses
+import functools
+import math
+import os
+import resource
+import time
+
+import numpy as np
+
+from ..errors import SiocError
+from .spec import CaseParams
+
+__all__ = ["run_case", "compiled_model", "PerturbedPlant", "ROW_METRICS"]
+
+#: metric columns of a row (besides the parameters and ``key``)
+ROW_METRICS = ("status", "message", "failure_type", "failure_step", "failure_time_s", "failure_residual",
+               "steps", "error_rms_m", "error_max_m", "saturated_fraction", "newton_iterations_mean",
+               "newton_iterations_max", "cpu_median_us", "cpu_p99_us", "wall_s", "worker_pid",
+               "worker_rss_mb", "worker_peak_rss_mb")
+
+
+def compiled_model(robot: str, mass_scale: float = 1.0, inertia_scale: float = 1.0, damping: float = 0.0,
+                   variant: str = ""):
+    """The compiled bundled ``robot``, with every body's mass times ``mass_scale``, its inertia
+    tensor times ``mass_scale * inertia_scale`` (kg m^2) and viscous damping ``damping``
+    (N m s/rad) added at every revolute joint.  Cached per process (16 models); the nominal
+    parameters return the very same object as ``compiled_model(robot)``."""
+    return _compiled(str(robot), float(mass_scale), float(inertia_scale), float(damping), str(variant))
+
+
+@functools.lru_cache(maxsize=16)
+def _compiled(robot: str, mass_scale: float, inertia_scale: float, damping: float, variant: str):
+    from ..compiled import compile_model
+    from ..model.forces import JointDamping
+    from ..robots import get_robot
+    model = get_robot(robot, **({"variant": variant} if variant else {}))
+    if (mass_scale, inertia_scale, damping) != (1.0, 1.0, 0.0):
+        model = copy.copy(model)
+        bodies = [dataclasses.replace(b, mass=b.mass * mass_scale,
+                                      inertia=np.asarray(b.inertia) * (mass_scale * inertia_scale))
+                  for b in model.bodies]
+        model.bodies[:] = bodies
+        model.name = f"{model.name}_m{mass_scale:.6g}_i{inertia_scale:.6g}_c{damping:.6g}"
+        if damping > 0:
+            for j in list(model.joints):
+                if j.kind == "revolute":
+                    model.add_force(JointDamping(f"study_damping_{j.name}", j.name, damping))
+    return compile_model(model)
+
+
+class PerturbedPlant:
+    """A :class:`~sioc.interfaces.Plant` wrapper adding actuator gain and saturation, an input
+    delay and (optionally) measurement noise to a plant.
+
+    Parameters
+    ----------
+    plant : Plant
+        The true plant.
+    gain : float
+        Applied input = gain * u (after the delay).
+    limit : float or array (m,)
+        Applied input clipped to [-limit, limit] (N m); inf: no saturation.
+    delay_steps : int
+        u computed at t_k is applied over (t_{k+delay}, t_{k+delay+1}]; zeros before.
+    noise_std : float
+        Std (m) of Gaussian noise on every measured coordinate q; qdot gets noise_std / 0.1 s.
+    seed : int
+        Seed of the noise.
+    hide_momentum : bool
+        Pass p = None to the controller (a plant with another model has another momentum).
+
+    The true states are kept in ``true_q`` (list of (n,) arrays, one per sample).
+    """
+
+    def __init__(self, plant, *, gain=1.0, limit=math.inf, delay_steps=0, noise_std=0.0, seed=0,
+                 hide_momentum=False):
+        self.plant = plant
+        self.name = f"{plant.name}*"
+        self.eta, self.model = plant.eta, plant.model
+        self.gain, self.limit = float(gain), np.asarray(limit, float)
+        self.delay_steps, self.noise_std, self.seed = int(delay_steps), float(noise_std), int(seed)
+        self.hide = bool(hide_momentum) or self.noise_std > 0
+        self.true_q = []
+        self.applied = []
+
+    @property
+    def initial(self):
+        return self.plant.initial
+
+    @property
+    def phi_max(self):
+        return self.plant.phi_max
+
+    def _measure(self, st):
+        from ..interfaces import PlantState
+        self.true_q.append(np.array(st.q))
+        q, qd = st.q, st.qdot
+        if self.noise_std > 0:
+            q = q + self.noise_std * self.rng.standard_normal(q.shape)
+            qd = qd + (self.noise_std / 0.1) * self.rng.standard_normal(qd.shape)
+        return PlantState(st.t, q, qd, None if self.hide else st.p)
+
+    def reset(self):
+        self.rng = np.random.default_rng(self.seed)
+        self.true_q, self.applied = [], []
+        self.queue = [None] * self.delay_steps
+        return self._measure(self.plant.reset())
+
+    def advance(self, u):
+        u = np.asarray(u, float)
+        self.queue.append(u)
+        ua = self.queue.pop(0)
+        ua = np.zeros_like(u) if ua is None else ua
+        ua = np.clip(self.gain * ua, -self.limit, self.limit)
+        self.applied.append(ua)
+        return self._measure(self.plant.advance(ua))
+
+
+def _paper_disturbance(robot):
+    if robot == "serial_arm":
+        from ..experiments.serial import paper_disturbance
+        return paper_disturbance
+    return None
+
+
+def _reference(p: CaseParams):
+    from ..controllers.references import Circle, Helix, RandomPath
+    name = p.reference
+    if name == "default":
+        name = "circle" if p.robot == "serial_arm" else "helix"
+    return {"circle": Circle, "helix": Helix}[name]() if name != "random" else RandomPath(seed=p.seed)
+
+
+def _controller(p: CaseParams, cm, ref, dist):
+    from ..controllers.registry import OPTIONS, make_controller, CONTROLLERS
+    opts = {"Q_hat": p.Q_hat, "R_hat": p.R_hat, "u_min": -p.bound, "u_max": p.bound, "eta": p.eta}
+    cls = CONTROLLERS.get(p.controller)
+    names = {f.name for f in dataclasses.fields(OPTIONS[cls])} if cls in OPTIONS else set(opts) | {"disturbance_known"}
+    if "Qv_hat" in names:
+        opts["Qv_hat"] = p.Qv_hat
+    elif p.Qv_hat:
+        from .spec import StudySpecError
+        raise StudySpecError(f"controller {p.controller!r} has no velocity weight", "Qv_hat")
+    if "disturbance_known" in names:
+        opts["disturbance_known"] = p.disturbance_known
+    opts = {k: v for k, v in opts.items() if k in names}
+    return make_controller(p.controller, cm, ref, disturbance=dist, **opts)
+
+
+def _plant(p: CaseParams, cm_nominal, dist):
+    from ..integrators import StepOptions
+    cm = compiled_model(p.robot, p.mass_scale, p.inertia_scale, p.damping if p.plant == "internal" else 0.0,
+                        p.robot_variant)
+    if p.plant == "internal":
+        from ..plants import InternalPlant
+        inner = InternalPlant(cm, StepOptions(eta=p.eta, eps=1e-10), disturbance=dist)
+        noise = p.noise_std
+    else:
+        from ..plants.mujoco_plant import MujocoPlant
+        inner = MujocoPlant(cm, eta=p.eta, disturbance=dist, friction=p.friction, damping=p.damping,
+                            noise_std=p.noise_std, seed=p.seed)
+        noise = 0.0
+    perturbed = cm is not cm_nominal
+    return PerturbedPlant(inner, gain=p.actuator_gain, limit=p.actuator_limit * p.bound,
+                          delay_steps=p.delay_steps, noise_std=noise, seed=p.seed,
+                          hide_momentum=perturbed or p.plant == "mujoco")
+
+
+def _worker_memory():
+    rss = float("nan")
+    try:
+        import psutil
+        rss = psutil.Process().memory_info().rss / 2**20
+    except ImportError:       # pragma: no cover - psutil comes with distributed
+        pass
+    return rss, resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024.0
+
+
+def _empty_row(p: CaseParams, status: str, message: str, failure_type: str = "") -> dict:
+    row = {"key": p.key(), **p.as_dict(), "status": status, "message": message, "failure_type": failure_type,
+           "failure_step": -1, "failure_time_s": float("nan"), "failure_residual": float("nan"), "steps": 0}
+    for nm in ("error_rms_m", "error_max_m", "saturated_fraction", "newton_iterations_mean", "cpu_median_us",
+               "cpu_p99_us"):
+        row[nm] = float("nan")
+    row["newton_iterations_max"] = -1
+    return row
+
+
+def run_case(params, *, result_path=None) -> dict:
+    """Run one case and return its row (a flat dict: ``key``, the parameters, ROW_METRICS).
+
+    Parameters
+    ----------
+    params : CaseParams or dict
+        The case.
+    result_path : path, optional
+        Also save the full Result there (:meth:`sioc.results.Result.save`).
+
+    Row metrics: ``error_rms_m`` / ``error_max_m`` (m) of the Euclidean output error
+    |y - y~| of the *true* plant state over t >= window_s; ``saturated_fraction`` the share of
+    steps in which some controller input sits at its bound (|u| >= bound (1 - 1e-9));
+    ``newton_iterations_mean`` / ``_max`` of the controller; ``cpu_median_us`` /
+    ``cpu_p99_us`` the controller's time per step (us); ``wall_s`` the whole case (s,
+    including the build); ``worker_rss_mb`` / ``worker_peak_rss_mb`` the worker process's
+    resident memory after the case (MiB).
+    """
+    from ..controllers.registry import PeerUnavailableError
+    from ..experiments.closed_loop import run_closed_loop
+    from ..integrators.simulate import outputs
+    p = params if isinstance(params, CaseParams) else CaseParams(**params)
+    w0 = time.perf_counter()
+    dist = _paper_disturbance(p.robot) if p.disturbance else None
+    try:
+        cm = compiled_model(p.robot, variant=p.robot_variant)
+        if dist is not None and not cm.sizes.d:
+            dist = None
+        ref = _reference(p)
+        ctrl = _controller(p, cm, ref, dist)
+        plant = _plant(p, cm, dist)
+        res = run_closed_loop(ctrl, plant, p.t_final, disturbance=dist, raise_on_failure=False)
+    except PeerUnavailableError as exc:
+        row = _empty_row(p, "skipped", str(exc), type(exc).__name__)
+    except SiocError as exc:
+        row = _empty_row(p, "failed", f"{type(exc).__name__}: {exc}", type(exc).__name__)
+    else:
+        meta = res.metadata
+        row = _empty_row(p, str(meta["status"]), str(meta.get("message", "")))
+        fail = meta.get("failure") or {}
+        row.update(failure_type=str(fail.get("type", "")), failure_step=int(fail.get("step", -1) or -1),
+                   failure_time_s=float(fail.get("time", float("nan")) or float("nan")),
+                   failure_residual=_num(fail.get("residual")), steps=int(meta["steps"]))
+        n = len(res.t)
+        qt = np.asarray(plant.true_q[:n])
+        y_true = outputs(plant.model, qt)
+        err = np.linalg.norm(y_true - res.y_ref[:len(qt)], axis=1)
+        w = res.t[:len(qt)] >= p.window_s - 1e-12
+        if np.any(w):
+            row["error_rms_m"] = float(np.sqrt(np.mean(err[w] ** 2)))
+            row["error_max_m"] = float(np.max(err[w]))
+        u = res.u[1:]
+        if len(u):
+            lo, hi = np.asarray(ctrl.u_min, float), np.asarray(ctrl.u_max, float)
+            tol = 1e-9 * np.maximum(np.abs(lo), np.abs(hi))
+            sat = np.any((u >= hi - tol) | (u <= lo + tol), axis=1)
+            row["saturated_fraction"] = float(np.mean(sat))
+            its = res.iterations[1:]
+            row["newton_iterations_mean"] = float(np.mean(its))
+            row["newton_iterations_max"] = int(np.max(its))
+            cpu = res.cpu_s[1:][np.isfinite(res.cpu_s[1:])]
+            if cpu.size:
+                row["cpu_median_us"] = float(np.median(cpu) * 1e6)
+                row["cpu_p99_us"] = float(np.percentile(cpu, 99) * 1e6)
+        if result_path is not None:
+            res.with_arrays(y_true=y_true, error_true=y_true - res.y_ref[:len(qt)]).save(result_path)
+    rss, peak = _worker_memory()
+    row.update(wall_s=time.perf_counter() - w0, worker_pid=os.getpid(), worker_rss_mb=rss,
+               worker_peak_rss_mb=peak)
+    return row
+
+
+def _num(x) -> float:
+    try:
+        return float(x)
+    except (TypeError, ValueError):
+        return float("nan")

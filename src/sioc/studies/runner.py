@@ -1,0 +1,217 @@
+"""Run a study on Dask distributed.
+
+The default executor is a ``LocalCluster(n_workers=N, processes=True, threads_per_worker=1)``:
+one process per worker, one thread each, because the generated C core keeps per-process
+state (it is not re-entrant).  ``scheduler="tcp://host:8786"`` uses an existing cluster
+(started with ``dask scheduler`` and ``dask worker ADDRESS --nthreads 1``); its workers must
+import the same ``sioc`` and see the output directory when ``save_results`` is on.
+
+Each case is one Dask task keyed by its case key.  The driver writes the row of each task as
+it finishes (:class:`~sioc.studies.store.StudyStore`, atomic, one file per case), so an
+interrupted study loses only the cases in flight.  A task whose worker dies is rescheduled by
+the scheduler (up to ``retries`` times on the LocalCluster, via
+``distributed.scheduler.allowed-failures``), a task that raises is re-run ``retries`` times;
+a row is written once per key whatever happens.
+"""
+from __future__ import annotations
+
+import json
+import os
+import time
+import uuid
+from dataclasses import dataclass, field
+from pathlib import Path
+
+from ..errors import SiocError
+from .spec import StudySpec, load_spec
+from .store import StudyStore
+
+__all__ = ["run_study", "StudyReport", "StudyInterrupted", "TRACE_ENV"]
+
+#: environment variable naming a directory where every executed case leaves a marker file
+#: ``<key>.<tag>.<uuid>`` (tests count executions with it; the tag comes from TRACE_TAG_ENV)
+TRACE_ENV = "SIOC_STUDY_TRACE"
+TRACE_TAG_ENV = "SIOC_STUDY_TRACE_TAG"
+
+
+class StudyInterrupted(SiocError, KeyboardInterrupt):
+    """A study stopped by SIGINT; the finished rows are on disk (``report`` has the counts)."""
+
+    def __init__(self, report):
+        super().__init__(f"study interrupted after {report.written} new case(s); rerun with --resume")
+        self.report = report
+
+
+@dataclass
+class StudyReport:
+    """What a :func:`run_study` call did.
+
+    total : cases in the spec; skipped_done : already on disk before this call (``--resume``);
+    written : new rows; errors : cases whose task raised after its retries (keys);
+    wall_s : wall time of this call (s); cases_per_minute : written / wall time;
+    by_status : rows on disk per status.
+    """
+
+    out: Path
+    total: int = 0
+    skipped_done: int = 0
+    written: int = 0
+    duplicates: int = 0
+    errors: list = field(default_factory=list)
+    wall_s: float = 0.0
+    workers: int = 0
+    by_status: dict = field(default_factory=dict)
+
+    @property
+    def cases_per_minute(self) -> float:
+        return 60.0 * self.written / self.wall_s if self.wall_s > 0 else float("nan")
+
+    def as_dict(self) -> dict:
+        return {"out": str(self.out), "total": self.total, "skipped_done": self.skipped_done,
+                "written": self.written, "duplicates": self.duplicates, "errors": self.errors,
+                "wall_s": self.wall_s, "workers": self.workers, "cases_per_minute": self.cases_per_minute,
+                "by_status": self.by_status}
+
+
+def _task(params: dict, result_path):
+    """The Dask task: one case -> its row (module-level so workers import it by name)."""
+    from .case import run_case
+    row = run_case(params, result_path=result_path)
+    trace = os.environ.get(TRACE_ENV)
+    if trace:
+        tag = os.environ.get(TRACE_TAG_ENV, "run")
+        Path(trace).mkdir(parents=True, exist_ok=True)
+        (Path(trace) / f"{row['key']}.{tag}.{uuid.uuid4().hex[:8]}").touch()
+    return row
+
+
+def _client(workers, scheduler, retries):
+    import dask
+    from distributed import Client, LocalCluster
+    if scheduler:
+        return Client(scheduler), None
+    dask.config.set({"distributed.scheduler.allowed-failures": int(retries),
+                     "distributed.worker.daemon": False})
+    n = int(workers) if workers else (os.cpu_count() or 1)
+    cluster = LocalCluster(n_workers=n, threads_per_worker=1, processes=True, dashboard_address=None,
+                           silence_logs=40)
+    return Client(cluster), cluster
+
+
+def run_study(spec, out, *, workers: int | None = None, scheduler: str | None = None, resume: bool = False,
+              overwrite: bool = False, progress: bool = True, retries: int | None = None,
+              client=None) -> StudyReport:
+    """Run every case of ``spec`` not yet stored under ``out``.
+
+    Parameters
+    ----------
+    spec : StudySpec or path
+        The study (a path is read with :func:`~sioc.studies.spec.load_spec`).
+    out : path
+        Study directory (see :mod:`sioc.studies.store`).
+    workers : int, optional
+        LocalCluster worker processes (default: the number of CPUs).
+    scheduler : str, optional
+        Address of an existing Dask scheduler (then ``workers`` is ignored).
+    resume : bool
+        Skip the cases whose rows exist (otherwise existing rows are an error unless ``overwrite``).
+    overwrite : bool
+        Delete the rows of a previous study in ``out`` first.
+    retries : int, optional
+        Re-runs of a failed task (default: the spec's ``study.retries``).
+    client : distributed.Client, optional
+        Use this client (and leave it open).
+
+    Returns
+    -------
+    StudyReport
+
+    Raises
+    ------
+    StudyInterrupted
+        On KeyboardInterrupt (SIGINT): pending tasks are cancelled, finished rows kept.
+    """
+    if not isinstance(spec, StudySpec):
+        spec = load_spec(spec)
+    from ..results import atomic_write_text
+    retries = spec.retries if retries is None else int(retries)
+    store = StudyStore(out)
+    store.prepare(resume=resume, overwrite=overwrite)
+    if spec.source and Path(spec.source).is_file():
+        atomic_write_text(store.root / "spec.toml", Path(spec.source).read_text())
+    cases = spec.cases()
+    done = store.completed_keys()
+    pending = [c for c in cases if c.key() not in done]
+    rep = StudyReport(out=store.root, total=len(cases), skipped_done=len(cases) - len(pending))
+    t0 = time.perf_counter()
+    own = None
+    bar = None
+    futures = []
+    try:
+        if pending:
+            if client is None:
+                client, own = _client(workers, scheduler, retries)
+                own = (client, own)
+            rep.workers = len(client.scheduler_info()["workers"])
+            from distributed import as_completed
+            if store.results_dir and spec.save_results:
+                store.results_dir.mkdir(parents=True, exist_ok=True)
+            by_key = {}
+            for c in pending:
+                k = c.key()
+                rp = str(store.results_dir / k) if spec.save_results else None
+                f = client.submit(_task, c.as_dict(), rp, key=f"sioc-case-{k}", retries=retries, pure=False)
+                by_key[f.key] = (k, c)
+                futures.append(f)
+            if progress:
+                from tqdm import tqdm
+                bar = tqdm(total=len(cases), initial=rep.skipped_done, unit="case", desc=spec.name,
+                           smoothing=0.1, mininterval=0.5)
+            for fut in as_completed(futures):
+                k, c = by_key[fut.key]
+                try:
+                    row = fut.result()
+                except Exception as exc:  # noqa: BLE001 - the task's error after its retries is recorded
+                    store.write_error(k, c.as_dict(), exc)
+                    rep.errors.append(k)
+                else:
+                    if store.write_row(row):
+                        rep.written += 1
+                    else:
+                        rep.duplicates += 1
+                fut.release()
+                if bar is not None:
+                    bar.update(1)
+    except KeyboardInterrupt:
+        if client is not None and futures:
+            try:
+                client.cancel(futures)
+            except Exception:  # noqa: BLE001 - best effort while shutting down
+                pass
+        rep.wall_s = time.perf_counter() - t0
+        _finish(store, spec, rep, bar, own, interrupted=True)
+        raise StudyInterrupted(rep) from None
+    rep.wall_s = time.perf_counter() - t0
+    _finish(store, spec, rep, bar, own)
+    return rep
+
+
+def _finish(store, spec, rep, bar, own, interrupted=False):
+    from ..results import atomic_write_text
+    if bar is not None:
+        bar.close()
+    if own is not None:
+        client, cluster = own
+        client.close()
+        if cluster is not None:
+            cluster.close()
+    counts = {}
+    t = store.table()
+    if t.num_rows:
+        for s in t.column("status").to_pylist():
+            counts[s] = counts.get(s, 0) + 1
+    rep.by_status = counts
+    info = {"name": spec.name, "description": spec.description, "source": spec.source, "cases": rep.total,
+            "rows": int(t.num_rows), "by_status": counts, "errors": sorted(p.stem for p in store.errors_dir.glob("*.json")),
+            "complete": int(t.num_rows) == rep.total, "interrupted": interrupted, "last_call": rep.as_dict()}
+    atomic_write_text(store.root / "study.json", json.dumps(info, indent=2, default=str) + "\n")

@@ -1,0 +1,357 @@
+"""Study specifications: TOML -> frozen dataclasses -> a deterministic list of cases.
+
+A spec file has four tables (every key is checked; an unknown key, a value of the wrong
+type or an empty grid raises :class:`StudySpecError` naming the key)::
+
+    [study]                     # name, description, retries, save_results
+    name = "serial_robustness"
+    retries = 2                 # re-runs of a case whose worker died or raised
+
+    [base]                      # the parameters every case starts from (see CaseParams)
+    robot = "serial_arm"
+    t_final = 1.0
+
+    [grid]                      # product grid: every combination of these lists
+    mass_scale = [0.9, 1.0, 1.1]
+    controller = ["ioc", "nmpc1"]
+
+    [random]                    # optional: n seeded random draws per grid point
+    n = 10
+    seed = 1
+    uniform = { noise_std = [0.0, 1e-5] }   # low, high
+    choice = { delay_steps = [0, 1] }
+
+The cases are ``grid point x random draw`` in a fixed order; each is a :class:`CaseParams`
+whose :meth:`CaseParams.key` is a hash of its canonical parameters, so the same spec always
+yields the same keys (the basis of ``--resume``).
+"""
+from __future__ import annotations
+
+import dataclasses
+import hashlib
+import itertools
+import json
+import math
+import tomllib
+from dataclasses import dataclass, field, fields
+from pathlib import Path
+
+import numpy as np
+
+from ..errors import OptionsError
+
+__all__ = ["StudySpecError", "CaseParams", "StudySpec", "RandomSpec", "load_spec", "parse_spec",
+           "PLANTS", "CONTROLLERS", "REFERENCES"]
+
+PLANTS = ("internal", "mujoco")
+CONTROLLERS = ("ioc", "pd", "nmpc1", "nmpc2", "acados")
+REFERENCES = ("default", "circle", "random", "helix")
+
+
+class StudySpecError(OptionsError):
+    """A study spec is malformed; ``key`` names the offending entry (e.g. ``"grid.mass_scale"``)."""
+
+    def __init__(self, message: str, key: str = ""):
+        super().__init__(f"{key}: {message}" if key else message)
+        self.key = key
+
+
+@dataclass(frozen=True)
+class CaseParams:
+    """The parameters of one closed-loop case (all plain scalars, so a case hashes canonically).
+
+    Attributes
+    ----------
+    robot : str
+        Bundled robot (``"serial_arm"``, ``"delta"``; :func:`sioc.robots.get_robot`).
+    robot_variant : str
+        Passed as ``variant=`` to the robot builder when not empty (the delta's
+        ``"paper"`` / ``"translational"`` joints).
+    reference : str
+        ``"default"`` (circle of eq 54 for the serial arm, helix of eq 58 for the delta),
+        ``"circle"``, ``"helix"`` or ``"random"`` (seeded by ``seed``).
+    controller : str
+        ``"ioc"``, ``"pd"``, ``"nmpc1"``, ``"nmpc2"`` or ``"acados"`` (the peer; a case is
+        recorded as ``skipped`` with the reason when it is not importable).
+    Q_hat, R_hat, Qv_hat : float
+        Controller weights (scalars times identity; eq 37, Qv the velocity-term extension).
+    bound : float
+        Symmetric input bound |u| <= bound (N m or N).
+    eta : float
+        Sampling period (s), shared by controller and plant.
+    t_final : float
+        Length of the run (s).
+    window_s : float
+        Error statistics over t >= window_s (s), to leave out the start-up transient.
+    plant : str
+        ``"internal"`` (the symplectic DAE plant) or ``"mujoco"`` (:class:`MujocoPlant`).
+    mass_scale, inertia_scale : float
+        Plant body masses times mass_scale; inertia tensors times mass_scale * inertia_scale.
+    damping : float
+        Viscous damping (N m s/rad) at every revolute joint of the plant.
+    friction : float
+        Dry joint friction (N m) of the plant (MuJoCo plant only).
+    actuator_gain : float
+        The plant applies actuator_gain * u.
+    actuator_limit : float
+        The plant's actuators saturate at actuator_limit * bound (inf: never).
+    noise_std : float
+        Measurement noise (m) on the measured coordinates (internal plant: Gaussian on q, and
+        noise_std / 0.1 s on qdot; MuJoCo plant: see :class:`MujocoPlant`).
+    delay_steps : int
+        The input computed at t_k is applied delay_steps sampling periods later (u = 0 before).
+    disturbance : bool
+        The plant is driven by the robot's paper disturbance (eq 55; none for the delta).
+    disturbance_known : bool
+        The controller's internal model includes that disturbance.
+    seed : int
+        Seed of the noise (and of a random reference).
+    """
+
+    robot: str = "serial_arm"
+    robot_variant: str = ""
+    reference: str = "default"
+    controller: str = "ioc"
+    Q_hat: float = 1e12
+    R_hat: float = 1.0
+    Qv_hat: float = 0.0
+    bound: float = 50.0
+    eta: float = 0.002
+    t_final: float = 1.0
+    window_s: float = 0.0
+    plant: str = "internal"
+    mass_scale: float = 1.0
+    inertia_scale: float = 1.0
+    damping: float = 0.0
+    friction: float = 0.0
+    actuator_gain: float = 1.0
+    actuator_limit: float = math.inf
+    noise_std: float = 0.0
+    delay_steps: int = 0
+    disturbance: bool = True
+    disturbance_known: bool = True
+    seed: int = 0
+
+    def __post_init__(self):
+        for f in fields(self):
+            v = getattr(self, f.name)
+            _check_type(f.name, v, f.type, f.name)
+            if f.type == "float":
+                object.__setattr__(self, f.name, float(v))
+        choices = {"plant": PLANTS, "controller": CONTROLLERS, "reference": REFERENCES}
+        for nm, ok in choices.items():
+            if getattr(self, nm) not in ok:
+                raise StudySpecError(f"{getattr(self, nm)!r} is not one of {list(ok)}", nm)
+        from ..robots import ROBOTS
+        if self.robot not in ROBOTS:
+            raise StudySpecError(f"unknown robot {self.robot!r}; bundled: {sorted(ROBOTS)}", "robot")
+        if self.robot_variant:
+            import inspect
+            if "variant" not in inspect.signature(ROBOTS[self.robot]).parameters:
+                raise StudySpecError(f"robot {self.robot!r} has no variants", "robot_variant")
+        positive = ("R_hat", "bound", "eta", "t_final", "mass_scale", "inertia_scale", "actuator_gain",
+                    "actuator_limit")
+        for nm in positive:
+            v = getattr(self, nm)
+            if not v > 0 or (math.isinf(v) and nm != "actuator_limit" and nm != "bound"):
+                raise StudySpecError(f"must be > 0 (and finite), got {v!r}", nm)
+        for nm in ("Q_hat", "Qv_hat", "damping", "friction", "noise_std", "window_s", "delay_steps", "seed"):
+            v = getattr(self, nm)
+            if not (math.isfinite(v) and v >= 0):
+                raise StudySpecError(f"must be finite and >= 0, got {v!r}", nm)
+        if self.window_s >= self.t_final:
+            raise StudySpecError(f"window start {self.window_s} s must be before t_final = {self.t_final} s",
+                                 "window_s")
+        if self.friction > 0 and self.plant != "mujoco":
+            raise StudySpecError("dry friction needs plant = 'mujoco' (the internal DAE plant has none)",
+                                 "friction")
+
+    def as_dict(self) -> dict:
+        """The parameters as a plain dict (field order)."""
+        return dataclasses.asdict(self)
+
+    def key(self) -> str:
+        """Deterministic case key: the first 16 hex digits of SHA-256 of the canonical JSON of
+        the parameters (sorted keys, shortest round-trip float repr; inf as the string "inf")."""
+        return case_key(self.as_dict())
+
+
+def case_key(params: dict) -> str:
+    """Hash of a parameter dict (see :meth:`CaseParams.key`)."""
+    canon = {k: (repr(v) if isinstance(v, float) and not math.isfinite(v) else v) for k, v in params.items()}
+    text = json.dumps(canon, sort_keys=True, separators=(",", ":"))
+    return hashlib.sha256(text.encode()).hexdigest()[:16]
+
+
+_TYPES = {"str": (str,), "float": (int, float), "int": (int,), "bool": (bool,)}
+
+
+def _check_type(name, value, typ, where):
+    ok = _TYPES[typ]
+    if isinstance(value, bool) and typ != "bool":
+        raise StudySpecError(f"expected {typ}, got the boolean {value!r}", where)
+    if not isinstance(value, ok):
+        raise StudySpecError(f"expected {typ}, got {type(value).__name__} {value!r}", where)
+
+
+_FIELD_TYPES = {f.name: f.type for f in fields(CaseParams)}
+
+
+@dataclass(frozen=True)
+class RandomSpec:
+    """Seeded random draws: ``n`` per grid point; ``uniform`` maps a parameter to (low, high),
+    ``loguniform`` likewise (log-uniform, low > 0), ``choice`` to a tuple of values."""
+
+    n: int
+    seed: int = 0
+    uniform: tuple = ()
+    loguniform: tuple = ()
+    choice: tuple = ()
+
+
+@dataclass(frozen=True)
+class StudySpec:
+    """A parsed study: base parameters, product grid (name -> values) and random draws."""
+
+    name: str
+    description: str = ""
+    base: tuple = ()           # ((param, value), ...)
+    grid: tuple = ()           # ((param, (v1, v2, ...)), ...)
+    random: RandomSpec | None = None
+    retries: int = 2
+    save_results: bool = False
+    source: str = ""
+
+    def cases(self) -> list[CaseParams]:
+        """Every case, in a deterministic order (grid in row-major order of the keys as
+        written, then the random draws of each grid point); duplicates are dropped."""
+        base = dict(self.base)
+        names = [k for k, _ in self.grid]
+        combos = itertools.product(*[v for _, v in self.grid]) if names else [()]
+        out, seen = [], set()
+        rng = np.random.default_rng(self.random.seed) if self.random else None
+        for combo in combos:
+            point = {**base, **dict(zip(names, combo))}
+            draws = [{}]
+            if self.random is not None:
+                draws = [self._draw(rng) for _ in range(self.random.n)]
+            for d in draws:
+                try:
+                    c = CaseParams(**{**point, **d})
+                except StudySpecError as exc:
+                    where = "grid" if exc.key in names else "random" if exc.key in d else "base"
+                    raise StudySpecError(str(exc).split(": ", 1)[-1], f"{where}.{exc.key}") from None
+                k = c.key()
+                if k not in seen:
+                    seen.add(k)
+                    out.append(c)
+        return out
+
+    def _draw(self, rng) -> dict:
+        d = {}
+        r = self.random
+        for nm, (lo, hi) in r.uniform:
+            d[nm] = _cast(nm, float(rng.uniform(lo, hi)))
+        for nm, (lo, hi) in r.loguniform:
+            d[nm] = _cast(nm, float(np.exp(rng.uniform(np.log(lo), np.log(hi)))))
+        for nm, vals in r.choice:
+            d[nm] = vals[int(rng.integers(len(vals)))]
+        return d
+
+
+def _cast(name, x):
+    return int(round(x)) if _FIELD_TYPES[name] == "int" else x
+
+
+def _table(obj, where, allowed):
+    if not isinstance(obj, dict):
+        raise StudySpecError(f"expected a table, got {type(obj).__name__}", where)
+    unknown = sorted(set(obj) - set(allowed))
+    if unknown:
+        raise StudySpecError(f"unknown key(s) {unknown}; valid: {sorted(allowed)}",
+                             f"{where}.{unknown[0]}" if where else unknown[0])
+    return obj
+
+
+def _param(name, value, where):
+    if name not in _FIELD_TYPES:
+        raise StudySpecError(f"unknown case parameter; valid: {sorted(_FIELD_TYPES)}", where)
+    if _FIELD_TYPES[name] == "float" and isinstance(value, str) and value in ("inf", "+inf"):
+        value = math.inf
+    _check_type(name, value, _FIELD_TYPES[name], where)
+    return float(value) if _FIELD_TYPES[name] == "float" else value
+
+
+def parse_spec(data: dict, source: str = "") -> StudySpec:
+    """Build a :class:`StudySpec` from a parsed TOML document (a dict); StudySpecError names the key."""
+    _table(data, "", ("study", "base", "grid", "random"))
+    study = _table(data.get("study", {}), "study", ("name", "description", "retries", "save_results"))
+    name = study.get("name", Path(source).stem if source else "study")
+    for k, typ in (("name", str), ("description", str)):
+        if k in study and not isinstance(study[k], typ):
+            raise StudySpecError(f"expected a string, got {study[k]!r}", f"study.{k}")
+    retries = study.get("retries", 2)
+    if isinstance(retries, bool) or not isinstance(retries, int) or retries < 0:
+        raise StudySpecError(f"expected an integer >= 0, got {retries!r}", "study.retries")
+    save = study.get("save_results", False)
+    if not isinstance(save, bool):
+        raise StudySpecError(f"expected true or false, got {save!r}", "study.save_results")
+    base = _table(data.get("base", {}), "base", _FIELD_TYPES)
+    base_t = tuple((k, _param(k, v, f"base.{k}")) for k, v in base.items())
+    grid = _table(data.get("grid", {}), "grid", _FIELD_TYPES)
+    grid_t = []
+    for k, vals in grid.items():
+        if not isinstance(vals, list):
+            raise StudySpecError(f"a grid entry must be a list of values, got {vals!r}", f"grid.{k}")
+        if not vals:
+            raise StudySpecError("empty grid (no values): the study would have no cases", f"grid.{k}")
+        grid_t.append((k, tuple(_param(k, v, f"grid.{k}[{i}]") for i, v in enumerate(vals))))
+    rnd = None
+    if "random" in data:
+        r = _table(data["random"], "random", ("n", "seed", "uniform", "loguniform", "choice"))
+        n = r.get("n")
+        if isinstance(n, bool) or not isinstance(n, int) or n < 1:
+            raise StudySpecError(f"expected an integer >= 1 (draws per grid point), got {n!r}", "random.n")
+        seed = r.get("seed", 0)
+        if isinstance(seed, bool) or not isinstance(seed, int) or seed < 0:
+            raise StudySpecError(f"expected an integer >= 0, got {seed!r}", "random.seed")
+        parts = {}
+        for kind in ("uniform", "loguniform", "choice"):
+            tab = _table(r.get(kind, {}), f"random.{kind}", _FIELD_TYPES)
+            items = []
+            for k, v in tab.items():
+                where = f"random.{kind}.{k}"
+                if not isinstance(v, list) or not v:
+                    raise StudySpecError(f"expected a non-empty list, got {v!r}", where)
+                if kind == "choice":
+                    items.append((k, tuple(_param(k, x, f"{where}[{i}]") for i, x in enumerate(v))))
+                    continue
+                if _FIELD_TYPES[k] not in ("float", "int"):
+                    raise StudySpecError(f"{kind} draws need a numeric parameter, {k} is {_FIELD_TYPES[k]}", where)
+                if len(v) != 2 or not all(isinstance(x, (int, float)) and not isinstance(x, bool) for x in v):
+                    raise StudySpecError(f"expected [low, high], got {v!r}", where)
+                lo, hi = float(v[0]), float(v[1])
+                if not (math.isfinite(lo) and math.isfinite(hi) and lo <= hi) or (kind == "loguniform" and lo <= 0):
+                    raise StudySpecError(f"need finite low <= high{' and low > 0' if kind == 'loguniform' else ''}, "
+                                         f"got {v!r}", where)
+                items.append((k, (lo, hi)))
+            parts[kind] = tuple(items)
+        if not any(parts.values()):
+            raise StudySpecError("no parameter to draw (give uniform, loguniform or choice)", "random")
+        rnd = RandomSpec(n=n, seed=seed, **parts)
+    spec = StudySpec(name=name, description=study.get("description", ""), base=base_t, grid=tuple(grid_t),
+                     random=rnd, retries=retries, save_results=save, source=source)
+    spec.cases()          # validate every case now (the error names the key)
+    return spec
+
+
+def load_spec(path) -> StudySpec:
+    """Read and parse a TOML study spec (StudySpecError on a syntax error or a malformed entry)."""
+    path = Path(path)
+    try:
+        data = tomllib.loads(path.read_text())
+    except OSError as exc:
+        raise StudySpecError(f"cannot read the spec: {exc}", str(path)) from None
+    except tomllib.TOMLDecodeError as exc:
+        raise StudySpecError(f"TOML syntax error: {exc}", str(path)) from None
+    return parse_spec(data, source=str(path))
