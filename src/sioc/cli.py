@@ -80,6 +80,11 @@ def _cmd_cosim(args):
     return 0
 
 
+def _cmd_study(args):
+    from .studies.cli import run_study_command
+    return run_study_command(args)
+
+
 def build_parser() -> argparse.ArgumentParser:
     p = argparse.ArgumentParser(prog="sioc", description=__doc__)
     sub = p.add_subparsers(dest="command", required=True)
@@ -116,6 +121,17 @@ def build_parser() -> argparse.ArgumentParser:
     s.add_argument("--quick", action="store_true")
     s.add_argument("--quiet", action="store_true")
     s.set_defaults(func=_cmd_cosim)
+    s = sub.add_parser("study", help="a parameter sweep / Monte-Carlo study from a TOML spec, on Dask")
+    s.add_argument("spec", help="study spec (TOML), e.g. studies/serial_robustness.toml")
+    s.add_argument("--out", default=None, help="study directory (default results/studies/<name>)")
+    s.add_argument("--workers", type=int, default=None, help="LocalCluster worker processes (default: CPUs)")
+    s.add_argument("--scheduler", default=None, help="address of an existing Dask scheduler")
+    s.add_argument("--resume", action="store_true", help="skip the cases already stored in --out")
+    s.add_argument("--overwrite", action="store_true", help="delete the rows of a previous study in --out")
+    s.add_argument("--retries", type=int, default=None, help="re-runs of a failed case (default: the spec's)")
+    s.add_argument("--no-summary", action="store_true", help="skip the summary figures and tables")
+    s.add_argument("--quiet", action="store_true")
+    s.set_defaults(func=_cmd_study)
     return p
 
 

@@ -31,7 +31,7 @@ __all__ = ["run_case", "compiled_model", "PerturbedPlant", "ROW_METRICS"]
 ROW_METRICS = ("status", "message", "failure_type", "failure_step", "failure_time_s", "failure_residual",
                "steps", "error_rms_m", "error_max_m", "saturated_fraction", "newton_iterations_mean",
                "newton_iterations_max", "cpu_median_us", "cpu_p99_us", "wall_s", "worker_pid",
-               "worker_rss_mb", "worker_peak_rss_mb")
+               "worker_rss_mb", "worker_peak_rss_mb", "finished_unix_s")
 
 
 def compiled_model(robot: str, mass_scale: float = 1.0, inertia_scale: float = 1.0, damping: float = 0.0,
@@ -217,7 +217,7 @@ def run_case(params, *, result_path=None) -> dict:
     ``newton_iterations_mean`` / ``_max`` of the controller; ``cpu_median_us`` /
     ``cpu_p99_us`` the controller's time per step (us); ``wall_s`` the whole case (s,
     including the build); ``worker_rss_mb`` / ``worker_peak_rss_mb`` the worker process's
-    resident memory after the case (MiB).
+    resident memory after the case (MiB); ``finished_unix_s`` the time the case ended (Unix s).
     """
     from ..controllers.registry import PeerUnavailableError
     from ..experiments.closed_loop import run_closed_loop
@@ -269,7 +269,7 @@ def run_case(params, *, result_path=None) -> dict:
             res.with_arrays(y_true=y_true, error_true=y_true - res.y_ref[:len(qt)]).save(result_path)
     rss, peak = _worker_memory()
     row.update(wall_s=time.perf_counter() - w0, worker_pid=os.getpid(), worker_rss_mb=rss,
-               worker_peak_rss_mb=peak)
+               worker_peak_rss_mb=peak, finished_unix_s=time.time())
     return row
 
 

@@ -93,7 +93,7 @@ def _client(workers, scheduler, retries):
     dask.config.set({"distributed.scheduler.allowed-failures": int(retries),
                      "distributed.worker.daemon": False})
     n = int(workers) if workers else (os.cpu_count() or 1)
-    cluster = LocalCluster(n_workers=n, threads_per_worker=1, processes=True, dashboard_address=None,
+    cluster = LocalCluster(n_workers=n, threads_per_worker=1, processes=True, dashboard_address=":0",
                            silence_logs=40)
     return Client(cluster), cluster
 
