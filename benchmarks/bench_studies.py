@@ -61,7 +61,7 @@ def main():
     for w in a.workers:
         out = Path(a.out) / f"w{w}"
         shutil.rmtree(out, ignore_errors=True)
-        cluster = LocalCluster(n_workers=w, threads_per_worker=1, processes=True, dashboard_address=None,
+        cluster = LocalCluster(n_workers=w, threads_per_worker=1, processes=True, dashboard_address=":0",
                                silence_logs=40)
         client = Client(cluster)
         load0 = os.getloadavg()

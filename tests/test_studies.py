@@ -39,6 +39,7 @@ def _spec(tmp_path, text, name="s.toml"):
 TINY = """
 [study]
 name = "tiny"
+save_results = true
 [base]
 t_final = 0.1
 [grid]
@@ -206,6 +207,10 @@ def test_local_cluster_with_two_workers_runs_a_small_spec(tmp_path):
     direct = run_case(spec.cases()[1])
     got = {r["key"]: r for r in rows}[direct["key"]]
     assert got["error_rms_m"] == direct["error_rms_m"] and got["mass_scale"] == 1.1
+    from sioc.results import Result
+    saved = Result.load(tmp_path / "out" / "results" / f"{direct['key']}.npz")      # the full Result, next to its row
+    e = np.linalg.norm(saved.error_true, axis=1)
+    assert float(np.sqrt(np.mean(e ** 2))) == pytest.approx(got["error_rms_m"], rel=1e-12)
     info = json.loads((tmp_path / "out" / "study.json").read_text())
     assert info["complete"] and info["rows"] == 4
     with pytest.raises(StudyDirError, match="--resume"):

@@ -171,7 +171,7 @@ def pareto(rows, path, *, title=None, cost="cpu_median_us", error="error_rms_m")
 
 def summarize(out, *, rows=None) -> dict:
     """Draw the summary of the study in ``out``: the robustness table over the varying
-    parameters (always), a heatmap of the error RMS over the first two varying numeric
+    parameters (always; plus one table per varying parameter with the others pooled), a heatmap of the error RMS over the first two varying numeric
     parameters, and the Pareto figure when the controller or its weights vary."""
     from .store import StudyStore
     out = Path(out)
@@ -180,6 +180,9 @@ def summarize(out, *, rows=None) -> dict:
         return {}
     var = varying(rows)
     outputs = {"table": {k: str(v) for k, v in robustness_table(rows, var or ["robot"], out / "robustness").items()}}
+    if len(var) > 1:      # one marginal table per varying parameter (all other parameters pooled)
+        outputs["by_parameter"] = {v: str(robustness_table(rows, [v], out / f"robustness_by_{v}")["md"])
+                                   for v in var}
     numeric = [v for v in var if isinstance(rows[0][v], (int, float)) and not isinstance(rows[0][v], bool)]
     if len(numeric) >= 2:
         outputs["heatmap"] = str(heatmap(rows, numeric[0], numeric[1], "error_rms_m", out / "heatmap_error_rms.png"))
