@@ -171,8 +171,10 @@ def pareto(rows, path, *, title=None, cost="cpu_median_us", error="error_rms_m")
 
 def summarize(out, *, rows=None) -> dict:
     """Draw the summary of the study in ``out``: the robustness table over the varying
-    parameters (always; plus one table per varying parameter with the others pooled), a heatmap of the error RMS over the first two varying numeric
-    parameters, and the Pareto figure when the controller or its weights vary."""
+    parameters (always; plus one table per varying parameter with the others pooled), a heatmap
+    of the error RMS over the first two varying numeric parameters (pooled, and one per
+    combination of the other varying parameters when there are 2 to 8), and the Pareto
+    figure when the controller or its weights vary."""
     from .store import StudyStore
     out = Path(out)
     rows = StudyStore(out).rows() if rows is None else rows
@@ -185,7 +187,17 @@ def summarize(out, *, rows=None) -> dict:
                                    for v in var}
     numeric = [v for v in var if isinstance(rows[0][v], (int, float)) and not isinstance(rows[0][v], bool)]
     if len(numeric) >= 2:
-        outputs["heatmap"] = str(heatmap(rows, numeric[0], numeric[1], "error_rms_m", out / "heatmap_error_rms.png"))
+        x, y = numeric[0], numeric[1]
+        outputs["heatmap"] = str(heatmap(rows, x, y, "error_rms_m", out / "heatmap_error_rms.png"))
+        rest = [v for v in var if v not in (x, y)]
+        facets = _groups(rows, rest) if rest else {}
+        if 1 < len(facets) <= 8:      # one heatmap per combination of the other varying parameters
+            outputs["heatmaps"] = []
+            for vals, grp in facets.items():
+                tag = "__".join(f"{k}={_fmt(v)}" for k, v in zip(rest, vals))
+                title = f"{UNITS['error_rms_m']}, " + ", ".join(f"{k} = {_fmt(v)}" for k, v in zip(rest, vals))
+                outputs["heatmaps"].append(str(heatmap(grp, x, y, "error_rms_m", out / f"heatmap_error_rms__{tag}.png",
+                                                       title=title)))
     if {"controller", "Q_hat", "R_hat", "Qv_hat"} & set(var):
         outputs["pareto"] = str(pareto(rows, out / "pareto.png"))
     return outputs
