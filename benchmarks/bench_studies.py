@@ -51,24 +51,25 @@ def main():
     ap = argparse.ArgumentParser()
     ap.add_argument("--workers", type=int, nargs="+", default=[1, 2])
     ap.add_argument("--out", default=str(ROOT / "results" / "bench_studies"))
+    ap.add_argument("--specs", nargs="+", default=[str(s) for s in SPECS])
     a = ap.parse_args()
-    from distributed import Client, LocalCluster
+    from distributed import Client
     from sioc.studies import StudyStore, load_spec, run_study
+    from sioc.studies.runner import local_cluster
     t = time.perf_counter()
-    n_models = warm(SPECS)
+    n_models = warm(a.specs)
     print(f"warm-up: {n_models} distinct plant models built/loaded in {time.perf_counter() - t:.1f} s")
     report = {"cpus": os.cpu_count(), "runs": {}}
     for w in a.workers:
         out = Path(a.out) / f"w{w}"
         shutil.rmtree(out, ignore_errors=True)
-        cluster = LocalCluster(n_workers=w, threads_per_worker=1, processes=True, dashboard_address=":0",
-                               silence_logs=40)
+        cluster = local_cluster(w)
         client = Client(cluster)
         load0 = os.getloadavg()
         t0 = time.perf_counter()
         n = 0
         rows = []
-        for s in SPECS:
+        for s in a.specs:
             spec = load_spec(s)
             rep = run_study(spec, out / spec.name, client=client, progress=False)
             n += rep.written

@@ -3,8 +3,9 @@
 The default executor is a ``LocalCluster(n_workers=N, processes=True, threads_per_worker=1)``:
 one process per worker, one thread each, because the generated C core keeps per-process
 state (it is not re-entrant).  ``scheduler="tcp://host:8786"`` uses an existing cluster
-(started with ``dask scheduler`` and ``dask worker ADDRESS --nthreads 1``); its workers must
-import the same ``sioc`` and see the output directory when ``save_results`` is on.
+(started with ``dask scheduler`` and ``dask worker ADDRESS --nthreads 1``, best with
+``DASK_DISTRIBUTED__WORKER__PROFILE__ENABLED=False``, see :func:`local_cluster`); its workers
+must import the same ``sioc`` and see the output directory when ``save_results`` is on.
 
 Each case is one Dask task keyed by its case key.  The driver writes the row of each task as
 it finishes (:class:`~sioc.studies.store.StudyStore`, atomic, one file per case), so an
@@ -26,7 +27,7 @@ from ..errors import SiocError
 from .spec import StudySpec, load_spec
 from .store import StudyStore
 
-__all__ = ["run_study", "StudyReport", "StudyInterrupted", "TRACE_ENV"]
+__all__ = ["run_study", "local_cluster", "StudyReport", "StudyInterrupted", "TRACE_ENV"]
 
 #: environment variable naming a directory where every executed case leaves a marker file
 #: ``<key>.<tag>.<uuid>`` (tests count executions with it; the tag comes from TRACE_TAG_ENV)
@@ -85,16 +86,27 @@ def _task(params: dict, result_path):
     return row
 
 
-def _client(workers, scheduler, retries):
+def local_cluster(workers: int | None = None, retries: int = 2):
+    """The default executor: ``LocalCluster(n_workers=workers or CPUs, processes=True,
+    threads_per_worker=1)``; a task whose worker dies is rescheduled up to ``retries`` times.
+
+    Dask's statistical profiler is switched off on these workers: it keeps a call-tree
+    sample per second of task time, which grew each worker by ~0.2 MiB per case in the
+    benchmark (benchmarks/bench_studies.py); without it the resident memory stays flat."""
     import dask
-    from distributed import Client, LocalCluster
+    from distributed import LocalCluster
+    dask.config.set({"distributed.scheduler.allowed-failures": int(retries),
+                     "distributed.worker.profile.enabled": False})
+    n = int(workers) if workers else (os.cpu_count() or 1)
+    return LocalCluster(n_workers=n, threads_per_worker=1, processes=True, dashboard_address=":0",
+                        silence_logs=40)
+
+
+def _client(workers, scheduler, retries):
+    from distributed import Client
     if scheduler:
         return Client(scheduler), None
-    dask.config.set({"distributed.scheduler.allowed-failures": int(retries),
-                     "distributed.worker.daemon": False})
-    n = int(workers) if workers else (os.cpu_count() or 1)
-    cluster = LocalCluster(n_workers=n, threads_per_worker=1, processes=True, dashboard_address=":0",
-                           silence_logs=40)
+    cluster = local_cluster(workers, retries)
     return Client(cluster), cluster
 
 
