@@ -139,7 +139,8 @@ def pareto_front(points) -> list[int]:
 def pareto(rows, path, *, title=None, cost="cpu_median_us", error="error_rms_m"):
     """Tracking error against controller CPU per step, one colour per controller: every
     completed case as a dot, each controller's Pareto front as a line; skipped controllers
-    are named in the legend with their reason."""
+    are named in the legend with their status (the reason is in the rows); open circles mark
+    the front."""
     import matplotlib
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
@@ -153,7 +154,7 @@ def pareto(rows, path, *, title=None, cost="cpu_median_us", error="error_rms_m")
         pts = [(r[cost], r[error]) for r in ok]
         line = ax.scatter(*zip(*pts), s=14, alpha=0.5, label=f"{name[0]} ({len(ok)} cases)")
         fr = [pts[i] for i in pareto_front(pts)]
-        ax.step(*zip(*fr), where="post", color=line.get_facecolor()[0], lw=1.5)
+        ax.step(*zip(*fr), where="post", color=line.get_facecolor()[0], lw=1.5, marker="o", mfc="none", ms=8)
     ax.set_xscale("log")
     ax.set_yscale("log")
     ax.set_xlabel(UNITS.get(cost, cost))
