@@ -31,7 +31,7 @@ from .bodies import RigidBody, as_vector
 from .forces import BodyTorque, Generalized, JointDamping, JointTorque, PointForce
 from .joints import (CustomConstraint, Fixed, Joint, Orientation, Prismatic, Revolute, Spherical,
                      Universal, perpendicular_pair)
-from .outputs import PointOutput
+from .outputs import Output, PointOutput
 
 __all__ = ["Model", "Kinematics", "ConstraintRow"]
 
@@ -172,7 +172,7 @@ class Model:
         self.disturbances: list[Generalized] = []
         self.point_forces: list[PointForce] = []
         self.dampings: list[JointDamping] = []
-        self.outputs: list[PointOutput] = []
+        self.outputs: list[Output] = []
         self._names: set[str] = set()
         self._frozen = False
 
@@ -360,10 +360,11 @@ class Model:
         return force.name
 
     @_mutator
-    def add_output(self, output: PointOutput) -> str:
-        if not isinstance(output, PointOutput):
-            raise ModelError("add_output expects a PointOutput")
-        self._check_body(output.body, f"output {output.name!r}", allow_ground=False)
+    def add_output(self, output: Output) -> str:
+        """Add a tracked output (PointOutput, FrameOutput, JointOutput); stacked as added."""
+        if not isinstance(output, Output):
+            raise ModelError("add_output expects a PointOutput, FrameOutput or JointOutput")
+        output = output.bind(self)
         self._claim(output.name, "output")
         self.outputs.append(output)
         return output.name
