@@ -353,6 +353,11 @@ def _add_json(s):
     s.add_argument("--json", action="store_true", help="print the whole summary as JSON")
 
 
+def _cmd_study(args):
+    from .studies.cli import run_study_command
+    return run_study_command(args)
+
+
 def build_parser() -> argparse.ArgumentParser:
     fmt = argparse.ArgumentDefaultsHelpFormatter
     p = argparse.ArgumentParser(prog="sioc", description="sioc: symplectic instantaneous optimal control of robots modelled as multibody DAEs. Every table and figure of the paper has a command.", formatter_class=fmt,
@@ -431,6 +436,17 @@ def build_parser() -> argparse.ArgumentParser:
     s.add_argument("--quick", action="store_true", help="at most 1.2 s")
     _add_quiet(s)
     s.set_defaults(func=_cmd_track, run_dir_of=lambda a: Path(a.out))
+    s = sub.add_parser("study", help="a parameter sweep / Monte-Carlo study from a TOML spec, on Dask", formatter_class=fmt)
+    s.add_argument("spec", help="study spec (TOML), e.g. studies/serial_robustness.toml")
+    s.add_argument("--out", default=None, help="study directory; None: results/studies/<name>")
+    s.add_argument("--workers", type=int, default=None, help="LocalCluster worker processes; None: one per CPU")
+    s.add_argument("--scheduler", default=None, help="address of an existing Dask scheduler")
+    s.add_argument("--resume", action="store_true", help="skip the cases already stored in --out")
+    s.add_argument("--overwrite", action="store_true", help="delete the rows of a previous study in --out")
+    s.add_argument("--retries", type=int, default=None, help="re-runs of a failed case; None: the spec's")
+    s.add_argument("--no-summary", action="store_true", help="skip the summary figures and tables")
+    _add_quiet(s)
+    s.set_defaults(func=_cmd_study)
     return p
 
 
