@@ -89,6 +89,13 @@ class IOCOptions:
         :data:`sioc.compiled.initial_state.MAX_PROJECTION`.
     allow_large_projection : bool
         Accept any correction (the policy of :func:`sioc.compiled.project_measurement`).
+    S_hat : float or array
+        Input-rate weight (m x m, PSD; default 0 = the paper's method), an extension beyond
+        the paper: the cost of eq (37) gains (u - u_prev)' S (u - u_prev) with u_prev the
+        previous step's input, i.e. H += S and g += S u_prev in the QP (the LCP keeps its
+        size).  Units (N m)^-2 like R_hat.  It damps the -1 mode of the one-step law
+        (see :mod:`sioc.analysis.closed_loop`).  The first step after ``reset`` has no
+        u_prev and uses S = 0.
     """
 
     Q_hat: object = 1e12
@@ -104,10 +111,11 @@ class IOCOptions:
     Qv_hat: object = 0.0
     max_projection: float = MAX_PROJECTION
     allow_large_projection: bool = False
+    S_hat: object = 0.0
 
     def __post_init__(self):
         validate_step_settings(self.eta, self.eps, self.max_iter, self.variant)
-        for name in ("Q_hat", "R_hat", "u_min", "u_max", "Qv_hat"):
+        for name in ("Q_hat", "R_hat", "u_min", "u_max", "Qv_hat", "S_hat"):
             try:
                 a = np.asarray(getattr(self, name), dtype=float)
             except (TypeError, ValueError):
@@ -131,8 +139,15 @@ class IOCOptions:
         if not isinstance(self.allow_large_projection, bool):
             raise OptionsError(f"allow_large_projection must be a bool, got {self.allow_large_projection!r}")
 
+    def input_rate_weight(self, m: int) -> np.ndarray:
+        """S (m, m) of the input-rate term, checked symmetric positive semidefinite."""
+        S = as_weight_matrix(self.S_hat, m, "S_hat")
+        if not np.allclose(S, S.T, rtol=1e-12, atol=0) or np.linalg.eigvalsh(S).min() < -1e-12 * max(1.0, np.abs(S).max()):
+            raise OptionsError("S_hat must be symmetric positive semidefinite")
+        return S
+
     def resolved(self, m: int, r: int):
-        """(Q (r,r), R (m,m), u_min (m,), u_max (m,)) checked against the model sizes."""
+        """(Q (r,r), R (m,m), u_min (m,), u_max (m,), Qv (r,r)) checked against the model sizes."""
         Q = as_weight_matrix(self.Q_hat, r, "Q_hat")
         R = as_weight_matrix(self.R_hat, m, "R_hat")
         Qv = as_weight_matrix(self.Qv_hat, r, "Qv_hat")
@@ -194,6 +209,7 @@ class SymplecticIOC:
                                f"(m={sz.m}, r={sz.r})")
         self.sizes = sz
         self.Q, self.R, self.u_min, self.u_max, self.Qv = self.options.resolved(sz.m, sz.r)
+        self.S = self.options.input_rate_weight(sz.m)
         self.reference: Reference = make_reference(reference, sz.r)
         self.disturbance = disturbance
         self.lib = model.library(self.options.variant)
@@ -202,6 +218,18 @@ class SymplecticIOC:
         # the C core takes Q + Qv/eta^2 and Qv/eta^2 (see set_velocity_term in core.c)
         self._Qvf = np.asfortranarray(self.Qv / eta ** 2)
         self._Qf = np.asfortranarray(self.Q + self._Qvf); self._Rf = np.asfortranarray(self.R)
+        # input-rate term: the core takes R + S as R and S u_prev in its workspace (core.c)
+        self._rate_term = bool(np.any(self.S != 0))
+        self._RSf = np.asfortranarray(self.R + self.S)
+        self._gS = np.zeros(sz.m)
+        self._u_prev = None
+        self._set_rate = None
+        if self._rate_term:
+            import ctypes
+            f = self.lib.lib.sioc_set_input_rate
+            f.argtypes = [ctypes.c_void_p, ctypes.c_void_p]
+            f.restype = ctypes.c_int
+            self._set_rate = lambda: f(self._ws.ctypes.data, self._gS.ctypes.data)
         self._yref_k = np.zeros(sz.r)
         self._lo = self.u_min.copy(); self._hi = self.u_max.copy()
         self._qk = np.zeros(sz.n); self._pk = np.zeros(sz.n); self._lk = np.zeros(sz.s)
@@ -245,6 +273,11 @@ class SymplecticIOC:
         self._lk[:] = 0.0 if lam is None else lam
         self.projections = 0
         self._yref_time = None
+        self._u_prev = None
+        if self._rate_term:
+            self._gS[:] = 0.0
+            np.copyto(self._Rf, self.R)
+            self._set_rate()
 
     def _measured(self, t: float, state) -> None:
         sz = self.sizes
@@ -322,6 +355,14 @@ class SymplecticIOC:
                 self._sig[:sz.d] = 0.0
         if sz.nf:
             self._fext[:3 * sz.nf] = self.model.point_force_values(t + eta / 2)
+        if self._rate_term:
+            if self._u_prev is None:            # first step: no previous input, S = 0
+                self._gS[:] = 0.0
+                np.copyto(self._Rf, self.R)
+            else:
+                np.dot(self.S, self._u_prev, out=self._gS)
+                np.copyto(self._Rf, self._RSf)
+            self._set_rate()
         st = self._hot(t)
         self.iterations = int(self._info[0])
         self.pivots = int(self._info[3])
@@ -341,6 +382,7 @@ class SymplecticIOC:
             raise ConvergenceError(msg, step=k, time=t + eta, residual=float(self._info[1]),
                                    iterations=self.iterations)
         np.copyto(self._lk, self._l1)   # warm start of lambda for the next step
+        self._u_prev = self._u.copy()
         self.k += 1
         return self._u.copy()
 
@@ -354,27 +396,62 @@ class SymplecticIOC:
     def phi_max(self) -> float:
         return float(self._info[4])
 
-    def psi_spectral_radius(self, t: float, rel_step: float = 1e-6) -> float:
-        """Spectral radius of the Jacobian of the closed-loop map psi (Remark 2, eqs 52-53)
-        at the last converged x*, by central differences of psi (computed by the C core)."""
+    def _psi_c(self, t: float, x) -> np.ndarray:
+        """psi(x) (Remark 2) as the C core computes it, with the last step's data."""
+        o = self.options
+        st, xo, _ = self.lib.ioc_psi(self._ws, self._qk, self._pk, np.asarray(x, float), t, o.eta,
+                                     self._yref, self._sig, self._fext, self._Qf, self._Rf, self._lo,
+                                     self._hi, self._Qvf, self._yref_k)
+        if st != 0:
+            raise ConvergenceError(f"psi evaluation failed at t = {t}: {STATUS_MESSAGES[StepStatus(st)]}")
+        return xo
+
+    def psi_jacobian(self, t: float, x=None, *, exact: bool = True, rel_step: float = 1e-6) -> np.ndarray:
+        """Jacobian d psi / dx (n+s, n+s) of the closed-loop map psi (Remark 2, eqs 52-53).
+
+        Parameters
+        ----------
+        t : float
+            Sampling time t_k (s) of the last :meth:`step` (its q_k, p_k, reference,
+            disturbance and u_prev are used).
+        x : array_like (n+s,), optional
+            Iterate (q, lambda); default the last converged x* = (q_{k+1}, lambda_{k+1}).
+        exact : bool
+            True (default): implicit function theorem through the Newton system and the QP's
+            active set at x, by CasADi AD (:mod:`sioc.analysis.psi`).  False: central finite
+            differences of the C core's psi with step ``rel_step * max(1, |x_i|)``.
+        """
         sz, o = self.sizes, self.options
+        x0 = np.concatenate([self._q1, self._l1]) if x is None else np.asarray(x, float)
+        if x0.shape != (sz.n + sz.s,):
+            raise OptionsError(f"x must have shape ({sz.n + sz.s},), got {x0.shape}")
+        if exact:
+            from ..analysis.psi import psi_jacobian_at
+            out = self.lib.ioc_debug(self._ws, self._qk, self._pk, x0, t, o.eta, self._yref, self._sig,
+                                     self._fext, self._Qf, self._Rf, self._lo, self._hi, self._Qvf,
+                                     self._yref_k)
+            if out["status"] != 0:
+                raise ConvergenceError(f"psi evaluation failed at t = {t}: "
+                                       f"{STATUS_MESSAGES[StepStatus(out['status'])]}")
+            _, Jp, _ = psi_jacobian_at(
+                self.model, o.variant, qk=self._qk, pk=self._pk, x=x0, tk=t, eta=o.eta,
+                sigma=self._sig[:sz.d], fext=self._fext[:3 * sz.nf], yref=self._yref, Q=self._Qf,
+                R=self._Rf, vd=out["vd"], gS=self._gS.copy(), u_qp=out["u"], u_min=self._lo,
+                u_max=self._hi)
+            return Jp
         N = sz.n + sz.s
-        x0 = np.concatenate([self._q1, self._l1])
         Jpsi = np.zeros((N, N))
-        # psi uses the same q_k, p_k, reference and disturbance as the last step
-        def psi(x):
-            st, xo, _ = self.lib.ioc_psi(self._ws, self._qk, self._pk, x, t, o.eta, self._yref,
-                                         self._sig, self._fext, self._Qf, self._Rf, self._lo,
-                                         self._hi, self._Qvf, self._yref_k)
-            if st != 0:
-                raise ConvergenceError(f"psi evaluation failed at t = {t}: {STATUS_MESSAGES[StepStatus(st)]}")
-            return xo
         for i in range(N):
             h = rel_step * max(1.0, abs(x0[i]))
             xp = x0.copy(); xp[i] += h
             xm = x0.copy(); xm[i] -= h
-            Jpsi[:, i] = (psi(xp) - psi(xm)) / (2 * h)
-        return float(np.abs(np.linalg.eigvals(Jpsi)).max())
+            Jpsi[:, i] = (self._psi_c(t, xp) - self._psi_c(t, xm)) / (2 * h)
+        return Jpsi
+
+    def psi_spectral_radius(self, t: float, rel_step: float = 1e-6, *, exact: bool = True) -> float:
+        """Spectral radius of d psi / dx (Remark 2, eqs 52-53) at the last converged x*:
+        exact by default, by central differences with ``exact=False`` (see :meth:`psi_jacobian`)."""
+        return float(np.abs(np.linalg.eigvals(self.psi_jacobian(t, exact=exact, rel_step=rel_step))).max())
 
     @property
     def qp_fallbacks(self) -> int:
@@ -382,7 +459,7 @@ class SymplecticIOC:
         (see ``sioc/csrc/iocqp.c``; 0 on normal steps)."""
         return int(self._info[7])
 
-    def debug_qp(self, t: float, state, x=None) -> "IOCQPDebug":
+    def debug_qp(self, t: float, state, x=None, u_prev=None) -> "IOCQPDebug":
         """The IOC QP of eq (37) exactly as the C core forms and solves it at one iterate.
 
         Parameters
@@ -393,6 +470,9 @@ class SymplecticIOC:
             Measured state at t_k (processed as by :meth:`step`: projection, momentum).
         x : array_like (n+s,), optional
             Newton iterate x^(j) = (q^(j), lambda^(j)); default x^(0) = (q_k, lambda_k).
+        u_prev : array_like (m,), optional
+            Previous input of the input-rate term (used only when ``S_hat`` != 0; default:
+            the controller's own, none before the first step, i.e. S off).
 
         Returns
         -------
@@ -415,16 +495,29 @@ class SymplecticIOC:
         x = np.asarray(x, dtype=float)
         if x.shape != (sz.n + sz.s,):
             raise OptionsError(f"x must have shape ({sz.n + sz.s},), got {x.shape}")
-        out = self.lib.ioc_debug(self._ws, self._qk, self._pk, x, t, o.eta, yref, sig, fext,
-                                 self._Qf, self._Rf, self._lo, self._hi, self._Qvf, yref_k)
+        saved = (self._gS.copy(), self._Rf.copy())
+        if self._rate_term:
+            up = self._u_prev if u_prev is None else np.asarray(u_prev, float).reshape(sz.m)
+            if up is None:
+                self._gS[:] = 0.0; np.copyto(self._Rf, self.R)
+            else:
+                np.dot(self.S, up, out=self._gS); np.copyto(self._Rf, self._RSf)
+            self._set_rate()
+        try:
+            out = self.lib.ioc_debug(self._ws, self._qk, self._pk, x, t, o.eta, yref, sig, fext,
+                                     self._Qf, self._Rf, self._lo, self._hi, self._Qvf, yref_k)
+            R_used, gS_used = np.array(self._Rf), self._gS.copy()
+        finally:
+            if self._rate_term:
+                self._gS[:] = saved[0]; np.copyto(self._Rf, saved[1]); self._set_rate()
         info = out["qpinfo"]
         return IOCQPDebug(
             status=StepStatus(out["status"]), H=out["H"], g=out["g"], u_unc=out["u_unc"],
             z=out["z"], u=out["u"], zeta2=out["zeta2"], e=out["e"], vd=out["vd"],
-            x_new=out["x_new"], Q=np.array(self._Qf), Qv=np.array(self._Qvf), R=np.array(self._Rf),
+            x_new=out["x_new"], Q=np.array(self._Qf), Qv=np.array(self._Qvf), R=R_used,
             u_min=self._lo.copy(), u_max=self._hi.copy(), q_k=self._qk.copy(), y_ref=yref,
             y_ref_k=yref_k, pivots=int(info[0]), lcp_rows=int(info[1]),
-            method=("unconstrained", "lemke", "active-set")[int(info[2])])
+            method=("unconstrained", "lemke", "active-set")[int(info[2])], gS=gS_used)
 
 
 @dataclass(frozen=True)
@@ -432,14 +525,15 @@ class IOCQPDebug:
     """One IOC iteration's QP as solved by the C core (from :meth:`SymplecticIOC.debug_qp`).
 
     The QP is  min_u u' H u - 2 g' u  s.t.  u_min <= u <= u_max, i.e. eq (37) with the
-    velocity term:  |e - zeta2 u|^2_{Q - Qv} + |e - d_k - zeta2 u|^2_{Qv} + |u|^2_R  with
-    ``Q`` here the core's Q_hat + Qv (Qv = Qv_hat / eta^2) and Qv d_k = vd.
+    velocity term:  |e - zeta2 u|^2_{Q - Qv} + |e - d_k - zeta2 u|^2_{Qv} + |u|^2_R_hat
+    + |u - u_prev|^2_S  with ``Q`` here the core's Q_hat + Qv (Qv = Qv_hat / eta^2),
+    Qv d_k = vd, ``R`` = R_hat + S and ``gS`` = S u_prev.
 
     Attributes
     ----------
     status : StepStatus
-    H : ndarray (m, m)       zeta2' Q zeta2 + R
-    g : ndarray (m,)         zeta2' Q e - zeta2' vd
+    H : ndarray (m, m)       zeta2' Q zeta2 + R   (R = R_hat + S)
+    g : ndarray (m,)         zeta2' Q e - zeta2' vd + gS
     u_unc : ndarray (m,)     H^-1 g, the unconstrained optimum
     z : ndarray (2m,)        [beta_upper; beta_lower] (zero for infinite bounds)
     u : ndarray (m,)         the QP solution (before any relaxation of the input update)
@@ -475,3 +569,4 @@ class IOCQPDebug:
     pivots: int
     lcp_rows: int
     method: str
+    gS: np.ndarray | None = None   # (m,) S u_prev of the input-rate term (zero when S = 0)

@@ -52,6 +52,7 @@ typedef struct {
   double zeta1[SIOC_R1], zeta2[SIOC_R1 * SIOC_M1], e[SIOC_R1], QZ[SIOC_R1 * SIOC_M1];
   double H[SIOC_M1 * SIOC_M1], g[SIOC_M1], uunc[SIOC_M1], z[2 * SIOC_M1], uqp[SIOC_M1];
   double uprev[SIOC_M1];
+  double gS[SIOC_M1];      /* S u_prev of the input-rate term (zero when S = 0), see sioc_set_input_rate */
   double qpinfo[8];
   double qp_work[SIOC_IOC_QP_WORK(SIOC_M1)];
   int qp_iwork[SIOC_IOC_QP_IWORK(SIOC_M1)];
@@ -310,7 +311,8 @@ static int ioc_iteration(sioc_ws* ws, const double* qk, const double* pk, const 
       zeta2[i + c * r] = s2;
     }
   }
-  /* QZ = Q zeta2; H = zeta2' Q zeta2 + R; g = zeta2' Q e - zeta2' vd */
+  /* QZ = Q zeta2; H = zeta2' Q zeta2 + R; g = zeta2' Q e - zeta2' vd + S u_prev
+   * (the caller passes R_hat + S as R and S u_prev through sioc_set_input_rate) */
   for (int c = 0; c < m; c++)
     for (int i = 0; i < r; i++) {
       double s = 0.0;
@@ -320,7 +322,7 @@ static int ioc_iteration(sioc_ws* ws, const double* qk, const double* pk, const 
   for (int a = 0; a < m; a++) {
     double s = 0.0;
     for (int i = 0; i < r; i++) s += QZ[i + a * r] * e[i] - zeta2[i + a * r] * ws->vd[i];
-    g[a] = s;
+    g[a] = s + ws->gS[a];
     for (int b = 0; b < m; b++) {
       double h = R[a + b * m];
       for (int i = 0; i < r; i++) h += zeta2[i + a * r] * QZ[i + b * r];
@@ -364,6 +366,15 @@ static void set_velocity_term(sioc_ws* ws, const double* qk, const double* Qv,
     for (int k = 0; k < SIOC_R; k++) s += Qv[i + k * SIOC_R] * (ws->yk[k] - yref_k[k]);
     ws->vd[i] = s;
   }
+}
+
+/* Input-rate term (extension, see sioc.controllers.ioc): the cost of eq (37) gains
+ * (u - u_prev)' S (u - u_prev); the caller passes R_hat + S as R and here S u_prev (m),
+ * which every following IOC iteration (step, psi, debug) adds to g.  NULL clears it. */
+int sioc_set_input_rate(void* wsp, const double* Su_prev) {
+  sioc_ws* ws = (sioc_ws*)wsp;
+  for (int a = 0; a < SIOC_M1; a++) ws->gS[a] = (Su_prev && a < SIOC_M) ? Su_prev[a] : 0.0;
+  return 0;
 }
 
 /* Full IOC step at t_{k+1} = tk + eta (Newton iteration with the IOC inside).
