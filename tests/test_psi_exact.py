@@ -18,7 +18,7 @@ def arm():
 
 
 def _run(cm, steps, **opts):
-    ctrl = SymplecticIOC(cm, Circle(), IOCOptions(**opts), disturbance=paper_disturbance)
+    ctrl = SymplecticIOC(cm, Circle(), IOCOptions.paper(**opts), disturbance=paper_disturbance)
     plant = InternalPlant(cm, StepOptions(eta=0.002, eps=1e-10), disturbance=paper_disturbance)
     st = plant.reset()
     ctrl.reset(plant.initial)
@@ -56,7 +56,7 @@ def test_exact_psi_matches_finite_differences(arm, steps, opts):
 def test_exact_psi_on_saturated_step_sees_frozen_inputs(arm):
     """Both inputs at their bounds: u does not depend on x, psi is the plain Newton map,
     whose Jacobian vanishes at the converged solution (quadratic convergence)."""
-    ctrl, t, u = _run(arm, 11)
+    ctrl, t, u = _run(arm, 11)   # the paper's method saturates both inputs at the start
     assert np.all(np.abs(u) == 50.0)
     assert ctrl.psi_spectral_radius(t) < 1e-8
     # the finite-difference estimate at the old default step is off by orders of magnitude

@@ -40,7 +40,7 @@ def _bvls_with_rate(dbg, cm, S, u_prev):
 
 @pytest.fixture(scope="module")
 def arm_run(arm):
-    opts = IOCOptions()
+    opts = IOCOptions.paper()
     ctrl = SymplecticIOC(arm, Circle(), opts, disturbance=paper_disturbance)
     plant = InternalPlant(arm, StepOptions(eta=0.002, eps=1e-10), disturbance=paper_disturbance)
     res = run_closed_loop(ctrl, plant, 3.6, disturbance=paper_disturbance)   # saturated until ~3 s
@@ -49,10 +49,13 @@ def arm_run(arm):
 
 
 @pytest.mark.parametrize("S", [1e-3, 1e-1, [[2e-2, 5e-3], [5e-3, 1e-2]]])
-@pytest.mark.parametrize("Qv", [0.0, 3e7])
-def test_qp_with_input_rate_weight_equals_bvls(arm, arm_run, S, Qv):
+@pytest.mark.parametrize("extra", [{"Qv_hat": 0.0, "Qd_hat": 0.0}, {"Qv_hat": 3e7, "Qd_hat": 0.0},
+                                   {"Qv_hat": 0.0}, {"Qv_hat": 3e7, "Qd_hat": [[4e6, 1e5], [1e5, 1e6]]}])
+def test_qp_with_input_rate_weight_equals_bvls(arm, arm_run, S, extra):
+    """Also with the end-point velocity term (default Qd = 0.5 eta^2 Q_hat, and a full matrix),
+    which reaches the core as one combined velocity weight and target."""
     res = arm_run
-    opts = IOCOptions(S_hat=S, Qv_hat=Qv)
+    opts = IOCOptions(S_hat=S, **extra)
     ctrl = SymplecticIOC(arm, Circle(), opts, disturbance=paper_disturbance)
     ctrl.reset(consistent_initial_state(arm))
     Sm = ctrl.S
@@ -79,3 +82,41 @@ def test_input_rate_weight_is_off_by_default_and_checked(arm):
         SymplecticIOC(arm, Circle(), IOCOptions(S_hat=-1.0))
     with pytest.raises(OptionsError, match="S_hat"):
         IOCOptions(S_hat=float("nan"))
+
+
+def test_endpoint_velocity_term_equals_its_definition_by_bvls(arm, arm_run):
+    """The QP with Qv, Qd and S against BVLS on the cost written from its definition:
+    Q|y1 - y~1|^2 + Qv|(y1 - y_k - (y~1 - y~_k))/eta|^2 + Qd|2 (y1 - y_k)/eta - ydot_k - ydot~1|^2
+    + R|u|^2 + S|u - u_prev|^2 with y1 = zeta1 - zeta2 u."""
+    from sioc.integrators.simulate import velocities_from_momenta
+    res = arm_run
+    eta, Qh, Qv, Qd, S = 0.002, 1e12, 3e7, 2e6, 1e-2
+    ctrl = SymplecticIOC(arm, Circle(), IOCOptions(Q_hat=Qh, Qv_hat=Qv, Qd_hat=Qd, S_hat=S, soft_start=0.0),
+                         disturbance=paper_disturbance)
+    ctrl.reset(consistent_initial_state(arm))
+    ref = Circle()
+    checked = 0
+    for k in list(range(0, 40, 6)) + list(range(300, len(res.t) - 1, 200)):
+        t = res.t[k]
+        st = PlantState(t, res.q[k], np.zeros(arm.sizes.n), res.p[k])
+        u_prev = res.u[k] + 1.0
+        dbg = ctrl.debug_qp(t, st, u_prev=u_prev)
+        qd = velocities_from_momenta(arm, res.q[k][None], res.p[k][None], t)[0]
+        yk = np.array(arm.output(res.q[k])).ravel()
+        ydk = np.array(arm.output_jacobian(res.q[k])) @ qd
+        yd1 = (ref(t + eta + 1e-5) - ref(t + eta - 1e-5)) / 2e-5
+        y1_0 = dbg.e + dbg.y_ref                          # zeta1: y1 = zeta1 - zeta2 u
+        Z = dbg.zeta2
+        rows = [np.sqrt(Qh) * Z, np.sqrt(Qv) / eta * Z, np.sqrt(Qd) * 2 / eta * Z, np.eye(2), np.sqrt(S) * np.eye(2)]
+        rhs = [np.sqrt(Qh) * (y1_0 - dbg.y_ref),
+               np.sqrt(Qv) / eta * (y1_0 - yk - (dbg.y_ref - ref(t))),
+               np.sqrt(Qd) * (2 * (y1_0 - yk) / eta - ydk - yd1),
+               np.zeros(2), np.sqrt(S) * u_prev]
+        A, b = np.vstack(rows), np.concatenate(rhs)
+        sol = lsq_linear(A, b, bounds=(dbg.u_min, dbg.u_max), method="bvls", tol=1e-15, max_iter=2000)
+        assert sol.success
+        np.testing.assert_allclose(A.T @ A, dbg.H, rtol=1e-9)
+        np.testing.assert_allclose(A.T @ b, dbg.g, rtol=1e-6, atol=1e-6 * np.abs(dbg.g).max())
+        assert np.abs(dbg.u - sol.x).max() <= 1e-6 * 50.0
+        checked += 1
+    assert checked > 5

@@ -41,12 +41,21 @@ from ..compiled.functions import CompiledModel
 from ..compiled.initial_state import (MAX_PROJECTION, InitialState, project_measurement,
                                       project_velocities)
 from ..errors import ConvergenceError, LCPError, MeasurementError, OptionsError
+from ..integrators.simulate import velocities_from_momenta
 from ..integrators.symplectic import STATUS_MESSAGES, StepStatus, validate_step_settings
 from ..interfaces import StepStats, disturbance_value
 from .base import PlantState, as_bounds, as_weight_matrix, check_bounds
 from .references import Reference, make_reference
 
-__all__ = ["IOCOptions", "SymplecticIOC", "IOCQPDebug"]
+__all__ = ["IOCOptions", "SymplecticIOC", "IOCQPDebug", "QD_RATIO", "PAPER_METHOD"]
+
+#: default end-point velocity weight Qd_hat = QD_RATIO eta^2 Q_hat: from the linearized loop
+#: (:func:`sioc.analysis.closed_loop.scalar_loop`) the worst spectral radius over mass errors
+#: within +-20 % and every gain Q_hat b^2 >= 1 is 0.61 at this ratio (1.88 without the term)
+QD_RATIO = 0.5
+
+#: the options that select the paper's method exactly (no extension beyond it)
+PAPER_METHOD = {"Qv_hat": 0.0, "Qd_hat": 0.0, "S_hat": 0.0, "soft_start": 0.0}
 
 
 @dataclass(frozen=True)
@@ -96,6 +105,29 @@ class IOCOptions:
         size).  Units (N m)^-2 like R_hat.  It damps the -1 mode of the one-step law
         (see :mod:`sioc.analysis.closed_loop`).  The first step after ``reset`` has no
         u_prev and uses S = 0.
+    Qd_hat : float, array or None
+        Weight (r x r, PSD, units (m/s)^-2) of the end-point output velocity, an extension
+        beyond the paper; default None = ``QD_RATIO * eta^2 * Q_hat`` (0 = the paper's method): the cost of eq (37)
+        gains |ydot_{k+1} - ydot~_{k+1}|^2_Qd with the scheme's end-point velocity
+        ydot_{k+1} = 2 (y_{k+1} - y_k)/eta - ydot_k (the midpoint rule's momentum update
+        p_{k+1} = 2 M v_m - p_k in output space; ydot_k = C(q_k) qdot_k measured) and
+        ydot~ the reference's time derivative (central difference, h = 1e-5 s).  Unlike
+        Qv_hat (which weights y_{k+1} - y_k, fixed once y_{k+1} is) it weights the state
+        the one-step law leaves free, and so damps its -1 mode
+        (:mod:`sioc.analysis.closed_loop`: Qd = 0.5 eta^2 Q_hat keeps the loop's spectral
+        radius <= 0.62 for mass errors within +-20 % at every gain).
+    soft_start : float
+        Length T_s (s) of a soft start of the reference (extension; default 0 = the paper's
+        method): the first step after ``reset`` measures the output offset e_0 = y(q_0) -
+        y~(t_0) and its rate edot_0, and the controller tracks y~(t) + (1 - s(tau)) (e_0 +
+        edot_0 (t - t_0)), tau = (t - t_0)/T_s, s the quintic smoothstep (s, s', s'' = 0, 0, 0
+        at tau = 0 and 1, 0, 0 at tau = 1): a target that starts at the measured state (no
+        start-up kick) and joins y~ smoothly at t_0 + T_s.  Errors are still reported
+        against y~.  The default 0.8 s brings the serial arm from rest onto the moving
+        circle within the 50 N m bounds without a saturated step; from a consistent start
+        (on the path with the path's velocity) the offset is zero and nothing changes.
+
+    ``IOCOptions(**PAPER_METHOD, ...)`` (or :meth:`paper`) is the paper's method.
     """
 
     Q_hat: object = 1e12
@@ -112,10 +144,14 @@ class IOCOptions:
     max_projection: float = MAX_PROJECTION
     allow_large_projection: bool = False
     S_hat: object = 0.0
+    Qd_hat: object = None
+    soft_start: float = 0.8
 
     def __post_init__(self):
         validate_step_settings(self.eta, self.eps, self.max_iter, self.variant)
-        for name in ("Q_hat", "R_hat", "u_min", "u_max", "Qv_hat", "S_hat"):
+        for name in ("Q_hat", "R_hat", "u_min", "u_max", "Qv_hat", "S_hat", "Qd_hat"):
+            if name == "Qd_hat" and self.Qd_hat is None:
+                continue
             try:
                 a = np.asarray(getattr(self, name), dtype=float)
             except (TypeError, ValueError):
@@ -127,6 +163,9 @@ class IOCOptions:
             elif not np.all(np.isfinite(a)):
                 raise OptionsError(f"{name} must be finite")
         check_bounds(self.u_min, self.u_max)
+        if isinstance(self.soft_start, bool) or not isinstance(self.soft_start, (int, float)) \
+                or not (self.soft_start >= 0 and math.isfinite(self.soft_start)):
+            raise OptionsError(f"soft_start must be a finite number of seconds >= 0, got {self.soft_start!r}")
         try:
             tol = float(self.project_tol)
         except (TypeError, ValueError):
@@ -138,6 +177,20 @@ class IOCOptions:
             raise OptionsError(f"max_projection must be a number > 0 (units of q), got {self.max_projection!r}")
         if not isinstance(self.allow_large_projection, bool):
             raise OptionsError(f"allow_large_projection must be a bool, got {self.allow_large_projection!r}")
+
+    @classmethod
+    def paper(cls, **kw) -> "IOCOptions":
+        """Options of the paper's method (every extension off), other fields from ``kw``."""
+        return cls(**{**PAPER_METHOD, **kw})
+
+    def endpoint_velocity_weight(self, r: int) -> np.ndarray:
+        """Qd (r, r) of the end-point output-velocity term, checked symmetric PSD."""
+        if self.Qd_hat is None:
+            return QD_RATIO * self.eta ** 2 * as_weight_matrix(self.Q_hat, r, "Q_hat")
+        Qd = as_weight_matrix(self.Qd_hat, r, "Qd_hat")
+        if not np.allclose(Qd, Qd.T, rtol=1e-12, atol=0) or np.linalg.eigvalsh(Qd).min() < -1e-12 * max(1.0, np.abs(Qd).max()):
+            raise OptionsError("Qd_hat must be symmetric positive semidefinite")
+        return Qd
 
     def input_rate_weight(self, m: int) -> np.ndarray:
         """S (m, m) of the input-rate term, checked symmetric positive semidefinite."""
@@ -210,13 +263,25 @@ class SymplecticIOC:
         self.sizes = sz
         self.Q, self.R, self.u_min, self.u_max, self.Qv = self.options.resolved(sz.m, sz.r)
         self.S = self.options.input_rate_weight(sz.m)
+        self.Qd = self.options.endpoint_velocity_weight(sz.r)
         self.reference: Reference = make_reference(reference, sz.r)
         self.disturbance = disturbance
         self.lib = model.library(self.options.variant)
         self._ws = self.lib.workspace()      # own C workspace: controllers may run in threads
         eta = self.options.eta
         # the C core takes Q + Qv/eta^2 and Qv/eta^2 (see set_velocity_term in core.c)
-        self._Qvf = np.asfortranarray(self.Qv / eta ** 2)
+        # The end-point velocity term |2 (y1 - y_k)/eta - ydot_k - ydot~_1|^2_Qd is, like the
+        # difference term |(y1 - y_k - (y~_1 - y~_k))/eta|^2_Qv, a weighted distance of y1 from
+        # a target; their sum is one such term with W = Qv/eta^2 + 4 Qd/eta^2 and the combined
+        # target passed to the core as an effective y~_k (see _set_velocity_targets).
+        Qv1, Qd1 = self.Qv / eta ** 2, 4.0 * self.Qd / eta ** 2
+        self._Qvf = np.asfortranarray(Qv1 + Qd1)
+        Winv = np.linalg.pinv(self._Qvf)
+        self._Av = Winv @ Qv1
+        self._Ad = Winv @ Qd1 * (eta / 2)
+        self._endpoint_term = bool(np.any(self.Qd != 0))
+        self._soft = None          # (t0, e0, edot0) of the soft start, set on the first step
+        self._ydot_k = np.zeros(sz.r)
         self._Qf = np.asfortranarray(self.Q + self._Qvf); self._Rf = np.asfortranarray(self.R)
         # input-rate term: the core takes R + S as R and S u_prev in its workspace (core.c)
         self._rate_term = bool(np.any(self.S != 0))
@@ -244,7 +309,7 @@ class SymplecticIOC:
             self._ws, self._qk, self._pk, self._lk, self._yref, self._sig, self._fext, self._Qf,
             self._Rf, self._lo, self._hi, self._q1, self._l1, self._p1, self._u, self._info,
             self._Qvf, self._yref_k, eta=o.eta, eps=o.eps, max_iter=o.max_iter)
-        self._velocity_term = bool(np.any(self.Qv != 0))
+        self._velocity_term = bool(np.any(self.Qv != 0)) or self._endpoint_term
         self._yref_time = None      # time of the reference held in self._yref
         self._phi_max = self.lib.phi_max_call(self._ws)   # f(q address, t), q checked by caller
         self.k = 0
@@ -274,6 +339,7 @@ class SymplecticIOC:
         self.projections = 0
         self._yref_time = None
         self._u_prev = None
+        self._soft = None
         if self._rate_term:
             self._gS[:] = 0.0
             np.copyto(self._Rf, self.R)
@@ -312,6 +378,50 @@ class SymplecticIOC:
             qd = project_velocities(self.model, q, qd, t)
             np.copyto(self._pk, np.array(self._M(q)) @ qd)
         np.copyto(self._qk, q)
+        if self._endpoint_term or (self.options.soft_start > 0 and self.k == 0):
+            if qd is None or (p is not None and not projected):   # the momentum was used
+                qd = velocities_from_momenta(self.model, q[None], self._pk[None], t)[0]
+            self._ydot_k[:] = np.array(self.model.output_jacobian(q)) @ qd
+
+    def _target(self, t: float) -> np.ndarray:
+        """The output target at t (r,), m: y~(t), or its soft start (option ``soft_start``)."""
+        y = self.reference(t)
+        if self._soft is None:
+            return y
+        t0, e0, ed0 = self._soft
+        tau = (t - t0) / self.options.soft_start
+        if tau >= 1.0:
+            return y
+        tau = max(tau, 0.0)
+        sm = tau ** 3 * (10.0 - 15.0 * tau + 6.0 * tau ** 2)
+        return y + (1.0 - sm) * (e0 + ed0 * (t - t0))
+
+    def _start_soft(self, t: float) -> None:
+        if self.options.soft_start > 0 and self.k == 0 and self._soft is None:
+            y0 = np.array(self.model.output(self._qk)).ravel()
+            e0 = y0 - self.reference(t)
+            h = 1e-5
+            ed0 = self._ydot_k - (self.reference(t + h) - self.reference(t - h)) / (2 * h)
+            self._soft = (float(t), e0, ed0.copy())
+            self._yref_time = None
+
+    def _reference_rate(self, t: float) -> np.ndarray:
+        """ydot~(t) (r,) in m/s: the reference's ``derivative`` if it has one, else a central
+        difference with h = 1e-5 s."""
+        d = getattr(self.reference, "derivative", None)
+        if callable(d) and self._soft is None:
+            return np.asarray(d(t), float).reshape(self.sizes.r)
+        h = 1e-5
+        return (self._target(t + h) - self._target(t - h)) / (2 * h)
+
+    def _velocity_target(self, t: float, yref1: np.ndarray, yref0: np.ndarray) -> np.ndarray:
+        """The effective y~_k passed to the core: y~_1 - W^+ (Qv' (y~_1 - y~_k) + Qd' (eta/2)
+        (ydot_k + ydot~_1)), so that the core's single term |y1 - y_k - (y~_1 - y~_k^eff)|^2_W
+        equals the Qv and Qd terms up to a constant."""
+        if not self._endpoint_term:
+            return yref0
+        eta = self.options.eta
+        return yref1 - self._Av @ (yref1 - yref0) - self._Ad @ (self._ydot_k + self._reference_rate(t + eta))
 
     def step(self, t: float, state) -> np.ndarray:
         """Compute u_{k+1} for the interval [t, t + eta] from the measured state at t.
@@ -334,6 +444,7 @@ class SymplecticIOC:
         MeasurementError, ConvergenceError, LCPError
         """
         self._measured(t, state)
+        self._start_soft(t)
         return self._solve(t)
 
     def _solve(self, t: float) -> np.ndarray:
@@ -341,11 +452,11 @@ class SymplecticIOC:
         eta = o.eta
         if self._velocity_term:
             # y~(t_k) is the previous step's y~(t_{k-1} + eta) when the steps follow each other
-            if self._yref_time == t:
-                np.copyto(self._yref_k, self._yref)
-            else:
-                np.copyto(self._yref_k, self.reference(t))
-        np.copyto(self._yref, self.reference(t + eta))
+            yk = self._yref.copy() if self._yref_time == t else self._target(t)
+            np.copyto(self._yref, self._target(t + eta))
+            np.copyto(self._yref_k, self._velocity_target(t, self._yref, yk))
+        else:
+            np.copyto(self._yref, self._target(t + eta))
         self._yref_time = t + eta
         if sz.d:
             if o.disturbance_known and self.disturbance is not None:
@@ -482,8 +593,8 @@ class SymplecticIOC:
         """
         sz, o = self.sizes, self.options
         self._measured(t, state)
-        yref = np.array(self.reference(t + o.eta), dtype=float).reshape(sz.r)
-        yref_k = np.array(self.reference(t), dtype=float).reshape(sz.r)
+        yref = np.array(self._target(t + o.eta), dtype=float).reshape(sz.r)
+        yref_k = self._velocity_target(t, yref, np.array(self._target(t), dtype=float).reshape(sz.r))
         sig = np.zeros(max(1, sz.d))
         if sz.d and o.disturbance_known and self.disturbance is not None:
             sig[:sz.d] = self.disturbance(t + o.eta / 2)

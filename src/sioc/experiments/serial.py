@@ -73,8 +73,9 @@ TUNED_WEIGHTS = {"Q_hat": 4e12, "R_hat": 1.0, "Qv_hat": 3e7}
 
 def run_ioc(cm, reference, *, t_final=20.0, Q_hat=1e12, R_hat=1.0, bound=50.0, disturbance=paper_disturbance,
             disturbance_known=True, spectral_radius_every=0, progress=False, desc=None, eps=1e-7, Qv_hat=0.0):
-    """IOC on the internal symplectic plant (the paper's numerical simulation)."""
-    opts = IOCOptions(Q_hat=Q_hat, R_hat=R_hat, u_min=-bound, u_max=bound, eta=0.002, eps=eps,
+    """IOC on the internal symplectic plant (the paper's numerical simulation), with the
+    paper's method (:meth:`IOCOptions.paper`: the robustness extensions off) plus Qv_hat."""
+    opts = IOCOptions.paper(Q_hat=Q_hat, R_hat=R_hat, u_min=-bound, u_max=bound, eta=0.002, eps=eps,
                       disturbance_known=disturbance_known, Qv_hat=Qv_hat)
     ctrl = SymplecticIOC(cm, reference, opts, disturbance=disturbance)
     plant = InternalPlant(cm, StepOptions(eta=0.002, eps=1e-10), disturbance=disturbance)
