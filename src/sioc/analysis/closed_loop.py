@@ -249,7 +249,7 @@ def draw_figure(out, *, arm_points: bool = True) -> dict:
     a.axhline(1.0, color="k", lw=0.8)
     a.set_xlabel("Qv_hat / (eta^2 Q_hat)  or  S / (Q_hat b^2)  [-]")
     a.set_ylabel("spectral radius [-]")
-    a.set_title("(c) difference-velocity weight Qv and input-rate weight S (gain 1e3)")
+    a.set_title("(c) weights Qv (difference) and S (input rate), gain 1e3")
     a.legend(fontsize=7)
     a = ax[1, 0]
     for d in (0, 1):
@@ -285,7 +285,7 @@ def draw_figure(out, *, arm_points: bool = True) -> dict:
         a.axhline(1.0, color="k", lw=0.8)
         a.set_xlabel("plant mass error [%]")
         a.set_ylabel("spectral radius of the linearized arm loop [-]")
-        a.set_title("(f) serial arm, Q_hat/R_hat = 1e13, linearized at t = 2 s")
+        a.set_title("(f) serial arm, Q/R = 1e13, linearized at t = 2 s")
         a.legend(fontsize=7)
     fig.suptitle("Closed loop of the one-step IOC law: the -1 mode and its damping (issue 12)")
     fig.tight_layout()
