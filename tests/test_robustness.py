@@ -120,3 +120,78 @@ def test_endpoint_velocity_term_equals_its_definition_by_bvls(arm, arm_run):
         assert np.abs(dbg.u - sol.x).max() <= 1e-6 * 50.0
         checked += 1
     assert checked > 5
+
+
+# --------------------------------------------------------------------------- linearized loop
+def test_scalar_loop_has_the_minus_one_mode_and_qd_damps_it():
+    from sioc.analysis.closed_loop import scalar_loop, scalar_radius
+    # high gain, exact model: poles of z^2 + z = 0 (deadbeat position, velocity flips sign)
+    ev = np.sort(np.linalg.eigvals(scalar_loop(1e8, 1.0)).real)
+    assert abs(ev[0] + 1.0) < 1e-6
+    for c in (1 / 0.9, 1 / 0.8):          # lighter plant: z^2 - (2 - 3c) z + (1 - c) = 0
+        roots = np.roots([1.0, -(2 - 3 * c), 1 - c])
+        assert abs(scalar_radius(1e8, c) - np.abs(roots).max()) < 1e-6
+        assert scalar_radius(1e8, c) > 1.0
+    worst = max(scalar_radius(g, c, Qd_ratio=0.5) for g in np.logspace(0, 6, 13)
+                for c in np.linspace(1 / 1.2, 1 / 0.8, 9))
+    assert worst < 0.62
+
+
+def test_arm_linearization_agrees_with_the_scalar_model(arm):
+    from sioc.analysis.closed_loop import arm_loop_jacobian, scalar_radius
+    from sioc.compiled import compile_model
+    from sioc.robots import serial_arm
+    cm = compile_model(serial_arm(disturbances=False))
+    light = compile_model(serial_arm(disturbances=False, mass=1.8))
+    paper = arm_loop_jacobian(cm, light, IOCOptions.paper(Q_hat=1e13), Circle(), 2.0)
+    new = arm_loop_jacobian(cm, light, IOCOptions(Q_hat=1e13), Circle(), 2.0)
+    assert abs(paper.radius - scalar_radius(1e6, 1 / 0.9)) < 0.1 and paper.radius > 1.3
+    assert new.radius < 0.5
+
+
+# --------------------------------------------------------------------------- closed-loop targets
+def _metrics(res, bound=50.0, t0=1.0):
+    u, t = res.u[1:], res.t[1:]
+    sel = t > t0
+    d2 = np.diff(u[sel], 2, axis=0)
+    err = np.linalg.norm(res.error, axis=1)
+    return (float(np.sqrt((d2 ** 2).sum(1).mean())), int(np.sum(np.any(np.abs(u[sel]) >= bound, axis=1))),
+            float(np.sqrt((err[res.t > res.t[-1] - 0.5] ** 2).mean())), float(err[res.t > t0].max()))
+
+
+@pytest.mark.parametrize("Q", [1e10, 1e14])
+def test_defaults_remove_start_up_chatter_on_the_serial_arm(arm, Q):
+    def go(opts):
+        ctrl = SymplecticIOC(arm, Circle(), opts, disturbance=paper_disturbance)
+        plant = InternalPlant(arm, StepOptions(eta=0.002, eps=1e-10), disturbance=paper_disturbance)
+        return _metrics(run_closed_loop(ctrl, plant, 2.5, disturbance=paper_disturbance))
+    chat_p, sat_p, rms_p, _ = go(IOCOptions.paper(Q_hat=Q))
+    chat, sat, rms, _ = go(IOCOptions(Q_hat=Q))
+    assert chat_p > 0.5 and sat_p > 100          # the paper's law still relays after 1 s
+    assert chat <= 1e-2 and sat == 0
+    assert rms <= 2 * rms_p
+
+
+def test_first_input_from_on_path_start_is_below_the_path_peak(arm):
+    from sioc.analysis.closed_loop import path_state
+    q, qd = path_state(arm, Circle(), 0.0)
+    init = consistent_initial_state(arm, q, qd, 0.0)
+    ctrl = SymplecticIOC(arm, Circle(), IOCOptions(Q_hat=1e13), disturbance=paper_disturbance)
+    plant = InternalPlant(arm, StepOptions(eta=0.002, eps=1e-10), disturbance=paper_disturbance,
+                          initial_state=init)
+    res = run_closed_loop(ctrl, plant, 0.1, disturbance=paper_disturbance)
+    from sioc.experiments.serial import circle_inverse_dynamics
+    peak = np.abs(circle_inverse_dynamics(np.linspace(0.0, 2 * np.pi, 2001))).max()   # one period
+    assert np.abs(res.u[1]).max() <= 1.05 * peak
+    # and close to the path's own torque (closed-form inverse dynamics; the rest is the O(eta)
+    # difference between the continuous momentum M qdot of the start and the discrete one)
+    assert np.abs(res.u[1] - circle_inverse_dynamics(0.001)).max() < 0.1 * peak
+
+
+def test_mujoco_lighter_arm_tracks_without_saturation(arm):
+    from sioc.plants.mujoco_plant import MujocoPlant
+    plant = MujocoPlant(arm, disturbance=paper_disturbance, u_bound=50.0, mass_scale=0.8)
+    for opts, ok in ((IOCOptions.paper(Q_hat=1e13), False), (IOCOptions(Q_hat=1e13), True)):
+        ctrl = SymplecticIOC(arm, Circle(), opts, disturbance=paper_disturbance)
+        chat, sat, rms, emax = _metrics(run_closed_loop(ctrl, plant, 2.0, disturbance=paper_disturbance))
+        assert (sat == 0 and emax <= 1e-4) is ok, (sat, emax)
