@@ -3,7 +3,7 @@
 For the serial arm (circle, eq 54/55), the delta (translational, helix eq 58) and a spatial
 3-joint arm (benchmarks/data/spatial3.urdf, a tilted circle), with the paper's method
 (``IOCOptions.paper``) and the new defaults (``IOCOptions``: Qd_hat = 0.5 eta^2 Q_hat,
-soft start 0.8 s):
+soft start 1.0 s):
 
 * chatter: RMS second difference of u after 1 s (N m), internal symplectic plant, started
   at rest at the path's start point, for every Q_hat/R_hat in 1e10 ... 1e14;

@@ -123,7 +123,7 @@ class IOCOptions:
         edot_0 (t - t_0)), tau = (t - t_0)/T_s, s the quintic smoothstep (s, s', s'' = 0, 0, 0
         at tau = 0 and 1, 0, 0 at tau = 1): a target that starts at the measured state (no
         start-up kick) and joins y~ smoothly at t_0 + T_s.  Errors are still reported
-        against y~.  The default 0.8 s brings the serial arm from rest onto the moving
+        against y~.  The default 1.0 s brings the serial arm (also 20 % heavier) from rest onto the moving
         circle within the 50 N m bounds without a saturated step; from a consistent start
         (on the path with the path's velocity) the offset is zero and nothing changes.
 
@@ -145,7 +145,7 @@ class IOCOptions:
     allow_large_projection: bool = False
     S_hat: object = 0.0
     Qd_hat: object = None
-    soft_start: float = 0.8
+    soft_start: float = 1.0
 
     def __post_init__(self):
         validate_step_settings(self.eta, self.eps, self.max_iter, self.variant)
