@@ -41,12 +41,14 @@ from ..compiled.functions import CompiledModel, compile_model
 from ..compiled.initial_state import (MAX_PROJECTION, InitialState, project_measurement,
                                       project_velocities)
 from ..errors import ConvergenceError, LCPError, MeasurementError, OptionsError
+from ..integrators.simulate import velocities_from_momenta
 from ..integrators.symplectic import STATUS_MESSAGES, StepStatus, validate_step_settings
 from ..interfaces import StepStats, disturbance_value
 from .base import PlantState, as_bounds, as_weight_matrix, check_bounds
 from .references import Reference, make_reference
 
-__all__ = ["IOCOptions", "SymplecticIOC", "IOCQPDebug", "output_sensitivity_rank", "with_posture_outputs"]
+__all__ = ["IOCOptions", "SymplecticIOC", "IOCQPDebug", "output_sensitivity_rank", "with_posture_outputs",
+           "QD_RATIO", "PAPER_METHOD", "ROBUST_METHOD"]
 
 
 def output_sensitivity(cm: CompiledModel, q=None, t: float = 0.0) -> np.ndarray:
@@ -126,6 +128,20 @@ def with_posture_outputs(model, joints=None):
     return new
 
 
+#: end-point velocity weight of :data:`ROBUST_METHOD`: Qd_hat = QD_RATIO eta^2 Q_hat: from the linearized loop
+#: (:func:`sioc.analysis.closed_loop.scalar_loop`) the worst spectral radius over mass errors
+#: within +-20 % and every gain Q_hat b^2 >= 1 is 0.61 at this ratio (1.88 without the term)
+QD_RATIO = 0.5
+
+#: the options that select the paper's method exactly (no extension beyond it)
+PAPER_METHOD = {"Qv_hat": 0.0, "Qd_hat": 0.0, "S_hat": 0.0, "soft_start": 0.0}
+
+#: the extensions beyond the paper chosen from the closed-loop analysis (issue 12): the end-point
+#: velocity weight Qd_hat = QD_RATIO eta^2 Q_hat (Qd_hat None) and a 1 s soft start; see
+#: :meth:`IOCOptions.robust`.  Not the default yet: the paper's method is (see the class docstring).
+ROBUST_METHOD = {"Qd_hat": None, "soft_start": 1.0}
+
+
 @dataclass(frozen=True)
 class IOCOptions:
     """Options of the symplectic IOC (frozen).
@@ -193,6 +209,38 @@ class IOCOptions:
         :data:`sioc.compiled.initial_state.MAX_PROJECTION`.
     allow_large_projection : bool
         Accept any correction (the policy of :func:`sioc.compiled.project_measurement`).
+    S_hat : float or array
+        Input-rate weight (m x m, PSD; default 0 = the paper's method), an extension beyond
+        the paper: the cost of eq (37) gains (u - u_prev)' S (u - u_prev) with u_prev the
+        previous step's input, i.e. H += S and g += S u_prev in the QP (the LCP keeps its
+        size).  Units (N m)^-2 like R_hat.  It damps the -1 mode of the one-step law
+        (see :mod:`sioc.analysis.closed_loop`).  The first step after ``reset`` has no
+        u_prev and uses S = 0.
+    Qd_hat : float, array or None
+        Weight (r x r, PSD, units (m/s)^-2) of the end-point output velocity, an extension
+        beyond the paper; default 0 = the paper's method; None = ``QD_RATIO * eta^2 * Q_hat``, the value chosen from the closed-loop analysis (:meth:`robust`): the cost of eq (37)
+        gains |ydot_{k+1} - ydot~_{k+1}|^2_Qd with the scheme's end-point velocity
+        ydot_{k+1} = 2 (y_{k+1} - y_k)/eta - ydot_k (the midpoint rule's momentum update
+        p_{k+1} = 2 M v_m - p_k in output space; ydot_k = C(q_k) qdot_k measured) and
+        ydot~ the reference's time derivative (central difference, h = 1e-5 s).  Unlike
+        Qv_hat (which weights y_{k+1} - y_k, fixed once y_{k+1} is) it weights the state
+        the one-step law leaves free, and so damps its -1 mode
+        (:mod:`sioc.analysis.closed_loop`: Qd = 0.5 eta^2 Q_hat keeps the loop's spectral
+        radius <= 0.62 for mass errors within +-20 % at every gain).
+    soft_start : float
+        Length T_s (s) of a soft start of the reference (extension; default 0 = the paper's
+        method): the first step after ``reset`` measures the output offset e_0 = y(q_0) -
+        y~(t_0) and its rate edot_0, and the controller tracks y~(t) + (1 - s(tau)) (e_0 +
+        edot_0 (t - t_0)), tau = (t - t_0)/T_s, s the quintic smoothstep (s, s', s'' = 0, 0, 0
+        at tau = 0 and 1, 0, 0 at tau = 1): a target that starts at the measured state (no
+        start-up kick) and joins y~ smoothly at t_0 + T_s.  Errors are still reported
+        against y~.  The 1.0 s of :meth:`robust` brings the serial arm (also 20 % heavier) from rest onto the moving
+        circle within the 50 N m bounds without a saturated step; from a consistent start
+        (on the path with the path's velocity) the offset is zero and nothing changes.
+
+    The defaults are the paper's method (``IOCOptions(**PAPER_METHOD, ...)``, or :meth:`paper`);
+    :meth:`robust` switches on the extensions chosen from the closed-loop analysis
+    (issue 12: they damp the one-step law's -1 mode and the start-up kick).
     """
 
     Q_hat: object = 1e12
@@ -212,10 +260,15 @@ class IOCOptions:
     posture_weight: float = 1e8
     posture_damping: float = 1e3
     posture_nominal: object = None
+    S_hat: object = 0.0
+    Qd_hat: object = 0.0
+    soft_start: float = 0.0
 
     def __post_init__(self):
         validate_step_settings(self.eta, self.eps, self.max_iter, self.variant)
-        for name in ("Q_hat", "R_hat", "u_min", "u_max", "Qv_hat"):
+        for name in ("Q_hat", "R_hat", "u_min", "u_max", "Qv_hat", "S_hat", "Qd_hat"):
+            if name == "Qd_hat" and self.Qd_hat is None:
+                continue
             try:
                 a = np.asarray(getattr(self, name), dtype=float)
             except (TypeError, ValueError):
@@ -227,6 +280,9 @@ class IOCOptions:
             elif not np.all(np.isfinite(a)):
                 raise OptionsError(f"{name} must be finite")
         check_bounds(self.u_min, self.u_max)
+        if isinstance(self.soft_start, bool) or not isinstance(self.soft_start, (int, float)) \
+                or not (self.soft_start >= 0 and math.isfinite(self.soft_start)):
+            raise OptionsError(f"soft_start must be a finite number of seconds >= 0, got {self.soft_start!r}")
         try:
             tol = float(self.project_tol)
         except (TypeError, ValueError):
@@ -253,8 +309,35 @@ class IOCOptions:
                 raise OptionsError(f"posture_nominal must be a finite 1-D array (rad or m), got "
                                    f"{self.posture_nominal!r}")
 
+    @classmethod
+    def paper(cls, **kw) -> "IOCOptions":
+        """Options of the paper's method (every extension off), other fields from ``kw``."""
+        return cls(**{**PAPER_METHOD, **kw})
+
+    @classmethod
+    def robust(cls, **kw) -> "IOCOptions":
+        """The extensions chosen from the closed-loop analysis (:data:`ROBUST_METHOD`: end-point
+        velocity weight Qd_hat = QD_RATIO eta^2 Q_hat, 1 s soft start), other fields from ``kw``."""
+        return cls(**{**ROBUST_METHOD, **kw})
+
+    def endpoint_velocity_weight(self, r: int) -> np.ndarray:
+        """Qd (r, r) of the end-point output-velocity term, checked symmetric PSD."""
+        if self.Qd_hat is None:
+            return QD_RATIO * self.eta ** 2 * as_weight_matrix(self.Q_hat, r, "Q_hat")
+        Qd = as_weight_matrix(self.Qd_hat, r, "Qd_hat")
+        if not np.allclose(Qd, Qd.T, rtol=1e-12, atol=0) or np.linalg.eigvalsh(Qd).min() < -1e-12 * max(1.0, np.abs(Qd).max()):
+            raise OptionsError("Qd_hat must be symmetric positive semidefinite")
+        return Qd
+
+    def input_rate_weight(self, m: int) -> np.ndarray:
+        """S (m, m) of the input-rate term, checked symmetric positive semidefinite."""
+        S = as_weight_matrix(self.S_hat, m, "S_hat")
+        if not np.allclose(S, S.T, rtol=1e-12, atol=0) or np.linalg.eigvalsh(S).min() < -1e-12 * max(1.0, np.abs(S).max()):
+            raise OptionsError("S_hat must be symmetric positive semidefinite")
+        return S
+
     def resolved(self, m: int, r: int):
-        """(Q (r,r), R (m,m), u_min (m,), u_max (m,)) checked against the model sizes."""
+        """(Q (r,r), R (m,m), u_min (m,), u_max (m,), Qv (r,r)) checked against the model sizes."""
         Q = as_weight_matrix(self.Q_hat, r, "Q_hat")
         R = as_weight_matrix(self.R_hat, m, "R_hat")
         Qv = as_weight_matrix(self.Qv_hat, r, "Qv_hat")
@@ -315,6 +398,8 @@ class SymplecticIOC:
                                f"(m={sz.m}, r={sz.r})")
         self.user_model = model
         self.Q, self.R, self.u_min, self.u_max, self.Qv = self.options.resolved(sz.m, sz.r)
+        self.S = self.options.input_rate_weight(sz.m)
+        self.Qd = self.options.endpoint_velocity_weight(sz.r)
         self.reference: Reference = make_reference(reference, sz.r)
         self.output_rank = output_sensitivity_rank(model)
         self.posture_joints: list[str] = []
@@ -359,8 +444,34 @@ class SymplecticIOC:
         self._ws = self.lib.workspace()      # own C workspace: controllers may run in threads
         eta = self.options.eta
         # the C core takes Q + Qv/eta^2 and Qv/eta^2 (see set_velocity_term in core.c)
-        self._Qvf = np.asfortranarray(Qvc / eta ** 2)
+        # The end-point velocity term |2 (y1 - y_k)/eta - ydot_k - ydot~_1|^2_Qd is, like the
+        # difference term |(y1 - y_k - (y~_1 - y~_k))/eta|^2_Qv, a weighted distance of y1 from
+        # a target; their sum is one such term with W = Qv/eta^2 + 4 Qd/eta^2 and the combined
+        # target passed to the core as an effective y~_k (see _set_velocity_targets).
+        Qdc = np.zeros_like(Qc)                 # posture rows carry no end-point term
+        r_user = self.user_model.sizes.r
+        Qdc[:r_user, :r_user] = self.Qd
+        Qv1, Qd1 = Qvc / eta ** 2, 4.0 * Qdc / eta ** 2
+        self._Qvf = np.asfortranarray(Qv1 + Qd1)
+        Winv = np.linalg.pinv(self._Qvf)
+        self._Av = Winv @ Qv1
+        self._Ad = Winv @ Qd1 * (eta / 2)
+        self._endpoint_term = bool(np.any(Qdc != 0))
+        self._soft = None          # (t0, e0, edot0) of the soft start, set on the first step
+        self._ydot_k = np.zeros(sz.r)
         self._Qf = np.asfortranarray(Qc + self._Qvf); self._Rf = np.asfortranarray(self.R)
+        # input-rate term: the core takes R + S as R and S u_prev in its workspace (core.c)
+        self._rate_term = bool(np.any(self.S != 0))
+        self._RSf = np.asfortranarray(self.R + self.S)
+        self._gS = np.zeros(sz.m)
+        self._u_prev = None
+        self._set_rate = None
+        if self._rate_term:
+            import ctypes
+            f = self.lib.lib.sioc_set_input_rate
+            f.argtypes = [ctypes.c_void_p, ctypes.c_void_p]
+            f.restype = ctypes.c_int
+            self._set_rate = lambda: f(self._ws.ctypes.data, self._gS.ctypes.data)
         self._yref_k = np.zeros(sz.r)
         self._lo = self.u_min.copy(); self._hi = self.u_max.copy()
         self._qk = np.zeros(sz.n); self._pk = np.zeros(sz.n); self._lk = np.zeros(sz.s)
@@ -375,7 +486,7 @@ class SymplecticIOC:
             self._ws, self._qk, self._pk, self._lk, self._yref, self._sig, self._fext, self._Qf,
             self._Rf, self._lo, self._hi, self._q1, self._l1, self._p1, self._u, self._info,
             self._Qvf, self._yref_k, eta=o.eta, eps=o.eps, max_iter=o.max_iter)
-        self._velocity_term = bool(np.any(Qvc != 0))
+        self._velocity_term = bool(np.any(Qvc != 0)) or self._endpoint_term
         self._yref_time = None      # time of the reference held in self._yref
         self._phi_max = self.lib.phi_max_call(self._ws)   # f(q, t), q checked by the caller
         self.k = 0
@@ -404,6 +515,12 @@ class SymplecticIOC:
         self._lk[:] = 0.0 if lam is None else lam
         self.projections = 0
         self._yref_time = None
+        self._u_prev = None
+        self._soft = None
+        if self._rate_term:
+            self._gS[:] = 0.0
+            np.copyto(self._Rf, self.R)
+            self._set_rate()
         if self.posture_joints and self.options.posture_nominal is None:
             q = np.asarray(state.q, dtype=float)
             self._posture_value[:] = np.array(self.model.output(q)).ravel()[self.user_model.sizes.r:]
@@ -448,6 +565,50 @@ class SymplecticIOC:
             qd = project_velocities(self.model, q, qd, t)
             np.copyto(self._pk, np.array(self._M(q)) @ qd)
         np.copyto(self._qk, q)
+        if self._endpoint_term or (self.options.soft_start > 0 and self.k == 0):
+            if qd is None or (p is not None and not projected):   # the momentum was used
+                qd = velocities_from_momenta(self.model, q[None], self._pk[None], t)[0]
+            self._ydot_k[:] = np.array(self.model.output_jacobian(q)) @ qd
+
+    def _target(self, t: float) -> np.ndarray:
+        """The output target at t (r,), m: y~(t), or its soft start (option ``soft_start``)."""
+        y = self._ref_internal(t)
+        if self._soft is None:
+            return y
+        t0, e0, ed0 = self._soft
+        tau = (t - t0) / self.options.soft_start
+        if tau >= 1.0:
+            return y
+        tau = max(tau, 0.0)
+        sm = tau ** 3 * (10.0 - 15.0 * tau + 6.0 * tau ** 2)
+        return y + (1.0 - sm) * (e0 + ed0 * (t - t0))
+
+    def _start_soft(self, t: float) -> None:
+        if self.options.soft_start > 0 and self.k == 0 and self._soft is None:
+            y0 = np.array(self.model.output(self._qk)).ravel()
+            e0 = y0 - self._ref_internal(t)
+            h = 1e-5
+            ed0 = self._ydot_k - (self._ref_internal(t + h) - self._ref_internal(t - h)) / (2 * h)
+            self._soft = (float(t), e0, ed0.copy())
+            self._yref_time = None
+
+    def _reference_rate(self, t: float) -> np.ndarray:
+        """ydot~(t) (r,) in m/s: the reference's ``derivative`` if it has one, else a central
+        difference with h = 1e-5 s."""
+        d = getattr(self._ref_internal, "derivative", None)
+        if callable(d) and self._soft is None:
+            return np.asarray(d(t), float).reshape(self.sizes.r)
+        h = 1e-5
+        return (self._target(t + h) - self._target(t - h)) / (2 * h)
+
+    def _velocity_target(self, t: float, yref1: np.ndarray, yref0: np.ndarray) -> np.ndarray:
+        """The effective y~_k passed to the core: y~_1 - W^+ (Qv' (y~_1 - y~_k) + Qd' (eta/2)
+        (ydot_k + ydot~_1)), so that the core's single term |y1 - y_k - (y~_1 - y~_k^eff)|^2_W
+        equals the Qv and Qd terms up to a constant."""
+        if not self._endpoint_term:
+            return yref0
+        eta = self.options.eta
+        return yref1 - self._Av @ (yref1 - yref0) - self._Ad @ (self._ydot_k + self._reference_rate(t + eta))
 
     def step(self, t: float, state) -> np.ndarray:
         """Compute u_{k+1} for the interval [t, t + eta] from the measured state at t.
@@ -470,6 +631,7 @@ class SymplecticIOC:
         MeasurementError, ConvergenceError, LCPError
         """
         self._measured(t, state)
+        self._start_soft(t)
         return self._solve(t)
 
     def _solve(self, t: float) -> np.ndarray:
@@ -477,11 +639,11 @@ class SymplecticIOC:
         eta = o.eta
         if self._velocity_term:
             # y~(t_k) is the previous step's y~(t_{k-1} + eta) when the steps follow each other
-            if self._yref_time == t:
-                np.copyto(self._yref_k, self._yref)
-            else:
-                np.copyto(self._yref_k, self._ref_internal(t))
-        np.copyto(self._yref, self._ref_internal(t + eta))
+            yk = self._yref.copy() if self._yref_time == t else self._target(t)
+            np.copyto(self._yref, self._target(t + eta))
+            np.copyto(self._yref_k, self._velocity_target(t, self._yref, yk))
+        else:
+            np.copyto(self._yref, self._target(t + eta))
         self._yref_time = t + eta
         if sz.d:
             if o.disturbance_known and self.disturbance is not None:
@@ -491,6 +653,14 @@ class SymplecticIOC:
                 self._sig[:sz.d] = 0.0
         if sz.nf:
             self._fext[:3 * sz.nf] = self.model.point_force_values(t + eta / 2)
+        if self._rate_term:
+            if self._u_prev is None:            # first step: no previous input, S = 0
+                self._gS[:] = 0.0
+                np.copyto(self._Rf, self.R)
+            else:
+                np.dot(self.S, self._u_prev, out=self._gS)
+                np.copyto(self._Rf, self._RSf)
+            self._set_rate()
         st = self._hot(t)
         self.iterations = int(self._info[0])
         self.pivots = int(self._info[3])
@@ -510,6 +680,7 @@ class SymplecticIOC:
             raise ConvergenceError(msg, step=k, time=t + eta, residual=float(self._info[1]),
                                    iterations=self.iterations)
         np.copyto(self._lk, self._l1)   # warm start of lambda for the next step
+        self._u_prev = self._u.copy()
         self.k += 1
         return self._u.copy()
 
@@ -526,27 +697,62 @@ class SymplecticIOC:
     def phi_max(self) -> float:
         return float(self._info[4])
 
-    def psi_spectral_radius(self, t: float, rel_step: float = 1e-6) -> float:
-        """Spectral radius of the Jacobian of the closed-loop map psi (Remark 2, eqs 52-53)
-        at the last converged x*, by central differences of psi (computed by the C core)."""
+    def _psi_c(self, t: float, x) -> np.ndarray:
+        """psi(x) (Remark 2) as the C core computes it, with the last step's data."""
+        o = self.options
+        st, xo, _ = self.lib.ioc_psi(self._ws, self._qk, self._pk, np.asarray(x, float), t, o.eta,
+                                     self._yref, self._sig, self._fext, self._Qf, self._Rf, self._lo,
+                                     self._hi, self._Qvf, self._yref_k)
+        if st != 0:
+            raise ConvergenceError(f"psi evaluation failed at t = {t}: {STATUS_MESSAGES[StepStatus(st)]}")
+        return xo
+
+    def psi_jacobian(self, t: float, x=None, *, exact: bool = True, rel_step: float = 1e-6) -> np.ndarray:
+        """Jacobian d psi / dx (n+s, n+s) of the closed-loop map psi (Remark 2, eqs 52-53).
+
+        Parameters
+        ----------
+        t : float
+            Sampling time t_k (s) of the last :meth:`step` (its q_k, p_k, reference,
+            disturbance and u_prev are used).
+        x : array_like (n+s,), optional
+            Iterate (q, lambda); default the last converged x* = (q_{k+1}, lambda_{k+1}).
+        exact : bool
+            True (default): implicit function theorem through the Newton system and the QP's
+            active set at x, by CasADi AD (:mod:`sioc.analysis.psi`).  False: central finite
+            differences of the C core's psi with step ``rel_step * max(1, |x_i|)``.
+        """
         sz, o = self.sizes, self.options
+        x0 = np.concatenate([self._q1, self._l1]) if x is None else np.asarray(x, float)
+        if x0.shape != (sz.n + sz.s,):
+            raise OptionsError(f"x must have shape ({sz.n + sz.s},), got {x0.shape}")
+        if exact:
+            from ..analysis.psi import psi_jacobian_at
+            out = self.lib.ioc_debug(self._ws, self._qk, self._pk, x0, t, o.eta, self._yref, self._sig,
+                                     self._fext, self._Qf, self._Rf, self._lo, self._hi, self._Qvf,
+                                     self._yref_k)
+            if out["status"] != 0:
+                raise ConvergenceError(f"psi evaluation failed at t = {t}: "
+                                       f"{STATUS_MESSAGES[StepStatus(out['status'])]}")
+            _, Jp, _ = psi_jacobian_at(
+                self.model, o.variant, qk=self._qk, pk=self._pk, x=x0, tk=t, eta=o.eta,
+                sigma=self._sig[:sz.d], fext=self._fext[:3 * sz.nf], yref=self._yref, Q=self._Qf,
+                R=self._Rf, vd=out["vd"], gS=self._gS.copy(), u_qp=out["u"], u_min=self._lo,
+                u_max=self._hi)
+            return Jp
         N = sz.n + sz.s
-        x0 = np.concatenate([self._q1, self._l1])
         Jpsi = np.zeros((N, N))
-        # psi uses the same q_k, p_k, reference and disturbance as the last step
-        def psi(x):
-            st, xo, _ = self.lib.ioc_psi(self._ws, self._qk, self._pk, x, t, o.eta, self._yref,
-                                         self._sig, self._fext, self._Qf, self._Rf, self._lo,
-                                         self._hi, self._Qvf, self._yref_k)
-            if st != 0:
-                raise ConvergenceError(f"psi evaluation failed at t = {t}: {STATUS_MESSAGES[StepStatus(st)]}")
-            return xo
         for i in range(N):
             h = rel_step * max(1.0, abs(x0[i]))
             xp = x0.copy(); xp[i] += h
             xm = x0.copy(); xm[i] -= h
-            Jpsi[:, i] = (psi(xp) - psi(xm)) / (2 * h)
-        return float(np.abs(np.linalg.eigvals(Jpsi)).max())
+            Jpsi[:, i] = (self._psi_c(t, xp) - self._psi_c(t, xm)) / (2 * h)
+        return Jpsi
+
+    def psi_spectral_radius(self, t: float, rel_step: float = 1e-6, *, exact: bool = True) -> float:
+        """Spectral radius of d psi / dx (Remark 2, eqs 52-53) at the last converged x*:
+        exact by default, by central differences with ``exact=False`` (see :meth:`psi_jacobian`)."""
+        return float(np.abs(np.linalg.eigvals(self.psi_jacobian(t, exact=exact, rel_step=rel_step))).max())
 
     @property
     def qp_fallbacks(self) -> int:
@@ -554,7 +760,7 @@ class SymplecticIOC:
         (see ``sioc/csrc/iocqp.c``; 0 on normal steps)."""
         return int(self._info[7])
 
-    def debug_qp(self, t: float, state, x=None) -> "IOCQPDebug":
+    def debug_qp(self, t: float, state, x=None, u_prev=None) -> "IOCQPDebug":
         """The IOC QP of eq (37) exactly as the C core forms and solves it at one iterate.
 
         Parameters
@@ -565,6 +771,9 @@ class SymplecticIOC:
             Measured state at t_k (processed as by :meth:`step`: projection, momentum).
         x : array_like (n+s,), optional
             Newton iterate x^(j) = (q^(j), lambda^(j)); default x^(0) = (q_k, lambda_k).
+        u_prev : array_like (m,), optional
+            Previous input of the input-rate term (used only when ``S_hat`` != 0; default:
+            the controller's own, none before the first step, i.e. S off).
 
         Returns
         -------
@@ -574,8 +783,8 @@ class SymplecticIOC:
         """
         sz, o = self.sizes, self.options
         self._measured(t, state)
-        yref = np.array(self._ref_internal(t + o.eta), dtype=float).reshape(sz.r)
-        yref_k = np.array(self._ref_internal(t), dtype=float).reshape(sz.r)
+        yref = np.array(self._target(t + o.eta), dtype=float).reshape(sz.r)
+        yref_k = self._velocity_target(t, yref, np.array(self._target(t), dtype=float).reshape(sz.r))
         sig = np.zeros(max(1, sz.d))
         if sz.d and o.disturbance_known and self.disturbance is not None:
             sig[:sz.d] = self.disturbance(t + o.eta / 2)
@@ -587,16 +796,29 @@ class SymplecticIOC:
         x = np.asarray(x, dtype=float)
         if x.shape != (sz.n + sz.s,):
             raise OptionsError(f"x must have shape ({sz.n + sz.s},), got {x.shape}")
-        out = self.lib.ioc_debug(self._ws, self._qk, self._pk, x, t, o.eta, yref, sig, fext,
-                                 self._Qf, self._Rf, self._lo, self._hi, self._Qvf, yref_k)
+        saved = (self._gS.copy(), self._Rf.copy())
+        if self._rate_term:
+            up = self._u_prev if u_prev is None else np.asarray(u_prev, float).reshape(sz.m)
+            if up is None:
+                self._gS[:] = 0.0; np.copyto(self._Rf, self.R)
+            else:
+                np.dot(self.S, up, out=self._gS); np.copyto(self._Rf, self._RSf)
+            self._set_rate()
+        try:
+            out = self.lib.ioc_debug(self._ws, self._qk, self._pk, x, t, o.eta, yref, sig, fext,
+                                     self._Qf, self._Rf, self._lo, self._hi, self._Qvf, yref_k)
+            R_used, gS_used = np.array(self._Rf), self._gS.copy()
+        finally:
+            if self._rate_term:
+                self._gS[:] = saved[0]; np.copyto(self._Rf, saved[1]); self._set_rate()
         info = out["qpinfo"]
         return IOCQPDebug(
             status=StepStatus(out["status"]), H=out["H"], g=out["g"], u_unc=out["u_unc"],
             z=out["z"], u=out["u"], zeta2=out["zeta2"], e=out["e"], vd=out["vd"],
-            x_new=out["x_new"], Q=np.array(self._Qf), Qv=np.array(self._Qvf), R=np.array(self._Rf),
+            x_new=out["x_new"], Q=np.array(self._Qf), Qv=np.array(self._Qvf), R=R_used,
             u_min=self._lo.copy(), u_max=self._hi.copy(), q_k=self._qk.copy(), y_ref=yref,
             y_ref_k=yref_k, pivots=int(info[0]), lcp_rows=int(info[1]),
-            method=("unconstrained", "lemke", "active-set")[int(info[2])])
+            method=("unconstrained", "lemke", "active-set")[int(info[2])], gS=gS_used)
 
 
 @dataclass(frozen=True)
@@ -604,14 +826,15 @@ class IOCQPDebug:
     """One IOC iteration's QP as solved by the C core (from :meth:`SymplecticIOC.debug_qp`).
 
     The QP is  min_u u' H u - 2 g' u  s.t.  u_min <= u <= u_max, i.e. eq (37) with the
-    velocity term:  |e - zeta2 u|^2_{Q - Qv} + |e - d_k - zeta2 u|^2_{Qv} + |u|^2_R  with
-    ``Q`` here the core's Q_hat + Qv (Qv = Qv_hat / eta^2) and Qv d_k = vd.
+    velocity term:  |e - zeta2 u|^2_{Q - Qv} + |e - d_k - zeta2 u|^2_{Qv} + |u|^2_R_hat
+    + |u - u_prev|^2_S  with ``Q`` here the core's Q_hat + Qv (Qv = Qv_hat / eta^2),
+    Qv d_k = vd, ``R`` = R_hat + S and ``gS`` = S u_prev.
 
     Attributes
     ----------
     status : StepStatus
-    H : ndarray (m, m)       zeta2' Q zeta2 + R
-    g : ndarray (m,)         zeta2' Q e - zeta2' vd
+    H : ndarray (m, m)       zeta2' Q zeta2 + R   (R = R_hat + S)
+    g : ndarray (m,)         zeta2' Q e - zeta2' vd + gS
     u_unc : ndarray (m,)     H^-1 g, the unconstrained optimum
     z : ndarray (2m,)        [beta_upper; beta_lower] (zero for infinite bounds)
     u : ndarray (m,)         the QP solution (before any relaxation of the input update)
@@ -647,3 +870,4 @@ class IOCQPDebug:
     pivots: int
     lcp_rows: int
     method: str
+    gS: np.ndarray | None = None   # (m,) S u_prev of the input-rate term (zero when S = 0)

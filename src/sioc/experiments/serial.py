@@ -73,8 +73,9 @@ TUNED_WEIGHTS = {"Q_hat": 4e12, "R_hat": 1.0, "Qv_hat": 3e7}
 
 def run_ioc(cm, reference, *, t_final=20.0, Q_hat=1e12, R_hat=1.0, bound=50.0, disturbance=paper_disturbance,
             disturbance_known=True, spectral_radius_every=0, progress=False, desc=None, eps=1e-7, Qv_hat=0.0):
-    """IOC on the internal symplectic plant (the paper's numerical simulation)."""
-    opts = IOCOptions(Q_hat=Q_hat, R_hat=R_hat, u_min=-bound, u_max=bound, eta=0.002, eps=eps,
+    """IOC on the internal symplectic plant (the paper's numerical simulation), with the
+    paper's method (:meth:`IOCOptions.paper`: the robustness extensions off) plus Qv_hat."""
+    opts = IOCOptions.paper(Q_hat=Q_hat, R_hat=R_hat, u_min=-bound, u_max=bound, eta=0.002, eps=eps,
                       disturbance_known=disturbance_known, Qv_hat=Qv_hat)
     ctrl = SymplecticIOC(cm, reference, opts, disturbance=disturbance)
     plant = InternalPlant(cm, StepOptions(eta=0.002, eps=1e-10), disturbance=disturbance)
@@ -164,8 +165,10 @@ def _fig_spectral(out, res, t0, t1):
     m = np.isfinite(res.spectral_radius) & (res.t >= t0) & (res.t <= t1)
     ax.plot(res.t[m], res.spectral_radius[m], ".", ms=2)
     ax.axhline(1.0, color="r", ls="--", lw=1, label="unit circle")
-    ax.set_yscale("log"); ax.set_xlabel("t [s]"); ax.set_ylabel("max |eig(d psi / dx)|")
-    ax.set_title("Fig 4: spectral radius of the closed-loop map psi at each step (Remark 2)")
+    ax.set_yscale("log"); ax.set_xlabel("t [s]"); ax.set_ylabel("max |eig(d psi / dx)| [-]")
+    # exact Jacobian (implicit function theorem + CasADi AD, sioc.analysis.psi), not finite
+    # differences, whose noise (~1e-5 .. 1e-3) exceeds the true radius of ~2e-5
+    ax.set_title("Fig 4: spectral radius of the closed-loop map psi at each step (Remark 2, exact Jacobian)")
     ax.legend(); ax.grid(alpha=0.3)
     return plots.save(fig, out / "fig4_spectral_radius.png")
 
