@@ -207,6 +207,24 @@ class ModelLibrary:
             mat(r1, r1), vec(r1), mat(m1, m1), vec(m1), vec(m1), vec(2 * m1), vec(m1),
             mat(r1, m1), vec(r1), vec(r1), vec(nx), vec(5)])
         self.noop = _typed(lib, "sioc_noop", [])
+        # sparse Newton solve (csrc/sparse.c; tables from sioc.compiled.sparse)
+        sz = np.zeros(3, dtype=np.intc)
+        _typed(lib, "sioc_sparse_sizes", [ivec(3)])(sz)
+        self.jnz, self.lnz, self.unz = (int(v) for v in sz)
+        self._eval_newton_sparse = _typed(lib, "sioc_eval_newton_sparse",
+                                          [W, vec(n), vec(n), vec(nx), _d, _d, vec(d1), vec(f1),
+                                           vec(nx), vec(self.jnz)])
+        self._set_solver = _typed(lib, "sioc_set_solver", [W, _i, _d])
+        self._newton_solve = _typed(lib, "sioc_newton_solve", [W, vec(self.jnz), vec(nx), ivec(1)])
+        cp, rows, perm = (np.zeros(nx + 1, dtype=np.intc), np.zeros(self.jnz, dtype=np.intc),
+                          np.zeros(nx, dtype=np.intc))
+        pcol = np.zeros(nx, dtype=np.intc)
+        _typed(lib, "sioc_sparse_pattern", [ivec(nx + 1), ivec(self.jnz), ivec(nx), ivec(nx)])(
+            cp, rows, perm, pcol)
+        #: J's CCS pattern (colptr, rows) and the static pivot row / column orders of its LU
+        self.jacobian_pattern = (cp.astype(np.int64), rows.astype(np.int64))
+        self.pivot_order = perm.astype(np.int64)
+        self.pivot_cols = pcol.astype(np.int64)
         # hot entry points (raw addresses, see HotCall)
         self._step_raw = _typed(lib, "sioc_step", [_vp, _vp, _vp, _vp, _d, _d, _vp, _vp, _vp, _d,
                                                    _i, _i, _vp, _vp, _vp, _vp])
@@ -254,6 +272,46 @@ class ModelLibrary:
         Y = np.zeros((r1, dm["n"]), order="F")
         _call(self._eval_output, ws, _v(q), y, Y)
         return y[:dm["r"]], Y[:dm["r"]]
+
+    def eval_newton_sparse(self, ws, qk, pk, x, tk, eta, sigma=None, fext=None):
+        """(F (n+s,), J as a scipy.sparse.csc_matrix (n+s, n+s)) as generated (eq 34, CCS)."""
+        import scipy.sparse as sps
+        dm = self._dims
+        sig = _padded(sigma, dm["d"], dm["d1"], "sigma")
+        fe = _padded(fext, 3 * dm["nf"], dm["f1"], "fext")
+        F = np.zeros(self.nx)
+        Jnz = np.zeros(self.jnz)
+        _call(self._eval_newton_sparse, ws, _v(qk), _v(pk), _v(x), float(tk), float(eta), sig, fe,
+              F, Jnz)
+        cp, rows = self.jacobian_pattern
+        return F, sps.csc_matrix((Jnz, rows, cp), shape=(self.nx, self.nx))
+
+    def set_solver(self, ws, mode: str = "sparse", tau: float = 0.0) -> None:
+        """Newton linear solver of workspace ``ws``: ``"sparse"`` (static-pivot sparse LU,
+        dense partial-pivoting fallback when a pivot is below ``tau`` times its column;
+        ``tau <= 0``: the default 1e-3; ``tau > 1`` forces the fallback) or ``"dense"``."""
+        modes = {"sparse": 0, "dense": 1}
+        if mode not in modes:
+            raise ValueError(f"solver mode must be one of {sorted(modes)}, got {mode!r}")
+        check_buffer(ws, self.workspace_words, "workspace")
+        _call(self._set_solver, ws, modes[mode], float(tau))
+
+    def newton_solve(self, ws, J, b):
+        """Solve J x = b with the workspace's solver; J a scipy.sparse matrix on (a subset
+        of) the library's pattern.  Returns (status, x, fallback) with status 0 or 3
+        (singular) and fallback 1 when the dense LU was used."""
+        import scipy.sparse as sps
+        cp, rows = self.jacobian_pattern
+        A = sps.csc_matrix(J, shape=(self.nx, self.nx))
+        pat = sps.csc_matrix((np.ones(len(rows)), rows, cp), shape=(self.nx, self.nx))
+        if (abs(A) - abs(A).multiply(pat)).count_nonzero():
+            raise ShapeError(f"{self.name}: J has entries outside the Newton matrix pattern")
+        cols = np.repeat(np.arange(self.nx), np.diff(cp))
+        Jnz = np.ascontiguousarray(np.asarray(A[rows, cols]).ravel(), dtype=float)
+        x = np.array(b, dtype=float)
+        fb = np.zeros(1, dtype=np.intc)
+        st = _call(self._newton_solve, ws, Jnz, x, fb)
+        return int(st), x, int(fb[0])
 
     def lu_solve(self, ws, J, b) -> np.ndarray:
         """Solve J x = b (J (n+s, n+s), b (n+s,)) by the core's dense LU: (status, x),
@@ -321,7 +379,7 @@ class ModelLibrary:
                          (lamk, s, "lamk"), (yref, r, "yref"), (sigma, dm["d1"], "sigma"),
                          (fext, dm["f1"], "fext"), (Q, r * r, "Q"), (R, m * m, "R"),
                          (lo, m, "u_min"), (hi, m, "u_max"), (q1, n, "q1"), (lam1, s, "lam1"),
-                         (p1, n, "p1"), (u, m, "u"), (info, 8, "info"), (Qv, r * r, "Qv"),
+                         (p1, n, "p1"), (u, m, "u"), (info, 10, "info"), (Qv, r * r, "Qv"),
                          (yref_k, r, "yref_k")):
             check_buffer(a, k, nm)
         for a, nm in ((Q, "Q"), (R, "R"), (Qv, "Qv")):

@@ -563,19 +563,58 @@ class CompiledModel:
         return self._libs[key]
 
 
+#: gcc optimisation level of the generated model code (see _build_c_library; measured in
+#: benchmarks/bench_scaling.py --opt-levels).
+GEN_OPT_LEVEL = "O1"
+
+
+def _newton_matrix_at_q0(cm: CompiledModel, newton, n: int, s: int, d: int, nf: int):
+    """Dense J (eq 34) at rest at the model's q0 (eta = 1 ms, lambda = 0): the values the
+    static pivot sequence is chosen on; None when it cannot be evaluated (then the
+    structure alone decides)."""
+    try:
+        q0 = np.asarray(cm.model.q0(), dtype=float).ravel()
+        x0 = np.concatenate([q0, np.zeros(s)])
+        out = newton(q0, np.zeros(n), x0, 0.0, 1e-3, np.zeros(d), np.zeros(3 * nf))
+        J = np.asarray(cs_densify(out[1]))
+        return J if np.all(np.isfinite(J)) else None
+    except Exception:                       # noqa: BLE001 - a heuristic input only
+        return None
+
+
+def cs_densify(m):
+    import casadi as cs
+    return cs.DM(cs.densify(m)).full()
+
+
 def _build_c_library(cm: CompiledModel, variant: str) -> ctypes.CDLL:
     """Generate and compile the model library of ``cm`` for ``variant``.
 
     Everything comes from what the CompiledModel holds (its CasADi functions), never from
     the Model builder, and the size macros are read off the generated functions, so
     ``sioc_sizes`` reports what the code really computes (checked at load against
-    ``cm.sizes``)."""
+    ``cm.sizes``).
+
+    Scaling choices (issue 11, measured in ``benchmarks/bench_scaling.py``):
+
+    * J (eq 34) is emitted in compressed column storage on its structural pattern
+      (``cs.sparsify`` of the residual's J drops the exact zeros), never densified; its
+      fill-reducing static-pivot ordering and symbolic LU (:mod:`sioc.compiled.sparse`)
+      are emitted as C tables for the numeric refactorization in ``csrc/sparse.c``.
+    * Every generated function shares common subexpressions (CasADi ``cse``).
+    * The generated model code is compiled at ``GEN_OPT_LEVEL`` (a ``#pragma GCC
+      optimize`` around it), the hand-written core at the library's -O3: gcc's time on
+      the large straight-line model code grows fast with -O level for little run time.
+    """
     import casadi as cs
+    from . import sparse
     res = cm.step_residual(variant)
     sx_in = res.sx_in()
     outs = res(*sx_in)
-    newton = cs.Function("sioc_gen_newton", sx_in, outs[:2])
-    momentum = cs.Function("sioc_gen_momentum", sx_in, [outs[2]])
+    opts = {"cse": True}
+    Jsp = cs.sparsify(outs[1])
+    newton = cs.Function("sioc_gen_newton", sx_in, [outs[0], Jsp], opts)
+    momentum = cs.Function("sioc_gen_momentum", sx_in, [outs[2]], opts)
     n = res.size1_in(0)
     s = res.size1_in(2) - n
     d = res.size1_in(5)
@@ -584,12 +623,15 @@ def _build_c_library(cm: CompiledModel, variant: str) -> ctypes.CDLL:
     t = cs.SX.sym("t")
     A = cm.input_matrix(q)
     W = cm.disturbance_matrix(q)
-    inputs = cs.Function("sioc_gen_inputs", [q], [cs.densify(A), cs.densify(W)])
+    inputs = cs.Function("sioc_gen_inputs", [q], [cs.densify(A), cs.densify(W)], opts)
     y = cm.output(q)
-    outputs = cs.Function("sioc_gen_output", [q], [cs.densify(y), cs.densify(cm.output_jacobian(q))])
-    phi = cs.Function("sioc_gen_phi", [q, t], [cs.densify(cm.constraints(q, t))])
+    outputs = cs.Function("sioc_gen_output", [q], [cs.densify(y), cs.densify(cm.output_jacobian(q))],
+                          opts)
+    phi = cs.Function("sioc_gen_phi", [q, t], [cs.densify(cm.constraints(q, t))], opts)
     m = inputs.size2_out(0)
     r = outputs.size1_out(0)
+    pattern = sparse.SparsePattern.from_casadi(newton.sparsity_out(1))
+    symbolic = sparse.analyze(pattern, _newton_matrix_at_q0(cm, newton, n, s, d, nf))
     nres = (newton.size1_out(0), newton.size2_out(0), newton.size1_out(1), newton.size2_out(1),
             momentum.size1_out(0))
     if nres != (n + s, 1, n + s, n + s, n) or phi.size1_out(0) != s or (n, s, m, r, d, nf) != tuple(
@@ -610,9 +652,13 @@ def _build_c_library(cm: CompiledModel, variant: str) -> ctypes.CDLL:
         up = f.name().upper()
         defines += [f"#define {up}_SZ_ARG {f.sz_arg()}", f"#define {up}_SZ_RES {f.sz_res()}",
                     f"#define {up}_SZ_IW {max(1, f.sz_iw())}", f"#define {up}_SZ_W {max(1, f.sz_w())}"]
-    text = gen + "\n/* ---- sioc sizes ---- */\n" + "\n".join(defines) + "\n"
+    head = f'#pragma GCC push_options\n#pragma GCC optimize ("{GEN_OPT_LEVEL}")\n'
+    text = (head + gen + "\n#pragma GCC pop_options\n/* ---- sioc sizes ---- */\n"
+            + "\n".join(defines) + "\n/* ---- sparse Newton matrix (sioc.compiled.sparse) ---- */\n"
+            + sparse.c_tables(pattern, symbolic))
     sources = {"model.c": text + '#include "lemke.inc"\n#include "iocqp.inc"\n#include "core.inc"\n',
                "core.inc": cbuild.core_source("core.c"),
+               "sparse.inc": cbuild.core_source("sparse.c"),
                "iocqp.inc": cbuild.core_source("iocqp.c"),
                "lemke.inc": cbuild.core_source("lemke.c")}
     return cbuild.build_library(sources, f"sioc_{cm.model.name}_{variant}")

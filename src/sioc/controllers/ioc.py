@@ -208,7 +208,7 @@ class SymplecticIOC:
         self._q1 = np.zeros(sz.n); self._l1 = np.zeros(sz.s); self._p1 = np.zeros(sz.n)
         self._u = np.zeros(sz.m); self._yref = np.zeros(sz.r)
         self._sig = np.zeros(max(1, sz.d)); self._fext = np.zeros(max(1, 3 * sz.nf))
-        self._info = np.zeros(8)
+        self._info = np.zeros(10)   # info[8]: LU fallbacks (sioc_ioc_step)
         self._M = model.mass_matrix
         o = self.options
         # sioc_ioc_step with its buffer addresses resolved once (see sioc.compiled.binder)
@@ -236,7 +236,7 @@ class SymplecticIOC:
         """Counters of the last step (Newton iterations, Lemke pivots, relaxations) and the
         number of measured states projected since ``reset``."""
         return StepStats(iterations=self.iterations, pivots=self.pivots, relaxations=self.relaxations,
-                         projections=self.projections)
+                         projections=self.projections, fallbacks=int(self._info[8]))
 
     def reset(self, state: PlantState | InitialState) -> None:
         """Start a run at ``state`` (lambda guess from an InitialState if given)."""

@@ -9,7 +9,8 @@
  *   sioc_gen_phi(q, t)                                  -> Phi(q, t)
  * and the size macros SIOC_N, SIOC_S, SIOC_M, SIOC_R, SIOC_D, SIOC_NF; lemke.c and
  * iocqp.c (the IOC QP of eq 37 through the LCP of eqs 48-50) are included before it.
- * All matrices are dense, column-major.  No allocation and no static data: every
+ * J is sparse (CCS values on the compile-time pattern, solved by sparse.c with a dense
+ * partial-pivoting fallback); all other matrices are dense, column-major.  No allocation and no static data: every
  * exported function takes a caller-allocated workspace (sioc_workspace_size() bytes,
  * 8-byte aligned) as its first argument, so the library is re-entrant: concurrent
  * calls are safe as long as each thread passes its own workspace.
@@ -24,6 +25,15 @@
 #define SIOC_R1 SIOC_MAX1(SIOC_R)
 #define SIOC_D1 SIOC_MAX1(SIOC_D)
 
+#include "sparse.inc"
+
+/* Linear-solver modes of a workspace (sioc_set_solver): 0 sparse static-pivot LU with the
+ * dense fallback (default), 1 dense partial-pivoting LU only (reference). */
+#define SIOC_SOLVER_SPARSE 0
+#define SIOC_SOLVER_DENSE 1
+/* default static-pivot threshold: |u_jj| >= tau * max |column j below the diagonal| */
+#define SIOC_PIVOT_TAU 1e-3
+
 int sioc_lemke_work_size(int n);
 int sioc_lemke_iwork_size(int n);
 
@@ -31,9 +41,18 @@ int sioc_lemke_iwork_size(int n);
  * controller).  Nothing here is static, so one library serves any number of threads
  * as long as each passes its own workspace (sioc_workspace_size() bytes, 8-aligned). */
 typedef struct {
+  /* linear solver: mode and threshold (set by sioc_set_solver; zero = defaults) */
+  int solver_mode;
+  int use_dense;                     /* the current factorization is the dense one */
+  int lu_fallbacks;                  /* dense fallbacks since the counter was reset */
+  int scaled;                        /* dscale holds the scale of this step's J */
+  double tau;
+  double dscale[SIOC_NX], dperm[SIOC_NX];
   double F[SIOC_NX];
-  double J[SIOC_NX * SIOC_NX];
-  double Jc[SIOC_NX * SIOC_NX];      /* copy of J (bench_phase) */
+  double Jnz[SIOC_JNZ];              /* J (eq 34), CCS values on the pattern sioc_jp/ji */
+  double Lx[SIOC_LNZ], Ux[SIOC_UNZ]; /* sparse LU of P J P' */
+  double wcol[SIOC_NX];
+  double J[SIOC_NX * SIOC_NX];       /* dense J of the fallback */
   int piv[SIOC_NX];
   double x[SIOC_NX];
   double xn[SIOC_NX];
@@ -73,12 +92,12 @@ static const double* ptr_or_dummy(sioc_ws* ws, const double* p) { return p ? p :
 /* ------------------------------------------------------------------ model calls */
 static void eval_newton(sioc_ws* ws, const double* qk, const double* pk, const double* x,
                         double tk, double eta, const double* sigma, const double* fext,
-                        double* F, double* J) {
+                        double* F, double* Jnz) {
   const double* arg[SIOC_GEN_NEWTON_SZ_ARG];
   double* res[SIOC_GEN_NEWTON_SZ_RES];
   arg[0] = qk; arg[1] = pk; arg[2] = x; arg[3] = &tk; arg[4] = &eta;
   arg[5] = ptr_or_dummy(ws, sigma); arg[6] = ptr_or_dummy(ws, fext);
-  res[0] = F; res[1] = J;
+  res[0] = F; res[1] = Jnz;
   sioc_gen_newton(arg, res, ws->iw_newton, ws->w_newton, 0);
 }
 
@@ -167,6 +186,35 @@ static void lu_solve(const double* a, const int* piv, double* b, int N) {
   }
 }
 
+/* ------------------------------------------------------------------ Newton solve */
+/* Factorize J = ws->Jnz: the sparse static-pivot LU, or (solver mode dense, or a static
+ * pivot failing the threshold test) the dense partial-pivoting LU, counted in
+ * ws->lu_fallbacks.  Returns 0 or SIOC_SINGULAR. */
+static int newton_factor(sioc_ws* ws) {
+  if (ws->solver_mode != SIOC_SOLVER_DENSE) {
+    const double tau = ws->tau > 0.0 ? ws->tau : SIOC_PIVOT_TAU;
+    if (!ws->scaled) {          /* once per step: J changes little between iterations */
+      sparse_scale(ws->Jnz, ws->dscale, ws->wcol, 6);
+      for (int j = 0; j < SIOC_NX; j++) ws->dperm[j] = ws->dscale[sioc_perm[j]];
+      ws->scaled = 1;
+    }
+    if (sparse_factor(ws->Jnz, ws->Lx, ws->Ux, ws->wcol, ws->dperm, tau) == 0) {
+      ws->use_dense = 0;
+      return 0;
+    }
+    ws->lu_fallbacks++;
+  }
+  ws->use_dense = 1;
+  sparse_to_dense(ws->Jnz, ws->J);
+  return lu_factor(ws->J, ws->piv, SIOC_NX) ? SIOC_SINGULAR : 0;
+}
+
+/* b <- J^-1 b with the factorization of newton_factor */
+static void newton_solve(sioc_ws* ws, double* b) {
+  if (ws->use_dense) lu_solve(ws->J, ws->piv, b, SIOC_NX);
+  else sparse_solve(ws->Lx, ws->Ux, b, ws->wcol);
+}
+
 static double norm2(const double* v, int N) {
   double s = 0.0;
   for (int i = 0; i < N; i++) s += v[i] * v[i];
@@ -201,7 +249,54 @@ int sioc_noop(void) { return 0; }
 
 int sioc_eval_newton(void* wsp, const double* qk, const double* pk, const double* x, double tk,
                      double eta, const double* sigma, const double* fext, double* F, double* J) {
-  eval_newton((sioc_ws*)wsp, qk, pk, x, tk, eta, sigma, fext, F, J);
+  sioc_ws* ws = (sioc_ws*)wsp;
+  eval_newton(ws, qk, pk, x, tk, eta, sigma, fext, F, ws->Jnz);
+  sparse_to_dense(ws->Jnz, J);
+  return 0;
+}
+
+/* F and the CCS values of J (pattern: sioc_sparse_pattern). */
+int sioc_eval_newton_sparse(void* wsp, const double* qk, const double* pk, const double* x,
+                            double tk, double eta, const double* sigma, const double* fext,
+                            double* F, double* Jnz) {
+  eval_newton((sioc_ws*)wsp, qk, pk, x, tk, eta, sigma, fext, F, Jnz);
+  return 0;
+}
+
+/* Sizes of the sparse solve: nnz of J, of L (strict lower) and of U. */
+int sioc_sparse_sizes(int* out) {
+  out[0] = SIOC_JNZ; out[1] = SIOC_LNZ; out[2] = SIOC_UNZ;
+  return 0;
+}
+
+/* Copy the tables: colptr (NX+1), rows (JNZ) of J, the static pivot row and column
+ * orders (NX each). */
+int sioc_sparse_pattern(int* colptr, int* rows, int* perm, int* pcol) {
+  memcpy(colptr, sioc_jp, sizeof(int) * (SIOC_NX + 1));
+  memcpy(rows, sioc_ji, sizeof(int) * SIOC_JNZ);
+  memcpy(perm, sioc_perm, sizeof(int) * SIOC_NX);
+  memcpy(pcol, sioc_pcol, sizeof(int) * SIOC_NX);
+  return 0;
+}
+
+/* Linear solver of a workspace: mode 0 sparse (+ dense fallback), 1 dense only;
+ * tau: static-pivot threshold in (0, inf) (<= 0: SIOC_PIVOT_TAU; > 1 forces fallbacks). */
+int sioc_set_solver(void* wsp, int mode, double tau) {
+  sioc_ws* ws = (sioc_ws*)wsp;
+  if (mode != SIOC_SOLVER_SPARSE && mode != SIOC_SOLVER_DENSE) return -1;
+  ws->solver_mode = mode; ws->tau = tau;
+  return 0;
+}
+
+/* Solve J x = b with the workspace's solver (J given by its CCS values); returns 0,
+ * SIOC_SINGULAR; *fallback = 1 when the dense LU was used. */
+int sioc_newton_solve(void* wsp, const double* Jnz, double* b, int* fallback) {
+  sioc_ws* ws = (sioc_ws*)wsp;
+  memcpy(ws->Jnz, Jnz, sizeof(double) * SIOC_JNZ);
+  ws->lu_fallbacks = 0; ws->scaled = 0;
+  if (newton_factor(ws)) return SIOC_SINGULAR;
+  newton_solve(ws, b);
+  *fallback = ws->lu_fallbacks;
   return 0;
 }
 
@@ -227,7 +322,8 @@ int sioc_lu_solve(void* wsp, double* J, double* b) {
  * Newton on F^ = F + B(q_k) u (eqs 30-33) from x^(0) = (q_k, lambda_k), convergence
  * test (51) ||x^(j+1) - x^(j)|| / ||x^(j+1)|| < eps, then the momentum update.
  * info[0] iterations, info[1] inf-norm of F^ at the last evaluated iterate,
- * info[2] last relative change, info[3] max |Phi(q_{k+1})| (if want_phi).        */
+ * info[2] last relative change, info[3] max |Phi(q_{k+1})| (if want_phi),
+ * info[4] dense-LU fallbacks of the sparse Newton solve (pivot threshold).  info: 8. */
 int sioc_step(void* wsp, const double* qk, const double* pk, const double* lamk, double tk,
               double eta, const double* u, const double* sigma, const double* fext, double eps,
               int maxit, int want_phi, double* q1, double* lam1, double* p1, double* info) {
@@ -242,16 +338,17 @@ int sioc_step(void* wsp, const double* qk, const double* pk, const double* lamk,
   double* x = ws->x;
   memcpy(x, qk, sizeof(double) * SIOC_N);
   memcpy(x + SIOC_N, lamk, sizeof(double) * SIOC_S);
+  ws->lu_fallbacks = 0; ws->scaled = 0;
   int status = SIOC_NOT_CONVERGED, it = 0;
   double res = NAN, rel = NAN;
   for (it = 1; it <= maxit; it++) {
-    eval_newton(ws, qk, pk, x, tk, eta, sigma, fext, ws->F, ws->J);
+    eval_newton(ws, qk, pk, x, tk, eta, sigma, fext, ws->F, ws->Jnz);
     for (int i = 0; i < SIOC_N; i++) ws->F[i] += Bu[i];
     res = norm_inf(ws->F, SIOC_NX);
     if (!isfinite(res)) { status = SIOC_NONFINITE; break; }
-    if (lu_factor(ws->J, ws->piv, SIOC_NX)) { status = SIOC_SINGULAR; break; }
+    if (newton_factor(ws)) { status = SIOC_SINGULAR; break; }
     for (int i = 0; i < SIOC_NX; i++) ws->dx[i] = -ws->F[i];
-    lu_solve(ws->J, ws->piv, ws->dx, SIOC_NX);
+    newton_solve(ws, ws->dx);
     for (int i = 0; i < SIOC_NX; i++) x[i] += ws->dx[i];
     double nx = norm2(x, SIOC_NX);
     rel = norm2(ws->dx, SIOC_NX) / (nx > 0.0 ? nx : 1.0);
@@ -259,7 +356,7 @@ int sioc_step(void* wsp, const double* qk, const double* pk, const double* lamk,
     if (rel < eps) { status = SIOC_OK; break; }
   }
   if (it > maxit) it = maxit;
-  info[0] = it; info[1] = res; info[2] = rel; info[3] = 0.0;
+  info[0] = it; info[1] = res; info[2] = rel; info[3] = 0.0; info[4] = ws->lu_fallbacks;
   memcpy(q1, x, sizeof(double) * SIOC_N);
   memcpy(lam1, x + SIOC_N, sizeof(double) * SIOC_S);
   if (status == SIOC_OK) {
@@ -286,17 +383,17 @@ static int ioc_iteration(sioc_ws* ws, const double* qk, const double* pk, const 
   const int N = SIOC_NX, n = SIOC_N, m = SIOC_M, r = SIOC_R;
   double* zeta2 = ws->zeta2; double* e = ws->e; double* QZ = ws->QZ;
   double* H = ws->H; double* g = ws->g;
-  eval_newton(ws, qk, pk, x, tk, eta, sigma, fext, ws->F, ws->J);
+  eval_newton(ws, qk, pk, x, tk, eta, sigma, fext, ws->F, ws->Jnz);
   *resnorm = norm_inf(ws->F, N);
   if (!isfinite(*resnorm)) return SIOC_NONFINITE;
-  if (lu_factor(ws->J, ws->piv, N)) return SIOC_SINGULAR;
+  if (newton_factor(ws)) return SIOC_SINGULAR;
   /* xi1 = x - J^-1 F, stored in xnew */
   for (int i = 0; i < N; i++) ws->dx[i] = -ws->F[i];
-  lu_solve(ws->J, ws->piv, ws->dx, N);
+  newton_solve(ws, ws->dx);
   for (int i = 0; i < N; i++) xnew[i] = x[i] + ws->dx[i];
   /* xi2 = J^-1 B */
   memcpy(ws->xi2, ws->B, sizeof(double) * N * m);
-  for (int c = 0; c < m; c++) lu_solve(ws->J, ws->piv, ws->xi2 + c * N, N);
+  for (int c = 0; c < m; c++) newton_solve(ws, ws->xi2 + c * N);
   /* output linearization at q^(j) */
   eval_output(ws, x, ws->y, ws->Yq);
   for (int i = 0; i < r; i++) {
@@ -370,7 +467,8 @@ static void set_velocity_term(sioc_ws* ws, const double* qk, const double* Qv,
  * info[0] iterations, info[1] inf-norm of F at the last iterate (without B u),
  * info[2] last relative change, info[3] LCP pivots (sum), info[4] max |Phi(q_{k+1})|,
  * info[5] relaxations, info[6] final alpha, info[7] QPs solved by the verified
- * active-set fallback instead of Lemke (see iocqp.c). */
+ * active-set fallback instead of Lemke (see iocqp.c), info[8] dense-LU fallbacks of the
+ * sparse Newton solve (pivot threshold).  info: 10 doubles. */
 int sioc_ioc_step(void* wsp, const double* qk, const double* pk, const double* lamk, double tk,
                   double eta, const double* yref, const double* sigma, const double* fext,
                   const double* Q, const double* R, const double* umin, const double* umax,
@@ -386,6 +484,7 @@ int sioc_ioc_step(void* wsp, const double* qk, const double* pk, const double* l
   double* uprev = ws->uprev;
   memcpy(x, qk, sizeof(double) * SIOC_N);
   memcpy(x + SIOC_N, lamk, sizeof(double) * SIOC_S);
+  ws->lu_fallbacks = 0; ws->scaled = 0;
   int status = SIOC_NOT_CONVERGED, it = 0, pivots = 0, relaxations = 0, fallbacks = 0;
   double res = NAN, rel = NAN, rel_prev = INFINITY, alpha = 1.0;
   for (it = 1; it <= maxit; it++) {
@@ -411,7 +510,7 @@ int sioc_ioc_step(void* wsp, const double* qk, const double* pk, const double* l
   }
   if (it > maxit) it = maxit;
   info[0] = it; info[1] = res; info[2] = rel; info[3] = pivots; info[4] = 0.0;
-  info[5] = relaxations; info[6] = alpha; info[7] = fallbacks;
+  info[5] = relaxations; info[6] = alpha; info[7] = fallbacks; info[8] = ws->lu_fallbacks;
   memcpy(q1, x, sizeof(double) * SIOC_N);
   memcpy(lam1, x + SIOC_N, sizeof(double) * SIOC_S);
   if (status == SIOC_OK) {
@@ -428,6 +527,7 @@ int sioc_ioc_psi(void* wsp, const double* qk, const double* pk, const double* x,
                  double* xnew, double* u, const double* Qv, const double* yref_k) {
   sioc_ws* ws = (sioc_ws*)wsp;
   int piv = 0, fb = 0; double res = 0.0;
+  ws->scaled = 0;
   eval_inputs(ws, qk, ws->A, ws->W);
   build_B(ws, eta);
   set_velocity_term(ws, qk, Qv, yref_k);
@@ -453,6 +553,7 @@ int sioc_ioc_debug(void* wsp, const double* qk, const double* pk, const double* 
   memset(ws->uqp, 0, sizeof(ws->uqp));
   double ubuf[SIOC_M1];
   int piv = 0, fb = 0; double res = 0.0;
+  ws->scaled = 0;
   eval_inputs(ws, qk, ws->A, ws->W);
   build_B(ws, eta);
   set_velocity_term(ws, qk, Qv, yref_k);
@@ -471,20 +572,25 @@ int sioc_ioc_debug(void* wsp, const double* qk, const double* pk, const double* 
 }
 
 /* Benchmark helper: mean time (ns) of `reps` calls of one phase inside C, free of
- * interpreter overhead.  kind 0: model evaluation (F, J); 1: LU factor + solve. */
+ * interpreter overhead.  kind 0: model evaluation (F, J); 1: the Newton solve in use
+ * (sparse LU factor + solve unless it falls back); 2: dense LU factor + solve. */
 double sioc_bench_phase(void* wsp, int kind, int reps, const double* qk, const double* pk,
                         const double* x, double tk, double eta, const double* sigma,
                         const double* fext) {
   sioc_ws* ws = (sioc_ws*)wsp;
   struct timespec t0, t1;
-  eval_newton(ws, qk, pk, x, tk, eta, sigma, fext, ws->F, ws->J);
-  memcpy(ws->Jc, ws->J, sizeof(ws->Jc));
+  eval_newton(ws, qk, pk, x, tk, eta, sigma, fext, ws->F, ws->Jnz);
+  ws->scaled = 0;
   clock_gettime(CLOCK_MONOTONIC, &t0);
   for (int k = 0; k < reps; k++) {
     if (kind == 0) {
-      eval_newton(ws, qk, pk, x, tk, eta, sigma, fext, ws->F, ws->J);
+      eval_newton(ws, qk, pk, x, tk, eta, sigma, fext, ws->F, ws->Jnz);
+    } else if (kind == 1) {
+      newton_factor(ws);
+      for (int i = 0; i < SIOC_NX; i++) ws->dx[i] = ws->F[i];
+      newton_solve(ws, ws->dx);
     } else {
-      memcpy(ws->J, ws->Jc, sizeof(ws->Jc));
+      sparse_to_dense(ws->Jnz, ws->J);
       lu_factor(ws->J, ws->piv, SIOC_NX);
       for (int i = 0; i < SIOC_NX; i++) ws->dx[i] = ws->F[i];
       lu_solve(ws->J, ws->piv, ws->dx, SIOC_NX);

@@ -1,0 +1,333 @@
+"""Compile-time analysis of the sparse Newton matrix J (paper eq 34) for the C core.
+
+Once per model: the sparsity pattern of J (CasADi, compressed column storage), a
+fill-reducing symmetric ordering with *static* diagonal pivots, and the symbolic LU
+pattern of the permuted matrix, emitted as C tables (:func:`c_tables`).  At each Newton
+iteration the C core (``csrc/core.c``, ``sparse_factor``) refactorizes numerically on these
+tables without allocation and checks every static pivot against its column; a small pivot
+sends that iteration to the dense partial-pivoting LU (counted as a fallback).
+
+J is a saddle-point matrix ``[[Jqq, Jql], [Jlq, 0]]``: the multiplier block has a
+structurally zero diagonal.  The ordering therefore only picks a node whose diagonal is
+structurally nonzero at that point of the elimination; a multiplier becomes eligible once
+one of its coupled coordinates has been eliminated (the fill puts a Schur-complement entry
+on its diagonal).  The pattern is symmetrized (J's pattern is symmetric up to a few
+entries), so L's pattern is the transpose of U's.
+"""
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from ..errors import CompilationError
+
+
+@dataclass(frozen=True)
+class SparsePattern:
+    """CCS pattern of an ``nx x nx`` matrix: ``colptr`` (nx+1,), ``rows`` (nnz,), rows sorted."""
+
+    nx: int
+    colptr: np.ndarray
+    rows: np.ndarray
+
+    @property
+    def nnz(self) -> int:
+        return int(self.colptr[-1])
+
+    @classmethod
+    def from_casadi(cls, sp) -> "SparsePattern":
+        """From a ``casadi.Sparsity`` (square)."""
+        if sp.size1() != sp.size2():
+            raise CompilationError(f"Newton matrix pattern is {sp.size1()}x{sp.size2()}, not square")
+        return cls(sp.size1(), np.asarray(sp.colind(), dtype=np.int64),
+                   np.asarray(sp.row(), dtype=np.int64))
+
+    def adjacency(self) -> tuple[list[set], np.ndarray]:
+        """Symmetrized off-diagonal adjacency sets and the structural diagonal (bool, nx)."""
+        adj = [set() for _ in range(self.nx)]
+        diag = np.zeros(self.nx, dtype=bool)
+        for c in range(self.nx):
+            for r in self.rows[self.colptr[c]:self.colptr[c + 1]]:
+                r = int(r)
+                if r == c:
+                    diag[c] = True
+                else:
+                    adj[r].add(c)
+                    adj[c].add(r)
+        return adj, diag
+
+
+@dataclass(frozen=True)
+class SymbolicLU:
+    """Static-pivot symbolic LU of ``P J P'`` (new index i holds old index ``perm[i]``).
+
+    ``lp, li``: CCS of the strictly lower part of L (unit diagonal), rows ascending.
+    ``up, ui``: CCS of U including the diagonal, rows ascending (diagonal last).
+    ``ap, ai, asrc``: per new column, the new row and the index into J's nonzeros of each
+    entry of the permuted J (to scatter J into the work column).
+    """
+
+    nx: int
+    perm: np.ndarray
+    lp: np.ndarray
+    li: np.ndarray
+    up: np.ndarray
+    ui: np.ndarray
+    ap: np.ndarray
+    ai: np.ndarray
+    asrc: np.ndarray
+    ordering: str
+    pcol: np.ndarray | None = None
+
+    @property
+    def colperm(self) -> np.ndarray:
+        """Column order (new column j is J's column ``colperm[j]``; = perm when symmetric)."""
+        return self.perm if self.pcol is None else self.pcol
+
+    @property
+    def fill(self) -> int:
+        """Nonzeros of L + U (L's unit diagonal not counted)."""
+        return int(self.lp[-1] + self.up[-1])
+
+    @property
+    def flops(self) -> int:
+        """Multiply-adds of one numeric factorization."""
+        lcount = np.diff(self.lp)
+        return int(sum(int(lcount[k]) for j in range(self.nx)
+                       for k in self.ui[self.up[j]:self.up[j + 1] - 1]) + self.lp[-1])
+
+
+def minimum_degree(pat: SparsePattern) -> np.ndarray:
+    """Minimum-degree ordering on the symmetrized graph of J, picking only nodes with a
+    structurally nonzero diagonal (static pivots of a saddle-point matrix; see module doc).
+    Ties are broken by the lowest index, so the ordering is deterministic.  O(nx * deg^2)."""
+    adj, diag = pat.adjacency()
+    nx = pat.nx
+    alive = np.ones(nx, dtype=bool)
+    order = []
+    for _ in range(nx):
+        best, bdeg = -1, None
+        for v in range(nx):
+            if alive[v] and diag[v]:
+                dv = len(adj[v])
+                if bdeg is None or dv < bdeg:
+                    best, bdeg = v, dv
+        if best < 0:
+            raise CompilationError("the Newton matrix has no static pivot order: a block of "
+                                   "multipliers is coupled to no coordinate (structurally singular J)")
+        nb = adj[best]
+        for a in nb:
+            adj[a].discard(best)
+            adj[a] |= nb
+            adj[a].discard(a)
+            diag[a] = True          # a_ab a_bb^-1 a_ba fills the diagonal of every neighbour
+        adj[best] = set()
+        alive[best] = False
+        order.append(best)
+    return np.asarray(order, dtype=np.int64)
+
+
+def reverse_cuthill_mckee(pat: SparsePattern) -> np.ndarray:
+    """SciPy's RCM on the symmetrized pattern (a baseline; may violate the static-pivot
+    rule, in which case :func:`symbolic_lu` reports it)."""
+    import scipy.sparse as sps
+    from scipy.sparse.csgraph import reverse_cuthill_mckee as rcm
+    A = sps.csc_matrix((np.ones(pat.nnz), pat.rows, pat.colptr), shape=(pat.nx, pat.nx))
+    A = (A + A.T).tocsr()
+    return np.asarray(rcm(A, symmetric_mode=True), dtype=np.int64)
+
+
+def symbolic_lu(pat: SparsePattern, perm: np.ndarray, ordering: str = "custom") -> SymbolicLU:
+    """Symbolic elimination of the symmetrized pattern of ``P J P'`` with diagonal pivots.
+
+    Raises CompilationError when a pivot is structurally zero under ``perm``."""
+    nx = pat.nx
+    perm = np.asarray(perm, dtype=np.int64)
+    iperm = np.empty(nx, dtype=np.int64)
+    iperm[perm] = np.arange(nx)
+    adj0, diag0 = pat.adjacency()
+    # permuted adjacency (upper and lower neighbours), structural diagonal
+    adj = [set(int(iperm[a]) for a in adj0[int(perm[i])]) for i in range(nx)]
+    diag = diag0[perm].copy()
+    lower_cols: list[list[int]] = []
+    for k in range(nx):
+        if not diag[k]:
+            raise CompilationError(f"ordering {ordering!r}: static pivot {k} (J index {perm[k]}) "
+                                   "is structurally zero")
+        hi = sorted(a for a in adj[k] if a > k)
+        lower_cols.append(hi)
+        for a in hi:
+            adj[a].update(b for b in hi if b != a)
+            diag[a] = True
+    lp = np.zeros(nx + 1, dtype=np.int64)
+    for k in range(nx):
+        lp[k + 1] = lp[k] + len(lower_cols[k])
+    li = np.asarray([i for k in range(nx) for i in lower_cols[k]], dtype=np.int64)
+    ucols: list[list[int]] = [[] for _ in range(nx)]
+    for k in range(nx):
+        for i in lower_cols[k]:
+            ucols[i].append(k)          # U(k, i) mirrors L(i, k); k ascending
+    for j in range(nx):
+        ucols[j].append(j)
+    up = np.zeros(nx + 1, dtype=np.int64)
+    for j in range(nx):
+        up[j + 1] = up[j] + len(ucols[j])
+    ui = np.asarray([i for j in range(nx) for i in ucols[j]], dtype=np.int64)
+    # scatter map of the permuted J
+    ap = np.zeros(nx + 1, dtype=np.int64)
+    ai, asrc = [], []
+    for j in range(nx):
+        c = int(perm[j])
+        ent = sorted((int(iperm[pat.rows[e]]), e) for e in range(pat.colptr[c], pat.colptr[c + 1]))
+        ai += [r for r, _ in ent]
+        asrc += [e for _, e in ent]
+        ap[j + 1] = ap[j] + len(ent)
+    return SymbolicLU(nx, perm, lp, li, up, ui, ap, np.asarray(ai, dtype=np.int64),
+                      np.asarray(asrc, dtype=np.int64), ordering, perm)
+
+
+def analyze(pat: SparsePattern, values: np.ndarray | None = None) -> SymbolicLU:
+    """The static pivot sequence used by the C core: :func:`markowitz` on J at a
+    representative point (``values``, dense), or on the structure when None."""
+    return markowitz(pat, values)
+
+
+def fill_report(pat: SparsePattern, values: np.ndarray | None = None) -> dict[str, dict]:
+    """Fill (nnz of L+U) and flops of natural, RCM and minimum-degree orderings, for the
+    benchmark; an ordering without a valid static pivot sequence is reported as None."""
+    out = {}
+    for name, fn in (("natural", lambda p: np.arange(p.nx)), ("rcm", reverse_cuthill_mckee),
+                     ("minimum degree", minimum_degree)):
+        try:
+            sym = symbolic_lu(pat, fn(pat), name)
+            out[name] = {"fill": sym.fill, "flops": sym.flops}
+        except CompilationError:
+            out[name] = None
+    sym = markowitz(pat, values)
+    out["markowitz"] = {"fill": sym.fill, "flops": sym.flops}
+    return out
+
+
+def _c_array(ctype: str, name: str, vals) -> str:
+    vals = [int(v) for v in vals] or [0]
+    body = ",".join(str(v) for v in vals)
+    return f"static const {ctype} {name}[{len(vals)}] = {{{body}}};\n"
+
+
+def c_tables(pat: SparsePattern, sym: SymbolicLU) -> str:
+    """C definitions of the pattern of J and its symbolic LU (read by ``csrc/core.c``):
+    SIOC_JNZ, SIOC_LNZ, SIOC_UNZ and the const int tables sioc_jp/ji (J, CCS), sioc_perm
+    (row order), sioc_pcol (column order),
+    sioc_lp/li, sioc_up/ui, sioc_ap/ai/asrc."""
+    out = [f"#define SIOC_SPARSE 1\n#define SIOC_JNZ {max(1, pat.nnz)}\n",
+           f"#define SIOC_LNZ {max(1, int(sym.lp[-1]))}\n#define SIOC_UNZ {max(1, int(sym.up[-1]))}\n"]
+    out += [_c_array("int", "sioc_jp", pat.colptr), _c_array("int", "sioc_ji", pat.rows),
+            _c_array("int", "sioc_perm", sym.perm), _c_array("int", "sioc_pcol", sym.colperm),
+            _c_array("int", "sioc_lp", sym.lp), _c_array("int", "sioc_li", sym.li),
+            _c_array("int", "sioc_up", sym.up), _c_array("int", "sioc_ui", sym.ui),
+            _c_array("int", "sioc_ap", sym.ap), _c_array("int", "sioc_ai", sym.ai),
+            _c_array("int", "sioc_asrc", sym.asrc)]
+    return "".join(out)
+
+
+def ruiz_scale(A: np.ndarray, iters: int = 6) -> np.ndarray:
+    """Symmetric Ruiz equilibration d (nx,) of a dense square A: max-abs of every row and
+    column of diag(d) A diag(d) close to 1 (the same sweeps as ``sparse_scale`` in C)."""
+    d = np.ones(A.shape[0])
+    B = np.abs(A)
+    for _ in range(iters):
+        S = B * d[:, None] * d[None, :]
+        r = np.maximum(S.max(axis=0), S.max(axis=1))
+        d = np.where((r > 0) & np.isfinite(r), d / np.sqrt(np.where(r > 0, r, 1.0)), d)
+    return d
+
+
+def markowitz(pat: SparsePattern, values: np.ndarray | None = None, u: float = 0.1) -> SymbolicLU:
+    """Static pivot sequence by Markowitz search with threshold partial pivoting on the
+    equilibrated J at a representative point (``values``: dense nx x nx J there; None:
+    structure only), the classical MA48-style analysis: at each step the entry of least
+    Markowitz cost (r_i - 1)(c_j - 1) among those with |a_ij| >= u max_i |a_ij| (scaled)
+    is the pivot.  Row and column orders differ, which a saddle-point J needs: the unit
+    quaternion rows of J have a (nearly) singular coordinate block, so no symmetric order
+    with diagonal pivots is stable (measured: |L||U| ~ 3e5 vs 4 for partial pivoting).
+    O(nx^3) numpy work on a dense copy, once per model."""
+    nx = pat.nx
+    S = np.zeros((nx, nx), dtype=bool)
+    for c in range(nx):
+        S[pat.rows[pat.colptr[c]:pat.colptr[c + 1]], c] = True
+    if values is None:
+        V = S.astype(float)
+    else:
+        d = ruiz_scale(values)
+        V = np.where(S, values, 0.0) * d[:, None] * d[None, :]
+    V = V.copy()
+    prow, pcol = np.empty(nx, dtype=np.int64), np.empty(nx, dtype=np.int64)
+    lrows, ucols = [], []
+    for k in range(nx):
+        rc = S.sum(axis=1)
+        cc = S.sum(axis=0)
+        A = np.abs(V) * S
+        cmax = A.max(axis=0)
+        ok = S & (A >= u * cmax[None, :]) & (A > 0)
+        if not ok.any():
+            ok = S
+            if not ok.any():
+                raise CompilationError("the Newton matrix is structurally singular (no pivot "
+                                       f"left at step {k} of {nx})")
+        cost = np.where(ok, (rc[:, None] - 1) * (cc[None, :] - 1), np.iinfo(np.int64).max)
+        best = cost.min()
+        cand = np.argwhere(cost == best)
+        # tie-break: the largest scaled entry relative to its column
+        rel = A[cand[:, 0], cand[:, 1]] / np.where(cmax[cand[:, 1]] > 0, cmax[cand[:, 1]], 1.0)
+        p, q = (int(v) for v in cand[int(np.argmax(rel))])
+        R = np.flatnonzero(S[:, q])
+        C = np.flatnonzero(S[p, :])
+        Ro = R[R != p]
+        Co = C[C != q]
+        if V[p, q] != 0.0 and len(Ro) and len(Co):
+            V[np.ix_(Ro, Co)] -= np.outer(V[Ro, q] / V[p, q], V[p, Co])
+        S[np.ix_(Ro, Co)] = True
+        prow[k], pcol[k] = p, q
+        lrows.append(Ro)
+        ucols.append(C)
+        S[p, :] = False
+        S[:, q] = False
+        V[p, :] = 0.0
+        V[:, q] = 0.0
+    return _tables_from_sequence(pat, prow, pcol, lrows, ucols, "markowitz")
+
+
+def _tables_from_sequence(pat, prow, pcol, lrows, ucols, ordering) -> SymbolicLU:
+    nx = pat.nx
+    posr = np.empty(nx, dtype=np.int64); posr[prow] = np.arange(nx)
+    posc = np.empty(nx, dtype=np.int64); posc[pcol] = np.arange(nx)
+    lp = np.zeros(nx + 1, dtype=np.int64)
+    li = []
+    for k in range(nx):
+        rows = sorted(int(posr[i]) for i in lrows[k])
+        li += rows
+        lp[k + 1] = lp[k] + len(rows)
+    ucol_rows: list[list[int]] = [[] for _ in range(nx)]
+    for k in range(nx):
+        for j in ucols[k]:
+            ucol_rows[int(posc[j])].append(k)
+    up = np.zeros(nx + 1, dtype=np.int64)
+    ui = []
+    for j in range(nx):
+        rows = sorted(ucol_rows[j])
+        if not rows or rows[-1] != j:
+            raise CompilationError("internal: U column without its diagonal")
+        ui += rows
+        up[j + 1] = up[j] + len(rows)
+    ap = np.zeros(nx + 1, dtype=np.int64)
+    ai, asrc = [], []
+    for j in range(nx):
+        c = int(pcol[j])
+        ent = sorted((int(posr[pat.rows[e]]), e) for e in range(pat.colptr[c], pat.colptr[c + 1]))
+        ai += [r for r, _ in ent]
+        asrc += [e for _, e in ent]
+        ap[j + 1] = ap[j] + len(ent)
+    return SymbolicLU(nx, np.asarray(prow), lp, np.asarray(li, dtype=np.int64), up,
+                      np.asarray(ui, dtype=np.int64), ap, np.asarray(ai, dtype=np.int64),
+                      np.asarray(asrc, dtype=np.int64), ordering, np.asarray(pcol))

@@ -1,0 +1,95 @@
+/* sioc sparse Newton solve: numeric LU of Pr J Pc on a static pattern (see
+ * sioc.compiled.sparse: Markowitz pivot sequence with threshold partial pivoting on the
+ * equilibrated J at the model's q0, symbolic factorization, once per model at compile
+ * time; row order sioc_perm, column order sioc_pcol).  Included after the generated model
+ * code, which defines the tables sioc_jp/ji (J in CCS), sioc_perm, sioc_lp/li (L, strict
+ * lower, unit diagonal), sioc_up/ui (U, diagonal last), sioc_ap/ai/asrc (scatter map of the
+ * permuted J) and the sizes SIOC_NX, SIOC_JNZ, SIOC_LNZ, SIOC_UNZ.
+ *
+ * Left-looking (Gilbert-Peierls order with a known pattern): column j of the permuted J is
+ * scattered into the dense work vector w, updated by the columns k < j of L in U's pattern
+ * of column j (ascending k is a topological order), then split into U(:, j) and L(:, j).
+ * No allocation: the values live in caller-owned arrays.  Each static pivot is checked by
+ * the threshold partial-pivoting test on the symmetrically equilibrated matrix D J D
+ * (D from sparse_scale): tau d_i |w_i| <= d_j |u_jj| for every i in L's pattern of column
+ * j, i.e. every multiplier of the scaled LU is at most 1/tau.  A failing (or zero, or
+ * non-finite) pivot returns j + 1 and the caller falls back to the dense
+ * partial-pivoting LU.  The scaling matters: J is a saddle-point matrix whose coordinate
+ * block is ~M/eta and whose constraint blocks are ~eta Phi_q, so the unscaled test would
+ * reject every multiplier pivot (Schur complement ~eta^3 Phi M^-1 Phi') although the
+ * elimination is stable.
+ */
+
+/* Symmetric Ruiz equilibration of J: d (NX) such that every row and column of D J D has
+ * max-abs close to 1 (iters sweeps, each halves the log imbalance); r: NX scratch. */
+static void sparse_scale(const double* Jnz, double* d, double* r, int iters) {
+  for (int i = 0; i < SIOC_NX; i++) d[i] = 1.0;
+  for (int it = 0; it < iters; it++) {
+    for (int i = 0; i < SIOC_NX; i++) r[i] = 0.0;
+    for (int c = 0; c < SIOC_NX; c++)
+      for (int p = sioc_jp[c]; p < sioc_jp[c + 1]; p++) {
+        const int i = sioc_ji[p];
+        const double v = fabs(Jnz[p]) * d[i] * d[c];
+        if (v > r[i]) r[i] = v;
+        if (v > r[c]) r[c] = v;
+      }
+    for (int i = 0; i < SIOC_NX; i++)
+      if (r[i] > 0.0 && isfinite(r[i])) d[i] /= sqrt(r[i]);
+  }
+}
+
+/* returns 0 on success, j + 1 if pivot j fails the threshold test (or is not finite) */
+/* dp: the scale d in the row order (dp[i] = d[sioc_perm[i]]) */
+static int sparse_factor(const double* Jnz, double* Lx, double* Ux, double* w, const double* dp,
+                         double tau) {
+  for (int j = 0; j < SIOC_NX; j++) {
+    for (int p = sioc_up[j]; p < sioc_up[j + 1]; p++) w[sioc_ui[p]] = 0.0;
+    for (int p = sioc_lp[j]; p < sioc_lp[j + 1]; p++) w[sioc_li[p]] = 0.0;
+    for (int p = sioc_ap[j]; p < sioc_ap[j + 1]; p++) w[sioc_ai[p]] = Jnz[sioc_asrc[p]];
+    const int uend = sioc_up[j + 1] - 1;           /* diagonal entry of U(:, j) */
+    for (int p = sioc_up[j]; p < uend; p++) {
+      const int k = sioc_ui[p];
+      const double ukj = w[k];
+      Ux[p] = ukj;
+      if (ukj != 0.0) {
+        for (int q = sioc_lp[k]; q < sioc_lp[k + 1]; q++) w[sioc_li[q]] -= Lx[q] * ukj;
+      }
+    }
+    const double piv = w[j];
+    double cmax = 0.0;
+    for (int p = sioc_lp[j]; p < sioc_lp[j + 1]; p++) {
+      const int i = sioc_li[p];
+      const double a = fabs(w[i]) * dp[i];
+      if (!(a <= cmax)) cmax = a;
+    }
+    if (!(fabs(piv) * dp[j] >= tau * cmax) || !(fabs(piv) > 0.0) || !isfinite(piv)) return j + 1;
+    Ux[uend] = piv;
+    const double inv = 1.0 / piv;
+    for (int p = sioc_lp[j]; p < sioc_lp[j + 1]; p++) Lx[p] = w[sioc_li[p]] * inv;
+  }
+  return 0;
+}
+
+/* Solves J x = b in place: (Pr J Pc)(Pc' x) = Pr b  (w: NX scratch) */
+static void sparse_solve(const double* Lx, const double* Ux, double* b, double* w) {
+  for (int j = 0; j < SIOC_NX; j++) w[j] = b[sioc_perm[j]];
+  for (int j = 0; j < SIOC_NX; j++) {
+    const double wj = w[j];
+    if (wj != 0.0)
+      for (int p = sioc_lp[j]; p < sioc_lp[j + 1]; p++) w[sioc_li[p]] -= Lx[p] * wj;
+  }
+  for (int j = SIOC_NX - 1; j >= 0; j--) {
+    const int d = sioc_up[j + 1] - 1;
+    const double wj = (w[j] /= Ux[d]);
+    if (wj != 0.0)
+      for (int p = sioc_up[j]; p < d; p++) w[sioc_ui[p]] -= Ux[p] * wj;
+  }
+  for (int j = 0; j < SIOC_NX; j++) b[sioc_pcol[j]] = w[j];
+}
+
+/* dense column-major copy of J (NX x NX) from its CCS values */
+static void sparse_to_dense(const double* Jnz, double* Jd) {
+  memset(Jd, 0, sizeof(double) * SIOC_NX * SIOC_NX);
+  for (int c = 0; c < SIOC_NX; c++)
+    for (int p = sioc_jp[c]; p < sioc_jp[c + 1]; p++) Jd[sioc_ji[p] + c * SIOC_NX] = Jnz[p];
+}
