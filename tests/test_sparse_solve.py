@@ -1,0 +1,153 @@
+"""The sparse Newton solve (issue 11): static-pivot sparse LU of J (eq 34) with a dense
+partial-pivoting fallback.  Checked against the dense LU path (same trajectories to
+1e-12), SciPy's SuperLU (same solutions) and a forced small pivot (fallback counted)."""
+import sys
+from pathlib import Path
+
+import numpy as np
+import pytest
+import scipy.sparse.linalg as spla
+
+sys.path.insert(0, str(Path(__file__).parent))
+
+from sioc.compiled import compile_model, consistent_initial_state  # noqa: E402
+from sioc.controllers.ioc import IOCOptions, SymplecticIOC  # noqa: E402
+from sioc.integrators import StepOptions  # noqa: E402
+from sioc.integrators.symplectic import SymplecticStepper  # noqa: E402
+
+
+@pytest.fixture(scope="module")
+def chain5():
+    from test_core_c import spatial_chain
+    return compile_model(spatial_chain(5))
+
+
+@pytest.fixture(scope="module")
+def four_bar():
+    import warnings
+    from test_redundant import four_bar as fb
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")
+        return compile_model(fb())
+
+
+def _run_stepper(cm, mode, steps=60, tau=0.0):
+    st = SymplecticStepper(cm, StepOptions(eta=0.002, eps=1e-10))
+    st.lib.set_solver(st._ws, mode, tau)
+    s0 = consistent_initial_state(cm)
+    q, p, lam = s0.q.copy(), s0.p.copy(), s0.lam.copy()
+    rng = np.random.default_rng(3)
+    u = 0.5 * rng.standard_normal(cm.sizes.m)
+    out, fallbacks = [], 0
+    for k in range(steps):
+        r = st.step(q, p, lam, 0.002 * k, u=u)
+        q, lam, p = r.q, r.lam, r.p
+        fallbacks += int(st._info[4])
+        out.append(np.concatenate([q, p]))
+    return np.array(out), fallbacks
+
+
+MODELS = ["arm", "delta_tr", "chain5", "four_bar"]
+
+
+@pytest.mark.parametrize("name", MODELS)
+def test_sparse_step_trajectory_equals_dense(request, name):
+    cm = request.getfixturevalue(name)
+    sp, fb_sp = _run_stepper(cm, "sparse")
+    de, fb_de = _run_stepper(cm, "dense")
+    assert fb_sp == 0 and fb_de == 0
+    n = cm.sizes.n
+    _assert_same_trajectory(sp[:, :n], de[:, :n], sp[:, n:], de[:, n:])
+    assert np.abs(sp[-1, :n] - sp[0, :n]).max() > 1e-6          # the system really moved
+
+
+def _assert_same_trajectory(q_a, q_b, p_a, p_b, eta=0.002):
+    """q to 1e-12 (q ~ 1 m / 1 rad); p_{k+1} = 2 M (q_{k+1} - q_k)/eta - p_k amplifies the
+    last-bit rounding of q by 2 M / eta (measured on the delta: dq 1e-16 -> dp 2e-14 in one
+    step, 4e-12 after 60), so p is compared at the same 1e-12 after dividing by 2/eta."""
+    assert np.abs(q_a - q_b).max() <= 1e-12 * max(1.0, np.abs(q_b).max())
+    assert np.abs(p_a - p_b).max() * (eta / 2) <= 1e-12 * max(1.0, np.abs(p_b).max())
+
+
+def _ioc_run(cm, mode, tau=0.0, steps=40):
+    s0 = consistent_initial_state(cm)
+    y0 = np.asarray(cm.output(s0.q), dtype=float).ravel()
+    ref = lambda t: y0 + 0.02 * np.array([np.sin(3 * t), 1 - np.cos(3 * t), 0.5 * np.sin(2 * t)])[:len(y0)]
+    ctrl = SymplecticIOC(cm, ref, IOCOptions(Q_hat=1e8, R_hat=1.0, u_min=-5.0, u_max=5.0))
+    ctrl.lib.set_solver(ctrl._ws, mode, tau)
+    plant = SymplecticStepper(cm, StepOptions(eta=ctrl.options.eta, eps=1e-10))
+    ctrl.reset(s0)
+    from sioc.controllers.base import PlantState
+    q, p, lam = s0.q.copy(), s0.p.copy(), s0.lam.copy()
+    us, fbs = [], 0
+    for k in range(steps):
+        t = k * ctrl.options.eta
+        u = ctrl.step(t, PlantState(t, q, np.zeros(cm.sizes.n), p))
+        fbs += ctrl.stats.fallbacks
+        r = plant.step(q, p, lam, t, u=u)
+        q, lam, p = r.q, r.lam, r.p
+        us.append(np.concatenate([u, q]))
+    return np.array(us), fbs
+
+
+@pytest.mark.parametrize("name", ["arm", "delta_tr", "chain5"])
+def test_sparse_ioc_closed_loop_equals_dense(request, name):
+    cm = request.getfixturevalue(name)
+    sp, fb_sp = _ioc_run(cm, "sparse")
+    de, fb_de = _ioc_run(cm, "dense")
+    assert fb_sp == 0 and fb_de == 0
+    m = cm.sizes.m
+    # the states agree to 1e-12 over the whole closed loop; the input is a high-gain
+    # (Q_hat = 1e8) function of the measured q, so the last-bit differences of q come back
+    # in u amplified (measured on the delta: 1e-14 at step 0, 9e-12 at step 40): u is
+    # compared to 1e-12 over the first 10 steps
+    assert np.abs(sp[:, m:] - de[:, m:]).max() <= 1e-12 * max(1.0, np.abs(de[:, m:]).max())
+    assert np.abs(sp[:10, :m] - de[:10, :m]).max() <= 1e-12 * max(1.0, np.abs(de[:, :m]).max())
+
+
+def test_forced_fallback_is_counted_and_exact(chain5):
+    """tau > 1 rejects every static pivot: every factorization is the dense one (counted in
+    info[4] and in the controller's StepStats.fallbacks), so the run equals the dense one."""
+    fo, fb = _run_stepper(chain5, "sparse", steps=10, tau=2.0)
+    de, _ = _run_stepper(chain5, "dense", steps=10)
+    assert fb >= 10
+    assert np.array_equal(fo, de)
+    _, fbs = _ioc_run(chain5, "sparse", tau=2.0, steps=3)
+    assert fbs >= 3
+
+
+def _newton_system(cm):
+    lib = cm.library("midpoint")
+    ws = lib.workspace()
+    s0 = consistent_initial_state(cm)
+    rng = np.random.default_rng(0)
+    x = np.concatenate([s0.q + 1e-3 * rng.standard_normal(cm.sizes.n), 0.1 * rng.standard_normal(cm.sizes.s)])
+    F, J = lib.eval_newton_sparse(ws, s0.q, s0.p, x, 0.0, 0.002)
+    return lib, ws, F, J
+
+
+@pytest.mark.parametrize("name", MODELS)
+def test_sparse_solve_matches_superlu(request, name):
+    lib, ws, F, J = _newton_system(request.getfixturevalue(name))
+    Jd = J.toarray()
+    st, x, fb = lib.newton_solve(ws, J, F)
+    ref = spla.splu(J.tocsc()).solve(F)
+    assert st == 0 and fb == 0
+    assert np.abs(x - ref).max() <= 1e-9 * np.abs(ref).max()
+    # backward error of the static-pivot LU, as small as the dense LU's
+    scale = np.abs(Jd).max() * np.abs(x).max()
+    assert np.abs(Jd @ x - F).max() <= 1e-13 * scale
+
+
+def test_small_static_pivot_falls_back(chain5):
+    """A J whose first static pivot is (numerically) tiny: the threshold test rejects it, the
+    dense partial-pivoting LU solves the system (fallback = 1), and the solution is right."""
+    lib, ws, F, J = _newton_system(chain5)
+    J = J.tolil()
+    p, q = int(lib.pivot_order[0]), int(lib.pivot_cols[0])
+    J[p, q] = 1e-14 * J[p, q]
+    J = J.tocsc()
+    st, x, fb = lib.newton_solve(ws, J, F)
+    assert st == 0 and fb == 1
+    ref = spla.splu(J).solve(F)
+    assert np.abs(x - ref).max() <= 1e-8 * np.abs(ref).max()
