@@ -289,7 +289,7 @@ class ModelLibrary:
     def set_solver(self, ws, mode: str = "sparse", tau: float = 0.0) -> None:
         """Newton linear solver of workspace ``ws``: ``"sparse"`` (static-pivot sparse LU,
         dense partial-pivoting fallback when a pivot is below ``tau`` times its column;
-        ``tau <= 0``: the default 1e-3; ``tau > 1`` forces the fallback) or ``"dense"``."""
+        ``tau <= 0``: the default 1e-8; ``tau > 1`` forces the fallback) or ``"dense"``."""
         modes = {"sparse": 0, "dense": 1}
         if mode not in modes:
             raise ValueError(f"solver mode must be one of {sorted(modes)}, got {mode!r}")

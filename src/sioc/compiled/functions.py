@@ -568,21 +568,32 @@ class CompiledModel:
 GEN_OPT_LEVEL = "O1"
 
 
-def _newton_matrix_at_q0(cm: CompiledModel, newton, n: int, s: int, d: int, nf: int):
-    """Dense J (eq 34) at rest at the model's q0 (eta = 1 ms, lambda = 0): the values the
-    static pivot sequence is chosen on; None when it cannot be evaluated (then the
-    structure alone decides)."""
+def _newton_matrix_samples(cm: CompiledModel, newton, n: int, s: int, d: int, nf: int) -> list:
+    """Dense J (eq 34) at three points (eta = 1 ms): q0 with lambda = 0, and two fixed
+    pseudo-random perturbations of (q0, lambda) by 0.05 and 0.3; the static pivot
+    sequence must pass its threshold at all of them (see sparse.diagonal_markowitz).
+    Points that cannot be evaluated are left out (none: the structure alone decides)."""
+    out = []
+    rng = np.random.default_rng(11)
     try:
         q0 = np.asarray(cm.model.q0(), dtype=float).ravel()
-        x0 = np.concatenate([q0, np.zeros(s)])
-        out = newton(q0, np.zeros(n), x0, 0.0, 1e-3, np.zeros(d), np.zeros(3 * nf))
-        J = np.asarray(cs_densify(out[1]))
-        return J if np.all(np.isfinite(J)) else None
     except Exception:                       # noqa: BLE001 - a heuristic input only
-        return None
+        return out
+    for amp in (0.0, 0.05, 0.3):
+        try:
+            q = q0 + amp * rng.standard_normal(q0.shape)
+            x0 = np.concatenate([q, amp * rng.standard_normal(s)])
+            res = newton(q, np.zeros(n), x0, 0.0, 1e-3, np.zeros(d), np.zeros(3 * nf))
+            J = cs_densify(res[1])
+            if np.all(np.isfinite(J)):
+                out.append(J)
+        except Exception:                   # noqa: BLE001
+            pass
+    return out
 
 
-def cs_densify(m):
+def cs_densify(m) -> np.ndarray:
+    """A CasADi (sparse) numeric matrix as a dense numpy array."""
     import casadi as cs
     return cs.DM(cs.densify(m)).full()
 
@@ -631,7 +642,7 @@ def _build_c_library(cm: CompiledModel, variant: str) -> ctypes.CDLL:
     m = inputs.size2_out(0)
     r = outputs.size1_out(0)
     pattern = sparse.SparsePattern.from_casadi(newton.sparsity_out(1))
-    symbolic = sparse.analyze(pattern, _newton_matrix_at_q0(cm, newton, n, s, d, nf))
+    symbolic = sparse.analyze(pattern, _newton_matrix_samples(cm, newton, n, s, d, nf))
     nres = (newton.size1_out(0), newton.size2_out(0), newton.size1_out(1), newton.size2_out(1),
             momentum.size1_out(0))
     if nres != (n + s, 1, n + s, n + s, n) or phi.size1_out(0) != s or (n, s, m, r, d, nf) != tuple(
@@ -661,7 +672,10 @@ def _build_c_library(cm: CompiledModel, variant: str) -> ctypes.CDLL:
                "sparse.inc": cbuild.core_source("sparse.c"),
                "iocqp.inc": cbuild.core_source("iocqp.c"),
                "lemke.inc": cbuild.core_source("lemke.c")}
-    return cbuild.build_library(sources, f"sioc_{cm.model.name}_{variant}")
+    lib = cbuild.build_library(sources, f"sioc_{cm.model.name}_{variant}")
+    lib.sioc_generated_bytes = len(text)          # generated model code (benchmarks)
+    lib.sioc_symbolic = symbolic                  # static pivot sequence (benchmarks)
+    return lib
 
 
 def compile_model(model: Model) -> CompiledModel:

@@ -187,10 +187,23 @@ def symbolic_lu(pat: SparsePattern, perm: np.ndarray, ordering: str = "custom") 
                       np.asarray(asrc, dtype=np.int64), ordering, perm)
 
 
-def analyze(pat: SparsePattern, values: np.ndarray | None = None) -> SymbolicLU:
-    """The static pivot sequence used by the C core: :func:`markowitz` on J at a
-    representative point (``values``, dense), or on the structure when None."""
-    return markowitz(pat, values)
+def analyze(pat: SparsePattern, samples=()) -> SymbolicLU:
+    """The static pivot sequence used by the C core: :func:`diagonal_markowitz` on J at
+    the given samples (dense values; none: plain :func:`minimum_degree`).
+
+    Diagonal (symmetric) pivots are what survives a motion: coordinate pivots are
+    mass-matrix entries (~M/eta), multiplier pivots Schur complements.  The unsymmetric
+    :func:`markowitz` sequence has less fill (chain of 8: 1321 vs 1618 nonzeros) but
+    pivots on constraint-gradient entries such as 2 e_i of a unit quaternion, which vanish
+    when the body turns (Panda: every factorization fell back).  The price of diagonal
+    pivots is growth at the quaternion rows, whose coordinate block is singular along e:
+    scaled pivot / column ratios down to 1.7e-5 and |L||U| ~ 3e5 against 4 for partial
+    pivoting (chain of 4), a relative backward error ~3e-11, harmless for Newton (the
+    root is set by F); hence the C threshold SIOC_PIVOT_TAU 1e-8 on the equilibrated
+    matrix, which still catches a vanishing pivot (and falls back to dense LU)."""
+    if not len(samples):
+        return symbolic_lu(pat, minimum_degree(pat), "minimum degree")
+    return diagonal_markowitz(pat, samples)
 
 
 def fill_report(pat: SparsePattern, values: np.ndarray | None = None) -> dict[str, dict]:
@@ -243,7 +256,8 @@ def ruiz_scale(A: np.ndarray, iters: int = 6) -> np.ndarray:
     return d
 
 
-def markowitz(pat: SparsePattern, values: np.ndarray | None = None, u: float = 0.1) -> SymbolicLU:
+def markowitz(pat: SparsePattern, values: np.ndarray | None = None, u: float = 0.1,
+              diagonal: bool = False) -> SymbolicLU:
     """Static pivot sequence by Markowitz search with threshold partial pivoting on the
     equilibrated J at a representative point (``values``: dense nx x nx J there; None:
     structure only), the classical MA48-style analysis: at each step the entry of least
@@ -262,6 +276,7 @@ def markowitz(pat: SparsePattern, values: np.ndarray | None = None, u: float = 0
         d = ruiz_scale(values)
         V = np.where(S, values, 0.0) * d[:, None] * d[None, :]
     V = V.copy()
+    eye = np.eye(nx, dtype=bool)
     prow, pcol = np.empty(nx, dtype=np.int64), np.empty(nx, dtype=np.int64)
     lrows, ucols = [], []
     for k in range(nx):
@@ -270,6 +285,12 @@ def markowitz(pat: SparsePattern, values: np.ndarray | None = None, u: float = 0
         A = np.abs(V) * S
         cmax = A.max(axis=0)
         ok = S & (A >= u * cmax[None, :]) & (A > 0)
+        if diagonal:
+            ok &= eye
+            if not ok.any():               # no diagonal passes: the largest relative one
+                dv = np.where(np.diag(S), np.diag(A) / np.where(cmax > 0, cmax, 1.0), -1.0)
+                if dv.max() > 0:
+                    ok = eye & (np.arange(nx)[:, None] == int(np.argmax(dv)))
         if not ok.any():
             ok = S
             if not ok.any():
@@ -295,7 +316,8 @@ def markowitz(pat: SparsePattern, values: np.ndarray | None = None, u: float = 0
         S[:, q] = False
         V[p, :] = 0.0
         V[:, q] = 0.0
-    return _tables_from_sequence(pat, prow, pcol, lrows, ucols, "markowitz")
+    return _tables_from_sequence(pat, prow, pcol, lrows, ucols,
+                                 "diagonal markowitz" if diagonal else "markowitz")
 
 
 def _tables_from_sequence(pat, prow, pcol, lrows, ucols, ordering) -> SymbolicLU:
@@ -331,3 +353,64 @@ def _tables_from_sequence(pat, prow, pcol, lrows, ucols, ordering) -> SymbolicLU
     return SymbolicLU(nx, np.asarray(prow), lp, np.asarray(li, dtype=np.int64), up,
                       np.asarray(ui, dtype=np.int64), ap, np.asarray(ai, dtype=np.int64),
                       np.asarray(asrc, dtype=np.int64), ordering, np.asarray(pcol))
+
+
+def diagonal_markowitz(pat: SparsePattern, samples, u: float = 1e-2) -> SymbolicLU:
+    """Symmetric static pivot sequence: at each step, among the diagonal entries that pass
+    the threshold test |a_jj| >= u max_i |a_ij| on the equilibrated J at *every* sample
+    (dense nx x nx values at a few configurations), the one of least degree (minimum
+    degree); when none passes at all samples, the one with the best worst-case ratio.
+    Several samples (q0 and perturbations of it) keep pivots that vanish at one
+    configuration out: a quaternion coordinate's mass entry is zero at the identity
+    orientation, a planar loop's last multipliers have a zero Schur complement.  The
+    active submatrix is compacted as it shrinks (about nx^3 / 3 numpy work per sample)."""
+    nx = pat.nx
+    S = np.zeros((nx, nx), dtype=bool)
+    for c in range(nx):
+        S[pat.rows[pat.colptr[c]:pat.colptr[c + 1]], c] = True
+    S |= S.T
+    Vs = []
+    for A in samples:
+        d = ruiz_scale(A)
+        Vs.append(np.where(S, A, 0.0) * d[:, None] * d[None, :])
+    V = np.stack(Vs) if Vs else np.zeros((0, nx, nx))
+    alive = np.arange(nx)                 # original index of each active row/col
+    seq = []
+    while len(alive):
+        k = len(alive)
+        deg = S.sum(axis=1)
+        diag_s = np.diagonal(S).copy()
+        if len(V):
+            Aabs = np.abs(V)
+            off = Aabs.copy()
+            idx = np.arange(k)
+            off[:, idx, idx] = 0.0
+            cmax = off.max(axis=1)        # (K, k) column max below/above the diagonal
+            dv = Aabs[:, idx, idx]
+            ratio = np.where(cmax > 0, dv / np.where(cmax > 0, cmax, 1.0), np.where(dv > 0, np.inf, 0.0))
+            worst = ratio.min(axis=0)
+        else:
+            worst = np.where(diag_s, np.inf, 0.0)
+        ok = diag_s & (worst >= u)
+        if ok.any():
+            j = int(np.flatnonzero(ok)[np.argmin(deg[ok])])
+        else:
+            cand = np.where(diag_s, worst, -1.0)
+            if cand.max() < 0:
+                raise CompilationError("the Newton matrix has no static diagonal pivot left "
+                                       f"({k} of {nx} rows remain): structurally singular J")
+            j = int(np.argmax(cand))
+        nb = np.flatnonzero(S[:, j])
+        nb = nb[nb != j]
+        if len(V) and len(nb):
+            piv = V[:, j, j]
+            piv = np.where(piv != 0.0, piv, 1.0)
+            V[:, nb[:, None], nb[None, :]] -= (V[:, nb, j] / piv[:, None])[:, :, None] * V[:, j, nb][:, None, :]
+        S[np.ix_(nb, nb)] = True
+        seq.append(int(alive[j]))
+        keep = np.ones(k, dtype=bool); keep[j] = False
+        S = S[np.ix_(keep, keep)]
+        if len(V):
+            V = V[:, keep][:, :, keep]
+        alive = alive[keep]
+    return symbolic_lu(pat, np.asarray(seq, dtype=np.int64), "diagonal markowitz")

@@ -31,8 +31,10 @@
  * dense fallback (default), 1 dense partial-pivoting LU only (reference). */
 #define SIOC_SOLVER_SPARSE 0
 #define SIOC_SOLVER_DENSE 1
-/* default static-pivot threshold: |u_jj| >= tau * max |column j below the diagonal| */
-#define SIOC_PIVOT_TAU 1e-3
+/* default static-pivot threshold on the equilibrated J: |u_jj| >= tau * max |column j
+ * below the diagonal| (diagonal pivots of a saddle-point matrix grow at the quaternion rows,
+ * measured ratios down to 1.7e-5; see sioc.compiled.sparse.analyze) */
+#define SIOC_PIVOT_TAU 1e-8
 
 int sioc_lemke_work_size(int n);
 int sioc_lemke_iwork_size(int n);

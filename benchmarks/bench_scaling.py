@@ -1,0 +1,396 @@
+"""Benchmark: how compile time and step cost grow with the robot (issue 11).
+
+Models: a spatial N-link chain (all revolute, all actuated, public model API) for
+N = 2 ... 64, a planar ladder of N four-bar loops, the delta robot, UR5 and Panda
+(``sioc.load_urdf`` on example-robot-data).  Per model, side by side in one run:
+
+* compile time: ``compile_model`` + the C library (fresh cache directory, so gcc runs),
+  size of the generated model code, fill (nnz of L + U) of the static-pivot sparse LU;
+* symplectic step: ``sioc_step`` through its pre-bound ctypes call (C, ~0.3 us ctypes);
+* IOC step: ``sioc_ioc_step`` the same way, replayed on the states of a closed-loop run;
+* MuJoCo: ``mj_step`` with the RK4 integrator at the same eta on ``sioc.plants`` MJCF
+  export, ``nstep`` steps per call (no per-step Python);
+* Pinocchio: ABA + classical RK4 (4 ``pin.aba`` calls + numpy) from Python, open chains only;
+  the Python call overhead is reported (time of ``pin.aba`` on a 1-dof model).
+
+Prints medians, ratios and the fitted exponents (N = 8 ... 64) and writes
+results/bench/scaling.png (time vs N, log-log).  ``--opt-levels`` instead measures the
+gcc optimisation level of the generated code (compile and run time at -O1/-O2/-O3, N=16).
+
+Run: ``PYTHONPATH=src .venv/bin/python benchmarks/bench_scaling.py [--max-n 64] [--opt-levels]``.
+"""
+from __future__ import annotations
+
+import argparse
+import importlib.metadata
+import os
+import tempfile
+import time
+import warnings
+from pathlib import Path
+
+import numpy as np
+
+ETA = 0.002
+
+
+# ------------------------------------------------------------------ models
+def spatial_chain(k: int, link: float = 0.3, mass: float = 1.0):
+    """Hanging spatial chain of k links, k actuated revolutes (alternating x / y axes);
+    output: the tip position (3)."""
+    from sioc.model import JointTorque, Model, PointOutput, Revolute, RigidBody
+    mdl = Model(f"chain{k}", gravity=(0.0, 0.0, -9.8))
+    h = link / 2
+    for i in range(k):
+        mdl.add_body(RigidBody.cylinder(f"l{i}", mass, link, 0.02, (0.0, 0.0, -(i * link + h)),
+                                        (1.0, 0.0, 0.0, 0.0)))
+    for i in range(k):
+        axis = (1.0, 0.0, 0.0) if i % 2 == 0 else (0.0, 1.0, 0.0)
+        mdl.add_joint(Revolute(f"J{i}", None if i == 0 else f"l{i - 1}", f"l{i}",
+                               point_i=(0.0, 0.0, 0.0) if i == 0 else (0.0, 0.0, -h),
+                               point_j=(0.0, 0.0, h), axis_i=axis, axis_j=axis))
+        mdl.add_actuator(JointTorque(f"M{i}", joint=f"J{i}"))
+    mdl.add_output(PointOutput("tip", f"l{k - 1}", (0.0, 0.0, -h), components=(0, 1, 2)))
+    return mdl
+
+
+def _bar(name, P, Q, mass=1.0):
+    from sioc.model import RigidBody
+    from sioc.model import quaternion as quat
+    P, Q = np.asarray(P, float), np.asarray(Q, float)
+    d = (Q - P) / np.linalg.norm(Q - P)
+    axis = np.cross([0.0, 0.0, 1.0], d)
+    e = quat.from_axis_angle(axis / np.linalg.norm(axis), np.pi / 2)
+    return RigidBody.cylinder(name, mass, np.linalg.norm(Q - P), 0.02, (P + Q) / 2, e)
+
+
+def ladder(k: int, h: float = 0.4, w: float = 0.5, slant: float = 0.3):
+    """Planar ladder of k four-bar loops (slanted parallelograms) standing on the ground:
+    rails L_i -> L_{i+1}, R_i -> R_{i+1}, rungs L_i -> R_i (i >= 1), revolutes about Z,
+    gravity -Y, one motor per loop; output: the top rung's left end (x, y).  k dof."""
+    from sioc.model import JointTorque, Model, PointOutput
+    d = np.array([np.sin(slant), np.cos(slant), 0.0]) * h
+    L = [i * d for i in range(k + 1)]
+    R = [i * d + np.array([w, 0, 0]) for i in range(k + 1)]
+    m = Model(f"ladder{k}", gravity=(0, -9.81, 0))
+    for i in range(k):
+        m.add_body(_bar(f"rl{i}", L[i], L[i + 1]))
+        m.add_body(_bar(f"rr{i}", R[i], R[i + 1]))
+        m.add_body(_bar(f"g{i + 1}", L[i + 1], R[i + 1]))
+    z = (0, 0, 1)
+    m.revolute("jl0", None, "rl0", point=L[0], axis=z)
+    m.revolute("jr0", None, "rr0", point=R[0], axis=z)
+    for i in range(1, k + 1):
+        m.revolute(f"jlg{i}", f"rl{i - 1}", f"g{i}", point=L[i], axis=z)
+        m.revolute(f"jrg{i}", f"rr{i - 1}", f"g{i}", point=R[i], axis=z)
+        if i < k:
+            m.revolute(f"jll{i}", f"rl{i - 1}", f"rl{i}", point=L[i], axis=z)
+            m.revolute(f"jrr{i}", f"rr{i - 1}", f"rr{i}", point=R[i], axis=z)
+        m.add_actuator(JointTorque(f"M{i}", joint=f"jlg{i}" if i > 1 else "jl0"))
+    m.add_output(PointOutput("top", f"g{k}", (0, 0, w / 2), components=(0, 1)))
+    return m
+
+
+def _robots_dir():
+    dist = importlib.metadata.distribution("example-robot-data")
+    return Path(dist.locate_file("cmeel.prefix/share/example-robot-data/robots"))
+
+
+def urdf_robot(which: str):
+    import sioc
+    from sioc.model import PointOutput
+    path = _robots_dir() / {"ur5": "ur_description/urdf/ur5_robot.urdf",
+                            "panda": "panda_description/urdf/panda.urdf"}[which]
+    kw = {"locked_joints": ["panda_finger_joint1", "panda_finger_joint2"]} if which == "panda" else {}
+    m = sioc.load_urdf(str(path), **kw)
+    last = list(m.bodies)[-1]
+    m.add_output(PointOutput("tool", getattr(last, "name", last), (0, 0, 0), components=(0, 1, 2)))
+    return m, path
+
+
+# ------------------------------------------------------------------ measurements
+def _median_us(fn, reps: int, rounds: int = 5) -> float:
+    best = []
+    for _ in range(rounds):
+        t0 = time.perf_counter_ns()
+        for _ in range(reps):
+            fn()
+        best.append((time.perf_counter_ns() - t0) / reps / 1e3)
+    return float(np.median(best))
+
+
+def measure_sioc(mdl, t_final=0.2):
+    """Compile time, code size, fill, C symplectic step and C IOC step (medians, us)."""
+    from sioc.compiled import compile_model, consistent_initial_state
+    from sioc.controllers.ioc import IOCOptions, SymplecticIOC
+    from sioc.experiments.closed_loop import run_closed_loop
+    from sioc.integrators import StepOptions
+    from sioc.integrators.symplectic import SymplecticStepper
+    from sioc.plants import InternalPlant
+    t0 = time.perf_counter()
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")
+        cm = compile_model(mdl)
+    t1 = time.perf_counter()
+    lib = cm.library("midpoint")
+    t2 = time.perf_counter()
+    out = {"n": cm.sizes.n, "s": cm.sizes.s, "m": cm.sizes.m, "nx": cm.sizes.n + cm.sizes.s,
+           "compile_s": t2 - t0, "casadi_s": t1 - t0, "gen_kb": lib.lib.sioc_generated_bytes / 1024,
+           "jnz": lib.jnz, "lu_nnz": lib.lnz + lib.unz, "flops": lib.lib.sioc_symbolic.flops}
+    s0 = consistent_initial_state(cm)
+    y0 = np.asarray(cm.output(s0.q), dtype=float).ravel()
+    r = len(y0)
+    amp = 0.03
+
+    def ref(t):
+        return y0 + amp * np.array([np.sin(3 * t), 1 - np.cos(3 * t), 0.5 * np.sin(2 * t)])[:r]
+
+    ctrl = SymplecticIOC(cm, ref, IOCOptions(eta=ETA, Q_hat=1e8, R_hat=1.0, u_min=-50.0, u_max=50.0))
+    plant = InternalPlant(cm, StepOptions(eta=ETA, eps=1e-10))
+    res = run_closed_loop(ctrl, plant, t_final, check_eta=False)
+    ctrl.reset(s0)
+    ioc_t, its, fb = [], [], 0
+    for k in range(len(res.t) - 1):
+        ctrl._qk[:] = res.q[k]; ctrl._pk[:] = res.p[k]
+        ctrl._yref[:] = ctrl.reference(res.t[k] + ETA)
+        args = list(ctrl._hot.args); args[4] = res.t[k]
+        lam_k = ctrl._lk.copy()
+        for _ in range(3):
+            ctrl._lk[:] = lam_k
+            a = time.perf_counter_ns(); ctrl._hot.func(*args); ioc_t.append(time.perf_counter_ns() - a)
+        its.append(int(ctrl._info[0])); fb += int(ctrl._info[8])
+        ctrl._lk[:] = ctrl._l1
+    st = SymplecticStepper(cm, StepOptions(eta=ETA, eps=1e-10))
+    step_t, sfb = [], 0
+    lam = s0.lam.copy()
+    for k in range(len(res.t) - 1):
+        st._qk[:] = res.q[k]; st._pk[:] = res.p[k]; st._lk[:] = lam
+        st._u[:cm.sizes.m] = res.u[k + 1] if len(res.u) > k + 1 else 0.0
+        args = list(st._hot.args); args[4] = res.t[k]
+        for _ in range(3):
+            a = time.perf_counter_ns(); st._hot.func(*args); step_t.append(time.perf_counter_ns() - a)
+        sfb += int(st._info[4])
+        lam = st._l1.copy()
+    out.update(step_us=float(np.median(step_t)) / 1e3, ioc_us=float(np.median(ioc_t)) / 1e3,
+               ioc_its=float(np.median(its)), fallbacks=fb + sfb, status=res.status,
+               py_ioc_us=float(np.nanmedian(res.cpu_s)) * 1e6)
+    # in-C split of one iteration (no ctypes): model evaluation, sparse solve, dense solve
+    ws = lib.workspace()
+    q, p = res.q[len(res.t) // 2], res.p[len(res.t) // 2]
+    x = np.concatenate([q, ctrl._l1])
+    reps = max(20, int(2e5 // max(out["nx"], 1) ** 1.5))
+    out["eval_us"] = lib.bench_phase(ws, 0, reps, q, p, x, 0.0, ETA) / 1e3
+    out["sparse_us"] = lib.bench_phase(ws, 1, reps, q, p, x, 0.0, ETA) / 1e3
+    out["dense_us"] = lib.bench_phase(ws, 2, max(3, reps // 50), q, p, x, 0.0, ETA) / 1e3
+    # SciPy SuperLU on the same J (factor + solve, Python call included)
+    import scipy.sparse.linalg as spla
+    F, J = lib.eval_newton_sparse(ws, q, p, x, 0.0, ETA)
+    out["splu_us"] = _median_us(lambda: spla.splu(J).solve(F), 20, 3)
+    return cm, out
+
+
+def measure_mujoco(cm, reps=500):
+    """mj_step (RK4, timestep eta) on the exported MJCF, nstep steps per call (us/step)."""
+    import mujoco
+    from sioc.plants.mjcf_writer import build_mujoco
+    mj_model, _, _ = build_mujoco(cm, timestep=ETA, integrator="RK4")
+    data = mujoco.MjData(mj_model)
+
+    def run():
+        mujoco.mj_resetData(mj_model, data)       # unforced motion from qpos0, 1 s of it
+        mujoco.mj_step(mj_model, data, nstep=reps)
+    return _median_us(run, 1, 5) / reps, mj_model.nv
+
+
+def _pin_rk4(model, data, q, v, tau, dt):
+    import pinocchio as pin
+    a1 = pin.aba(model, data, q, v, tau)
+    q2 = pin.integrate(model, q, 0.5 * dt * v); v2 = v + 0.5 * dt * a1
+    a2 = pin.aba(model, data, q2, v2, tau)
+    q3 = pin.integrate(model, q, 0.5 * dt * v2); v3 = v + 0.5 * dt * a2
+    a3 = pin.aba(model, data, q3, v3, tau)
+    q4 = pin.integrate(model, q, dt * v3); v4 = v + dt * a3
+    a4 = pin.aba(model, data, q4, v4, tau)
+    qn = pin.integrate(model, q, dt / 6 * (v + 2 * v2 + 2 * v3 + v4))
+    return qn, v + dt / 6 * (a1 + 2 * a2 + 2 * a3 + a4)
+
+
+def measure_pinocchio(model):
+    """(ABA + RK4 step from Python, us; one pin.aba call, us)."""
+    import pinocchio as pin
+    data = model.createData()
+    q = pin.neutral(model); v = np.zeros(model.nv); tau = np.zeros(model.nv)
+    step = _median_us(lambda: _pin_rk4(model, data, q, v, tau, ETA), 300)
+    aba = _median_us(lambda: pin.aba(model, data, q, v, tau), 2000)
+    return step, aba
+
+
+def pin_call_overhead():
+    """pin.aba on a 1-dof pendulum: the Python -> C++ call floor (us)."""
+    import pinocchio as pin
+    m = pin.Model()
+    j = m.addJoint(0, pin.JointModelRX(), pin.SE3.Identity(), "j")
+    m.appendBodyToJoint(j, pin.Inertia.FromCylinder(1.0, 0.02, 0.3), pin.SE3.Identity())
+    d = m.createData()
+    q = np.zeros(1); v = np.zeros(1)
+    return _median_us(lambda: pin.aba(m, d, q, v, v), 5000)
+
+
+def pin_model_for(name, mj_xml=None, urdf=None):
+    import pinocchio as pin
+    if urdf is not None:
+        return pin.buildModelFromUrdf(str(urdf))
+    with tempfile.NamedTemporaryFile("w", suffix=".xml", delete=False) as f:
+        f.write(mj_xml)
+    try:
+        return pin.buildModelFromMJCF(f.name)
+    finally:
+        os.unlink(f.name)
+
+
+# ------------------------------------------------------------------ driver
+def fit_exponent(ns, ts):
+    ns, ts = np.asarray(ns, float), np.asarray(ts, float)
+    ok = (ns >= 8) & np.isfinite(ts)
+    if ok.sum() < 2:
+        return float("nan")
+    return float(np.polyfit(np.log(ns[ok]), np.log(ts[ok]), 1)[0])
+
+
+def run_models(max_n: int, ladder_max: int, skip_urdf: bool):
+    from sioc.plants import to_mjcf
+    rows = []
+    overhead = pin_call_overhead()
+    jobs = [("chain", k, lambda k=k: spatial_chain(k)) for k in (2, 4, 8, 16, 32, 64) if k <= max_n]
+    jobs += [("ladder", k, lambda k=k: ladder(k)) for k in (1, 2, 4, 8, 16) if k <= ladder_max]
+    from sioc.robots import delta_robot
+    jobs += [("delta", 3, lambda: delta_robot(variant="translational"))]
+    if not skip_urdf:
+        jobs += [("ur5", 6, lambda: urdf_robot("ur5")), ("panda", 7, lambda: urdf_robot("panda"))]
+    for fam, k, make in jobs:
+        urdf = None
+        mdl = make()
+        if isinstance(mdl, tuple):
+            mdl, urdf = mdl
+        row = {"model": f"{fam}{k}" if fam in ("chain", "ladder") else fam, "family": fam, "N": k}
+        try:
+            cm, out = measure_sioc(mdl)
+            row.update(out)
+        except Exception as exc:              # noqa: BLE001 - report and go on
+            row["error"] = f"sioc: {type(exc).__name__}: {exc}"[:200]
+            rows.append(row); _print_row(row); continue
+        try:
+            row["mj_us"], row["mj_nv"] = measure_mujoco(cm)
+        except Exception as exc:              # noqa: BLE001
+            row["mj_err"] = f"{type(exc).__name__}: {exc}"[:120]
+        if fam in ("chain", "ur5", "panda"):
+            try:
+                pm = pin_model_for(row["model"], to_mjcf(cm, timestep=ETA) if urdf is None else None, urdf)
+                row["pin_us"], row["pin_aba_us"] = measure_pinocchio(pm)
+            except Exception as exc:          # noqa: BLE001
+                row["pin_err"] = f"{type(exc).__name__}: {exc}"[:120]
+        rows.append(row)
+        _print_row(row)
+    return rows, overhead
+
+
+def _f(v, fmt="8.1f"):
+    return format(v, fmt) if isinstance(v, (int, float)) and np.isfinite(v) else " " * 5 + "n/a"
+
+
+def _print_row(r):
+    if "error" in r:
+        print(f"{r['model']:>9}: {r['error']}", flush=True)
+        return
+    ratio = r["ioc_us"] / r["mj_us"] if "mj_us" in r else float("nan")
+    print(f"{r['model']:>9} nx={r['nx']:4d} compile {r['compile_s']:6.1f} s  code {r['gen_kb']:7.0f} kB  "
+          f"J nnz {r['jnz']:5d} LU nnz {r['lu_nnz']:6d} | step {_f(r['step_us'])} us  IOC {_f(r['ioc_us'])} us "
+          f"({r['ioc_its']:.0f} it, fb {r['fallbacks']}) | eval {_f(r['eval_us'], '6.1f')} sparse "
+          f"{_f(r['sparse_us'], '6.1f')} dense {_f(r['dense_us'], '8.1f')} splu {_f(r['splu_us'], '7.1f')} us | "
+          f"MuJoCo RK4 {_f(r.get('mj_us', np.nan), '7.1f')} us  Pin ABA+RK4 {_f(r.get('pin_us', np.nan), '7.1f')} us"
+          f" | IOC/MuJoCo {_f(ratio, '5.2f')}  [{r['status']}]", flush=True)
+
+
+def plot(rows, path):
+    import matplotlib
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+    fig, axes = plt.subplots(1, 2, figsize=(11, 4.2))
+    for fam, mk in (("chain", "o"), ("ladder", "s")):
+        rr = [r for r in rows if r["family"] == fam and "error" not in r]
+        if not rr:
+            continue
+        N = [r["N"] for r in rr]
+        ax = axes[0]
+        for key, lab in (("step_us", "symplectic step (C)"), ("ioc_us", "IOC step (C)"),
+                         ("mj_us", "MuJoCo mj_step RK4"), ("pin_us", "Pinocchio ABA+RK4 (Python)")):
+            v = [r.get(key, np.nan) for r in rr]
+            if np.any(np.isfinite(v)):
+                ax.loglog(N, v, marker=mk, ls="-" if fam == "chain" else "--", label=f"{fam}: {lab}")
+        axes[1].loglog(N, [r["compile_s"] for r in rr], marker=mk, label=f"{fam}: compile time")
+    axes[0].set_xlabel("N (links / loops)"); axes[0].set_ylabel("time per step (µs)")
+    axes[0].legend(fontsize=6); axes[0].grid(True, which="both", alpha=0.3)
+    axes[1].set_xlabel("N (links / loops)"); axes[1].set_ylabel("compile time (s)")
+    axes[1].legend(fontsize=7); axes[1].grid(True, which="both", alpha=0.3)
+    fig.suptitle(f"sioc scaling, eta = {ETA * 1e3:.0f} ms, {os.uname().nodename} "
+                 f"(load {os.getloadavg()[0]:.1f})", fontsize=9)
+    fig.tight_layout()
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fig.savefig(path, dpi=120)
+
+
+def opt_levels(k=16):
+    from sioc.compiled import compile_model
+    from sioc.compiled import functions as fn
+    keep = fn.GEN_OPT_LEVEL
+    try:
+        for lvl in ("O1", "O2", "O3"):
+            fn.GEN_OPT_LEVEL = lvl
+            with warnings.catch_warnings():
+                warnings.simplefilter("ignore")
+                cm = compile_model(spatial_chain(k))
+            t0 = time.perf_counter(); lib = cm.library("midpoint"); tc = time.perf_counter() - t0
+            from sioc.compiled import consistent_initial_state
+            s0 = consistent_initial_state(cm)
+            ws = lib.workspace(); x = np.concatenate([s0.q, s0.lam])
+            ev = min(lib.bench_phase(ws, 0, 2000, s0.q, s0.p, x, 0.0, ETA) for _ in range(5)) / 1e3
+            print(f"chain{k}: generated code at -{lvl}: compile {tc:6.1f} s, model evaluation F, J "
+                  f"{ev:7.2f} us (min of 5)", flush=True)
+    finally:
+        fn.GEN_OPT_LEVEL = keep
+
+
+def main():
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--max-n", type=int, default=64)
+    ap.add_argument("--ladder-max", type=int, default=16)
+    ap.add_argument("--skip-urdf", action="store_true")
+    ap.add_argument("--opt-levels", action="store_true")
+    ap.add_argument("--keep-cache", action="store_true", help="reuse the library cache (no compile)")
+    args = ap.parse_args()
+    if not args.keep_cache:
+        os.environ["SIOC_CACHE_DIR"] = tempfile.mkdtemp(prefix="sioc_bench_scaling_")
+    print(f"uptime: {os.popen('uptime').read().strip()}", flush=True)
+    if args.opt_levels:
+        opt_levels()
+        return
+    rows, overhead = run_models(args.max_n, args.ladder_max, args.skip_urdf)
+    print(f"\nPinocchio: pin.aba on a 1-dof model from Python = {overhead:.2f} us per call "
+          f"(the RK4 step makes 4 aba + 4 integrate calls: ~{8 * overhead:.1f} us of it is call overhead)")
+    for fam in ("chain", "ladder"):
+        rr = [r for r in rows if r["family"] == fam and "error" not in r]
+        if len(rr) >= 2:
+            N = [r["N"] for r in rr]
+            print(f"{fam}: fitted exponent (N >= 8): step {fit_exponent(N, [r['step_us'] for r in rr]):.2f}, "
+                  f"IOC {fit_exponent(N, [r['ioc_us'] for r in rr]):.2f}, "
+                  f"compile {fit_exponent(N, [r['compile_s'] for r in rr]):.2f}, "
+                  f"code size {fit_exponent(N, [r['gen_kb'] for r in rr]):.2f}, "
+                  f"MuJoCo {fit_exponent(N, [r.get('mj_us', np.nan) for r in rr]):.2f}")
+    out = Path(__file__).resolve().parents[1] / "results" / "bench" / "scaling.png"
+    plot(rows, out)
+    print(f"plot: {out}")
+    print(f"uptime: {os.popen('uptime').read().strip()}")
+
+
+if __name__ == "__main__":
+    main()
