@@ -355,7 +355,7 @@ def _tables_from_sequence(pat, prow, pcol, lrows, ucols, ordering) -> SymbolicLU
                       np.asarray(asrc, dtype=np.int64), ordering, np.asarray(pcol))
 
 
-def diagonal_markowitz(pat: SparsePattern, samples, u: float = 1e-2) -> SymbolicLU:
+def diagonal_markowitz(pat: SparsePattern, samples, u: float = 1e-5) -> SymbolicLU:
     """Symmetric static pivot sequence: at each step, among the diagonal entries that pass
     the threshold test |a_jj| >= u max_i |a_ij| on the equilibrated J at *every* sample
     (dense nx x nx values at a few configurations), the one of least degree (minimum
