@@ -367,7 +367,15 @@ def main():
     ap.add_argument("--skip-urdf", action="store_true")
     ap.add_argument("--opt-levels", action="store_true")
     ap.add_argument("--keep-cache", action="store_true", help="reuse the library cache (no compile)")
+    ap.add_argument("--plot-from", help="only re-plot (and fit) the rows printed in this log file")
     args = ap.parse_args()
+    if args.plot_from:
+        rows = parse_log(args.plot_from)
+        _fits(rows)
+        out = Path(__file__).resolve().parents[1] / "results" / "bench" / "scaling.png"
+        plot(rows, out)
+        print(f"plot: {out}")
+        return
     if not args.keep_cache:
         os.environ["SIOC_CACHE_DIR"] = tempfile.mkdtemp(prefix="sioc_bench_scaling_")
     print(f"uptime: {os.popen('uptime').read().strip()}", flush=True)
@@ -377,6 +385,35 @@ def main():
     rows, overhead = run_models(args.max_n, args.ladder_max, args.skip_urdf)
     print(f"\nPinocchio: pin.aba on a 1-dof model from Python = {overhead:.2f} us per call "
           f"(the RK4 step makes 4 aba + 4 integrate calls: ~{8 * overhead:.1f} us of it is call overhead)")
+    _fits(rows)
+    out = Path(__file__).resolve().parents[1] / "results" / "bench" / "scaling.png"
+    plot(rows, out)
+    print(f"plot: {out}")
+    print(f"uptime: {os.popen('uptime').read().strip()}")
+
+
+def parse_log(path):
+    """Rows back from the lines printed by _print_row."""
+    import re
+    rows = []
+    num = r"([0-9.]+|n/a)"
+    pat = re.compile(r"^\s*(\w+?)(\d*) nx=\s*(\d+) compile\s+([0-9.]+) s\s+code\s+([0-9.]+) kB.*?step\s+"
+                     + num + r" us\s+IOC\s+" + num + r" us.*?MuJoCo RK4\s+" + num
+                     + r" us\s+Pin ABA\+RK4\s+" + num)
+    for line in Path(path).read_text().splitlines():
+        m = pat.match(line)
+        if not m:
+            continue
+        f = lambda v: float("nan") if v == "n/a" else float(v)
+        fam, k = m.group(1), m.group(2)
+        rows.append({"model": fam + k, "family": fam, "N": int(k) if k else 0, "nx": int(m.group(3)),
+                     "compile_s": float(m.group(4)), "gen_kb": float(m.group(5)),
+                     "step_us": f(m.group(6)), "ioc_us": f(m.group(7)), "mj_us": f(m.group(8)),
+                     "pin_us": f(m.group(9))})
+    return rows
+
+
+def _fits(rows):
     for fam in ("chain", "ladder"):
         rr = [r for r in rows if r["family"] == fam and "error" not in r]
         if len(rr) >= 2:
@@ -386,10 +423,6 @@ def main():
                   f"compile {fit_exponent(N, [r['compile_s'] for r in rr]):.2f}, "
                   f"code size {fit_exponent(N, [r['gen_kb'] for r in rr]):.2f}, "
                   f"MuJoCo {fit_exponent(N, [r.get('mj_us', np.nan) for r in rr]):.2f}")
-    out = Path(__file__).resolve().parents[1] / "results" / "bench" / "scaling.png"
-    plot(rows, out)
-    print(f"plot: {out}")
-    print(f"uptime: {os.popen('uptime').read().strip()}")
 
 
 if __name__ == "__main__":
