@@ -429,6 +429,20 @@ class ModelLibrary:
                                        lo, hi, float(eps), int(max_iter), int(want_phi), q1, lam1,
                                        p1, u, info, Qv, yref_k], time_index=4)
 
+    def input_rate_call(self, ws, Su_prev: np.ndarray):
+        """``f()`` copying ``Su_prev`` (m,) = S u_prev of the input-rate term into workspace ``ws``
+        (``sioc_set_input_rate``); both buffers are checked here and kept alive by ``f``."""
+        check_buffer(ws, self.workspace_words, "workspace")
+        if not (isinstance(Su_prev, np.ndarray) and Su_prev.dtype == np.float64 and Su_prev.ndim == 1
+                and Su_prev.flags.c_contiguous and Su_prev.size >= max(1, self.sizes.m)):
+            raise ShapeError(f"S u_prev must be a contiguous float64 vector of {self.sizes.m} entries")
+        f = _typed(self.lib, "sioc_set_input_rate", [_vp, _vp], _i)
+        w, a = ws.ctypes.data, Su_prev.ctypes.data
+
+        def set_input_rate(_f=f, _w=w, _a=a, _keep=(ws, Su_prev)) -> int:
+            return _f(_w, _a)
+        return set_input_rate
+
     def phi_max_call(self, ws):
         """``f(q, t) -> max |Phi(q, t)|`` on workspace ``ws``; q must be a float64 array of
         shape (n,) (the caller has checked its shape and finiteness); a non-contiguous q

@@ -467,11 +467,7 @@ class SymplecticIOC:
         self._u_prev = None
         self._set_rate = None
         if self._rate_term:
-            import ctypes
-            f = self.lib.lib.sioc_set_input_rate
-            f.argtypes = [ctypes.c_void_p, ctypes.c_void_p]
-            f.restype = ctypes.c_int
-            self._set_rate = lambda: f(self._ws.ctypes.data, self._gS.ctypes.data)
+            self._set_rate = self.lib.input_rate_call(self._ws, self._gS)
         self._yref_k = np.zeros(sz.r)
         self._lo = self.u_min.copy(); self._hi = self.u_max.copy()
         self._qk = np.zeros(sz.n); self._pk = np.zeros(sz.n); self._lk = np.zeros(sz.s)
