@@ -246,6 +246,9 @@ def _independent_zeta(cm, ctrl, dbg, t, sigma, fext, variant="midpoint"):
 
 
 def _check_debug_qp(cm, ctrl, t, state, sigma=None, fext=None):
+    # the controller's own QP is over its internal outputs: the user's rows plus, for
+    # redundant actuation (m > output rank), the posture rows (sioc.controllers.ioc)
+    cm = ctrl.model
     dbg = ctrl.debug_qp(t, state)
     assert dbg.status is StepStatus.OK
     u_ref = _bvls_of_debug(dbg, cm)
