@@ -74,7 +74,7 @@ def test_serial_circle_absolute_torques(circle_run_absolute):
 
 def test_serial_circle_inverse_dynamics_and_solver(circle_run):
     """README: steady torques equal the closed-form inverse dynamics to 8e-4 N m; spectral
-    radius below 1.5e-4; Newton median 4; max |Phi| 4.4e-16; no bound violation; the
+    radius (exact Jacobian) below 2.3e-5; Newton median 4; max |Phi| 4.4e-16; no bound violation; the
     start-up saturates until 2.24 s."""
     rel = circle_run
     w = _window(rel)
@@ -82,7 +82,7 @@ def test_serial_circle_inverse_dynamics_and_solver(circle_run):
     assert np.abs(rel.u[w] - inv[w]).max() <= 3 * 8e-4
     rho = rel.spectral_radius[w]
     rho = rho[np.isfinite(rho)]
-    assert rho.size >= 80 and rho.max() <= 3 * 1.5e-4     # every 100th step of 4-20 s
+    assert rho.size >= 80 and rho.max() <= 3 * 2.3e-5     # every 100th step of 4-20 s
     assert np.median(rel.iterations[1:]) <= 4
     assert np.nanmax(rel.phi_max) <= 3 * 4.4e-16
     assert int(rel.bound_violations.sum()) == 0
