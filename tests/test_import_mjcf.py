@@ -103,10 +103,12 @@ def _null_space(J, tol=1e-9):
     return Vt[rank:].T, rank
 
 
-@pytest.mark.parametrize("robot", ["serial_arm", "serial_arm_absolute", "delta"])
+@pytest.mark.parametrize("robot", ["serial_arm", "serial_arm_absolute", "delta", "delta_paper"])
 def test_round_trip_reproduces_the_model(robot, tmp_path):
     """(serial_arm_absolute: BodyTorque inputs, written as site-transmission motors.)"""
-    m0 = {"serial_arm": serial_arm, "delta": delta_robot,
+    # delta: the translational variant (its platform orientation lock is exported as three
+    # orthogonal slides); delta_paper: spherical joints at both bar ends
+    m0 = {"serial_arm": serial_arm, "delta": delta_robot, "delta_paper": lambda: delta_robot(variant="paper"),
           "serial_arm_absolute": lambda: serial_arm(actuation="absolute")}[robot]()
     cm0 = compile_model(m0)
     path = tmp_path / f"{robot}.xml"

@@ -264,10 +264,27 @@ def load_mjcf(path, *, name: str | None = None) -> Model:
                 for j in js:
                     sjoint[j] = None
                 continue
+            if nj == 3 and types == [int(JT.mjJNT_SLIDE)] * 3:
+                # three mutually orthogonal slides: a pure relative translation, i.e. the
+                # orientation lock sioc's own MJCF export writes for an Orientation joint
+                ax = np.array([d.xaxis[j] for j in js])
+                if np.abs(ax @ ax.T - np.eye(3)).max() > 1e-9:
+                    raise ModelFileError(f"{where}: body {bj!r} has three slides "
+                                         f"({_listing(jname[j] for j in js)}) whose axes are not orthonormal")
+                driven = [jname[j] for j in js if j in sign]
+                if driven:
+                    raise ModelFileError(f"{where}: slides {driven} of body {bj!r} are driven by actuators; "
+                                         "a triple of slides is loaded only as an unactuated orientation lock")
+                jn = jname[js[0]]
+                model.orientation_lock(jn, bi, bj)
+                for j in js:
+                    sjoint[j] = None
+                continue
             if nj != 1:
                 raise ModelFileError(f"{where}: body {bj!r} has {nj} joints "
                                      f"({_listing(jname[j] for j in js)}); sioc loads one joint per body "
-                                     "(or a Cardan pair of hinges)")
+                                     "(a Cardan pair of hinges, or three orthogonal slides as an "
+                                     "orientation lock)")
             j = js[0]
             jn = jname[j]
             if jn in used:

@@ -79,7 +79,7 @@ def _same_sign_quat(R, e_table):
     return e if np.dot(e, e_table) >= 0 else -e
 
 
-def delta_robot(*, variant: Literal["paper", "translational"] = "paper", gravity: float = -9.8,
+def delta_robot(*, variant: Literal["paper", "translational"] = "translational", gravity: float = -9.8,
                 table_q0: bool = True) -> Model:
     """Build the paper's delta robot.
 
@@ -89,8 +89,7 @@ def delta_robot(*, variant: Literal["paper", "translational"] = "paper", gravity
         Joint variant: ``"paper"`` (spherical joints at both bar ends, as printed: 9 dof,
         the platform's rotations unactuated; it does not track with gravity -Z) or
         ``"translational"`` (universal elbows and a platform orientation lock, the effect
-        of a real delta's parallelograms: 3 dof, the variant that tracks; the CLI's
-        default).  See :mod:`sioc.robots.delta`.
+        of a real delta's parallelograms: 3 dof, the variant that tracks; the default).  See :mod:`sioc.robots.delta`.
     gravity : float
         Gravity along Z in m/s^2 (default -9.8: platform above the base; +9.8 for a
         hanging delta).
