@@ -15,10 +15,8 @@ with the Newton iterations per step.  Run: ``.venv/bin/python benchmarks/bench_r
 from __future__ import annotations
 
 import argparse
-import importlib.metadata
 import json
 import time
-from pathlib import Path
 
 import numpy as np
 
@@ -40,9 +38,8 @@ def bench(robot: str, reps: int, t_run: float) -> dict:
     from sioc.experiments.track import track
     from sioc.interfaces import PlantState
     rel, frame, q0, locked = ROBOTS[robot]
-    root = importlib.metadata.distribution("example-robot-data").locate_file(
-        "cmeel.prefix/share/example-robot-data/robots")
-    model = load_urdf(Path(root) / rel, locked_joints=locked)
+    from sioc.model.urdf import example_robot_file
+    model = load_urdf(example_robot_file(rel), locked_joints=locked)
     lo, hi = model.input_bounds
     opts = IOCOptions(Q_hat=1e13, u_min=lo, u_max=hi, eta=0.002)
     runs = track(model, frame, q0=q0, t_final=t_run, plants=("internal",), options=opts)

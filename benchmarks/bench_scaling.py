@@ -22,7 +22,6 @@ Run: ``PYTHONPATH=src .venv/bin/python benchmarks/bench_scaling.py [--max-n 64] 
 from __future__ import annotations
 
 import argparse
-import importlib.metadata
 import os
 import tempfile
 import time
@@ -31,27 +30,12 @@ from pathlib import Path
 
 import numpy as np
 
+from sioc.robots import spatial_chain
+
 ETA = 0.002
 
 
 # ------------------------------------------------------------------ models
-def spatial_chain(k: int, link: float = 0.3, mass: float = 1.0):
-    """Hanging spatial chain of k links, k actuated revolutes (alternating x / y axes);
-    output: the tip position (3)."""
-    from sioc.model import JointTorque, Model, PointOutput, Revolute, RigidBody
-    mdl = Model(f"chain{k}", gravity=(0.0, 0.0, -9.8))
-    h = link / 2
-    for i in range(k):
-        mdl.add_body(RigidBody.cylinder(f"l{i}", mass, link, 0.02, (0.0, 0.0, -(i * link + h)),
-                                        (1.0, 0.0, 0.0, 0.0)))
-    for i in range(k):
-        axis = (1.0, 0.0, 0.0) if i % 2 == 0 else (0.0, 1.0, 0.0)
-        mdl.add_joint(Revolute(f"J{i}", None if i == 0 else f"l{i - 1}", f"l{i}",
-                               point_i=(0.0, 0.0, 0.0) if i == 0 else (0.0, 0.0, -h),
-                               point_j=(0.0, 0.0, h), axis_i=axis, axis_j=axis))
-        mdl.add_actuator(JointTorque(f"M{i}", joint=f"J{i}"))
-    mdl.add_output(PointOutput("tip", f"l{k - 1}", (0.0, 0.0, -h), components=(0, 1, 2)))
-    return mdl
 
 
 def _bar(name, P, Q, mass=1.0):
@@ -92,8 +76,8 @@ def ladder(k: int, h: float = 0.4, w: float = 0.5, slant: float = 0.3):
 
 
 def _robots_dir():
-    dist = importlib.metadata.distribution("example-robot-data")
-    return Path(dist.locate_file("cmeel.prefix/share/example-robot-data/robots"))
+    from sioc.model.urdf import example_robot_file
+    return example_robot_file()
 
 
 def urdf_robot(which: str):

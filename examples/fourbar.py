@@ -11,7 +11,6 @@ import argparse
 import warnings
 from pathlib import Path
 
-import numpy as np
 
 import sioc
 from sioc.controllers.ioc import IOCOptions

@@ -8,11 +8,12 @@ least-change inverse kinematics) holds.  Fingers locked; URDF from example-robot
 from __future__ import annotations
 
 import argparse
-import importlib.metadata
 import sys
 from pathlib import Path
 
 from sioc import load_urdf
+from sioc.errors import ModelFileError
+from sioc.model.urdf import example_robot_file
 from sioc.controllers.ioc import IOCOptions
 from sioc.experiments.track import track
 
@@ -23,10 +24,9 @@ FINGERS = ["panda_finger_joint1", "panda_finger_joint2"]
 def robot_file(relative: str) -> Path:
     """A URDF of the example-robot-data package (SystemExit with a hint if it is missing)."""
     try:
-        dist = importlib.metadata.distribution("example-robot-data")
-    except importlib.metadata.PackageNotFoundError:
-        sys.exit("this example needs the package example-robot-data (pip install example-robot-data)")
-    return Path(dist.locate_file(f"cmeel.prefix/share/example-robot-data/robots/{relative}"))
+        return example_robot_file(relative)
+    except ModelFileError as exc:
+        sys.exit(f"this example needs {exc}")
 
 
 def main(argv=None) -> dict:

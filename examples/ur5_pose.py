@@ -10,13 +10,14 @@ Needs ``pip install example-robot-data`` (URDF files only are used; meshes are i
 from __future__ import annotations
 
 import argparse
-import importlib.metadata
 import sys
 from pathlib import Path
 
 from sioc.controllers.ioc import IOCOptions
 from sioc.experiments.track import track
 from sioc import load_urdf
+from sioc.errors import ModelFileError
+from sioc.model.urdf import example_robot_file
 
 Q0 = [0.3, -1.3, 1.6, -1.9, -1.57, 0.2]      # start posture (rad), away from the stretched singularity
 
@@ -24,10 +25,9 @@ Q0 = [0.3, -1.3, 1.6, -1.9, -1.57, 0.2]      # start posture (rad), away from th
 def robot_file(relative: str) -> Path:
     """A URDF of the example-robot-data package (SystemExit with a hint if it is missing)."""
     try:
-        dist = importlib.metadata.distribution("example-robot-data")
-    except importlib.metadata.PackageNotFoundError:
-        sys.exit("this example needs the package example-robot-data (pip install example-robot-data)")
-    return Path(dist.locate_file(f"cmeel.prefix/share/example-robot-data/robots/{relative}"))
+        return example_robot_file(relative)
+    except ModelFileError as exc:
+        sys.exit(f"this example needs {exc}")
 
 
 def main(argv=None) -> dict:

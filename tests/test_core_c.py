@@ -23,6 +23,7 @@ from sioc.experiments.serial import paper_disturbance
 from sioc.integrators import StepOptions, SymplecticStepper
 from sioc.integrators.symplectic import StepStatus
 from sioc.plants import InternalPlant
+from sioc.robots import spatial_chain
 
 ROOT = Path(__file__).resolve().parents[1]
 
@@ -307,24 +308,6 @@ def test_delta_controller_qp_equals_bvls(delta_tr, bounds):
     assert active > 0
 
 
-def spatial_chain(k: int, link: float = 0.3, mass: float = 1.0):
-    """A hanging spatial chain of k links and k actuated revolute joints with alternating
-    x / y axes; output: the tip position (x, y, z)."""
-    from sioc.model import JointTorque, Model, PointOutput, Revolute, RigidBody
-    mdl = Model(f"chain{k}", gravity=(0.0, 0.0, -9.8))
-    h = link / 2
-    for i in range(k):
-        mdl.add_body(RigidBody.cylinder(f"l{i}", mass, link, 0.02, (0.0, 0.0, -(i * link + h)),
-                                        (1.0, 0.0, 0.0, 0.0)))
-    for i in range(k):
-        axis = (1.0, 0.0, 0.0) if i % 2 == 0 else (0.0, 1.0, 0.0)
-        parent = None if i == 0 else f"l{i - 1}"
-        pi = (0.0, 0.0, 0.0) if i == 0 else (0.0, 0.0, -h)
-        mdl.add_joint(Revolute(f"J{i}", parent, f"l{i}", point_i=pi, point_j=(0.0, 0.0, h),
-                               axis_i=axis, axis_j=axis))
-        mdl.add_actuator(JointTorque(f"M{i}", joint=f"J{i}"))
-    mdl.add_output(PointOutput("tip", f"l{k - 1}", (0.0, 0.0, -h), components=(0, 1, 2)))
-    return mdl
 
 
 def _chain_case(k):

@@ -17,6 +17,7 @@ from sioc import lcp as lcpmod
 from sioc.errors import LCPError, OptionsError, ShapeError
 from sioc.lcp import (IOCLCP, LCPResult, LCPStatus, ioc_qp_to_lcp, lemke,
                       solve_ioc_qp)
+from sioc.testing import enumerate_lcp
 
 DEFAULT_LIMIT = lambda n: 50 * (n + 1) + 100  # noqa: E731 - documented C default
 
@@ -43,28 +44,6 @@ def assert_lcp_solution(M, q, res: LCPResult, rtol=1e-12):
     assert resid <= rtol * scale, resid / scale
 
 
-def enumerate_lcp(M, q, singular, tol=1e-9):
-    """All solutions of the LCP at nonsingular complementary bases.
-
-    For every index set ``a`` (z_a basic, w of the complement basic) solve
-    ``M_aa z_a = -q_a`` and keep the point when ``z >= -tol`` and ``w >= -tol``.
-    ``singular(Maa)`` decides whether a principal submatrix is singular.
-    """
-    n = len(q)
-    sols = []
-    for k in range(n + 1):
-        for a in itertools.combinations(range(n), k):
-            a = list(a)
-            z = np.zeros(n)
-            if a:
-                Maa = M[np.ix_(a, a)]
-                if singular(Maa):
-                    continue
-                z[a] = np.linalg.solve(Maa, -q[a])
-            w = M @ z + q
-            if z.min() >= -tol and w.min() >= -tol:
-                sols.append(z)
-    return sols
 
 
 def naive_lemke(M, q, max_pivots, tie_rule):

@@ -4,13 +4,13 @@ fallback), against BVLS; and of Lemke's algorithm on small LCPs against enumerat
 Zero wrong answers are allowed."""
 from __future__ import annotations
 
-import itertools
 
 import numpy as np
 import pytest
 from scipy.optimize import lsq_linear
 
 from sioc.lcp import LCPStatus, ioc_qp_to_lcp, lemke, solve_ioc_qp
+from sioc.testing import enumerate_lcp
 
 
 def _spd(rng, k, cond):
@@ -141,21 +141,8 @@ def test_ray_on_feasible_ioc_lcps_is_not_reported_as_infeasible():
 
 # --------------------------------------------------------------------------- small LCPs
 def _enumerate(M, q, tol=1e-9):
-    n = len(q)
-    sols = []
-    for k in range(n + 1):
-        for a in itertools.combinations(range(n), k):
-            a = list(a)
-            z = np.zeros(n)
-            if a:
-                Maa = M[np.ix_(a, a)]
-                if abs(np.linalg.det(Maa)) < 1e-12 * max(1.0, np.abs(Maa).max()) ** len(a):
-                    continue
-                z[a] = np.linalg.solve(Maa, -q[a])
-            w = M @ z + q
-            if z.min() >= -tol and w.min() >= -tol:
-                sols.append(z)
-    return sols
+    return enumerate_lcp(M, q, lambda Maa: abs(np.linalg.det(Maa)) < 1e-12 * max(1.0, np.abs(Maa).max()) ** len(Maa),
+                         tol)
 
 
 def _check_solution(M, q, res):

@@ -11,11 +11,13 @@ True
 """
 from __future__ import annotations
 
+import itertools
 from typing import Callable
 
 import numpy as np
 
-__all__ = ["check_jacobian", "finite_difference_jacobian", "random_model_state", "all_joints_model"]
+__all__ = ["check_jacobian", "finite_difference_jacobian", "random_model_state", "all_joints_model",
+           "enumerate_lcp"]
 
 _EPS = np.finfo(float).eps
 
@@ -282,3 +284,28 @@ def all_joints_model(name: str = "all_joints_test"):
     m.add_force(JointDamping("damp_hinge", "hinge", 0.5))
     m.add_output(PointOutput("tip", "b5", s_tip))
     return m
+
+
+def enumerate_lcp(M, q, singular, tol=1e-9):
+    """All solutions of the LCP w = M z + q >= 0, z >= 0, z'w = 0 at nonsingular complementary
+    bases (brute force, the independent reference of Lemke's algorithm).
+
+    For every index set ``a`` (z_a basic, w of the complement basic) solve
+    ``M_aa z_a = -q_a`` and keep the point when ``z >= -tol`` and ``w >= -tol``.
+    ``singular(Maa)`` decides whether a principal submatrix is singular.
+    """
+    n = len(q)
+    sols = []
+    for k in range(n + 1):
+        for a in itertools.combinations(range(n), k):
+            a = list(a)
+            z = np.zeros(n)
+            if a:
+                Maa = M[np.ix_(a, a)]
+                if singular(Maa):
+                    continue
+                z[a] = np.linalg.solve(Maa, -q[a])
+            w = M @ z + q
+            if z.min() >= -tol and w.min() >= -tol:
+                sols.append(z)
+    return sols

@@ -17,7 +17,7 @@ import time
 import numpy as np
 
 from ..errors import MeasurementError, OptionsError, RunFailure, RunInputError, ShapeError
-from ..integrators.simulate import (allocate, as_run_failure, check_step_size, failure_metadata, outputs,
+from ..integrators.simulate import (allocate, as_run_failure, check_step_size, failure_metadata, finish_run, outputs,
                                     steps_between)
 from ..interfaces import Controller, Plant, Status, StepStats, disturbance_value
 from ..results import Result
@@ -227,14 +227,5 @@ def run_closed_loop(controller, plant, t_final: float, *, reference=None, distur
                   "u": U[sl], "sigma": sig, "iterations": its[sl], "pivots": piv[sl], "phi_max": phi[sl],
                   "cpu_s": cpu[sl], "spectral_radius": rho[sl], "bound_violations": viol[sl],
                   "relaxations": rel[sl]}
-    if last < N:      # a partial run: do not keep the full-length buffers alive
-        arrays = {key: np.array(v) for key, v in arrays.items()}
-    res = Result(arrays, meta)
-    if interrupt is not None:
-        interrupt.result = res
-        raise interrupt
-    if failure is not None:
-        failure.result = res
-        if raise_on_failure:
-            raise failure
-    return res
+    return finish_run(arrays, meta, partial=last < N, failure=failure, interrupt=interrupt,
+                      raise_on_failure=raise_on_failure)

@@ -35,7 +35,7 @@ from .symplectic import StepOptions, SymplecticStepper
 
 __all__ = ["simulate", "velocities_from_momenta", "energies", "outputs", "natural_frequency_max",
            "check_step_size", "ETA_OMEGA_WARN", "ETA_OMEGA_MAX", "CHUNK", "failure_metadata",
-           "as_run_failure", "steps_between", "allocate"]
+           "as_run_failure", "steps_between", "allocate", "finish_run"]
 
 #: rows per post-processing chunk (bounds the temporaries to CHUNK (n+s)^2 doubles)
 CHUNK = 2048
@@ -193,6 +193,25 @@ def as_run_failure(exc: Exception, step: int, time_s: float) -> RunFailure:
     exc.step = int(step)
     exc.time = float(time_s)
     return exc
+
+
+def finish_run(arrays: dict, meta: dict, *, partial: bool, failure, interrupt,
+               raise_on_failure: bool) -> Result:
+    """The end of every run (:func:`simulate`, :func:`sioc.experiments.run_closed_loop`): the
+    Result of ``arrays`` (copied when ``partial``, so the full-length buffers are not kept
+    alive) attached to the failure or interrupt; an interrupt is re-raised, a failure raised
+    when ``raise_on_failure``, else the (failed) Result is returned."""
+    if partial:
+        arrays = {key: np.array(v) for key, v in arrays.items()}
+    res = Result(arrays, meta)
+    if interrupt is not None:
+        interrupt.result = res
+        raise interrupt
+    if failure is not None:
+        failure.result = res
+        if raise_on_failure:
+            raise failure
+    return res
 
 
 def failure_metadata(exc: RunFailure) -> dict:
@@ -438,14 +457,5 @@ def simulate(cm: CompiledModel, t_final: float, *, options: StepOptions | None =
     arrays = {"t": t[sl], "q": Q[sl], "p": P[sl], "lam": L[sl], "u": U[sl], "sigma": S[sl],
                   "iterations": its[sl], "phi_max": phi[sl], "y": y, "qdot": qd,
                   "kinetic": T, "potential": V, "energy": E}
-    if last < N:      # a partial run: do not keep the full-length buffers alive
-        arrays = {key: np.array(v) for key, v in arrays.items()}
-    res = Result(arrays, meta)
-    if interrupt is not None:
-        interrupt.result = res
-        raise interrupt
-    if failure is not None:
-        failure.result = res
-        if raise_on_failure:
-            raise failure
-    return res
+    return finish_run(arrays, meta, partial=last < N, failure=failure, interrupt=interrupt,
+                      raise_on_failure=raise_on_failure)

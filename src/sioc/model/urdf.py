@@ -65,9 +65,32 @@ from .forces import JointDamping, JointTorque
 from .imported import Frame, JointLimits, ModelFileError, composite_inertia, joint_coordinate
 from .joints import CustomConstraint
 
-__all__ = ["load_urdf"]
+__all__ = ["load_urdf", "example_robot_file"]
 
 _KINDS = ("revolute", "continuous", "prismatic", "fixed", "floating")
+
+
+def example_robot_file(relative: str = "") -> "os.PathLike":
+    """Path of a file (or, with ``relative`` empty, the robots folder) of the PyPI package
+    ``example-robot-data``, e.g. ``example_robot_file("ur_description/urdf/ur5_robot.urdf")``.
+
+    Raises
+    ------
+    ModelFileError
+        If the package is not installed (``pip install example-robot-data``) or the file is
+        not in it.
+    """
+    import importlib.metadata
+    from pathlib import Path
+    try:
+        dist = importlib.metadata.distribution("example-robot-data")
+    except importlib.metadata.PackageNotFoundError:
+        raise ModelFileError("the package example-robot-data is not installed "
+                             "(pip install example-robot-data)") from None
+    path = Path(dist.locate_file(f"cmeel.prefix/share/example-robot-data/robots/{relative}"))
+    if not path.exists():
+        raise ModelFileError(f"example-robot-data has no file {relative!r} ({path})")
+    return path
 
 
 def _parse(path):

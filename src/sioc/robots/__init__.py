@@ -6,12 +6,13 @@ from typing import Callable
 
 from ..errors import ModelError
 
+from .chain import spatial_chain
 from .delta import DELTA_GEOMETRY, DELTA_TABLE_III, delta_robot
 from .serial_arm import SERIAL_ARM_Q0, serial_arm
 
 ROBOTS: dict[str, Callable] = {"serial_arm": serial_arm, "delta": delta_robot}
 
-__all__ = ["serial_arm", "SERIAL_ARM_Q0", "delta_robot", "DELTA_TABLE_III", "DELTA_GEOMETRY", "ROBOTS", "get_robot"]
+__all__ = ["serial_arm", "SERIAL_ARM_Q0", "delta_robot", "DELTA_TABLE_III", "DELTA_GEOMETRY", "ROBOTS", "get_robot", "spatial_chain"]
 
 
 def get_robot(name, **options):
