@@ -219,7 +219,7 @@ def draw_figure(out, *, arm_points: bool = True) -> dict:
     gains = np.logspace(-2, 4, 121)
     cs = {"-20 %": 1 / 0.8, "-10 %": 1 / 0.9, "0": 1.0, "+10 %": 1 / 1.1, "+20 %": 1 / 1.2}
     data = {"gains": gains.tolist()}
-    fig, ax = plt.subplots(2, 3, figsize=(15, 8.5))
+    fig, ax = plt.subplots(2, 3, figsize=(17, 9))
     a = ax[0, 0]
     for lab, c in cs.items():
         r0 = [scalar_radius(g, c) for g in gains]
@@ -249,7 +249,7 @@ def draw_figure(out, *, arm_points: bool = True) -> dict:
     a.axhline(1.0, color="k", lw=0.8)
     a.set_xlabel("Qv_hat / (eta^2 Q_hat)  or  S / (Q_hat b^2)  [-]")
     a.set_ylabel("spectral radius [-]")
-    a.set_title("(c) weights Qv (difference) and S (input rate), gain 1e3")
+    a.set_title("(c) weights Qv and S (input rate), gain 1e3")
     a.legend(fontsize=7)
     a = ax[1, 0]
     for d in (0, 1):
@@ -285,7 +285,7 @@ def draw_figure(out, *, arm_points: bool = True) -> dict:
         a.axhline(1.0, color="k", lw=0.8)
         a.set_xlabel("plant mass error [%]")
         a.set_ylabel("spectral radius of the linearized arm loop [-]")
-        a.set_title("(f) serial arm, Q/R = 1e13, linearized at t = 2 s")
+        a.set_title("(f) serial arm, Q/R = 1e13, t = 2 s")
         a.legend(fontsize=7)
     fig.suptitle("Closed loop of the one-step IOC law: the -1 mode and its damping (issue 12)")
     fig.tight_layout()
