@@ -96,6 +96,11 @@ def main(argv=None) -> int:
             out["ratio_IOC_over_acados_solver"] = ioc / peer["solve_median_us"]
             print(f"serial arm: IOC / acados step = {out['ratio_IOC_over_acados_step']:.2f}, "
                   f"IOC / acados solver = {out['ratio_IOC_over_acados_solver']:.2f}")
+            for robot, row in peer.get("side_by_side", {}).items():   # same states, in the peer venv
+                print(f"{robot} (same states, bench_peers.py): IOC / acados C = {row['ratio_c_ioc_over_acados']:.3f} "
+                      f"({row['ioc_c_median_us']:.1f} / {row['acados_c_time_tot_median_us']:.1f} us), "
+                      f"Python = {row['ratio_python_ioc_over_acados_step']:.3f} "
+                      f"({row['ioc_python_step_median_us']:.1f} / {row['acados_python_step_median_us']:.1f} us)")
         else:
             print(f"acados peer not run: {peer.get('reason')}")
     if args.json:

@@ -25,7 +25,8 @@ previous input is held (never an exception), and ``failures`` counts the events.
     step is one ctypes call.
 :class:`NMPC2` (ref [19])
     The index-1 DAE of the sioc model (acceleration-level constraints, from the compiled
-    model's functions; works for closed chains such as the delta robot), discretized by
+    model's functions, :func:`sioc.compiled.index1.index1_residuals`, shared with the acados
+    peer; works for closed chains such as the delta robot), discretized by
     backward Euler (BDF1) in the coordinates: v_i = (q_i - q_{i-1})/h, a_i = (v_i - v_{i-1})/h,
     with q_0, v_0 measured, and per stage
 
@@ -49,6 +50,7 @@ import numpy as np
 
 from ..compiled.functions import CompiledModel
 from ..compiled.cfunction import CFunction
+from ..compiled.index1 import index1_residuals
 from ..compiled.joint_coordinates import revolute_rates_function
 from ..compiled.joint_space import joint_space_model
 from ..errors import MeasurementError, OptionsError
@@ -504,13 +506,9 @@ class NMPC2(_NMPCBase):
             ti = t0 + (i + 1) * h
             vi = (qi - q_prev) / h
             ai = (vi - v_prev) / h
-            Qi, gam = cm.velocity_terms(qi, vi, ti, Fx[:, i])
-            Jc = cm.constraint_jacobian(qi, ti)
-            rhs = Qi + cs.mtimes(cm.input_matrix(qi), ui)
-            if d:
-                rhs = rhs + cs.mtimes(cm.disturbance_matrix(qi), S[:, i])
-            g.append(cs.mtimes(cm.mass_matrix(qi), ai) + cs.mtimes(Jc.T, li) - rhs)
-            g.append(cs.mtimes(Jc, ai) - gam + 2 * alpha * cs.mtimes(Jc, vi) + alpha ** 2 * cm.constraints(qi, ti))
+            r_dyn, r_con = index1_residuals(cm, qi, vi, ai, li, ui, S[:, i], ti, Fx[:, i], alpha)
+            g.append(r_dyn)
+            g.append(r_con)
             e = cm.output(qi) - Yr[:, i]
             J = J + cs.mtimes([e.T, Qm, e]) + cs.mtimes([ui.T, Rm, ui])
             q_prev, v_prev = qi, vi
