@@ -19,7 +19,10 @@ Runs inside ``.venv-peers`` (``make bench-peers``, or ``bash scripts/setup_peers
    start, their median), and (b) the acados controller's ``step()`` (one RTI: Python
    ``set + solve + get``, and acados' C ``time_tot``).  Medians and p99 over the states with
    t >= ``--window`` s (arm: 3 of 6 s, after the IOC's start-up saturation; delta: 1 of 4 s),
-   ratios C/C and Python/Python.  Each acados controller also closes the
+   ratios C/C and Python/Python, in wall-clock time and in CPU time of the calling thread
+   (``time.thread_time``: on a loaded machine the wall time of the ms-long acados solve grows
+   with preemption far more than that of the IOC's 20-60 us step; the 1-min load average is
+   printed with each table).  Each acados controller also closes the
    loop on the internal plant (tracking error after ``--window`` s, saturation).
 
 Prints the figures, then one line ``RESULT {json}``.  If acados cannot run here it says why
@@ -173,37 +176,45 @@ def _tracking(res, t0, bound):
 
 
 def _ioc_replay(ioc, states, reps, initial):
-    """IOC step() via Python and its C step (same buffers, same warm start) on each state, s."""
+    """IOC step() via Python and its C step (same buffers, same warm start) on each state:
+    wall and thread-CPU times (s), Newton iterations."""
     ioc.reset(initial)                       # the same start as the closed loop
-    py = np.full(len(states), np.nan); c = np.full(len(states), np.nan); its = np.zeros(len(states))
+    N = len(states)
+    out = {k: np.full(N, np.nan) for k in ("py", "py_cpu", "c", "c_cpu", "its")}
     func = ioc._hot.func
-    pc, pcn = time.perf_counter, time.perf_counter_ns
+    pc, tt = time.perf_counter, time.thread_time
     for k, st in enumerate(states):
         lam_k = ioc._lk.copy()
-        c0 = pc(); ioc.step(st.t, st); py[k] = pc() - c0
-        its[k] = ioc.iterations
+        c0 = pc(); c1 = tt(); ioc.step(st.t, st); c2 = tt(); out["py"][k] = pc() - c0
+        out["py_cpu"][k] = c2 - c1
+        out["its"][k] = ioc.iterations
         cargs = list(ioc._hot.args); cargs[4] = st.t
-        ts = []
+        ts, tc = [], []
         for _ in range(reps):
             ioc._lk[:] = lam_k
-            c0 = pcn(); func(*cargs); ts.append(pcn() - c0)
-        c[k] = np.median(ts) * 1e-9
+            c0 = pc(); c1 = tt(); func(*cargs); c2 = tt(); ts.append(pc() - c0); tc.append(c2 - c1)
+        out["c"][k] = np.median(ts); out["c_cpu"][k] = np.median(tc)
         ioc._lk[:] = ioc._l1
-    return py, c, its
+    return out
 
 
 def _acados_replay(ac, states):
     """One RTI per state, in order (its iterate is the previous state's): whole step(),
-    set + solve + get, acados' C time_tot, s."""
+    set + solve + get, acados' C time_tot (wall), and thread-CPU times of step() and of the
+    solve call (s)."""
     ac.reset(None)
     f0 = ac.failures
-    py = np.full(len(states), np.nan); sol = np.full(len(states), np.nan); c = np.full(len(states), np.nan)
-    pc = time.perf_counter
+    N = len(states)
+    out = {k: np.full(N, np.nan) for k in ("py", "py_cpu", "sol", "c", "c_cpu")}
+    pc, tt = time.perf_counter, time.thread_time
     for k, st in enumerate(states):
-        c0 = pc(); ac.step(st.t, st); py[k] = pc() - c0
-        sol[k] = ac.solve_time_s
-        c[k] = ac.c_time_s
-    return py, sol, c, int(ac.failures - f0)
+        c0 = pc(); c1 = tt(); ac.step(st.t, st); c2 = tt(); out["py"][k] = pc() - c0
+        out["py_cpu"][k] = c2 - c1
+        out["sol"][k] = ac.solve_time_s
+        out["c"][k] = ac.c_time_s
+        out["c_cpu"][k] = ac.solve_cpu_s
+    out["failures"] = int(ac.failures - f0)
+    return out
 
 
 def side_by_side(args) -> dict:
@@ -241,35 +252,37 @@ def side_by_side(args) -> dict:
             res_a = run_closed_loop(ac, plant(), T, reference=ref, disturbance=dist)
             fail_loop = int(ac.failures)
             # timed passes back to back: IOC (Python step, C step), then acados
-            py_i, c_i, its = _ioc_replay(ioc, states, args.ioc_reps, plant().initial)
-            py_a, sol_a, c_a, fail_replay = _acados_replay(ac, states)
+            I = _ioc_replay(ioc, states, args.ioc_reps, plant().initial)
+            A = _acados_replay(ac, states)
+            fail_replay = A["failures"]
             row = {"n": sz.n, "s": sz.s, "m": sz.m, "acados_controller": what, "acados_build_s": build_s,
                    "acados_build_reused": bool(getattr(ac, "build_reused", False)),
-                   "states": int(keep.sum()), "window_s": [W, T],
-                   "ioc_c_median_us": med(c_i), "ioc_c_p99_us": p99(c_i),
-                   "ioc_python_step_median_us": med(py_i), "ioc_python_step_p99_us": p99(py_i),
-                   "ioc_iterations_median": float(np.median(its[keep])),
-                   "acados_c_time_tot_median_us": med(c_a), "acados_c_time_tot_p99_us": p99(c_a),
-                   "acados_set_solve_get_median_us": med(sol_a), "acados_set_solve_get_p99_us": p99(sol_a),
-                   "acados_python_step_median_us": med(py_a), "acados_python_step_p99_us": p99(py_a),
-                   "acados_replay_failures": fail_replay,
-                   "tracking_ioc": _tracking(res_i, W, bound), "tracking_acados": _tracking(res_a, W, bound),
-                   "acados_closed_loop_failures": fail_loop}
-            row["ratio_c_ioc_over_acados"] = row["ioc_c_median_us"] / row["acados_c_time_tot_median_us"]
-            row["ratio_python_ioc_over_acados_set_solve_get"] = (row["ioc_python_step_median_us"]
-                                                                 / row["acados_set_solve_get_median_us"])
-            row["ratio_python_ioc_over_acados_step"] = (row["ioc_python_step_median_us"]
-                                                        / row["acados_python_step_median_us"])
+                   "states": int(keep.sum()), "window_s": [W, T], "loadavg_1min": os.getloadavg()[0]}
+            for key, a in (("ioc_c", I["c"]), ("ioc_c_cpu", I["c_cpu"]), ("ioc_python_step", I["py"]),
+                           ("ioc_python_step_cpu", I["py_cpu"]), ("acados_c_time_tot", A["c"]),
+                           ("acados_c_solve_cpu", A["c_cpu"]), ("acados_set_solve_get", A["sol"]),
+                           ("acados_python_step", A["py"]), ("acados_python_step_cpu", A["py_cpu"])):
+                row[key + "_median_us"], row[key + "_p99_us"] = med(a), p99(a)
+            row.update({"ioc_iterations_median": float(np.median(I["its"][keep])),
+                        "acados_replay_failures": fail_replay,
+                        "tracking_ioc": _tracking(res_i, W, bound), "tracking_acados": _tracking(res_a, W, bound),
+                        "acados_closed_loop_failures": fail_loop})
+            pairs = (("C, wall: IOC step / acados time_tot", "ioc_c", "acados_c_time_tot", "ratio_c_ioc_over_acados"),
+                     ("C, thread CPU: IOC step / solve", "ioc_c_cpu", "acados_c_solve_cpu", "ratio_c_cpu_ioc_over_acados"),
+                     ("Python: step() / set+solve+get", "ioc_python_step", "acados_set_solve_get",
+                      "ratio_python_ioc_over_acados_set_solve_get"),
+                     ("Python: step() / step()", "ioc_python_step", "acados_python_step",
+                      "ratio_python_ioc_over_acados_step"),
+                     ("Python, thread CPU: step()", "ioc_python_step_cpu", "acados_python_step_cpu",
+                      "ratio_python_cpu_ioc_over_acados_step"))
+            for _, a, b, r in pairs:
+                row[r] = row[a + "_median_us"] / row[b + "_median_us"]
             out[robot if j == 0 else f"{robot} #{j + 1}"] = row
             ti, ta = row["tracking_ioc"], row["tracking_acados"]
             print(f"  [{j + 1}] {what}; build {build_s:.1f} s{' (reused)' if row['acados_build_reused'] else ''}")
-            print(f"      {'':31s} {'IOC':>17s} {'acados':>17s} {'IOC/acados':>10s}")
-            for label, a, b, r in (("C: IOC step / acados time_tot", "ioc_c", "acados_c_time_tot", "ratio_c_ioc_over_acados"),
-                                   ("Python: step() / set+solve+get", "ioc_python_step", "acados_set_solve_get",
-                                    "ratio_python_ioc_over_acados_set_solve_get"),
-                                   ("Python: step() / step()", "ioc_python_step", "acados_python_step",
-                                    "ratio_python_ioc_over_acados_step")):
-                print(f"      {label:31s} {row[a + '_median_us']:9.1f} ({row[a + '_p99_us']:6.0f}) "
+            print(f"      {'':37s} {'IOC':>17s} {'acados':>17s} {'IOC/acados':>10s}   (load {row['loadavg_1min']:.1f})")
+            for label, a, b, r in pairs:
+                print(f"      {label:37s} {row[a + '_median_us']:9.1f} ({row[a + '_p99_us']:6.0f}) "
                       f"{row[b + '_median_us']:9.1f} ({row[b + '_p99_us']:6.0f}) {row[r]:10.4f}")
             print(f"      IOC median {row['ioc_iterations_median']:.0f} Newton iterations; acados one RTI iteration, "
                   f"{fail_replay} failed solves in the replay")

@@ -137,6 +137,7 @@ class _AcadosRTI:
         self.failures = 0
         self.last_status = 0
         self.solve_time_s = 0.0
+        self.solve_cpu_s = 0.0
         self._u_prev = np.clip(np.zeros(sz.m), self.u_min, self.u_max)
 
     def _create_solver(self, am, y_expr, y_expr_e, nx: int, np_: int, integrator: dict, *, build_dir,
@@ -268,7 +269,9 @@ class _AcadosRTI:
             pb = self._pbufs[i]
             if self._stage_parameters(t, i, pb):
                 c["pset"](c["cap"], i, self._pptrs[i], pb.size)
+        c1 = time.thread_time()
         status = c["solve"](c["cap"])
+        self.solve_cpu_s = time.thread_time() - c1
         ub = self._ubuf
         c["oget"](cfg, dims, nout, 0, b"u", ub.ctypes.data)
         self.solve_time_s = time.perf_counter() - c0
@@ -336,6 +339,9 @@ class AcadosNMPC1(_AcadosRTI):
         Steps with a non-zero acados status (previous input held).
     solve_time_s : float
         Time of the last ``set + solve + get`` (the solver's share of ``step``).
+    solve_cpu_s : float
+        CPU time of the calling thread in the last acados solve call (C; unlike the wall-clock
+        ``time_tot`` it does not grow when the machine is loaded).
     build_s : float
         Time to generate and compile the solver (or to load it when ``build_reused``).
     """
