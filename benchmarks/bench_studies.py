@@ -7,8 +7,12 @@ First every distinct plant model of the two specs is built once in this process 
 libraries land in ~/.cache/sioc, so neither timed run pays the builds); then, for each worker
 count, one LocalCluster runs both studies into a fresh directory.  Reported: cases per minute
 (cases / wall time of the two run_study calls, cluster start excluded), the speed-up, the
-load average before and after (the machine is shared), and each worker's resident memory
-over its cases (first / median / last case, MiB; from the rows' worker_rss_mb).
+load average before and after (the machine is shared), and each worker's memory over its
+cases, from the rows: resident memory after the case (``worker_rss_mb``) and peak resident
+memory so far (``worker_peak_rss_mb``, ru_maxrss), first / median / last / max (MiB), and
+their growth over the worker's *steady* cases (MiB per 100 cases): the sum of the increments
+over the cases that did not load a plant model new to that worker (a robustness grid loads
+one per mass scale, 5 per spec here, a few MiB each; that is not growth over the study).
 """
 from __future__ import annotations
 
@@ -26,25 +30,47 @@ SPECS = [ROOT / "studies" / "serial_robustness.toml", ROOT / "studies" / "delta_
 
 
 def warm(specs):
-    from sioc.studies.case import compiled_model, run_case
+    """Build (or load from ~/.cache/sioc) every distinct plant model of the specs in this
+    process, by a two-step run of one case per model, so the timed runs pay no C build."""
+    from sioc.studies.case import run_case
     from sioc.studies.spec import load_spec
     seen = set()
     for s in specs:
         for c in load_spec(s).cases():
-            k = (c.robot, c.robot_variant, c.mass_scale, c.inertia_scale, c.damping)
+            k = (c.robot, c.robot_variant, c.robot_sha256, c.mass_scale, c.inertia_scale, c.damping)
             if k not in seen:
                 seen.add(k)
-                compiled_model(c.robot, c.mass_scale, c.inertia_scale, c.damping, c.robot_variant)
                 run_case(c.__class__(**{**c.as_dict(), "t_final": 2 * c.eta, "window_s": 0.0}))
     return len(seen)
 
 
 def memory(rows):
+    """Per worker pid: rss / peak rss first, median, last, max (MiB), and the growth over its
+    steady cases (those whose plant model the worker had already loaded), per 100 cases."""
     by = {}
     for r in sorted(rows, key=lambda r: r["finished_unix_s"]):
-        by.setdefault(r["worker_pid"], []).append(r["worker_rss_mb"])
-    return {str(pid): {"cases": len(v), "first_mb": round(v[0], 1), "median_mb": round(float(np.median(v)), 1),
-                       "last_mb": round(v[-1], 1), "max_mb": round(max(v), 1)} for pid, v in by.items()}
+        by.setdefault(r["worker_pid"], []).append(r)
+    out = {}
+    for pid, rs in by.items():
+        rss = np.array([r["worker_rss_mb"] for r in rs], float)
+        peak = np.array([r["worker_peak_rss_mb"] for r in rs], float)
+        seen, steady = set(), []
+        for i, r in enumerate(rs):
+            model = (r["robot"], r.get("robot_variant", ""), r["mass_scale"], r["inertia_scale"], r["damping"])
+            steady.append(i > 0 and model in seen)
+            seen.add(model)
+        steady = np.array(steady)
+        n_steady = int(steady.sum())
+        per100 = 100.0 / n_steady if n_steady else float("nan")
+        d_rss, d_peak = np.diff(rss, prepend=rss[0]), np.diff(peak, prepend=peak[0])
+        out[str(pid)] = {"cases": len(rs), "steady_cases": n_steady,
+                         "rss_first_mb": round(rss[0], 1), "rss_median_mb": round(float(np.median(rss)), 1),
+                         "rss_last_mb": round(rss[-1], 1), "rss_max_mb": round(float(rss.max()), 1),
+                         "peak_first_mb": round(peak[0], 1), "peak_median_mb": round(float(np.median(peak)), 1),
+                         "peak_last_mb": round(peak[-1], 1),
+                         "rss_steady_growth_mb_per_100_cases": round(float(d_rss[steady].sum()) * per100, 2),
+                         "peak_steady_growth_mb_per_100_cases": round(float(d_peak[steady].sum()) * per100, 2)}
+    return out
 
 
 def main():

@@ -21,7 +21,7 @@ pytest.importorskip("pyarrow")
 
 from sioc.errors import OptionsError  # noqa: E402
 from sioc.studies import (CaseParams, StudyDirError, StudySpecError, StudyStore, load_spec,  # noqa: E402
-                          parse_spec, run_case, run_study)
+                          run_case, run_study)
 from sioc.studies.case import PerturbedPlant, compiled_model  # noqa: E402
 from sioc.studies.runner import TRACE_ENV, TRACE_TAG_ENV  # noqa: E402
 from sioc.studies.summary import pareto_front, summarize  # noqa: E402
@@ -112,7 +112,8 @@ def test_random_draws_are_seeded(tmp_path):
 
 
 def test_shipped_specs_parse():
-    n = {p.name: len(load_spec(p).cases()) for p in (ROOT / "studies").glob("*.toml")}
+    # ur5_track.toml needs example-robot-data: tests/test_studies_files.py
+    n = {p.name: len(load_spec(p).cases()) for p in (ROOT / "studies").glob("*.toml") if p.name != "ur5_track.toml"}
     assert n["serial_robustness.toml"] == 100 and n["delta_robustness.toml"] == 100
     assert n["serial_pareto.toml"] == 16
 

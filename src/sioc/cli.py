@@ -333,7 +333,7 @@ def _cmd_track(args):
     t_final = min(args.t_final, 1.2) if args.quick else args.t_final
     runs = track(model, args.frame, path=args.path, radius=args.radius, period=args.period, normal=args.normal,
                  q0=args.q0, t_final=t_final, plants=args.plants, options=opts, out=args.run_dir,
-                 error_threshold=args.error_threshold, progress=not args.quiet)
+                 error_threshold=args.error_threshold, progress=not args.quiet, parts=args.parts)
     print(json.dumps({k: public(v[1]) for k, v in runs.items()}, indent=2, default=str))
     return 0 if all(v[0].status == "completed" for v in runs.values()) else 1
 
@@ -417,6 +417,8 @@ def build_parser() -> argparse.ArgumentParser:
     s.add_argument("--frame", required=True, help="frame (link) to track, e.g. tool0")
     s.add_argument("--path", choices=("circle", "hold"), default="circle",
                    help="circle through the start pose at constant orientation, or hold it")
+    s.add_argument("--parts", choices=("pose", "position"), default="pose",
+                   help="track the frame's whole pose or its origin only")
     s.add_argument("--radius", type=float, default=0.1, help="circle radius [m]")
     s.add_argument("--period", type=float, default=4.0, help="circle period [s]")
     s.add_argument("--normal", type=float, nargs=3, default=(0.0, 0.5, 1.0), metavar=("NX", "NY", "NZ"),

@@ -18,7 +18,7 @@ state), used by the examples.
 from __future__ import annotations
 
 import json
-from dataclasses import replace
+from dataclasses import dataclass, replace
 from pathlib import Path
 
 import numpy as np
@@ -32,11 +32,12 @@ from ..controllers.ioc import IOCOptions, SymplecticIOC
 from ..controllers.references import CirclePath3D, PosePath
 from ..errors import OptionsError, WorkspaceError
 from ..integrators import StepOptions
-from ..model import FrameOutput, JointOutput, PointOutput
+from ..model import FrameOutput, JointOutput
 from ..model import quaternion as quat
 from .closed_loop import run_closed_loop
 
-__all__ = ["joint_state", "run_tracking", "track", "output_row_kinds", "load_model_file"]
+__all__ = ["joint_state", "run_tracking", "track", "track_problem", "TrackProblem", "check_frame",
+           "output_row_kinds", "load_model_file"]
 
 
 def joint_state(cm, theta, theta_dot=None, *, reference=None, t0: float = 0.0) -> InitialState:
@@ -259,11 +260,119 @@ def load_model_file(path, *, locked_joints=None):
     return load_mjcf(p)
 
 
+@dataclass(frozen=True)
+class TrackProblem:
+    """What :func:`track` runs, before any run: the pieces :func:`run_tracking` takes.
+
+    Attributes
+    ----------
+    model : Model
+        The robot with the tracked :class:`~sioc.model.FrameOutput` added (its only output).
+    output : FrameOutput
+        That output (its reference orientation fixed: the frame's at the start posture), so a
+        perturbed copy of the robot (another load of the same file) can carry the same rows.
+    cm : CompiledModel
+        ``compile_model(model)``.
+    reference : Reference
+        y~(t): :class:`PosePath` (6 rows) for ``parts="pose"``, the :class:`CirclePath3D`
+        (3 rows, m) for ``parts="position"``.
+    initial : InitialState
+        On the path at t = 0 with the path's velocity (:func:`joint_state`).
+    options : IOCOptions
+        The given options (default: Q_hat = 1e13, R_hat = 1, eta = 2 ms, the model's input
+        bounds) with the moving ``posture_nominal`` filled in for a redundant robot.
+    """
+
+    model: object
+    output: FrameOutput
+    cm: object
+    reference: object
+    initial: InitialState
+    options: IOCOptions
+
+
+def _frame_of(model, frame: str):
+    """(body, point (3,), rotation (3, 3)) of a frame in ``model.frames`` or of a body name;
+    OptionsError naming the valid frames otherwise."""
+    frames = getattr(model, "frames", {}) or {}
+    if frame in frames:
+        fr = frames[frame]
+        if fr.body is None:
+            raise OptionsError(f"model {model.name!r}: frame {frame!r} is fixed to the ground; it cannot be "
+                               "tracked")
+        return fr.body, np.asarray(fr.position, float), np.asarray(fr.rotation, float)
+    try:
+        model.body(frame)
+    except Exception:
+        raise OptionsError(f"model {model.name!r} has no frame or body {frame!r}; frames: "
+                           f"{sorted(frames)}") from None
+    return frame, np.zeros(3), np.eye(3)
+
+
+def check_frame(model, frame: str) -> None:
+    """OptionsError unless ``frame`` is a movable frame or body of ``model`` (the check
+    :func:`track_problem` makes first, without compiling anything)."""
+    _frame_of(model, frame)
+
+
+def track_problem(model, frame: str, *, parts: str = "pose", path: str = "circle", radius: float = 0.1,
+                  period: float = 4.0, normal=(0.0, 0.5, 1.0), q0=None, t_final: float = 4.0,
+                  options: IOCOptions | None = None, locked_joints=None) -> TrackProblem:
+    """Build what :func:`track` runs (parameters as there); the study runner
+    (:mod:`sioc.studies.case`) runs these pieces under its own plants.
+
+    ``parts`` : {"pose", "position"}: track the frame's pose (6 rows: position in m, then
+    ``sin(theta) a`` of the orientation error) or its origin only (3 rows, m).
+    """
+    from ..model import Model
+    if parts not in ("pose", "position"):
+        raise OptionsError(f"unknown parts {parts!r}; valid: 'pose', 'position'")
+    if path not in ("circle", "hold"):
+        raise OptionsError(f"unknown path {path!r}; valid: 'circle', 'hold'")
+    if not isinstance(model, Model):
+        model = load_model_file(model, locked_joints=locked_joints)
+    if model.outputs:
+        raise OptionsError(f"model {model.name!r} already has outputs {[o.name for o in model.outputs]}; "
+                           "track adds the frame output itself")
+    body, point, rot = _frame_of(model, frame)
+    cm0 = compile_model(model)
+    js = joint_space_model(cm0)
+    theta0 = np.zeros(js.k) if q0 is None else np.asarray(q0, dtype=float)
+    if theta0.shape != (js.k,):
+        raise OptionsError(f"q0 must have {js.k} entries (joints {list(js.joints)}), got shape {theta0.shape}")
+    q, _ = js.dae_from_state(np.concatenate([theta0, np.zeros(js.k)]))
+    i = cm0.model.body_index(body)
+    e = q[7 * i + 3:7 * i + 7]
+    R_frame = quat.rotation_matrix(e / np.linalg.norm(e)) @ rot
+    p_frame = q[7 * i:7 * i + 3] + quat.rotation_matrix(e / np.linalg.norm(e)) @ point
+    output = FrameOutput(f"{frame}_{parts}", body, point, rot, R_frame, parts)
+    model.add_output(output)
+    cm = compile_model(model)
+    if path == "circle":
+        pos = CirclePath3D.through(p_frame, radius, period, normal)
+    else:
+        pos = CirclePath3D.through(p_frame, radius, 1e300, normal)    # a constant point, numerically
+    ref = PosePath(pos, R_frame) if parts == "pose" else pos
+    init = joint_state(cm, theta0, reference=ref)
+    y0 = np.array(cm.output(init.q)).ravel()
+    if np.abs(y0 - ref(0.0)).max() > 1e-9:
+        raise WorkspaceError(f"start pose of {frame!r} is off the path by {np.abs(y0 - ref(0.0)).max():.2e}")
+    if options is None:
+        lo, hi = getattr(model, "input_bounds", None) or (-np.inf, np.inf)
+        options = IOCOptions(Q_hat=1e13, R_hat=1.0, u_min=lo, u_max=hi, eta=0.002)
+    if options.posture is not False and options.posture_nominal is None and path != "hold":
+        from ..controllers.ioc import output_sensitivity_rank, posture_joints
+        if options.posture is True or output_sensitivity_rank(cm) < cm.sizes.m:
+            options = replace(options, posture_nominal=nominal_posture(cm, ref, init, t_final,
+                                                                       posture_joints(cm.model)))
+    return TrackProblem(model=model, output=output, cm=cm, reference=ref, initial=init, options=options)
+
+
 def track(model, frame: str, *, path: str = "circle", radius: float = 0.1, period: float = 4.0,
           normal=(0.0, 0.5, 1.0), q0=None, t_final: float = 4.0, plants=("internal", "mujoco"),
           options: IOCOptions | None = None, out=None, after: float = 1.0,
           error_threshold: float | None = 1e-3, locked_joints=None, mujoco_substeps: int = 10,
-          progress: bool = False) -> dict:
+          progress: bool = False, parts: str = "pose") -> dict:
     """Track a pose path of frame ``frame`` of a robot with the IOC (module docstring).
 
     Parameters
@@ -282,60 +391,16 @@ def track(model, frame: str, *, path: str = "circle", radius: float = 0.1, perio
     options : IOCOptions, optional
         Default: Q_hat = 1e13, Qv_hat = 0, R_hat = 1, eta = 2 ms, bounds = the model's
         ``input_bounds`` (a URDF's effort limits; +-inf where unbounded).
+    parts : {"pose", "position"}
+        Track the whole pose (default) or the frame origin only (3 rows, m).
     Other parameters as in :func:`run_tracking`.
 
     Returns
     -------
     dict plant -> (Result, summary)
     """
-    from ..model import Model
-    if not isinstance(model, Model):
-        model = load_model_file(model, locked_joints=locked_joints)
-    if model.outputs:
-        raise OptionsError(f"model {model.name!r} already has outputs {[o.name for o in model.outputs]}; "
-                           "track adds the frame output itself")
-    frames = getattr(model, "frames", {}) or {}
-    if frame in frames:
-        fr = frames[frame]
-        body, point, rot = fr.body, np.asarray(fr.position, float), np.asarray(fr.rotation, float)
-    else:
-        try:
-            model.body(frame)
-        except Exception:
-            raise OptionsError(f"model {model.name!r} has no frame or body {frame!r}; frames: "
-                               f"{sorted(frames)}") from None
-        body, point, rot = frame, np.zeros(3), np.eye(3)
-    cm0 = compile_model(model)
-    js = joint_space_model(cm0)
-    theta0 = np.zeros(js.k) if q0 is None else np.asarray(q0, dtype=float)
-    if theta0.shape != (js.k,):
-        raise OptionsError(f"q0 must have {js.k} entries (joints {list(js.joints)}), got shape {theta0.shape}")
-    q, _ = js.dae_from_state(np.concatenate([theta0, np.zeros(js.k)]))
-    i = cm0.model.body_index(body)
-    e = q[7 * i + 3:7 * i + 7]
-    R_frame = quat.rotation_matrix(e / np.linalg.norm(e)) @ rot
-    p_frame = q[7 * i:7 * i + 3] + quat.rotation_matrix(e / np.linalg.norm(e)) @ point
-    model.add_output(FrameOutput(f"{frame}_pose", body, point, rot, R_frame))
-    cm = compile_model(model)
-    if path == "circle":
-        pos = CirclePath3D.through(p_frame, radius, period, normal)
-    elif path == "hold":
-        pos = CirclePath3D.through(p_frame, radius, 1e300, normal)    # a constant point, numerically
-    else:
-        raise OptionsError(f"unknown path {path!r}; valid: 'circle', 'hold'")
-    ref = PosePath(pos, R_frame)
-    init = joint_state(cm, theta0, reference=ref)
-    y0 = np.array(cm.output(init.q)).ravel()
-    if np.abs(y0 - ref(0.0)).max() > 1e-9:
-        raise WorkspaceError(f"start pose of {frame!r} is off the path by {np.abs(y0 - ref(0.0)).max():.2e}")
-    if options is None:
-        lo, hi = getattr(model, "input_bounds", None) or (-np.inf, np.inf)
-        options = IOCOptions(Q_hat=1e13, R_hat=1.0, u_min=lo, u_max=hi, eta=0.002)
-    if options.posture is not False and options.posture_nominal is None and path != "hold":
-        from ..controllers.ioc import output_sensitivity_rank, posture_joints
-        if options.posture is True or output_sensitivity_rank(cm) < cm.sizes.m:
-            options = replace(options, posture_nominal=nominal_posture(cm, ref, init, t_final,
-                                                                       posture_joints(cm.model)))
-    return run_tracking(cm, ref, init, options, t_final=t_final, plants=plants, out=out, after=after,
-                        error_threshold=error_threshold, mujoco_substeps=mujoco_substeps, progress=progress,
-                        name=model.name)
+    pb = track_problem(model, frame, parts=parts, path=path, radius=radius, period=period, normal=normal,
+                       q0=q0, t_final=t_final, options=options, locked_joints=locked_joints)
+    return run_tracking(pb.cm, pb.reference, pb.initial, pb.options, t_final=t_final, plants=plants, out=out,
+                        after=after, error_threshold=error_threshold, mujoco_substeps=mujoco_substeps,
+                        progress=progress, name=pb.model.name)

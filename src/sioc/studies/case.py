@@ -9,10 +9,15 @@ Anything else propagates, so the executor can retry the case.
 
 Compiled models are cached per worker process (:func:`compiled_model`), so a worker pays
 the C build of a perturbed model once per distinct perturbation.
+
+A model-file robot (``robot = "arm.urdf"``) is set up by
+:func:`sioc.experiments.track.track_problem`, the code path of ``sioc track``: the file is
+loaded, the tracked frame becomes a :class:`~sioc.model.FrameOutput`, the reference is the
+circle (or held pose) through the frame's start point and the run starts on it; the
+perturbed plant is another load of the same file with that output and the perturbation.
 """
 from __future__ import annotations
 
-import copy
 import dataclasses
 import functools
 import math
@@ -29,8 +34,9 @@ __all__ = ["run_case", "compiled_model", "PerturbedPlant", "ROW_METRICS"]
 
 #: metric columns of a row (besides the parameters and ``key``)
 ROW_METRICS = ("status", "message", "failure_type", "failure_step", "failure_time_s", "failure_residual",
-               "steps", "error_rms_m", "error_max_m", "saturated_fraction", "newton_iterations_mean",
-               "newton_iterations_max", "cpu_median_us", "cpu_p99_us", "wall_s", "worker_pid",
+               "steps", "error_rms_m", "error_max_m", "orientation_error_rms_rad", "orientation_error_max_rad",
+               "saturated_fraction", "newton_iterations_mean",
+               "newton_iterations_max", "cpu_median_us", "cpu_p99_us", "wall_s", "loop_wall_s", "worker_pid",
                "worker_rss_mb", "worker_peak_rss_mb", "finished_unix_s")
 
 
@@ -46,21 +52,56 @@ def compiled_model(robot: str, mass_scale: float = 1.0, inertia_scale: float = 1
 @functools.lru_cache(maxsize=16)
 def _compiled(robot: str, mass_scale: float, inertia_scale: float, damping: float, variant: str):
     from ..compiled import compile_model
-    from ..model.forces import JointDamping
     from ..robots import get_robot
     model = get_robot(robot, **({"variant": variant} if variant else {}))
-    if (mass_scale, inertia_scale, damping) != (1.0, 1.0, 0.0):
-        model = copy.copy(model)
-        bodies = [dataclasses.replace(b, mass=b.mass * mass_scale,
-                                      inertia=np.asarray(b.inertia) * (mass_scale * inertia_scale))
-                  for b in model.bodies]
-        model.bodies[:] = bodies
-        model.name = f"{model.name}_m{mass_scale:.6g}_i{inertia_scale:.6g}_c{damping:.6g}"
-        if damping > 0:
-            for j in list(model.joints):
-                if j.kind == "revolute":
-                    model.add_force(JointDamping(f"study_damping_{j.name}", j.name, damping))
-    return compile_model(model)
+    return compile_model(_perturb(model, mass_scale, inertia_scale, damping))
+
+
+def _perturb(model, mass_scale: float, inertia_scale: float, damping: float):
+    """``model`` (freshly built; changed in place) with masses times mass_scale, inertia
+    tensors times mass_scale * inertia_scale (kg m^2) and viscous damping (N m s/rad) at every
+    revolute joint; the nominal parameters leave it untouched."""
+    from ..model.forces import JointDamping
+    if (mass_scale, inertia_scale, damping) == (1.0, 1.0, 0.0):
+        return model
+    model.bodies[:] = [dataclasses.replace(b, mass=b.mass * mass_scale,
+                                           inertia=np.asarray(b.inertia) * (mass_scale * inertia_scale))
+                       for b in model.bodies]
+    model.name = f"{model.name}_m{mass_scale:.6g}_i{inertia_scale:.6g}_c{damping:.6g}"
+    if damping > 0:
+        for j in list(model.joints):
+            if j.kind == "revolute":
+                model.add_force(JointDamping(f"study_damping_{j.name}", j.name, damping))
+    return model
+
+
+def _file_problem_key(p: CaseParams) -> tuple:
+    return (p.robot_path, p.robot_sha256, p.frame, p.frame_parts, "hold" if p.reference == "hold" else "circle",
+            p.path_radius, p.path_period, p.path_normal, p.q0, p.t_final)
+
+
+@functools.lru_cache(maxsize=8)
+def _file_problem(key: tuple):
+    """The :class:`~sioc.experiments.track.TrackProblem` of a model-file case (cached per
+    process: the load, the frame output, the nominal compile, the start state)."""
+    from ..experiments.track import track_problem
+    path, _sha, frame, parts, kind, radius, period, normal, q0, t_final = key
+    return track_problem(path, frame, parts=parts, path=kind, radius=radius, period=period, normal=normal,
+                         q0=list(q0) if q0 else None, t_final=t_final)
+
+
+@functools.lru_cache(maxsize=16)
+def _file_compiled(key: tuple, mass_scale: float, inertia_scale: float, damping: float):
+    """The plant model of a model-file case: another load of the file with the problem's
+    frame output and the perturbation (:func:`_perturb`); the nominal one is the problem's."""
+    pb = _file_problem(key)
+    if (mass_scale, inertia_scale, damping) == (1.0, 1.0, 0.0):
+        return pb.cm
+    from ..compiled import compile_model
+    from ..experiments.track import load_model_file
+    model = load_model_file(key[0])
+    model.add_output(pb.output)
+    return compile_model(_perturb(model, mass_scale, inertia_scale, damping))
 
 
 class PerturbedPlant:
@@ -139,6 +180,8 @@ def _paper_disturbance(robot):
 
 
 def _reference(p: CaseParams):
+    if p.is_model_file:
+        return _file_problem(_file_problem_key(p)).reference
     from ..controllers.references import Circle, Helix, RandomPath
     name = p.reference
     if name == "default":
@@ -146,9 +189,19 @@ def _reference(p: CaseParams):
     return {"circle": Circle, "helix": Helix}[name]() if name != "random" else RandomPath(seed=p.seed)
 
 
+def _bounds(p: CaseParams, cm):
+    """(u_min, u_max): +-bound, intersected with a model file's input bounds (N m or N)."""
+    if not p.is_model_file:
+        return -p.bound, p.bound
+    m = cm.sizes.m
+    lo, hi = getattr(cm.model, "input_bounds", None) or (np.full(m, -np.inf), np.full(m, np.inf))
+    return np.maximum(np.asarray(lo, float), -p.bound), np.minimum(np.asarray(hi, float), p.bound)
+
+
 def _controller(p: CaseParams, cm, ref, dist):
     from ..controllers.registry import OPTIONS, make_controller, CONTROLLERS
-    opts = {"Q_hat": p.Q_hat, "R_hat": p.R_hat, "u_min": -p.bound, "u_max": p.bound, "eta": p.eta}
+    lo, hi = _bounds(p, cm)
+    opts = {"Q_hat": p.Q_hat, "R_hat": p.R_hat, "u_min": lo, "u_max": hi, "eta": p.eta}
     cls = CONTROLLERS.get(p.controller)
     names = {f.name for f in dataclasses.fields(OPTIONS[cls])} if cls in OPTIONS else set(opts) | {"disturbance_known"}
     if "Qv_hat" in names:
@@ -158,25 +211,39 @@ def _controller(p: CaseParams, cm, ref, dist):
         raise StudySpecError(f"controller {p.controller!r} has no velocity weight", "Qv_hat")
     if "disturbance_known" in names:
         opts["disturbance_known"] = p.disturbance_known
+    if p.is_model_file and "posture_nominal" in names:       # the moving nominal of sioc track
+        nominal = _file_problem(_file_problem_key(p)).options.posture_nominal
+        if nominal is not None:
+            opts["posture_nominal"] = nominal
     opts = {k: v for k, v in opts.items() if k in names}
     return make_controller(p.controller, cm, ref, disturbance=dist, **opts)
 
 
 def _plant(p: CaseParams, cm_nominal, dist):
     from ..integrators import StepOptions
-    cm = compiled_model(p.robot, p.mass_scale, p.inertia_scale, p.damping if p.plant == "internal" else 0.0,
-                        p.robot_variant)
+    damping = p.damping if p.plant == "internal" else 0.0
+    initial = None
+    if p.is_model_file:
+        key = _file_problem_key(p)
+        cm = _file_compiled(key, p.mass_scale, p.inertia_scale, damping)
+        initial = _file_problem(key).initial
+        if cm is not cm_nominal:      # the same state; momentum and multipliers of the plant's model
+            from ..compiled import consistent_initial_state
+            initial = consistent_initial_state(cm, initial.q, initial.qdot, initial.t)
+    else:
+        cm = compiled_model(p.robot, p.mass_scale, p.inertia_scale, damping, p.robot_variant)
     if p.plant == "internal":
         from ..plants import InternalPlant
-        inner = InternalPlant(cm, StepOptions(eta=p.eta, eps=1e-10), disturbance=dist)
+        inner = InternalPlant(cm, StepOptions(eta=p.eta, eps=1e-10), disturbance=dist, initial_state=initial)
         noise = p.noise_std
     else:
         from ..plants.mujoco_plant import MujocoPlant
         inner = MujocoPlant(cm, eta=p.eta, disturbance=dist, friction=p.friction, damping=p.damping,
-                            noise_std=p.noise_std, seed=p.seed)
+                            noise_std=p.noise_std, seed=p.seed, initial_state=initial)
         noise = 0.0
     perturbed = cm is not cm_nominal
-    return PerturbedPlant(inner, gain=p.actuator_gain, limit=p.actuator_limit * p.bound,
+    lo, hi = _bounds(p, cm_nominal)
+    return PerturbedPlant(inner, gain=p.actuator_gain, limit=p.actuator_limit * np.maximum(np.abs(lo), np.abs(hi)),
                           delay_steps=p.delay_steps, noise_std=noise, seed=p.seed,
                           hide_momentum=perturbed or p.plant == "mujoco")
 
@@ -194,10 +261,11 @@ def _worker_memory():
 def _empty_row(p: CaseParams, status: str, message: str, failure_type: str = "") -> dict:
     row = {"key": p.key(), **p.as_dict(), "status": status, "message": message, "failure_type": failure_type,
            "failure_step": -1, "failure_time_s": float("nan"), "failure_residual": float("nan"), "steps": 0}
-    for nm in ("error_rms_m", "error_max_m", "saturated_fraction", "newton_iterations_mean", "cpu_median_us",
-               "cpu_p99_us"):
+    for nm in ("error_rms_m", "error_max_m", "orientation_error_rms_rad", "orientation_error_max_rad",
+               "saturated_fraction", "newton_iterations_mean", "cpu_median_us", "cpu_p99_us"):
         row[nm] = float("nan")
     row["newton_iterations_max"] = -1
+    row["loop_wall_s"] = float("nan")
     return row
 
 
@@ -211,22 +279,30 @@ def run_case(params, *, result_path=None) -> dict:
     result_path : path, optional
         Also save the full Result there (:meth:`sioc.results.Result.save`).
 
-    Row metrics: ``error_rms_m`` / ``error_max_m`` (m) of the Euclidean output error
-    |y - y~| of the *true* plant state over t >= window_s; ``saturated_fraction`` the share of
+    Row metrics: ``error_rms_m`` / ``error_max_m`` (m) of the Euclidean error |y - y~| of the
+    position rows of the outputs (all rows of the bundled robots; a tracked frame's position)
+    at the *true* plant state over t >= window_s; ``orientation_error_rms_rad`` / ``_max_rad``
+    the angle (rad, arcsin of the norm of the ``sin(theta) a`` rows) of a tracked frame's
+    orientation error (NaN without orientation rows); ``saturated_fraction`` the share of
     steps in which some controller input sits at its bound (|u| >= bound (1 - 1e-9));
     ``newton_iterations_mean`` / ``_max`` of the controller; ``cpu_median_us`` /
     ``cpu_p99_us`` the controller's time per step (us); ``wall_s`` the whole case (s,
-    including the build); ``worker_rss_mb`` / ``worker_peak_rss_mb`` the worker process's
+    including the build); ``loop_wall_s`` the closed loop alone (s; wall_s - loop_wall_s is
+    the case's overhead: setup and reduction); ``worker_rss_mb`` / ``worker_peak_rss_mb`` the worker process's
     resident memory after the case (MiB); ``finished_unix_s`` the time the case ended (Unix s).
     """
     from ..controllers.registry import PeerUnavailableError
     from ..experiments.closed_loop import run_closed_loop
+    from ..experiments.track import output_row_kinds
     from ..integrators.simulate import outputs
     p = params if isinstance(params, CaseParams) else CaseParams(**params)
     w0 = time.perf_counter()
     dist = _paper_disturbance(p.robot) if p.disturbance else None
     try:
-        cm = compiled_model(p.robot, variant=p.robot_variant)
+        if p.is_model_file:
+            cm = _file_problem(_file_problem_key(p)).cm
+        else:
+            cm = compiled_model(p.robot, variant=p.robot_variant)
         if dist is not None and not cm.sizes.d:
             dist = None
         ref = _reference(p)
@@ -243,15 +319,22 @@ def run_case(params, *, result_path=None) -> dict:
         fail = meta.get("failure") or {}
         row.update(failure_type=str(fail.get("type", "")), failure_step=int(fail.get("step", -1) or -1),
                    failure_time_s=float(fail.get("time", float("nan")) or float("nan")),
-                   failure_residual=_num(fail.get("residual")), steps=int(meta["steps"]))
+                   failure_residual=_num(fail.get("residual")), steps=int(meta["steps"]),
+                   loop_wall_s=float(meta["wall_time_s"]))
         n = len(res.t)
         qt = np.asarray(plant.true_q[:n])
         y_true = outputs(plant.model, qt)
-        err = np.linalg.norm(y_true - res.y_ref[:len(qt)], axis=1)
+        e_rows = y_true - res.y_ref[:len(qt)]
+        kinds = np.array(output_row_kinds(plant.model.model))
         w = res.t[:len(qt)] >= p.window_s - 1e-12
         if np.any(w):
-            row["error_rms_m"] = float(np.sqrt(np.mean(err[w] ** 2)))
-            row["error_max_m"] = float(np.max(err[w]))
+            err = np.linalg.norm(e_rows[w][:, kinds == "position"], axis=1)
+            row["error_rms_m"] = float(np.sqrt(np.mean(err ** 2)))
+            row["error_max_m"] = float(np.max(err))
+            if np.any(kinds == "orientation"):
+                ang = np.arcsin(np.minimum(np.linalg.norm(e_rows[w][:, kinds == "orientation"], axis=1), 1.0))
+                row["orientation_error_rms_rad"] = float(np.sqrt(np.mean(ang ** 2)))
+                row["orientation_error_max_rad"] = float(np.max(ang))
         u = res.u[1:]
         if len(u):
             lo, hi = np.asarray(ctrl.u_min, float), np.asarray(ctrl.u_max, float)
@@ -266,7 +349,7 @@ def run_case(params, *, result_path=None) -> dict:
                 row["cpu_median_us"] = float(np.median(cpu) * 1e6)
                 row["cpu_p99_us"] = float(np.percentile(cpu, 99) * 1e6)
         if result_path is not None:
-            res.with_arrays(y_true=y_true, error_true=y_true - res.y_ref[:len(qt)]).save(result_path)
+            res.with_arrays(y_true=y_true, error_true=e_rows).save(result_path)
     rss, peak = _worker_memory()
     row.update(wall_s=time.perf_counter() - w0, worker_pid=os.getpid(), worker_rss_mb=rss,
                worker_peak_rss_mb=peak, finished_unix_s=time.time())

@@ -5,7 +5,9 @@ one process per worker, one thread each, because the generated C core keeps per-
 state (it is not re-entrant).  ``scheduler="tcp://host:8786"`` uses an existing cluster
 (started with ``dask scheduler`` and ``dask worker ADDRESS --nthreads 1``, best with
 ``DASK_DISTRIBUTED__WORKER__PROFILE__ENABLED=False``, see :func:`local_cluster`); its workers
-must import the same ``sioc`` and see the output directory when ``save_results`` is on.
+must import the same ``sioc``, see the output directory when ``save_results`` is on, and see
+a model-file robot at the same absolute path (``robot_path``; a worker refuses a case whose
+file's SHA-256 is not the case's).
 
 Each case is one Dask task keyed by its case key.  The driver writes the row of each task as
 it finishes (:class:`~sioc.studies.store.StudyStore`, atomic, one file per case), so an

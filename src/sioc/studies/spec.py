@@ -21,6 +21,14 @@ type or an empty grid raises :class:`StudySpecError` naming the key)::
     uniform = { noise_std = [0.0, 1e-5] }   # low, high
     choice = { delay_steps = [0, 1] }
 
+A robot can also be a model file (``robot = "arm.urdf"`` or an MJCF ``"arm.xml"``, relative
+to the spec file, or ``"example-robot-data:ur_description/urdf/ur5_robot.urdf"`` from that
+package), loaded with :func:`sioc.load_urdf` / :func:`sioc.load_mjcf`; the case then names
+the tracked frame and path as ``sioc track`` does (``frame``, ``frame_parts``, ``reference``
+= ``"circle"`` or ``"hold"``, ``path_radius``, ``path_period``, ``path_normal``, ``q0``;
+:func:`sioc.experiments.track.track_problem`), and its key includes the SHA-256 of the
+file's content, so an edited file is never taken for a finished case.
+
 The cases are ``grid point x random draw`` in a fixed order; each is a :class:`CaseParams`
 whose :meth:`CaseParams.key` is a hash of its canonical parameters, so the same spec always
 yields the same keys (the basis of ``--resume``).
@@ -33,7 +41,7 @@ import itertools
 import json
 import math
 import tomllib
-from dataclasses import dataclass, field, fields
+from dataclasses import dataclass, fields
 from pathlib import Path
 
 import numpy as np
@@ -41,11 +49,23 @@ import numpy as np
 from ..errors import OptionsError
 
 __all__ = ["StudySpecError", "CaseParams", "StudySpec", "RandomSpec", "load_spec", "parse_spec",
-           "PLANTS", "CONTROLLERS", "REFERENCES"]
+           "PLANTS", "CONTROLLERS", "REFERENCES", "FILE_REFERENCES", "FILE_FIELDS", "is_model_file",
+           "resolve_robot_file", "EXAMPLE_ROBOT_DATA"]
 
 PLANTS = ("internal", "mujoco")
 CONTROLLERS = ("ioc", "pd", "nmpc1", "nmpc2", "acados")
 REFERENCES = ("default", "circle", "random", "helix")
+#: references of a model-file robot (``sioc track``'s paths; "default" is "circle")
+FILE_REFERENCES = ("default", "circle", "hold")
+#: parameters of a model-file robot only; a bundled robot's case leaves them out of its
+#: row and key (so the keys of bundled-robot studies do not depend on them)
+FILE_FIELDS = ("robot_sha256", "robot_path", "frame", "frame_parts", "path_radius", "path_period",
+               "path_normal", "q0")
+#: set by the loader, not by a spec
+_DERIVED = ("robot_sha256", "robot_path")
+#: prefix of a robot file of the PyPI package example-robot-data
+EXAMPLE_ROBOT_DATA = "example-robot-data:"
+_MODEL_SUFFIXES = (".urdf", ".xml", ".mjcf")
 
 
 class StudySpecError(OptionsError):
@@ -63,20 +83,47 @@ class CaseParams:
     Attributes
     ----------
     robot : str
-        Bundled robot (``"serial_arm"``, ``"delta"``; :func:`sioc.robots.get_robot`).
+        Bundled robot (``"serial_arm"``, ``"delta"``; :func:`sioc.robots.get_robot`), or a
+        model file: a ``.urdf`` or MJCF ``.xml`` / ``.mjcf`` path (in a spec: relative to the
+        spec file; in Python: to the working directory) or
+        ``"example-robot-data:<path in its robots folder>"``.
     robot_variant : str
         Passed as ``variant=`` to the robot builder when not empty (the delta's
         ``"paper"`` / ``"translational"`` joints).
+    robot_sha256 : str
+        Model file only: SHA-256 (hex) of the file's bytes, filled in when empty; a case
+        whose file no longer has this hash is refused (the file was edited).  In the key.
+    robot_path : str
+        Model file only: the resolved absolute path (filled in; not in the key, so a study
+        can be moved and resumed).
+    frame : str
+        Model file only (required): the tracked frame (``model.frames``, e.g. a URDF link
+        ``"tool0"``, or a body name), as ``sioc track --frame``.
+    frame_parts : str
+        Model file only: ``"pose"`` (6 rows: position in m, then ``sin(theta) a`` of the
+        orientation error) or ``"position"`` (the frame origin, 3 rows, m).
+    path_radius, path_period : float
+        Model file only: radius (m) and period (s) of the circle through the frame's start
+        point (``sioc track --radius --period``).
+    path_normal : tuple of 3 floats
+        Model file only: normal of the circle's plane (``sioc track --normal``).
+    q0 : tuple of floats
+        Model file only: start posture, one angle (rad) per revolute joint, zero = the file's
+        zero configuration; empty: all zero.
     reference : str
-        ``"default"`` (circle of eq 54 for the serial arm, helix of eq 58 for the delta),
-        ``"circle"``, ``"helix"`` or ``"random"`` (seeded by ``seed``).
+        ``"default"`` (circle of eq 54 for the serial arm, helix of eq 58 for the delta, the
+        circle through the frame's start point for a model file), ``"circle"``, ``"helix"``
+        or ``"random"`` (seeded by ``seed``; bundled robots), ``"hold"`` (the frame's start
+        pose; model files).
     controller : str
         ``"ioc"``, ``"pd"``, ``"nmpc1"``, ``"nmpc2"`` or ``"acados"`` (the peer; a case is
         recorded as ``skipped`` with the reason when it is not importable).
     Q_hat, R_hat, Qv_hat : float
         Controller weights (scalars times identity; eq 37, Qv the velocity-term extension).
     bound : float
-        Symmetric input bound |u| <= bound (N m or N).
+        Symmetric input bound |u| <= bound (N m or N); for a model file intersected with the
+        file's bounds (a URDF's effort limits, an MJCF's ctrlrange).  Default (NaN): the
+        robot's default, 50 for the bundled robots, inf (the file's bounds alone) for a file.
     eta : float
         Sampling period (s), shared by controller and plant.
     t_final : float
@@ -110,12 +157,20 @@ class CaseParams:
 
     robot: str = "serial_arm"
     robot_variant: str = ""
+    robot_sha256: str = ""
+    robot_path: str = ""
+    frame: str = ""
+    frame_parts: str = "pose"
+    path_radius: float = 0.1
+    path_period: float = 4.0
+    path_normal: tuple = (0.0, 0.5, 1.0)
+    q0: tuple = ()
     reference: str = "default"
     controller: str = "ioc"
     Q_hat: float = 1e12
     R_hat: float = 1.0
     Qv_hat: float = 0.0
-    bound: float = 50.0
+    bound: float = math.nan
     eta: float = 0.002
     t_final: float = 1.0
     window_s: float = 0.0
@@ -135,22 +190,23 @@ class CaseParams:
     def __post_init__(self):
         for f in fields(self):
             v = getattr(self, f.name)
+            if f.name == "bound" and isinstance(v, float) and math.isnan(v):
+                continue
             _check_type(f.name, v, f.type, f.name)
             if f.type == "float":
                 object.__setattr__(self, f.name, float(v))
-        choices = {"plant": PLANTS, "controller": CONTROLLERS, "reference": REFERENCES}
+            elif f.type == "tuple":
+                object.__setattr__(self, f.name, tuple(float(x) for x in v))
+        choices = {"plant": PLANTS, "controller": CONTROLLERS}
         for nm, ok in choices.items():
             if getattr(self, nm) not in ok:
                 raise StudySpecError(f"{getattr(self, nm)!r} is not one of {list(ok)}", nm)
-        from ..robots import ROBOTS
-        if self.robot not in ROBOTS:
-            raise StudySpecError(f"unknown robot {self.robot!r}; bundled: {sorted(ROBOTS)}", "robot")
-        if self.robot_variant:
-            import inspect
-            if "variant" not in inspect.signature(ROBOTS[self.robot]).parameters:
-                raise StudySpecError(f"robot {self.robot!r} has no variants", "robot_variant")
+        if is_model_file(self.robot):
+            self._check_model_file()
+        else:
+            self._check_bundled()
         positive = ("R_hat", "bound", "eta", "t_final", "mass_scale", "inertia_scale", "actuator_gain",
-                    "actuator_limit")
+                    "actuator_limit", "path_radius", "path_period")
         for nm in positive:
             v = getattr(self, nm)
             if not v > 0 or (math.isinf(v) and nm != "actuator_limit" and nm != "bound"):
@@ -166,14 +222,85 @@ class CaseParams:
             raise StudySpecError("dry friction needs plant = 'mujoco' (the internal DAE plant has none)",
                                  "friction")
 
+    def _check_bundled(self):
+        from ..robots import ROBOTS
+        if self.robot not in ROBOTS:
+            raise StudySpecError(f"unknown robot {self.robot!r}; bundled: {sorted(ROBOTS)}, or a model file "
+                                 f"(.urdf, MJCF .xml / .mjcf, or {EXAMPLE_ROBOT_DATA}<path>)", "robot")
+        if self.robot_variant:
+            import inspect
+            if "variant" not in inspect.signature(ROBOTS[self.robot]).parameters:
+                raise StudySpecError(f"robot {self.robot!r} has no variants", "robot_variant")
+        defaults = {f.name: f.default for f in fields(CaseParams)}
+        for nm in FILE_FIELDS:
+            if getattr(self, nm) != defaults[nm]:
+                raise StudySpecError(f"applies to a model-file robot only, not the bundled {self.robot!r}", nm)
+        if self.reference not in REFERENCES:
+            raise StudySpecError(f"{self.reference!r} is not one of {list(REFERENCES)} (robot {self.robot!r})",
+                                 "reference")
+        if math.isnan(self.bound):
+            object.__setattr__(self, "bound", 50.0)
+
+    def _check_model_file(self):
+        if self.robot_variant:
+            raise StudySpecError("variants are for bundled robots; a model file has none", "robot_variant")
+        path = self.robot_path or resolve_robot_file(self.robot)
+        sha, info = _model_file_info(path)
+        if self.robot_sha256 and self.robot_sha256 != sha:
+            raise StudySpecError(f"the file {path} changed since the case was made (SHA-256 {sha[:16]}..., "
+                                 f"the case has {self.robot_sha256[:16]}...); reload the spec", "robot")
+        object.__setattr__(self, "robot_path", str(path))
+        object.__setattr__(self, "robot_sha256", sha)
+        if isinstance(info, str):
+            raise StudySpecError(info, "robot")
+        if not self.frame:
+            raise StudySpecError(f"a model-file robot needs the tracked frame (e.g. a URDF link); frames of "
+                                 f"{Path(path).name}: {_listing(info['frames'])}", "frame")
+        from ..experiments.track import check_frame
+        try:
+            check_frame(info["model"], self.frame)
+        except OptionsError as exc:
+            raise StudySpecError(f"{Path(path).name}: {exc}", "frame") from None
+        if self.frame_parts not in ("pose", "position"):
+            raise StudySpecError(f"{self.frame_parts!r} is not one of ['pose', 'position']", "frame_parts")
+        if len(self.path_normal) != 3 or not all(math.isfinite(x) for x in self.path_normal) \
+                or not any(self.path_normal):
+            raise StudySpecError(f"expected 3 finite numbers, not all zero, got {list(self.path_normal)}",
+                                 "path_normal")
+        k = len(info["revolute"])
+        if self.q0 and len(self.q0) != k:
+            raise StudySpecError(f"expected {k} angles (rad), one per revolute joint {info['revolute']}, got "
+                                 f"{len(self.q0)}", "q0")
+        if not all(math.isfinite(x) for x in self.q0):
+            raise StudySpecError(f"expected finite angles (rad), got {list(self.q0)}", "q0")
+        if self.reference not in FILE_REFERENCES:
+            raise StudySpecError(f"{self.reference!r} is not one of {list(FILE_REFERENCES)} (model file "
+                                 f"{Path(path).name})", "reference")
+        if math.isnan(self.bound):
+            object.__setattr__(self, "bound", math.inf)
+
+    @property
+    def is_model_file(self) -> bool:
+        """True when ``robot`` is a model file (not a bundled robot)."""
+        return is_model_file(self.robot)
+
     def as_dict(self) -> dict:
-        """The parameters as a plain dict (field order)."""
-        return dataclasses.asdict(self)
+        """The parameters as a plain dict (field order); a bundled robot's case leaves out
+        the model-file parameters (:data:`FILE_FIELDS`, all at their defaults)."""
+        d = dataclasses.asdict(self)
+        if not self.is_model_file:
+            for nm in FILE_FIELDS:
+                del d[nm]
+        return d
 
     def key(self) -> str:
         """Deterministic case key: the first 16 hex digits of SHA-256 of the canonical JSON of
-        the parameters (sorted keys, shortest round-trip float repr; inf as the string "inf")."""
-        return case_key(self.as_dict())
+        the parameters of :meth:`as_dict` (sorted keys, shortest round-trip float repr; inf as
+        the string "inf"), without ``robot_path`` (the file's location; its content is in
+        ``robot_sha256``)."""
+        d = self.as_dict()
+        d.pop("robot_path", None)
+        return case_key(d)
 
 
 def case_key(params: dict) -> str:
@@ -183,7 +310,7 @@ def case_key(params: dict) -> str:
     return hashlib.sha256(text.encode()).hexdigest()[:16]
 
 
-_TYPES = {"str": (str,), "float": (int, float), "int": (int,), "bool": (bool,)}
+_TYPES = {"str": (str,), "float": (int, float), "int": (int,), "bool": (bool,), "tuple": (list, tuple)}
 
 
 def _check_type(name, value, typ, where):
@@ -191,10 +318,75 @@ def _check_type(name, value, typ, where):
     if isinstance(value, bool) and typ != "bool":
         raise StudySpecError(f"expected {typ}, got the boolean {value!r}", where)
     if not isinstance(value, ok):
-        raise StudySpecError(f"expected {typ}, got {type(value).__name__} {value!r}", where)
+        what = "a list of numbers" if typ == "tuple" else typ
+        raise StudySpecError(f"expected {what}, got {type(value).__name__} {value!r}", where)
+    if typ == "tuple" and not all(isinstance(x, (int, float)) and not isinstance(x, bool) for x in value):
+        raise StudySpecError(f"expected a list of numbers, got {value!r}", where)
+
+
+def is_model_file(robot: str) -> bool:
+    """Whether a ``robot`` value names a model file (``.urdf``, ``.xml``, ``.mjcf`` or the
+    example-robot-data prefix) rather than a bundled robot."""
+    return isinstance(robot, str) and (robot.startswith(EXAMPLE_ROBOT_DATA)
+                                       or robot.lower().endswith(_MODEL_SUFFIXES))
+
+
+def resolve_robot_file(robot: str, base=None) -> Path:
+    """Absolute path of a model-file ``robot``: ``example-robot-data:<rel>`` in that package
+    (:func:`sioc.model.urdf.example_robot_file`), else ``robot`` relative to the folder
+    ``base`` (the spec's; default the working directory).  StudySpecError (key ``robot``)
+    if the file does not exist."""
+    from ..errors import ModelFileError
+    if robot.startswith(EXAMPLE_ROBOT_DATA):
+        from ..model.urdf import example_robot_file
+        try:
+            return Path(example_robot_file(robot[len(EXAMPLE_ROBOT_DATA):])).resolve()
+        except ModelFileError as exc:
+            raise StudySpecError(str(exc), "robot") from None
+    p = Path(robot).expanduser()
+    if not p.is_absolute():
+        p = Path(base or ".") / p
+    p = p.resolve()
+    if not p.is_file():
+        raise StudySpecError(f"model file {robot!r} not found ({p})", "robot")
+    return p
+
+
+#: (path, SHA-256) -> what the checks need of the loaded model (or the load error's message)
+_FILE_INFO: dict = {}
+
+
+def _model_file_info(path):
+    """(SHA-256 hex of the file, info): info is a dict of the loaded model (only read), its
+    frame names and revolute joints, or the message of the load error."""
+    path = Path(path)
+    try:
+        data = path.read_bytes()
+    except OSError as exc:
+        raise StudySpecError(f"cannot read the model file: {exc}", "robot") from None
+    sha = hashlib.sha256(data).hexdigest()
+    key = (str(path), sha)
+    if key not in _FILE_INFO:
+        from ..errors import SiocError
+        from ..experiments.track import load_model_file
+        try:
+            model = load_model_file(path)
+        except SiocError as exc:
+            _FILE_INFO[key] = f"cannot load the model file: {type(exc).__name__}: {exc}"
+        else:
+            _FILE_INFO[key] = {"model": model, "frames": sorted(getattr(model, "frames", {}) or {}),
+                               "revolute": [j.name for j in model.joints if j.kind == "revolute"]}
+    return sha, _FILE_INFO[key]
+
+
+def _listing(names, k=12):
+    names = list(names)
+    return ", ".join(names[:k]) + (f", ... ({len(names)} in all)" if len(names) > k else "")
 
 
 _FIELD_TYPES = {f.name: f.type for f in fields(CaseParams)}
+#: the parameters a spec may set
+_SPEC_FIELDS = {k: v for k, v in _FIELD_TYPES.items() if k not in _DERIVED}
 
 
 @dataclass(frozen=True)
@@ -236,8 +428,12 @@ class StudySpec:
             if self.random is not None:
                 draws = [self._draw(rng) for _ in range(self.random.n)]
             for d in draws:
+                params = {**point, **d}
                 try:
-                    c = CaseParams(**{**point, **d})
+                    if is_model_file(params.get("robot", "")):
+                        base_dir = Path(self.source).parent if self.source else None
+                        params["robot_path"] = str(resolve_robot_file(params["robot"], base_dir))
+                    c = CaseParams(**params)
                 except StudySpecError as exc:
                     where = "grid" if exc.key in names else "random" if exc.key in d else "base"
                     raise StudySpecError(str(exc).split(": ", 1)[-1], f"{where}.{exc.key}") from None
@@ -274,11 +470,13 @@ def _table(obj, where, allowed):
 
 
 def _param(name, value, where):
-    if name not in _FIELD_TYPES:
-        raise StudySpecError(f"unknown case parameter; valid: {sorted(_FIELD_TYPES)}", where)
+    if name not in _SPEC_FIELDS:
+        raise StudySpecError(f"unknown case parameter; valid: {sorted(_SPEC_FIELDS)}", where)
     if _FIELD_TYPES[name] == "float" and isinstance(value, str) and value in ("inf", "+inf"):
         value = math.inf
     _check_type(name, value, _FIELD_TYPES[name], where)
+    if _FIELD_TYPES[name] == "tuple":
+        return tuple(float(x) for x in value)
     return float(value) if _FIELD_TYPES[name] == "float" else value
 
 
@@ -296,9 +494,9 @@ def parse_spec(data: dict, source: str = "") -> StudySpec:
     save = study.get("save_results", False)
     if not isinstance(save, bool):
         raise StudySpecError(f"expected true or false, got {save!r}", "study.save_results")
-    base = _table(data.get("base", {}), "base", _FIELD_TYPES)
+    base = _table(data.get("base", {}), "base", _SPEC_FIELDS)
     base_t = tuple((k, _param(k, v, f"base.{k}")) for k, v in base.items())
-    grid = _table(data.get("grid", {}), "grid", _FIELD_TYPES)
+    grid = _table(data.get("grid", {}), "grid", _SPEC_FIELDS)
     grid_t = []
     for k, vals in grid.items():
         if not isinstance(vals, list):
@@ -317,7 +515,7 @@ def parse_spec(data: dict, source: str = "") -> StudySpec:
             raise StudySpecError(f"expected an integer >= 0, got {seed!r}", "random.seed")
         parts = {}
         for kind in ("uniform", "loguniform", "choice"):
-            tab = _table(r.get(kind, {}), f"random.{kind}", _FIELD_TYPES)
+            tab = _table(r.get(kind, {}), f"random.{kind}", _SPEC_FIELDS)
             items = []
             for k, v in tab.items():
                 where = f"random.{kind}.{k}"

@@ -22,29 +22,42 @@ UNITS = {"Q_hat": "Q̂ (weight, 1)", "R_hat": "R̂ (weight, 1)", "Qv_hat": "Q̂v
          "noise_std": "sensor noise σ (m)", "delay_steps": "input delay (steps)",
          "error_rms_m": "tracking error RMS (m)", "error_max_m": "tracking error max (m)",
          "cpu_median_us": "controller CPU per step, median (µs)", "cpu_p99_us": "controller CPU per step, p99 (µs)",
-         "saturated_fraction": "saturated steps (fraction)", "newton_iterations_mean": "Newton iterations / step"}
+         "saturated_fraction": "saturated steps (fraction)", "newton_iterations_mean": "Newton iterations / step",
+         "path_radius": "path radius (m)", "path_period": "path period (s)",
+         "orientation_error_rms_rad": "orientation error RMS (rad)",
+         "orientation_error_max_rad": "orientation error max (rad)"}
 
 _TABLE_COLS = ("cases", "completed", "error_rms_median_m", "error_rms_max_m", "error_max_m", "saturated_fraction",
                "cpu_median_us", "cpu_p99_us", "failures")
 
 
-def varying(rows, exclude=("seed",)) -> list[str]:
-    """Parameter columns that take more than one value over ``rows`` (in column order)."""
+def varying(rows, exclude=("seed", "robot_path", "robot_sha256")) -> list[str]:
+    """Parameter columns that take more than one value over ``rows`` (in column order; a
+    model-file parameter absent from a bundled robot's row counts as None)."""
     from .spec import CaseParams
     import dataclasses
     names = [f.name for f in dataclasses.fields(CaseParams) if f.name not in exclude]
-    return [n for n in names if len({_hashable(r[n]) for r in rows}) > 1]
+    return [n for n in names if len({_hashable(r.get(n)) for r in rows}) > 1]
 
 
 def _hashable(v):
+    if isinstance(v, (list, tuple)):
+        return tuple(v)
     return "nan" if isinstance(v, float) and math.isnan(v) else v
 
 
 def _groups(rows, by):
     g = {}
     for r in rows:
-        g.setdefault(tuple(r[b] for b in by), []).append(r)
-    return dict(sorted(g.items(), key=lambda kv: tuple(str(x) if isinstance(x, str) else x for x in kv[0])))
+        g.setdefault(tuple(_hashable(r.get(b)) for b in by), []).append(r)
+    return dict(sorted(g.items(), key=lambda kv: tuple(_order(x) for x in kv[0])))
+
+
+def _order(x):
+    """Sort key of a parameter value: numbers first, by value, then the rest by text."""
+    if isinstance(x, (int, float)) and not isinstance(x, bool):
+        return (0, x, "")
+    return (1, 0.0, str(x))
 
 
 def _fmt(v):
@@ -186,7 +199,8 @@ def summarize(out, *, rows=None) -> dict:
     if len(var) > 1:      # one marginal table per varying parameter (all other parameters pooled)
         outputs["by_parameter"] = {v: str(robustness_table(rows, [v], out / f"robustness_by_{v}")["md"])
                                    for v in var}
-    numeric = [v for v in var if isinstance(rows[0][v], (int, float)) and not isinstance(rows[0][v], bool)]
+    numeric = [v for v in var if all(isinstance(r.get(v), (int, float)) and not isinstance(r.get(v), bool)
+                                     for r in rows)]
     if len(numeric) >= 2:
         x, y = numeric[0], numeric[1]
         outputs["heatmap"] = str(heatmap(rows, x, y, "error_rms_m", out / "heatmap_error_rms.png"))
