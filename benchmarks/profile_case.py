@@ -6,7 +6,8 @@ For one case of studies/serial_robustness.toml and one of studies/delta_robustne
 (default: case 37 of each, a perturbed plant with sensor noise), the case is first run once
 (as a worker's first case of that plant model: imports, C library load, caches), then
 ``--repeat`` times: reported are the median of the row's ``wall_s`` (the whole case),
-``loop_wall_s`` (the closed loop alone) and their difference, the per-case overhead.  Then
+``loop_wall_s`` (the closed loop alone), their difference (the per-case overhead) and the
+process CPU time per case (less sensitive than wall time to a shared, loaded machine).  Then
 one more run under cProfile prints the ``--top`` functions by cumulative time, and the
 driver's share: the time to write the row (:meth:`StudyStore.write_row`) and to pickle it
 (what the worker sends back).
@@ -52,7 +53,11 @@ def main():
         run_case(c)
         first = time.perf_counter() - t
         loops.clear()
-        rows = [run_case(c) for _ in range(a.repeat)]
+        rows, cpus = [], []
+        for _ in range(a.repeat):
+            c0 = time.process_time()
+            rows.append(run_case(c))
+            cpus.append(time.process_time() - c0)
         wall = float(np.median([r["wall_s"] for r in rows]))
         loop = float(np.median(loops))
         with tempfile.TemporaryDirectory() as d:
@@ -69,7 +74,8 @@ def main():
         print(f"{Path(s).stem} case {a.case} ({c.robot}, mass x{c.mass_scale}, noise {c.noise_std:g} m, "
               f"delay {c.delay_steps}, {rows[0]['steps']} steps, status {rows[0]['status']}): first run "
               f"{first:.3f} s; median of {a.repeat}: case {wall:.3f} s, closed loop {loop:.3f} s, overhead "
-              f"{wall - loop:.3f} s ({100 * (wall - loop) / wall:.1f} %); driver: write_row {write_ms:.2f} ms, "
+              f"{wall - loop:.3f} s ({100 * (wall - loop) / wall:.1f} %); process CPU per case {np.median(cpus):.3f} s; "
+              f"driver: write_row {write_ms:.2f} ms, "
               f"pickle round trip {pickle_ms:.3f} ms")
         if not a.no_profile:
             pr = cProfile.Profile()

@@ -118,8 +118,23 @@ def _dropped_rows_hold(cm: CompiledModel, q: np.ndarray, t: float, res: np.ndarr
     return q
 
 
+def _min_norm(J: np.ndarray, r: np.ndarray) -> np.ndarray:
+    """The minimum-norm solution x of J x = r (J (s, n) of full row rank): x = J^T (J J^T)^-1 r,
+    about 8x faster than ``lstsq``'s SVD for the delta's 46 x 49 Phi_q; kept only when it
+    solves the system to 1e-10 relative (checked), otherwise (a rank-deficient or
+    ill-conditioned J) the SVD least-squares solution as without ``maps``."""
+    try:
+        x = J.T @ np.linalg.solve(J @ J.T, r)
+    except np.linalg.LinAlgError:
+        x = None
+    if x is None or not np.all(np.isfinite(x)) or \
+            np.abs(J @ x - r).max() > 1e-10 * max(np.abs(r).max(), 1e-300):
+        x = np.linalg.lstsq(J, r, rcond=None)[0]
+    return x
+
+
 def project_positions(cm: CompiledModel, q0, t: float = 0.0, tol: float = 1e-13,
-                      max_iter: int = 50) -> np.ndarray:
+                      max_iter: int = 50, *, maps=None) -> np.ndarray:
     """Least-change Newton projection: q <- q - Phi_q^+ Phi until |Phi| < tol.
 
     No limit on the size of the correction: callers apply the projection policy
@@ -136,6 +151,11 @@ def project_positions(cm: CompiledModel, q0, t: float = 0.0, tol: float = 1e-13,
         Target max |Phi| (m or dimensionless).
     max_iter : int
         Newton iterations.
+    maps : callable, optional
+        :func:`sioc.compiled.state_maps.state_maps` of ``cm`` (generated C) for Phi and
+        Phi_q, instead of the CasADi functions (same values; for per-step callers), and
+        the Newton step by the normal equations (:func:`_min_norm`, the same minimum-norm
+        step to rounding) instead of the SVD.
 
     Returns
     -------
@@ -149,15 +169,24 @@ def project_positions(cm: CompiledModel, q0, t: float = 0.0, tol: float = 1e-13,
     """
     n = cm.sizes.n
     q = check_vector(q0, n, "q0", InitialStateError).copy()
-    res = np.array(cm.constraints(q, t)).ravel()
+    if maps is None:
+        def phi(x): return np.array(cm.constraints(x, t)).ravel()
+        def jac(x): return np.array(cm.constraint_jacobian(x, t)).reshape(cm.sizes.s, n)
+
+        def step(J, r): return np.linalg.lstsq(J, r, rcond=None)[0]
+    else:
+        def phi(x): return maps(x, t)[0].copy()
+        def jac(x): return maps(x, t)[1].copy()
+        step = _min_norm
+    res = phi(q)
     start = np.abs(res).max() if res.size else 0.0
     for _ in range(max_iter):
         if res.size == 0 or np.abs(res).max() < tol:
             return _dropped_rows_hold(cm, q, t, res)
-        Jq = np.array(cm.constraint_jacobian(q, t)).reshape(res.size, n)
-        dq, *_ = np.linalg.lstsq(Jq, res, rcond=None)
+        Jq = jac(q)
+        dq = step(Jq, res)
         q = q - dq
-        res = np.array(cm.constraints(q, t)).ravel()
+        res = phi(q)
         if not np.all(np.isfinite(res)) or np.abs(res).max() > 1e3 * max(1.0, start):
             break
     if res.size and np.all(np.isfinite(res)) and np.abs(res).max() < 1e3 * tol:
@@ -167,22 +196,26 @@ def project_positions(cm: CompiledModel, q0, t: float = 0.0, tol: float = 1e-13,
         f"largest residuals after {max_iter} Newton iterations: {_row_owners(cm, res)}")
 
 
-def project_velocities(cm: CompiledModel, q, qdot0, t: float = 0.0) -> np.ndarray:
-    """Least-change projection of qdot0 (n,) onto Phi_q(q, t) qdot + Phi_t = 0 (kept rows)."""
+def project_velocities(cm: CompiledModel, q, qdot0, t: float = 0.0, *, maps=None) -> np.ndarray:
+    """Least-change projection of qdot0 (n,) onto Phi_q(q, t) qdot + Phi_t = 0 (kept rows);
+    ``maps`` as in :func:`project_positions`."""
     n = cm.sizes.n
     qdot0 = check_vector(qdot0, n, "qdot0", InitialStateError)
-    Jq = np.array(cm.constraint_jacobian(q, t)).reshape(cm.sizes.s, n)
-    Phi_t = np.array(cm.constraint_time_derivatives(q, t)[0]).ravel()
+    if maps is None:
+        Jq = np.array(cm.constraint_jacobian(q, t)).reshape(cm.sizes.s, n)
+        Phi_t = np.array(cm.constraint_time_derivatives(q, t)[0]).ravel()
+    else:
+        _, Jq, Phi_t, _ = maps(q, t)
     res = Jq @ qdot0 + Phi_t
-    corr, *_ = np.linalg.lstsq(Jq, res, rcond=None)
+    corr = np.linalg.lstsq(Jq, res, rcond=None)[0] if maps is None else _min_norm(Jq, res)
     return qdot0 - corr
 
 
-def _projected_within(cm, q_raw, t, max_correction, allow, error, what):
+def _projected_within(cm, q_raw, t, max_correction, allow, error, what, maps=None):
     """project_positions plus the projection policy; returns (q, |q - q_raw|)."""
     max_correction = _check_tolerance(max_correction, "max_correction", error)
     try:
-        q = project_positions(cm, q_raw, t)
+        q = project_positions(cm, q_raw, t, maps=maps)
     except InitialStateError as exc:
         if error is InitialStateError:
             raise
@@ -244,7 +277,7 @@ def consistent_initial_state(cm: CompiledModel, q0=None, qdot0=None, t0: float =
 
 def project_measurement(cm: CompiledModel, q, t: float, qdot=None, *,
                         max_correction: float = MAX_PROJECTION,
-                        allow_large_projection: bool = False):
+                        allow_large_projection: bool = False, maps=None):
     """Project a measured state onto the constraint manifold, with the projection policy.
 
     For controllers: a measurement slightly off the manifold (noise, a plant with
@@ -263,6 +296,8 @@ def project_measurement(cm: CompiledModel, q, t: float, qdot=None, *,
         Measured velocities, projected onto the tangent space at the projected q.
     max_correction, allow_large_projection
         As in :func:`consistent_initial_state`.
+    maps : callable, optional
+        As in :func:`project_positions` (generated C for the per-step projection).
 
     Returns
     -------
@@ -282,9 +317,9 @@ def project_measurement(cm: CompiledModel, q, t: float, qdot=None, *,
     n = cm.sizes.n
     q_raw = check_vector(q, n, f"measured q at t = {t}", MeasurementError)
     qp, corr = _projected_within(cm, q_raw, t, max_correction, allow_large_projection,
-                                 MeasurementError, f"measured q at t = {t}")
+                                 MeasurementError, f"measured q at t = {t}", maps)
     qd = None
     if qdot is not None:
         qd_raw = check_vector(qdot, n, f"measured qdot at t = {t}", MeasurementError)
-        qd = project_velocities(cm, qp, qd_raw, t)
+        qd = project_velocities(cm, qp, qd_raw, t, maps=maps)
     return qp, qd, corr

@@ -40,6 +40,7 @@ import numpy as np
 from ..compiled.functions import CompiledModel, compile_model
 from ..compiled.initial_state import (MAX_PROJECTION, InitialState, project_measurement,
                                       project_velocities)
+from ..compiled.state_maps import state_maps
 from ..errors import ConvergenceError, LCPError, MeasurementError, OptionsError
 from ..integrators.simulate import velocities_from_momenta
 from ..integrators.symplectic import STATUS_MESSAGES, StepStatus, validate_step_settings
@@ -80,6 +81,11 @@ def output_sensitivity_rank(cm: CompiledModel, q=None, t: float = 0.0, rtol: flo
         return int(np.sum(sv > rtol * sv[0])) if sv.size and sv[0] > 0 else 0
     if q is not None:
         return rank(np.asarray(q, float))
+    from ..compiled.joint_coordinates import model_cache
+    memo = model_cache(cm).setdefault("output_sensitivity_rank", {})
+    key = (float(t), float(rtol), int(samples), int(seed))
+    if key in memo:                     # deterministic: once per model (a study builds many controllers)
+        return memo[key]
     q0 = reference_configuration(cm)
     best = rank(q0)
     rng = np.random.default_rng(seed)
@@ -91,6 +97,7 @@ def output_sensitivity_rank(cm: CompiledModel, q=None, t: float = 0.0, rtol: flo
         except Exception:         # a projection that fails says nothing about the rank
             continue
         best = max(best, rank(qq))
+    memo[key] = best
     return best
 
 
@@ -476,6 +483,7 @@ class SymplecticIOC:
         self._sig = np.zeros(max(1, sz.d)); self._fext = np.zeros(max(1, 3 * sz.nf))
         self._info = np.zeros(10)   # info[8]: LU fallbacks (sioc_ioc_step)
         self._M = model.mass_matrix
+        self._state_maps = None          # (state_maps(model),) once a measurement needs it
         o = self.options
         # sioc_ioc_step with its buffer addresses resolved once (see sioc.compiled.binder)
         self._hot = self.lib.ioc_step_call(
@@ -540,10 +548,15 @@ class SymplecticIOC:
         qd = getattr(state, "qdot", None)
         phi = self._phi_max(q, t)
         projected = phi > self.options.project_tol
+        maps = None
+        if projected or p is None:       # Phi, Phi_q, Phi_t, M at one state as generated C
+            if self._state_maps is None:
+                self._state_maps = (state_maps(self.model),)
+            maps = self._state_maps[0]
         if projected:
             o = self.options
             q, _, _ = project_measurement(self.model, q, t, max_correction=o.max_projection,
-                                          allow_large_projection=o.allow_large_projection)
+                                          allow_large_projection=o.allow_large_projection, maps=maps)
             self.projections += 1
         if p is not None and not projected:
             p = np.asarray(p, dtype=float)
@@ -558,8 +571,9 @@ class SymplecticIOC:
                 raise MeasurementError(f"measured qdot must have shape ({sz.n},), got {qd.shape}")
             if not math.isfinite(qd.sum()) and not np.all(np.isfinite(qd)):
                 raise MeasurementError(f"measured qdot at t = {t} has non-finite entries")
-            qd = project_velocities(self.model, q, qd, t)
-            np.copyto(self._pk, np.array(self._M(q)) @ qd)
+            qd = project_velocities(self.model, q, qd, t, maps=maps)
+            M = np.array(self._M(q)) if maps is None else maps(q, t)[3]
+            np.copyto(self._pk, M @ qd)
         np.copyto(self._qk, q)
         if self._endpoint_term or (self.options.soft_start > 0 and self.k == 0):
             if qd is None or (p is not None and not projected):   # the momentum was used

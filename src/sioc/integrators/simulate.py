@@ -271,6 +271,21 @@ def natural_frequency_max(cm: CompiledModel, q, lam, t: float = 0.0) -> float:
     return float(np.sqrt(np.abs(w2).max()))
 
 
+#: natural_frequency_max per model and initial state (a study starts many runs from one state)
+_FREQUENCY: "weakref.WeakKeyDictionary[CompiledModel, dict]" = weakref.WeakKeyDictionary()
+
+
+def _frequency_memo(cm: CompiledModel, q, lam, t: float) -> float:
+    q = np.asarray(q, float); lam = np.asarray(lam, float)
+    key = (q.tobytes(), lam.tobytes(), float(t))
+    memo = _FREQUENCY.setdefault(cm, {})
+    if key not in memo:
+        if len(memo) > 64:
+            memo.clear()
+        memo[key] = natural_frequency_max(cm, q, lam, t)
+    return memo[key]
+
+
 def check_step_size(cm: CompiledModel, q, lam, eta: float, t: float = 0.0, *, what: str = "simulate",
                     warn: float = ETA_OMEGA_WARN, limit: float = ETA_OMEGA_MAX) -> float:
     """Refuse or warn about a step length the dynamics cannot resolve; returns eta * omega_max.
@@ -306,7 +321,7 @@ def check_step_size(cm: CompiledModel, q, lam, eta: float, t: float = 0.0, *, wh
     well-posed user models.  Pass
     ``check_eta=False`` to :func:`simulate` / ``run_closed_loop`` to skip the check.
     """
-    wmax = natural_frequency_max(cm, q, lam, t)
+    wmax = _frequency_memo(cm, q, lam, t)
     x = eta * wmax
     msg = (f"{what}: step length eta = {eta:g} s against the highest natural frequency "
            f"omega_max = {wmax:.4g} rad/s of model {cm.model.name!r} at the initial state "

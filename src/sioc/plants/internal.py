@@ -4,7 +4,7 @@ from __future__ import annotations
 from ..compiled.functions import CompiledModel
 from ..compiled.initial_state import InitialState, consistent_initial_state
 from ..errors import OptionsError
-from ..integrators.simulate import velocities_from_momenta
+from ..compiled.state_maps import state_maps, velocity_from_momentum
 from ..integrators.symplectic import StepOptions, SymplecticStepper
 from ..interfaces import PlantState, StepStats, disturbance_value
 
@@ -57,6 +57,8 @@ class InternalPlant:
         self.phi_max = 0.0
         self.iterations = 0
         self.k = 0
+        # qdot from (q, p) after each advance: generated C (one library per model, cached)
+        self._maps = state_maps(model)
 
     @property
     def stats(self) -> StepStats:
@@ -84,5 +86,5 @@ class InternalPlant:
             self.phi_max = res.phi_max
         self.iterations = its
         self.k += 1
-        qd = velocities_from_momenta(self.model, self.q[None], self.p[None], self.t)[0]
+        qd = velocity_from_momentum(self.model, self.q, self.p, self.t, self._maps)
         return PlantState(self.t, self.q.copy(), qd, self.p.copy())
