@@ -38,15 +38,15 @@ def main():
         for k in range(len(res.t) - 1):
             ctrl._qk[:] = res.q[k]; ctrl._pk[:] = res.p[k]
             ctrl._yref[:] = ctrl.reference(res.t[k] + 0.002)
-            args = list(ctrl._hot.args); args[4] = res.t[k]
+            args = list(ctrl._hot_plain.args); args[4] = res.t[k]
             lam_k = ctrl._lk.copy()
             if res.t[k] >= 1.0:
                 for _ in range(10):
                     ctrl._lk[:] = lam_k
-                    t0 = pc(); ctrl._hot.func(*args); times.append(pc() - t0)
+                    t0 = pc(); ctrl._hot_plain.func(*args); times.append(pc() - t0)
                 its.append(int(ctrl._info[0]))
             else:
-                ctrl._hot.func(*args)
+                ctrl._hot_plain.func(*args)
             ctrl._lk[:] = ctrl._l1
         times = np.array(times) / 1e3
         lib = ctrl.lib                 # sioc.compiled.binder.ModelLibrary

@@ -56,7 +56,7 @@ def bench(robot: str, reps: int, t_run: float) -> dict:
             c0 = time.perf_counter(); ctrl.step(st.t, st); t_py.append(time.perf_counter() - c0)
         ctrl._measured(st.t, st)
         for _ in range(reps):
-            c0 = time.perf_counter(); ctrl._hot(st.t); t_c.append(time.perf_counter() - c0)
+            c0 = time.perf_counter(); ctrl._hot_plain(st.t); t_c.append(time.perf_counter() - c0)
         its.append(ctrl.stats.iterations)
     sz = ctrl.sizes
     return {"robot": robot, "n": sz.n, "s": sz.s, "m": sz.m, "r_internal": sz.r,

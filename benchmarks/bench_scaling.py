@@ -137,11 +137,11 @@ def measure_sioc(mdl, t_final=0.2):
     for k in range(len(res.t) - 1):
         ctrl._qk[:] = res.q[k]; ctrl._pk[:] = res.p[k]
         ctrl._yref[:] = ctrl.reference(res.t[k] + ETA)
-        args = list(ctrl._hot.args); args[4] = res.t[k]
+        args = list(ctrl._hot_plain.args); args[4] = res.t[k]
         lam_k = ctrl._lk.copy()
         for _ in range(3):
             ctrl._lk[:] = lam_k
-            a = time.perf_counter_ns(); ctrl._hot.func(*args); ioc_t.append(time.perf_counter_ns() - a)
+            a = time.perf_counter_ns(); ctrl._hot_plain.func(*args); ioc_t.append(time.perf_counter_ns() - a)
         its.append(int(ctrl._info[0])); fb += int(ctrl._info[8])
         ctrl._lk[:] = ctrl._l1
     st = SymplecticStepper(cm, StepOptions(eta=ETA, eps=1e-10))

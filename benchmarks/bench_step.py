@@ -79,7 +79,7 @@ def main(argv=None):
 
     # --- full IOC step (Newton + LCP) on closed-loop states: for each recorded state
     # (q_k, p_k, lambda_k) replay the controller's step; time only the C call
-    ifun = ctrl._hot.func
+    ifun = ctrl._hot_plain.func
     times, its = [], []
     pc = time.perf_counter_ns
     # lambda_k guesses: re-run the loop's sequence of controller steps
@@ -87,7 +87,7 @@ def main(argv=None):
     for k in range(len(res.t) - 1):
         ctrl._qk[:] = res.q[k]; ctrl._pk[:] = res.p[k]
         ctrl._yref[:] = ctrl.reference(res.t[k] + 0.002); ctrl._sig[:2] = dist(res.t[k] + 0.001)
-        iargs = list(ctrl._hot.args); iargs[4] = res.t[k]
+        iargs = list(ctrl._hot_plain.args); iargs[4] = res.t[k]
         lam_k = ctrl._lk.copy()
         if k >= ks[0]:
             reps = 50

@@ -40,7 +40,15 @@ import numpy as np
 from ..errors import CompilationError, ShapeError
 
 __all__ = ["vec", "mat", "ivec", "HotCall", "ModelLibrary", "LCPLibrary", "RpropLibrary",
-           "GeneratedFunction", "check_buffer"]
+           "GeneratedFunction", "check_buffer", "StepRows", "LoopArgs", "IOCLoop", "PostLibrary",
+           "LOOP_PYTHON", "LOOP_BAD_U", "WHO"]
+
+#: status of a chunked loop: the step must be taken by the Python driver (csrc/loop.c)
+LOOP_PYTHON = 100
+#: status of a chunked closed loop: the IOC returned a non-finite input
+LOOP_BAD_U = 101
+#: who ended a closed-loop chunk (``sioc_loop.who`` in csrc/loop.c)
+WHO = {"none": 0, "measurement": 1, "controller": 2, "input": 3, "plant": 4}
 
 _d, _i, _vp = ctypes.c_double, ctypes.c_int, ctypes.c_void_p
 
@@ -172,6 +180,130 @@ class RowCall:
         return hot.func(*a)
 
 
+def _rows_ok(a, rows: int, width: int, name: str, dtype=np.float64) -> None:
+    if not (isinstance(a, np.ndarray) and a.dtype == dtype and a.flags.c_contiguous
+            and a.shape[:1] == (rows,) and a.size == rows * width):
+        raise ShapeError(f"{name}: need a C-contiguous {np.dtype(dtype)} array of {rows} rows of "
+                         f"{width}, got {type(a).__name__} {getattr(a, 'dtype', '')} {getattr(a, 'shape', '')}")
+
+
+class StepRows:
+    """``sioc_step_rows`` (csrc/loop.c) bound to the arrays of one open-loop run.
+
+    Q, P (N+1, n), L (N+1, s), t (N+1,), U (N+1, m), S (N+1, d), phi (N+1,) float64 and
+    its (N+1,) int32 are the run's arrays; FX (chunk, 3 nf) the point-force rows of one chunk.
+    All are checked here and kept alive; :meth:`call` runs steps k0 .. k0 + nsteps - 1 and
+    returns (status, completed steps); ``info`` (8,) holds the last step's info."""
+
+    def __init__(self, lib: "ModelLibrary", ws, Q, P, L, t, U, S, FX, phi, its, *, eta, eps,
+                 max_iter, want_phi=1):
+        dm = lib._dims
+        n, s, m, d, nf = dm["n"], dm["s"], dm["m"], dm["d"], dm["nf"]
+        rows = Q.shape[0] if isinstance(Q, np.ndarray) else 0
+        check_buffer(ws, lib.workspace_words, "workspace")
+        for a, w, nm in ((Q, n, "Q"), (P, n, "P"), (L, s, "L"), (U, m, "U"), (S, d, "S"), (phi, 1, "phi")):
+            _rows_ok(a, rows, w, nm)
+        _rows_ok(t, rows, 1, "t")
+        _rows_ok(its, rows, 1, "iterations", np.int32)
+        if nf:
+            _rows_ok(FX, FX.shape[0] if isinstance(FX, np.ndarray) else 0, 3 * nf, "FX")
+        self.rows, self.chunk = rows, (FX.shape[0] if nf else 1 << 30)
+        self.info = np.zeros(8)
+        self._done = np.zeros(1, dtype=np.intc)
+        self._keep = (ws, Q, P, L, t, U, S, FX, phi, its)
+        f = _typed(lib.lib, "sioc_step_rows", [_vp] * 8 + [_d, _d, _i, _i, _i, _i] + [_vp] * 4)
+        ptr = lambda a, used=True: a.ctypes.data if used else None   # noqa: E731
+        self._f = f
+        self._args = [ws.ctypes.data, Q.ctypes.data, P.ctypes.data, L.ctypes.data, t.ctypes.data,
+                      ptr(U, m > 0), ptr(S, d > 0), ptr(FX, nf > 0), float(eta), float(eps),
+                      int(max_iter), int(want_phi), 0, 0, phi.ctypes.data, its.ctypes.data,
+                      self.info.ctypes.data, self._done.ctypes.data]
+
+    def call(self, k0: int, nsteps: int) -> tuple[int, int]:
+        """Steps k0 .. k0 + nsteps - 1: (status of the first failing step or 0, completed steps)."""
+        if not (0 <= k0 and nsteps >= 0 and k0 + nsteps <= self.rows - 1 and nsteps <= self.chunk):
+            raise ShapeError(f"steps {k0} .. {k0 + nsteps - 1} out of range for {self.rows} rows "
+                             f"(chunk {self.chunk})")
+        a = self._args
+        a[12], a[13] = int(k0), int(nsteps)
+        st = self._f(*a)
+        return int(st), int(self._done[0])
+
+
+class LoopArgs(ctypes.Structure):
+    """Mirror of ``sioc_loop`` in csrc/loop.c (pointers, then doubles, then ints)."""
+
+    _fields_ = ([(nm, _vp) for nm in (
+        "cws", "Qw", "Rw", "lo", "hi", "Qv", "cqk", "cpk", "clk", "cq1", "cl1", "cp1", "cu", "cinfo",
+        "yref", "yrefk", "csig", "cfx", "pfn", "pws", "pqk", "ppk", "plk", "pq1", "pl1", "pp1", "pu",
+        "pinfo", "plam", "ptime", "psig", "pfx", "t", "Qr", "Pr", "Ur", "phi", "cpu", "its", "piv",
+        "rel")]
+        + [(nm, _d) for nm in ("eta", "eps", "project_tol", "peta", "peps")]
+        + [(nm, _i) for nm in ("maxit", "pmaxit", "substeps", "ps", "pd1", "pf1", "cd1", "cf1", "k0",
+                               "nsteps", "done", "who", "sub", "pits")])
+
+
+class IOCLoop:
+    """``sioc_ioc_loop_rows`` (csrc/loop.c): chunks of the closed loop SymplecticIOC + InternalPlant.
+
+    ``ctrl`` / ``plant`` buffers (dicts of float64 arrays, see the callers in
+    :mod:`sioc.experiments.closed_loop`), the chunk rows and the run's records are checked
+    here (dtype, contiguity, size) and kept alive; the plant's ``sioc_step`` is called through
+    its address in the plant's library.  :meth:`call` returns (status, done, who, sub, pits)."""
+
+    _CTRL = ("Qw", "Rw", "lo", "hi", "Qv", "cqk", "cpk", "clk", "cq1", "cl1", "cp1", "cu", "cinfo")
+    _PLANT = ("pqk", "ppk", "plk", "pq1", "pl1", "pp1", "pu", "pinfo", "plam")
+
+    def __init__(self, clib: "ModelLibrary", cws, ctrl: dict, plib: "ModelLibrary", pws, plant: dict,
+                 chunk_rows: dict, records: dict, scalars: dict):
+        dc, dp = clib._dims, plib._dims
+        n, s, m, r = dc["n"], dc["s"], dc["m"], dc["r"]
+        if dp["n"] != n or dp["m"] != m:
+            raise ShapeError(f"plant library has n = {dp['n']}, m = {dp['m']}; controller n = {n}, m = {m}")
+        check_buffer(cws, clib.workspace_words, "controller workspace")
+        check_buffer(pws, plib.workspace_words, "plant workspace")
+        sizes = {"Qw": r * r, "Rw": m * m, "lo": m, "hi": m, "Qv": r * r, "cqk": n, "cpk": n, "clk": s,
+                 "cq1": n, "cl1": s, "cp1": n, "cu": m, "cinfo": 10,
+                 "pqk": n, "ppk": n, "plk": dp["s"], "pq1": n, "pl1": dp["s"], "pp1": n,
+                 "pu": dp["m1"], "pinfo": 8, "plam": dp["s"]}
+        for key, a in list(ctrl.items()) + list(plant.items()):
+            check_buffer(a, sizes[key], key)
+        ch = int(scalars["chunk"]); sub = int(scalars["substeps"])
+        widths = {"yref": (ch, r), "yrefk": (ch, r), "csig": (ch, dc["d1"]), "cfx": (ch, dc["f1"]),
+                  "ptime": (ch * sub + 1, 1), "psig": (ch * sub, dp["d1"]), "pfx": (ch * sub, dp["f1"])}
+        for key, (rows, w) in widths.items():
+            _rows_ok(chunk_rows[key], rows, w, key)
+        N1 = records["t"].shape[0]
+        for key, w, dt in (("t", 1, np.float64), ("Qr", n, np.float64), ("Pr", n, np.float64),
+                           ("Ur", m, np.float64), ("phi", 1, np.float64), ("cpu", 1, np.float64),
+                           ("its", 1, np.int32), ("piv", 1, np.int32), ("rel", 1, np.int32)):
+            _rows_ok(records[key], N1, w, key, dt)
+        self.rows, self.chunk = N1, ch
+        a = self.args = LoopArgs()
+        a.cws, a.pws = cws.ctypes.data, pws.ctypes.data
+        for table in (ctrl, plant, chunk_rows, records):
+            for key, arr in table.items():
+                setattr(a, key, arr.ctypes.data)
+        a.pfn = ctypes.cast(plib.lib["sioc_step"], _vp).value
+        a.eta, a.eps, a.project_tol = scalars["eta"], scalars["eps"], scalars["project_tol"]
+        a.peta, a.peps = scalars["peta"], scalars["peps"]
+        a.maxit, a.pmaxit, a.substeps = int(scalars["maxit"]), int(scalars["pmaxit"]), sub
+        a.ps, a.pd1, a.pf1, a.cd1, a.cf1 = dp["s"], dp["d1"], dp["f1"], dc["d1"], dc["f1"]
+        self._keep = (cws, pws, ctrl, plant, chunk_rows, records, plib)
+        self._f = _typed(clib.lib, "sioc_ioc_loop_rows", [ctypes.POINTER(LoopArgs)])
+        self._ref = ctypes.byref(a)
+
+    def call(self, k0: int, nsteps: int) -> tuple[int, int, int, int, int]:
+        """Steps k0 .. k0 + nsteps - 1 (chunk row i = step k0 + i)."""
+        if not (0 <= k0 and 0 <= nsteps <= self.chunk and k0 + nsteps <= self.rows - 1):
+            raise ShapeError(f"steps {k0} .. {k0 + nsteps - 1} out of range for {self.rows} rows "
+                             f"(chunk {self.chunk})")
+        a = self.args
+        a.k0, a.nsteps = int(k0), int(nsteps)
+        st = self._f(self._ref)
+        return int(st), int(a.done), int(a.who), int(a.sub), int(a.pits)
+
+
 # --------------------------------------------------------------------------- model library
 @dataclass(frozen=True)
 class LibrarySizes:
@@ -271,6 +403,8 @@ class ModelLibrary:
         self._ioc_raw = _typed(lib, "sioc_ioc_step", [_vp, _vp, _vp, _vp, _d, _d] + [_vp] * 7
                                + [_d, _i, _i] + [_vp] * 7)
         self._phi_raw = _typed(lib, "sioc_phi_max", [_vp, _vp, _d], _d)
+        self._ioc_checked_raw = _typed(lib, "sioc_ioc_checked_step", [_vp, _vp, _vp, _vp, _d, _d]
+                                       + [_vp] * 7 + [_d, _i, _i] + [_vp] * 7 + [_d])
 
     # ------------------------------------------------------------------ workspaces
     def workspace(self) -> np.ndarray:
@@ -429,6 +563,23 @@ class ModelLibrary:
                                        lo, hi, float(eps), int(max_iter), int(want_phi), q1, lam1,
                                        p1, u, info, Qv, yref_k], time_index=4)
 
+    def step_rows_call(self, ws, Q, P, L, t, U, S, FX, phi, its, *, eta, eps, max_iter,
+                       want_phi=1) -> StepRows:
+        """``sioc_step_rows`` bound to the arrays of one run (see :class:`StepRows`)."""
+        return StepRows(self, ws, Q, P, L, t, U, S, FX, phi, its, eta=eta, eps=eps,
+                        max_iter=max_iter, want_phi=want_phi)
+
+    def ioc_checked_step_call(self, ioc_hot: HotCall, project_tol: float) -> HotCall:
+        """``sioc_ioc_checked_step`` (csrc/loop.c) on the buffers of the ``sioc_ioc_step`` call
+        ``ioc_hot`` (from :meth:`ioc_step_call`, already checked): the measurement checks of the
+        IOC (finite q_k, p_k; max |Phi| <= project_tol) in C, then the step; returns
+        :data:`LOOP_PYTHON` when the Python side must take the measurement."""
+        if ioc_hot.func is not self._ioc_raw:
+            raise ShapeError("ioc_checked_step_call needs a call built by ioc_step_call")
+        hot = HotCall(self._ioc_checked_raw, list(ioc_hot.args) + [float(project_tol)], time_index=4)
+        hot._keep = ioc_hot._keep
+        return hot
+
     def input_rate_call(self, ws, Su_prev: np.ndarray):
         """``f()`` copying ``Su_prev`` (m,) = S u_prev of the input-rate term into workspace ``ws``
         (``sioc_set_input_rate``); both buffers are checked here and kept alive by ``f``."""
@@ -469,6 +620,50 @@ def _padded(a, k: int, k1: int, name: str) -> np.ndarray:
             raise ShapeError(f"{name} must have shape ({k},), got {a.shape}")
         out[:k] = a
     return out
+
+
+# --------------------------------------------------------------------------- post-processing
+class PostLibrary:
+    """Typed binding of a post-processing library (``csrc/post.c``, built by
+    :mod:`sioc.compiled.postprocess`): velocities, energies and outputs over rows of a trajectory."""
+
+    def __init__(self, lib: ctypes.CDLL, sizes, name: str = "model"):
+        self.lib, self.name = lib, name
+        out = np.zeros(4, dtype=np.intc)
+        _typed(lib, "sioc_post_sizes", [ivec(4)])(out)
+        if (int(out[0]), int(out[1]), int(out[2])) != (int(sizes.n), int(sizes.s), int(sizes.r)):
+            raise CompilationError(f"model {name!r}: the post-processing library has n, s, r = "
+                                   f"{tuple(int(v) for v in out[:3])}, the CompiledModel {sizes}")
+        self.n, self.s, self.r, self.knz = (int(v) for v in out)
+        words = (int(_typed(lib, "sioc_post_workspace_size", [])()) + 7) // 8
+        self._ws = np.zeros(words)
+        self._f = _typed(lib, "sioc_post_rows", [_vp, _i, _vp, _vp, _vp, _vp, _vp, _vp, _vp, _d, _vp])
+        self._fb = np.zeros(1, dtype=np.intc)
+        self.fallbacks = 0
+
+    def rows(self, q, p, t, *, qdot=None, kinetic=None, potential=None, y=None, tau: float = 0.0) -> int:
+        """Rows of q (N, n), p (N, n), t (N,) into the given outputs (see
+        :func:`sioc.compiled.postprocess.postprocess_rows`); returns the singular rows.
+
+        Not re-entrant: the binding owns one workspace (one caller at a time)."""
+        N = int(q.shape[0]) if isinstance(q, np.ndarray) and q.ndim == 2 else -1
+        _rows_ok(q, N, self.n, "q")
+        _rows_ok(t, N, 1, "t")
+        if qdot is not None or kinetic is not None or potential is not None:
+            _rows_ok(p, N, self.n, "p")
+            if qdot is None:
+                raise ShapeError("energies need the qdot output")
+        for a, w, nm in ((qdot, self.n, "qdot"), (kinetic, 1, "kinetic"), (potential, 1, "potential"),
+                         (y, self.r, "y")):
+            if a is not None:
+                _rows_ok(a, N, w, nm)
+        if N == 0:
+            return 0
+        addr = lambda a: None if a is None else a.ctypes.data   # noqa: E731
+        bad = self._f(self._ws.ctypes.data, N, q.ctypes.data, addr(p), t.ctypes.data, addr(qdot),
+                      addr(kinetic), addr(potential), addr(y), float(tau), self._fb.ctypes.data)
+        self.fallbacks = int(self._fb[0])
+        return int(bad)
 
 
 # --------------------------------------------------------------------------- LCP library

@@ -682,8 +682,10 @@ def _build_c_library(cm: CompiledModel, variant: str) -> ctypes.CDLL:
     text = (head + gen + "\n#pragma GCC pop_options\n/* ---- sioc sizes ---- */\n"
             + "\n".join(defines) + "\n/* ---- sparse Newton matrix (sioc.compiled.sparse) ---- */\n"
             + sparse.c_tables(pattern, symbolic))
-    sources = {"model.c": text + '#include "lemke.inc"\n#include "iocqp.inc"\n#include "core.inc"\n',
+    sources = {"model.c": text + '#include "lemke.inc"\n#include "iocqp.inc"\n#include "core.inc"\n'
+                          '#include "loop.inc"\n',
                "core.inc": cbuild.core_source("core.c"),
+               "loop.inc": cbuild.core_source("loop.c"),
                "sparse.inc": cbuild.core_source("sparse.c"),
                "iocqp.inc": cbuild.core_source("iocqp.c"),
                "lemke.inc": cbuild.core_source("lemke.c")}

@@ -37,6 +37,7 @@ from typing import Literal
 
 import numpy as np
 
+from ..compiled.binder import LOOP_PYTHON
 from ..compiled.functions import CompiledModel, compile_model
 from ..compiled.initial_state import (MAX_PROJECTION, InitialState, project_measurement,
                                       project_velocities)
@@ -46,6 +47,8 @@ from ..integrators.symplectic import STATUS_MESSAGES, StepStatus, validate_step_
 from ..interfaces import StepStats, disturbance_value
 from .base import PlantState, as_bounds, as_weight_matrix, check_bounds
 from .references import Reference, make_reference
+
+_F8 = np.dtype(np.float64)
 
 __all__ = ["IOCOptions", "SymplecticIOC", "IOCQPDebug", "output_sensitivity_rank", "with_posture_outputs",
            "QD_RATIO", "PAPER_METHOD", "ROBUST_METHOD"]
@@ -478,12 +481,18 @@ class SymplecticIOC:
         self._M = model.mass_matrix
         o = self.options
         # sioc_ioc_step with its buffer addresses resolved once (see sioc.compiled.binder)
-        self._hot = self.lib.ioc_step_call(
+        self._hot_plain = self.lib.ioc_step_call(
             self._ws, self._qk, self._pk, self._lk, self._yref, self._sig, self._fext, self._Qf,
             self._Rf, self._lo, self._hi, self._q1, self._l1, self._p1, self._u, self._info,
             self._Qvf, self._yref_k, eta=o.eta, eps=o.eps, max_iter=o.max_iter)
         self._velocity_term = bool(np.any(Qvc != 0)) or self._endpoint_term
         self._yref_time = None      # time of the reference held in self._yref
+        # the hot path of step(): sioc_ioc_step behind the measurement checks of _measured
+        # (sioc_ioc_checked_step, csrc/loop.c), when no option needs the measured velocity (end-point
+        # term, soft start); _hot_plain (sioc_ioc_step alone) serves the full path
+        self._hot = self.lib.ioc_checked_step_call(self._hot_plain, float(o.project_tol))
+        self._fast_measure = not self._endpoint_term and not o.soft_start > 0
+        self._nshape = (sz.n,)
         self._phi_max = self.lib.phi_max_call(self._ws)   # f(q, t), q checked by the caller
         self.k = 0
         self.iterations = 0
@@ -626,11 +635,43 @@ class SymplecticIOC:
         ------
         MeasurementError, ConvergenceError, LCPError
         """
+        if self._fast_measure:
+            q, p = state.q, getattr(state, "p", None)
+            # the hot path: float64 arrays of shape (n,) are copied as they are and checked in C
+            # (finite, max |Phi| <= project_tol, sioc_ioc_checked_step); anything else, and a
+            # measurement the C check hands back, goes through _measured (typed errors, projection)
+            if (type(q) is np.ndarray and type(p) is np.ndarray and q.dtype == _F8 and p.dtype == _F8
+                    and q.shape == self._nshape and p.shape == self._nshape):
+                np.copyto(self._qk, q)
+                np.copyto(self._pk, p)
+                # the velocity term reads the previous reference: restore it for the full path
+                saved = (self._yref_time, self._yref.copy()) if self._velocity_term else None
+                try:
+                    self._prepare(t)
+                    st = self._hot(t)
+                except Exception:        # noqa: BLE001 - the full path below raises it in order
+                    st = LOOP_PYTHON
+                if st != LOOP_PYTHON:
+                    return self._finish(st, t)
+                if saved is not None:
+                    self._yref_time = saved[0]
+                    np.copyto(self._yref, saved[1])
+        return self._slow_step(t, state)
+
+    def _slow_step(self, t: float, state) -> np.ndarray:
+        """:meth:`step` through the full measurement processing (:meth:`_measured`)."""
         self._measured(t, state)
         self._start_soft(t)
         return self._solve(t)
 
     def _solve(self, t: float) -> np.ndarray:
+        self._prepare(t)
+        return self._finish(self._hot_plain(t), t)
+
+    def _prepare(self, t: float) -> None:
+        """The Python side of the step from t_k = ``t``: the reference rows y~(t_k + eta) (and
+        the effective y~_k of the velocity terms), sigma and the point forces of the internal
+        model at the midpoint, the input-rate term; into the buffers of the C call."""
         sz, o = self.sizes, self.options
         eta = o.eta
         if self._velocity_term:
@@ -657,7 +698,10 @@ class SymplecticIOC:
                 np.dot(self.S, self._u_prev, out=self._gS)
                 np.copyto(self._Rf, self._RSf)
             self._set_rate()
-        st = self._hot(t)
+
+    def _finish(self, st: int, t: float) -> np.ndarray:
+        """Counters, the typed error of a failing C status ``st``, the warm start; returns u."""
+        eta = self.options.eta
         self.iterations = int(self._info[0])
         self.pivots = int(self._info[3])
         self.relaxations = int(self._info[5])

@@ -8,6 +8,16 @@ The loop reads exactly the attributes of the protocols in :mod:`sioc.interfaces`
 returns the partial Result with status ``"failed"`` and ``metadata["failure"]`` (or raises with
 ``raise_on_failure=True``), a KeyboardInterrupt is re-raised with the partial Result (status
 ``"interrupted"``) as ``exc.result``.
+
+A :class:`~sioc.controllers.ioc.SymplecticIOC` on an :class:`~sioc.plants.InternalPlant` runs in
+chunks of :data:`LOOP_CHUNK` steps inside C (``sioc_ioc_loop_rows``, ``csrc/loop.c``) when
+:func:`compiled_pairing` allows it: the callables of a chunk (reference, disturbances, point
+forces) are evaluated first, in the generic loop's order, then the C loop takes the steps on the
+controller's and the plant's own buffers and workspaces and the objects' state is written back.
+The records are those of the generic loop bit for bit (tests/test_chunked_loops.py) except
+``cpu_s`` (the controller's time measured in C); a step the C loop cannot take like the generic
+loop - a measurement to project, a callable that raises, a spectral-radius sample - runs through
+the generic code between chunks.  ``chunked=False`` forces the generic loop.
 """
 from __future__ import annotations
 
@@ -17,12 +27,192 @@ import time
 import numpy as np
 
 from ..errors import MeasurementError, OptionsError, RunFailure, RunInputError, ShapeError
-from ..integrators.simulate import (allocate, as_run_failure, check_step_size, failure_metadata, finish_run, outputs,
-                                    steps_between)
+from ..integrators.simulate import (POST_C_ROWS, allocate, as_run_failure, check_step_size, failure_metadata,
+                                    finish_run, outputs, steps_between)
 from ..interfaces import Controller, Plant, Status, StepStats, disturbance_value
 from ..results import Result
 
-__all__ = ["run_closed_loop", "check_pairing"]
+__all__ = ["run_closed_loop", "check_pairing", "compiled_pairing", "LOOP_CHUNK"]
+
+#: steps per call of the chunked C closed loop (a KeyboardInterrupt is seen between chunks)
+LOOP_CHUNK = 256
+
+
+def compiled_pairing(controller, plant) -> str | None:
+    """None if ``run_closed_loop`` can run this pair in chunks of C steps, else the reason.
+
+    Supported: exactly a :class:`~sioc.controllers.ioc.SymplecticIOC` (not a subclass, whose
+    ``step`` may differ) on exactly an :class:`~sioc.plants.InternalPlant`, with the paper's
+    method or the velocity weight Qv_hat; not the extensions that need Python per step (the
+    posture task, the end-point velocity term Qd_hat, the soft start, the input-rate term
+    S_hat), not a plant model whose dropped constraint rows are rank-checked every
+    RANK_CHECK_EVERY steps, and equal n and m of the two models.  Steps whose measurement must
+    be projected, steps whose callables raise and steps recording the spectral radius run
+    through the generic code inside a chunked run."""
+    from ..controllers.ioc import SymplecticIOC
+    from ..plants.internal import InternalPlant
+    if type(controller) is not SymplecticIOC:
+        return f"controller is a {type(controller).__name__}, not a SymplecticIOC"
+    if type(plant) is not InternalPlant:
+        return f"plant is a {type(plant).__name__}, not an InternalPlant"
+    c = controller
+    for flag, what in ((bool(c.posture_joints), "posture task"), (c._endpoint_term, "Qd_hat"),
+                       (c.options.soft_start > 0, "soft_start"), (c._rate_term, "S_hat")):
+        if flag:
+            return f"the IOC uses {what}"
+    if plant.model.dropped_rows:
+        return "the plant model has dropped constraint rows (periodic rank check)"
+    cs_, ps_ = c.model.sizes, plant.model.sizes
+    if (cs_.n, cs_.m) != (ps_.n, ps_.m):
+        return f"controller model n, m = {cs_.n, cs_.m}, plant model {ps_.n, ps_.m}"
+    return None
+
+
+def _compiled_pairing(controller, plant) -> bool:
+    return compiled_pairing(controller, plant) is None
+
+
+class _StepFailure(Exception):
+    """The typed failure ``exc`` of step ``k`` of a chunk (carries the step index out of it)."""
+
+    def __init__(self, exc: Exception, k: int):
+        super().__init__(str(exc))
+        self.exc, self.k = exc, k
+
+
+class _CompiledLoop:
+    """Chunks of the closed loop SymplecticIOC + InternalPlant in C (``sioc_ioc_loop_rows``).
+
+    Per chunk: :meth:`prepare` evaluates, in Python and in the generic loop's order, every
+    callable of steps k .. b-1 into rows (the controller's y~(t_k + eta), effective y~_k,
+    sigma and point forces; the plant's substep times, sigma and point forces), stopping at the
+    first step whose callable raises; :meth:`run` runs the steps in C on the controller's and
+    the plant stepper's own buffers and workspaces, then writes the objects' state back
+    (controller k, lambda warm start, counters, reference rows; plant q, p, lambda, t, k)."""
+
+    def __init__(self, controller, plant, t: np.ndarray, A: dict, chunk: int = LOOP_CHUNK):
+        from ..compiled.binder import IOCLoop
+        c, p = controller, plant
+        self.c, self.p, self.t, self.A = c, p, t, A
+        self.chunk = ch = int(chunk)
+        cs_, ps_ = c.sizes, p.model.sizes
+        self.sub = sub = p.substeps
+        stp = p.stepper
+        self.YR = np.zeros((ch, cs_.r)); self.YK = np.zeros((ch, cs_.r))
+        self.CS = np.zeros((ch, max(1, cs_.d))); self.CF = np.zeros((ch, max(1, 3 * cs_.nf)))
+        self.PT = np.zeros(ch * sub + 1)
+        self.PS = np.zeros((ch * sub, max(1, ps_.d))); self.PF = np.zeros((ch * sub, max(1, 3 * ps_.nf)))
+        self.plam = np.zeros(ps_.s)
+        o, so = c.options, stp.options
+        self.loop = IOCLoop(
+            c.lib, c._ws,
+            dict(Qw=c._Qf, Rw=c._Rf, lo=c._lo, hi=c._hi, Qv=c._Qvf, cqk=c._qk, cpk=c._pk, clk=c._lk,
+                 cq1=c._q1, cl1=c._l1, cp1=c._p1, cu=c._u, cinfo=c._info),
+            stp.lib, stp._ws,
+            dict(pqk=stp._qk, ppk=stp._pk, plk=stp._lk, pq1=stp._q1, pl1=stp._l1, pp1=stp._p1,
+                 pu=stp._u, pinfo=stp._info, plam=self.plam),
+            dict(yref=self.YR, yrefk=self.YK, csig=self.CS, cfx=self.CF, ptime=self.PT, psig=self.PS,
+                 pfx=self.PF),
+            dict(t=t, Qr=A["q"], Pr=A["p"], Ur=A["u"], phi=A["phi_max"], cpu=A["cpu_s"],
+                 its=A["iterations"], piv=A["pivots"], rel=A["relaxations"]),
+            dict(chunk=ch, substeps=sub, eta=float(o.eta), eps=float(o.eps),
+                 project_tol=float(o.project_tol), peta=float(so.eta), peps=float(so.eps),
+                 maxit=o.max_iter, pmaxit=so.max_iter))
+        self.lo = np.asarray(c.u_min, float); self.hi = np.asarray(c.u_max, float)
+
+    def prepare(self, k0: int, b: int):
+        """Rows of steps k0 .. b-1: (j, pending) with rows filled for k0 .. j-1 and ``pending``
+        the exception (or KeyboardInterrupt) raised by a callable of step j (None if j == b)."""
+        c, p, t = self.c, self.p, self.t
+        o, cs_, ps_ = c.options, c.sizes, p.model.sizes
+        eta, h, sub = o.eta, p.step_options.eta, self.sub
+        prev_time, prev_y = c._yref_time, c._yref
+        self.PT[0] = pt = p.t
+        j = k0
+        try:
+            for j in range(k0, b):
+                i = j - k0
+                tk = t[j]
+                if c._velocity_term:          # as SymplecticIOC._prepare
+                    yk = prev_y.copy() if prev_time == tk else c._target(tk)
+                    self.YR[i] = c._target(tk + eta)
+                    self.YK[i] = c._velocity_target(tk, self.YR[i], yk)
+                    prev_time, prev_y = tk + eta, self.YR[i]
+                else:
+                    self.YR[i] = c._target(tk + eta)
+                    self.YK[i] = c._yref_k
+                if cs_.d:
+                    self.CS[i, :cs_.d] = (disturbance_value(c.disturbance, tk + eta / 2, cs_.d,
+                                                            owner="IOC internal model", step=c.k + i)
+                                          if o.disturbance_known and c.disturbance is not None else 0.0)
+                if cs_.nf:
+                    self.CF[i, :3 * cs_.nf] = c.model.point_force_values(tk + eta / 2)
+                for s in range(sub):          # as InternalPlant.advance / SymplecticStepper.step
+                    row = i * sub + s
+                    self.PS[row] = 0.0
+                    if p.disturbance is not None and ps_.d:
+                        self.PS[row, :ps_.d] = disturbance_value(p.disturbance, pt + h / 2, ps_.d,
+                                                                 owner="InternalPlant", step=p.k + i)
+                    if ps_.nf:
+                        self.PF[row, :3 * ps_.nf] = p.model.point_force_values(pt + h / 2)
+                    pt = pt + h
+                    self.PT[row + 1] = pt
+            j = b
+        except BaseException as exc:          # noqa: B036 - handed to the driver
+            return j, exc
+        return j, None
+
+    def run(self, k0: int, j: int) -> int:
+        """Steps k0 .. j-1 in C; returns the next step (j, or the step whose measurement needs
+        the Python controller); a failing step raises :class:`_StepFailure`."""
+        from ..compiled.binder import WHO
+        c, p, stp = self.c, self.p, self.p.stepper
+        np.copyto(self.plam, p.lam)
+        st, done, who, sub, pits = self.loop.call(k0, j - k0)
+        eta = c.options.eta
+        # controller: steps attempted (its buffers hold the last one) and completed
+        attempted = done + (1 if who in (WHO["controller"], WHO["input"], WHO["plant"]) else 0)
+        completed = done + (1 if who in (WHO["input"], WHO["plant"]) else 0)
+        if attempted:
+            i = attempted - 1
+            np.copyto(c._yref, self.YR[i]); np.copyto(c._yref_k, self.YK[i])
+            c._yref_time = self.t[k0 + i] + eta
+            np.copyto(c._sig, self.CS[i]); np.copyto(c._fext, self.CF[i])
+        if completed:
+            c.iterations, c.pivots, c.relaxations = int(c._info[0]), int(c._info[3]), int(c._info[5])
+            c.k += completed
+            c._u_prev = c._u.copy()
+        # plant: completed steps
+        U = self.A["u"]
+        if done:
+            kk = k0 + done
+            p.q, p.p, p.lam = self.A["q"][kk].copy(), self.A["p"][kk].copy(), self.plam.copy()
+            p.t = float(self.PT[done * self.sub])
+            p.k += done
+            p.phi_max = float(self.A["phi_max"][kk])
+            p.iterations = pits
+            stp.iterations, stp.status = int(stp._info[0]), 0
+            rows = slice(k0 + 1, kk + 1)
+            self.A["bound_violations"][rows] = np.sum((U[rows] > self.hi) | (U[rows] < self.lo), axis=1)
+        k = k0 + done
+        if who == WHO["none"] or who == WHO["measurement"]:
+            return k
+        t = self.t
+        try:
+            if who == WHO["controller"]:
+                c._finish(st, t[k])                 # raises the IOC's typed error
+            elif who == WHO["input"]:
+                raise RunInputError(f"controller {c.name!r} returned u of shape {c._u.shape} with "
+                                    f"non-finite entries at t = {t[k]:.6g} s", source="controller",
+                                    step=k, time=t[k] + eta)
+            else:                                   # the plant's substep `sub` of step k
+                p.q, p.p, p.lam = stp._qk.copy(), stp._pk.copy(), stp._lk.copy()
+                p.t = float(self.PT[(done) * self.sub + sub])
+                stp._checked(st, p.t, p.k)          # raises the stepper's typed error
+            raise RuntimeError(f"C closed loop ended step {k} with status {st} ({who}) but no error")
+        except (RunFailure, ShapeError, MeasurementError) as exc:
+            raise _StepFailure(exc, k) from None
+
 
 _CONTROLLER_ATTRS = ("name", "eta", "u_min", "u_max", "reference", "stats", "reset", "step")
 _PLANT_ATTRS = ("name", "eta", "model", "initial", "phi_max", "reset", "advance")
@@ -54,7 +244,8 @@ def run_closed_loop(controller, plant, t_final: float, *, reference=None, distur
                     spectral_radius_every: int = 0, progress: bool = False,
                     desc: str | None = None, metadata: dict | None = None,
                     raise_on_failure: bool = False, check_eta: bool = True,
-                    error_threshold: float | None = None, error_after: float = 0.0) -> Result:
+                    error_threshold: float | None = None, error_after: float = 0.0,
+                    chunked: bool = True) -> Result:
     """Run ``controller`` against ``plant`` from the plant's initial state to ``t_final``.
 
     Parameters
@@ -87,6 +278,12 @@ def run_closed_loop(controller, plant, t_final: float, *, reference=None, distur
         it at a sample time t >= ``error_after`` (s), a run that otherwise completed ends
         with status ``degraded`` and a message naming the row, the time and the value
         (``metadata["degraded"]`` holds them).  None (default): no criterion.
+    chunked : bool
+        Run a :class:`~sioc.controllers.ioc.SymplecticIOC` on an
+        :class:`~sioc.plants.InternalPlant` in chunks of C steps (``sioc_ioc_loop_rows`` of
+        ``csrc/loop.c``) when the pair supports it (see :func:`compiled_pairing`): the same
+        results as the generic loop, which False forces.  ``cpu_s`` is then the controller's
+        time measured in C.
 
     Returns
     -------
@@ -144,29 +341,65 @@ def run_closed_loop(controller, plant, t_final: float, *, reference=None, distur
     failure = interrupt = None
     last = N
     k = 0
+
+    def generic_step(k: int) -> None:
+        """Step k of the loop through the protocols (controller.step, plant.advance)."""
+        nonlocal state
+        if state is None:                 # after a chunk of C steps
+            state = plant.measured_state()
+        c0 = time.perf_counter()
+        u = controller.step(t[k], state)
+        cpu[k + 1] = time.perf_counter() - c0
+        u = np.asarray(u, dtype=float)
+        if u.shape != (m,) or not np.all(np.isfinite(u)):
+            raise RunInputError(f"controller {controller.name!r} returned u of shape {u.shape}"
+                                + (" with non-finite entries" if u.shape == (m,) else f" (need ({m},))")
+                                + f" at t = {t[k]:.6g} s", source="controller", step=k, time=t[k] + eta)
+        viol[k + 1] = int(np.sum((u > hi) | (u < lo)))
+        U[k + 1] = u
+        cs: StepStats = controller.stats
+        its[k + 1], piv[k + 1], rel[k + 1] = cs.iterations, cs.pivots, cs.relaxations
+        if spectral_radius_every and k % spectral_radius_every == 0:
+            rho[k + 1] = controller.psi_spectral_radius(t[k])
+        state = plant.advance(u)
+        Q[k + 1] = state.q
+        P[k + 1] = state.p if state.p is not None else np.nan
+        phi[k + 1] = plant.phi_max
+
+    loop = _CompiledLoop(controller, plant, t, A) if chunked and _compiled_pairing(controller, plant) else None
     wall = time.perf_counter()
     try:
-        for k in range(N):
-            c0 = time.perf_counter()
-            u = controller.step(t[k], state)
-            cpu[k + 1] = time.perf_counter() - c0
-            u = np.asarray(u, dtype=float)
-            if u.shape != (m,) or not np.all(np.isfinite(u)):
-                raise RunInputError(f"controller {controller.name!r} returned u of shape {u.shape}"
-                                    + (" with non-finite entries" if u.shape == (m,) else f" (need ({m},))")
-                                    + f" at t = {t[k]:.6g} s", source="controller", step=k, time=t[k] + eta)
-            viol[k + 1] = int(np.sum((u > hi) | (u < lo)))
-            U[k + 1] = u
-            cs: StepStats = controller.stats
-            its[k + 1], piv[k + 1], rel[k + 1] = cs.iterations, cs.pivots, cs.relaxations
-            if spectral_radius_every and k % spectral_radius_every == 0:
-                rho[k + 1] = controller.psi_spectral_radius(t[k])
-            state = plant.advance(u)
-            Q[k + 1] = state.q
-            P[k + 1] = state.p if state.p is not None else np.nan
-            phi[k + 1] = plant.phi_max
-            if bar is not None and (k & 255) == 0:
-                bar.update(min(256, N - bar.n))
+        if loop is None:
+            for k in range(N):
+                generic_step(k)
+                if bar is not None and (k & 255) == 0:
+                    bar.update(min(256, N - bar.n))
+        else:
+            every = int(spectral_radius_every or 0)
+            while k < N:
+                b = min(N, k + loop.chunk)
+                if every:                  # the steps recording the spectral radius run in Python
+                    b = min(b, -(-k // every) * every)
+                if b > k:
+                    j, pending = loop.prepare(k, b)     # callables of steps k .. j-1; pending: at j
+                    if j > k:
+                        state = None
+                        k = loop.run(k, j)   # == j unless step k needs the Python measurement path
+                    if isinstance(pending, BaseException) and not isinstance(pending, Exception):
+                        raise pending        # KeyboardInterrupt during step k: after the steps before it
+                    if k == j and pending is None:
+                        if bar is not None:
+                            bar.update(k - bar.n)
+                        continue
+                # step k in Python: a projection, a callable that raised (called again, raising as
+                # in the generic loop), or the spectral radius
+                generic_step(k)
+                k += 1
+                if bar is not None:
+                    bar.update(k - bar.n)
+    except _StepFailure as sf:
+        failure = as_run_failure(sf.exc, sf.k, float(t[sf.k] + eta))
+        k = last = sf.k
     except (RunFailure, ShapeError, MeasurementError) as exc:
         failure = as_run_failure(exc, k, float(t[k] + eta))
         last = k
@@ -178,7 +411,12 @@ def run_closed_loop(controller, plant, t_final: float, *, reference=None, distur
             bar.close()
     wall = time.perf_counter() - wall
     sl = slice(0, last + 1)
-    y = outputs(cm, Q[sl], out=A["y"][sl])
+    y = A["y"][sl]
+    if last + 1 >= POST_C_ROWS:           # generated C (sioc.compiled.postprocess)
+        from ..compiled.postprocess import postprocess_rows
+        postprocess_rows(cm, Q[sl], None, t[sl], y=y)
+    else:
+        outputs(cm, Q[sl], out=y)
     yref, sig, err = A["y_ref"][sl], A["sigma"][sl], A["error"][sl]
     try:       # the record of the reference and disturbance (also checked, at the sample times)
         if ref is not None:

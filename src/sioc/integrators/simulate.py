@@ -12,6 +12,13 @@ Run semantics shared with :func:`sioc.experiments.run_closed_loop`:
   preallocated arrays: memory is O(1) per step beyond the stored trajectory.  The whole
   trajectory is allocated before the first step; if it does not fit, an
   :class:`~sioc.errors.OptionsError` naming the size and a shorter run is raised up front.
+* The steps run in C in chunks of :data:`STEP_CHUNK` (``sioc_step_rows`` of ``csrc/loop.c``: the
+  same C step on the same rows as one call per step, so the same trajectory bit for bit;
+  ``chunked=False`` takes one call per step).  The callables (inputs, disturbance, point forces)
+  of a chunk are evaluated before it; a failure is still reported at its exact step.  A
+  KeyboardInterrupt arriving during a chunk's C call keeps the trajectory up to the chunk's
+  first step.  Runs of at least :data:`POST_C_ROWS` samples post-process in generated C
+  (:mod:`sioc.compiled.postprocess`).
 * A step length that the linearized dynamics cannot resolve (``eta * omega_max`` large, see
   :func:`check_step_size`) warns or is refused before any step runs.
 """
@@ -34,11 +41,21 @@ from ..results import Result
 from .symplectic import StepOptions, SymplecticStepper
 
 __all__ = ["simulate", "velocities_from_momenta", "energies", "outputs", "natural_frequency_max",
-           "check_step_size", "ETA_OMEGA_WARN", "ETA_OMEGA_MAX", "CHUNK", "failure_metadata",
+           "check_step_size", "ETA_OMEGA_WARN", "ETA_OMEGA_MAX", "CHUNK", "STEP_CHUNK", "POST_C_ROWS",
+           "failure_metadata",
            "as_run_failure", "steps_between", "allocate", "finish_run"]
 
 #: rows per post-processing chunk (bounds the temporaries to CHUNK (n+s)^2 doubles)
 CHUNK = 2048
+
+#: steps per call of the C loop of :func:`simulate` (``sioc_step_rows``): the interpreter runs
+#: between chunks only (a KeyboardInterrupt is seen there, i.e. within STEP_CHUNK steps)
+STEP_CHUNK = 512
+
+#: runs with at least this many samples post-process in generated C
+#: (:mod:`sioc.compiled.postprocess`, a second small library compiled once per model); shorter
+#: ones through the CasADi functions (no compilation)
+POST_C_ROWS = 4096
 
 #: eta * omega_max above which :func:`check_step_size` warns (RuntimeWarning) ...
 ETA_OMEGA_WARN = 0.05
@@ -326,7 +343,7 @@ def simulate(cm: CompiledModel, t_final: float, *, options: StepOptions | None =
              inputs: Callable[[float], np.ndarray] | None = None,
              disturbance: Callable[[float], np.ndarray] | None = None,
              progress: bool = False, raise_on_failure: bool = False,
-             check_eta: bool = True) -> Result:
+             check_eta: bool = True, chunked: bool = True) -> Result:
     """Simulate the model with the symplectic scheme from ``t0`` to ``t_final``.
 
     Parameters
@@ -351,6 +368,11 @@ def simulate(cm: CompiledModel, t_final: float, *, options: StepOptions | None =
         instead of returning the failed Result.
     check_eta : bool
         Check eta against the model's highest natural frequency (:func:`check_step_size`).
+    chunked : bool
+        Run the steps in chunks of :data:`STEP_CHUNK` inside C (``sioc_step_rows``,
+        ``csrc/loop.c``); False: one C call per step from Python (the reference path; the same
+        trajectory bit for bit).  Models with dropped redundant constraint rows always take
+        the per-step path (their rank is checked in Python every RANK_CHECK_EVERY steps).
 
     Returns
     -------
@@ -400,33 +422,80 @@ def simulate(cm: CompiledModel, t_final: float, *, options: StepOptions | None =
     if progress:
         from tqdm import tqdm
         bar = tqdm(total=N, desc=f"simulate {cm.model.name}", unit="step", mininterval=0.5)
+    nf = sz.nf
+
+    def prepare(k: int, fx_row) -> None:
+        """The Python side of step k: u_{k+1} = inputs(t_k) into U[k + 1], sigma into S[k + 1],
+        the point forces at the midpoint into ``fx_row`` (all checked)."""
+        tk = t[k]
+        if m and inputs is not None:
+            try:
+                uk = np.asarray(inputs(tk), dtype=float)
+            except (TypeError, ValueError) as exc:
+                raise RunInputError(f"inputs(t) at t = {tk:.6g} s did not return numbers: {exc}",
+                                    source="inputs", step=k, time=tk + eta) from exc
+            if uk.shape != (m,) or not np.all(np.isfinite(uk)):
+                raise RunInputError(f"inputs(t) at t = {tk:.6g} s must return {m} finite numbers, got "
+                                    f"shape {uk.shape}" + ("" if uk.shape != (m,) else " with non-finite entries"),
+                                    source="inputs", step=k, time=tk + eta)
+            U[k + 1] = uk
+        if d and disturbance is not None:
+            S[k + 1] = disturbance_value(disturbance, tk + eta / 2, d, owner="simulate", step=k)
+        if nf:
+            fx_row[:] = cm.point_force_values(tk + eta / 2)
+
+    def one_step(k: int) -> None:
+        """Step k through the per-step path (SymplecticStepper._raw on rows k -> k + 1)."""
+        prepare(k, stepper._fext[:3 * nf])
+        stepper._u[:m] = U[k + 1]
+        stepper._sig[:d] = S[k + 1]
+        phi[k + 1] = stepper._raw(t[k], k, row=k)
+        its[k + 1] = stepper.iterations
+
+    # The steps run in C in chunks of STEP_CHUNK (csrc/loop.c, sioc_step_rows: the same C step
+    # on the same rows, so the same trajectory as one call per step).  The callables of a chunk
+    # are evaluated first; the first that raises ends the chunk there: the steps before it run
+    # in C, then that step runs through the per-step path (which calls it again and raises as
+    # before); a KeyboardInterrupt there is re-raised after the steps before it.  Models whose
+    # redundant constraint rows were dropped check the rank every RANK_CHECK_EVERY steps in
+    # Python and take the per-step path throughout.
+    rows = None if (cm.dropped_rows or not chunked) else stepper.bind_rows(t, U, S, phi, its, STEP_CHUNK)
     wall = time.perf_counter()
     failure = interrupt = None
     k = 0
     try:
-        for k in range(N):
-            tk = t[k]
-            if m and inputs is not None:
+        if rows is None:
+            for k in range(N):
+                one_step(k)
+                if bar is not None and (k & 255) == 0:
+                    bar.update(min(256, N - bar.n))
+        else:
+            FX = rows.FX
+            while k < N:
+                b = min(N, k + STEP_CHUNK)
+                j, pending = k, None
                 try:
-                    uk = np.asarray(inputs(tk), dtype=float)
-                except (TypeError, ValueError) as exc:
-                    raise RunInputError(f"inputs(t) at t = {tk:.6g} s did not return numbers: {exc}",
-                                        source="inputs", step=k, time=tk + eta) from exc
-                if uk.shape != (m,) or not np.all(np.isfinite(uk)):
-                    raise RunInputError(f"inputs(t) at t = {tk:.6g} s must return {m} finite numbers, got "
-                                        f"shape {uk.shape}" + ("" if uk.shape != (m,) else " with non-finite entries"),
-                                        source="inputs", step=k, time=tk + eta)
-                U[k + 1] = uk
-                stepper._u[:m] = uk
-            if d and disturbance is not None:
-                S[k + 1] = disturbance_value(disturbance, tk + eta / 2, d, owner="simulate", step=k)
-                stepper._sig[:d] = S[k + 1]
-            if sz.nf:
-                stepper._fext[:3 * sz.nf] = cm.point_force_values(tk + eta / 2)
-            phi[k + 1] = stepper._raw(tk, k, row=k)
-            its[k + 1] = stepper.iterations
-            if bar is not None and (k & 255) == 0:
-                bar.update(min(256, N - bar.n))
+                    while j < b:
+                        prepare(j, FX[j - k])
+                        j += 1
+                except BaseException as exc:      # noqa: B036 - re-raised or re-run below
+                    pending = exc
+                if j > k:
+                    st, done = rows.call(k, j - k)
+                    if st != 0:                   # step k + done failed: report it as _raw does
+                        k += done
+                        np.copyto(stepper._info, rows.info)
+                        stepper._checked(st, t[k], k, row=k)
+                k = j
+                if pending is not None:
+                    if isinstance(pending, KeyboardInterrupt):
+                        raise pending
+                    if not isinstance(pending, Exception):
+                        raise pending
+                    one_step(k)                  # raises like the per-step driver
+                    k += 1
+                if bar is not None:
+                    bar.update(k - bar.n)
     except (RunFailure, ShapeError, MeasurementError) as exc:
         failure = as_run_failure(exc, k, float(t[k] + eta))
     except KeyboardInterrupt as exc:
@@ -437,11 +506,16 @@ def simulate(cm: CompiledModel, t_final: float, *, options: StepOptions | None =
     wall = time.perf_counter() - wall
     last = N if (failure is None and interrupt is None) else k  # index of the last valid sample
     sl = slice(0, last + 1)
-    qd = velocities_from_momenta(cm, Q[sl], P[sl], t[sl], out=A["qdot"][sl])
-    T, V = energies(cm, Q[sl], qd, out=(A["kinetic"][sl], A["potential"][sl]))
+    qd, T, V, y = A["qdot"][sl], A["kinetic"][sl], A["potential"][sl], A["y"][sl]
+    if last + 1 >= POST_C_ROWS:          # generated C (compiled once per model), see postprocess
+        from ..compiled.postprocess import postprocess_rows
+        postprocess_rows(cm, Q[sl], P[sl], t[sl], qdot=qd, kinetic=T, potential=V, y=y)
+    else:
+        velocities_from_momenta(cm, Q[sl], P[sl], t[sl], out=qd)
+        energies(cm, Q[sl], qd, out=(T, V))
+        outputs(cm, Q[sl], out=y)
     E = A["energy"][sl]
     np.add(T, V, out=E)
-    y = outputs(cm, Q[sl], out=A["y"][sl])
     status = (Status.COMPLETED if failure is None and interrupt is None
               else Status.FAILED if failure is not None else Status.INTERRUPTED)
     meta = {"model": cm.model.name, "sizes": vars(sz) if hasattr(sz, "__dict__") else str(sz),

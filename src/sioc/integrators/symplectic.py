@@ -216,15 +216,33 @@ class SymplecticStepper:
         self._traj = (Q, P, L)
         self._rows = self._hot.on_rows({1: Q, 2: P, 3: L}, {12: Q, 13: L, 14: P})
 
+    def bind_rows(self, t: np.ndarray, U: np.ndarray, S: np.ndarray, phi: np.ndarray,
+                  its: np.ndarray, chunk: int):
+        """A :class:`sioc.compiled.binder.StepRows` on the arrays of :meth:`bind_trajectory` and
+        the run's t (N+1,), U (N+1, m), S (N+1, d), phi (N+1,), iterations (N+1,) int32, with
+        a point-force buffer of ``chunk`` rows (``.FX``, (chunk, 3 nf)) that the driver fills
+        per chunk.  The same C step as :meth:`_raw`, ``nsteps`` times in one call."""
+        Q, P, L = self._traj
+        o = self.options
+        FX = np.zeros((chunk, 3 * self.sizes.nf))
+        rows = self.lib.step_rows_call(self._ws, Q, P, L, t, U, S, FX, phi, its, eta=o.eta,
+                                       eps=o.eps, max_iter=o.max_iter)
+        rows.FX = FX
+        return rows
+
     def _raw(self, t: float, k: int, row: int | None = None):
         """Call the C step and check the status.  With ``row=None`` it works on the stepper's
         own buffers; with ``row=k`` on rows k -> k + 1 of the arrays given to
         :meth:`bind_trajectory`."""
+        st = self._hot(t) if row is None else self._rows.call(t, row)
+        return self._checked(st, t, k, row)
+
+    def _checked(self, st: int, t: float, k: int, row: int | None = None) -> float:
+        """The end of :meth:`_raw` for the C status ``st`` of a step from t_k = ``t`` whose info
+        is in ``self._info`` (also used by the chunked loops of :func:`sioc.simulate` and
+        :func:`sioc.experiments.run_closed_loop` for the step they stopped at): the counters,
+        the typed error of a failing step, the periodic rank check; returns max |Phi(q_{k+1})|."""
         o = self.options
-        if row is None:
-            st = self._hot(t)
-        else:
-            st = self._rows.call(t, row)
         self.iterations = int(self._info[0])
         self.status = StepStatus(st)
         if st == StepStatus.SINGULAR:   # a rank change of Phi_q names the joints (ConstraintRankError)

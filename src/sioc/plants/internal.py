@@ -84,5 +84,10 @@ class InternalPlant:
             self.phi_max = res.phi_max
         self.iterations = its
         self.k += 1
+        return self.measured_state()
+
+    def measured_state(self) -> PlantState:
+        """The current state as :meth:`advance` returns it: t (s), copies of q, p and
+        qdot (n,) from the momentum (:func:`sioc.integrators.simulate.velocities_from_momenta`)."""
         qd = velocities_from_momenta(self.model, self.q[None], self.p[None], self.t)[0]
         return PlantState(self.t, self.q.copy(), qd, self.p.copy())

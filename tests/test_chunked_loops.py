@@ -1,0 +1,263 @@
+"""The chunked C loops of issue 11 give the per-step paths' results exactly.
+
+* ``simulate``: steps in chunks of ``sioc_step_rows`` (csrc/loop.c) against one C call per
+  step (``chunked=False``): bit-identical trajectories, the same failures at the same step.
+* ``run_closed_loop``: SymplecticIOC + InternalPlant in chunks of ``sioc_ioc_loop_rows`` against
+  the generic protocol loop (``chunked=False``): bit-identical records (except the timing
+  ``cpu_s``), the same failures; the steps that need Python inside a chunked run (projection,
+  spectral radius, a raising callable) and the pairs it does not support.
+* ``SymplecticIOC.step``: the C-checked hot path against the full measurement path.
+* post-processing in generated C (``sioc.compiled.postprocess``) against the CasADi / LAPACK
+  functions of ``sioc.integrators.simulate``.
+"""
+import numpy as np
+import pytest
+
+from sioc.compiled import compile_model, consistent_initial_state
+from sioc.compiled.postprocess import postprocess_rows
+from sioc.controllers.ioc import IOCOptions, SymplecticIOC
+from sioc.controllers.references import Circle
+from sioc.errors import ConvergenceError, MeasurementError, RunFailure
+from sioc.experiments.closed_loop import compiled_pairing, run_closed_loop
+from sioc.experiments.serial import paper_disturbance
+from sioc.integrators import StepOptions, simulate, velocities_from_momenta
+from sioc.integrators import simulate as simulate_module
+from sioc.integrators.simulate import energies, outputs
+from sioc.interfaces import PlantState
+from sioc.plants import InternalPlant
+from sioc.robots import serial_arm
+from sioc.testing import all_joints_model
+
+TRAJECTORY = ("t", "q", "p", "lam", "u", "sigma", "iterations", "phi_max")
+RECORD = ("t", "q", "p", "y", "y_ref", "error", "u", "sigma", "iterations", "pivots", "phi_max",
+          "spectral_radius", "bound_violations", "relaxations")
+
+
+@pytest.fixture(scope="module")
+def all_joints():
+    """Point forces (a function of t), a rheonomic constraint, quaternions, disturbance."""
+    return compile_model(all_joints_model("all_joints_loops"))
+
+
+def _same(a, b, names):
+    for k in names:
+        x, y = getattr(a, k), getattr(b, k)
+        assert x.shape == y.shape and np.array_equal(x, y, equal_nan=True), k
+
+
+def _inputs(t):
+    return np.array([3.0 * np.sin(5 * t), -2.0 + np.cos(3 * t)])
+
+
+# ------------------------------------------------------------------ simulate
+@pytest.mark.parametrize("chunk", [7, 512])
+def test_simulate_chunks_give_the_per_step_trajectory(arm, monkeypatch, chunk):
+    monkeypatch.setattr(simulate_module, "STEP_CHUNK", chunk)
+    kw = dict(inputs=_inputs, disturbance=paper_disturbance)
+    a = simulate(arm, 0.3, **kw)
+    b = simulate(arm, 0.3, chunked=False, **kw)
+    assert a.status == b.status == "completed" and len(a.t) == 151
+    _same(a, b, TRAJECTORY + ("qdot", "energy", "y"))
+
+
+def test_simulate_chunks_with_point_forces_and_rheonomic_constraint(all_joints, monkeypatch):
+    monkeypatch.setattr(simulate_module, "STEP_CHUNK", 16)
+    u = lambda t: np.array([0.1 * np.sin(t), 0.2, -0.05])          # noqa: E731
+    sig = lambda t: np.array([0.3 * np.cos(2 * t)])                  # noqa: E731
+    opts = StepOptions(eta=0.005, eps=1e-10)
+    a = simulate(all_joints, 0.2, options=opts, inputs=u, disturbance=sig)
+    b = simulate(all_joints, 0.2, options=opts, inputs=u, disturbance=sig, chunked=False)
+    assert a.status == "completed" and all_joints.sizes.nf == 1
+    _same(a, b, TRAJECTORY)
+
+
+@pytest.mark.parametrize("case", ["newton_cap", "disturbance_nan", "inputs_raise"])
+def test_simulate_chunk_failures_are_the_per_step_failures(arm, monkeypatch, case):
+    """The failing step inside a chunk (not its first) is reported with the same type, step,
+    message, residual and partial trajectory."""
+    monkeypatch.setattr(simulate_module, "STEP_CHUNK", 10)
+    kw = {"newton_cap": dict(options=StepOptions(eta=0.002, eps=1e-9, max_iter=3)),
+          "disturbance_nan": dict(disturbance=lambda t: np.array([np.nan if t > 0.0305 else 0.0, 0.0])),
+          "inputs_raise": dict(inputs=lambda t: np.zeros(2) if t < 0.0295 else np.zeros(3))}[case]
+    a = simulate(arm, 0.1, **kw)
+    b = simulate(arm, 0.1, chunked=False, **kw)
+    assert a.status == b.status == "failed"
+    assert a.message == b.message and a.metadata["failure"] == b.metadata["failure"]
+    assert a.metadata["failure"]["step"] in (13, 15)        # inside the second chunk
+    _same(a, b, TRAJECTORY + ("qdot", "energy"))
+
+
+def test_simulate_interrupt_inside_a_chunk_keeps_the_steps_before(arm, monkeypatch):
+    monkeypatch.setattr(simulate_module, "STEP_CHUNK", 64)
+
+    def inputs(t):
+        if t > 0.0299:
+            raise KeyboardInterrupt
+        return np.ones(2)
+    with pytest.raises(KeyboardInterrupt) as info:
+        simulate(arm, 0.2, inputs=inputs)
+    res = info.value.result
+    ref = simulate(arm, 0.03, inputs=lambda t: np.ones(2), chunked=False)
+    assert res.status == "interrupted" and len(res.t) == 16
+    _same(res, ref, TRAJECTORY)
+
+
+# ------------------------------------------------------------------ post-processing in C
+@pytest.mark.parametrize("model", ["arm", "all_joints"])
+def test_post_processing_in_c_matches_casadi(request, model):
+    cm = request.getfixturevalue(model)
+    st = consistent_initial_state(cm, t0=0.3) if model == "all_joints" else consistent_initial_state(cm)
+    res = simulate(cm, st.t + 0.25, initial_state=st, options=StepOptions(eta=0.005, eps=1e-10),
+                   inputs=(lambda t: np.full(cm.sizes.m, 0.5)), chunked=False)
+    N = len(res.t)
+    qd, T, V, y = np.full((N, cm.sizes.n), np.nan), np.full(N, np.nan), np.full(N, np.nan), \
+        np.full((N, cm.sizes.r), np.nan)
+    bad = postprocess_rows(cm, res.q, res.p, res.t, qdot=qd, kinetic=T, potential=V, y=y)
+    ref_qd = velocities_from_momenta(cm, res.q, res.p, res.t)
+    ref_T, ref_V = energies(cm, res.q, ref_qd)
+    ref_y = outputs(cm, res.q)
+    assert bad == 0
+    scale = max(1.0, np.abs(ref_qd).max())
+    assert np.abs(qd - ref_qd).max() <= 1e-12 * scale
+    assert np.abs(T - ref_T).max() <= 1e-12 * max(1.0, np.abs(ref_T).max())
+    assert np.abs(V - ref_V).max() <= 1e-12 * max(1.0, np.abs(ref_V).max())
+    assert np.abs(y - ref_y).max() <= 1e-13 * max(1.0, np.abs(ref_y).max())
+    # the momenta are the model's: M qdot + Phi_q' mu = p with Phi_q qdot = -Phi_t
+    k = N // 2
+    G = np.array(cm.constraint_jacobian(res.q[k], res.t[k])).reshape(-1, cm.sizes.n)
+    Pt = np.array(cm.constraint_time_derivatives(res.q[k], res.t[k])[0]).ravel()
+    assert np.abs(G @ qd[k] + Pt).max() <= 1e-10 * scale
+
+
+def test_long_simulate_post_processes_in_c(arm, monkeypatch):
+    """Runs of POST_C_ROWS samples or more use the C post-processing, shorter ones CasADi."""
+    monkeypatch.setattr(simulate_module, "POST_C_ROWS", 50)
+    a = simulate(arm, 0.2, inputs=_inputs)
+    monkeypatch.setattr(simulate_module, "POST_C_ROWS", 10 ** 9)
+    b = simulate(arm, 0.2, inputs=_inputs)
+    _same(a, b, TRAJECTORY)
+    for k in ("qdot", "kinetic", "potential", "energy", "y"):
+        x, y = getattr(a, k), getattr(b, k)
+        assert np.abs(x - y).max() <= 1e-12 * max(1.0, np.abs(y).max()), k
+
+
+# ------------------------------------------------------------------ closed loop
+def _pair(cm, plant_cm=None, ioc=None, plant=None):
+    opts = dict(Q_hat=1e12, R_hat=1.0, u_min=-50, u_max=50)
+    opts.update(ioc or {})
+    c = SymplecticIOC(cm, Circle(), IOCOptions(**opts), disturbance=paper_disturbance)
+    pk = dict(disturbance=paper_disturbance)
+    pk.update(plant or {})
+    sub = pk.pop("substeps", 1)
+    eps = pk.pop("eps", 1e-10)
+    max_iter = pk.pop("max_iter", 50)
+    p = InternalPlant(plant_cm or cm, StepOptions(eta=0.002, eps=eps, max_iter=max_iter), substeps=sub, **pk)
+    return c, p
+
+
+def _both(cm, t_final, plant_cm=None, ioc=None, plant=None, **kw):
+    c1, p1 = _pair(cm, plant_cm, ioc, plant)
+    c2, p2 = _pair(cm, plant_cm, ioc, plant)
+    assert compiled_pairing(c1, p1) is None
+    a = run_closed_loop(c1, p1, t_final, **kw)
+    b = run_closed_loop(c2, p2, t_final, chunked=False, **kw)
+    return a, b, (c1, p1), (c2, p2)
+
+
+def test_chunked_closed_loop_gives_the_generic_records(arm):
+    """0.8 s: the start-up under saturation and the tracking, four chunks of LOOP_CHUNK steps."""
+    a, b, (c1, p1), (c2, p2) = _both(arm, 0.8)
+    assert a.status == b.status == "completed" and a.metadata["bound_violations"] == 0
+    _same(a, b, RECORD)
+    assert np.all(np.isfinite(a.cpu_s[1:])) and np.all(a.cpu_s[1:] > 0)
+    # the objects end in the same state (a run can be continued either way)
+    assert c1.k == c2.k == 400 and c1.stats == c2.stats
+    for x in ("_lk", "_u", "_yref", "_q1", "_p1", "_sig"):
+        assert np.array_equal(getattr(c1, x), getattr(c2, x)), x
+    assert p1.t == p2.t and p1.k == p2.k and p1.phi_max == p2.phi_max
+    for x in ("q", "p", "lam"):
+        assert np.array_equal(getattr(p1, x), getattr(p2, x)), x
+
+
+def test_chunked_closed_loop_velocity_term_substeps_and_plant_model(arm):
+    heavy = compile_model(serial_arm(mass=2.4))
+    a, b, *_ = _both(arm, 0.6, plant_cm=heavy, ioc=dict(Qv_hat=1e3), plant=dict(substeps=2))
+    assert a.status == b.status == "completed"
+    _same(a, b, RECORD)
+
+
+def test_steps_needing_python_inside_a_chunked_run(arm):
+    """Every measurement projected (project_tol = 0) and the spectral radius every 25 steps:
+    those steps run the generic code between chunks."""
+    a, b, *_ = _both(arm, 0.2, ioc=dict(project_tol=0.0), spectral_radius_every=25)
+    assert a.status == "completed"
+    _same(a, b, RECORD)
+    assert np.isfinite(a.spectral_radius[1::25]).all()
+
+
+@pytest.mark.parametrize("case", ["ioc_newton_cap", "plant_newton_cap", "plant_disturbance",
+                                  "ioc_disturbance"])
+def test_chunked_closed_loop_failures_are_the_generic_failures(arm, case):
+    nan_late = lambda t: np.array([np.nan if t > 0.3 else np.sin(t), 0.0])     # noqa: E731
+    kw = {"ioc_newton_cap": dict(ioc=dict(max_iter=2, eps=1e-12)),
+          "plant_newton_cap": dict(plant=dict(max_iter=2, eps=1e-14)),
+          "plant_disturbance": dict(plant=dict(disturbance=nan_late)),
+          "ioc_disturbance": dict()}[case]
+    if case == "ioc_disturbance":
+        c1, p1 = _pair(arm); c2, p2 = _pair(arm)
+        c1.disturbance = c2.disturbance = nan_late
+        a = run_closed_loop(c1, p1, 0.6)
+        b = run_closed_loop(c2, p2, 0.6, chunked=False)
+    else:
+        a, b, *_ = _both(arm, 0.6, **kw)
+    assert a.status == b.status == "failed", (a.message, b.message)
+    assert a.message == b.message and a.metadata["failure"] == b.metadata["failure"]
+    _same(a, b, RECORD)
+    with pytest.raises(RunFailure) as info:
+        c, p = _pair(arm, **{k: v for k, v in kw.items()})
+        if case == "ioc_disturbance":
+            c.disturbance = nan_late
+        run_closed_loop(c, p, 0.6, raise_on_failure=True)
+    assert info.value.step == a.metadata["failure"]["step"]
+
+
+def test_pairs_the_chunked_loop_does_not_support_use_the_generic_loop(arm):
+    c, p = _pair(arm, ioc=dict(S_hat=1e-3))
+    assert "S_hat" in compiled_pairing(c, p)
+    c, p = _pair(arm, ioc=dict(soft_start=0.5, Qd_hat=None))
+    assert "Qd_hat" in compiled_pairing(c, p)
+
+    class Sub(SymplecticIOC):
+        pass
+    assert "Sub" in compiled_pairing(Sub(arm, Circle(), IOCOptions()), p)
+    # and the robust options give the same run with chunked on or off (both generic)
+    c1, p1 = _pair(arm, ioc=dict(Qd_hat=None, soft_start=0.2))
+    c2, p2 = _pair(arm, ioc=dict(Qd_hat=None, soft_start=0.2))
+    _same(run_closed_loop(c1, p1, 0.1), run_closed_loop(c2, p2, 0.1, chunked=False), RECORD)
+
+
+# ------------------------------------------------------------------ IOC step() hot path
+def test_ioc_step_hot_path_equals_the_full_measurement_path(arm):
+    """step() on float64 (n,) measurements checks them in C; the full path (_slow_step) gives
+    the same u, prediction and counters, also for an off-manifold measurement (projected) and
+    a measurement without momentum."""
+    res = run_closed_loop(*_pair(arm), 0.1, chunked=False)
+    c1, _ = _pair(arm); c2, _ = _pair(arm)
+    st0 = consistent_initial_state(arm)
+    c1.reset(st0); c2.reset(st0)
+    for k in range(0, 50, 7):
+        q = res.q[k].copy()
+        if k == 21:
+            q[0] += 1e-5                   # off the manifold: projected
+        s = PlantState(res.t[k], q, np.zeros(arm.sizes.n), res.p[k].copy())
+        u1, u2 = c1.step(res.t[k], s), c2._slow_step(res.t[k], s)
+        assert np.array_equal(u1, u2) and c1.stats == c2.stats
+        for a, b in zip(c1.prediction, c2.prediction):
+            assert np.array_equal(a, b)
+    assert c1.projections == c2.projections == 1
+    with pytest.raises(MeasurementError, match="q"):
+        q = res.q[3].copy(); q[2] = np.nan
+        c1.step(res.t[3], PlantState(res.t[3], q, np.zeros(arm.sizes.n), res.p[3]))
+    with pytest.raises(ConvergenceError):       # the C status still raises the typed error
+        c1._hot = lambda t: 1
+        c1.step(res.t[4], PlantState(res.t[4], res.q[4], np.zeros(arm.sizes.n), res.p[4]))
