@@ -127,6 +127,7 @@ def main(argv=None):
     c0 = time.perf_counter()
     postprocess_rows(cm, q, p, t, qdot=qd, kinetic=T, potential=V, y=y)
     out["post_c_us_per_row"] = 1e6 * (time.perf_counter() - c0) / M
+    out["post_c_dense_fallback_rows"] = post_library(cm).fallbacks
     Mc = min(M, 4000)
     c0 = time.perf_counter()
     qd2 = sim_mod.velocities_from_momenta(cm, q[:Mc], p[:Mc], t[:Mc])
@@ -189,7 +190,8 @@ def main(argv=None):
           f"ratio {out['simulate_total_us'] / b:.3f}   target <= 1.2")
     print(f"  simulate per-step path (chunked=False) loop  {out['simulate_per_step_path_loop_us']:7.2f} us   "
           f"ratio {out['simulate_per_step_path_loop_us'] / b:.3f}")
-    print(f"  post-processing per row: C {out['post_c_us_per_row']:.3f} us, CasADi {out['post_casadi_us_per_row']:.2f} us")
+    print(f"  post-processing per row: C {out['post_c_us_per_row']:.3f} us "
+          f"({out['post_c_dense_fallback_rows']} of {M} rows by the dense LU), CasADi {out['post_casadi_us_per_row']:.2f} us")
     ic = out["ioc_c_step_us"]
     print(f"  IOC C step (sioc_ioc_step)                   {ic:7.2f} us")
     print(f"  IOC step() via Python                        {out['ioc_step_python_us']:7.2f} us   "

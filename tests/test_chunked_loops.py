@@ -159,8 +159,9 @@ def _both(cm, t_final, plant_cm=None, ioc=None, plant=None, **kw):
     c1, p1 = _pair(cm, plant_cm, ioc, plant)
     c2, p2 = _pair(cm, plant_cm, ioc, plant)
     assert compiled_pairing(c1, p1) is None
-    a = run_closed_loop(c1, p1, t_final, **kw)
-    b = run_closed_loop(c2, p2, t_final, chunked=False, **kw)
+    a = run_closed_loop(c1, p1, t_final, chunked=True, **kw)
+    b = run_closed_loop(c2, p2, t_final, **kw)
+    assert a.metadata["loop"] == "chunked" and b.metadata["loop"] == "generic"
     return a, b, (c1, p1), (c2, p2)
 
 
@@ -206,8 +207,8 @@ def test_chunked_closed_loop_failures_are_the_generic_failures(arm, case):
     if case == "ioc_disturbance":
         c1, p1 = _pair(arm); c2, p2 = _pair(arm)
         c1.disturbance = c2.disturbance = nan_late
-        a = run_closed_loop(c1, p1, 0.6)
-        b = run_closed_loop(c2, p2, 0.6, chunked=False)
+        a = run_closed_loop(c1, p1, 0.6, chunked=True)
+        b = run_closed_loop(c2, p2, 0.6)
     else:
         a, b, *_ = _both(arm, 0.6, **kw)
     assert a.status == b.status == "failed", (a.message, b.message)
@@ -217,7 +218,7 @@ def test_chunked_closed_loop_failures_are_the_generic_failures(arm, case):
         c, p = _pair(arm, **{k: v for k, v in kw.items()})
         if case == "ioc_disturbance":
             c.disturbance = nan_late
-        run_closed_loop(c, p, 0.6, raise_on_failure=True)
+        run_closed_loop(c, p, 0.6, raise_on_failure=True, chunked=True)
     assert info.value.step == a.metadata["failure"]["step"]
 
 
@@ -233,7 +234,9 @@ def test_pairs_the_chunked_loop_does_not_support_use_the_generic_loop(arm):
     # and the robust options give the same run with chunked on or off (both generic)
     c1, p1 = _pair(arm, ioc=dict(Qd_hat=None, soft_start=0.2))
     c2, p2 = _pair(arm, ioc=dict(Qd_hat=None, soft_start=0.2))
-    _same(run_closed_loop(c1, p1, 0.1), run_closed_loop(c2, p2, 0.1, chunked=False), RECORD)
+    a = run_closed_loop(c1, p1, 0.1, chunked=True)
+    assert a.metadata["loop"] == "generic"
+    _same(a, run_closed_loop(c2, p2, 0.1), RECORD)
 
 
 # ------------------------------------------------------------------ IOC step() hot path
@@ -241,7 +244,7 @@ def test_ioc_step_hot_path_equals_the_full_measurement_path(arm):
     """step() on float64 (n,) measurements checks them in C; the full path (_slow_step) gives
     the same u, prediction and counters, also for an off-manifold measurement (projected) and
     a measurement without momentum."""
-    res = run_closed_loop(*_pair(arm), 0.1, chunked=False)
+    res = run_closed_loop(*_pair(arm), 0.1)
     c1, _ = _pair(arm); c2, _ = _pair(arm)
     st0 = consistent_initial_state(arm)
     c1.reset(st0); c2.reset(st0)

@@ -41,6 +41,7 @@ from ..errors import CompilationError, ShapeError
 
 __all__ = ["vec", "mat", "ivec", "HotCall", "ModelLibrary", "LCPLibrary", "RpropLibrary",
            "GeneratedFunction", "check_buffer", "StepRows", "LoopArgs", "IOCLoop", "PostLibrary",
+           "IOCArgs", "StructCall",
            "LOOP_PYTHON", "LOOP_BAD_U", "WHO"]
 
 #: status of a chunked loop: the step must be taken by the Python driver (csrc/loop.c)
@@ -230,6 +231,29 @@ class StepRows:
         return int(st), int(self._done[0])
 
 
+class IOCArgs(ctypes.Structure):
+    """Mirror of ``sioc_ioc_args`` in csrc/loop.c (pointers, then doubles, then ints)."""
+
+    _fields_ = ([(nm, _vp) for nm in ("ws", "qk", "pk", "lamk", "yref", "sigma", "fext", "Q", "R",
+                                      "umin", "umax", "q1", "lam1", "p1", "u", "info", "Qv", "yref_k")]
+                + [(nm, _d) for nm in ("tk", "eta", "eps", "project_tol")]
+                + [(nm, _i) for nm in ("maxit", "want_phi")])
+
+
+class StructCall:
+    """``sioc_ioc_checked_step_args`` on an :class:`IOCArgs` filled once: ``call(t)`` sets t_k
+    and passes one pointer (a ctypes call with 24 arguments costs about a microsecond more)."""
+
+    __slots__ = ("func", "args", "_ref", "_keep")
+
+    def __init__(self, func, args: "IOCArgs", keep):
+        self.func, self.args, self._ref, self._keep = func, args, ctypes.byref(args), keep
+
+    def __call__(self, t: float) -> int:
+        self.args.tk = t
+        return self.func(self._ref)
+
+
 class LoopArgs(ctypes.Structure):
     """Mirror of ``sioc_loop`` in csrc/loop.c (pointers, then doubles, then ints)."""
 
@@ -403,8 +427,6 @@ class ModelLibrary:
         self._ioc_raw = _typed(lib, "sioc_ioc_step", [_vp, _vp, _vp, _vp, _d, _d] + [_vp] * 7
                                + [_d, _i, _i] + [_vp] * 7)
         self._phi_raw = _typed(lib, "sioc_phi_max", [_vp, _vp, _d], _d)
-        self._ioc_checked_raw = _typed(lib, "sioc_ioc_checked_step", [_vp, _vp, _vp, _vp, _d, _d]
-                                       + [_vp] * 7 + [_d, _i, _i] + [_vp] * 7 + [_d])
 
     # ------------------------------------------------------------------ workspaces
     def workspace(self) -> np.ndarray:
@@ -569,16 +591,25 @@ class ModelLibrary:
         return StepRows(self, ws, Q, P, L, t, U, S, FX, phi, its, eta=eta, eps=eps,
                         max_iter=max_iter, want_phi=want_phi)
 
-    def ioc_checked_step_call(self, ioc_hot: HotCall, project_tol: float) -> HotCall:
-        """``sioc_ioc_checked_step`` (csrc/loop.c) on the buffers of the ``sioc_ioc_step`` call
-        ``ioc_hot`` (from :meth:`ioc_step_call`, already checked): the measurement checks of the
-        IOC (finite q_k, p_k; max |Phi| <= project_tol) in C, then the step; returns
-        :data:`LOOP_PYTHON` when the Python side must take the measurement."""
+    def ioc_checked_step_call(self, ioc_hot: HotCall, project_tol: float) -> "StructCall":
+        """``sioc_ioc_checked_step`` (csrc/loop.c, through its struct form) on the buffers of the
+        ``sioc_ioc_step`` call ``ioc_hot`` (from :meth:`ioc_step_call`, already checked): the
+        measurement checks of the IOC (finite q_k, p_k, y~, sigma; max |Phi| <= project_tol) in
+        C, then the step; returns :data:`LOOP_PYTHON` when the Python side must take the step."""
         if ioc_hot.func is not self._ioc_raw:
             raise ShapeError("ioc_checked_step_call needs a call built by ioc_step_call")
-        hot = HotCall(self._ioc_checked_raw, list(ioc_hot.args) + [float(project_tol)], time_index=4)
-        hot._keep = ioc_hot._keep
-        return hot
+        a = ioc_hot.args
+        s = IOCArgs()
+        for i, nm in enumerate(("ws", "qk", "pk", "lamk")):
+            setattr(s, nm, a[i])
+        for i, nm in enumerate(("yref", "sigma", "fext", "Q", "R", "umin", "umax"), start=6):
+            setattr(s, nm, a[i])
+        for i, nm in enumerate(("q1", "lam1", "p1", "u", "info", "Qv", "yref_k"), start=16):
+            setattr(s, nm, a[i])
+        s.eta, s.eps, s.maxit, s.want_phi = a[5], a[13], a[14], a[15]
+        s.project_tol = float(project_tol)
+        f = _typed(self.lib, "sioc_ioc_checked_step_args", [ctypes.POINTER(IOCArgs)])
+        return StructCall(f, s, ioc_hot._keep)
 
     def input_rate_call(self, ws, Su_prev: np.ndarray):
         """``f()`` copying ``Su_prev`` (m,) = S u_prev of the input-rate term into workspace ``ws``

@@ -41,7 +41,7 @@ from ..compiled.binder import LOOP_PYTHON
 from ..compiled.functions import CompiledModel, compile_model
 from ..compiled.initial_state import (MAX_PROJECTION, InitialState, project_measurement,
                                       project_velocities)
-from ..errors import ConvergenceError, LCPError, MeasurementError, OptionsError
+from ..errors import ConvergenceError, LCPError, MeasurementError, OptionsError, ShapeError
 from ..integrators.simulate import velocities_from_momenta
 from ..integrators.symplectic import STATUS_MESSAGES, StepStatus, validate_step_settings
 from ..interfaces import StepStats, disturbance_value
@@ -492,7 +492,10 @@ class SymplecticIOC:
         # term, soft start); _hot_plain (sioc_ioc_step alone) serves the full path
         self._hot = self.lib.ioc_checked_step_call(self._hot_plain, float(o.project_tol))
         self._fast_measure = not self._endpoint_term and not o.soft_start > 0
-        self._nshape = (sz.n,)
+        self._nshape, self._dshape = (sz.n,), (sz.d,)
+        ref = self._ref_internal
+        self._ref_eval = (ref._eval if isinstance(ref, Reference) and type(ref).__call__ is Reference.__call__
+                          else None)
         self._phi_max = self.lib.phi_max_call(self._ws)   # f(q, t), q checked by the caller
         self.k = 0
         self.iterations = 0
@@ -647,7 +650,7 @@ class SymplecticIOC:
                 # the velocity term reads the previous reference: restore it for the full path
                 saved = (self._yref_time, self._yref.copy()) if self._velocity_term else None
                 try:
-                    self._prepare(t)
+                    self._prepare(t, checked_in_c=True)
                     st = self._hot(t)
                 except Exception:        # noqa: BLE001 - the full path below raises it in order
                     st = LOOP_PYTHON
@@ -668,10 +671,12 @@ class SymplecticIOC:
         self._prepare(t)
         return self._finish(self._hot_plain(t), t)
 
-    def _prepare(self, t: float) -> None:
+    def _prepare(self, t: float, checked_in_c: bool = False) -> None:
         """The Python side of the step from t_k = ``t``: the reference rows y~(t_k + eta) (and
         the effective y~_k of the velocity terms), sigma and the point forces of the internal
-        model at the midpoint, the input-rate term; into the buffers of the C call."""
+        model at the midpoint, the input-rate term; into the buffers of the C call.
+        ``checked_in_c``: the finiteness of sigma is left to ``sioc_ioc_checked_step`` (a
+        non-finite one sends the step to the full path, which raises the typed error)."""
         sz, o = self.sizes, self.options
         eta = o.eta
         if self._velocity_term:
@@ -679,13 +684,26 @@ class SymplecticIOC:
             yk = self._yref.copy() if self._yref_time == t else self._target(t)
             np.copyto(self._yref, self._target(t + eta))
             np.copyto(self._yref_k, self._velocity_target(t, self._yref, yk))
+        elif checked_in_c and self._ref_eval is not None:
+            # Reference.__call__ without its checks: the length here, a non-number raises, and the
+            # finiteness is checked in C (sioc_ioc_checked_step); the full path raises the typed error
+            y = self._ref_eval(float(t + eta))
+            if len(y) != sz.r:
+                raise ShapeError("reference shape")
+            self._yref[:] = y
         else:
             np.copyto(self._yref, self._target(t + eta))
         self._yref_time = t + eta
         if sz.d:
             if o.disturbance_known and self.disturbance is not None:
-                self._sig[:sz.d] = disturbance_value(self.disturbance, t + eta / 2, sz.d,
-                                                     owner="IOC internal model", step=self.k)
+                if checked_in_c:
+                    sig = np.asarray(self.disturbance(t + eta / 2), dtype=float)
+                    if sig.shape != self._dshape:
+                        raise ShapeError("disturbance shape")      # the full path names it
+                    self._sig[:sz.d] = sig
+                else:
+                    self._sig[:sz.d] = disturbance_value(self.disturbance, t + eta / 2, sz.d,
+                                                         owner="IOC internal model", step=self.k)
             else:
                 self._sig[:sz.d] = 0.0
         if sz.nf:

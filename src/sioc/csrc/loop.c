@@ -55,9 +55,9 @@ int sioc_step_rows(void* wsp, double* Q, double* P, double* L, const double* t,
 }
 
 /* sioc_ioc_step on a measurement already in qk, pk, with the checks of
- * SymplecticIOC._measured done in C: SIOC_LOOP_PYTHON (nothing computed) when q_k or p_k
- * has a non-finite entry or max |Phi(q_k, t_k)| > project_tol (the Python controller then
- * projects or raises the MeasurementError), else the status of sioc_ioc_step.  Same
+ * SymplecticIOC._measured done in C: SIOC_LOOP_PYTHON (nothing computed) when q_k, p_k, y~ or
+ * sigma has a non-finite entry or max |Phi(q_k, t_k)| > project_tol (the Python controller
+ * then projects or raises the typed error), else the status of sioc_ioc_step.  Same
  * arguments as sioc_ioc_step plus project_tol. */
 int sioc_ioc_checked_step(void* wsp, const double* qk, const double* pk, const double* lamk,
                           double tk, double eta, const double* yref, const double* sigma,
@@ -67,10 +67,30 @@ int sioc_ioc_checked_step(void* wsp, const double* qk, const double* pk, const d
                           double* info, const double* Qv, const double* yref_k,
                           double project_tol) {
   sioc_ws* ws = (sioc_ws*)wsp;
-  if (!all_finite(qk, SIOC_N) || !all_finite(pk, SIOC_N)) return SIOC_LOOP_PYTHON;
+  if (!all_finite(qk, SIOC_N) || !all_finite(pk, SIOC_N) || !all_finite(yref, SIOC_R) ||
+      !all_finite(sigma, SIOC_D))
+    return SIOC_LOOP_PYTHON;
   if (eval_phi_max(ws, qk, tk) > project_tol) return SIOC_LOOP_PYTHON;
   return sioc_ioc_step(wsp, qk, pk, lamk, tk, eta, yref, sigma, fext, Q, R, umin, umax, eps,
                        maxit, want_phi, q1, lam1, p1, u, info, Qv, yref_k);
+}
+
+/* The arguments of sioc_ioc_checked_step in one struct (pointers, then doubles, then ints;
+ * mirrored by sioc.compiled.binder.IOCArgs): one ctypes argument instead of 24. */
+typedef struct {
+  void* ws;
+  const double *qk, *pk, *lamk, *yref, *sigma, *fext, *Q, *R, *umin, *umax;
+  double *q1, *lam1, *p1, *u, *info;
+  const double *Qv, *yref_k;
+  double tk, eta, eps, project_tol;
+  int maxit, want_phi;
+} sioc_ioc_args;
+
+int sioc_ioc_checked_step_args(const sioc_ioc_args* a) {
+  return sioc_ioc_checked_step(a->ws, a->qk, a->pk, a->lamk, a->tk, a->eta, a->yref, a->sigma,
+                               a->fext, a->Q, a->R, a->umin, a->umax, a->eps, a->maxit,
+                               a->want_phi, a->q1, a->lam1, a->p1, a->u, a->info, a->Qv,
+                               a->yref_k, a->project_tol);
 }
 
 /* One plant step of any model library: its sioc_step (same signature). */

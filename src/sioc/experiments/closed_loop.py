@@ -17,7 +17,7 @@ controller's and the plant's own buffers and workspaces and the objects' state i
 The records are those of the generic loop bit for bit (tests/test_chunked_loops.py) except
 ``cpu_s`` (the controller's time measured in C); a step the C loop cannot take like the generic
 loop - a measurement to project, a callable that raises, a spectral-radius sample - runs through
-the generic code between chunks.  ``chunked=False`` forces the generic loop.
+the generic code between chunks.  The chunked loop is opt-in (``chunked=True``).
 """
 from __future__ import annotations
 
@@ -245,7 +245,7 @@ def run_closed_loop(controller, plant, t_final: float, *, reference=None, distur
                     desc: str | None = None, metadata: dict | None = None,
                     raise_on_failure: bool = False, check_eta: bool = True,
                     error_threshold: float | None = None, error_after: float = 0.0,
-                    chunked: bool = True) -> Result:
+                    chunked: bool = False) -> Result:
     """Run ``controller`` against ``plant`` from the plant's initial state to ``t_final``.
 
     Parameters
@@ -279,11 +279,13 @@ def run_closed_loop(controller, plant, t_final: float, *, reference=None, distur
         with status ``degraded`` and a message naming the row, the time and the value
         (``metadata["degraded"]`` holds them).  None (default): no criterion.
     chunked : bool
-        Run a :class:`~sioc.controllers.ioc.SymplecticIOC` on an
-        :class:`~sioc.plants.InternalPlant` in chunks of C steps (``sioc_ioc_loop_rows`` of
-        ``csrc/loop.c``) when the pair supports it (see :func:`compiled_pairing`): the same
-        results as the generic loop, which False forces.  ``cpu_s`` is then the controller's
-        time measured in C.
+        Opt in to the chunked C loop: a :class:`~sioc.controllers.ioc.SymplecticIOC` on an
+        :class:`~sioc.plants.InternalPlant` runs in chunks of C steps (``sioc_ioc_loop_rows`` of
+        ``csrc/loop.c``) when the pair supports it (:func:`compiled_pairing`; otherwise the
+        generic loop runs), with the generic loop's results.  ``cpu_s`` is then the
+        controller's time measured in C, not the Python ``step()`` call the generic loop times
+        (so do not compare it with other controllers' ``cpu_s``); ``metadata["loop"]`` says
+        which loop ran (``"chunked"`` or ``"generic"``).  Default False.
 
     Returns
     -------
@@ -455,7 +457,7 @@ def run_closed_loop(controller, plant, t_final: float, *, reference=None, distur
                        f"{absd[j, i]:.3e} at t = {t[j]:.6g} s")
     meta = {"model": cm.model.name, "controller": controller.name, "plant": plant.name, "eta": eta,
             "t_final": float(t_final), "steps": last, "status": status, "message": message, "wall_time_s": wall,
-            "bound_violations": int(viol[sl].sum())}
+            "bound_violations": int(viol[sl].sum()), "loop": "generic" if loop is None else "chunked"}
     if failure is not None:
         meta["failure"] = failure_metadata(failure)
     if degraded is not None:
