@@ -23,6 +23,7 @@ Run: ``PYTHONPATH=src .venv/bin/python benchmarks/bench_loop.py [--steps N] [--r
 from __future__ import annotations
 
 import argparse
+import importlib
 import json
 import time
 
@@ -61,7 +62,7 @@ def main(argv=None):
     from sioc.experiments.closed_loop import run_closed_loop
     from sioc.experiments.serial import paper_disturbance
     from sioc.integrators import StepOptions, SymplecticStepper, simulate
-    from sioc.integrators import simulate as sim_mod
+    sim_mod = importlib.import_module("sioc.integrators.simulate")
     from sioc.interfaces import PlantState
     from sioc.plants import InternalPlant
     from sioc.robots import serial_arm

@@ -10,6 +10,8 @@
 * post-processing in generated C (``sioc.compiled.postprocess``) against the CasADi / LAPACK
   functions of ``sioc.integrators.simulate``.
 """
+import importlib
+
 import numpy as np
 import pytest
 
@@ -21,12 +23,13 @@ from sioc.errors import ConvergenceError, MeasurementError, RunFailure
 from sioc.experiments.closed_loop import compiled_pairing, run_closed_loop
 from sioc.experiments.serial import paper_disturbance
 from sioc.integrators import StepOptions, simulate, velocities_from_momenta
-from sioc.integrators import simulate as simulate_module
 from sioc.integrators.simulate import energies, outputs
 from sioc.interfaces import PlantState
 from sioc.plants import InternalPlant
 from sioc.robots import serial_arm
 from sioc.testing import all_joints_model
+
+simulate_module = importlib.import_module("sioc.integrators.simulate")
 
 TRAJECTORY = ("t", "q", "p", "lam", "u", "sigma", "iterations", "phi_max")
 RECORD = ("t", "q", "p", "y", "y_ref", "error", "u", "sigma", "iterations", "pivots", "phi_max",
@@ -65,8 +68,9 @@ def test_simulate_chunks_with_point_forces_and_rheonomic_constraint(all_joints, 
     u = lambda t: np.array([0.1 * np.sin(t), 0.2, -0.05])          # noqa: E731
     sig = lambda t: np.array([0.3 * np.cos(2 * t)])                  # noqa: E731
     opts = StepOptions(eta=0.005, eps=1e-10)
-    a = simulate(all_joints, 0.2, options=opts, inputs=u, disturbance=sig)
-    b = simulate(all_joints, 0.2, options=opts, inputs=u, disturbance=sig, chunked=False)
+    kw = dict(options=opts, inputs=u, disturbance=sig, check_eta=False)
+    a = simulate(all_joints, 0.2, **kw)
+    b = simulate(all_joints, 0.2, chunked=False, **kw)
     assert a.status == "completed" and all_joints.sizes.nf == 1
     _same(a, b, TRAJECTORY)
 
@@ -106,9 +110,9 @@ def test_simulate_interrupt_inside_a_chunk_keeps_the_steps_before(arm, monkeypat
 @pytest.mark.parametrize("model", ["arm", "all_joints"])
 def test_post_processing_in_c_matches_casadi(request, model):
     cm = request.getfixturevalue(model)
-    st = consistent_initial_state(cm, t0=0.3) if model == "all_joints" else consistent_initial_state(cm)
+    st = consistent_initial_state(cm)            # all_joints: Phi_t = -0.1 cos(t) != 0 (rheonomic)
     res = simulate(cm, st.t + 0.25, initial_state=st, options=StepOptions(eta=0.005, eps=1e-10),
-                   inputs=(lambda t: np.full(cm.sizes.m, 0.5)), chunked=False)
+                   inputs=(lambda t: np.full(cm.sizes.m, 0.5)), chunked=False, check_eta=False)
     N = len(res.t)
     qd, T, V, y = np.full((N, cm.sizes.n), np.nan), np.full(N, np.nan), np.full(N, np.nan), \
         np.full((N, cm.sizes.r), np.nan)

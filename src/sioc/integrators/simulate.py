@@ -481,11 +481,11 @@ def simulate(cm: CompiledModel, t_final: float, *, options: StepOptions | None =
                 except BaseException as exc:      # noqa: B036 - re-raised or re-run below
                     pending = exc
                 if j > k:
-                    st, done = rows.call(k, j - k)
-                    if st != 0:                   # step k + done failed: report it as _raw does
+                    code, done = rows.call(k, j - k)
+                    if code != 0:                 # step k + done failed: report it as _raw does
                         k += done
                         np.copyto(stepper._info, rows.info)
-                        stepper._checked(st, t[k], k, row=k)
+                        stepper._checked(code, t[k], k, row=k)
                 k = j
                 if pending is not None:
                     if isinstance(pending, KeyboardInterrupt):
