@@ -200,17 +200,24 @@ def test_steps_needing_python_inside_a_chunked_run(arm):
     assert np.isfinite(a.spectral_radius[1::25]).all()
 
 
+NAN_LATE = lambda t: np.array([np.nan if t > 0.3 else np.sin(t), 0.0])     # noqa: E731
+KICK = lambda t: np.array([1e6 if t > 0.3 else np.sin(t), 0.0])            # noqa: E731
+
+
 @pytest.mark.parametrize("case", ["ioc_newton_cap", "plant_newton_cap", "plant_disturbance",
-                                  "ioc_disturbance"])
+                                  "ioc_disturbance", "plant_kick", "ioc_kick"])
 def test_chunked_closed_loop_failures_are_the_generic_failures(arm, case):
-    nan_late = lambda t: np.array([np.nan if t > 0.3 else np.sin(t), 0.0])     # noqa: E731
+    """At step 0 (the C step of a chunk's first row) and at step 150 (inside the first chunk: a
+    callable raising, a 1e6 N m disturbance that Newton cannot absorb in 4 iterations)."""
     kw = {"ioc_newton_cap": dict(ioc=dict(max_iter=2, eps=1e-12)),
           "plant_newton_cap": dict(plant=dict(max_iter=2, eps=1e-14)),
-          "plant_disturbance": dict(plant=dict(disturbance=nan_late)),
-          "ioc_disturbance": dict()}[case]
-    if case == "ioc_disturbance":
-        c1, p1 = _pair(arm); c2, p2 = _pair(arm)
-        c1.disturbance = c2.disturbance = nan_late
+          "plant_disturbance": dict(plant=dict(disturbance=NAN_LATE)),
+          "ioc_disturbance": dict(), "ioc_kick": dict(ioc=dict(max_iter=4)),
+          "plant_kick": dict(plant=dict(disturbance=KICK, max_iter=4))}[case]
+    bad = {"ioc_disturbance": NAN_LATE, "ioc_kick": KICK}.get(case)
+    if bad is not None:
+        c1, p1 = _pair(arm, **kw); c2, p2 = _pair(arm, **kw)
+        c1.disturbance = c2.disturbance = bad
         a = run_closed_loop(c1, p1, 0.6, chunked=True)
         b = run_closed_loop(c2, p2, 0.6)
     else:
@@ -218,12 +225,14 @@ def test_chunked_closed_loop_failures_are_the_generic_failures(arm, case):
     assert a.status == b.status == "failed", (a.message, b.message)
     assert a.message == b.message and a.metadata["failure"] == b.metadata["failure"]
     _same(a, b, RECORD)
+    assert a.metadata["failure"]["step"] == (0 if "newton_cap" in case else 150)
     with pytest.raises(RunFailure) as info:
-        c, p = _pair(arm, **{k: v for k, v in kw.items()})
-        if case == "ioc_disturbance":
-            c.disturbance = nan_late
+        c, p = _pair(arm, **kw)
+        if bad is not None:
+            c.disturbance = bad
         run_closed_loop(c, p, 0.6, raise_on_failure=True, chunked=True)
-    assert info.value.step == a.metadata["failure"]["step"]
+    assert info.value.step == a.metadata["failure"]["step"] and type(info.value).__name__ == \
+        a.metadata["failure"]["type"]
 
 
 def test_pairs_the_chunked_loop_does_not_support_use_the_generic_loop(arm):
