@@ -163,16 +163,19 @@ def main(argv=None):
     out["ioc_step_python_us"] = float(np.median(py_times) / 1e3)
 
     # ---- closed loop per step: generic against chunked
-    gen, chk, gen_tot, chk_tot = [], [], [], []
+    gen, chk, gen_tot, chk_tot, gen_cpu, chk_cpu = [], [], [], [], [], []
     Ncl = int(round(args.loop_seconds / eta))
     for _ in range(max(1, args.repeats // 2 + 1)):
-        for chunked, acc, tot in ((False, gen, gen_tot), (True, chk, chk_tot)):
+        for chunked, acc, tot, cpu in ((False, gen, gen_tot, gen_cpu), (True, chk, chk_tot, chk_cpu)):
             c, pl = pair()
             c0 = time.perf_counter()
             r = run_closed_loop(c, pl, args.loop_seconds, chunked=chunked)
             tot.append((time.perf_counter() - c0) / Ncl)
             acc.append(r.metadata["wall_time_s"] / Ncl)
-            assert r.status == "completed"
+            cpu.append(float(np.mean(r.cpu_s[1:])))
+            assert r.status == "completed" and r.metadata["loop"] == ("chunked" if chunked else "generic")
+    out["closed_loop_generic_controller_mean_us"] = 1e6 * float(np.median(gen_cpu))
+    out["closed_loop_chunked_controller_mean_us"] = 1e6 * float(np.median(chk_cpu))
     out["closed_loop_generic_us"] = 1e6 * float(np.median(gen))
     out["closed_loop_chunked_us"] = 1e6 * float(np.median(chk))
     out["closed_loop_generic_total_us"] = 1e6 * float(np.median(gen_tot))
@@ -197,12 +200,14 @@ def main(argv=None):
     print(f"  IOC C step (sioc_ioc_step)                   {ic:7.2f} us")
     print(f"  IOC step() via Python                        {out['ioc_step_python_us']:7.2f} us   "
           f"ratio {out['ioc_step_python_us'] / ic:.3f}   target <= 1.5")
-    cs = ic + b
-    print(f"  closed loop per step, generic loop           {out['closed_loop_generic_us']:7.2f} us   "
-          f"(whole call {out['closed_loop_generic_total_us']:.2f} us)   ratio to IOC C + plant C step "
-          f"{out['closed_loop_generic_us'] / cs:.3f}")
-    print(f"  closed loop per step, chunked C loop         {out['closed_loop_chunked_us']:7.2f} us   "
-          f"(whole call {out['closed_loop_chunked_total_us']:.2f} us)   ratio {out['closed_loop_chunked_us'] / cs:.3f}")
+    print(f"  closed loop ({args.loop_seconds:g} s from rest, start-up included) per step:")
+    print(f"    generic loop   {out['closed_loop_generic_us']:8.2f} us (whole call {out['closed_loop_generic_total_us']:.2f} us);"
+          f" controller step() mean {out['closed_loop_generic_controller_mean_us']:.2f} us")
+    print(f"    chunked C loop {out['closed_loop_chunked_us']:8.2f} us (whole call {out['closed_loop_chunked_total_us']:.2f} us);"
+          f" controller C time mean {out['closed_loop_chunked_controller_mean_us']:.2f} us")
+    print(f"    ratio generic / chunked {out['closed_loop_generic_us'] / out['closed_loop_chunked_us']:.2f}; chunked per step"
+          f" / (its C controller mean + bare C step) "
+          f"{out['closed_loop_chunked_us'] / (out['closed_loop_chunked_controller_mean_us'] + b):.3f}")
     print(f"  load average after {out['load_after']}")
     if args.json:
         with open(args.json, "w") as fh:

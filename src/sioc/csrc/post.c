@@ -76,7 +76,7 @@ int sioc_post_rows(void* wsp, int N, const double* Q, const double* P, const dou
                    double* QD, double* T, double* V, double* Y, double tau, int* fallbacks) {
   sioc_post_ws* ws = (sioc_post_ws*)wsp;
   const int n = SIOC_N, s = SIOC_S;
-  int singular = 0, fb = 0;
+  int singular = 0, fb = 0, rescale = 1;
   if (!(tau > 0.0)) tau = 1e-8;
   for (long k = 0; k < N; k++) {
     const double* q = Q + k * n;
@@ -89,13 +89,25 @@ int sioc_post_rows(void* wsp, int N, const double* Q, const double* P, const dou
       sioc_post_kkt(arg, res, ws->iw_kkt, ws->w_kkt, 0);
       for (int i = 0; i < n; i++) ws->b[i] = P[k * n + i];
       for (int i = 0; i < s; i++) ws->b[n + i] = -ws->pt[i];
-      sparse_scale(ws->Knz, ws->d, ws->w, 6);
-      for (int j = 0; j < SIOC_NX; j++) ws->dp[j] = ws->d[sioc_perm[j]];
+      /* the equilibration d only enters the pivot test (the factors are those of K itself);
+       * it is computed on the call's first row and again after a row that fell back */
+      if (k == 0 || rescale) {
+        sparse_scale(ws->Knz, ws->d, ws->w, 6);
+        for (int j = 0; j < SIOC_NX; j++) ws->dp[j] = ws->d[sioc_perm[j]];
+        rescale = 0;
+      }
       int bad = 0;
-      if (sparse_factor(ws->Knz, ws->Lx, ws->Ux, ws->w, ws->dp, tau) == 0) {
+      if (sparse_factor(ws->Knz, ws->Lx, ws->Ux, ws->w, ws->dp, tau) != 0) {
+        /* a stale scale may fail the test: rescale on this row and try once more */
+        sparse_scale(ws->Knz, ws->d, ws->w, 6);
+        for (int j = 0; j < SIOC_NX; j++) ws->dp[j] = ws->d[sioc_perm[j]];
+        bad = sparse_factor(ws->Knz, ws->Lx, ws->Ux, ws->w, ws->dp, tau);
+      }
+      if (bad == 0) {
         sparse_solve(ws->Lx, ws->Ux, ws->b, ws->w);
       } else {
         fb++;
+        rescale = 1;
         sparse_to_dense(ws->Knz, ws->K);
         bad = post_lu(ws->K, ws->piv, ws->b, SIOC_NX);
       }
