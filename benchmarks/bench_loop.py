@@ -79,12 +79,13 @@ def main(argv=None):
     # ---- simulate: whole call, loop, per-step path
     runs = []
     for _ in range(args.repeats):
-        c0 = time.perf_counter()
+        c0, p0 = time.perf_counter(), time.process_time()
         res = simulate(cm, N * eta, options=opts, initial_state=st0)
-        total = time.perf_counter() - c0
-        runs.append((res.metadata["wall_time_s"] / N, total / N))
+        total, cpu = time.perf_counter() - c0, time.process_time() - p0
+        runs.append((res.metadata["wall_time_s"] / N, total / N, cpu / N))
     out["simulate_loop_us"] = 1e6 * float(np.median([r[0] for r in runs]))
     out["simulate_total_us"] = 1e6 * float(np.median([r[1] for r in runs]))
+    out["simulate_total_cpu_us"] = 1e6 * float(np.median([r[2] for r in runs]))
     Nps = min(N, 5000)
     per = []
     for _ in range(args.repeats):
@@ -112,22 +113,27 @@ def main(argv=None):
     stepper.bind_trajectory(Q, P, L)
     rows = stepper.bind_rows(res.t.copy(), np.zeros((N + 1, cm.sizes.m)), np.zeros((N + 1, cm.sizes.d)),
                              np.zeros(N + 1), np.zeros(N + 1, dtype=np.int32), sim_mod.STEP_CHUNK)
-    chunk_t = []
+    chunk_t, chunk_cpu = [], []
     for _ in range(args.repeats):
-        c0 = time.perf_counter()
+        c0, p0 = time.perf_counter(), time.process_time()
         for k0 in range(0, N, sim_mod.STEP_CHUNK):
             st, done = rows.call(k0, min(sim_mod.STEP_CHUNK, N - k0))
             assert st == 0
         chunk_t.append((time.perf_counter() - c0) / N)
+        chunk_cpu.append((time.process_time() - p0) / N)
     out["c_chunk_loop_us"] = 1e6 * float(np.median(chunk_t))
+    out["c_chunk_loop_cpu_us"] = 1e6 * float(np.median(chunk_cpu))
 
     # ---- post-processing per row: C against CasADi
     M = min(len(res.t), 20000)
     q, p, t = res.q[:M], res.p[:M], res.t[:M]
     qd, T, V, y = np.empty((M, cm.sizes.n)), np.empty(M), np.empty(M), np.empty((M, cm.sizes.r))
-    c0 = time.perf_counter()
-    postprocess_rows(cm, q, p, t, qdot=qd, kinetic=T, potential=V, y=y)
-    out["post_c_us_per_row"] = 1e6 * (time.perf_counter() - c0) / M
+    best = np.inf
+    for _ in range(args.repeats):
+        c0 = time.perf_counter()
+        postprocess_rows(cm, q, p, t, qdot=qd, kinetic=T, potential=V, y=y)
+        best = min(best, time.perf_counter() - c0)
+    out["post_c_us_per_row"] = 1e6 * best / M
     out["post_c_dense_fallback_rows"] = post_library(cm).fallbacks
     Mc = min(M, 4000)
     c0 = time.perf_counter()
@@ -192,9 +198,12 @@ def main(argv=None):
           f"ratio {out['simulate_loop_us'] / b:.3f}")
     print(f"  simulate, whole call per step ({N} steps) {out['simulate_total_us']:7.2f} us   "
           f"ratio {out['simulate_total_us'] / b:.3f}   target <= 1.2")
+    print(f"  CPU time per step (process_time, less exposed to the shared machine's load): C chunk loop "
+          f"{out['c_chunk_loop_cpu_us']:.2f} us, simulate whole call {out['simulate_total_cpu_us']:.2f} us, "
+          f"ratio {out['simulate_total_cpu_us'] / out['c_chunk_loop_cpu_us']:.3f}")
     print(f"  simulate per-step path (chunked=False) loop  {out['simulate_per_step_path_loop_us']:7.2f} us   "
           f"ratio {out['simulate_per_step_path_loop_us'] / b:.3f}")
-    print(f"  post-processing per row: C {out['post_c_us_per_row']:.3f} us "
+    print(f"  post-processing per row: C {out['post_c_us_per_row']:.3f} us (best of {args.repeats}) "
           f"({out['post_c_dense_fallback_rows']} of {M} rows by the dense LU), CasADi {out['post_casadi_us_per_row']:.2f} us")
     ic = out["ioc_c_step_us"]
     print(f"  IOC C step (sioc_ioc_step)                   {ic:7.2f} us")

@@ -493,6 +493,7 @@ class SymplecticIOC:
         self._hot = self.lib.ioc_checked_step_call(self._hot_plain, float(o.project_tol))
         self._fast_measure = not self._endpoint_term and not o.soft_start > 0
         self._nshape, self._dshape = (sz.n,), (sz.d,)
+        self._sig_d = self._sig[:sz.d]          # view of the d entries of the C buffer
         ref = self._ref_internal
         self._ref_eval = (ref._eval if isinstance(ref, Reference) and type(ref).__call__ is Reference.__call__
                           else None)
@@ -700,7 +701,7 @@ class SymplecticIOC:
                     sig = np.asarray(self.disturbance(t + eta / 2), dtype=float)
                     if sig.shape != self._dshape:
                         raise ShapeError("disturbance shape")      # the full path names it
-                    self._sig[:sz.d] = sig
+                    self._sig_d[:] = sig
                 else:
                     self._sig[:sz.d] = disturbance_value(self.disturbance, t + eta / 2, sz.d,
                                                          owner="IOC internal model", step=self.k)
@@ -720,9 +721,8 @@ class SymplecticIOC:
     def _finish(self, st: int, t: float) -> np.ndarray:
         """Counters, the typed error of a failing C status ``st``, the warm start; returns u."""
         eta = self.options.eta
-        self.iterations = int(self._info[0])
-        self.pivots = int(self._info[3])
-        self.relaxations = int(self._info[5])
+        info = self._info
+        self.iterations, self.pivots, self.relaxations = int(info[0]), int(info[3]), int(info[5])
         k = self.k
         if st != 0:
             status = StepStatus(st)
@@ -738,7 +738,8 @@ class SymplecticIOC:
             raise ConvergenceError(msg, step=k, time=t + eta, residual=float(self._info[1]),
                                    iterations=self.iterations)
         np.copyto(self._lk, self._l1)   # warm start of lambda for the next step
-        self._u_prev = self._u.copy()
+        if self._rate_term:             # u_prev is read by the input-rate term only
+            self._u_prev = self._u.copy()
         self.k += 1
         return self._u.copy()
 

@@ -180,8 +180,7 @@ class _CompiledLoop:
             np.copyto(c._sig, self.CS[i]); np.copyto(c._fext, self.CF[i])
         if completed:
             c.iterations, c.pivots, c.relaxations = int(c._info[0]), int(c._info[3]), int(c._info[5])
-            c.k += completed
-            c._u_prev = c._u.copy()
+            c.k += completed              # (u_prev: only the input-rate term reads it, not supported here)
         # plant: completed steps
         U = self.A["u"]
         if done:
