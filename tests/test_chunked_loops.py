@@ -277,3 +277,20 @@ def test_ioc_step_hot_path_equals_the_full_measurement_path(arm):
     with pytest.raises(ConvergenceError):       # the C status still raises the typed error
         c1._hot = lambda t: 1
         c1.step(res.t[4], PlantState(res.t[4], res.q[4], np.zeros(arm.sizes.n), res.p[4]))
+
+
+def test_ioc_hot_path_calls_an_overridden_reference(arm):
+    """A Reference whose __call__ is overridden is called as such (the hot path evaluates
+    ``_eval`` directly only for Reference.__call__ itself)."""
+    class Shifted(Circle):
+        def __call__(self, t):
+            return super().__call__(t) + 0.01
+
+    c1 = SymplecticIOC(arm, Shifted(), IOCOptions(), disturbance=paper_disturbance)
+    c2 = SymplecticIOC(arm, Shifted(), IOCOptions(), disturbance=paper_disturbance)
+    assert c1._ref_eval is None
+    st0 = consistent_initial_state(arm)
+    c1.reset(st0); c2.reset(st0)
+    s = PlantState(0.0, st0.q, st0.qdot, st0.p)
+    assert np.array_equal(c1.step(0.0, s), c2._slow_step(0.0, s))
+    assert np.array_equal(c1._yref, Shifted()(0.002))
