@@ -12,7 +12,9 @@ for ``--steps`` steps (default 10^6, i.e. 2000 s of simulated time) and prints
   (including the chunked post-processing: velocities from momenta, energies, outputs).
 
 Before the chunked post-processing, 10^6 steps needed about 11 GiB (12 KiB per step of
-(N, n+s, n+s) temporaries) and ended in an untyped error.
+(N, n+s, n+s) temporaries) and ended in an untyped error.  Since issue 11 the steps run in C
+chunks (``sioc_step_rows``) and the post-processing in generated C
+(:mod:`sioc.compiled.postprocess`, no temporaries; through CasADi it took 195 s for 10^6 rows).
 
 Run: ``PYTHONPATH=src .venv/bin/python benchmarks/bench_memory.py [--steps N] [--json FILE]``.
 """
