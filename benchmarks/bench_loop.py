@@ -123,6 +123,23 @@ def main(argv=None):
         chunk_cpu.append((time.process_time() - p0) / N)
     out["c_chunk_loop_us"] = 1e6 * float(np.median(chunk_t))
     out["c_chunk_loop_cpu_us"] = 1e6 * float(np.median(chunk_cpu))
+    # the same two, less exposed to preemption on a loaded machine: the median over chunks of
+    # one chunk's time per step, and the median over many short simulate runs
+    per_chunk = []
+    for _ in range(args.repeats):
+        for k0 in range(0, N - sim_mod.STEP_CHUNK + 1, sim_mod.STEP_CHUNK):
+            c0 = time.perf_counter()
+            rows.call(k0, sim_mod.STEP_CHUNK)
+            per_chunk.append((time.perf_counter() - c0) / sim_mod.STEP_CHUNK)
+    out["c_chunk_loop_median_chunk_us"] = 1e6 * float(np.median(per_chunk))
+    Ns = sim_mod.POST_C_ROWS + 4          # still post-processed in C
+    short = []
+    for _ in range(4 * args.repeats + 1):
+        c0 = time.perf_counter()
+        simulate(cm, Ns * eta, options=opts, initial_state=st0)
+        short.append((time.perf_counter() - c0) / Ns)
+    out["simulate_total_short_runs_median_us"] = 1e6 * float(np.median(short))
+    out["short_run_steps"] = Ns
 
     # ---- post-processing per row: C against CasADi
     M = min(len(res.t), 20000)
@@ -201,6 +218,11 @@ def main(argv=None):
     print(f"  CPU time per step (process_time, less exposed to the shared machine's load): C chunk loop "
           f"{out['c_chunk_loop_cpu_us']:.2f} us, simulate whole call {out['simulate_total_cpu_us']:.2f} us, "
           f"ratio {out['simulate_total_cpu_us'] / out['c_chunk_loop_cpu_us']:.3f}")
+    cm_ = out["c_chunk_loop_median_chunk_us"]
+    print(f"  medians less exposed to preemption: C chunk loop per step (median over chunks) {cm_:.2f} us; "
+          f"simulate whole call per step (median of {4 * args.repeats + 1} runs of {out['short_run_steps']} steps) "
+          f"{out['simulate_total_short_runs_median_us']:.2f} us; ratio {out['simulate_total_short_runs_median_us'] / cm_:.3f}"
+          f", to the bare C step {out['simulate_total_short_runs_median_us'] / b:.3f}")
     print(f"  simulate per-step path (chunked=False) loop  {out['simulate_per_step_path_loop_us']:7.2f} us   "
           f"ratio {out['simulate_per_step_path_loop_us'] / b:.3f}")
     print(f"  post-processing per row: C {out['post_c_us_per_row']:.3f} us (best of {args.repeats}) "
