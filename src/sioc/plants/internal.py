@@ -86,5 +86,10 @@ class InternalPlant:
             self.phi_max = res.phi_max
         self.iterations = its
         self.k += 1
+        return self.measured_state()
+
+    def measured_state(self) -> PlantState:
+        """The current state as :meth:`advance` returns it: t (s), copies of q, p and
+        qdot (n,) from the momentum (:func:`sioc.compiled.state_maps.velocity_from_momentum`)."""
         qd = velocity_from_momentum(self.model, self.q, self.p, self.t, self._maps)
         return PlantState(self.t, self.q.copy(), qd, self.p.copy())
