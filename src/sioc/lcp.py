@@ -19,6 +19,9 @@ ioc_qp_to_lcp
     Build the LCP of eqs. (48)-(50) for an IOC box QP.
 solve_ioc_qp
     Solve an IOC box QP through its LCP.
+solve_qp_rows
+    The IOC QP with general rows besides the box (the joint limits of
+    :mod:`sioc.controllers.limits`), as the controller solves it.
 """
 from __future__ import annotations
 
@@ -32,7 +35,8 @@ import scipy.linalg
 from .compiled.cbuild import build_library, core_source
 from .errors import LCPError, OptionsError, ShapeError
 
-__all__ = ["LCPStatus", "LCPResult", "IOCLCP", "lemke", "ioc_qp_to_lcp", "solve_ioc_qp"]
+__all__ = ["LCPStatus", "LCPResult", "IOCLCP", "QPRowsResult", "lemke", "ioc_qp_to_lcp", "solve_ioc_qp",
+           "solve_qp_rows"]
 
 
 class LCPStatus(enum.Enum):
@@ -405,3 +409,85 @@ def solve_ioc_qp(zeta2, e, Q_hat, R_hat, u_min, u_max, *,
     w = np.concatenate([hi[up] - u[up], u[low] - lo[low]])
     method = ("unconstrained", "lemke", "active-set")[int(info[2])]
     return u, LCPResult(z=z, w=w, pivots=pivots, status=LCPStatus.SOLVED, method=method)
+
+
+@dataclass(frozen=True)
+class QPRowsResult:
+    """Result of :func:`solve_qp_rows`.
+
+    Attributes
+    ----------
+    u : ndarray (m,)          the solution (inputs at an active bound equal it exactly)
+    u_unc : ndarray (m,)      H^-1 g
+    z_box : ndarray (2m,)     multipliers [beta_upper; beta_lower] of the box (0: inactive / infinite)
+    z_rows : ndarray (2p,)    multipliers [gamma_upper; gamma_lower] of the rows G u <= ghi, -G u <= -glo
+    method : str              "unconstrained", "lemke" or "dual-active-set" (verified fallback)
+    pivots : int              Lemke pivots
+    lcp_rows : int            rows of the LCP (finite box bounds + finite, nonzero general rows)
+    relaxed : bool            the rows were incompatible with the box and were relaxed
+    violation : float         largest violation max(G u - ghi, glo - G u, 0) (units of G u)
+    """
+
+    u: np.ndarray
+    u_unc: np.ndarray
+    z_box: np.ndarray
+    z_rows: np.ndarray
+    method: str
+    pivots: int
+    lcp_rows: int
+    relaxed: bool
+    violation: float
+
+
+def solve_qp_rows(H, g, u_min, u_max, G, glo, ghi, *, relax: float = 1e-6,
+                  max_pivots: int = 0) -> QPRowsResult:
+    """min u' H u - 2 g' u  s.t.  u_min <= u <= u_max,  glo <= G u <= ghi, by the C routine the
+    controller uses with joint limits (``sioc_ioc_qp_rows`` in ``sioc/csrc/iocqp.c``: Lemke on
+    the LCP over every finite row, an exact re-solve and KKT check, the dual active-set
+    fallback, and the relaxed rows when they are incompatible with the box; see there and
+    :mod:`sioc.controllers.limits`).
+
+    Parameters
+    ----------
+    H : array_like (m, m)      symmetric positive definite
+    g : array_like (m,)
+    u_min, u_max : array_like (m,)   box, +-inf allowed, u_min <= u_max
+    G : array_like (p, m)      general rows
+    glo, ghi : array_like (p,) their bounds (+-inf allowed; glo > ghi is an infeasible pair)
+    relax : float              relative weight of relaxed rows, in (0, 1]
+
+    Raises
+    ------
+    ShapeError, OptionsError   bad shapes or values (OptionsError when H is not positive definite)
+    LCPError                   no method produced a verified answer
+    """
+    H = _as_matrix("H", H)
+    m = H.shape[0]
+    if H.shape != (m, m):
+        raise ShapeError(f"H must be square, got {H.shape}")
+    g = _as_vector("g", g, m)
+    lo, hi = _as_bounds(u_min, u_max, m)
+    G = _floats("G", G)
+    if G.ndim != 2 or G.shape[1] != m or not np.all(np.isfinite(G)):
+        raise ShapeError(f"G must be a finite (p, {m}) matrix, got shape {G.shape}")
+    p = G.shape[0]
+    glo, ghi = _floats("glo", glo).reshape(-1), _floats("ghi", ghi).reshape(-1)
+    if glo.shape != (p,) or ghi.shape != (p,) or np.any(np.isnan(glo)) or np.any(np.isnan(ghi)):
+        raise ShapeError(f"glo, ghi must be ({p},) without NaN, got {glo.shape}, {ghi.shape}")
+    if np.any(glo == np.inf) or np.any(ghi == -np.inf):
+        raise OptionsError("glo = +inf or ghi = -inf: a row no u can satisfy")
+    if isinstance(relax, bool) or not isinstance(relax, (int, float)) or not 0 < relax <= 1:
+        raise OptionsError(f"relax must be in (0, 1], got {relax!r}")
+    st, u, u_unc, z, info = _library().ioc_qp_rows(H, g, lo, hi, G, glo, ghi, float(relax),
+                                                   _pivot_cap(max_pivots))
+    if st == 7:
+        raise OptionsError("H is not (numerically) positive definite")
+    if st == 8:  # pragma: no cover - inputs were validated above
+        raise ShapeError("sioc_ioc_qp_rows rejected its input")
+    if st != 0:
+        raise LCPError(f"QP with general rows not solved: Lemke (return code {int(info[3])}) and the dual "
+                       "active-set fallback both failed the KKT check", status=LCPStatus.NUMERICAL_FAILURE.name)
+    method = ("unconstrained", "lemke", "dual-active-set")[int(info[2])]
+    return QPRowsResult(u=u, u_unc=u_unc, z_box=z[:2 * m].copy(), z_rows=z[2 * m:].copy(), method=method,
+                        pivots=int(info[0]), lcp_rows=int(info[1]), relaxed=bool(info[5]),
+                        violation=float(info[6]))

@@ -244,8 +244,11 @@ class ModelLibrary:
                       mat(r1, r1), mat(m1, m1), vec(m1), vec(m1)]
         self._psi = _typed(lib, "sioc_ioc_psi", ioc_common + [vec(nx), vec(m1), mat(r1, r1), vec(r1)])
         self._debug = _typed(lib, "sioc_ioc_debug", ioc_common + [
-            mat(r1, r1), vec(r1), mat(m1, m1), vec(m1), vec(m1), vec(2 * m1), vec(m1),
-            mat(r1, m1), vec(r1), vec(r1), vec(nx), vec(5)])
+            mat(r1, r1), vec(r1), mat(m1, m1), vec(m1), vec(m1), vec(2 * m1 + 2 * r1), vec(m1),
+            mat(r1, m1), vec(r1), vec(r1), vec(nx), vec(8), vec(r1)])
+        self._set_limits = _typed(lib, "sioc_set_state_limits", [W, _i, vec(r1), vec(r1), _d])
+        self._set_limits_raw = _typed(lib, "sioc_set_state_limits", [_vp, _i, _vp, _vp, _d])
+        self._output_raw = _typed(lib, "sioc_eval_output", [_vp, _vp, _vp, _vp])
         self.noop = _typed(lib, "sioc_noop", [])
         # sparse Newton solve (csrc/sparse.c; tables from sioc.compiled.sparse)
         sz = np.zeros(3, dtype=np.intc)
@@ -382,18 +385,70 @@ class ModelLibrary:
         return int(st), xo, uo[:self._dims["m"]]
 
     def ioc_debug(self, ws, qk, pk, x, tk, eta, yref, sigma, fext, Q, R, lo, hi, Qv, yref_k):
-        """One IOC iteration from x exposing its QP: dict of H, g, u_unc, z, u, zeta2, e, vd,
-        x_new, qpinfo and the status (see ``sioc_ioc_debug`` in core.c)."""
+        """One IOC iteration from x exposing its QP: dict of H, g, u_unc, z (2m,), z_rows
+        (2r,: the multipliers of the joint-limit rows, see ``sioc_set_state_limits``), u,
+        zeta1, zeta2, e, vd, x_new, qpinfo (8,) and the status (see ``sioc_ioc_debug`` in
+        core.c)."""
         dm = self._dims
         m, r, m1, r1 = dm["m"], dm["r"], dm["m1"], max(1, dm["r"])
         H = np.zeros((m1, m1), order="F"); g = np.zeros(m1); uu = np.zeros(m1)
-        z = np.zeros(2 * m1); u = np.zeros(m1); Z = np.zeros((r1, m1), order="F")
-        e = np.zeros(r1); vd = np.zeros(r1); xn = np.zeros(self.nx); info = np.zeros(5)
+        z = np.zeros(2 * m1 + 2 * r1); u = np.zeros(m1); Z = np.zeros((r1, m1), order="F")
+        e = np.zeros(r1); vd = np.zeros(r1); xn = np.zeros(self.nx); info = np.zeros(8)
+        z1 = np.zeros(r1)
         st = _call(self._debug, ws, qk, pk, _v(x), float(tk), float(eta), yref, sigma, fext, Q, R, lo,
-                         hi, Qv, yref_k, H, g, uu, z, u, Z, e, vd, xn, info)
+                         hi, Qv, yref_k, H, g, uu, z, u, Z, e, vd, xn, info, z1)
         return dict(status=int(st), H=H[:m, :m].copy(), g=g[:m].copy(), u_unc=uu[:m].copy(),
-                    z=np.concatenate([z[:m], z[m:2 * m]]), u=u[:m].copy(), zeta2=Z[:r, :m].copy(),
+                    z=np.concatenate([z[:m], z[m:2 * m]]), z_rows=z[2 * m:2 * m + 2 * r].copy(),
+                    u=u[:m].copy(), zeta1=z1[:r].copy(), zeta2=Z[:r, :m].copy(),
                     e=e[:r].copy(), vd=vd[:r].copy(), x_new=xn, qpinfo=info)
+
+    def set_state_limits(self, ws, lo, hi, relax: float) -> None:
+        """Joint limits lo <= theta(q_{k+1}) <= hi (nl,) on the last nl output rows of
+        workspace ``ws`` (``sioc_set_state_limits``; nl = 0 switches them off)."""
+        r1 = max(1, self._dims["r"])
+        lo, hi = np.asarray(lo, float).ravel(), np.asarray(hi, float).ravel()
+        nl = lo.size
+        if hi.size != nl or nl > self._dims["r"]:
+            raise ShapeError(f"{self.name}: joint limits need lo, hi of one size <= r = {self._dims['r']}, "
+                             f"got {lo.size} and {hi.size}")
+        lb, hb = np.zeros(r1), np.zeros(r1)
+        lb[:nl], hb[:nl] = lo, hi
+        if _call(self._set_limits, ws, int(nl), lb, hb, float(relax)) != 0:
+            raise ShapeError(f"{self.name}: sioc_set_state_limits rejected nl = {nl}, relax = {relax!r} "
+                             "(NaN bounds or relax not in (0, inf))")
+
+    def state_limits_call(self, ws, lo: np.ndarray, hi: np.ndarray, relax: float):
+        """``f()`` copying the joint limits ``lo``, ``hi`` (nl,) into workspace ``ws``
+        (``sioc_set_state_limits``, buffers resolved once and kept alive by ``f``); f returns
+        0, or -1 if the C side rejected them (NaN)."""
+        check_buffer(ws, self.workspace_words, "workspace")
+        nl = lo.size if isinstance(lo, np.ndarray) else -1
+        for a, nm in ((lo, "lo"), (hi, "hi")):
+            if not (isinstance(a, np.ndarray) and a.dtype == np.float64 and a.ndim == 1
+                    and a.flags.c_contiguous and a.size == nl and 0 < nl <= self._dims["r"]):
+                raise ShapeError(f"joint limit {nm} must be a contiguous float64 vector of 1..r entries, "
+                                 f"the same for lo and hi")
+        f, w, pl, ph = self._set_limits_raw, ws.ctypes.data, lo.ctypes.data, hi.ctypes.data
+
+        def set_state_limits(_f=f, _w=w, _n=int(nl), _l=pl, _h=ph, _r=float(relax),
+                             _keep=(ws, lo, hi)) -> int:
+            return _f(_w, _n, _l, _h, _r)
+        return set_state_limits
+
+    def output_call(self, ws, q: np.ndarray, y: np.ndarray, Yq: np.ndarray):
+        """``f()`` evaluating y(q) (r,) and dy/dq (r, n, column-major) into the given buffers
+        (``sioc_eval_output``, addresses resolved once, buffers kept alive by ``f``)."""
+        dm = self._dims
+        r1 = max(1, dm["r"])
+        check_buffer(ws, self.workspace_words, "workspace")
+        check_buffer(q, dm["n"], "q"); check_buffer(y, r1, "y"); check_buffer(Yq, r1 * dm["n"], "Yq")
+        if Yq.ndim != 2 or not Yq.flags.f_contiguous:
+            raise ShapeError("Yq must be a column-major (r, n) matrix")
+        f, a = self._output_raw, (ws.ctypes.data, q.ctypes.data, y.ctypes.data, Yq.ctypes.data)
+
+        def eval_output(_f=f, _a=a, _keep=(ws, q, y, Yq)) -> int:
+            return _f(*_a)
+        return eval_output
 
     # ------------------------------------------------------------------ hot calls
     def step_call(self, ws, qk, pk, lamk, u, sigma, fext, q1, lam1, p1, info, *, eta, eps,
@@ -486,6 +541,10 @@ class LCPLibrary:
         F2 = np.ctypeslib.ndpointer(dtype=np.float64, ndim=2, flags="F_CONTIGUOUS")
         self._lemke = _typed(lib, "sioc_lemke", [_i, F2, V, V, V, _i, V, IV, IV])
         self._qp = _typed(lib, "sioc_ioc_qp", [_i, F2, V, V, V, _i, V, V, V, V, V, IV])
+        self.qp_rows_work_size = _typed(lib, "sioc_ioc_qp_rows_work_size", [_i, _i])
+        self.qp_rows_iwork_size = _typed(lib, "sioc_ioc_qp_rows_iwork_size", [_i, _i])
+        self._qp_rows = _typed(lib, "sioc_ioc_qp_rows", [_i, F2, V, V, V, _i, F2, _i, V, V, _d, _i,
+                                                         V, V, V, V, V, IV])
 
     def lemke(self, M: np.ndarray, q: np.ndarray, max_pivots: int = 0):
         """(return code, z, w, pivots) of ``sioc_lemke`` on M (n, n), q (n,)."""
@@ -513,6 +572,27 @@ class LCPLibrary:
         work = np.zeros(max(1, self.qp_work_size(m)))
         iwork = np.zeros(max(1, self.qp_iwork_size(m)), dtype=np.intc)
         st = _call(self._qp, m, Hf, _v(g), _v(lo), _v(hi), int(max_pivots), u, uu, z, info, work, iwork)
+        return int(st), u, uu, z, info
+
+    def ioc_qp_rows(self, H, g, lo, hi, G, glo, ghi, relax: float, max_pivots: int = 0):
+        """(status, u, u_unc, z (2m + 2p,), info (8,)) of ``sioc_ioc_qp_rows`` (csrc/iocqp.c):
+        the QP with the box lo <= u <= hi and the rows glo <= G u <= ghi, G (p, m)."""
+        m = g.shape[0]
+        G = np.asarray(G, dtype=np.float64)
+        p = G.shape[0] if G.ndim == 2 else -1
+        if (H.shape != (m, m) or lo.shape != (m,) or hi.shape != (m,) or G.ndim != 2
+                or G.shape[1] != m or glo.shape != (p,) or ghi.shape != (p,)):
+            raise ShapeError(f"sioc_ioc_qp_rows: inconsistent shapes H {H.shape}, g {g.shape}, u_min "
+                             f"{lo.shape}, u_max {hi.shape}, G {G.shape}, glo {glo.shape}, ghi {ghi.shape}")
+        Hf = np.asfortranarray(H, dtype=np.float64)
+        Gf = np.asfortranarray(G) if p > 0 else np.zeros((1, m), order="F")
+        u, uu, z, info = np.zeros(m), np.zeros(m), np.zeros(2 * m + 2 * max(p, 0)), np.zeros(8)
+        work = np.zeros(max(1, self.qp_rows_work_size(m, max(p, 0))))
+        iwork = np.zeros(max(1, self.qp_rows_iwork_size(m, max(p, 0))), dtype=np.intc)
+        gl = _v(glo) if p > 0 else np.zeros(1)
+        gh = _v(ghi) if p > 0 else np.zeros(1)
+        st = _call(self._qp_rows, m, Hf, _v(g), _v(lo), _v(hi), int(p), Gf, max(1, int(p)), gl, gh,
+                   float(relax), int(max_pivots), u, uu, z, info, work, iwork)
         return int(st), u, uu, z, info
 
 

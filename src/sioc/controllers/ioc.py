@@ -16,6 +16,9 @@ iteration of the symplectic step (section IV): per iteration j the C core
 5. takes u from eq (46) (free inputs re-solved on Lemke's active set, active
    ones exactly at their bound) and x^(j+1) = xi1 - xi2 u (eq 35),
 
+(optionally, beyond the paper: joint position / velocity limits on the next state as
+rows of the same LCP, see :mod:`sioc.controllers.limits` and ``IOCOptions.joint_limits``)
+
 until the test (51) holds; then p_{k+1} follows.  The bounds hold exactly: where
 the LCP marks a bound active, u equals the bound.
 
@@ -27,7 +30,13 @@ each time (down to 1/64); after half the iteration cap u is frozen and plain
 Newton finishes the step (quadratic convergence, dynamically consistent state,
 admissible u; the IOC optimality of that one step is then approximate).  The
 fixed point is unchanged; a convex combination of admissible inputs stays within
-the bounds.  ``relaxations`` counts these events per step (0 on normal steps).
+the bounds.  ``relaxations`` counts these events per step (0 on normal steps).  With joint
+limits the frozen phase keeps the QP's objective (H, g) of its first iteration but
+re-linearizes the limit rows every iteration, so the limits still hold at the converged state;
+from 3/4 of the cap on u itself is frozen (relaxed rows can keep moving u); this second freeze
+is counted in ``relaxations`` too
+(an active limit with an unreachable target - the joint pinned, the output error large - is
+where psi contracts slowly: 0.44 per iteration measured on the arm at 0.3 m error).
 """
 from __future__ import annotations
 
@@ -45,10 +54,11 @@ from ..integrators.simulate import velocities_from_momenta
 from ..integrators.symplectic import STATUS_MESSAGES, StepStatus, validate_step_settings
 from ..interfaces import StepStats, disturbance_value
 from .base import PlantState, as_bounds, as_weight_matrix, check_bounds
+from .limits import ResolvedLimits, StateLimits, as_state_limits, resolve_limits
 from .references import Reference, make_reference
 
 __all__ = ["IOCOptions", "SymplecticIOC", "IOCQPDebug", "output_sensitivity_rank", "with_posture_outputs",
-           "QD_RATIO", "PAPER_METHOD", "ROBUST_METHOD"]
+           "with_joint_outputs", "StateLimits", "QD_RATIO", "PAPER_METHOD", "ROBUST_METHOD"]
 
 
 def output_sensitivity(cm: CompiledModel, q=None, t: float = 0.0) -> np.ndarray:
@@ -108,12 +118,20 @@ def posture_joints(model) -> list[str]:
 def with_posture_outputs(model, joints=None):
     """A new (unfrozen) Model: ``model`` with one :class:`~sioc.model.JointOutput`
     ``posture_<joint>`` (rad or m, zero at q0) appended per joint (default :func:`posture_joints`)."""
-    from ..model import JointOutput
-    from ..model.assembly import _ITEM_LISTS
     joints = posture_joints(model) if joints is None else list(joints)
     if not joints:
         raise OptionsError(f"model {model.name!r}: the posture task needs JointTorque actuators on revolute "
                            "or prismatic joints (none found); pass posture=False")
+    return with_joint_outputs(model, joints, "posture")
+
+
+def with_joint_outputs(model, joints, prefix: str):
+    """A new (unfrozen) Model named ``<model>_<prefix>``: ``model`` with one
+    :class:`~sioc.model.JointOutput` ``<prefix>_<joint>`` (rad or m, zero at q0) appended per
+    joint, in order (the posture task's rows, or the joint-limit rows of
+    :mod:`sioc.controllers.limits`)."""
+    from ..model import JointOutput
+    from ..model.assembly import _ITEM_LISTS
     new = object.__new__(type(model))
     d = dict(model.__dict__)
     for key in _ITEM_LISTS:
@@ -121,11 +139,29 @@ def with_posture_outputs(model, joints=None):
     d["_names"] = set(d["_names"])
     d["gravity"] = np.array(d["gravity"], dtype=float)
     d["_frozen"] = False
-    d["name"] = f"{model.name}_posture"
+    d["name"] = f"{model.name}_{prefix}"
     new.__dict__.update(d)
     for j in joints:
-        new.add_output(JointOutput(f"posture_{j}", j))
+        new.add_output(JointOutput(f"{prefix}_{j}", j))
     return new
+
+
+class _PaddedReference(Reference):
+    """``inner`` (r,) followed by ``k`` zeros: the targets of zero-weight rows (the joint-limit
+    coordinates carry no cost); ``derivative`` is forwarded when the inner reference has one."""
+
+    name = "padded"
+
+    def __init__(self, inner: Reference, k: int):
+        self.inner, self.k = inner, int(k)
+        self.size = inner.size + self.k
+        self._zeros = np.zeros(self.k)
+        if callable(getattr(inner, "derivative", None)):
+            self.derivative = lambda t, order=1, _i=inner, _z=self._zeros: np.concatenate(
+                [np.asarray(_i.derivative(t, order), float).ravel(), _z])
+
+    def _eval(self, t):
+        return np.concatenate([self.inner(t), self._zeros])
 
 
 #: end-point velocity weight of :data:`ROBUST_METHOD`: Qd_hat = QD_RATIO eta^2 Q_hat: from the linearized loop
@@ -134,7 +170,7 @@ def with_posture_outputs(model, joints=None):
 QD_RATIO = 0.5
 
 #: the options that select the paper's method exactly (no extension beyond it)
-PAPER_METHOD = {"Qv_hat": 0.0, "Qd_hat": 0.0, "S_hat": 0.0, "soft_start": 0.0}
+PAPER_METHOD = {"Qv_hat": 0.0, "Qd_hat": 0.0, "S_hat": 0.0, "soft_start": 0.0, "joint_limits": None}
 
 #: the extensions beyond the paper chosen from the closed-loop analysis (issue 12): the end-point
 #: velocity weight Qd_hat = QD_RATIO eta^2 Q_hat (Qd_hat None) and a 1 s soft start; see
@@ -237,6 +273,18 @@ class IOCOptions:
         against y~.  The 1.0 s of :meth:`robust` brings the serial arm (also 20 % heavier) from rest onto the moving
         circle within the 50 N m bounds without a saturated step; from a consistent start
         (on the path with the path's velocity) the offset is zero and nothing changes.
+    joint_limits : None, StateLimits, "model" or mapping
+        Joint position and velocity limits on the next state q_{k+1} (extension, default None =
+        off = the paper's method): a :class:`~sioc.controllers.limits.StateLimits`, a mapping
+        ``{"position": {joint: (lo, hi)}, "velocity": {joint: vmax}}`` (rad or m; rad/s or m/s;
+        joint coordinates zero at the model's q0), or ``"model"`` for the limits of a model
+        loaded from URDF / MJCF (``model.joint_limits``, see
+        :meth:`StateLimits.from_model`).  Each limited joint adds at most two rows to the LCP
+        of eqs (48)-(50), linear in u through xi2 (eq 35); the velocity limit is on the
+        end-point velocity 2 (theta_{k+1} - theta_k)/eta - thetadot_k.  When the limits and the
+        input bounds are incompatible the limit rows are relaxed (input bounds exact); see
+        :mod:`sioc.controllers.limits`.  Bad values raise OptionsError here; unknown joints
+        when the controller is built.
 
     The defaults are the paper's method (``IOCOptions(**PAPER_METHOD, ...)``, or :meth:`paper`);
     :meth:`robust` switches on the extensions chosen from the closed-loop analysis
@@ -263,9 +311,11 @@ class IOCOptions:
     S_hat: object = 0.0
     Qd_hat: object = 0.0
     soft_start: float = 0.0
+    joint_limits: object = None
 
     def __post_init__(self):
         validate_step_settings(self.eta, self.eps, self.max_iter, self.variant)
+        object.__setattr__(self, "joint_limits", as_state_limits(self.joint_limits))
         for name in ("Q_hat", "R_hat", "u_min", "u_max", "Qv_hat", "S_hat", "Qd_hat"):
             if name == "Qd_hat" and self.Qd_hat is None:
                 continue
@@ -437,6 +487,17 @@ class SymplecticIOC:
                           f"m = {sz.m} inputs and the posture task is off: {sz.m - self.output_rank} input "
                           "direction(s) are seen by no output and drift (IOCOptions(posture='auto') adds it)",
                           RuntimeWarning, stacklevel=2)
+        # joint limits on the next state (extension): the limited coordinates become extra
+        # output rows with zero weight, the last nl rows of the internal model's outputs
+        self.limits: ResolvedLimits | None = resolve_limits(o.joint_limits, self.user_model.model)
+        self._r_task = sz.r              # output rows with a cost (user outputs, posture)
+        if self.limits is not None:
+            nl = len(self.limits.joints)
+            model = compile_model(with_joint_outputs(model.model, self.limits.joints, "limit"))
+            Qc = np.pad(Qc, ((0, nl), (0, nl)))
+            Qvc = np.pad(Qvc, ((0, nl), (0, nl)))
+            self._ref_internal = _PaddedReference(make_reference(self._ref_internal, sz.r), nl)
+            sz = model.sizes
         self.model = model
         self.sizes = sz
         self.disturbance = disturbance
@@ -485,6 +546,23 @@ class SymplecticIOC:
         self._velocity_term = bool(np.any(Qvc != 0)) or self._endpoint_term
         self._yref_time = None      # time of the reference held in self._yref
         self._phi_max = self.lib.phi_max_call(self._ws)   # f(q, t), q checked by the caller
+        self._lim_vel = False
+        if self.limits is not None:
+            lim = self.limits
+            self._lim_lo, self._lim_hi = lim.lo.copy(), lim.hi.copy()   # bounds on theta(q_{k+1})
+            self._set_limits = self.lib.state_limits_call(self._ws, self._lim_lo, self._lim_hi, lim.relax)
+            if self._set_limits() != 0:                          # pragma: no cover - checked above
+                raise OptionsError(f"joint limits rejected by the C core: {lim}")
+            self._lim_vel = lim.has_velocity or lim.lookahead     # bounds that follow the state
+            self._theta_k = np.zeros(len(lim.joints))
+            self._thetadot_k = np.zeros(len(lim.joints))
+            self._mid, self._tmp = np.zeros(len(lim.joints)), np.zeros(len(lim.joints))
+            if self._lim_vel:
+                self._half_vmax = 0.5 * eta * lim.vmax           # rad or m (inf: no limit)
+                self._qbuf = np.zeros(sz.n)
+                self._ybuf = np.zeros(max(1, sz.r))
+                self._Ybuf = np.zeros((max(1, sz.r), sz.n), order="F")
+                self._eval_out = self.lib.output_call(self._ws, self._qbuf, self._ybuf, self._Ybuf)
         self.k = 0
         self.iterations = 0
         self.pivots = 0
@@ -519,7 +597,8 @@ class SymplecticIOC:
             self._set_rate()
         if self.posture_joints and self.options.posture_nominal is None:
             q = np.asarray(state.q, dtype=float)
-            self._posture_value[:] = np.array(self.model.output(q)).ravel()[self.user_model.sizes.r:]
+            r_user = self.user_model.sizes.r
+            self._posture_value[:] = np.array(self.model.output(q)).ravel()[r_user:r_user + len(self.posture_joints)]
 
     def posture_nominal(self, t: float = 0.0) -> np.ndarray | None:
         """Nominal coordinates (k,) of :attr:`posture_joints` at t (s) (None without the posture task)."""
@@ -561,10 +640,46 @@ class SymplecticIOC:
             qd = project_velocities(self.model, q, qd, t)
             np.copyto(self._pk, np.array(self._M(q)) @ qd)
         np.copyto(self._qk, q)
-        if self._endpoint_term or (self.options.soft_start > 0 and self.k == 0):
+        ydot = self._endpoint_term or (self.options.soft_start > 0 and self.k == 0)
+        if ydot or self._lim_vel:
             if qd is None or (p is not None and not projected):   # the momentum was used
                 qd = velocities_from_momenta(self.model, q[None], self._pk[None], t)[0]
-            self._ydot_k[:] = np.array(self.model.output_jacobian(q)) @ qd
+            if ydot:
+                self._ydot_k[:] = np.array(self.model.output_jacobian(q)) @ qd
+            if self._lim_vel:
+                self._velocity_limits(q, qd)
+
+    def _velocity_limits(self, q: np.ndarray, qd: np.ndarray) -> None:
+        """Bounds on theta(q_{k+1}) (rad or m) from the measured theta_k = theta(q_k) and
+        thetadot_k = Theta_q(q_k) qdot_k (module :mod:`sioc.controllers.limits`), copied to the
+        C workspace: with the end-point velocity thetadot_{k+1} = 2 (theta_{k+1} - theta_k)/eta
+        - thetadot_k and mid = theta_k + (eta/2) thetadot_k,
+
+        * position: lo <= theta_{k+1} <= hi,
+        * look-ahead (``lookahead``): lo <= theta_{k+1} + (eta/2) thetadot_{k+1} <= hi, i.e.
+          (lo + mid)/2 <= theta_{k+1} <= (hi + mid)/2,
+        * velocity: |thetadot_{k+1}| <= vmax, i.e. mid - (eta/2) vmax <= theta_{k+1} <= mid + (eta/2) vmax.
+        """
+        np.copyto(self._qbuf, q)
+        self._eval_out()
+        r0, r = self._r_task, self.sizes.r
+        np.copyto(self._theta_k, self._ybuf[r0:r])
+        np.dot(self._Ybuf[r0:r], qd, out=self._thetadot_k)
+        lim, mid, tmp = self.limits, self._mid, self._tmp
+        np.multiply(self._thetadot_k, 0.5 * self.options.eta, out=mid)
+        mid += self._theta_k
+        np.subtract(mid, self._half_vmax, out=tmp)
+        np.maximum(lim.lo, tmp, out=self._lim_lo)
+        np.add(mid, self._half_vmax, out=tmp)
+        np.minimum(lim.hi, tmp, out=self._lim_hi)
+        if lim.lookahead:
+            np.add(lim.lo, mid, out=tmp); tmp *= 0.5
+            np.maximum(self._lim_lo, tmp, out=self._lim_lo)
+            np.add(lim.hi, mid, out=tmp); tmp *= 0.5
+            np.minimum(self._lim_hi, tmp, out=self._lim_hi)
+        if self._set_limits() != 0:
+            raise MeasurementError(f"joint-limit bounds from the measured state are not numbers: "
+                                   f"[{self._lim_lo}, {self._lim_hi}]")
 
     def _target(self, t: float) -> np.ndarray:
         """The output target at t (r,), m: y~(t), or its soft start (option ``soft_start``)."""
@@ -722,6 +837,9 @@ class SymplecticIOC:
         x0 = np.concatenate([self._q1, self._l1]) if x is None else np.asarray(x, float)
         if x0.shape != (sz.n + sz.s,):
             raise OptionsError(f"x must have shape ({sz.n + sz.s},), got {x0.shape}")
+        if exact and self.limits is not None:
+            raise OptionsError("the exact psi Jacobian (sioc.analysis.psi) knows the input bounds only, not the "
+                               "joint-limit rows of joint_limits; use exact=False (finite differences)")
         if exact:
             from ..analysis.psi import psi_jacobian_at
             out = self.lib.ioc_debug(self._ws, self._qk, self._pk, x0, t, o.eta, self._yref, self._sig,
@@ -749,6 +867,21 @@ class SymplecticIOC:
         """Spectral radius of d psi / dx (Remark 2, eqs 52-53) at the last converged x*:
         exact by default, by central differences with ``exact=False`` (see :meth:`psi_jacobian`)."""
         return float(np.abs(np.linalg.eigvals(self.psi_jacobian(t, exact=exact, rel_step=rel_step))).max())
+
+    @property
+    def limit_relaxations(self) -> int:
+        """QPs of the last step whose joint-limit rows had to be relaxed (incompatible with the
+        input bounds, see :mod:`sioc.controllers.limits`; 0 on normal steps and without limits)."""
+        return int(self._info[9])
+
+    @property
+    def limit_bounds(self):
+        """(lo, hi) (nl,) the bounds on theta(q_{k+1}) (rad or m) the last step used (position
+        limits intersected with the look-ahead and velocity bounds, see
+        :meth:`_velocity_limits`), or None without limits."""
+        if self.limits is None:
+            return None
+        return self._lim_lo.copy(), self._lim_hi.copy()
 
     @property
     def qp_fallbacks(self) -> int:
@@ -808,13 +941,20 @@ class SymplecticIOC:
             if self._rate_term:
                 self._gS[:] = saved[0]; np.copyto(self._Rf, saved[1]); self._set_rate()
         info = out["qpinfo"]
+        nl = 0 if self.limits is None else len(self.limits.joints)
         return IOCQPDebug(
             status=StepStatus(out["status"]), H=out["H"], g=out["g"], u_unc=out["u_unc"],
             z=out["z"], u=out["u"], zeta2=out["zeta2"], e=out["e"], vd=out["vd"],
             x_new=out["x_new"], Q=np.array(self._Qf), Qv=np.array(self._Qvf), R=R_used,
             u_min=self._lo.copy(), u_max=self._hi.copy(), q_k=self._qk.copy(), y_ref=yref,
             y_ref_k=yref_k, pivots=int(info[0]), lcp_rows=int(info[1]),
-            method=("unconstrained", "lemke", "active-set")[int(info[2])], gS=gS_used)
+            method=("unconstrained", "lemke", "dual-active-set" if nl else "active-set")[int(info[2])],
+            gS=gS_used, zeta1=out["zeta1"],
+            limit_joints=() if not nl else self.limits.joints,
+            limit_lo=None if not nl else self._lim_lo.copy(),
+            limit_hi=None if not nl else self._lim_hi.copy(),
+            z_limits=None if not nl else np.concatenate([out["z_rows"][:nl], out["z_rows"][nl:2 * nl]]),
+            limits_relaxed=bool(info[5]), limit_violation=float(info[6]))
 
 
 @dataclass(frozen=True)
@@ -841,8 +981,23 @@ class IOCQPDebug:
     Q, Qv, R, u_min, u_max   the weights and bounds the core used
     q_k, y_ref, y_ref_k      measured q_k, y~(t_k + eta), y~(t_k)
     pivots : int             Lemke pivots
-    lcp_rows : int           rows of the LCP (finite bounds only)
-    method : str             "unconstrained", "lemke" or "active-set" (verified fallback)
+    lcp_rows : int           rows of the LCP (finite bounds only, plus the finite limit rows)
+    method : str             "unconstrained", "lemke" or "active-set" (verified fallback; with
+                             joint limits "dual-active-set", Goldfarb-Idnani, see iocqp.c)
+    zeta1 : ndarray (r,)     zeta1 of every output row (eq 40), the limit rows included
+
+    With ``joint_limits`` (:mod:`sioc.controllers.limits`) the last nl rows of zeta1, zeta2 and
+    e are the limited joint coordinates theta (zero weight in Q), and the QP has the rows
+    limit_lo <= zeta1_theta - zeta2_theta u <= limit_hi (:attr:`limit_rows`):
+
+    limit_joints : tuple of str           the limited joints (nl)
+    limit_lo, limit_hi : ndarray (nl,)    bounds on theta(q_{k+1}) (rad or m) of this QP
+    z_limits : ndarray (2 nl,)            multipliers [gamma_upper; gamma_lower] of the rows
+                                          zeta2_theta u <= zeta1_theta - limit_lo (upper) and
+                                          -zeta2_theta u <= limit_hi - zeta1_theta (lower)
+    limits_relaxed : bool                 the rows were incompatible with the input bounds and
+                                          were relaxed (the input bounds still hold exactly)
+    limit_violation : float               largest violation of a limit row (rad or m; 0 if none)
     """
 
     status: StepStatus
@@ -867,3 +1022,21 @@ class IOCQPDebug:
     lcp_rows: int
     method: str
     gS: np.ndarray | None = None   # (m,) S u_prev of the input-rate term (zero when S = 0)
+    zeta1: np.ndarray | None = None
+    limit_joints: tuple = ()
+    limit_lo: np.ndarray | None = None
+    limit_hi: np.ndarray | None = None
+    z_limits: np.ndarray | None = None
+    limits_relaxed: bool = False
+    limit_violation: float = 0.0
+
+    @property
+    def limit_rows(self):
+        """(G (nl, m), glo (nl,), ghi (nl,)) with the limit rows glo <= G u <= ghi of this QP:
+        G = zeta2_theta (the theta rows of zeta2), glo = zeta1_theta - limit_hi, ghi =
+        zeta1_theta - limit_lo (rad or m); None without limits."""
+        nl = len(self.limit_joints)
+        if not nl:
+            return None
+        th1 = self.zeta1[-nl:]
+        return self.zeta2[-nl:].copy(), th1 - self.limit_hi, th1 - self.limit_lo

@@ -71,12 +71,22 @@ typedef struct {
   double dummy[4];
   /* IOC QP of one iteration */
   double zeta1[SIOC_R1], zeta2[SIOC_R1 * SIOC_M1], e[SIOC_R1], QZ[SIOC_R1 * SIOC_M1];
-  double H[SIOC_M1 * SIOC_M1], g[SIOC_M1], uunc[SIOC_M1], z[2 * SIOC_M1], uqp[SIOC_M1];
+  double H[SIOC_M1 * SIOC_M1], g[SIOC_M1], uunc[SIOC_M1], uqp[SIOC_M1];
+  double z[2 * SIOC_M1 + 2 * SIOC_R1];  /* [beta_upper; beta_lower; gamma_upper; gamma_lower] */
   double uprev[SIOC_M1];
   double gS[SIOC_M1];      /* S u_prev of the input-rate term (zero when S = 0), see sioc_set_input_rate */
+  /* joint limits on the next state (extension, see sioc_set_state_limits): the last nlim
+   * output rows are the limited joint coordinates theta (rad or m), bounded
+   * lim_lo <= theta(q_{k+1}) <= lim_hi; glo, ghi are the rows' bounds on zeta2 u */
+  int nlim;
+  int qp_frozen;           /* 1: the step's frozen objective (H, g in Hfz, gfz) is stored;
+                            * 2: the input itself is frozen (plain Newton) */
+  double lim_relax;
+  double Hfz[SIOC_M1 * SIOC_M1], gfz[SIOC_M1];
+  double lim_lo[SIOC_R1], lim_hi[SIOC_R1], glo[SIOC_R1], ghi[SIOC_R1];
   double qpinfo[8];
-  double qp_work[SIOC_IOC_QP_WORK(SIOC_M1)];
-  int qp_iwork[SIOC_IOC_QP_IWORK(SIOC_M1)];
+  double qp_work[SIOC_IOC_QPR_WORK(SIOC_M1, SIOC_R1)];
+  int qp_iwork[SIOC_IOC_QPR_IWORK(SIOC_M1, SIOC_R1)];
   /* CasADi work arrays */
   long long int iw_newton[SIOC_GEN_NEWTON_SZ_IW];
   double w_newton[SIOC_GEN_NEWTON_SZ_W];
@@ -369,12 +379,28 @@ int sioc_step(void* wsp, const double* qk, const double* pk, const double* lamk,
   return status;
 }
 
+/* out (rows x m, column-major) = C[:, :n] J^-1 B; C is rows x n column-major with leading dimension ldc; J is factored in ws, B = ws->B */
+static void output_sensitivity(sioc_ws* ws, const double* C, int rows, int ldc, double* out) {
+  /* here through xi2 = J^-1 B (eq 36), which ioc_iteration has formed: out = C xi2[:n] */
+  const int N = SIOC_NX, n = SIOC_N, m = SIOC_M;
+  for (int i = 0; i < rows; i++)
+    for (int c = 0; c < m; c++) {
+      double s2 = 0.0;
+      for (int k = 0; k < n; k++) s2 += C[i + k * ldc] * ws->xi2[k + c * N];
+      out[i + c * rows] = s2;
+    }
+}
+
 /* One IOC iteration (eqs 35-46) from x^(j): xi1, xi2 (eq 36) from the factorized
  * Jacobian, the output linearized at q^(j) (zeta1 = y(q^j) + C (xi1 - x^j),
  * zeta2 = C xi2 with C = [dy/dq, 0]; eq 38-40), the QP of eq (37)
  * (H = zeta2' Q zeta2 + R, g = zeta2' Q e - zeta2' vd) solved by sioc_ioc_qp (iocqp.c:
  * the LCP of eqs (48)-(50) over the finite bounds, Lemke, verified), u from eq (46)
  * (relaxed by alpha, see sioc_ioc_step), and x^(j+1) = xi1 - xi2 u (eq 35).
+ * With joint limits (ws->nlim > 0, the last nlim output rows are the limited coordinates
+ * theta) the QP gains the rows lim_lo <= zeta1_theta - zeta2_theta u <= lim_hi, i.e. the
+ * limits on theta(q_{k+1}) linearized at q^(j) through eq (35): theta(q^j) + Theta_q (xi1 - q^j)
+ * - Theta_q xi2 u, and is solved by sioc_ioc_qp_rows (same Lemke LCP over the finite rows).
  * ws->B must hold B(q_k) and ws->vd the velocity term.  Leaves H, g, u_unc, z, zeta2,
  * e and the QP's u in ws (read by sioc_ioc_debug). */
 static int ioc_iteration(sioc_ws* ws, const double* qk, const double* pk, const double* x,
@@ -382,7 +408,7 @@ static int ioc_iteration(sioc_ws* ws, const double* qk, const double* pk, const 
                          const double* yref, const double* Q, const double* R,
                          const double* umin, const double* umax, double alpha,
                          const double* uprev, double* xnew, double* u, int* pivots,
-                         int* fallbacks, double* resnorm) {
+                         int* fallbacks, int* limit_relaxed, double* resnorm) {
   const int N = SIOC_NX, n = SIOC_N, m = SIOC_M, r = SIOC_R;
   double* zeta2 = ws->zeta2; double* e = ws->e; double* QZ = ws->QZ;
   double* H = ws->H; double* g = ws->g;
@@ -397,19 +423,16 @@ static int ioc_iteration(sioc_ws* ws, const double* qk, const double* pk, const 
   /* xi2 = J^-1 B */
   memcpy(ws->xi2, ws->B, sizeof(double) * N * m);
   for (int c = 0; c < m; c++) newton_solve(ws, ws->xi2 + c * N);
-  /* output linearization at q^(j) */
+  /* output linearization at q^(j): zeta1 = y(q^j) + C (xi1 - x^j), zeta2 = C xi2 (eqs 38-40;
+   * the limit rows, if any, are the last ws->nlim rows) */
   eval_output(ws, x, ws->y, ws->Yq);
   for (int i = 0; i < r; i++) {
     double s1 = ws->y[i];
     for (int k = 0; k < n; k++) s1 += ws->Yq[i + k * r] * ws->dx[k];
     ws->zeta1[i] = s1;
     e[i] = s1 - yref[i];
-    for (int c = 0; c < m; c++) {
-      double s2 = 0.0;
-      for (int k = 0; k < n; k++) s2 += ws->Yq[i + k * r] * ws->xi2[k + c * N];
-      zeta2[i + c * r] = s2;
-    }
   }
+  output_sensitivity(ws, ws->Yq, r, r, zeta2);
   /* QZ = Q zeta2; H = zeta2' Q zeta2 + R; g = zeta2' Q e - zeta2' vd + S u_prev
    * (the caller passes R_hat + S as R and S u_prev through sioc_set_input_rate) */
   for (int c = 0; c < m; c++)
@@ -428,8 +451,35 @@ static int ioc_iteration(sioc_ws* ws, const double* qk, const double* pk, const 
       H[a + b * m] = h;
     }
   }
-  const int st = sioc_ioc_qp(m, H, g, umin, umax, 0, ws->uqp, ws->uunc, ws->z, ws->qpinfo,
-                             ws->qp_work, ws->qp_iwork);
+  int st;
+  const int frozen = ws->nlim > 0 && alpha == 0.0 && uprev && ws->qp_frozen < 2;
+  if (frozen) {
+    /* input update frozen by the safeguard (sioc_ioc_step) with joint limits: keep the
+     * objective of the first frozen iteration but re-linearize the limit rows, so that the
+     * step still ends with the limits met at the converged state (u within its bounds) */
+    if (ws->qp_frozen) {
+      memcpy(H, ws->Hfz, sizeof(double) * m * m); memcpy(g, ws->gfz, sizeof(double) * m);
+    } else {
+      memcpy(ws->Hfz, H, sizeof(double) * m * m); memcpy(ws->gfz, g, sizeof(double) * m);
+      ws->qp_frozen = 1;
+    }
+  }
+  if (ws->nlim > 0) {
+    /* limit rows: lim_lo <= zeta1_theta - zeta2_theta u <= lim_hi, i.e. G u in [glo, ghi]
+     * with G = zeta2_theta (rows r - nlim .. r - 1 of zeta2, leading dimension r) */
+    const int r0 = r - ws->nlim;
+    for (int i = 0; i < ws->nlim; i++) {
+      ws->glo[i] = ws->zeta1[r0 + i] - ws->lim_hi[i];
+      ws->ghi[i] = ws->zeta1[r0 + i] - ws->lim_lo[i];
+    }
+    st = sioc_ioc_qp_rows(m, H, g, umin, umax, ws->nlim, zeta2 + r0, r, ws->glo, ws->ghi,
+                          ws->lim_relax, 0, ws->uqp, ws->uunc, ws->z, ws->qpinfo, ws->qp_work,
+                          ws->qp_iwork);
+    if (ws->qpinfo[5] != 0.0) ++*limit_relaxed;
+  } else {
+    st = sioc_ioc_qp(m, H, g, umin, umax, 0, ws->uqp, ws->uunc, ws->z, ws->qpinfo,
+                     ws->qp_work, ws->qp_iwork);
+  }
   *pivots += (int)ws->qpinfo[0];
   if (ws->qpinfo[2] == 2.0) ++*fallbacks;
   if (st != SIOC_OK) return st;
@@ -437,7 +487,7 @@ static int ioc_iteration(sioc_ws* ws, const double* qk, const double* pk, const 
     double s = ws->uqp[a];
     /* safeguard (not in the paper): relaxed input update u = u_prev + alpha (u_QP - u_prev),
      * a convex combination, so the bounds still hold exactly */
-    if (alpha < 1.0 && uprev) s = (alpha > 0.0) ? uprev[a] + alpha * (s - uprev[a]) : uprev[a];
+    if (alpha < 1.0 && uprev && !frozen) s = (alpha > 0.0) ? uprev[a] + alpha * (s - uprev[a]) : uprev[a];
     u[a] = s;
   }
   /* x^(j+1) = xi1 - xi2 u  (eq 35) */
@@ -476,12 +526,30 @@ int sioc_set_input_rate(void* wsp, const double* Su_prev) {
   return 0;
 }
 
+/* Joint limits on the next state (extension, see sioc.controllers.ioc): the last nl output
+ * rows are limited joint coordinates theta with lo <= theta(q_{k+1}) <= hi (nl each, rad or
+ * m, +-inf: none); relax > 0 is the relative weight of the relaxed rows when the limits and
+ * the input bounds are incompatible (sioc_ioc_qp_rows).  nl = 0 switches the limits off
+ * (the default of a fresh workspace).  Returns 0, or -1 for nl outside [0, r], NaN bounds
+ * or relax not in (0, inf) (the workspace is then unchanged). */
+int sioc_set_state_limits(void* wsp, int nl, const double* lo, const double* hi, double relax) {
+  sioc_ws* ws = (sioc_ws*)wsp;
+  if (nl < 0 || nl > SIOC_R) return -1;
+  if (nl > 0 && (!(relax > 0.0) || !isfinite(relax))) return -1;
+  for (int i = 0; i < nl; i++) if (isnan(lo[i]) || isnan(hi[i])) return -1;
+  for (int i = 0; i < nl; i++) { ws->lim_lo[i] = lo[i]; ws->lim_hi[i] = hi[i]; }
+  ws->nlim = nl;
+  ws->lim_relax = relax;
+  return 0;
+}
+
 /* Full IOC step at t_{k+1} = tk + eta (Newton iteration with the IOC inside).
  * info[0] iterations, info[1] inf-norm of F at the last iterate (without B u),
  * info[2] last relative change, info[3] LCP pivots (sum), info[4] max |Phi(q_{k+1})|,
  * info[5] relaxations, info[6] final alpha, info[7] QPs solved by the verified
  * active-set fallback instead of Lemke (see iocqp.c), info[8] dense-LU fallbacks of the
- * sparse Newton solve (pivot threshold).  info: 10 doubles. */
+ * sparse Newton solve (pivot threshold), info[9] QPs whose joint-limit rows were relaxed
+ * (incompatible with the input bounds, see sioc_ioc_qp_rows).  info: 10 doubles. */
 int sioc_ioc_step(void* wsp, const double* qk, const double* pk, const double* lamk, double tk,
                   double eta, const double* yref, const double* sigma, const double* fext,
                   const double* Q, const double* R, const double* umin, const double* umax,
@@ -497,12 +565,14 @@ int sioc_ioc_step(void* wsp, const double* qk, const double* pk, const double* l
   double* uprev = ws->uprev;
   memcpy(x, qk, sizeof(double) * SIOC_N);
   memcpy(x + SIOC_N, lamk, sizeof(double) * SIOC_S);
-  ws->lu_fallbacks = 0; ws->scaled = 0;
+  ws->lu_fallbacks = 0; ws->scaled = 0; ws->qp_frozen = 0;
   int status = SIOC_NOT_CONVERGED, it = 0, pivots = 0, relaxations = 0, fallbacks = 0;
+  int limit_relaxed = 0;
   double res = NAN, rel = NAN, rel_prev = INFINITY, alpha = 1.0;
   for (it = 1; it <= maxit; it++) {
     int st = ioc_iteration(ws, qk, pk, x, tk, eta, sigma, fext, yref, Q, R, umin, umax,
-                           alpha, it > 1 ? uprev : 0, xn, u, &pivots, &fallbacks, &res);
+                           alpha, it > 1 ? uprev : 0, xn, u, &pivots, &fallbacks,
+                           &limit_relaxed, &res);
     if (st != SIOC_OK) { status = st; break; }
     memcpy(uprev, u, sizeof(double) * SIOC_M);
     double nd = 0.0, nx = 0.0;
@@ -517,13 +587,17 @@ int sioc_ioc_step(void* wsp, const double* qk, const double* pk, const double* l
     /* the fixed-point map psi (Remark 2) is not contracting fast: relax the input update */
     if (it >= 3 && rel > 0.5 * rel_prev && alpha > 1.0 / 64) { alpha *= 0.5; relaxations++; }
     /* last resort: freeze u (alpha = 0) and finish with plain Newton on the dynamics, so the
-     * step returns an admissible input with a converged, dynamically consistent state */
+     * step returns an admissible input with a converged, dynamically consistent state (with
+     * joint limits: first the objective only is frozen and the limit rows stay live, see
+     * ioc_iteration; from 3/4 of the cap on u itself, e.g. when relaxed rows keep moving it) */
     if (it >= maxit / 2 && alpha > 0.0) { alpha = 0.0; relaxations++; }
+    if (ws->nlim > 0 && it >= (3 * maxit) / 4 && ws->qp_frozen < 2) { ws->qp_frozen = 2; relaxations++; }
     rel_prev = rel;
   }
   if (it > maxit) it = maxit;
   info[0] = it; info[1] = res; info[2] = rel; info[3] = pivots; info[4] = 0.0;
   info[5] = relaxations; info[6] = alpha; info[7] = fallbacks; info[8] = ws->lu_fallbacks;
+  info[9] = limit_relaxed;
   memcpy(q1, x, sizeof(double) * SIOC_N);
   memcpy(lam1, x + SIOC_N, sizeof(double) * SIOC_S);
   if (status == SIOC_OK) {
@@ -539,48 +613,51 @@ int sioc_ioc_psi(void* wsp, const double* qk, const double* pk, const double* x,
                  const double* Q, const double* R, const double* umin, const double* umax,
                  double* xnew, double* u, const double* Qv, const double* yref_k) {
   sioc_ws* ws = (sioc_ws*)wsp;
-  int piv = 0, fb = 0; double res = 0.0;
+  int piv = 0, fb = 0, lr = 0; double res = 0.0;
   ws->scaled = 0;
   eval_inputs(ws, qk, ws->A, ws->W);
   build_B(ws, eta);
   set_velocity_term(ws, qk, Qv, yref_k);
   return ioc_iteration(ws, qk, pk, x, tk, eta, sigma, fext, yref, Q, R, umin, umax, 1.0, 0,
-                       xnew, u, &piv, &fb, &res);
+                       xnew, u, &piv, &fb, &lr, &res);
 }
 
 /* Debug entry point: one IOC iteration from the iterate x (as sioc_ioc_psi) exposing the
  * QP the controller solves: H = zeta2' Q zeta2 + R (m x m), g = zeta2' Q e - zeta2' vd
- * (m), u_unc = H^-1 g (m), z = [beta_upper; beta_lower] (2m; zero for infinite bounds),
- * u the QP solution (m), zeta2 (r x m), e = zeta1 - y~ (r), vd (r), x^(j+1) (n+s) and
- * qpinfo (5, see iocqp.c).  Returns the status of the iteration. */
+ * (m), u_unc = H^-1 g (m), z = [beta_upper; beta_lower; gamma_upper; gamma_lower]
+ * (2m + 2r; zero for infinite bounds; the gamma of the nlim joint-limit rows), u the QP
+ * solution (m), zeta2 (r x m), e = zeta1 - y~ (r), vd (r), x^(j+1) (n+s), qpinfo (8, see
+ * sioc_ioc_qp_rows in iocqp.c; entries 5-7 zero without limits) and zeta1 (r).  Returns the
+ * status of the iteration. */
 int sioc_ioc_debug(void* wsp, const double* qk, const double* pk, const double* x, double tk,
                    double eta, const double* yref, const double* sigma, const double* fext,
                    const double* Q, const double* R, const double* umin, const double* umax,
                    const double* Qv, const double* yref_k, double* H, double* g, double* uunc,
                    double* z, double* u, double* zeta2, double* e, double* vd, double* xnew,
-                   double* qpinfo) {
+                   double* qpinfo, double* zeta1) {
   sioc_ws* ws = (sioc_ws*)wsp;
   memset(ws->qpinfo, 0, sizeof(ws->qpinfo));
   memset(ws->H, 0, sizeof(ws->H)); memset(ws->g, 0, sizeof(ws->g));
   memset(ws->uunc, 0, sizeof(ws->uunc)); memset(ws->z, 0, sizeof(ws->z));
   memset(ws->uqp, 0, sizeof(ws->uqp));
   double ubuf[SIOC_M1];
-  int piv = 0, fb = 0; double res = 0.0;
+  int piv = 0, fb = 0, lr = 0; double res = 0.0;
   ws->scaled = 0;
   eval_inputs(ws, qk, ws->A, ws->W);
   build_B(ws, eta);
   set_velocity_term(ws, qk, Qv, yref_k);
   const int st = ioc_iteration(ws, qk, pk, x, tk, eta, sigma, fext, yref, Q, R, umin, umax,
-                               1.0, 0, xnew, ubuf, &piv, &fb, &res);
+                               1.0, 0, xnew, ubuf, &piv, &fb, &lr, &res);
   memcpy(H, ws->H, sizeof(double) * SIOC_M * SIOC_M);
   memcpy(g, ws->g, sizeof(double) * SIOC_M);
   memcpy(uunc, ws->uunc, sizeof(double) * SIOC_M);
-  memcpy(z, ws->z, sizeof(double) * 2 * SIOC_M);
+  memcpy(z, ws->z, sizeof(double) * (2 * SIOC_M + 2 * SIOC_R));
   memcpy(u, ws->uqp, sizeof(double) * SIOC_M);
   memcpy(zeta2, ws->zeta2, sizeof(double) * SIOC_R * SIOC_M);
   memcpy(e, ws->e, sizeof(double) * SIOC_R);
   memcpy(vd, ws->vd, sizeof(double) * SIOC_R);
-  memcpy(qpinfo, ws->qpinfo, sizeof(double) * 5);
+  memcpy(qpinfo, ws->qpinfo, sizeof(double) * 8);
+  memcpy(zeta1, ws->zeta1, sizeof(double) * SIOC_R);
   return st;
 }
 
