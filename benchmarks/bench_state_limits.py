@@ -6,11 +6,15 @@ same order for all), interleaved round by round so that machine noise hits all c
 Cases:
 
 * ``off``        - the paper's method (joint_limits None),
-* ``pos-far``    - position limits on J1, J2 that never bind (+-3 rad / +-3 rad: rows built
-                   and checked, u_unc feasible),
+* ``pos-static`` - position limits on J1, J2 that never bind (+-3 rad), look-ahead off: constant
+                   rows, no per-step Python work (the cost of the rows in the C core alone),
+* ``pos-far``    - the same with the look-ahead rows (default): bounds updated per step,
 * ``pos-active`` - J1 limited to hi = 0.45 rad (active from ~0.45 s of the states on),
-* ``pos+vel``    - as pos-active plus a velocity limit on J1 (per-step bounds from theta_k,
-                   thetadot_k: one output evaluation and one velocity recovery per step).
+* ``pos+vel``    - as pos-active plus a velocity limit on J1.
+
+Every case with a finite position limit updates its bounds per step from theta_k, thetadot_k
+(the look-ahead rows; one output evaluation in C and a few numpy operations); the states carry
+the plant's qdot, so no velocity is recovered from p.
 
 Prints the median and p90 of the step time (microseconds) and the ratio to ``off``.
 
@@ -41,6 +45,7 @@ def main(argv=None) -> int:
     from sioc.controllers.references import Circle
     from sioc.experiments.closed_loop import run_closed_loop
     from sioc.integrators import StepOptions
+    from sioc.integrators.simulate import velocities_from_momenta
     from sioc.plants import InternalPlant
     from sioc.robots import serial_arm
 
@@ -48,6 +53,7 @@ def main(argv=None) -> int:
     inf = np.inf
     cases = {
         "off": None,
+        "pos-static": StateLimits(position={"J1": (-3.0, 3.0), "J2": (-3.0, 3.0)}, lookahead=False),
         "pos-far": StateLimits(position={"J1": (-3.0, 3.0), "J2": (-3.0, 3.0)}),
         "pos-active": StateLimits(position={"J1": (-0.5, 0.45), "J2": (-inf, inf)}),
         "pos+vel": StateLimits(position={"J1": (-0.5, 0.45), "J2": (-inf, inf)}, velocity={"J1": 2.0}),
@@ -55,7 +61,8 @@ def main(argv=None) -> int:
     bounds = dict(u_min=-3000.0, u_max=3000.0)
     ref_ctrl = SymplecticIOC(arm, Circle(), IOCOptions(**bounds))
     res = run_closed_loop(ref_ctrl, InternalPlant(arm, StepOptions(eta=0.002, eps=1e-10)), args.t_final)
-    states = [PlantState(res.t[k], res.q[k], np.zeros(arm.sizes.n), res.p[k]) for k in range(len(res.t) - 1)]
+    qd = velocities_from_momenta(arm, res.q, res.p, res.t)      # the plant's velocities, as it reports them
+    states = [PlantState(res.t[k], res.q[k], qd[k], res.p[k]) for k in range(len(res.t) - 1)]
     ctrls = {name: SymplecticIOC(arm, Circle(), IOCOptions(**bounds, joint_limits=lim))
              for name, lim in cases.items()}
     times = {name: [] for name in cases}

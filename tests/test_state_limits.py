@@ -259,12 +259,12 @@ def test_serial_arm_controller_qp_with_limits_equals_qpoases(arm, bounds):
     assert res.status == "completed", res.metadata.get("message")
     ctrl = SymplecticIOC(arm, Circle(), opts)
     ctrl.reset(consistent_initial_state(arm))
-    zero = np.zeros(arm.sizes.n)
+    qd = velocities_from_momenta(arm, res.q, res.p, res.t)     # the plant's velocities
     active_rows = inactive = both = 0
     worst = {False: 0.0, True: 0.0}
     count = {False: 0, True: 0}
     for k in list(range(0, 30, 3)) + list(range(30, len(res.t) - 1, 23)):
-        st = PlantState(res.t[k], res.q[k], zero, res.p[k])
+        st = PlantState(res.t[k], res.q[k], qd[k], res.p[k])
         u = ctrl.step(res.t[k], st)                     # the converged iterate of this state
         q1, l1, _ = ctrl.prediction
         for x in (None, np.concatenate([q1, l1])):
@@ -297,12 +297,12 @@ def test_delta_controller_qp_with_limits_equals_qpoases(delta_tr, bounds):
     assert res.status == "completed", res.metadata.get("message")
     ctrl = SymplecticIOC(delta_tr, Helix(), opts)
     ctrl.reset(consistent_initial_state(delta_tr))
-    zero = np.zeros(delta_tr.sizes.n)
+    qd = velocities_from_momenta(delta_tr, res.q, res.p, res.t)
     active_rows = inactive = 0
     worst = {False: 0.0, True: 0.0}
     count = {False: 0, True: 0}
     for k in range(0, len(res.t) - 1, 6):
-        st = PlantState(res.t[k], res.q[k], zero, res.p[k])
+        st = PlantState(res.t[k], res.q[k], qd[k], res.p[k])
         ctrl.step(res.t[k], st)
         q1, l1, _ = ctrl.prediction
         for x in (None, np.concatenate([q1, l1])):

@@ -641,17 +641,26 @@ class SymplecticIOC:
             np.copyto(self._pk, np.array(self._M(q)) @ qd)
         np.copyto(self._qk, q)
         ydot = self._endpoint_term or (self.options.soft_start > 0 and self.k == 0)
-        if ydot or self._lim_vel:
+        if self._lim_vel:
+            # thetadot_k from the measured qdot (the plant's velocity; projected above when p
+            # was not used), recovered from p only if the state carries no qdot
+            qd_l = qd
+            if qd_l is not None and p is not None and not projected:
+                qd_l = np.asarray(qd_l, dtype=float)
+                if qd_l.shape != (sz.n,) or not np.all(np.isfinite(qd_l)):
+                    raise MeasurementError(f"measured qdot must be finite with shape ({sz.n},), got {qd_l.shape}")
+            if qd_l is None:
+                qd_l = velocities_from_momenta(self.model, q[None], self._pk[None], t)[0]
+            self._velocity_limits(q, qd_l)
+        if ydot:
             if qd is None or (p is not None and not projected):   # the momentum was used
                 qd = velocities_from_momenta(self.model, q[None], self._pk[None], t)[0]
-            if ydot:
-                self._ydot_k[:] = np.array(self.model.output_jacobian(q)) @ qd
-            if self._lim_vel:
-                self._velocity_limits(q, qd)
+            self._ydot_k[:] = np.array(self.model.output_jacobian(q)) @ qd
 
     def _velocity_limits(self, q: np.ndarray, qd: np.ndarray) -> None:
         """Bounds on theta(q_{k+1}) (rad or m) from the measured theta_k = theta(q_k) and
-        thetadot_k = Theta_q(q_k) qdot_k (module :mod:`sioc.controllers.limits`), copied to the
+        thetadot_k = Theta_q(q_k) qdot_k (module :mod:`sioc.controllers.limits`; qdot_k is the
+        measured velocity, recovered from p_k only when the state has none), copied to the
         C workspace: with the end-point velocity thetadot_{k+1} = 2 (theta_{k+1} - theta_k)/eta
         - thetadot_k and mid = theta_k + (eta/2) thetadot_k,
 
