@@ -5,7 +5,8 @@ Every controller follows :class:`sioc.interfaces.Controller`: ``reset(state)`` t
 
 * :class:`SymplecticIOC` with :class:`IOCOptions` - the paper's instantaneous optimal
   control, solved inside the Newton iteration of the symplectic step, with an LCP
-  (Lemke) for the input bounds.
+  (Lemke) for the input bounds; optionally joint position / velocity limits on the next
+  state as rows of the same LCP (:class:`StateLimits`, ``IOCOptions(joint_limits=...)``).
 * References (the desired output ``y~(t)``): :class:`Circle` (eq 54),
   :class:`Helix` (eq 58), :class:`RandomPath`, :class:`CallableReference`.
 * Baselines: :class:`PDController` (PD + gravity / inverse-dynamics feedforward),
@@ -16,11 +17,12 @@ The acados peer (``sioc.controllers.acados_peer``) is not imported here: it need
 own virtual environment (``make bench-peers``).
 """
 from .ioc import IOCOptions, SymplecticIOC
+from .limits import StateLimits
 from .nmpc import NMPC1, NMPC1Options, NMPC2, NMPC2Options
 from .pd import PDController, PDOptions, paper_pd_options
 from .references import CallableReference, Circle, Helix, RandomPath, Reference, make_reference
 from .registry import controller_names, make_controller
 
-__all__ = ["SymplecticIOC", "IOCOptions", "PDController", "PDOptions", "paper_pd_options",
+__all__ = ["SymplecticIOC", "IOCOptions", "StateLimits", "PDController", "PDOptions", "paper_pd_options",
            "NMPC1", "NMPC1Options", "NMPC2", "NMPC2Options", "Reference", "Circle", "Helix",
            "RandomPath", "CallableReference", "make_reference", "make_controller", "controller_names"]
