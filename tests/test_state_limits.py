@@ -531,3 +531,14 @@ def test_default_off_is_the_paper_method(arm):
     dbg = c0.debug_qp(0.0, PlantState(0.0, r0.q[0], np.zeros(arm.sizes.n), r0.p[0]))
     assert dbg.limit_rows is None and dbg.method in ("unconstrained", "lemke", "active-set")
     assert c0.limit_relaxations == 0
+
+
+def test_limits_take_the_full_step_path(arm):
+    """The joint-limit rows need the measured velocity every step (:meth:`_velocity_limits`),
+    so neither the C-checked hot path of ``step()`` nor the chunked closed loop may skip it."""
+    from sioc.experiments.closed_loop import compiled_pairing
+    lim = StateLimits(position={"J1": (-0.5, 0.45)})
+    ctrl = SymplecticIOC(arm, Circle(), IOCOptions.paper(joint_limits=lim))
+    plant = InternalPlant(arm, StepOptions(eta=ctrl.options.eta))
+    assert not ctrl._fast_measure
+    assert "joint_limits" in compiled_pairing(ctrl, plant)

@@ -558,9 +558,10 @@ class SymplecticIOC:
         self._yref_time = None      # time of the reference held in self._yref
         # the hot path of step(): sioc_ioc_step behind the measurement checks of _measured
         # (sioc_ioc_checked_step, csrc/loop.c), when no option needs the measured velocity (end-point
-        # term, soft start); _hot_plain (sioc_ioc_step alone) serves the full path
+        # term, soft start, the joint-limit rows' per-step bounds of _velocity_limits);
+        # _hot_plain (sioc_ioc_step alone) serves the full path
         self._hot = self.lib.ioc_checked_step_call(self._hot_plain, float(o.project_tol))
-        self._fast_measure = not self._endpoint_term and not o.soft_start > 0
+        self._fast_measure = not self._endpoint_term and not o.soft_start > 0 and self.limits is None
         self._nshape, self._dshape = (sz.n,), (sz.d,)
         self._sig_d = self._sig[:sz.d]          # view of the d entries of the C buffer
         ref = self._ref_internal

@@ -45,7 +45,7 @@ def compiled_pairing(controller, plant) -> str | None:
     ``step`` may differ) on exactly an :class:`~sioc.plants.InternalPlant`, with the paper's
     method or the velocity weight Qv_hat; not the extensions that need Python per step (the
     posture task, the end-point velocity term Qd_hat, the soft start, the input-rate term
-    S_hat), not a plant model whose dropped constraint rows are rank-checked every
+    S_hat, the joint-limit rows), not a plant model whose dropped constraint rows are rank-checked every
     RANK_CHECK_EVERY steps, and equal n and m of the two models.  Steps whose measurement must
     be projected, steps whose callables raise and steps recording the spectral radius run
     through the generic code inside a chunked run."""
@@ -57,7 +57,8 @@ def compiled_pairing(controller, plant) -> str | None:
         return f"plant is a {type(plant).__name__}, not an InternalPlant"
     c = controller
     for flag, what in ((bool(c.posture_joints), "posture task"), (c._endpoint_term, "Qd_hat"),
-                       (c.options.soft_start > 0, "soft_start"), (c._rate_term, "S_hat")):
+                       (c.options.soft_start > 0, "soft_start"), (c._rate_term, "S_hat"),
+                       (c.limits is not None, "joint_limits")):
         if flag:
             return f"the IOC uses {what}"
     if plant.model.dropped_rows:
