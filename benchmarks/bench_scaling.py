@@ -7,7 +7,10 @@ N = 2 ... 64, a planar ladder of N four-bar loops, the delta robot, UR5 and Pand
 * compile time: ``compile_model`` + the C library (fresh cache directory, so gcc runs),
   size of the generated model code, fill (nnz of L + U) of the static-pivot sparse LU;
 * symplectic step: ``sioc_step`` through its pre-bound ctypes call (C, ~0.3 us ctypes);
-* IOC step: ``sioc_ioc_step`` the same way, replayed on the states of a closed-loop run;
+* IOC step: ``sioc_ioc_step`` the same way, replayed on the states of a closed-loop run,
+  side by side with the reference mode of the same library (xi2 = J^-1 B by m solves, the
+  implementation before the transposed output sensitivity), its split per IOC iteration
+  (``ioc_profile``) and the LCP pivots;
 * MuJoCo: ``mj_step`` with the RK4 integrator at the same eta on ``sioc.plants`` MJCF
   export, ``nstep`` steps per call (no per-step Python);
 * Pinocchio: ABA + classical RK4 (4 ``pin.aba`` calls + numpy) from Python, open chains only;
@@ -132,18 +135,35 @@ def measure_sioc(mdl, t_final=0.2):
     ctrl = SymplecticIOC(cm, ref, IOCOptions(eta=ETA, Q_hat=1e8, R_hat=1.0, u_min=-50.0, u_max=50.0))
     plant = InternalPlant(cm, StepOptions(eta=ETA, eps=1e-10))
     res = run_closed_loop(ctrl, plant, t_final, check_eta=False)
-    ctrl.reset(s0)
-    ioc_t, its, fb = [], [], 0
-    for k in range(len(res.t) - 1):
-        ctrl._qk[:] = res.q[k]; ctrl._pk[:] = res.p[k]
-        ctrl._yref[:] = ctrl.reference(res.t[k] + ETA)
-        args = list(ctrl._hot.args); args[4] = res.t[k]
-        lam_k = ctrl._lk.copy()
-        for _ in range(3):
-            ctrl._lk[:] = lam_k
-            a = time.perf_counter_ns(); ctrl._hot.func(*args); ioc_t.append(time.perf_counter_ns() - a)
-        its.append(int(ctrl._info[0])); fb += int(ctrl._info[8])
-        ctrl._lk[:] = ctrl._l1
+    # IOC step replayed on the closed loop's states, the transposed sensitivity (default)
+    # and the reference (xi2 = J^-1 B by m solves) interleaved state by state
+    ioc_t = {"transposed": [], "reference": []}
+    its, fb, piv, lcp = [], 0, [], 0
+    for prof in (False, True):
+        ctrl.reset(s0)
+        for k in range(len(res.t) - 1):
+            ctrl._qk[:] = res.q[k]; ctrl._pk[:] = res.p[k]
+            ctrl._yref[:] = ctrl.reference(res.t[k] + ETA)
+            args = list(ctrl._hot.args); args[4] = res.t[k]
+            lam_k = ctrl._lk.copy()
+            for mode in (("transposed",) if prof else ("reference", "transposed")):
+                ctrl.lib.set_ioc_mode(ctrl._ws, mode, profile=prof)
+                for _ in range(1 if prof else 3):
+                    ctrl._lk[:] = lam_k
+                    a = time.perf_counter_ns(); ctrl._hot.func(*args)
+                    if not prof:
+                        ioc_t[mode].append(time.perf_counter_ns() - a)
+            if not prof:
+                its.append(int(ctrl._info[0])); fb += int(ctrl._info[8])
+                piv.append(int(ctrl._info[3])); lcp += int(ctrl._info[3] > 0)
+            ctrl._lk[:] = ctrl._l1
+    phases = ctrl.lib.ioc_profile(ctrl._ws, reset=True)
+    ctrl.lib.set_ioc_mode(ctrl._ws, "transposed")
+    nit = max(1, phases.pop("iterations"))
+    out["ioc_phase_us"] = {k: v / nit / 1e3 for k, v in phases.items()}
+    out["ioc_ref_us"] = float(np.median(ioc_t["reference"])) / 1e3
+    out["lcp_pivots_max"], out["lcp_steps"] = int(max(piv)), lcp
+    ioc_t = ioc_t["transposed"]
     st = SymplecticStepper(cm, StepOptions(eta=ETA, eps=1e-10))
     step_t, sfb = [], 0
     lam = s0.lam.copy()
@@ -286,6 +306,11 @@ def _print_row(r):
     if "error" in r:
         print(f"{r['model']:>9}: {r['error']}", flush=True)
         return
+    ph = "  ".join(f"{k} {v:.1f}" for k, v in r["ioc_phase_us"].items())
+    print(f"{r['model']:>9} n={r['n']} s={r['s']} m={r['m']}: IOC step transposed {r['ioc_us']:.1f} us, "
+          f"reference (xi2 by m solves) {r['ioc_ref_us']:.1f} us, ratio {r['ioc_ref_us'] / r['ioc_us']:.2f}; "
+          f"LCP solved on {r['lcp_steps']} steps, max {r['lcp_pivots_max']} pivots per step; "
+          f"per iteration (us): {ph}", flush=True)
     ratio = r["ioc_us"] / r["mj_us"] if "mj_us" in r else float("nan")
     print(f"{r['model']:>9} nx={r['nx']:4d} compile {r['compile_s']:6.1f} s  code {r['gen_kb']:7.0f} kB  "
           f"J nnz {r['jnz']:5d} LU nnz {r['lu_nnz']:6d} | step {_f(r['step_us'])} us  IOC {_f(r['ioc_us'])} us "
@@ -403,7 +428,8 @@ def _fits(rows):
         if len(rr) >= 2:
             N = [r["N"] for r in rr]
             print(f"{fam}: fitted exponent (N >= 8): step {fit_exponent(N, [r['step_us'] for r in rr]):.2f}, "
-                  f"IOC {fit_exponent(N, [r['ioc_us'] for r in rr]):.2f}, "
+                  f"IOC {fit_exponent(N, [r['ioc_us'] for r in rr]):.2f} "
+                  f"(reference {fit_exponent(N, [r.get('ioc_ref_us', np.nan) for r in rr]):.2f}), "
                   f"compile {fit_exponent(N, [r['compile_s'] for r in rr]):.2f}, "
                   f"code size {fit_exponent(N, [r['gen_kb'] for r in rr]):.2f}, "
                   f"MuJoCo {fit_exponent(N, [r.get('mj_us', np.nan) for r in rr]):.2f}")

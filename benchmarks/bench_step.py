@@ -13,6 +13,7 @@ Run: ``make bench`` or ``.venv/bin/python benchmarks/bench_step.py``.
 from __future__ import annotations
 
 import json
+import os
 import sys
 import time
 from pathlib import Path
@@ -80,26 +81,39 @@ def main(argv=None):
     # --- full IOC step (Newton + LCP) on closed-loop states: for each recorded state
     # (q_k, p_k, lambda_k) replay the controller's step; time only the C call
     ifun = ctrl._hot.func
-    times, its = [], []
+    times = {"transposed": [], "reference": []}
+    its = []
     pc = time.perf_counter_ns
-    # lambda_k guesses: re-run the loop's sequence of controller steps
-    ctrl.reset(st0)
-    for k in range(len(res.t) - 1):
-        ctrl._qk[:] = res.q[k]; ctrl._pk[:] = res.p[k]
-        ctrl._yref[:] = ctrl.reference(res.t[k] + 0.002); ctrl._sig[:2] = dist(res.t[k] + 0.001)
-        iargs = list(ctrl._hot.args); iargs[4] = res.t[k]
-        lam_k = ctrl._lk.copy()
-        if k >= ks[0]:
-            reps = 50
-            for r in range(reps):
-                ctrl._lk[:] = lam_k
-                t0 = pc(); ifun(*iargs); times.append(pc() - t0)
-            its.append(int(ctrl._info[0]))
-        else:
-            ifun(*iargs)
-        ctrl._lk[:] = ctrl._l1
-    times = np.array(times) / 1e3
+    # lambda_k guesses: re-run the loop's sequence of controller steps; the reference mode
+    # (xi2 = J^-1 B by m solves) is timed on the same states, interleaved
+    for prof in (False, True):
+        ctrl.reset(st0)
+        for k in range(len(res.t) - 1):
+            ctrl._qk[:] = res.q[k]; ctrl._pk[:] = res.p[k]
+            ctrl._yref[:] = ctrl.reference(res.t[k] + 0.002); ctrl._sig[:2] = dist(res.t[k] + 0.001)
+            iargs = list(ctrl._hot.args); iargs[4] = res.t[k]
+            lam_k = ctrl._lk.copy()
+            if k >= ks[0]:
+                for mode in (("transposed",) if prof else ("reference", "transposed")):
+                    ctrl.lib.set_ioc_mode(ctrl._ws, mode, profile=prof)
+                    for r in range(1 if prof else 50):
+                        ctrl._lk[:] = lam_k
+                        t0 = pc(); ifun(*iargs); t1 = pc()
+                        if not prof:
+                            times[mode].append(t1 - t0)
+                if not prof:
+                    its.append(int(ctrl._info[0]))
+            else:
+                ifun(*iargs)
+            ctrl._lk[:] = ctrl._l1
+    phases = ctrl.lib.ioc_profile(ctrl._ws, reset=True)
+    ctrl.lib.set_ioc_mode(ctrl._ws, "transposed")
+    nit = max(1, phases.pop("iterations"))
+    out["ioc_phase_us"] = {k: v / nit / 1e3 for k, v in phases.items()}
+    tref = np.array(times["reference"]) / 1e3
+    times = np.array(times["transposed"]) / 1e3
     out["ioc_step_c_us"], out["ioc_step_c_p99_us"] = float(np.median(times)), float(np.percentile(times, 99))
+    out["ioc_step_reference_c_us"] = float(np.median(tref))
     out["ioc_iterations"] = float(np.median(its))
     k0 = ks[0]
     from sioc.controllers.base import PlantState
@@ -111,6 +125,7 @@ def main(argv=None):
     out["ioc_closed_loop_step_api_median_us"] = float(np.median(res.cpu_s[1:]) * 1e6)
     out["ioc_closed_loop_iterations_median"] = float(np.median(res.iterations[ks]))
 
+    print(f"uptime: {os.popen('uptime').read().strip()}")
     print(f"serial arm: n={n}, s={s}, Newton matrix {n+s}x{n+s}")
     print(f"  symplectic step (C via ctypes)   median {out['step_c_us']:7.2f} us  p99 {out['step_c_p99_us']:.2f} us"
           f"  ({iters} Newton iterations)   target <= 10 us")
@@ -123,7 +138,11 @@ def main(argv=None):
           f"  (factor+solve {out['scipy_lu_factor_solve_us']:.2f} us)")
     print(f"  ratio step_c / scipy LU factor   {out['step_c_us']/out['scipy_lu_factor_us']:7.2f}")
     print(f"  IOC step Newton+LCP (C)          median {out['ioc_step_c_us']:7.2f} us  p99 {out['ioc_step_c_p99_us']:.2f} us"
-          f"  (median {out['ioc_iterations']:.0f} iterations, states t in [1.2, 4] s)   target <= 15 us")
+          f"  (median {out['ioc_iterations']:.0f} iterations, states t in [1.2, 4] s)   target <= 10 us")
+    print(f"    reference (xi2 by m solves)    median {out['ioc_step_reference_c_us']:7.2f} us (same run), ratio "
+          f"{out['ioc_step_reference_c_us'] / out['ioc_step_c_us']:.2f}")
+    print("    per IOC iteration (in C, profiled replay): "
+          + "  ".join(f"{k} {v:.2f}" for k, v in out["ioc_phase_us"].items()) + " us")
     print(f"  IOC step() Python API            {out['ioc_step_python_api_us']:7.2f} us")
     print(f"  IOC in closed loop (API, median) {out['ioc_closed_loop_step_api_median_us']:7.2f} us"
           f"  (median iterations {out['ioc_closed_loop_iterations_median']:.0f})")

@@ -256,6 +256,13 @@ class ModelLibrary:
                                            vec(nx), vec(self.jnz)])
         self._set_solver = _typed(lib, "sioc_set_solver", [W, _i, _d])
         self._newton_solve = _typed(lib, "sioc_newton_solve", [W, vec(self.jnz), vec(nx), ivec(1)])
+        F2 = np.ctypeslib.ndpointer(dtype=np.float64, ndim=2, flags="F_CONTIGUOUS")
+        self._newton_solve_t = _typed(lib, "sioc_newton_solve_t", [W, vec(self.jnz), F2, _i, ivec(1)])
+        self._output_sens = _typed(lib, "sioc_output_sensitivity",
+                                   [W, vec(n), vec(n), vec(nx), _d, _d, vec(d1), vec(f1), F2, _i, _i,
+                                    F2, ivec(1)])
+        self._set_ioc_mode = _typed(lib, "sioc_set_ioc_mode", [W, _i, _i])
+        self._ioc_profile = _typed(lib, "sioc_ioc_profile", [W, vec(8), _i])
         cp, rows, perm = (np.zeros(nx + 1, dtype=np.intc), np.zeros(self.jnz, dtype=np.intc),
                           np.zeros(nx, dtype=np.intc))
         pcol = np.zeros(nx, dtype=np.intc)
@@ -336,10 +343,9 @@ class ModelLibrary:
         check_buffer(ws, self.workspace_words, "workspace")
         _call(self._set_solver, ws, modes[mode], float(tau))
 
-    def newton_solve(self, ws, J, b):
-        """Solve J x = b with the workspace's solver; J a scipy.sparse matrix on (a subset
-        of) the library's pattern.  Returns (status, x, fallback) with status 0 or 3
-        (singular) and fallback 1 when the dense LU was used."""
+    def _pattern_values(self, J) -> np.ndarray:
+        """CCS values of the scipy.sparse J on the library's pattern (ShapeError if J has
+        entries outside it)."""
         import scipy.sparse as sps
         cp, rows = self.jacobian_pattern
         A = sps.csc_matrix(J, shape=(self.nx, self.nx))
@@ -347,11 +353,70 @@ class ModelLibrary:
         if (abs(A) - abs(A).multiply(pat)).count_nonzero():
             raise ShapeError(f"{self.name}: J has entries outside the Newton matrix pattern")
         cols = np.repeat(np.arange(self.nx), np.diff(cp))
-        Jnz = np.ascontiguousarray(np.asarray(A[rows, cols]).ravel(), dtype=float)
+        return np.ascontiguousarray(np.asarray(A[rows, cols]).ravel(), dtype=float)
+
+    def newton_solve(self, ws, J, b):
+        """Solve J x = b with the workspace's solver; J a scipy.sparse matrix on (a subset
+        of) the library's pattern.  Returns (status, x, fallback) with status 0 or 3
+        (singular) and fallback 1 when the dense LU was used."""
+        Jnz = self._pattern_values(J)
         x = np.array(b, dtype=float)
         fb = np.zeros(1, dtype=np.intc)
         st = _call(self._newton_solve, ws, Jnz, x, fb)
         return int(st), x, int(fb[0])
+
+    def newton_solve_t(self, ws, J, B):
+        """Solve J' X = B (transposed) with the workspace's solver; J as in
+        :meth:`newton_solve`, B (n+s,) or (n+s, k).  Returns (status, X, fallback)."""
+        Jnz = self._pattern_values(J)
+        B = np.asarray(B, dtype=float)
+        if B.ndim not in (1, 2) or B.shape[0] != self.nx:
+            raise ShapeError(f"{self.name}: B must have {self.nx} rows, got shape {B.shape}")
+        X = np.array(B.reshape(self.nx, -1), dtype=float, order="F")
+        fb = np.zeros(1, dtype=np.intc)
+        st = _call(self._newton_solve_t, ws, Jnz, X, X.shape[1], fb)
+        return int(st), X.reshape(B.shape), int(fb[0])
+
+    def output_sensitivity(self, ws, qk, pk, x, tk, eta, C, sigma=None, fext=None):
+        """C[:, :n] J(x)^-1 B(q_k) (rows x m; eqs 32, 34, 40) by the core's transposed solves
+        (``output_sensitivity`` in core.c); C (rows, n).  Returns (status, out, fallback)."""
+        dm = self._dims
+        sig = _padded(sigma, dm["d"], dm["d1"], "sigma")
+        fe = _padded(fext, 3 * dm["nf"], dm["f1"], "fext")
+        C = np.asarray(C, dtype=float)
+        if C.ndim != 2 or C.shape[1] != dm["n"]:
+            raise ShapeError(f"{self.name}: C must have shape (rows, {dm['n']}), got {C.shape}")
+        rows = C.shape[0]
+        Cf = np.zeros((max(1, rows), dm["n"]), order="F")
+        Cf[:rows] = C
+        out = np.zeros((max(1, rows), dm["m1"]), order="F")
+        fb = np.zeros(1, dtype=np.intc)
+        st = _call(self._output_sens, ws, _v(qk), _v(pk), _v(x), float(tk), float(eta), sig, fe, Cf,
+                   rows, Cf.shape[0], out, fb)
+        return int(st), out[:rows, :dm["m"]].copy(), int(fb[0])
+
+    def set_ioc_mode(self, ws, mode: str = "transposed", profile: bool = False) -> None:
+        """How the IOC iterations of workspace ``ws`` get zeta2 = C J^-1 B: ``"transposed"``
+        (r transposed solves, the default) or ``"reference"`` (xi2 = J^-1 B by m solves, as
+        before issue 11's IOC scaling; kept for tests and benchmarks).  ``profile``: time
+        the phases of every IOC iteration (see :meth:`ioc_profile`)."""
+        modes = {"transposed": 0, "reference": 1}
+        if mode not in modes:
+            raise ValueError(f"IOC mode must be one of {sorted(modes)}, got {mode!r}")
+        check_buffer(ws, self.workspace_words, "workspace")
+        _call(self._set_ioc_mode, ws, modes[mode], int(bool(profile)))
+
+    #: phases of :meth:`ioc_profile`
+    IOC_PHASES = ("eval_F_J", "factor", "xi1_output", "zeta2", "qp_assembly", "qp", "update")
+
+    def ioc_profile(self, ws, reset: bool = True) -> dict:
+        """Accumulated time (ns) per IOC phase since the last reset (needs
+        ``set_ioc_mode(..., profile=True)``) and the number of iterations timed."""
+        out = np.zeros(8)
+        _call(self._ioc_profile, ws, out, int(bool(reset)))
+        d = {k: float(v) for k, v in zip(self.IOC_PHASES, out[:7])}
+        d["iterations"] = int(out[7])
+        return d
 
     def lu_solve(self, ws, J, b) -> np.ndarray:
         """Solve J x = b (J (n+s, n+s), b (n+s,)) by the core's dense LU: (status, x),

@@ -4,10 +4,12 @@ At every sampling instant the IOC problem (37) is solved *inside* the Newton
 iteration of the symplectic step (section IV): per iteration j the C core
 
 1. evaluates F and its Jacobian (eqs 30, 34) at x^(j) and factorizes it,
-2. forms xi1 = x^(j) - F'^-1 F and xi2 = F'^-1 B(q_k) (eq 36),
+2. forms xi1 = x^(j) - F'^-1 F and (implicitly) xi2 = F'^-1 B(q_k) (eq 36),
 3. linearizes the output at the iterate, zeta1 = y(q^j) + C (xi1 - x^j),
    zeta2 = C xi2 with C = [dy/dq, 0] (for an output linear in q this is the
-   paper's constant C, eqs 38-40),
+   paper's constant C, eqs 38-40); zeta2 = (F'^-T C')' B comes from r transposed
+   solves of the factorized Jacobian and xi2 u = F'^-1 (B u) from one solve, so
+   xi2 (n+s x m) is never formed,
 4. solves the QP of eq (37) through the LCP of eqs (48)-(50) with Lemke's
    algorithm, K1 = (zeta2' Q zeta2 + R)^-1 / 2 (eq 45 has a misprint: zeta1); the
    LCP has rows only for the finite bounds (+-inf bounds never activate), and the

@@ -35,6 +35,18 @@
  * below the diagonal| (diagonal pivots of a saddle-point matrix grow at the quaternion rows,
  * measured ratios down to 1.7e-5; see sioc.compiled.sparse.analyze) */
 #define SIOC_PIVOT_TAU 1e-8
+/* IOC sensitivity modes of a workspace (sioc_set_ioc_mode): 0 zeta2 = C J^-1 B by r
+ * transposed solves (output_sensitivity, default), 1 the reference: xi2 = J^-1 B by m
+ * solves and zeta2 = C xi2 (the implementation before issue 11's IOC scaling, kept for
+ * the equality tests and the side-by-side benchmark). */
+#define SIOC_IOC_TRANSPOSED 0
+#define SIOC_IOC_REFERENCE 1
+/* right-hand sides per block of the transposed solve (sparse_solve_t_block): blocks of
+ * 16, the last one of 4, 8 or 16 (the inner loops are fixed-length vector operations;
+ * 16 keeps four independent 4-wide accumulations in flight) */
+#define SIOC_KB 16
+/* IOC phases timed when profiling is on (sioc_set_ioc_mode, sioc_ioc_profile) */
+#define SIOC_NPROF 8
 
 int sioc_lemke_work_size(int n);
 int sioc_lemke_iwork_size(int n);
@@ -49,6 +61,9 @@ typedef struct {
   int lu_fallbacks;                  /* dense fallbacks since the counter was reset */
   int scaled;                        /* dscale holds the scale of this step's J */
   double tau;
+  int ioc_mode;                      /* SIOC_IOC_TRANSPOSED or SIOC_IOC_REFERENCE */
+  int profile;                       /* accumulate the phase times of ioc_iteration */
+  double prof[SIOC_NPROF], prof_last, prof_iters;
   double dscale[SIOC_NX], dperm[SIOC_NX];
   double F[SIOC_NX];
   double Jnz[SIOC_JNZ];              /* J (eq 34), CCS values on the pattern sioc_jp/ji */
@@ -62,7 +77,20 @@ typedef struct {
   double A[SIOC_N * SIOC_M1];
   double W[SIOC_N * SIOC_D1];
   double B[SIOC_NX * SIOC_M1];
-  double xi2[SIOC_NX * SIOC_M1];
+  double xi2[SIOC_NX * SIOC_M1];     /* J^-1 B of the reference mode */
+  /* B in compressed columns (build_B): column c holds rows brow[bptr[c] .. bptr[c+1]-1] */
+  int bptr[SIOC_M1 + 1];
+  int brow[SIOC_N * SIOC_M1];
+  double bval[SIOC_N * SIOC_M1];
+  double bu[SIOC_NX];                /* J^-1 B u of the state update */
+  /* output_sensitivity scratch */
+  double wblk[SIOC_NX * SIOC_KB];
+  double wz[SIOC_NX];
+  int iperm[SIOC_NX], ipcol[SIOC_NX];
+  /* nonzeros of Q (column-major order) and zeta2' (m x r) for the QP assembly */
+  int qnz_i[SIOC_R1 * SIOC_R1], qnz_k[SIOC_R1 * SIOC_R1];
+  double qnz_v[SIOC_R1 * SIOC_R1];
+  double zt[SIOC_M1 * SIOC_R1];
   double y[SIOC_R1];
   double Yq[SIOC_R1 * SIOC_N];
   double phi[SIOC_MAX1(SIOC_S)];
@@ -189,6 +217,27 @@ static void lu_solve(const double* a, const int* piv, double* b, int N) {
   }
 }
 
+/* b <- J^-T b with the LU of lu_factor (P J = L U, P the row swaps piv): U' t = b,
+ * L' s = t, b = P' s (the swaps in reverse order) */
+static void lu_solve_t(const double* a, const int* piv, double* b, int N) {
+  for (int j = 0; j < N; j++) {
+    const double* col = a + j * N;
+    double s = b[j];
+    for (int i = 0; i < j; i++) s -= col[i] * b[i];
+    b[j] = s / col[j];
+  }
+  for (int j = N - 1; j >= 0; j--) {
+    const double* col = a + j * N;
+    double s = b[j];
+    for (int i = j + 1; i < N; i++) s -= col[i] * b[i];
+    b[j] = s;
+  }
+  for (int k = N - 1; k >= 0; k--) {
+    int p = piv[k];
+    if (p != k) { double t = b[k]; b[k] = b[p]; b[p] = t; }
+  }
+}
+
 /* ------------------------------------------------------------------ Newton solve */
 /* Factorize J = ws->Jnz: the sparse static-pivot LU, or (solver mode dense, or a static
  * pivot failing the threshold test) the dense partial-pivoting LU, counted in
@@ -218,6 +267,96 @@ static void newton_solve(sioc_ws* ws, double* b) {
   else sparse_solve(ws->Lx, ws->Ux, b, ws->wcol);
 }
 
+/* inverse pivot orders: iperm[sioc_perm[j]] = j, ipcol[sioc_pcol[j]] = j */
+static void inverse_orders(sioc_ws* ws) {
+  for (int j = 0; j < SIOC_NX; j++) { ws->iperm[sioc_perm[j]] = j; ws->ipcol[sioc_pcol[j]] = j; }
+}
+
+/* Transposed solve of nrhs columns, X <- J^-T X (X: NX x nrhs column-major, leading
+ * dimension ldx), with the factorization of newton_factor. */
+static void newton_solve_t(sioc_ws* ws, double* X, int nrhs, int ldx) {
+  if (ws->use_dense) {
+    for (int k = 0; k < nrhs; k++) lu_solve_t(ws->J, ws->piv, X + (long)k * ldx, SIOC_NX);
+    return;
+  }
+  double* W = ws->wblk;
+  for (int i0 = 0; i0 < nrhs; i0 += SIOC_KB) {
+    const int kb = nrhs - i0 < SIOC_KB ? nrhs - i0 : SIOC_KB;
+    for (int j = 0; j < SIOC_NX; j++)
+      for (int k = 0; k < SIOC_KB; k++)
+        W[j * SIOC_KB + k] = k < kb ? X[sioc_pcol[j] + (long)(i0 + k) * ldx] : 0.0;
+    sparse_solve_t_block(ws->Lx, ws->Ux, W, 0, 0, SIOC_KB);
+    for (int j = 0; j < SIOC_NX; j++)
+      for (int k = 0; k < kb; k++) X[sioc_perm[j] + (long)(i0 + k) * ldx] = W[j * SIOC_KB + k];
+  }
+}
+
+/* One block of output_sensitivity on the sparse LU: rows i0 .. i0+kb-1 of C (kb <= KB). */
+static inline __attribute__((always_inline)) void output_sensitivity_block(
+    sioc_ws* ws, const double* C, int rows, int ldc, double* out, int i0, int kb, int j1,
+    const int KB) {
+  double* W = ws->wblk;
+  memset(W, 0, sizeof(double) * SIOC_NX * KB);
+  int j0 = SIOC_NX;
+  for (int k = 0; k < kb; k++)
+    for (int col = 0; col < SIOC_N; col++) {
+      const double v = C[(i0 + k) + (long)col * ldc];
+      if (v != 0.0) {
+        const int j = ws->ipcol[col];
+        W[j * KB + k] = v;
+        if (j < j0) j0 = j;
+      }
+    }
+  if (j0 == SIOC_NX) return;                    /* zero rows of C: zero rows of out */
+  sparse_solve_t_block(ws->Lx, ws->Ux, W, j0, j1, KB);
+  for (int c = 0; c < SIOC_M; c++) {
+    double* restrict oc = out + i0 + (long)c * rows;
+    for (int p = ws->bptr[c]; p < ws->bptr[c + 1]; p++) {
+      const double b = ws->bval[p];
+      const double* restrict wi = W + (long)ws->iperm[ws->brow[p]] * KB;
+      for (int k = 0; k < kb; k++) oc[k] += b * wi[k];
+    }
+  }
+}
+
+/* out (rows x m, column-major) = C[:, :n] J^-1 B; C is rows x n column-major with leading dimension ldc; J is factored in ws, B = ws->B */
+/* The output sensitivity zeta2 = C xi2 of eqs (36), (40) without forming xi2 = J^-1 B:
+ * Z = J^-T [C'; 0] by `rows` transposed solves (in blocks of SIOC_KB right-hand sides,
+ * starting at the first nonzero of the block and stopping at the first row B touches),
+ * then out = Z' B over the nonzeros of B (ws->bptr/brow/bval: B = ws->B in compressed
+ * columns, set by build_B, which must have run for q_k).  Any
+ * rows >= 0 (not limited to SIOC_R); ldc >= rows. */
+static void output_sensitivity(sioc_ws* ws, const double* C, int rows, int ldc, double* out) {
+  for (long i = 0; i < (long)rows * SIOC_M; i++) out[i] = 0.0;
+  if (rows <= 0 || SIOC_M <= 0 || ws->bptr[SIOC_M] == 0) return;
+  if (ws->use_dense) {
+    double* z = ws->wz;
+    for (int i = 0; i < rows; i++) {
+      for (int k = 0; k < SIOC_N; k++) z[k] = C[i + (long)k * ldc];
+      for (int k = SIOC_N; k < SIOC_NX; k++) z[k] = 0.0;
+      lu_solve_t(ws->J, ws->piv, z, SIOC_NX);
+      for (int c = 0; c < SIOC_M; c++) {
+        double sum = 0.0;
+        for (int p = ws->bptr[c]; p < ws->bptr[c + 1]; p++) sum += ws->bval[p] * z[ws->brow[p]];
+        out[i + (long)c * rows] = sum;
+      }
+    }
+    return;
+  }
+  inverse_orders(ws);
+  int j1 = SIOC_NX;                               /* first pivot position B touches */
+  for (int p = 0; p < ws->bptr[SIOC_M]; p++) {
+    const int j = ws->iperm[ws->brow[p]];
+    if (j < j1) j1 = j;
+  }
+  for (int i0 = 0; i0 < rows; i0 += SIOC_KB) {
+    const int kb = rows - i0 < SIOC_KB ? rows - i0 : SIOC_KB;
+    if (kb <= 4) output_sensitivity_block(ws, C, rows, ldc, out, i0, kb, j1, 4);
+    else if (kb <= 8) output_sensitivity_block(ws, C, rows, ldc, out, i0, kb, j1, 8);
+    else output_sensitivity_block(ws, C, rows, ldc, out, i0, kb, j1, 16);
+  }
+}
+
 static double norm2(const double* v, int N) {
   double s = 0.0;
   for (int i = 0; i < N; i++) s += v[i] * v[i];
@@ -230,11 +369,33 @@ static double norm_inf(const double* v, int N) {
   return m;
 }
 
-/* B(q_k) = (eta/2) [I; 0] A(q_k)  (eq 32), stored NX x M */
-static void build_B(sioc_ws* ws, double eta) {
-  memset(ws->B, 0, sizeof(ws->B));
-  for (int c = 0; c < SIOC_M; c++)
-    for (int i = 0; i < SIOC_N; i++) ws->B[i + c * SIOC_NX] = 0.5 * eta * ws->A[i + c * SIOC_N];
+/* B(q_k) = (eta/2) [I; 0] A(q_k)  (eq 32): its nonzeros by column (bptr, brow, bval) and,
+ * when `dense` (the reference mode), B itself, stored NX x M */
+static void build_B(sioc_ws* ws, double eta, int dense) {
+  if (dense) memset(ws->B, 0, sizeof(ws->B));
+  int nz = 0;
+  ws->bptr[0] = 0;
+  for (int c = 0; c < SIOC_M; c++) {
+    for (int i = 0; i < SIOC_N; i++) {
+      const double v = 0.5 * eta * ws->A[i + c * SIOC_N];
+      if (dense) ws->B[i + c * SIOC_NX] = v;
+      if (v != 0.0) { ws->brow[nz] = i; ws->bval[nz] = v; nz++; }
+    }
+    ws->bptr[c + 1] = nz;
+  }
+}
+
+/* phase timer of ioc_iteration (only when ws->profile is set) */
+static double now_ns(void) {
+  struct timespec t;
+  clock_gettime(CLOCK_MONOTONIC, &t);
+  return t.tv_sec * 1e9 + t.tv_nsec;
+}
+static void prof_mark(sioc_ws* ws, int phase) {
+  if (!ws->profile) return;
+  const double t = now_ns();
+  if (phase >= 0) ws->prof[phase] += t - ws->prof_last;
+  ws->prof_last = t;
 }
 
 /* ------------------------------------------------------------------ exported API */
@@ -300,6 +461,61 @@ int sioc_newton_solve(void* wsp, const double* Jnz, double* b, int* fallback) {
   if (newton_factor(ws)) return SIOC_SINGULAR;
   newton_solve(ws, b);
   *fallback = ws->lu_fallbacks;
+  return 0;
+}
+
+/* Solve J' X = B for nrhs columns (X: NX x nrhs column-major, in: B, out: X) with the
+ * workspace's solver (J given by its CCS values); returns 0 or SIOC_SINGULAR;
+ * *fallback = 1 when the dense LU was used. */
+int sioc_newton_solve_t(void* wsp, const double* Jnz, double* X, int nrhs, int* fallback) {
+  sioc_ws* ws = (sioc_ws*)wsp;
+  memcpy(ws->Jnz, Jnz, sizeof(double) * SIOC_JNZ);
+  ws->lu_fallbacks = 0; ws->scaled = 0;
+  if (newton_factor(ws)) return SIOC_SINGULAR;
+  newton_solve_t(ws, X, nrhs, SIOC_NX);
+  *fallback = ws->lu_fallbacks;
+  return 0;
+}
+
+/* out (rows x m, column-major) = C[:, :n] J(x)^-1 B(q_k) (output_sensitivity) with J of
+ * eq (34) at the iterate x and B of eq (32) at q_k; C: rows x n column-major, leading
+ * dimension ldc >= rows.  Returns 0, SIOC_NONFINITE, SIOC_SINGULAR or -1 (bad rows or
+ * ldc); *fallback as sioc_newton_solve_t. */
+int sioc_output_sensitivity(void* wsp, const double* qk, const double* pk, const double* x,
+                            double tk, double eta, const double* sigma, const double* fext,
+                            const double* C, int rows, int ldc, double* out, int* fallback) {
+  sioc_ws* ws = (sioc_ws*)wsp;
+  if (rows < 0 || ldc < rows || ldc < 1) return -1;
+  eval_inputs(ws, qk, ws->A, ws->W);
+  build_B(ws, eta, 0);
+  eval_newton(ws, qk, pk, x, tk, eta, sigma, fext, ws->F, ws->Jnz);
+  if (!isfinite(norm_inf(ws->F, SIOC_NX))) return SIOC_NONFINITE;
+  ws->lu_fallbacks = 0; ws->scaled = 0;
+  if (newton_factor(ws)) return SIOC_SINGULAR;
+  output_sensitivity(ws, C, rows, ldc, out);
+  *fallback = ws->lu_fallbacks;
+  return 0;
+}
+
+/* IOC sensitivity mode of a workspace: 0 transposed solves (default), 1 the reference
+ * (xi2 = J^-1 B by m solves); profile != 0 accumulates the phase times of every IOC
+ * iteration (read by sioc_ioc_profile). */
+int sioc_set_ioc_mode(void* wsp, int mode, int profile) {
+  sioc_ws* ws = (sioc_ws*)wsp;
+  if (mode != SIOC_IOC_TRANSPOSED && mode != SIOC_IOC_REFERENCE) return -1;
+  ws->ioc_mode = mode; ws->profile = profile != 0;
+  return 0;
+}
+
+/* Accumulated phase times (ns) of the IOC iterations since the last reset: out[0] model
+ * evaluation F, J; [1] factorization; [2] xi1 solve, output evaluation and zeta1;
+ * [3] zeta2; [4] QP assembly (QZ, H, g); [5] the QP (iocqp.c); [6] state update; [7]
+ * iterations timed.  reset != 0 clears them. */
+int sioc_ioc_profile(void* wsp, double* out, int reset) {
+  sioc_ws* ws = (sioc_ws*)wsp;
+  for (int k = 0; k < 7; k++) out[k] = ws->prof[k];
+  out[7] = ws->prof_iters;
+  if (reset) { memset(ws->prof, 0, sizeof(ws->prof)); ws->prof_iters = 0.0; }
   return 0;
 }
 
@@ -369,13 +585,19 @@ int sioc_step(void* wsp, const double* qk, const double* pk, const double* lamk,
   return status;
 }
 
-/* One IOC iteration (eqs 35-46) from x^(j): xi1, xi2 (eq 36) from the factorized
- * Jacobian, the output linearized at q^(j) (zeta1 = y(q^j) + C (xi1 - x^j),
- * zeta2 = C xi2 with C = [dy/dq, 0]; eq 38-40), the QP of eq (37)
+/* One IOC iteration (eqs 35-46) from x^(j): xi1 (eq 36) from the factorized Jacobian,
+ * the output linearized at q^(j) (zeta1 = y(q^j) + C (xi1 - x^j), zeta2 = C xi2 with
+ * C = [dy/dq, 0] and xi2 = J^-1 B; eqs 38-40), the QP of eq (37)
  * (H = zeta2' Q zeta2 + R, g = zeta2' Q e - zeta2' vd) solved by sioc_ioc_qp (iocqp.c:
  * the LCP of eqs (48)-(50) over the finite bounds, Lemke, verified), u from eq (46)
  * (relaxed by alpha, see sioc_ioc_step), and x^(j+1) = xi1 - xi2 u (eq 35).
- * ws->B must hold B(q_k) and ws->vd the velocity term.  Leaves H, g, u_unc, z, zeta2,
+ * xi2 (n+s x m) is not formed: zeta2 = C J^-1 B comes from r transposed solves
+ * (output_sensitivity) and xi2 u = J^-1 (B u) from one solve, so an iteration costs
+ * r + 2 solves, with r and m both ~ the number of joints of a fully actuated robot, and
+ * no (r x n) (n x m) product.  In the reference mode (sioc_set_ioc_mode) xi2 is formed
+ * by m solves as before.
+ * build_B must have run for q_k (B's nonzeros; the dense ws->B in the reference mode)
+ * and ws->vd hold the velocity term.  Leaves H, g, u_unc, z, zeta2,
  * e and the QP's u in ws (read by sioc_ioc_debug). */
 static int ioc_iteration(sioc_ws* ws, const double* qk, const double* pk, const double* x,
                          double tk, double eta, const double* sigma, const double* fext,
@@ -384,52 +606,85 @@ static int ioc_iteration(sioc_ws* ws, const double* qk, const double* pk, const 
                          const double* uprev, double* xnew, double* u, int* pivots,
                          int* fallbacks, double* resnorm) {
   const int N = SIOC_NX, n = SIOC_N, m = SIOC_M, r = SIOC_R;
+  const int reference = ws->ioc_mode == SIOC_IOC_REFERENCE;
   double* zeta2 = ws->zeta2; double* e = ws->e; double* QZ = ws->QZ;
   double* H = ws->H; double* g = ws->g;
+  prof_mark(ws, -1);
   eval_newton(ws, qk, pk, x, tk, eta, sigma, fext, ws->F, ws->Jnz);
+  prof_mark(ws, 0);
   *resnorm = norm_inf(ws->F, N);
   if (!isfinite(*resnorm)) return SIOC_NONFINITE;
   if (newton_factor(ws)) return SIOC_SINGULAR;
+  prof_mark(ws, 1);
   /* xi1 = x - J^-1 F, stored in xnew */
   for (int i = 0; i < N; i++) ws->dx[i] = -ws->F[i];
   newton_solve(ws, ws->dx);
   for (int i = 0; i < N; i++) xnew[i] = x[i] + ws->dx[i];
-  /* xi2 = J^-1 B */
-  memcpy(ws->xi2, ws->B, sizeof(double) * N * m);
-  for (int c = 0; c < m; c++) newton_solve(ws, ws->xi2 + c * N);
   /* output linearization at q^(j) */
   eval_output(ws, x, ws->y, ws->Yq);
-  for (int i = 0; i < r; i++) {
-    double s1 = ws->y[i];
-    for (int k = 0; k < n; k++) s1 += ws->Yq[i + k * r] * ws->dx[k];
-    ws->zeta1[i] = s1;
-    e[i] = s1 - yref[i];
-    for (int c = 0; c < m; c++) {
-      double s2 = 0.0;
-      for (int k = 0; k < n; k++) s2 += ws->Yq[i + k * r] * ws->xi2[k + c * N];
-      zeta2[i + c * r] = s2;
+  {                                        /* zeta1 = y + C dx, column by column */
+    double* restrict z1 = ws->zeta1;
+    for (int i = 0; i < r; i++) z1[i] = ws->y[i];
+    for (int k = 0; k < n; k++) {
+      const double dk = ws->dx[k];
+      const double* restrict yk = ws->Yq + k * r;
+      for (int i = 0; i < r; i++) z1[i] += yk[i] * dk;
     }
+    for (int i = 0; i < r; i++) e[i] = z1[i] - yref[i];
   }
+  prof_mark(ws, 2);
+  if (reference) {
+    /* xi2 = J^-1 B, zeta2 = C xi2 */
+    memcpy(ws->xi2, ws->B, sizeof(double) * N * m);
+    for (int c = 0; c < m; c++) newton_solve(ws, ws->xi2 + c * N);
+    for (int i = 0; i < r; i++)
+      for (int c = 0; c < m; c++) {
+        double s2 = 0.0;
+        for (int k = 0; k < n; k++) s2 += ws->Yq[i + k * r] * ws->xi2[k + c * N];
+        zeta2[i + c * r] = s2;
+      }
+  } else {
+    output_sensitivity(ws, ws->Yq, r, r, zeta2);
+  }
+  prof_mark(ws, 3);
   /* QZ = Q zeta2; H = zeta2' Q zeta2 + R; g = zeta2' Q e - zeta2' vd + S u_prev
-   * (the caller passes R_hat + S as R and S u_prev through sioc_set_input_rate) */
-  for (int c = 0; c < m; c++)
+   * (the caller passes R_hat + S as R and S u_prev through sioc_set_input_rate).
+   * Q's exact zeros are skipped and H is accumulated column by column (vector loops over
+   * a); each entry is summed in the same order as the plain triple loop. */
+  int nq = 0;
+  for (int k = 0; k < r; k++)
     for (int i = 0; i < r; i++) {
-      double s = 0.0;
-      for (int k = 0; k < r; k++) s += Q[i + k * r] * zeta2[k + c * r];
-      QZ[i + c * r] = s;
+      const double v = Q[i + k * r];
+      if (v != 0.0) { ws->qnz_i[nq] = i; ws->qnz_k[nq] = k; ws->qnz_v[nq] = v; nq++; }
     }
+  for (int c = 0; c < m; c++) {
+    double* qz = QZ + c * r;
+    const double* z2 = zeta2 + c * r;
+    for (int i = 0; i < r; i++) qz[i] = 0.0;
+    for (int t = 0; t < nq; t++) qz[ws->qnz_i[t]] += ws->qnz_v[t] * z2[ws->qnz_k[t]];
+  }
+  double* zt = ws->zt;                     /* zeta2' (m x r) */
+  for (int a = 0; a < m; a++)
+    for (int i = 0; i < r; i++) zt[a + i * m] = zeta2[i + a * r];
   for (int a = 0; a < m; a++) {
     double s = 0.0;
     for (int i = 0; i < r; i++) s += QZ[i + a * r] * e[i] - zeta2[i + a * r] * ws->vd[i];
     g[a] = s + ws->gS[a];
-    for (int b = 0; b < m; b++) {
-      double h = R[a + b * m];
-      for (int i = 0; i < r; i++) h += zeta2[i + a * r] * QZ[i + b * r];
-      H[a + b * m] = h;
+  }
+  for (int b = 0; b < m; b++) {
+    double* restrict hb = H + b * m;
+    const double* qzb = QZ + b * r;
+    for (int a = 0; a < m; a++) hb[a] = R[a + b * m];
+    for (int i = 0; i < r; i++) {
+      const double qi = qzb[i];
+      const double* restrict zi = zt + i * m;
+      for (int a = 0; a < m; a++) hb[a] += zi[a] * qi;
     }
   }
+  prof_mark(ws, 4);
   const int st = sioc_ioc_qp(m, H, g, umin, umax, 0, ws->uqp, ws->uunc, ws->z, ws->qpinfo,
                              ws->qp_work, ws->qp_iwork);
+  prof_mark(ws, 5);
   *pivots += (int)ws->qpinfo[0];
   if (ws->qpinfo[2] == 2.0) ++*fallbacks;
   if (st != SIOC_OK) return st;
@@ -441,11 +696,24 @@ static int ioc_iteration(sioc_ws* ws, const double* qk, const double* pk, const 
     u[a] = s;
   }
   /* x^(j+1) = xi1 - xi2 u  (eq 35) */
-  for (int c = 0; c < m; c++) {
-    const double uc = u[c];
-    const double* col = ws->xi2 + c * N;
-    for (int i = 0; i < N; i++) xnew[i] -= col[i] * uc;
+  if (reference) {
+    for (int c = 0; c < m; c++) {
+      const double uc = u[c];
+      const double* col = ws->xi2 + c * N;
+      for (int i = 0; i < N; i++) xnew[i] -= col[i] * uc;
+    }
+  } else {
+    double* bu = ws->bu;                   /* xi2 u = J^-1 (B u) */
+    for (int i = 0; i < N; i++) bu[i] = 0.0;
+    for (int c = 0; c < m; c++) {
+      const double uc = u[c];
+      for (int p = ws->bptr[c]; p < ws->bptr[c + 1]; p++) bu[ws->brow[p]] += ws->bval[p] * uc;
+    }
+    newton_solve(ws, bu);
+    for (int i = 0; i < N; i++) xnew[i] -= bu[i];
   }
+  prof_mark(ws, 6);
+  if (ws->profile) ws->prof_iters += 1.0;
   return SIOC_OK;
 }
 
@@ -490,7 +758,7 @@ int sioc_ioc_step(void* wsp, const double* qk, const double* pk, const double* l
                   const double* Qv, const double* yref_k) {
   sioc_ws* ws = (sioc_ws*)wsp;
   eval_inputs(ws, qk, ws->A, ws->W);
-  build_B(ws, eta);
+  build_B(ws, eta, ws->ioc_mode == SIOC_IOC_REFERENCE);
   set_velocity_term(ws, qk, Qv, yref_k);
   double* x = ws->x;
   double* xn = ws->xn;
@@ -542,7 +810,7 @@ int sioc_ioc_psi(void* wsp, const double* qk, const double* pk, const double* x,
   int piv = 0, fb = 0; double res = 0.0;
   ws->scaled = 0;
   eval_inputs(ws, qk, ws->A, ws->W);
-  build_B(ws, eta);
+  build_B(ws, eta, ws->ioc_mode == SIOC_IOC_REFERENCE);
   set_velocity_term(ws, qk, Qv, yref_k);
   return ioc_iteration(ws, qk, pk, x, tk, eta, sigma, fext, yref, Q, R, umin, umax, 1.0, 0,
                        xnew, u, &piv, &fb, &res);
@@ -568,7 +836,7 @@ int sioc_ioc_debug(void* wsp, const double* qk, const double* pk, const double* 
   int piv = 0, fb = 0; double res = 0.0;
   ws->scaled = 0;
   eval_inputs(ws, qk, ws->A, ws->W);
-  build_B(ws, eta);
+  build_B(ws, eta, ws->ioc_mode == SIOC_IOC_REFERENCE);
   set_velocity_term(ws, qk, Qv, yref_k);
   const int st = ioc_iteration(ws, qk, pk, x, tk, eta, sigma, fext, yref, Q, R, umin, umax,
                                1.0, 0, xnew, ubuf, &piv, &fb, &res);
@@ -586,7 +854,9 @@ int sioc_ioc_debug(void* wsp, const double* qk, const double* pk, const double* 
 
 /* Benchmark helper: mean time (ns) of `reps` calls of one phase inside C, free of
  * interpreter overhead.  kind 0: model evaluation (F, J); 1: the Newton solve in use
- * (sparse LU factor + solve unless it falls back); 2: dense LU factor + solve. */
+ * (sparse LU factor + solve unless it falls back); 2: dense LU factor + solve; 3: zeta2 =
+ * C J^-1 B by output_sensitivity (C = dy/dq at x, B at qk, J factored once); 4: the same
+ * zeta2 by the reference (m solves for xi2, then C xi2). */
 double sioc_bench_phase(void* wsp, int kind, int reps, const double* qk, const double* pk,
                         const double* x, double tk, double eta, const double* sigma,
                         const double* fext) {
@@ -594,6 +864,12 @@ double sioc_bench_phase(void* wsp, int kind, int reps, const double* qk, const d
   struct timespec t0, t1;
   eval_newton(ws, qk, pk, x, tk, eta, sigma, fext, ws->F, ws->Jnz);
   ws->scaled = 0;
+  if (kind == 3 || kind == 4) {
+    eval_inputs(ws, qk, ws->A, ws->W);
+    build_B(ws, eta, 1);
+    eval_output(ws, x, ws->y, ws->Yq);
+    newton_factor(ws);
+  }
   clock_gettime(CLOCK_MONOTONIC, &t0);
   for (int k = 0; k < reps; k++) {
     if (kind == 0) {
@@ -602,11 +878,22 @@ double sioc_bench_phase(void* wsp, int kind, int reps, const double* qk, const d
       newton_factor(ws);
       for (int i = 0; i < SIOC_NX; i++) ws->dx[i] = ws->F[i];
       newton_solve(ws, ws->dx);
-    } else {
+    } else if (kind == 2) {
       sparse_to_dense(ws->Jnz, ws->J);
       lu_factor(ws->J, ws->piv, SIOC_NX);
       for (int i = 0; i < SIOC_NX; i++) ws->dx[i] = ws->F[i];
       lu_solve(ws->J, ws->piv, ws->dx, SIOC_NX);
+    } else if (kind == 3) {
+      output_sensitivity(ws, ws->Yq, SIOC_R, SIOC_R, ws->zeta2);
+    } else if (kind == 4) {
+      memcpy(ws->xi2, ws->B, sizeof(double) * SIOC_NX * SIOC_M);
+      for (int c = 0; c < SIOC_M; c++) newton_solve(ws, ws->xi2 + c * SIOC_NX);
+      for (int i = 0; i < SIOC_R; i++)
+        for (int c = 0; c < SIOC_M; c++) {
+          double s2 = 0.0;
+          for (int q = 0; q < SIOC_N; q++) s2 += ws->Yq[i + q * SIOC_R] * ws->xi2[q + c * SIOC_NX];
+          ws->zeta2[i + c * SIOC_R] = s2;
+        }
     }
   }
   clock_gettime(CLOCK_MONOTONIC, &t1);

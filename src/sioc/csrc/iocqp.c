@@ -68,19 +68,24 @@ int sioc_ioc_qp_work_size(int m) { return m > 0 ? SIOC_IOC_QP_WORK(m) : 0; }
 int sioc_ioc_qp_iwork_size(int m) { return m > 0 ? SIOC_IOC_QP_IWORK(m) : 0; }
 
 /* Cholesky of the k x k matrix A (column-major, leading dimension k) in place (lower).
- * Returns 0, or 1 if not numerically positive definite. */
+ * Returns 0, or 1 if not numerically positive definite.  Right-looking (column j is
+ * scaled, then subtracted from the columns to its right as contiguous axpys, which
+ * vectorize); every entry receives its updates in the same order p = 0, 1, ... as in the
+ * dot-product (left-looking) form, so the factor is the same to the last bit. */
 static int qp_chol(double* A, int k)
 {
     for (int j = 0; j < k; ++j) {
-        double d = A[j + j * k];
-        for (int p = 0; p < j; ++p) d -= A[j + p * k] * A[j + p * k];
+        double* colj = A + j * k;
+        double d = colj[j];
         if (!(d > 0.0) || !isfinite(d)) return 1;
         d = sqrt(d);
-        A[j + j * k] = d;
-        for (int i = j + 1; i < k; ++i) {
-            double s = A[i + j * k];
-            for (int p = 0; p < j; ++p) s -= A[i + p * k] * A[j + p * k];
-            A[i + j * k] = s / d;
+        colj[j] = d;
+        for (int i = j + 1; i < k; ++i) colj[i] /= d;
+        for (int c = j + 1; c < k; ++c) {
+            double* restrict colc = A + c * k;
+            const double* restrict lj = colj;
+            const double f = lj[c];
+            for (int i = c; i < k; ++i) colc[i] -= lj[i] * f;
         }
     }
     return 0;

@@ -93,3 +93,42 @@ static void sparse_to_dense(const double* Jnz, double* Jd) {
   for (int c = 0; c < SIOC_NX; c++)
     for (int p = sioc_jp[c]; p < sioc_jp[c + 1]; p++) Jd[sioc_ji[p] + c * SIOC_NX] = Jnz[p];
 }
+
+/* Transposed solve of a block of KB right-hand sides: J' z_k = v_k, k < KB, with the LU of
+ * sparse_factor.  J' = Pc U' L' Pr, so (U' L') (Pr z) = Pc' v: U' t = Pc' v is a forward
+ * substitution whose row j is U's column j, L' s = t a backward one whose row j is L's
+ * column j (both gather: row j is accumulated in registers), z = Pr' s.
+ * W (NX x KB, row-major: W[j KB + k] is entry j of right-hand side k, in the pivot order):
+ * on entry W[j KB + k] = v_k[sioc_pcol[j]]; on exit W[j KB + k] = z_k[sioc_perm[j]].
+ * j0: rows j < j0 of the entry W are zero (a sparse right-hand side: U' t = 0 there, so
+ * the forward pass starts at j0); j1: rows j < j1 of the result are not needed (the
+ * backward pass stops there; 0 for the whole z).  Inlined with a constant KB so that the
+ * k loops are fixed-length vector operations. */
+static inline __attribute__((always_inline)) void sparse_solve_t_block(
+    const double* Lx, const double* Ux, double* W, int j0, int j1, const int KB) {
+  double acc[16];                                 /* row j, kept in registers (KB <= 16) */
+  for (int j = j0; j < SIOC_NX; j++) {
+    double* wj = W + (long)j * KB;
+    for (int k = 0; k < KB; k++) acc[k] = wj[k];
+    const int d = sioc_up[j + 1] - 1;
+    for (int p = sioc_up[j]; p < d; p++) {
+      const int i = sioc_ui[p];
+      if (i < j0) continue;                       /* t_i = 0 */
+      const double u = Ux[p];
+      const double* wi = W + (long)i * KB;
+      for (int k = 0; k < KB; k++) acc[k] -= u * wi[k];
+    }
+    const double piv = Ux[d];
+    for (int k = 0; k < KB; k++) wj[k] = acc[k] / piv;
+  }
+  for (int j = SIOC_NX - 1; j >= j1; j--) {
+    double* wj = W + (long)j * KB;
+    for (int k = 0; k < KB; k++) acc[k] = wj[k];
+    for (int p = sioc_lp[j]; p < sioc_lp[j + 1]; p++) {
+      const double l = Lx[p];
+      const double* wi = W + (long)sioc_li[p] * KB;
+      for (int k = 0; k < KB; k++) acc[k] -= l * wi[k];
+    }
+    for (int k = 0; k < KB; k++) wj[k] = acc[k];
+  }
+}
