@@ -18,6 +18,9 @@
 #include <math.h>
 #include <string.h>
 #include <time.h>
+#if defined(__x86_64__) || defined(__i386__)
+#include <x86intrin.h>                    /* __rdtsc of the phase profile */
+#endif
 
 #define SIOC_NX (SIOC_N + SIOC_S)
 #define SIOC_MAX1(a) ((a) > 0 ? (a) : 1)
@@ -63,7 +66,7 @@ typedef struct {
   double tau;
   int ioc_mode;                      /* SIOC_IOC_TRANSPOSED or SIOC_IOC_REFERENCE */
   int profile;                       /* accumulate the phase times of ioc_iteration */
-  double prof[SIOC_NPROF], prof_last, prof_iters;
+  double prof[SIOC_NPROF], prof_last, prof_iters, tick_ns;
   double dscale[SIOC_NX], dperm[SIOC_NX];
   double F[SIOC_NX];
   double Jnz[SIOC_JNZ];              /* J (eq 34), CCS values on the pattern sioc_jp/ji */
@@ -385,17 +388,32 @@ static void build_B(sioc_ws* ws, double eta, int dense) {
   }
 }
 
-/* phase timer of ioc_iteration (only when ws->profile is set) */
+/* phase timer of ioc_iteration (only when ws->profile is set): the time-stamp counter on
+ * x86-64 (clock_gettime costs ~0.3 us per call on this sandboxed machine, more than some
+ * phases), converted to ns by ws->tick_ns (calibrated by sioc_set_ioc_mode) */
 static double now_ns(void) {
   struct timespec t;
   clock_gettime(CLOCK_MONOTONIC, &t);
   return t.tv_sec * 1e9 + t.tv_nsec;
 }
+#if defined(__x86_64__) || defined(__i386__)
+static double prof_ticks(void) { return (double)__rdtsc(); }
+#else
+static double prof_ticks(void) { return now_ns(); }
+#endif
 static void prof_mark(sioc_ws* ws, int phase) {
   if (!ws->profile) return;
-  const double t = now_ns();
+  const double t = prof_ticks();
   if (phase >= 0) ws->prof[phase] += t - ws->prof_last;
   ws->prof_last = t;
+}
+/* ticks of prof_ticks per ns, over a 2 ms busy wait */
+static double prof_calibrate(void) {
+  const double t0 = now_ns(), c0 = prof_ticks();
+  double t1 = t0;
+  while (t1 - t0 < 2e6) t1 = now_ns();
+  const double c1 = prof_ticks();
+  return (c1 - c0) / (t1 - t0);
 }
 
 /* ------------------------------------------------------------------ exported API */
@@ -504,6 +522,7 @@ int sioc_set_ioc_mode(void* wsp, int mode, int profile) {
   sioc_ws* ws = (sioc_ws*)wsp;
   if (mode != SIOC_IOC_TRANSPOSED && mode != SIOC_IOC_REFERENCE) return -1;
   ws->ioc_mode = mode; ws->profile = profile != 0;
+  if (ws->profile && !(ws->tick_ns > 0.0)) ws->tick_ns = prof_calibrate();
   return 0;
 }
 
@@ -513,7 +532,8 @@ int sioc_set_ioc_mode(void* wsp, int mode, int profile) {
  * iterations timed.  reset != 0 clears them. */
 int sioc_ioc_profile(void* wsp, double* out, int reset) {
   sioc_ws* ws = (sioc_ws*)wsp;
-  for (int k = 0; k < 7; k++) out[k] = ws->prof[k];
+  const double f = ws->tick_ns > 0.0 ? 1.0 / ws->tick_ns : 0.0;
+  for (int k = 0; k < 7; k++) out[k] = ws->prof[k] * f;
   out[7] = ws->prof_iters;
   if (reset) { memset(ws->prof, 0, sizeof(ws->prof)); ws->prof_iters = 0.0; }
   return 0;
@@ -856,7 +876,8 @@ int sioc_ioc_debug(void* wsp, const double* qk, const double* pk, const double* 
  * interpreter overhead.  kind 0: model evaluation (F, J); 1: the Newton solve in use
  * (sparse LU factor + solve unless it falls back); 2: dense LU factor + solve; 3: zeta2 =
  * C J^-1 B by output_sensitivity (C = dy/dq at x, B at qk, J factored once); 4: the same
- * zeta2 by the reference (m solves for xi2, then C xi2). */
+ * zeta2 by the reference (m solves for xi2, then C xi2); 5: sparse numeric factorization
+ * only; 6: sparse solve only; 7: the Ruiz scaling of J (once per step). */
 double sioc_bench_phase(void* wsp, int kind, int reps, const double* qk, const double* pk,
                         const double* x, double tk, double eta, const double* sigma,
                         const double* fext) {
@@ -864,7 +885,7 @@ double sioc_bench_phase(void* wsp, int kind, int reps, const double* qk, const d
   struct timespec t0, t1;
   eval_newton(ws, qk, pk, x, tk, eta, sigma, fext, ws->F, ws->Jnz);
   ws->scaled = 0;
-  if (kind == 3 || kind == 4) {
+  if (kind >= 3) {
     eval_inputs(ws, qk, ws->A, ws->W);
     build_B(ws, eta, 1);
     eval_output(ws, x, ws->y, ws->Yq);
@@ -885,6 +906,13 @@ double sioc_bench_phase(void* wsp, int kind, int reps, const double* qk, const d
       lu_solve(ws->J, ws->piv, ws->dx, SIOC_NX);
     } else if (kind == 3) {
       output_sensitivity(ws, ws->Yq, SIOC_R, SIOC_R, ws->zeta2);
+    } else if (kind == 5) {
+      sparse_factor(ws->Jnz, ws->Lx, ws->Ux, ws->wcol, ws->dperm, SIOC_PIVOT_TAU);
+    } else if (kind == 6) {
+      for (int i = 0; i < SIOC_NX; i++) ws->dx[i] = ws->F[i];
+      sparse_solve(ws->Lx, ws->Ux, ws->dx, ws->wcol);
+    } else if (kind == 7) {
+      sparse_scale(ws->Jnz, ws->dscale, ws->wcol, 6);
     } else if (kind == 4) {
       memcpy(ws->xi2, ws->B, sizeof(double) * SIOC_NX * SIOC_M);
       for (int c = 0; c < SIOC_M; c++) newton_solve(ws, ws->xi2 + c * SIOC_NX);

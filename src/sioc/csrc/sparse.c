@@ -26,13 +26,18 @@ static void sparse_scale(const double* Jnz, double* d, double* r, int iters) {
   for (int i = 0; i < SIOC_NX; i++) d[i] = 1.0;
   for (int it = 0; it < iters; it++) {
     for (int i = 0; i < SIOC_NX; i++) r[i] = 0.0;
-    for (int c = 0; c < SIOC_NX; c++)
+    for (int c = 0; c < SIOC_NX; c++) {
+      const double dc = d[c];
+      double rc = 0.0;
       for (int p = sioc_jp[c]; p < sioc_jp[c + 1]; p++) {
         const int i = sioc_ji[p];
-        const double v = fabs(Jnz[p]) * d[i] * d[c];
-        if (v > r[i]) r[i] = v;
-        if (v > r[c]) r[c] = v;
+        const double v = fabs(Jnz[p]) * d[i] * dc;
+        /* branch-free maxima (a data-dependent branch mispredicts about half the time) */
+        r[i] = v > r[i] ? v : r[i];
+        rc = v > rc ? v : rc;
       }
+      r[c] = rc > r[c] ? rc : r[c];
+    }
     for (int i = 0; i < SIOC_NX; i++)
       if (r[i] > 0.0 && isfinite(r[i])) d[i] /= sqrt(r[i]);
   }
