@@ -44,7 +44,7 @@ def main():
             ctrl.reset(st0)
             for k in range(len(res.t) - 1):
                 ctrl._qk[:] = res.q[k]; ctrl._pk[:] = res.p[k]
-                ctrl._yref[:] = ctrl.reference(res.t[k] + 0.002)
+                ctrl._yref[:] = ctrl._target(res.t[k] + 0.002)
                 args = list(ctrl._hot.args); args[4] = res.t[k]
                 lam_k = ctrl._lk.copy()
                 if res.t[k] >= 1.0:

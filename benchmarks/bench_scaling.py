@@ -143,7 +143,7 @@ def measure_sioc(mdl, t_final=0.2):
         ctrl.reset(s0)
         for k in range(len(res.t) - 1):
             ctrl._qk[:] = res.q[k]; ctrl._pk[:] = res.p[k]
-            ctrl._yref[:] = ctrl.reference(res.t[k] + ETA)
+            ctrl._yref[:] = ctrl._target(res.t[k] + ETA)
             args = list(ctrl._hot.args); args[4] = res.t[k]
             lam_k = ctrl._lk.copy()
             for mode in (("transposed",) if prof else ("reference", "transposed")):

@@ -90,7 +90,7 @@ def main(argv=None):
         ctrl.reset(st0)
         for k in range(len(res.t) - 1):
             ctrl._qk[:] = res.q[k]; ctrl._pk[:] = res.p[k]
-            ctrl._yref[:] = ctrl.reference(res.t[k] + 0.002); ctrl._sig[:2] = dist(res.t[k] + 0.001)
+            ctrl._yref[:] = ctrl._target(res.t[k] + 0.002); ctrl._sig[:2] = dist(res.t[k] + 0.001)
             iargs = list(ctrl._hot.args); iargs[4] = res.t[k]
             lam_k = ctrl._lk.copy()
             if k >= ks[0]:

@@ -151,3 +151,17 @@ def test_small_static_pivot_falls_back(chain5):
     assert st == 0 and fb == 1
     ref = spla.splu(J).solve(F)
     assert np.abs(x - ref).max() <= 1e-8 * np.abs(ref).max()
+
+
+@pytest.mark.parametrize("name", MODELS)
+def test_crout_factor_equals_left_looking(request, name):
+    """The numeric factorization in Crout form (dot products over the compile-time term
+    tables) gives the same L and U, to the last bit, as the left-looking scatter form it
+    replaced, and both accept the same static pivots."""
+    lib, ws, F, J = _newton_system(request.getfixturevalue(name))
+    dl, du, c1, c2 = lib.sparse_factor_compare(ws, J)
+    assert (c1, c2) == (0, 0)
+    assert dl == 0.0 and du == 0.0
+    lib.set_solver(ws, "sparse", 2.0)     # tau > 1: the first pivot with an L column fails
+    c1, c2 = lib.sparse_factor_compare(ws, J)[2:]
+    assert c1 == c2 > 0

@@ -228,19 +228,78 @@ def _c_array(ctype: str, name: str, vals) -> str:
     return f"static const {ctype} {name}[{len(vals)}] = {{{body}}};\n"
 
 
+@dataclass(frozen=True)
+class CroutTerms:
+    """The numeric factorization of a :class:`SymbolicLU` as dot products (Crout form).
+
+    Every entry of L (strict lower, CCS index q) and U (CCS index p, diagonal included) is
+
+        value = A_entry - sum_t Lx[tl[t]] * Ux[tu[t]],   t = tp[e] .. tp[e+1]-1
+
+    (then L entries are divided by the pivot), where A_entry is ``Jnz[asrc]`` or 0 (``a = -1``),
+    entries e are numbered U first (e = p) then L (e = UNZ + q), and each entry's terms come in
+    ascending elimination step k: the order in which the left-looking scatter algorithm
+    (``sparse_factor_ll`` in csrc/sparse.c) subtracts them, so both give the same bits.  The
+    dot-product form has no scatter into a work vector, so the only dependencies are those of
+    the elimination itself and independent entries overlap in the processor.
+    """
+
+    a: np.ndarray      # (UNZ + LNZ,) index into J's nonzeros, or -1
+    tp: np.ndarray     # (UNZ + LNZ + 1,)
+    tl: np.ndarray     # (NT,) index into Lx
+    tu: np.ndarray     # (NT,) index into Ux
+
+    @property
+    def terms(self) -> int:
+        return int(self.tp[-1])
+
+
+def crout_terms(sym: SymbolicLU) -> CroutTerms:
+    """:class:`CroutTerms` of ``sym`` (O(flops) Python work, once per model)."""
+    nx = sym.nx
+    unz, lnz = int(sym.up[-1]), int(sym.lp[-1])
+    a = np.full(unz + lnz, -1, dtype=np.int64)
+    terms: list[list[tuple[int, int]]] = [[] for _ in range(unz + lnz)]
+    for j in range(nx):
+        slot = {}                                  # row of column j -> entry number
+        for p in range(sym.up[j], sym.up[j + 1]):
+            slot[int(sym.ui[p])] = p
+        for q in range(sym.lp[j], sym.lp[j + 1]):
+            slot[int(sym.li[q])] = unz + q
+        for t in range(sym.ap[j], sym.ap[j + 1]):
+            a[slot[int(sym.ai[t])]] = int(sym.asrc[t])
+        for p in range(sym.up[j], sym.up[j + 1] - 1):   # U(k, j), k ascending
+            k = int(sym.ui[p])
+            for q in range(sym.lp[k], sym.lp[k + 1]):
+                e = slot.get(int(sym.li[q]))
+                if e is None:
+                    raise CompilationError("internal: symbolic LU misses fill of column "
+                                           f"{j} from step {k}")
+                terms[e].append((q, p))
+    tp = np.zeros(unz + lnz + 1, dtype=np.int64)
+    tp[1:] = np.cumsum([len(t) for t in terms])
+    tl = np.asarray([q for t in terms for q, _ in t], dtype=np.int64)
+    tu = np.asarray([p for t in terms for _, p in t], dtype=np.int64)
+    return CroutTerms(a, tp, tl, tu)
+
+
 def c_tables(pat: SparsePattern, sym: SymbolicLU) -> str:
     """C definitions of the pattern of J and its symbolic LU (read by ``csrc/core.c``):
-    SIOC_JNZ, SIOC_LNZ, SIOC_UNZ and the const int tables sioc_jp/ji (J, CCS), sioc_perm
-    (row order), sioc_pcol (column order),
-    sioc_lp/li, sioc_up/ui, sioc_ap/ai/asrc."""
+    SIOC_JNZ, SIOC_LNZ, SIOC_UNZ, SIOC_NT and the const int tables sioc_jp/ji (J, CCS),
+    sioc_perm (row order), sioc_pcol (column order), sioc_lp/li, sioc_up/ui,
+    sioc_ap/ai/asrc and the Crout terms sioc_ca/ctp/ctl/ctu (:class:`CroutTerms`)."""
+    ct = crout_terms(sym)
     out = [f"#define SIOC_SPARSE 1\n#define SIOC_JNZ {max(1, pat.nnz)}\n",
-           f"#define SIOC_LNZ {max(1, int(sym.lp[-1]))}\n#define SIOC_UNZ {max(1, int(sym.up[-1]))}\n"]
+           f"#define SIOC_LNZ {max(1, int(sym.lp[-1]))}\n#define SIOC_UNZ {max(1, int(sym.up[-1]))}\n",
+           f"#define SIOC_NT {max(1, ct.terms)}\n"]
     out += [_c_array("int", "sioc_jp", pat.colptr), _c_array("int", "sioc_ji", pat.rows),
             _c_array("int", "sioc_perm", sym.perm), _c_array("int", "sioc_pcol", sym.colperm),
             _c_array("int", "sioc_lp", sym.lp), _c_array("int", "sioc_li", sym.li),
             _c_array("int", "sioc_up", sym.up), _c_array("int", "sioc_ui", sym.ui),
             _c_array("int", "sioc_ap", sym.ap), _c_array("int", "sioc_ai", sym.ai),
-            _c_array("int", "sioc_asrc", sym.asrc)]
+            _c_array("int", "sioc_asrc", sym.asrc),
+            _c_array("int", "sioc_ca", ct.a), _c_array("int", "sioc_ctp", ct.tp),
+            _c_array("int", "sioc_ctl", ct.tl), _c_array("int", "sioc_ctu", ct.tu)]
     return "".join(out)
 
 

@@ -515,6 +515,29 @@ int sioc_output_sensitivity(void* wsp, const double* qk, const double* pk, const
   return 0;
 }
 
+/* Both numeric factorizations of J (CCS values Jnz) with the workspace's threshold:
+ * out[0], out[1] max |difference| of L and of U between the Crout sparse_factor and the
+ * left-looking sparse_factor_ll, out[2], out[3] their return codes (0, or the failing
+ * pivot + 1).  Uses the dense-LU buffer as scratch. */
+int sioc_sparse_factor_compare(void* wsp, const double* Jnz, double* out) {
+  sioc_ws* ws = (sioc_ws*)wsp;
+  const double tau = ws->tau > 0.0 ? ws->tau : SIOC_PIVOT_TAU;
+  memcpy(ws->Jnz, Jnz, sizeof(double) * SIOC_JNZ);
+  sparse_scale(ws->Jnz, ws->dscale, ws->wcol, 6);
+  for (int j = 0; j < SIOC_NX; j++) ws->dperm[j] = ws->dscale[sioc_perm[j]];
+  double* L2 = ws->J;
+  double* U2 = ws->J + SIOC_LNZ;
+  memset(ws->Lx, 0, sizeof(ws->Lx)); memset(ws->Ux, 0, sizeof(ws->Ux));
+  memset(L2, 0, sizeof(double) * (SIOC_LNZ + SIOC_UNZ));
+  out[2] = sparse_factor(ws->Jnz, ws->Lx, ws->Ux, ws->wcol, ws->dperm, tau);
+  out[3] = sparse_factor_ll(ws->Jnz, L2, U2, ws->wcol, ws->dperm, tau);
+  out[0] = out[1] = 0.0;
+  for (int q = 0; q < SIOC_LNZ; q++) { double d = fabs(ws->Lx[q] - L2[q]); if (!(d <= out[0])) out[0] = d; }
+  for (int p = 0; p < SIOC_UNZ; p++) { double d = fabs(ws->Ux[p] - U2[p]); if (!(d <= out[1])) out[1] = d; }
+  ws->scaled = 0;
+  return 0;
+}
+
 /* IOC sensitivity mode of a workspace: 0 transposed solves (default), 1 the reference
  * (xi2 = J^-1 B by m solves); profile != 0 accumulates the phase times of every IOC
  * iteration (read by sioc_ioc_profile). */
@@ -670,7 +693,7 @@ static int ioc_iteration(sioc_ws* ws, const double* qk, const double* pk, const 
   /* QZ = Q zeta2; H = zeta2' Q zeta2 + R; g = zeta2' Q e - zeta2' vd + S u_prev
    * (the caller passes R_hat + S as R and S u_prev through sioc_set_input_rate).
    * Q's exact zeros are skipped and H is accumulated column by column (vector loops over
-   * a); each entry is summed in the same order as the plain triple loop. */
+   * a); each entry is summed in the same order as the plain triple loop it replaced. */
   int nq = 0;
   for (int k = 0; k < r; k++)
     for (int i = 0; i < r; i++) {
@@ -877,7 +900,8 @@ int sioc_ioc_debug(void* wsp, const double* qk, const double* pk, const double* 
  * (sparse LU factor + solve unless it falls back); 2: dense LU factor + solve; 3: zeta2 =
  * C J^-1 B by output_sensitivity (C = dy/dq at x, B at qk, J factored once); 4: the same
  * zeta2 by the reference (m solves for xi2, then C xi2); 5: sparse numeric factorization
- * only; 6: sparse solve only; 7: the Ruiz scaling of J (once per step). */
+ * only; 6: sparse solve only; 7: the Ruiz scaling of J (once per step); 8: the
+ * left-looking factorization sparse_factor_ll (reference of 5). */
 double sioc_bench_phase(void* wsp, int kind, int reps, const double* qk, const double* pk,
                         const double* x, double tk, double eta, const double* sigma,
                         const double* fext) {
@@ -911,6 +935,8 @@ double sioc_bench_phase(void* wsp, int kind, int reps, const double* qk, const d
     } else if (kind == 6) {
       for (int i = 0; i < SIOC_NX; i++) ws->dx[i] = ws->F[i];
       sparse_solve(ws->Lx, ws->Ux, ws->dx, ws->wcol);
+    } else if (kind == 8) {
+      sparse_factor_ll(ws->Jnz, ws->Lx, ws->Ux, ws->wcol, ws->dperm, SIOC_PIVOT_TAU);
     } else if (kind == 7) {
       sparse_scale(ws->Jnz, ws->dscale, ws->wcol, 6);
     } else if (kind == 4) {

@@ -71,7 +71,8 @@ int sioc_ioc_qp_iwork_size(int m) { return m > 0 ? SIOC_IOC_QP_IWORK(m) : 0; }
  * Returns 0, or 1 if not numerically positive definite.  Right-looking (column j is
  * scaled, then subtracted from the columns to its right as contiguous axpys, which
  * vectorize); every entry receives its updates in the same order p = 0, 1, ... as in the
- * dot-product (left-looking) form, so the factor is the same to the last bit. */
+ * dot-product (left-looking) form it replaced (the same factor up to the compiler's
+ * contraction of multiply-adds into FMAs). */
 static int qp_chol(double* A, int k)
 {
     for (int j = 0; j < k; ++j) {

@@ -20,6 +20,14 @@
  * elimination is stable.
  */
 
+/* c - a b, fused (one rounding) where the machine has FMA, so that the two factorization
+ * forms below round alike whatever the compiler contracts */
+#if defined(__FMA__) || defined(FP_FAST_FMA)
+#define SIOC_FMS(a, b, c) fma(-(a), (b), (c))
+#else
+#define SIOC_FMS(a, b, c) ((c) - (a) * (b))
+#endif
+
 /* Symmetric Ruiz equilibration of J: d (NX) such that every row and column of D J D has
  * max-abs close to 1 (iters sweeps, each halves the log imbalance); r: NX scratch. */
 static void sparse_scale(const double* Jnz, double* d, double* r, int iters) {
@@ -43,10 +51,49 @@ static void sparse_scale(const double* Jnz, double* d, double* r, int iters) {
   }
 }
 
-/* returns 0 on success, j + 1 if pivot j fails the threshold test (or is not finite) */
-/* dp: the scale d in the row order (dp[i] = d[sioc_perm[i]]) */
+/* Numeric LU on the static pattern in Crout (dot-product) form, on the term tables
+ * sioc_ca/ctp/ctl/ctu of sioc.compiled.sparse.crout_terms: column by column, each U entry
+ * (rows ascending, the pivot last) and then each L entry is its J value minus its terms
+ * L_ik U_kj in ascending k, the L entries divided by the pivot.  The same operations in
+ * the same order as the left-looking sparse_factor_ll below (so the same factors, both with
+ * fused multiply-subtracts), without
+ * its scatter into a work vector, whose store-to-load chains made it latency bound.
+ * Returns 0 on success, j + 1 if pivot j fails the threshold test (or is not finite).
+ * dp: the scale d in the row order (dp[i] = d[sioc_perm[i]]); w: unused (NX scratch). */
 static int sparse_factor(const double* Jnz, double* Lx, double* Ux, double* w, const double* dp,
                          double tau) {
+  (void)w;
+  for (int j = 0; j < SIOC_NX; j++) {
+    const int uend = sioc_up[j + 1] - 1;           /* diagonal entry of U(:, j) */
+    for (int p = sioc_up[j]; p <= uend; p++) {
+      const int a = sioc_ca[p];
+      double v = a >= 0 ? Jnz[a] : 0.0;
+      for (int t = sioc_ctp[p]; t < sioc_ctp[p + 1]; t++) v = SIOC_FMS(Lx[sioc_ctl[t]], Ux[sioc_ctu[t]], v);
+      Ux[p] = v;
+    }
+    double cmax = 0.0;
+    for (int q = sioc_lp[j]; q < sioc_lp[j + 1]; q++) {
+      const int e = SIOC_UNZ + q;
+      const int a = sioc_ca[e];
+      double v = a >= 0 ? Jnz[a] : 0.0;
+      for (int t = sioc_ctp[e]; t < sioc_ctp[e + 1]; t++) v = SIOC_FMS(Lx[sioc_ctl[t]], Ux[sioc_ctu[t]], v);
+      Lx[q] = v;
+      const double r = fabs(v) * dp[sioc_li[q]];
+      cmax = r > cmax ? r : (r == r ? cmax : r);  /* max, NaN sticks */
+    }
+    const double piv = Ux[uend];
+    if (!(fabs(piv) * dp[j] >= tau * cmax) || !(fabs(piv) > 0.0) || !isfinite(piv)) return j + 1;
+    const double inv = 1.0 / piv;
+    for (int q = sioc_lp[j]; q < sioc_lp[j + 1]; q++) Lx[q] *= inv;
+  }
+  return 0;
+}
+
+/* The left-looking (Gilbert-Peierls) form of sparse_factor on the same pattern, scattering
+ * into the dense work vector w; kept as the reference of the equality test and the
+ * benchmark (sioc_sparse_factor_compare, sioc_bench_phase kind 8). */
+static int sparse_factor_ll(const double* Jnz, double* Lx, double* Ux, double* w, const double* dp,
+                            double tau) {
   for (int j = 0; j < SIOC_NX; j++) {
     for (int p = sioc_up[j]; p < sioc_up[j + 1]; p++) w[sioc_ui[p]] = 0.0;
     for (int p = sioc_lp[j]; p < sioc_lp[j + 1]; p++) w[sioc_li[p]] = 0.0;
@@ -57,7 +104,7 @@ static int sparse_factor(const double* Jnz, double* Lx, double* Ux, double* w, c
       const double ukj = w[k];
       Ux[p] = ukj;
       if (ukj != 0.0) {
-        for (int q = sioc_lp[k]; q < sioc_lp[k + 1]; q++) w[sioc_li[q]] -= Lx[q] * ukj;
+        for (int q = sioc_lp[k]; q < sioc_lp[k + 1]; q++) w[sioc_li[q]] = SIOC_FMS(Lx[q], ukj, w[sioc_li[q]]);
       }
     }
     const double piv = w[j];
