@@ -18,6 +18,12 @@ import time
 import numpy as np
 
 
+def phase_medians(profiles) -> dict:
+    """Median over the profiled IOC steps of each phase's time per iteration (us)."""
+    keys = [k for k in profiles[0] if k != "iterations"]
+    return {k: float(np.median([p[k] / max(1, p["iterations"]) for p in profiles])) / 1e3 for k in keys}
+
+
 def main():
     from sioc.compiled import compile_model, consistent_initial_state
     from sioc.controllers.ioc import IOCOptions, SymplecticIOC
@@ -38,7 +44,7 @@ def main():
         st0 = consistent_initial_state(cm)
         ctrl.reset(st0)
         times = {"transposed": [], "reference": []}
-        its, piv = [], []
+        its, piv, phases = [], [], []
         pc = time.perf_counter_ns
         for prof in (False, True):
             ctrl.reset(st0)
@@ -57,24 +63,29 @@ def main():
                             t0 = pc(); ctrl._hot.func(*args); t1 = pc()
                             if not prof:
                                 times[mode].append(t1 - t0)
+                            else:
+                                phases.append(ctrl.lib.ioc_profile(ctrl._ws, reset=True))
                     if not prof:
                         its.append(int(ctrl._info[0])); piv.append(int(ctrl._info[3]))
                 else:
                     ctrl._hot.func(*args)
                 ctrl._lk[:] = ctrl._l1
         lib = ctrl.lib                 # sioc.compiled.binder.ModelLibrary
-        phases = lib.ioc_profile(ctrl._ws, reset=True)
         lib.set_ioc_mode(ctrl._ws, "transposed")
-        nit = max(1, phases.pop("iterations"))
         tt = np.array(times["transposed"]) / 1e3
         tr = np.array(times["reference"]) / 1e3
         ws = lib.workspace()
         q, p = res.q[600].copy(), res.p[600].copy()
         x = np.concatenate([q, ctrl._l1])
-        ev = lib.bench_phase(ws, 0, 20000, q, p, x, 0.0, 0.002) / 1e3
-        lu = lib.bench_phase(ws, 1, 5000, q, p, x, 0.0, 0.002) / 1e3
-        zt = lib.bench_phase(ws, 3, 5000, q, p, x, 0.0, 0.002) / 1e3
-        zr = lib.bench_phase(ws, 4, 5000, q, p, x, 0.0, 0.002) / 1e3
+        # phases inside C: min over 200 interleaved samples of 20 calls (robust to the
+        # preemptions of a shared machine)
+        kinds = {0: "model evaluation F, J", 5: "LU factorization (in use)", 9: "LU, Crout table form",
+                 8: "LU, left-looking form", 6: "sparse solve", 7: "Ruiz scaling (per step)",
+                 3: "zeta2 transposed", 4: "zeta2 reference (m solves)", 2: "dense LU + solve"}
+        best = {k: np.inf for k in kinds}
+        for _ in range(200):
+            for kd in kinds:
+                best[kd] = min(best[kd], lib.bench_phase(ws, kd, 20, q, p, x, 0.0, 0.002) / 1e3)
         med, medr = float(np.median(tt)), float(np.median(tr))
         print(f"delta robot ({variant}): n={n}, s={s}, Newton matrix {n+s}x{n+s}")
         print(f"  IOC step (C via ctypes)  median {med:8.2f} us   p99 {np.percentile(tt, 99):8.2f} us"
@@ -83,11 +94,10 @@ def main():
         print(f"  reference IOC step (xi2 by m solves, same run) median {medr:8.2f} us"
               f"   ratio reference / transposed {medr / med:.2f}")
         print(f"  LCP pivots per step: median {np.median(piv):.0f}, max {max(piv)}")
-        print("  per IOC iteration (in C, profiled replay): "
-              + "  ".join(f"{k} {v / nit / 1e3:.2f}" for k, v in phases.items()) + " us")
-        print(f"    model evaluation F, J  {ev:8.2f} us per iteration")
-        print(f"    LU factor + solve      {lu:8.2f} us per iteration")
-        print(f"    zeta2 = C J^-1 B       {zt:8.2f} us transposed, {zr:8.2f} us reference")
+        print("  per IOC iteration (in C, profiled replay, medians): "
+              + "  ".join(f"{k} {v:.2f}" for k, v in phase_medians(phases).items()) + " us")
+        print("  phases in C (min of 200 x 20 calls): "
+              + "  ".join(f"{kinds[kd]} {v:.2f}" for kd, v in best.items()) + " us")
         print(f"  IOC step() Python API in the closed loop: median {np.nanmedian(res.cpu_s) * 1e6:.1f} us")
 
 

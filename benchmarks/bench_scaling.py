@@ -106,6 +106,13 @@ def _median_us(fn, reps: int, rounds: int = 5) -> float:
     return float(np.median(best))
 
 
+def phase_medians(profiles) -> dict:
+    """Median over the profiled IOC steps of each phase's time per iteration (us); a median,
+    since on a loaded machine a preemption inflates single calls by milliseconds."""
+    keys = [k for k in profiles[0] if k != "iterations"]
+    return {k: float(np.median([p[k] / max(1, p["iterations"]) for p in profiles])) / 1e3 for k in keys}
+
+
 def measure_sioc(mdl, t_final=0.2):
     """Compile time, code size, fill, C symplectic step and C IOC step (medians, us)."""
     from sioc.compiled import compile_model, consistent_initial_state
@@ -138,7 +145,7 @@ def measure_sioc(mdl, t_final=0.2):
     # IOC step replayed on the closed loop's states, the transposed sensitivity (default)
     # and the reference (xi2 = J^-1 B by m solves) interleaved state by state
     ioc_t = {"transposed": [], "reference": []}
-    its, fb, piv, lcp = [], 0, [], 0
+    its, fb, piv, lcp, phases = [], 0, [], 0, []
     for prof in (False, True):
         ctrl.reset(s0)
         for k in range(len(res.t) - 1):
@@ -153,14 +160,14 @@ def measure_sioc(mdl, t_final=0.2):
                     a = time.perf_counter_ns(); ctrl._hot.func(*args)
                     if not prof:
                         ioc_t[mode].append(time.perf_counter_ns() - a)
+                    else:
+                        phases.append(ctrl.lib.ioc_profile(ctrl._ws, reset=True))
             if not prof:
                 its.append(int(ctrl._info[0])); fb += int(ctrl._info[8])
                 piv.append(int(ctrl._info[3])); lcp += int(ctrl._info[3] > 0)
             ctrl._lk[:] = ctrl._l1
-    phases = ctrl.lib.ioc_profile(ctrl._ws, reset=True)
     ctrl.lib.set_ioc_mode(ctrl._ws, "transposed")
-    nit = max(1, phases.pop("iterations"))
-    out["ioc_phase_us"] = {k: v / nit / 1e3 for k, v in phases.items()}
+    out["ioc_phase_us"] = phase_medians(phases)
     out["ioc_ref_us"] = float(np.median(ioc_t["reference"])) / 1e3
     out["lcp_pivots_max"], out["lcp_steps"] = int(max(piv)), lcp
     ioc_t = ioc_t["transposed"]

@@ -82,7 +82,7 @@ def main(argv=None):
     # (q_k, p_k, lambda_k) replay the controller's step; time only the C call
     ifun = ctrl._hot.func
     times = {"transposed": [], "reference": []}
-    its = []
+    its, phases = [], []
     pc = time.perf_counter_ns
     # lambda_k guesses: re-run the loop's sequence of controller steps; the reference mode
     # (xi2 = J^-1 B by m solves) is timed on the same states, interleaved
@@ -101,15 +101,17 @@ def main(argv=None):
                         t0 = pc(); ifun(*iargs); t1 = pc()
                         if not prof:
                             times[mode].append(t1 - t0)
+                        else:
+                            phases.append(ctrl.lib.ioc_profile(ctrl._ws, reset=True))
                 if not prof:
                     its.append(int(ctrl._info[0]))
             else:
                 ifun(*iargs)
             ctrl._lk[:] = ctrl._l1
-    phases = ctrl.lib.ioc_profile(ctrl._ws, reset=True)
     ctrl.lib.set_ioc_mode(ctrl._ws, "transposed")
-    nit = max(1, phases.pop("iterations"))
-    out["ioc_phase_us"] = {k: v / nit / 1e3 for k, v in phases.items()}
+    keys = [k for k in phases[0] if k != "iterations"]
+    out["ioc_phase_us"] = {k: float(np.median([p[k] / max(1, p["iterations"]) for p in phases])) / 1e3
+                           for k in keys}
     tref = np.array(times["reference"]) / 1e3
     times = np.array(times["transposed"]) / 1e3
     out["ioc_step_c_us"], out["ioc_step_c_p99_us"] = float(np.median(times)), float(np.percentile(times, 99))
@@ -141,7 +143,7 @@ def main(argv=None):
           f"  (median {out['ioc_iterations']:.0f} iterations, states t in [1.2, 4] s)   target <= 10 us")
     print(f"    reference (xi2 by m solves)    median {out['ioc_step_reference_c_us']:7.2f} us (same run), ratio "
           f"{out['ioc_step_reference_c_us'] / out['ioc_step_c_us']:.2f}")
-    print("    per IOC iteration (in C, profiled replay): "
+    print("    per IOC iteration (in C, profiled replay, medians): "
           + "  ".join(f"{k} {v:.2f}" for k, v in out["ioc_phase_us"].items()) + " us")
     print(f"  IOC step() Python API            {out['ioc_step_python_api_us']:7.2f} us")
     print(f"  IOC in closed loop (API, median) {out['ioc_closed_loop_step_api_median_us']:7.2f} us"

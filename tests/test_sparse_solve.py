@@ -155,13 +155,16 @@ def test_small_static_pivot_falls_back(chain5):
 
 @pytest.mark.parametrize("name", MODELS)
 def test_crout_factor_equals_left_looking(request, name):
-    """The numeric factorization in Crout form (dot products over the compile-time term
-    tables) gives the same L and U, to the last bit, as the left-looking scatter form it
-    replaced, and both accept the same static pivots."""
+    """The numeric factorization in Crout form (straight-line code for these small models,
+    dot products over the compile-time term tables otherwise) gives the same L and U, to
+    the last bit, as the left-looking scatter form it replaced, and all accept the same
+    static pivots; the straight-line solve gives the bits of the table form."""
     lib, ws, F, J = _newton_system(request.getfixturevalue(name))
-    dl, du, c1, c2 = lib.sparse_factor_compare(ws, J)
-    assert (c1, c2) == (0, 0)
-    assert dl == 0.0 and du == 0.0
+    c = lib.sparse_factor_compare(ws, J)
+    assert c["straight_line"]
+    assert (c["code"], c["code_ll"], c["code_tab"]) == (0, 0, 0)
+    assert c["dL"] == 0.0 and c["dU"] == 0.0 and c["d_tab"] == 0.0
+    assert c["d_solve"] == 0.0             # straight-line solve = its table form
     lib.set_solver(ws, "sparse", 2.0)     # tau > 1: the first pivot with an L column fails
-    c1, c2 = lib.sparse_factor_compare(ws, J)[2:]
-    assert c1 == c2 > 0
+    c = lib.sparse_factor_compare(ws, J)
+    assert c["code"] == c["code_ll"] == c["code_tab"] > 0

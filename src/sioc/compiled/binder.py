@@ -262,7 +262,7 @@ class ModelLibrary:
                                    [W, vec(n), vec(n), vec(nx), _d, _d, vec(d1), vec(f1), F2, _i, _i,
                                     F2, ivec(1)])
         self._set_ioc_mode = _typed(lib, "sioc_set_ioc_mode", [W, _i, _i])
-        self._factor_compare = _typed(lib, "sioc_sparse_factor_compare", [W, vec(self.jnz), vec(4)])
+        self._factor_compare = _typed(lib, "sioc_sparse_factor_compare", [W, vec(self.jnz), vec(8)])
         self._ioc_profile = _typed(lib, "sioc_ioc_profile", [W, vec(8), _i])
         cp, rows, perm = (np.zeros(nx + 1, dtype=np.intc), np.zeros(self.jnz, dtype=np.intc),
                           np.zeros(nx, dtype=np.intc))
@@ -396,12 +396,17 @@ class ModelLibrary:
                    rows, Cf.shape[0], out, fb)
         return int(st), out[:rows, :dm["m"]].copy(), int(fb[0])
 
-    def sparse_factor_compare(self, ws, J) -> tuple[float, float, int, int]:
-        """(max |dL|, max |dU|, code, code) between the Crout and the left-looking numeric
-        factorizations of J (scipy.sparse on the library's pattern), see core.c."""
-        out = np.zeros(4)
+    def sparse_factor_compare(self, ws, J) -> dict:
+        """The numeric factorizations of J (scipy.sparse on the library's pattern) against
+        each other (``sioc_sparse_factor_compare`` in core.c): max |dL|, max |dU| between the
+        one in use and the left-looking form, their return codes, the code of the table
+        form and its max difference from the one in use, whether that is straight-line, and
+        the max difference between the solve in use and its table form."""
+        out = np.zeros(8)
         _call(self._factor_compare, ws, self._pattern_values(J), out)
-        return float(out[0]), float(out[1]), int(out[2]), int(out[3])
+        return dict(dL=float(out[0]), dU=float(out[1]), code=int(out[2]), code_ll=int(out[3]),
+                    code_tab=int(out[4]), d_tab=float(out[5]), straight_line=bool(out[6]),
+                    d_solve=float(out[7]))
 
     def set_ioc_mode(self, ws, mode: str = "transposed", profile: bool = False) -> None:
         """How the IOC iterations of workspace ``ws`` get zeta2 = C J^-1 B: ``"transposed"``

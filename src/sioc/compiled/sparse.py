@@ -283,11 +283,85 @@ def crout_terms(sym: SymbolicLU) -> CroutTerms:
     return CroutTerms(a, tp, tl, tu)
 
 
+#: largest number of Crout terms for which the numeric factorization is emitted as
+#: straight-line C (:func:`c_factor_code`); larger models use the term tables
+STRAIGHT_LINE_MAX_TERMS = 12000
+
+
+def c_factor_code(sym: SymbolicLU, ct: CroutTerms) -> str:
+    """``sioc_factor_gen``: the Crout factorization of :class:`CroutTerms` as straight-line
+    C (every index a constant, each entry one nested fused multiply-subtract expression in
+    the terms' order; the same operations as ``sparse_factor`` in csrc/sparse.c, so the
+    same factors), with the same threshold test per pivot.  Without the index loads of the
+    table form it runs about twice as fast on the delta robot (benchmarks/bench_delta.py)."""
+    unz = int(sym.up[-1])
+    lines = ["#include <math.h>",
+             "#if defined(__FMA__) || defined(FP_FAST_FMA)",
+             "#define SIOC_GEN_FMS(a, b, c) fma(-(a), (b), (c))",
+             "#else",
+             "#define SIOC_GEN_FMS(a, b, c) ((c) - (a) * (b))",
+             "#endif",
+             "#define SIOC_FACTOR_GEN 1",
+             "static int sioc_factor_gen(const double* restrict J, double* restrict L, "
+             "double* restrict U, const double* restrict dp, double tau) {",
+             "  double cmax, r, piv, inv;"]
+
+    def expr(e):
+        a = int(ct.a[e])
+        v = f"J[{a}]" if a >= 0 else "0.0"
+        for t in range(ct.tp[e], ct.tp[e + 1]):
+            v = f"SIOC_GEN_FMS(L[{int(ct.tl[t])}], U[{int(ct.tu[t])}], {v})"
+        return v
+    for j in range(sym.nx):
+        for p in range(sym.up[j], sym.up[j + 1]):
+            lines.append(f"  U[{p}] = {expr(p)};")
+        lines.append("  cmax = 0.0;")
+        for q in range(sym.lp[j], sym.lp[j + 1]):
+            lines.append(f"  L[{q}] = {expr(unz + q)};")
+            lines.append(f"  r = fabs(L[{q}]) * dp[{int(sym.li[q])}]; "
+                         "cmax = r > cmax ? r : (r == r ? cmax : r);")
+        d = int(sym.up[j + 1]) - 1
+        lines.append(f"  piv = U[{d}];")
+        lines.append(f"  if (!(fabs(piv) * dp[{j}] >= tau * cmax) || !(fabs(piv) > 0.0) || "
+                     f"!isfinite(piv)) return {j + 1};")
+        if sym.lp[j + 1] > sym.lp[j]:
+            lines.append("  inv = 1.0 / piv;")
+            lines.append("  " + " ".join(f"L[{q}] *= inv;" for q in range(sym.lp[j], sym.lp[j + 1])))
+    lines += ["  (void)inv; (void)r;", "  return 0;", "}", ""]
+    return "\n".join(lines)
+
+
+def c_solve_code(sym: SymbolicLU) -> str:
+    """``sioc_solve_gen``: ``sparse_solve`` of csrc/sparse.c (J x = b in place by the LU of
+    P J Q: gather, L forward and U backward substitution in column (push) order, scatter)
+    as straight-line C with constant indices, the same operations in the same order."""
+    nx = sym.nx
+    lines = ["#define SIOC_SOLVE_GEN 1",
+             "static void sioc_solve_gen(const double* restrict L, const double* restrict U, "
+             "double* restrict b, double* restrict w) {"]
+    lines.append("  " + " ".join(f"w[{j}] = b[{int(sym.perm[j])}];" for j in range(nx)))
+    for j in range(nx):
+        for p in range(sym.lp[j], sym.lp[j + 1]):
+            i = int(sym.li[p])
+            lines.append(f"  w[{i}] = SIOC_GEN_FMS(L[{p}], w[{j}], w[{i}]);")
+    for j in range(nx - 1, -1, -1):
+        d = int(sym.up[j + 1]) - 1
+        lines.append(f"  w[{j}] /= U[{d}];")
+        for p in range(sym.up[j], d):
+            i = int(sym.ui[p])
+            lines.append(f"  w[{i}] = SIOC_GEN_FMS(U[{p}], w[{j}], w[{i}]);")
+    lines.append("  " + " ".join(f"b[{int(sym.colperm[j])}] = w[{j}];" for j in range(nx)))
+    lines += ["}", ""]
+    return "\n".join(lines)
+
+
 def c_tables(pat: SparsePattern, sym: SymbolicLU) -> str:
     """C definitions of the pattern of J and its symbolic LU (read by ``csrc/core.c``):
     SIOC_JNZ, SIOC_LNZ, SIOC_UNZ, SIOC_NT and the const int tables sioc_jp/ji (J, CCS),
     sioc_perm (row order), sioc_pcol (column order), sioc_lp/li, sioc_up/ui,
-    sioc_ap/ai/asrc and the Crout terms sioc_ca/ctp/ctl/ctu (:class:`CroutTerms`)."""
+    sioc_ap/ai/asrc, the Crout terms sioc_ca/ctp/ctl/ctu (:class:`CroutTerms`) and, up to
+    STRAIGHT_LINE_MAX_TERMS terms, the straight-line factorization and solve
+    (:func:`c_factor_code`, :func:`c_solve_code`)."""
     ct = crout_terms(sym)
     out = [f"#define SIOC_SPARSE 1\n#define SIOC_JNZ {max(1, pat.nnz)}\n",
            f"#define SIOC_LNZ {max(1, int(sym.lp[-1]))}\n#define SIOC_UNZ {max(1, int(sym.up[-1]))}\n",
@@ -300,6 +374,9 @@ def c_tables(pat: SparsePattern, sym: SymbolicLU) -> str:
             _c_array("int", "sioc_asrc", sym.asrc),
             _c_array("int", "sioc_ca", ct.a), _c_array("int", "sioc_ctp", ct.tp),
             _c_array("int", "sioc_ctl", ct.tl), _c_array("int", "sioc_ctu", ct.tu)]
+    if ct.terms <= STRAIGHT_LINE_MAX_TERMS:
+        out.append(c_factor_code(sym, ct))
+        out.append(c_solve_code(sym))
     return "".join(out)
 
 

@@ -29,7 +29,9 @@
 #endif
 
 /* Symmetric Ruiz equilibration of J: d (NX) such that every row and column of D J D has
- * max-abs close to 1 (iters sweeps, each halves the log imbalance); r: NX scratch. */
+ * max-abs close to 1 (iters sweeps, each halves the log imbalance); r: NX scratch.
+ * (Straight-line code for a sweep was measured no faster on the delta robot: 5.5 against
+ * 5.0 us; the work, three products and two maxima per entry, is what it costs.) */
 static void sparse_scale(const double* Jnz, double* d, double* r, int iters) {
   for (int i = 0; i < SIOC_NX; i++) d[i] = 1.0;
   for (int it = 0; it < iters; it++) {
@@ -56,13 +58,12 @@ static void sparse_scale(const double* Jnz, double* d, double* r, int iters) {
  * (rows ascending, the pivot last) and then each L entry is its J value minus its terms
  * L_ik U_kj in ascending k, the L entries divided by the pivot.  The same operations in
  * the same order as the left-looking sparse_factor_ll below (so the same factors, both with
- * fused multiply-subtracts), without
- * its scatter into a work vector, whose store-to-load chains made it latency bound.
- * Returns 0 on success, j + 1 if pivot j fails the threshold test (or is not finite).
- * dp: the scale d in the row order (dp[i] = d[sioc_perm[i]]); w: unused (NX scratch). */
-static int sparse_factor(const double* Jnz, double* Lx, double* Ux, double* w, const double* dp,
-                         double tau) {
-  (void)w;
+ * fused multiply-subtracts), without its scatter into a work vector, whose store-to-load
+ * chains made it latency bound.  Returns 0 on success, j + 1 if pivot j fails the
+ * threshold test (or is not finite).  dp: the scale d in the row order
+ * (dp[i] = d[sioc_perm[i]]). */
+static int sparse_factor_tab(const double* Jnz, double* Lx, double* Ux, const double* dp,
+                             double tau) {
   for (int j = 0; j < SIOC_NX; j++) {
     const int uend = sioc_up[j + 1] - 1;           /* diagonal entry of U(:, j) */
     for (int p = sioc_up[j]; p <= uend; p++) {
@@ -87,6 +88,19 @@ static int sparse_factor(const double* Jnz, double* Lx, double* Ux, double* w, c
     for (int q = sioc_lp[j]; q < sioc_lp[j + 1]; q++) Lx[q] *= inv;
   }
   return 0;
+}
+
+/* The numeric factorization in use: the straight-line sioc_factor_gen emitted by
+ * sioc.compiled.sparse.c_factor_code for models of up to STRAIGHT_LINE_MAX_TERMS terms (the
+ * same operations with constant indices), else the table form; w: unused (NX scratch). */
+static int sparse_factor(const double* Jnz, double* Lx, double* Ux, double* w, const double* dp,
+                         double tau) {
+  (void)w;
+#ifdef SIOC_FACTOR_GEN
+  return sioc_factor_gen(Jnz, Lx, Ux, dp, tau);
+#else
+  return sparse_factor_tab(Jnz, Lx, Ux, dp, tau);
+#endif
 }
 
 /* The left-looking (Gilbert-Peierls) form of sparse_factor on the same pattern, scattering
@@ -122,21 +136,29 @@ static int sparse_factor_ll(const double* Jnz, double* Lx, double* Ux, double* w
   return 0;
 }
 
-/* Solves J x = b in place: (Pr J Pc)(Pc' x) = Pr b  (w: NX scratch) */
-static void sparse_solve(const double* Lx, const double* Ux, double* b, double* w) {
+/* Solves J x = b in place: (Pr J Pc)(Pc' x) = Pr b  (w: NX scratch); the table form */
+static void sparse_solve_tab(const double* Lx, const double* Ux, double* b, double* w) {
   for (int j = 0; j < SIOC_NX; j++) w[j] = b[sioc_perm[j]];
   for (int j = 0; j < SIOC_NX; j++) {
     const double wj = w[j];
-    if (wj != 0.0)
-      for (int p = sioc_lp[j]; p < sioc_lp[j + 1]; p++) w[sioc_li[p]] -= Lx[p] * wj;
+    for (int p = sioc_lp[j]; p < sioc_lp[j + 1]; p++) w[sioc_li[p]] = SIOC_FMS(Lx[p], wj, w[sioc_li[p]]);
   }
   for (int j = SIOC_NX - 1; j >= 0; j--) {
     const int d = sioc_up[j + 1] - 1;
     const double wj = (w[j] /= Ux[d]);
-    if (wj != 0.0)
-      for (int p = sioc_up[j]; p < d; p++) w[sioc_ui[p]] -= Ux[p] * wj;
+    for (int p = sioc_up[j]; p < d; p++) w[sioc_ui[p]] = SIOC_FMS(Ux[p], wj, w[sioc_ui[p]]);
   }
   for (int j = 0; j < SIOC_NX; j++) b[sioc_pcol[j]] = w[j];
+}
+
+/* The solve in use: the straight-line sioc_solve_gen (sioc.compiled.sparse.c_solve_code,
+ * the same operations with constant indices) where the model has one, else the table form */
+static void sparse_solve(const double* Lx, const double* Ux, double* b, double* w) {
+#ifdef SIOC_SOLVE_GEN
+  sioc_solve_gen(Lx, Ux, b, w);
+#else
+  sparse_solve_tab(Lx, Ux, b, w);
+#endif
 }
 
 /* dense column-major copy of J (NX x NX) from its CCS values */
