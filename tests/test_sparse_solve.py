@@ -151,3 +151,20 @@ def test_small_static_pivot_falls_back(chain5):
     assert st == 0 and fb == 1
     ref = spla.splu(J).solve(F)
     assert np.abs(x - ref).max() <= 1e-8 * np.abs(ref).max()
+
+
+@pytest.mark.parametrize("name", MODELS)
+def test_crout_factor_equals_left_looking(request, name):
+    """The numeric factorization in Crout form (straight-line code for these small models,
+    dot products over the compile-time term tables otherwise) gives the same L and U, to
+    the last bit, as the left-looking scatter form it replaced, and all accept the same
+    static pivots; the straight-line solve gives the bits of the table form."""
+    lib, ws, F, J = _newton_system(request.getfixturevalue(name))
+    c = lib.sparse_factor_compare(ws, J)
+    assert c["straight_line"]
+    assert (c["code"], c["code_ll"], c["code_tab"]) == (0, 0, 0)
+    assert c["dL"] == 0.0 and c["dU"] == 0.0 and c["d_tab"] == 0.0
+    assert c["d_solve"] == 0.0             # straight-line solve = its table form
+    lib.set_solver(ws, "sparse", 2.0)     # tau > 1: the first pivot with an L column fails
+    c = lib.sparse_factor_compare(ws, J)
+    assert c["code"] == c["code_ll"] == c["code_tab"] > 0

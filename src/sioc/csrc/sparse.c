@@ -20,28 +20,94 @@
  * elimination is stable.
  */
 
+/* c - a b, fused (one rounding) where the machine has FMA, so that the two factorization
+ * forms below round alike whatever the compiler contracts */
+#if defined(__FMA__) || defined(FP_FAST_FMA)
+#define SIOC_FMS(a, b, c) fma(-(a), (b), (c))
+#else
+#define SIOC_FMS(a, b, c) ((c) - (a) * (b))
+#endif
+
 /* Symmetric Ruiz equilibration of J: d (NX) such that every row and column of D J D has
- * max-abs close to 1 (iters sweeps, each halves the log imbalance); r: NX scratch. */
+ * max-abs close to 1 (iters sweeps, each halves the log imbalance); r: NX scratch.
+ * (Straight-line code for a sweep was measured no faster on the delta robot: 5.5 against
+ * 5.0 us; the work, three products and two maxima per entry, is what it costs.) */
 static void sparse_scale(const double* Jnz, double* d, double* r, int iters) {
   for (int i = 0; i < SIOC_NX; i++) d[i] = 1.0;
   for (int it = 0; it < iters; it++) {
     for (int i = 0; i < SIOC_NX; i++) r[i] = 0.0;
-    for (int c = 0; c < SIOC_NX; c++)
+    for (int c = 0; c < SIOC_NX; c++) {
+      const double dc = d[c];
+      double rc = 0.0;
       for (int p = sioc_jp[c]; p < sioc_jp[c + 1]; p++) {
         const int i = sioc_ji[p];
-        const double v = fabs(Jnz[p]) * d[i] * d[c];
-        if (v > r[i]) r[i] = v;
-        if (v > r[c]) r[c] = v;
+        const double v = fabs(Jnz[p]) * d[i] * dc;
+        /* branch-free maxima (a data-dependent branch mispredicts about half the time) */
+        r[i] = v > r[i] ? v : r[i];
+        rc = v > rc ? v : rc;
       }
+      r[c] = rc > r[c] ? rc : r[c];
+    }
     for (int i = 0; i < SIOC_NX; i++)
       if (r[i] > 0.0 && isfinite(r[i])) d[i] /= sqrt(r[i]);
   }
 }
 
-/* returns 0 on success, j + 1 if pivot j fails the threshold test (or is not finite) */
-/* dp: the scale d in the row order (dp[i] = d[sioc_perm[i]]) */
+/* Numeric LU on the static pattern in Crout (dot-product) form, on the term tables
+ * sioc_ca/ctp/ctl/ctu of sioc.compiled.sparse.crout_terms: column by column, each U entry
+ * (rows ascending, the pivot last) and then each L entry is its J value minus its terms
+ * L_ik U_kj in ascending k, the L entries divided by the pivot.  The same operations in
+ * the same order as the left-looking sparse_factor_ll below (so the same factors, both with
+ * fused multiply-subtracts), without its scatter into a work vector, whose store-to-load
+ * chains made it latency bound.  Returns 0 on success, j + 1 if pivot j fails the
+ * threshold test (or is not finite).  dp: the scale d in the row order
+ * (dp[i] = d[sioc_perm[i]]). */
+static int sparse_factor_tab(const double* Jnz, double* Lx, double* Ux, const double* dp,
+                             double tau) {
+  for (int j = 0; j < SIOC_NX; j++) {
+    const int uend = sioc_up[j + 1] - 1;           /* diagonal entry of U(:, j) */
+    for (int p = sioc_up[j]; p <= uend; p++) {
+      const int a = sioc_ca[p];
+      double v = a >= 0 ? Jnz[a] : 0.0;
+      for (int t = sioc_ctp[p]; t < sioc_ctp[p + 1]; t++) v = SIOC_FMS(Lx[sioc_ctl[t]], Ux[sioc_ctu[t]], v);
+      Ux[p] = v;
+    }
+    double cmax = 0.0;
+    for (int q = sioc_lp[j]; q < sioc_lp[j + 1]; q++) {
+      const int e = SIOC_UNZ + q;
+      const int a = sioc_ca[e];
+      double v = a >= 0 ? Jnz[a] : 0.0;
+      for (int t = sioc_ctp[e]; t < sioc_ctp[e + 1]; t++) v = SIOC_FMS(Lx[sioc_ctl[t]], Ux[sioc_ctu[t]], v);
+      Lx[q] = v;
+      const double r = fabs(v) * dp[sioc_li[q]];
+      cmax = r > cmax ? r : (r == r ? cmax : r);  /* max, NaN sticks */
+    }
+    const double piv = Ux[uend];
+    if (!(fabs(piv) * dp[j] >= tau * cmax) || !(fabs(piv) > 0.0) || !isfinite(piv)) return j + 1;
+    const double inv = 1.0 / piv;
+    for (int q = sioc_lp[j]; q < sioc_lp[j + 1]; q++) Lx[q] *= inv;
+  }
+  return 0;
+}
+
+/* The numeric factorization in use: the straight-line sioc_factor_gen emitted by
+ * sioc.compiled.sparse.c_factor_code for models of up to STRAIGHT_LINE_MAX_TERMS terms (the
+ * same operations with constant indices), else the table form; w: unused (NX scratch). */
 static int sparse_factor(const double* Jnz, double* Lx, double* Ux, double* w, const double* dp,
                          double tau) {
+  (void)w;
+#ifdef SIOC_FACTOR_GEN
+  return sioc_factor_gen(Jnz, Lx, Ux, dp, tau);
+#else
+  return sparse_factor_tab(Jnz, Lx, Ux, dp, tau);
+#endif
+}
+
+/* The left-looking (Gilbert-Peierls) form of sparse_factor on the same pattern, scattering
+ * into the dense work vector w; kept as the reference of the equality test and the
+ * benchmark (sioc_sparse_factor_compare, sioc_bench_phase kind 8). */
+static int sparse_factor_ll(const double* Jnz, double* Lx, double* Ux, double* w, const double* dp,
+                            double tau) {
   for (int j = 0; j < SIOC_NX; j++) {
     for (int p = sioc_up[j]; p < sioc_up[j + 1]; p++) w[sioc_ui[p]] = 0.0;
     for (int p = sioc_lp[j]; p < sioc_lp[j + 1]; p++) w[sioc_li[p]] = 0.0;
@@ -52,7 +118,7 @@ static int sparse_factor(const double* Jnz, double* Lx, double* Ux, double* w, c
       const double ukj = w[k];
       Ux[p] = ukj;
       if (ukj != 0.0) {
-        for (int q = sioc_lp[k]; q < sioc_lp[k + 1]; q++) w[sioc_li[q]] -= Lx[q] * ukj;
+        for (int q = sioc_lp[k]; q < sioc_lp[k + 1]; q++) w[sioc_li[q]] = SIOC_FMS(Lx[q], ukj, w[sioc_li[q]]);
       }
     }
     const double piv = w[j];
@@ -70,21 +136,29 @@ static int sparse_factor(const double* Jnz, double* Lx, double* Ux, double* w, c
   return 0;
 }
 
-/* Solves J x = b in place: (Pr J Pc)(Pc' x) = Pr b  (w: NX scratch) */
-static void sparse_solve(const double* Lx, const double* Ux, double* b, double* w) {
+/* Solves J x = b in place: (Pr J Pc)(Pc' x) = Pr b  (w: NX scratch); the table form */
+static void sparse_solve_tab(const double* Lx, const double* Ux, double* b, double* w) {
   for (int j = 0; j < SIOC_NX; j++) w[j] = b[sioc_perm[j]];
   for (int j = 0; j < SIOC_NX; j++) {
     const double wj = w[j];
-    if (wj != 0.0)
-      for (int p = sioc_lp[j]; p < sioc_lp[j + 1]; p++) w[sioc_li[p]] -= Lx[p] * wj;
+    for (int p = sioc_lp[j]; p < sioc_lp[j + 1]; p++) w[sioc_li[p]] = SIOC_FMS(Lx[p], wj, w[sioc_li[p]]);
   }
   for (int j = SIOC_NX - 1; j >= 0; j--) {
     const int d = sioc_up[j + 1] - 1;
     const double wj = (w[j] /= Ux[d]);
-    if (wj != 0.0)
-      for (int p = sioc_up[j]; p < d; p++) w[sioc_ui[p]] -= Ux[p] * wj;
+    for (int p = sioc_up[j]; p < d; p++) w[sioc_ui[p]] = SIOC_FMS(Ux[p], wj, w[sioc_ui[p]]);
   }
   for (int j = 0; j < SIOC_NX; j++) b[sioc_pcol[j]] = w[j];
+}
+
+/* The solve in use: the straight-line sioc_solve_gen (sioc.compiled.sparse.c_solve_code,
+ * the same operations with constant indices) where the model has one, else the table form */
+static void sparse_solve(const double* Lx, const double* Ux, double* b, double* w) {
+#ifdef SIOC_SOLVE_GEN
+  sioc_solve_gen(Lx, Ux, b, w);
+#else
+  sparse_solve_tab(Lx, Ux, b, w);
+#endif
 }
 
 /* dense column-major copy of J (NX x NX) from its CCS values */
@@ -92,4 +166,43 @@ static void sparse_to_dense(const double* Jnz, double* Jd) {
   memset(Jd, 0, sizeof(double) * SIOC_NX * SIOC_NX);
   for (int c = 0; c < SIOC_NX; c++)
     for (int p = sioc_jp[c]; p < sioc_jp[c + 1]; p++) Jd[sioc_ji[p] + c * SIOC_NX] = Jnz[p];
+}
+
+/* Transposed solve of a block of KB right-hand sides: J' z_k = v_k, k < KB, with the LU of
+ * sparse_factor.  J' = Pc U' L' Pr, so (U' L') (Pr z) = Pc' v: U' t = Pc' v is a forward
+ * substitution whose row j is U's column j, L' s = t a backward one whose row j is L's
+ * column j (both gather: row j is accumulated in registers), z = Pr' s.
+ * W (NX x KB, row-major: W[j KB + k] is entry j of right-hand side k, in the pivot order):
+ * on entry W[j KB + k] = v_k[sioc_pcol[j]]; on exit W[j KB + k] = z_k[sioc_perm[j]].
+ * j0: rows j < j0 of the entry W are zero (a sparse right-hand side: U' t = 0 there, so
+ * the forward pass starts at j0); j1: rows j < j1 of the result are not needed (the
+ * backward pass stops there; 0 for the whole z).  Inlined with a constant KB so that the
+ * k loops are fixed-length vector operations. */
+static inline __attribute__((always_inline)) void sparse_solve_t_block(
+    const double* Lx, const double* Ux, double* W, int j0, int j1, const int KB) {
+  double acc[16];                                 /* row j, kept in registers (KB <= 16) */
+  for (int j = j0; j < SIOC_NX; j++) {
+    double* wj = W + (long)j * KB;
+    for (int k = 0; k < KB; k++) acc[k] = wj[k];
+    const int d = sioc_up[j + 1] - 1;
+    for (int p = sioc_up[j]; p < d; p++) {
+      const int i = sioc_ui[p];
+      if (i < j0) continue;                       /* t_i = 0 */
+      const double u = Ux[p];
+      const double* wi = W + (long)i * KB;
+      for (int k = 0; k < KB; k++) acc[k] -= u * wi[k];
+    }
+    const double piv = Ux[d];
+    for (int k = 0; k < KB; k++) wj[k] = acc[k] / piv;
+  }
+  for (int j = SIOC_NX - 1; j >= j1; j--) {
+    double* wj = W + (long)j * KB;
+    for (int k = 0; k < KB; k++) acc[k] = wj[k];
+    for (int p = sioc_lp[j]; p < sioc_lp[j + 1]; p++) {
+      const double l = Lx[p];
+      const double* wi = W + (long)sioc_li[p] * KB;
+      for (int k = 0; k < KB; k++) acc[k] -= l * wi[k];
+    }
+    for (int k = 0; k < KB; k++) wj[k] = acc[k];
+  }
 }
