@@ -37,8 +37,9 @@ def _closed_loop(cm, ref, opts, t_final, disturbance=None):
 
 @pytest.fixture(scope="module")
 def arm_states(arm):
-    """Measured states (t, q, p) along 1 s of the paper's circle (start-up saturation)."""
-    res = _closed_loop(arm, Circle(), IOCOptions(), 1.0, paper_disturbance)
+    """Measured states (t, q, p) along 1 s of the paper's circle (start-up saturation: the
+    paper's method, whose start-up kick the default soft start removes)."""
+    res = _closed_loop(arm, Circle(), IOCOptions.paper(), 1.0, paper_disturbance)
     assert res.status == "completed"
     return res
 
@@ -197,7 +198,9 @@ def test_delta_one_sided_infinite_bound_equals_unreachable_finite_bound(delta_tr
     round-off and no spurious BOUND_VIOLATION (main: up to 96 N m apart)."""
     runs = {}
     for lo in (-np.inf, -1e4):
-        opts = IOCOptions(Q_hat=1e13, R_hat=1.0, u_min=lo, u_max=50.0)
+        # the paper's method: its start-up kick makes the upper bound active (the default soft
+        # start avoids it)
+        opts = IOCOptions.paper(Q_hat=1e13, R_hat=1.0, u_min=lo, u_max=50.0)
         res = _closed_loop(delta_tr, Helix(), opts, 0.6)
         assert res.status == "completed", res.metadata.get("message")
         runs[lo] = res

@@ -40,6 +40,8 @@ def _richardson(ctrl, t, h):
     (600, {}),                                   # one input saturated: rho ~ 1e-2
     (400, {"Q_hat": 1e10}),                      # unsaturated, low gain
     (600, {"S_hat": 1e-3, "Qv_hat": 1e5}),      # with the extensions
+    (150, {"Q_hat": 1e10, "Qd_hat": None, "soft_start": 1.0}),  # the IOCOptions defaults, low gain
+    (300, {"Q_hat": 1e10, "Qd_hat": None, "Qa_hat": 1e10}),  # look-ahead term, one input saturated
 ])
 def test_exact_psi_matches_finite_differences(arm, steps, opts):
     ctrl, t, u = _run(arm, steps, **opts)

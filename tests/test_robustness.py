@@ -122,6 +122,46 @@ def test_endpoint_velocity_term_equals_its_definition_by_bvls(arm, arm_run):
     assert checked > 5
 
 
+def test_lookahead_term_equals_its_definition_by_bvls(arm, arm_run):
+    """The QP with the look-ahead output term (and Qd) against BVLS on the cost written from its
+    definition: Q|y1 - y~1|^2 + Qd|2 (y1 - y_k)/eta - ydot_k - ydot~1|^2
+    + Qa|3 y1 - 2 y_k - eta ydot_k - y~(t_k + 2 eta)|^2 + R|u|^2, y1 = zeta1 - zeta2 u."""
+    from sioc.integrators.simulate import velocities_from_momenta
+    res = arm_run
+    eta, Qh, Qd, Qa = 0.002, 1e12, 2e6, 5e11
+    ctrl = SymplecticIOC(arm, Circle(), IOCOptions(Q_hat=Qh, Qd_hat=Qd, Qa_hat=Qa, soft_start=0.0),
+                         disturbance=paper_disturbance)
+    ctrl.reset(consistent_initial_state(arm))
+    ref = Circle()
+    checked = active = 0
+    for k in list(range(0, 40, 6)) + list(range(300, len(res.t) - 1, 200)):
+        t = res.t[k]
+        st = PlantState(t, res.q[k], np.zeros(arm.sizes.n), res.p[k])
+        dbg = ctrl.debug_qp(t, st)
+        qd = velocities_from_momenta(arm, res.q[k][None], res.p[k][None], t)[0]
+        yk = np.array(arm.output(res.q[k])).ravel()
+        ydk = np.array(arm.output_jacobian(res.q[k])) @ qd
+        yd1 = (ref(t + eta + 1e-5) - ref(t + eta - 1e-5)) / 2e-5
+        y1_0 = dbg.e + dbg.y_ref                          # zeta1: y1 = zeta1 - zeta2 u
+        Z = dbg.zeta2
+        rows = [np.sqrt(Qh) * Z, np.sqrt(Qd) * 2 / eta * Z, np.sqrt(Qa) * 3 * Z, np.eye(2)]
+        rhs = [np.sqrt(Qh) * (y1_0 - dbg.y_ref),
+               np.sqrt(Qd) * (2 * (y1_0 - yk) / eta - ydk - yd1),
+               np.sqrt(Qa) * (3 * y1_0 - 2 * yk - eta * ydk - ref(t + 2 * eta)),
+               np.zeros(2)]
+        A, b = np.vstack(rows), np.concatenate(rhs)
+        sol = lsq_linear(A, b, bounds=(dbg.u_min, dbg.u_max), method="bvls", tol=1e-15, max_iter=2000)
+        assert sol.success
+        np.testing.assert_allclose(A.T @ A, dbg.H, rtol=1e-9)
+        np.testing.assert_allclose(A.T @ b, dbg.g, rtol=1e-6, atol=1e-6 * np.abs(dbg.g).max())
+        assert np.abs(dbg.u - sol.x).max() <= 1e-6 * 50.0
+        active += bool(np.any(np.abs(dbg.u) == 50.0))
+        checked += 1
+    assert checked > 5 and active > 0
+    with pytest.raises(OptionsError, match="Qa_hat"):
+        SymplecticIOC(arm, Circle(), IOCOptions(Qa_hat=-1.0))
+
+
 # --------------------------------------------------------------------------- linearized loop
 def test_scalar_loop_has_the_minus_one_mode_and_qd_damps_it():
     from sioc.analysis.closed_loop import scalar_loop, scalar_radius
@@ -166,7 +206,7 @@ def test_defaults_remove_start_up_chatter_on_the_serial_arm(arm, Q):
         plant = InternalPlant(arm, StepOptions(eta=0.002, eps=1e-10), disturbance=paper_disturbance)
         return _metrics(run_closed_loop(ctrl, plant, 2.5, disturbance=paper_disturbance))
     chat_p, sat_p, rms_p, _ = go(IOCOptions.paper(Q_hat=Q))
-    chat, sat, rms, _ = go(IOCOptions.robust(Q_hat=Q))
+    chat, sat, rms, _ = go(IOCOptions(Q_hat=Q))               # the defaults
     assert chat_p > 0.5 and sat_p > 100          # the paper's law still relays after 1 s
     assert chat <= 1e-2 and sat == 0
     assert rms <= 2 * rms_p
@@ -176,7 +216,7 @@ def test_first_input_from_on_path_start_is_below_the_path_peak(arm):
     from sioc.analysis.closed_loop import path_state
     q, qd = path_state(arm, Circle(), 0.0)
     init = consistent_initial_state(arm, q, qd, 0.0)
-    ctrl = SymplecticIOC(arm, Circle(), IOCOptions.robust(Q_hat=1e13), disturbance=paper_disturbance)
+    ctrl = SymplecticIOC(arm, Circle(), IOCOptions(Q_hat=1e13), disturbance=paper_disturbance)
     plant = InternalPlant(arm, StepOptions(eta=0.002, eps=1e-10), disturbance=paper_disturbance,
                           initial_state=init)
     res = run_closed_loop(ctrl, plant, 0.1, disturbance=paper_disturbance)
@@ -191,7 +231,7 @@ def test_first_input_from_on_path_start_is_below_the_path_peak(arm):
 def test_mujoco_lighter_arm_tracks_without_saturation(arm):
     from sioc.plants.mujoco_plant import MujocoPlant
     plant = MujocoPlant(arm, disturbance=paper_disturbance, u_bound=50.0, mass_scale=0.8)
-    for opts, ok in ((IOCOptions.paper(Q_hat=1e13), False), (IOCOptions.robust(Q_hat=1e13), True)):
+    for opts, ok in ((IOCOptions.paper(Q_hat=1e13), False), (IOCOptions(Q_hat=1e13), True)):
         ctrl = SymplecticIOC(arm, Circle(), opts, disturbance=paper_disturbance)
         chat, sat, rms, emax = _metrics(run_closed_loop(ctrl, plant, 2.0, disturbance=paper_disturbance))
         assert (sat == 0 and emax <= 1e-4) is ok, (sat, emax)

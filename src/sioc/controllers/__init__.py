@@ -5,7 +5,9 @@ Every controller follows :class:`sioc.interfaces.Controller`: ``reset(state)`` t
 
 * :class:`SymplecticIOC` with :class:`IOCOptions` - the paper's instantaneous optimal
   control, solved inside the Newton iteration of the symplectic step, with an LCP
-  (Lemke) for the input bounds.
+  (Lemke) for the input bounds.  ``IOCOptions()`` defaults to the robust extensions
+  chosen from the closed-loop analysis (end-point velocity weight, soft start);
+  ``IOCOptions.paper()`` is the paper's method exactly.
 * References (the desired output ``y~(t)``): :class:`Circle` (eq 54),
   :class:`Helix` (eq 58), :class:`RandomPath`, :class:`CallableReference`.
 * Baselines: :class:`PDController` (PD + gravity / inverse-dynamics feedforward),

@@ -28,6 +28,33 @@ Newton finishes the step (quadratic convergence, dynamically consistent state,
 admissible u; the IOC optimality of that one step is then approximate).  The
 fixed point is unchanged; a convex combination of admissible inputs stays within
 the bounds.  ``relaxations`` counts these events per step (0 on normal steps).
+
+Defaults: the robust extensions, not the paper's bare method (issue 12)
+-----------------------------------------------------------------------
+``IOCOptions()`` switches on two extensions beyond the paper, chosen from the linearized
+closed loop (:mod:`sioc.analysis.closed_loop`): the end-point output-velocity weight
+Qd_hat = QD_RATIO eta^2 Q_hat (``Qd_hat=None``) and a 1 s soft start of the reference
+(``soft_start=1.0``).  Why: the paper's one-step law is deadbeat in position, which leaves the
+end-point velocity free; the midpoint rule flips a velocity error every step (a pole at
+z = -1), marginal for an exact model and unstable for any lighter plant (scalar model
+rho = 1.41 at -10 % mass, 1.88 at -20 %; the serial arm's linearized loop at Q/R = 1e13 with a
+10 % lighter plant: @ARM10P@).  Qd_hat = 0.5 eta^2 Q_hat moves that pole inside: rho <= 0.61 over
+mass errors within +-20 % at every gain (the arm's loop: @ARM10R@), and the soft start removes the
+start-up kick and the 2-3 s of bang-bang saturation from rest.  :meth:`IOCOptions.paper` (or
+``IOCOptions(**PAPER_METHOD, ...)``) gives the paper's method exactly; everything in sioc that
+reproduces a number of the paper (``sioc reproduce``, the tables, Figs 2-7, the baselines, the
+co-simulation's paper tables) passes it explicitly.
+
+Known input delay (``input_delay_steps = d``)
+--------------------------------------------
+An actuator that applies the input computed at t_k over (t_{k+d}, t_{k+d+1}] destabilizes the
+uncompensated law for every weight (:func:`sioc.analysis.closed_loop.scalar_loop` with
+``delay=1``).  With ``input_delay_steps=d`` the controller keeps the d inputs it has issued and
+the plant has not yet applied (zero before the first ones, as
+:class:`sioc.studies.case.PerturbedPlant` applies), predicts (q, p, lambda) at t_{k+d} with the
+symplectic step of its own compiled model (:class:`~sioc.integrators.SymplecticStepper`, same
+variant, the known disturbance), and solves the one-step problem (37) from that predicted state
+for the interval [t_{k+d}, t_{k+d+1}] - a Smith-predictor form of the paper's law.
 """
 from __future__ import annotations
 
@@ -128,17 +155,18 @@ def with_posture_outputs(model, joints=None):
     return new
 
 
-#: end-point velocity weight of :data:`ROBUST_METHOD`: Qd_hat = QD_RATIO eta^2 Q_hat: from the linearized loop
-#: (:func:`sioc.analysis.closed_loop.scalar_loop`) the worst spectral radius over mass errors
-#: within +-20 % and every gain Q_hat b^2 >= 1 is 0.61 at this ratio (1.88 without the term)
+#: end-point velocity weight of the defaults (:data:`ROBUST_METHOD`): Qd_hat = QD_RATIO eta^2 Q_hat:
+#: from the linearized loop (:func:`sioc.analysis.closed_loop.scalar_loop`) the worst spectral
+#: radius over mass errors within +-20 % and every gain Q_hat b^2 >= 1 is 0.61 at this ratio
+#: (1.88 without the term)
 QD_RATIO = 0.5
 
-#: the options that select the paper's method exactly (no extension beyond it)
-PAPER_METHOD = {"Qv_hat": 0.0, "Qd_hat": 0.0, "S_hat": 0.0, "soft_start": 0.0}
+#: the options that select the paper's method exactly (no extension beyond it); see :meth:`IOCOptions.paper`
+PAPER_METHOD = {"Qv_hat": 0.0, "Qd_hat": 0.0, "Qa_hat": 0.0, "S_hat": 0.0, "soft_start": 0.0}
 
-#: the extensions beyond the paper chosen from the closed-loop analysis (issue 12): the end-point
-#: velocity weight Qd_hat = QD_RATIO eta^2 Q_hat (Qd_hat None) and a 1 s soft start; see
-#: :meth:`IOCOptions.robust`.  Not the default yet: the paper's method is (see the class docstring).
+#: the extensions beyond the paper chosen from the closed-loop analysis (issue 12), which are the
+#: defaults of :class:`IOCOptions`: the end-point velocity weight Qd_hat = QD_RATIO eta^2 Q_hat
+#: (Qd_hat None) and a 1 s soft start; :meth:`IOCOptions.robust` names them explicitly
 ROBUST_METHOD = {"Qd_hat": None, "soft_start": 1.0}
 
 
@@ -218,7 +246,8 @@ class IOCOptions:
         u_prev and uses S = 0.
     Qd_hat : float, array or None
         Weight (r x r, PSD, units (m/s)^-2) of the end-point output velocity, an extension
-        beyond the paper; default 0 = the paper's method; None = ``QD_RATIO * eta^2 * Q_hat``, the value chosen from the closed-loop analysis (:meth:`robust`): the cost of eq (37)
+        beyond the paper.  Default None = ``QD_RATIO * eta^2 * Q_hat`` (0.5 eta^2 Q_hat), the
+        value chosen from the closed-loop analysis; 0 = the paper's method (:meth:`paper`).  The cost of eq (37)
         gains |ydot_{k+1} - ydot~_{k+1}|^2_Qd with the scheme's end-point velocity
         ydot_{k+1} = 2 (y_{k+1} - y_k)/eta - ydot_k (the midpoint rule's momentum update
         p_{k+1} = 2 M v_m - p_k in output space; ydot_k = C(q_k) qdot_k measured) and
@@ -228,19 +257,43 @@ class IOCOptions:
         (:mod:`sioc.analysis.closed_loop`: Qd = 0.5 eta^2 Q_hat keeps the loop's spectral
         radius <= 0.62 for mass errors within +-20 % at every gain).
     soft_start : float
-        Length T_s (s) of a soft start of the reference (extension; default 0 = the paper's
-        method): the first step after ``reset`` measures the output offset e_0 = y(q_0) -
+        Length T_s (s) of a soft start of the reference (extension; default 1.0 s; 0 = the
+        paper's method): the first step after ``reset`` measures the output offset e_0 = y(q_0) -
         y~(t_0) and its rate edot_0, and the controller tracks y~(t) + (1 - s(tau)) (e_0 +
         edot_0 (t - t_0)), tau = (t - t_0)/T_s, s the quintic smoothstep (s, s', s'' = 0, 0, 0
         at tau = 0 and 1, 0, 0 at tau = 1): a target that starts at the measured state (no
         start-up kick) and joins y~ smoothly at t_0 + T_s.  Errors are still reported
-        against y~.  The 1.0 s of :meth:`robust` brings the serial arm (also 20 % heavier) from rest onto the moving
+        against y~.  The default 1.0 s brings the serial arm (also 20 % heavier) from rest onto the moving
         circle within the 50 N m bounds without a saturated step; from a consistent start
         (on the path with the path's velocity) the offset is zero and nothing changes.
 
-    The defaults are the paper's method (``IOCOptions(**PAPER_METHOD, ...)``, or :meth:`paper`);
-    :meth:`robust` switches on the extensions chosen from the closed-loop analysis
-    (issue 12: they damp the one-step law's -1 mode and the start-up kick).
+    Qa_hat : float or array
+        Weight (r x r, PSD, units m^-2 like Q_hat; default 0 = off) of a look-ahead output, an
+        extension beyond the paper: the cost of eq (37) gains |y^_{k+2} - y~(t_{k+2})|^2_Qa with
+        y^_{k+2} = y_{k+1} + eta ydot_{k+1} = 3 y_{k+1} - 2 y_k - eta ydot_k, the output one
+        period after the step extrapolated at the scheme's end-point velocity (ydot_{k+1} as for
+        Qd_hat).  Like Qd_hat it weights the end-point velocity the one-step law leaves free
+        (:func:`sioc.analysis.closed_loop.scalar_loop`, ``Qa_ratio``); it is off by default
+        (see :mod:`sioc.analysis.closed_loop` for why Qd_hat was chosen).
+    input_delay_steps : int
+        Known actuation delay d >= 0 (sampling periods) to compensate (extension; default 0 =
+        none, the paper's setting): the input returned by ``step(t_k, ...)`` is the one the
+        plant applies over (t_{k+d}, t_{k+d+1}].  The controller predicts the state at t_{k+d}
+        with its own symplectic model and the d inputs it issued that the plant has not yet
+        applied (zero before the first ones), and solves the one-step problem from there
+        (module docstring, "Known input delay").
+
+    Defaults
+    --------
+    The defaults are NOT the paper's bare method: they switch on the extensions chosen from
+    the linearized closed loop (:mod:`sioc.analysis.closed_loop`, issue 12),
+    :data:`ROBUST_METHOD` = end-point velocity weight Qd_hat = 0.5 eta^2 Q_hat and a 1 s soft
+    start.  The paper's law has a pole at z = -1 (position deadbeat, end-point velocity free),
+    unstable for any plant lighter than the model (scalar loop: rho = 1.41 at -10 % mass,
+    1.88 at -20 %); with Qd the worst rho over +-20 % mass error and every gain is 0.61, and
+    the soft start removes the start-up kick.  ``IOCOptions.paper(...)`` (= ``IOCOptions(
+    **PAPER_METHOD, ...)``) is the paper's method exactly; ``IOCOptions.robust(...)`` names the
+    defaults explicitly.
     """
 
     Q_hat: object = 1e12
@@ -261,12 +314,14 @@ class IOCOptions:
     posture_damping: float = 1e3
     posture_nominal: object = None
     S_hat: object = 0.0
-    Qd_hat: object = 0.0
-    soft_start: float = 0.0
+    Qd_hat: object = None
+    Qa_hat: object = 0.0
+    soft_start: float = 1.0
+    input_delay_steps: int = 0
 
     def __post_init__(self):
         validate_step_settings(self.eta, self.eps, self.max_iter, self.variant)
-        for name in ("Q_hat", "R_hat", "u_min", "u_max", "Qv_hat", "S_hat", "Qd_hat"):
+        for name in ("Q_hat", "R_hat", "u_min", "u_max", "Qv_hat", "S_hat", "Qd_hat", "Qa_hat"):
             if name == "Qd_hat" and self.Qd_hat is None:
                 continue
             try:
@@ -280,6 +335,9 @@ class IOCOptions:
             elif not np.all(np.isfinite(a)):
                 raise OptionsError(f"{name} must be finite")
         check_bounds(self.u_min, self.u_max)
+        d = self.input_delay_steps
+        if isinstance(d, bool) or not isinstance(d, (int, np.integer)) or d < 0:
+            raise OptionsError(f"input_delay_steps must be a whole number of sampling periods >= 0, got {d!r}")
         if isinstance(self.soft_start, bool) or not isinstance(self.soft_start, (int, float)) \
                 or not (self.soft_start >= 0 and math.isfinite(self.soft_start)):
             raise OptionsError(f"soft_start must be a finite number of seconds >= 0, got {self.soft_start!r}")
@@ -317,7 +375,9 @@ class IOCOptions:
     @classmethod
     def robust(cls, **kw) -> "IOCOptions":
         """The extensions chosen from the closed-loop analysis (:data:`ROBUST_METHOD`: end-point
-        velocity weight Qd_hat = QD_RATIO eta^2 Q_hat, 1 s soft start), other fields from ``kw``."""
+        velocity weight Qd_hat = QD_RATIO eta^2 Q_hat, 1 s soft start), other fields from ``kw``.
+        These are the defaults; ``robust`` names them explicitly (``IOCOptions.robust() ==
+        IOCOptions()``)."""
         return cls(**{**ROBUST_METHOD, **kw})
 
     def endpoint_velocity_weight(self, r: int) -> np.ndarray:
@@ -328,6 +388,13 @@ class IOCOptions:
         if not np.allclose(Qd, Qd.T, rtol=1e-12, atol=0) or np.linalg.eigvalsh(Qd).min() < -1e-12 * max(1.0, np.abs(Qd).max()):
             raise OptionsError("Qd_hat must be symmetric positive semidefinite")
         return Qd
+
+    def lookahead_weight(self, r: int) -> np.ndarray:
+        """Qa (r, r) of the look-ahead output term, checked symmetric positive semidefinite."""
+        Qa = as_weight_matrix(self.Qa_hat, r, "Qa_hat")
+        if not np.allclose(Qa, Qa.T, rtol=1e-12, atol=0) or np.linalg.eigvalsh(Qa).min() < -1e-12 * max(1.0, np.abs(Qa).max()):
+            raise OptionsError("Qa_hat must be symmetric positive semidefinite")
+        return Qa
 
     def input_rate_weight(self, m: int) -> np.ndarray:
         """S (m, m) of the input-rate term, checked symmetric positive semidefinite."""
@@ -400,6 +467,7 @@ class SymplecticIOC:
         self.Q, self.R, self.u_min, self.u_max, self.Qv = self.options.resolved(sz.m, sz.r)
         self.S = self.options.input_rate_weight(sz.m)
         self.Qd = self.options.endpoint_velocity_weight(sz.r)
+        self.Qa = self.options.lookahead_weight(sz.r)
         self.reference: Reference = make_reference(reference, sz.r)
         self.output_rank = output_sensitivity_rank(model)
         self.posture_joints: list[str] = []
@@ -447,16 +515,22 @@ class SymplecticIOC:
         # The end-point velocity term |2 (y1 - y_k)/eta - ydot_k - ydot~_1|^2_Qd is, like the
         # difference term |(y1 - y_k - (y~_1 - y~_k))/eta|^2_Qv, a weighted distance of y1 from
         # a target; their sum is one such term with W = Qv/eta^2 + 4 Qd/eta^2 and the combined
-        # target passed to the core as an effective y~_k (see _set_velocity_targets).
+        # target passed to the core as an effective y~_k (see _velocity_target).  The look-ahead
+        # term |3 y1 - 2 y_k - eta ydot_k - y~_2|^2_Qa = |y1 - y_k - (y~_2 - y_k + eta ydot_k)/3|^2_{9 Qa}
+        # is one more such term.
         Qdc = np.zeros_like(Qc)                 # posture rows carry no end-point term
+        Qac = np.zeros_like(Qc)                 # nor a look-ahead term
         r_user = self.user_model.sizes.r
         Qdc[:r_user, :r_user] = self.Qd
-        Qv1, Qd1 = Qvc / eta ** 2, 4.0 * Qdc / eta ** 2
-        self._Qvf = np.asfortranarray(Qv1 + Qd1)
+        Qac[:r_user, :r_user] = self.Qa
+        Qv1, Qd1, Qa1 = Qvc / eta ** 2, 4.0 * Qdc / eta ** 2, 9.0 * Qac
+        self._Qvf = np.asfortranarray(Qv1 + Qd1 + Qa1)
         Winv = np.linalg.pinv(self._Qvf)
         self._Av = Winv @ Qv1
         self._Ad = Winv @ Qd1 * (eta / 2)
-        self._endpoint_term = bool(np.any(Qdc != 0))
+        self._Aa = Winv @ Qa1 / 3.0
+        self._lookahead_term = bool(np.any(Qac != 0))
+        self._endpoint_term = bool(np.any(Qdc != 0)) or self._lookahead_term      # both need ydot_k
         self._soft = None          # (t0, e0, edot0) of the soft start, set on the first step
         self._ydot_k = np.zeros(sz.r)
         self._Qf = np.asfortranarray(Qc + self._Qvf); self._Rf = np.asfortranarray(self.R)
@@ -485,6 +559,16 @@ class SymplecticIOC:
         self._velocity_term = bool(np.any(Qvc != 0)) or self._endpoint_term
         self._yref_time = None      # time of the reference held in self._yref
         self._phi_max = self.lib.phi_max_call(self._ws)   # f(q, t), q checked by the caller
+        # known input delay: the inputs issued and not yet applied (a ring, oldest at _head) and
+        # the symplectic step of the controller's own model that predicts the state at t_{k+d}
+        self._delay = int(o.input_delay_steps)
+        self._pend = np.zeros((self._delay, sz.m))
+        self._head = 0
+        self._predictor = None
+        if self._delay:
+            from ..integrators.symplectic import StepOptions, SymplecticStepper
+            self._predictor = SymplecticStepper(model, StepOptions(eta=o.eta, eps=o.eps, max_iter=o.max_iter,
+                                                                   variant=o.variant))
         self.k = 0
         self.iterations = 0
         self.pivots = 0
@@ -513,6 +597,8 @@ class SymplecticIOC:
         self._yref_time = None
         self._u_prev = None
         self._soft = None
+        self._pend[:] = 0.0
+        self._head = 0
         if self._rate_term:
             self._gS[:] = 0.0
             np.copyto(self._Rf, self.R)
@@ -599,12 +685,17 @@ class SymplecticIOC:
 
     def _velocity_target(self, t: float, yref1: np.ndarray, yref0: np.ndarray) -> np.ndarray:
         """The effective y~_k passed to the core: y~_1 - W^+ (Qv' (y~_1 - y~_k) + Qd' (eta/2)
-        (ydot_k + ydot~_1)), so that the core's single term |y1 - y_k - (y~_1 - y~_k^eff)|^2_W
-        equals the Qv and Qd terms up to a constant."""
+        (ydot_k + ydot~_1) + 3 Qa (y~_2 - y_k + eta ydot_k)), Qv' = Qv/eta^2, Qd' = 4 Qd/eta^2,
+        W = Qv' + Qd' + 9 Qa, so that the core's single term |y1 - y_k - (y~_1 - y~_k^eff)|^2_W
+        equals the Qv, Qd and Qa terms up to a constant."""
         if not self._endpoint_term:
             return yref0
         eta = self.options.eta
-        return yref1 - self._Av @ (yref1 - yref0) - self._Ad @ (self._ydot_k + self._reference_rate(t + eta))
+        out = yref1 - self._Av @ (yref1 - yref0) - self._Ad @ (self._ydot_k + self._reference_rate(t + eta))
+        if self._lookahead_term:
+            yk = np.array(self.model.output(self._qk)).ravel()
+            out = out - self._Aa @ (self._target(t + 2 * eta) - yk + eta * self._ydot_k)
+        return out
 
     def step(self, t: float, state) -> np.ndarray:
         """Compute u_{k+1} for the interval [t, t + eta] from the measured state at t.
@@ -620,15 +711,43 @@ class SymplecticIOC:
         Returns
         -------
         u : ndarray (m,)
-            Input within [u_min, u_max].
+            Input within [u_min, u_max], for [t, t + eta]; with ``input_delay_steps = d`` > 0
+            for [t + d eta, t + (d + 1) eta], solved from the state predicted there.
 
         Raises
         ------
         MeasurementError, ConvergenceError, LCPError
         """
         self._measured(t, state)
+        if self._delay:
+            t = self._predict(t)
         self._start_soft(t)
-        return self._solve(t)
+        u = self._solve(t)
+        if self._delay:
+            self._pend[self._head] = u
+            self._head = (self._head + 1) % self._delay
+        return u
+
+    def _predict(self, t: float) -> float:
+        """Replace the measured (q_k, p_k, lambda_k) at t by the internal model's prediction at
+        t + d eta: d symplectic steps with the pending inputs (oldest first) and the known
+        disturbance; returns t + d eta (s)."""
+        sz, o = self.sizes, self.options
+        eta, d = o.eta, self._delay
+        known = sz.d and o.disturbance_known and self.disturbance is not None
+        q, p, lam = self._qk, self._pk, self._lk
+        for j in range(d):
+            tj = t + j * eta
+            sig = (disturbance_value(self.disturbance, tj + eta / 2, sz.d, owner="IOC delay prediction",
+                                     step=self.k) if known else None)
+            r = self._predictor.step(q, p, lam, tj, self._pend[(self._head + j) % d], sig, k=self.k)
+            q, p, lam = r.q, r.p, r.lam
+        t1 = t + d * eta
+        np.copyto(self._qk, q); np.copyto(self._pk, p); np.copyto(self._lk, lam)
+        if self._endpoint_term or (o.soft_start > 0 and self.k == 0):
+            qd = velocities_from_momenta(self.model, q[None], p[None], t1)[0]
+            self._ydot_k[:] = np.array(self.model.output_jacobian(q)) @ qd
+        return t1
 
     def _solve(self, t: float) -> np.ndarray:
         sz, o = self.sizes, self.options
@@ -686,7 +805,8 @@ class SymplecticIOC:
         """The internal model's prediction of the last ``step()``: a tuple of copies
         ``(q_{k+1} (n,), lambda_{k+1} (s,), p_{k+1} (n,))`` - the converged positions
         (m and Euler parameters), constraint multipliers and discrete momenta of eq (35)'s
-        final iterate.  There is no ``last`` attribute; this property is the prediction."""
+        final iterate.  There is no ``last`` attribute; this property is the prediction.  With
+        ``input_delay_steps = d`` it is the prediction at t_{k+d+1}."""
         return self._q1.copy(), self._l1.copy(), self._p1.copy()
 
     @property
@@ -717,8 +837,12 @@ class SymplecticIOC:
             True (default): implicit function theorem through the Newton system and the QP's
             active set at x, by CasADi AD (:mod:`sioc.analysis.psi`).  False: central finite
             differences of the C core's psi with step ``rel_step * max(1, |x_i|)``.
+
+        With ``input_delay_steps = d`` the last step's problem was solved at t + d eta (from the
+        predicted state); psi is evaluated there.
         """
         sz, o = self.sizes, self.options
+        t = t + self._delay * o.eta
         x0 = np.concatenate([self._q1, self._l1]) if x is None else np.asarray(x, float)
         if x0.shape != (sz.n + sz.s,):
             raise OptionsError(f"x must have shape ({sz.n + sz.s},), got {x0.shape}")
@@ -776,6 +900,8 @@ class SymplecticIOC:
         IOCQPDebug
             H, g, u_unc, z, u and the data zeta2, e, vd of that iteration.  Overwrites the
             controller's measurement buffers (like :meth:`step`) but does not advance it.
+            The QP is formed at ``state`` itself (no delay prediction, whatever
+            ``input_delay_steps``).
         """
         sz, o = self.sizes, self.options
         self._measured(t, state)
