@@ -41,10 +41,11 @@ def bench(robot: str, integrator: str = "RK4", substeps: int = 10, t_final: floa
 
     if robot == "serial_arm":
         cm = compile_model(serial_arm())
-        opts, ref, dist, bound, T = IOCOptions(), Circle(), paper_disturbance, 50.0, t_final or 3.0
+        # the paper's method: the co-simulation of the paper's runs (sioc.experiments.cosim)
+        opts, ref, dist, bound, T = IOCOptions.paper(), Circle(), paper_disturbance, 50.0, t_final or 3.0
     else:
         cm = compile_model(delta_robot(variant="translational"))
-        opts = IOCOptions(Q_hat=1e13, R_hat=1.0, u_min=-200.0, u_max=200.0)
+        opts = IOCOptions.paper(Q_hat=1e13, R_hat=1.0, u_min=-200.0, u_max=200.0)
         ref, dist, bound, T = Helix(), None, 200.0, t_final or 2.0
     plant = MujocoPlant(cm, disturbance=dist, u_bound=bound, integrator=integrator, substeps=substeps)
     ctrl = SymplecticIOC(cm, ref, opts, disturbance=dist)

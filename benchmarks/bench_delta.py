@@ -27,7 +27,9 @@ def main():
     for variant, kw in (("translational", {}), ("paper, hanging", {"gravity": 9.8})):
         cm = compile_model(delta_robot(variant=variant.split(",")[0], **kw))
         n, s = cm.sizes.n, cm.sizes.s
-        opts = IOCOptions(Q_hat=1e13, R_hat=1.0, u_min=-200, u_max=200)
+        # the paper's method (its Fig 6 run); the C core is replayed directly below, without the
+        # Python-side targets of the end-point velocity term of the IOCOptions defaults
+        opts = IOCOptions.paper(Q_hat=1e13, R_hat=1.0, u_min=-200, u_max=200)
         ctrl = SymplecticIOC(cm, Helix(), opts)
         plant = InternalPlant(cm, StepOptions(eta=0.002, eps=1e-10))
         res = run_closed_loop(ctrl, plant, 2.0)

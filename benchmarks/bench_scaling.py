@@ -129,7 +129,9 @@ def measure_sioc(mdl, t_final=0.2):
     def ref(t):
         return y0 + amp * np.array([np.sin(3 * t), 1 - np.cos(3 * t), 0.5 * np.sin(2 * t)])[:r]
 
-    ctrl = SymplecticIOC(cm, ref, IOCOptions(eta=ETA, Q_hat=1e8, R_hat=1.0, u_min=-50.0, u_max=50.0))
+    # the paper's method: the C IOC step is replayed directly below (its scaling with the size),
+    # without the Python-side targets of the end-point velocity term of the IOCOptions defaults
+    ctrl = SymplecticIOC(cm, ref, IOCOptions.paper(eta=ETA, Q_hat=1e8, R_hat=1.0, u_min=-50.0, u_max=50.0))
     plant = InternalPlant(cm, StepOptions(eta=ETA, eps=1e-10))
     res = run_closed_loop(ctrl, plant, t_final, check_eta=False)
     ctrl.reset(s0)

@@ -43,8 +43,10 @@ def main(argv=None):
     cm = compile_model(serial_arm())
     n, s = cm.sizes.n, cm.sizes.s
     dist = lambda t: np.array([np.sin(t), 1 - np.cos(t)])
-    # states along a closed loop: 4 s of the paper's circle
-    ctrl = SymplecticIOC(cm, Circle(), IOCOptions(), disturbance=dist)
+    # states along a closed loop: 4 s of the paper's circle, with the paper's method (the
+    # step time compared with the paper's 448 us; the C core is called directly below, without
+    # the Python-side targets of the end-point velocity term of the IOCOptions defaults)
+    ctrl = SymplecticIOC(cm, Circle(), IOCOptions.paper(), disturbance=dist)
     plant = InternalPlant(cm, StepOptions(eta=0.002, eps=1e-10), disturbance=dist)
     res = run_closed_loop(ctrl, plant, 4.0, disturbance=dist)
     ks = np.linspace(600, len(res.t) - 2, 64).astype(int)   # after start-up saturation

@@ -328,8 +328,9 @@ def _cmd_track(args):
     from .experiments.track import load_model_file, public, track
     model = load_model_file(args.model_file, locked_joints=args.lock or None)
     lo, hi = getattr(model, "input_bounds", None) or (-float("inf"), float("inf"))
-    opts = IOCOptions(Q_hat=args.Q_hat, Qv_hat=args.Qv_hat, R_hat=args.R_hat, u_min=lo, u_max=hi, eta=args.eta,
-                      posture=not args.no_posture and "auto")
+    make = IOCOptions.paper if args.paper_method else IOCOptions
+    opts = make(Q_hat=args.Q_hat, Qv_hat=args.Qv_hat, R_hat=args.R_hat, u_min=lo, u_max=hi, eta=args.eta,
+                posture=not args.no_posture and "auto")
     t_final = min(args.t_final, 1.2) if args.quick else args.t_final
     runs = track(model, args.frame, path=args.path, radius=args.radius, period=args.period, normal=args.normal,
                  q0=args.q0, t_final=t_final, plants=args.plants, options=opts, out=args.run_dir,
@@ -429,6 +430,9 @@ def build_parser() -> argparse.ArgumentParser:
     s.add_argument("--Qv-hat", type=float, default=0.0, help="output-velocity weight")
     s.add_argument("--R-hat", type=float, default=1.0, help="input weight")
     s.add_argument("--no-posture", action="store_true", help="no posture task for redundant robots")
+    s.add_argument("--paper-method", action="store_true",
+                   help="the paper's IOC exactly (IOCOptions.paper); default: the robust extensions "
+                        "(end-point velocity weight, 1 s soft start)")
     s.add_argument("--plants", nargs="+", choices=("internal", "mujoco"), default=["internal", "mujoco"])
     s.add_argument("--error-threshold", type=float, default=1e-3,
                    help="status 'degraded' when an output error exceeds this after 1 s [m, rad]")

@@ -22,6 +22,7 @@ from pathlib import Path
 import numpy as np
 
 from ..compiled import compile_model
+from ..controllers.ioc import PAPER_METHOD
 from ..controllers.references import Circle, Helix
 from ..controllers.registry import make_controller
 from ..errors import SiocError
@@ -49,9 +50,14 @@ _REGISTRY_NAME = {"IOC": "ioc", "PD+gravity": "pd", "PD+ID": "pd", "NMPC1": "nmp
 
 
 def _options(name, *, Q, bound, known, T, jit) -> dict:
-    """The paper's tuning of controller ``name`` (see the module docstring) as registry options."""
+    """The paper's tuning of controller ``name`` (see the module docstring) as registry options.
+
+    The IOC runs the paper's method (:data:`sioc.controllers.ioc.PAPER_METHOD`: the robust
+    extensions that are the defaults of IOCOptions switched off), as these baselines reproduce
+    the paper's Tables I-II and Figs 2-3, 7."""
     if name == "IOC":
-        return dict(Q_hat=Q, R_hat=1.0, u_min=-bound, u_max=bound, eta=0.002, disturbance_known=known)
+        return dict(PAPER_METHOD, Q_hat=Q, R_hat=1.0, u_min=-bound, u_max=bound, eta=0.002,
+                    disturbance_known=known)
     if name in ("PD+gravity", "PD+ID"):      # the paper's gains for the robot (paper_pd_options)
         return dict(feedforward="gravity" if name == "PD+gravity" else "inverse_dynamics",
                     disturbance_known=known, precompute_s=T + 0.01)

@@ -9,11 +9,18 @@ random path; both actuation layouts), :func:`cosim_delta` the delta robot (helix
 of eq 58 for 15 s, Q = 1e13 I3, R = I3, |u| <= 200 N m).  Each writes
 ``summary.json``, Markdown tables, PNG figures, MuJoCo renderings and an animation.
 
-Robustness cases (MuJoCo plant only, controller unchanged): plant masses +-10 %,
+Robustness cases (MuJoCo plant only): plant masses +-10 %,
 measurement noise 1e-5 m (orientations 1e-5 rad, velocities 1e-4 m/s and rad/s),
 actuators saturating at 80 % of the controller's bound, joint dry friction.
 Tracking errors are reported on the *true* MuJoCo state (and, for noise, also on
 the measured one).
+
+Options: the runs that reproduce the paper (Tables I-II and Figs 2-3 in co-simulation, the
+delta's virtual experiment of sec. V.B) use the paper's method (:meth:`IOCOptions.paper`);
+the robustness cases use the defaults of :class:`IOCOptions` (the extensions chosen from the
+closed-loop analysis, issue 12: end-point velocity weight and soft start), since they measure
+what a user gets against a perturbed plant; their tables also list the nominal plant with
+both option sets.
 """
 from __future__ import annotations
 
@@ -418,7 +425,9 @@ def cosim_serial(out, *, quick: bool = False, progress: bool = True, integrator:
     t0, t1 = 4.0, T
     names = ["M1", "M2"]
     bound = 50.0
-    opts = IOCOptions(Q_hat=1e12, R_hat=1.0, u_min=-bound, u_max=bound, eta=0.002)
+    # the paper's method for the paper's tables; the defaults (robust extensions) for robustness
+    opts = IOCOptions.paper(Q_hat=1e12, R_hat=1.0, u_min=-bound, u_max=bound, eta=0.002)
+    ropts = IOCOptions(Q_hat=1e12, R_hat=1.0, u_min=-bound, u_max=bound, eta=0.002)
     kw = dict(integrator=integrator, substeps=substeps)
     cm = compile_model(serial_arm())
     cm_abs = compile_model(serial_arm(actuation="absolute"))
@@ -436,14 +445,20 @@ def cosim_serial(out, *, quick: bool = False, progress: bool = True, integrator:
     rm_other, _ = run_mujoco(cm, Circle(), opts, T, disturbance=dist, progress=progress,
                                    desc=f"circle MuJoCo {other}", integrator=other, substeps=substeps)
     robust = {}
+    nominal_default = None
+    if robustness:
+        nominal_default, _ = run_mujoco(cm, Circle(), ropts, T, disturbance=dist, progress=progress,
+                                        desc="circle MuJoCo nominal (defaults)", **kw)
     for case, pk in (ROBUSTNESS_CASES.items() if robustness else ()):
         pk = {k: (friction if v is None else v) for k, v in pk.items()}
-        robust[case], _ = run_mujoco(cm, Circle(), opts, T, disturbance=dist, progress=progress,
+        robust[case], _ = run_mujoco(cm, Circle(), ropts, T, disturbance=dist, progress=progress,
                                      desc=f"circle MuJoCo {case}", **kw, **pk)
     summary = {"robot": "serial_arm", "quick": quick, "window_s": [t0, t1], "t_final_s": T,
                "mujoco": {"integrator": integrator, "substeps": substeps, "timestep_s": 0.002 / substeps},
                "controller": {"Q_hat": 1e12, "R_hat": 1.0, "bound_Nm": bound, "eta_s": 0.002,
-                              "disturbance_known": True},
+                              "disturbance_known": True, "method": "paper (IOCOptions.paper)",
+                              "robustness_method": "defaults (IOCOptions(): Qd_hat = 0.5 eta^2 Q_hat, "
+                                                   "soft start 1 s)"},
                "runs": {}, "robustness": {}, "figures": {}, "tables": {}}
     rows1, rows2 = [], []
     for task, (ri, rm) in runs.items():
@@ -477,10 +492,15 @@ def cosim_serial(out, *, quick: bool = False, progress: bool = True, integrator:
                       "# Table II (co-simulation) - control inputs\n\n" + markdown_table(rows2, h2) + note)
     base = runs["circle"][1]
     rows3 = []
-    for case, r in [("nominal", base)] + list(robust.items()):
+    nominal = [("nominal, paper's method", base)]
+    if nominal_default is not None:
+        nominal.append(("nominal, defaults", nominal_default))
+    for case, r in nominal + list(robust.items()):
         s = _stats(r, t0, t1, names, bound)
-        if case != "nominal":
+        if not case.startswith("nominal"):
             summary["robustness"][case] = s
+        elif case == "nominal, defaults":
+            summary["robustness_nominal_defaults"] = s
         rows3.append([case, fmt(s["tracking_true"]["norm"]["rms_m"]), fmt(s["tracking_true"]["norm"]["max_abs_m"]),
                       f"{s['max_abs_u']:.2f}", f"{s['max_abs_u_applied']:.2f}", s["bound_violations"],
                       f"{s['fraction_of_steps_plant_saturated']:.3f}", f"{s['first_unsaturated_time_s']:.3f}",
@@ -491,7 +511,9 @@ def cosim_serial(out, *, quick: bool = False, progress: bool = True, integrator:
           "fraction of steps the plant saturates", "saturation-free after [s]", "status"]
     atomic_write_text(out / "table_robustness_serial.md",
                       "# Serial arm, circle: robustness in co-simulation\n\n" + markdown_table(rows3, h3)
-                      + f"\nWindow {t0:g}-{t1:g} s, true errors. Friction case: {friction:g} N m dry friction "
+                      + f"\nWindow {t0:g}-{t1:g} s, true errors. The cases run the IOCOptions defaults (end-point "
+                      "velocity weight Qd = 0.5 eta^2 Q_hat, 1 s soft start); the paper's method only the first "
+                      "nominal row. Friction case: {friction:g} N m dry friction "
                       "(MuJoCo frictionloss) at both joints. Noise case: 1e-5 m on positions, 1e-5 rad on "
                       "orientations, 1e-4 m/s and rad/s on velocities.\n")
     summary["tables"] = {"I": str(out / "table1_tracking_errors_cosim.md"),
@@ -500,7 +522,8 @@ def cosim_serial(out, *, quick: bool = False, progress: bool = True, integrator:
     figs = summary["figures"]
     f = _fig_serial(out, runs, bound)
     figs["fig2_paths_cosim"], figs["fig3_errors_inputs_cosim"] = f
-    figs["robustness"] = _fig_robustness(out, base, robust, "Serial arm, circle: robustness cases (MuJoCo plant)",
+    figs["robustness"] = _fig_robustness(out, base if nominal_default is None else nominal_default, robust,
+                                         "Serial arm, circle: robustness cases (MuJoCo plant, IOCOptions defaults)",
                                          "robustness_serial.png")
     times = (0.0, 2.0, T)
     summary["rendering"] = _render_outputs(out, plant_circle, runs["circle"][1], times,
@@ -511,6 +534,8 @@ def cosim_serial(out, *, quick: bool = False, progress: bool = True, integrator:
         ri.save(out / "runs" / f"{_tag(task)}_internal")
     for case, r in robust.items():
         r.save(out / "runs" / f"robustness_{_tag(case)}")
+    if nominal_default is not None:
+        nominal_default.save(out / "runs" / "robustness_nominal_defaults")
     atomic_write_text(out / "summary.json", json.dumps(summary, indent=2, default=str) + "\n")
     return summary
 
@@ -538,11 +563,16 @@ def cosim_delta(out, *, quick: bool = False, variants=("translational", "paper")
     t0, t1 = 1.0, T
     names = ["M1", "M2", "M3"]
     bound = 200.0
-    opts = IOCOptions(Q_hat=1e13, R_hat=1.0, u_min=-bound, u_max=bound, eta=0.002)
+    # the paper's method for the virtual experiment; the defaults (robust extensions) for robustness
+    opts = IOCOptions.paper(Q_hat=1e13, R_hat=1.0, u_min=-bound, u_max=bound, eta=0.002)
+    ropts = IOCOptions(Q_hat=1e13, R_hat=1.0, u_min=-bound, u_max=bound, eta=0.002)
     kw = dict(integrator=integrator, substeps=substeps)
     summary = {"robot": "delta", "quick": quick, "window_s": [t0, t1], "t_final_s": T,
                "mujoco": {"integrator": integrator, "substeps": substeps, "timestep_s": 0.002 / substeps},
-               "controller": {"Q_hat": "1e13 I3", "R_hat": "I3", "bound_Nm": bound, "eta_s": 0.002},
+               "controller": {"Q_hat": "1e13 I3", "R_hat": "I3", "bound_Nm": bound, "eta_s": 0.002,
+                              "method": "paper (IOCOptions.paper)",
+                              "robustness_method": "defaults (IOCOptions(): Qd_hat = 0.5 eta^2 Q_hat, "
+                                                   "soft start 1 s)"},
                "paper_statement": {"virtual_experiment_stable_error_m": PAPER_DELTA_VIRTUAL_ERROR_M,
                                    "text": "For the proposed IOC method, the stable tracking errors are at the "
                                            "magnitude of order of 10^-3 m (V-rep virtual experiment)."},
@@ -588,20 +618,34 @@ def cosim_delta(out, *, quick: bool = False, variants=("translational", "paper")
         cm = plants[v0].model
         robust = {}
         rows3 = []
-        for case, pk in ROBUSTNESS_CASES.items():
-            pk = {k: (friction if v is None else v) for k, v in pk.items()}
-            r, _ = run_mujoco(cm, Helix(), opts, T, progress=progress, desc=f"delta {v0} MuJoCo {case}", **kw, **pk)
-            robust[case] = r
+        nominal_default, _ = run_mujoco(cm, Helix(), ropts, T, progress=progress,
+                                        desc=f"delta {v0} MuJoCo nominal (defaults)", **kw)
+        nominal_default.save(out / "runs" / "robustness_nominal_defaults")
+        cases = [("nominal, paper's method", None), ("nominal, defaults", None)] + list(ROBUSTNESS_CASES.items())
+        for case, pk in cases:
+            if case == "nominal, paper's method":
+                r = pairs[v0][1]
+            elif case == "nominal, defaults":
+                r = nominal_default
+            else:
+                pk = {k: (friction if v is None else v) for k, v in pk.items()}
+                r, _ = run_mujoco(cm, Helix(), ropts, T, progress=progress, desc=f"delta {v0} MuJoCo {case}",
+                                  **kw, **pk)
+                robust[case] = r
             s = _stats(r, t0, t1, names, bound)
             s["meets_targets"] = bool(s["status"] == "completed" and s["max_true_error_after_1s_m"] <= 1e-4
                                       and s["bounds_held"])
-            summary["robustness"][case] = s
+            if case == "nominal, defaults":
+                summary["robustness_nominal_defaults"] = s
+            elif pk is not None:
+                summary["robustness"][case] = s
             rows3.append([case, fmt(s["tracking_true"]["norm"]["rms_m"]), fmt(s["max_true_error_after_1s_m"]),
                           fmt(s["tracking_measured"]["norm"]["rms_m"]), f"{s['max_abs_u']:.2f}",
                           f"{s['max_abs_u_applied']:.2f}", s["bound_violations"],
                           f"{s['fraction_of_steps_plant_saturated']:.3f}", f"{s['first_unsaturated_time_s']:.3f}",
                           s["status"]])
-            r.save(out / "runs" / f"robustness_{_tag(case)}")
+            if pk is not None:
+                r.save(out / "runs" / f"robustness_{_tag(case)}")
         summary["robustness_variant"] = v0
         summary["robustness_cases"] = {c: {k: (friction if v is None else v) for k, v in pk.items()}
                                        for c, pk in ROBUSTNESS_CASES.items()}
@@ -610,13 +654,15 @@ def cosim_delta(out, *, quick: bool = False, variants=("translational", "paper")
               "saturation-free after [s]", "status"]
         atomic_write_text(out / "table_robustness_delta.md",
                           f"# Delta robot ({v0}): robustness in co-simulation\n\n" + markdown_table(rows3, h3)
-                          + f"\nWindow {t0:g}-{t1:g} s. Friction case: {friction:g} N m dry friction (MuJoCo "
+                          + f"\nWindow {t0:g}-{t1:g} s. The cases run the IOCOptions defaults (end-point velocity "
+                            "weight Qd = 0.5 eta^2 Q_hat, 1 s soft start); the paper's method only the first nominal "
+                            f"row. Friction case: {friction:g} N m dry friction (MuJoCo "
                             "frictionloss) on every joint dof. Noise case: 1e-5 m on positions, 1e-5 rad on "
                             "orientations, 1e-4 m/s and rad/s on velocities. Actuator case: the plant saturates at "
                             "160 N m, the controller assumes 200 N m.\n")
         summary["tables"]["robustness"] = str(out / "table_robustness_delta.md")
-        figs["robustness"] = _fig_robustness(out, pairs[v0][1], robust,
-                                             f"Delta robot ({v0}): robustness cases (MuJoCo plant)",
+        figs["robustness"] = _fig_robustness(out, nominal_default, robust,
+                                             f"Delta robot ({v0}): robustness cases (MuJoCo plant, IOCOptions defaults)",
                                              "robustness_delta.png")
     for variant in variants:
         ri, rm = pairs[variant]

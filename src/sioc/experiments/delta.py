@@ -9,7 +9,6 @@ virtual-work argument, and the reachable-workspace limit of the helix.
 from __future__ import annotations
 
 import json
-from pathlib import Path
 
 import numpy as np
 
@@ -141,8 +140,11 @@ def reachable_until(cm: CompiledModel, reference, q0, t_final: float, dt: float 
 # ----------------------------------------------------------------------------- runs
 def run_delta_ioc(cm, *, t_final=15.0, progress=False, desc=None, stop_at=None):
     """IOC on the internal plant for the helix; stops cleanly at ``stop_at`` (s) with a
-    WorkspaceError message when the helix leaves the reachable workspace there."""
-    opts = IOCOptions(Q_hat=1e13, R_hat=1.0, u_min=-200.0, u_max=200.0, eta=0.002, eps=1e-7)
+    WorkspaceError message when the helix leaves the reachable workspace there.
+
+    The paper's method (:meth:`IOCOptions.paper`: no extension beyond it), since this run
+    reproduces the paper's Figs 6-7 (the robust defaults would change its numbers)."""
+    opts = IOCOptions.paper(Q_hat=1e13, R_hat=1.0, u_min=-200.0, u_max=200.0, eta=0.002, eps=1e-7)
     ref = Helix()
     if stop_at is not None and stop_at < t_final:
         ref = _GuardedReference(ref, stop_at)

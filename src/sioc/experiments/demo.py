@@ -13,6 +13,11 @@ internal plant or animations (those are in ``sioc reproduce all``):
 
 It writes ``index.md`` (every figure and table of the run, linked relative to it),
 ``summary.json`` and the figures into one folder, and returns the summary dict.
+
+Every IOC run of the demo reproduces a paper result, so it runs the paper's method
+(:meth:`sioc.controllers.ioc.IOCOptions.paper`, through :func:`sioc.experiments.serial.run_ioc`,
+:func:`sioc.experiments.delta.run_delta_ioc` and :mod:`sioc.experiments.comparison`), not the
+IOCOptions defaults (which add the robust extensions of issue 12).
 """
 from __future__ import annotations
 

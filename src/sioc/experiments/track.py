@@ -32,7 +32,7 @@ from ..controllers.ioc import IOCOptions, SymplecticIOC
 from ..controllers.references import CirclePath3D, PosePath
 from ..errors import OptionsError, WorkspaceError
 from ..integrators import StepOptions
-from ..model import FrameOutput, JointOutput, PointOutput
+from ..model import FrameOutput, JointOutput
 from ..model import quaternion as quat
 from .closed_loop import run_closed_loop
 
@@ -170,7 +170,9 @@ def run_tracking(cm, reference, initial: InitialState, options: IOCOptions | Non
     initial : InitialState
         Start state (on the path: see :func:`joint_state`).
     options : IOCOptions
-        Weights, bounds (default: the model's ``input_bounds`` when they exist), eta.
+        Weights, bounds (default: the model's ``input_bounds`` when they exist), eta; default
+        ``IOCOptions()`` (its defaults include the robust extensions: end-point velocity
+        weight and 1 s soft start, see :mod:`sioc.controllers.ioc`).
     t_final : float
         End time (s).
     plants : sequence of {"internal", "mujoco"}
@@ -281,7 +283,9 @@ def track(model, frame: str, *, path: str = "circle", radius: float = 0.1, perio
         configuration (default).
     options : IOCOptions, optional
         Default: Q_hat = 1e13, Qv_hat = 0, R_hat = 1, eta = 2 ms, bounds = the model's
-        ``input_bounds`` (a URDF's effort limits; +-inf where unbounded).
+        ``input_bounds`` (a URDF's effort limits; +-inf where unbounded), the other fields the
+        IOCOptions defaults (end-point velocity weight Qd_hat = 0.5 eta^2 Q_hat, 1 s soft start:
+        a user's robot gets the robust law, not the paper's bare one).
     Other parameters as in :func:`run_tracking`.
 
     Returns
