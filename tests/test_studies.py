@@ -115,6 +115,7 @@ def test_shipped_specs_parse():
     n = {p.name: len(load_spec(p).cases()) for p in (ROOT / "studies").glob("*.toml")}
     assert n["serial_robustness.toml"] == 100 and n["delta_robustness.toml"] == 100
     assert n["serial_pareto.toml"] == 16
+    assert n["delay_compensation.toml"] == 40
 
 
 # ------------------------------------------------------------------------------------ case

@@ -149,6 +149,12 @@ def _reference(p: CaseParams):
 def _controller(p: CaseParams, cm, ref, dist):
     from ..controllers.registry import OPTIONS, make_controller, CONTROLLERS
     opts = {"Q_hat": p.Q_hat, "R_hat": p.R_hat, "u_min": -p.bound, "u_max": p.bound, "eta": p.eta}
+    if p.controller == "ioc":
+        from ..controllers.ioc import PAPER_METHOD
+        if p.ioc_method == "paper":
+            opts.update(PAPER_METHOD)
+        if p.compensate_delay:
+            opts["input_delay_steps"] = p.delay_steps
     cls = CONTROLLERS.get(p.controller)
     names = {f.name for f in dataclasses.fields(OPTIONS[cls])} if cls in OPTIONS else set(opts) | {"disturbance_known"}
     if "Qv_hat" in names:

@@ -33,7 +33,7 @@ import itertools
 import json
 import math
 import tomllib
-from dataclasses import dataclass, field, fields
+from dataclasses import dataclass, fields
 from pathlib import Path
 
 import numpy as np
@@ -41,9 +41,10 @@ import numpy as np
 from ..errors import OptionsError
 
 __all__ = ["StudySpecError", "CaseParams", "StudySpec", "RandomSpec", "load_spec", "parse_spec",
-           "PLANTS", "CONTROLLERS", "REFERENCES"]
+           "PLANTS", "CONTROLLERS", "REFERENCES", "IOC_METHODS"]
 
 PLANTS = ("internal", "mujoco")
+IOC_METHODS = ("default", "paper")
 CONTROLLERS = ("ioc", "pd", "nmpc1", "nmpc2", "acados")
 REFERENCES = ("default", "circle", "random", "helix")
 
@@ -75,6 +76,13 @@ class CaseParams:
         recorded as ``skipped`` with the reason when it is not importable).
     Q_hat, R_hat, Qv_hat : float
         Controller weights (scalars times identity; eq 37, Qv the velocity-term extension).
+    ioc_method : str
+        ``"default"``: the IOCOptions defaults (the robust extensions of issue 12: end-point
+        velocity weight, 1 s soft start); ``"paper"``: the paper's method
+        (:meth:`~sioc.controllers.ioc.IOCOptions.paper`).  IOC only.
+    compensate_delay : bool
+        The IOC knows the input delay and compensates it (``IOCOptions.input_delay_steps =
+        delay_steps``: it predicts the state ``delay_steps`` periods ahead).  IOC only.
     bound : float
         Symmetric input bound |u| <= bound (N m or N).
     eta : float
@@ -115,6 +123,8 @@ class CaseParams:
     Q_hat: float = 1e12
     R_hat: float = 1.0
     Qv_hat: float = 0.0
+    ioc_method: str = "default"
+    compensate_delay: bool = False
     bound: float = 50.0
     eta: float = 0.002
     t_final: float = 1.0
@@ -138,7 +148,7 @@ class CaseParams:
             _check_type(f.name, v, f.type, f.name)
             if f.type == "float":
                 object.__setattr__(self, f.name, float(v))
-        choices = {"plant": PLANTS, "controller": CONTROLLERS, "reference": REFERENCES}
+        choices = {"plant": PLANTS, "controller": CONTROLLERS, "reference": REFERENCES, "ioc_method": IOC_METHODS}
         for nm, ok in choices.items():
             if getattr(self, nm) not in ok:
                 raise StudySpecError(f"{getattr(self, nm)!r} is not one of {list(ok)}", nm)
@@ -162,6 +172,13 @@ class CaseParams:
         if self.window_s >= self.t_final:
             raise StudySpecError(f"window start {self.window_s} s must be before t_final = {self.t_final} s",
                                  "window_s")
+        if self.controller != "ioc":
+            if self.ioc_method != "default":
+                raise StudySpecError(f"only the IOC has a method choice (controller {self.controller!r})",
+                                     "ioc_method")
+            if self.compensate_delay:
+                raise StudySpecError(f"only the IOC compensates a known delay (controller {self.controller!r})",
+                                     "compensate_delay")
         if self.friction > 0 and self.plant != "mujoco":
             raise StudySpecError("dry friction needs plant = 'mujoco' (the internal DAE plant has none)",
                                  "friction")

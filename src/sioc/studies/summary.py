@@ -20,6 +20,7 @@ UNITS = {"Q_hat": "Q̂ (weight, 1)", "R_hat": "R̂ (weight, 1)", "Qv_hat": "Q̂v
          "damping": "joint damping (N m s/rad)", "friction": "joint friction (N m)",
          "actuator_gain": "actuator gain (1)", "actuator_limit": "actuator limit / bound (1)",
          "noise_std": "sensor noise σ (m)", "delay_steps": "input delay (steps)",
+         "ioc_method": "IOC method (defaults / paper)", "compensate_delay": "IOC compensates the delay",
          "error_rms_m": "tracking error RMS (m)", "error_max_m": "tracking error max (m)",
          "cpu_median_us": "controller CPU per step, median (µs)", "cpu_p99_us": "controller CPU per step, p99 (µs)",
          "saturated_fraction": "saturated steps (fraction)", "newton_iterations_mean": "Newton iterations / step"}
