@@ -1,19 +1,22 @@
-"""Issue 12 targets of the IOC's robustness extensions, measured (not a unit test).
+"""Issue 12 targets of the IOC's defaults, measured (not a unit test).
 
-For the serial arm (circle, eq 54/55), the delta (translational, helix eq 58) and a spatial
-3-joint arm (benchmarks/data/spatial3.urdf, a tilted circle), with the paper's method
-(``IOCOptions.paper``) and the extensions chosen by the analysis (``IOCOptions.robust``: Qd_hat = 0.5 eta^2 Q_hat,
-soft start 1.0 s):
+The defaults of ``IOCOptions`` are the extensions chosen by the closed-loop analysis
+(Qd_hat = 0.5 eta^2 Q_hat, soft start 1.0 s); ``IOCOptions.paper`` is the paper's method.  For
+every bundled robot (``sioc.robots``: the serial arm on the circle of eq 54/55, the delta
+(translational) on the helix of eq 58, ``spatial_chain(3)`` on a tilted circle about a bent
+posture) and a spatial 3-joint arm of our own (benchmarks/data/spatial3.urdf, a tilted circle):
 
 * chatter: RMS second difference of u after 1 s (N m), internal symplectic plant, started
   at rest at the path's start point, for every Q_hat/R_hat in 1e10 ... 1e14;
-* tracking: RMS output error over the last second (m), same runs;
-* start-up: first input from an on-path start (path position and velocity) against the
-  path's peak torque (max |u| of the converged defaults run after 1.5 s);
+* tracking: RMS output error over the last second (m), same runs, and the ratio
+  defaults / paper (target <= 2); also from an on-path start (the path's position and velocity);
+* start-up: first input from an on-path start against the path's peak torque (max |u| of
+  the defaults run after 1.5 s), target <= 1.05;
 * model error: MuJoCo co-simulation (serial arm and delta) with mass_scale 0.8 ... 1.2:
-  saturated steps and max error after 1 s.
+  saturated steps and max error after 1 s (target: none, and <= 1e-4 m).
 
-Run: ``PYTHONPATH=src .venv/bin/python benchmarks/robustness_targets.py [--quick] [--json out.json]``
+Run: ``PYTHONPATH=src .venv/bin/python benchmarks/robustness_targets.py [--quick] [--json out.json]
+[--robots serial_arm,delta,spatial_chain3,spatial3] [--no-mujoco]``
 """
 from __future__ import annotations
 
@@ -43,22 +46,38 @@ def spatial_reference():
     return CallableReference(f, 3, "tilted circle")
 
 
+def chain_reference(cm):
+    """A tilted circle (radius 0.05 m, 1 rad/s) of the tip of spatial_chain(3) about its point at
+    the bent posture (0.4, 0.6, 0.5) rad (the hanging posture is singular); returns (ref, q there)."""
+    from sioc.controllers.references import CallableReference
+    from sioc.dynamics import state_from_joint_coordinates
+    qb, _ = state_from_joint_coordinates(cm, [0.4, 0.6, 0.5])
+    c = np.array(cm.output(qb)).ravel()
+
+    def f(t):
+        return c + np.array([0.05 * (np.cos(t) - 1.0), 0.05 * np.sin(t), 0.025 * np.sin(t)])
+    return CallableReference(f, 3, "tilted circle"), qb
+
+
 def robots():
     from sioc.compiled import compile_model
     from sioc.controllers.references import Circle, Helix
     from sioc.experiments.serial import paper_disturbance
-    from sioc.robots import delta_robot, serial_arm
+    from sioc.robots import delta_robot, serial_arm, spatial_chain
+    chain = compile_model(spatial_chain(3))
+    chain_ref, chain_q = chain_reference(chain)
     return {
         "serial_arm": dict(cm=compile_model(serial_arm()), ref=Circle(), dist=paper_disturbance, bound=50.0),
         "delta": dict(cm=compile_model(delta_robot(variant="translational")), ref=Helix(), dist=None, bound=200.0),
+        "spatial_chain3": dict(cm=chain, ref=chain_ref, dist=None, bound=50.0, q_guess=chain_q),
         "spatial3": dict(cm=compile_model(spatial_arm()), ref=spatial_reference(), dist=None, bound=50.0),
     }
 
 
-def start_state(cm, ref, moving: bool):
+def start_state(cm, ref, moving: bool, q_guess=None):
     from sioc.analysis.closed_loop import path_state
     from sioc.compiled import consistent_initial_state
-    q, qd = path_state(cm, ref, 0.0)
+    q, qd = path_state(cm, ref, 0.0, q_guess)
     return consistent_initial_state(cm, q, qd if moving else np.zeros_like(qd), 0.0)
 
 
@@ -91,6 +110,20 @@ def metrics(res, bound, t0=1.0):
             "u_first_abs_max": float(np.abs(u[0]).max())}
 
 
+def _safe(fn):
+    try:
+        return fn()
+    except Exception as exc:       # a failed run is a measured outcome
+        return {"status": f"failed: {type(exc).__name__}: {exc}"[:200]}
+
+
+def _ratio(a, b, key="rms_err_last_1s_m"):
+    try:
+        return float(a[key] / b[key])
+    except (KeyError, TypeError, ZeroDivisionError):
+        return float("nan")
+
+
 def main(argv):
     from sioc.controllers.ioc import IOCOptions
     quick = "--quick" in argv
@@ -98,23 +131,26 @@ def main(argv):
     out = {"T_s": T}
     R = robots()
     ratios = [1e10, 1e12, 1e14] if quick else [1e10, 1e11, 1e12, 1e13, 1e14]
-    for name, rb in R.items():
+    only = argv[argv.index("--robots") + 1].split(",") if "--robots" in argv else list(R)
+    for name in only:
+        rb = R[name]
         b = rb["bound"]
-        rest = start_state(rb["cm"], rb["ref"], moving=False)
-        moving = start_state(rb["cm"], rb["ref"], moving=True)
+        rest = start_state(rb["cm"], rb["ref"], moving=False, q_guess=rb.get("q_guess"))
+        moving = start_state(rb["cm"], rb["ref"], moving=True, q_guess=rb.get("q_guess"))
         rows = []
         for Q in ratios:
             row = {"Q_over_R": Q}
             for key, o in (("paper", IOCOptions.paper(Q_hat=Q, u_min=-b, u_max=b)),
-                           ("robust", IOCOptions.robust(Q_hat=Q, u_min=-b, u_max=b))):
-                try:
-                    row[key] = metrics(run(rb, o, T, rest), b)
-                except Exception as exc:       # a failed run is a measured outcome
-                    row[key] = {"status": f"failed: {type(exc).__name__}: {exc}"[:200]}
+                           ("default", IOCOptions(Q_hat=Q, u_min=-b, u_max=b))):
+                row[key] = _safe(lambda: metrics(run(rb, o, T, rest), b))
+                row[key + "_on_path"] = _safe(lambda: metrics(run(rb, o, T, moving), b))
+            row["error_ratio_default_over_paper"] = _ratio(row["default"], row["paper"])
+            row["error_ratio_default_over_paper_on_path"] = _ratio(row["default_on_path"], row["paper_on_path"])
             rows.append(row)
-            print(name, f"{Q:.0e}", {k: row[k] for k in ("paper", "robust")}, flush=True)
+            print(name, f"{Q:.0e}", {k: row[k] for k in ("paper", "default", "error_ratio_default_over_paper",
+                                                          "error_ratio_default_over_paper_on_path")}, flush=True)
         out[name] = {"sweep_from_rest": rows}
-        o = IOCOptions.robust(Q_hat=1e13, u_min=-b, u_max=b)
+        o = IOCOptions(Q_hat=1e13, u_min=-b, u_max=b)
         ref_run = run(rb, o, T, moving)
         peak = float(np.abs(ref_run.u[1:][ref_run.t[1:] > 1.5]).max())
         out[name]["start_on_path"] = {"first_input_abs_max": float(np.abs(ref_run.u[1]).max()),
@@ -123,15 +159,12 @@ def main(argv):
                                       "paper_ratio": float(np.abs(run(rb, IOCOptions.paper(Q_hat=1e13, u_min=-b, u_max=b),
                                                                       0.01, moving).u[1]).max() / peak)}
         print(name, "start", out[name]["start_on_path"], flush=True)
-        if name in ("serial_arm", "delta"):
+        if name in ("serial_arm", "delta") and "--no-mujoco" not in argv:
             mj = []
             for ms in ([0.8, 1.2] if quick else [0.8, 0.9, 1.0, 1.1, 1.2]):
                 for key, oo in (("paper", IOCOptions.paper(Q_hat=1e13, u_min=-b, u_max=b)),
-                                ("robust", IOCOptions.robust(Q_hat=1e13, u_min=-b, u_max=b))):
-                    try:
-                        r = metrics(run(rb, oo, T, rest, plant="mujoco", mass_scale=ms), b)
-                    except Exception as exc:
-                        r = {"status": f"failed: {type(exc).__name__}: {exc}"[:200]}
+                                ("default", IOCOptions(Q_hat=1e13, u_min=-b, u_max=b))):
+                    r = _safe(lambda: metrics(run(rb, oo, T, rest, plant="mujoco", mass_scale=ms), b))
                     mj.append({"mass_scale": ms, "options": key, **r})
                     print(name, "mujoco", mj[-1], flush=True)
             out[name]["mujoco_mass_error"] = mj
