@@ -286,11 +286,12 @@ def test_broken_loop_stops_cosimulation(models):
 
 
 def test_short_ioc_cosimulation_delta(models):
-    """IOC (paper options) against MuJoCo on the translational delta for 0.4 s."""
+    """IOC (paper options) against MuJoCo on the translational delta for 0.4 s (the paper's
+    method: the defaults' 1 s soft start would still be joining the helix at 0.4 s)."""
     from sioc.controllers.ioc import IOCOptions, SymplecticIOC
     from sioc.controllers.references import Helix
     cm = models["translational"]
-    ctrl = SymplecticIOC(cm, Helix(), IOCOptions(Q_hat=1e13, R_hat=1.0, u_min=-200, u_max=200))
+    ctrl = SymplecticIOC(cm, Helix(), IOCOptions.paper(Q_hat=1e13, R_hat=1.0, u_min=-200, u_max=200))
     plant = MujocoPlant(cm, u_bound=200.0)
     res = run_closed_loop(ctrl, plant, 0.4)
     assert res.status == "completed", res.message

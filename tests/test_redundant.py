@@ -275,8 +275,10 @@ def test_ioc_closed_loop_on_the_four_bar_reproduces_a_known_input(fb):
     grid, yt = truth.t, truth.y[:, 0]
     assert 0.86 < yt.min() and yt.max() < 0.95        # crank between 60 and 72 degrees: y invertible
     ref = CallableReference(lambda t: np.array([np.interp(t, grid, yt)]), 1, "open_loop")
-    # Q/R = 1e16: the weight-ratio error (~R u / (Q (dy/du)^2)) is ~1e-9 m
-    ctrl = SymplecticIOC(fb, ref, IOCOptions(eta=eta, Q_hat=1e16, u_min=-200.0, u_max=200.0))
+    # Q/R = 1e16: the weight-ratio error (~R u / (Q (dy/du)^2)) is ~1e-9 m.  The paper's method:
+    # its deadbeat output law recovers u_true; the defaults' end-point velocity term also needs
+    # the reference's rate, which the interpolated reference lacks past t = T (clamped)
+    ctrl = SymplecticIOC(fb, ref, IOCOptions.paper(eta=eta, Q_hat=1e16, u_min=-200.0, u_max=200.0))
     plant = InternalPlant(fb, opts, initial_state=st)
     res = run_closed_loop(ctrl, plant, T)
     assert res.status == "completed", res.meta.get("message")
