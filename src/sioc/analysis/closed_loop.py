@@ -46,7 +46,9 @@ Two models of the loop controller + plant over one sampling period eta:
    at zero (rho = 0.33 at high gain with Qd, as without delay); with mass errors within +-20 %
    and Qd = 0.5 eta^2 Q_hat the worst rho over gains >= 1 is 0.85 for d = 1 (0.61 without
    delay) and 1.0 (marginal, at -20 % mass) for d = 2; the paper's weights stay unstable
-   (1.68 at d = 1, the -1 mode).
+   (1.68 at d = 1, the -1 mode).  The serial arm's linearized loop (Q/R = 1e13, t = 2 s,
+   :func:`arm_sweep`) agrees: one-step delay uncompensated 1.87 (paper) / 1.37 (defaults),
+   2.05 / 1.51 at -20 % mass; compensated 0.96 / 0.33, and 1.35 / 0.85 at -20 % mass.
 
 2. :func:`arm_loop_jacobian` - the serial arm itself: the map (theta, p_theta, u_prev,
    pending inputs) at t_k -> at t_{k+1} through the real controller (:class:`SymplecticIOC`,

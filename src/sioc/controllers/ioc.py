@@ -38,8 +38,8 @@ Qd_hat = QD_RATIO eta^2 Q_hat (``Qd_hat=None``) and a 1 s soft start of the refe
 end-point velocity free; the midpoint rule flips a velocity error every step (a pole at
 z = -1), marginal for an exact model and unstable for any lighter plant (scalar model
 rho = 1.41 at -10 % mass, 1.88 at -20 %; the serial arm's linearized loop at Q/R = 1e13 with a
-10 % lighter plant: @ARM10P@).  Qd_hat = 0.5 eta^2 Q_hat moves that pole inside: rho <= 0.61 over
-mass errors within +-20 % at every gain (the arm's loop: @ARM10R@), and the soft start removes the
+10 % lighter plant: 1.37).  Qd_hat = 0.5 eta^2 Q_hat moves that pole inside: rho <= 0.61 over
+mass errors within +-20 % at every gain (the arm's loop: 0.41), and the soft start removes the
 start-up kick and the 2-3 s of bang-bang saturation from rest.  :meth:`IOCOptions.paper` (or
 ``IOCOptions(**PAPER_METHOD, ...)``) gives the paper's method exactly; everything in sioc that
 reproduces a number of the paper (``sioc reproduce``, the tables, Figs 2-7, the baselines, the
