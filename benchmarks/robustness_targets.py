@@ -4,7 +4,7 @@ The defaults of ``IOCOptions`` are the extensions chosen by the closed-loop anal
 (Qd_hat = 0.5 eta^2 Q_hat, soft start 1.0 s); ``IOCOptions.paper`` is the paper's method.  For
 every bundled robot (``sioc.robots``: the serial arm on the circle of eq 54/55, the delta
 (translational) on the helix of eq 58, ``spatial_chain(3)`` on a tilted circle about a bent
-posture) and a spatial 3-joint arm of our own (benchmarks/data/spatial3.urdf, a tilted circle):
+posture (0.5, 0.8, 1.5) rad) and a spatial 3-joint arm of our own (benchmarks/data/spatial3.urdf, a tilted circle):
 
 * chatter: RMS second difference of u after 1 s (N m), internal symplectic plant, started
   at rest at the path's start point, for every Q_hat/R_hat in 1e10 ... 1e14;
@@ -48,10 +48,11 @@ def spatial_reference():
 
 def chain_reference(cm):
     """A tilted circle (radius 0.05 m, 1 rad/s) of the tip of spatial_chain(3) about its point at
-    the bent posture (0.4, 0.6, 0.5) rad (the hanging posture is singular); returns (ref, q there)."""
+    the bent posture (0.5, 0.8, 1.5) rad (the hanging posture is singular, and at (0.4, 0.6, 0.5) rad
+    the circle passes near the reach limit: 0.03 m error at every weight); returns (ref, q there)."""
     from sioc.controllers.references import CallableReference
     from sioc.dynamics import state_from_joint_coordinates
-    qb, _ = state_from_joint_coordinates(cm, [0.4, 0.6, 0.5])
+    qb, _ = state_from_joint_coordinates(cm, [0.5, 0.8, 1.5])
     c = np.array(cm.output(qb)).ravel()
 
     def f(t):
