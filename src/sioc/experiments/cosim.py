@@ -513,7 +513,7 @@ def cosim_serial(out, *, quick: bool = False, progress: bool = True, integrator:
                       "# Serial arm, circle: robustness in co-simulation\n\n" + markdown_table(rows3, h3)
                       + f"\nWindow {t0:g}-{t1:g} s, true errors. The cases run the IOCOptions defaults (end-point "
                       "velocity weight Qd = 0.5 eta^2 Q_hat, 1 s soft start); the paper's method only the first "
-                      "nominal row. Friction case: {friction:g} N m dry friction "
+                      f"nominal row. Friction case: {friction:g} N m dry friction "
                       "(MuJoCo frictionloss) at both joints. Noise case: 1e-5 m on positions, 1e-5 rad on "
                       "orientations, 1e-4 m/s and rad/s on velocities.\n")
     summary["tables"] = {"I": str(out / "table1_tracking_errors_cosim.md"),
