@@ -182,3 +182,17 @@ def test_study_case_options_for_method_and_delay_compensation():
         CaseParams(controller="nmpc1", compensate_delay=True)
     with pytest.raises(StudySpecError, match="ioc_method"):
         CaseParams(ioc_method="robust")
+
+
+def test_controller_velocities_from_momenta_match_the_simulator(arm, delta_tr):
+    """The controller's one-state KKT solve (used by the end-point term and the delay
+    prediction) equals sioc.integrators.simulate.velocities_from_momenta."""
+    from sioc.compiled import consistent_initial_state
+    from sioc.integrators.simulate import velocities_from_momenta
+    rng = np.random.default_rng(0)
+    for cm, ref in ((arm, Circle()), (delta_tr, Helix())):
+        ctrl = SymplecticIOC(cm, ref, IOCOptions(u_min=-200.0, u_max=200.0))
+        st = consistent_initial_state(cm)
+        p = np.array(cm.mass_matrix(st.q)) @ st.qdot + rng.standard_normal(cm.sizes.n)
+        ref_qd = velocities_from_momenta(cm, st.q[None], p[None], 0.3)[0]
+        np.testing.assert_allclose(ctrl._velocities(st.q, p, 0.3), ref_qd, rtol=1e-12, atol=1e-12)

@@ -68,7 +68,6 @@ from ..compiled.functions import CompiledModel, compile_model
 from ..compiled.initial_state import (MAX_PROJECTION, InitialState, project_measurement,
                                       project_velocities)
 from ..errors import ConvergenceError, LCPError, MeasurementError, OptionsError
-from ..integrators.simulate import velocities_from_momenta
 from ..integrators.symplectic import STATUS_MESSAGES, StepStatus, validate_step_settings
 from ..interfaces import StepStats, disturbance_value
 from .base import PlantState, as_bounds, as_weight_matrix, check_bounds
@@ -550,6 +549,8 @@ class SymplecticIOC:
         self._sig = np.zeros(max(1, sz.d)); self._fext = np.zeros(max(1, 3 * sz.nf))
         self._info = np.zeros(10)   # info[8]: LU fallbacks (sioc_ioc_step)
         self._M = model.mass_matrix
+        self._kkt = np.zeros((sz.n + sz.s, sz.n + sz.s))     # scratch of _velocities
+        self._kkt_rhs = np.zeros(sz.n + sz.s)
         o = self.options
         # sioc_ioc_step with its buffer addresses resolved once (see sioc.compiled.binder)
         self._hot = self.lib.ioc_step_call(
@@ -648,9 +649,28 @@ class SymplecticIOC:
             np.copyto(self._pk, np.array(self._M(q)) @ qd)
         np.copyto(self._qk, q)
         if self._endpoint_term or (self.options.soft_start > 0 and self.k == 0):
-            if qd is None or (p is not None and not projected):   # the momentum was used
-                qd = velocities_from_momenta(self.model, q[None], self._pk[None], t)[0]
+            if p is not None and not projected:      # the momentum was used: qdot as measured if
+                qd = getattr(state, "qdot", None)     # given (a plant's qdot of its momentum), else
+                qd = None if qd is None else np.asarray(qd, dtype=float)     # from p_k
+                if qd is None or qd.shape != (sz.n,) or not np.all(np.isfinite(qd)):
+                    qd = self._velocities(q, self._pk, t)
             self._ydot_k[:] = np.array(self.model.output_jacobian(q)) @ qd
+
+    def _velocities(self, q: np.ndarray, p: np.ndarray, t: float) -> np.ndarray:
+        """qdot (n,) from (q, p): [M Phi_q^T; Phi_q 0] [qdot; mu] = [p; -Phi_t] (as
+        :func:`sioc.integrators.simulate.velocities_from_momenta`, one state, no CasADi map)."""
+        sz = self.sizes
+        n, s = sz.n, sz.s
+        K = self._kkt
+        K[:n, :n] = np.array(self._M(q))
+        rhs = self._kkt_rhs
+        rhs[:n] = p
+        if s:
+            J = np.array(self.model.constraint_jacobian(q, t)).reshape(s, n)
+            K[:n, n:] = J.T
+            K[n:, :n] = J
+            rhs[n:] = -np.array(self.model.constraint_time_derivatives(q, t)[0]).ravel()
+        return np.linalg.solve(K, rhs)[:n]
 
     def _target(self, t: float) -> np.ndarray:
         """The output target at t (r,), m: y~(t), or its soft start (option ``soft_start``)."""
@@ -745,7 +765,7 @@ class SymplecticIOC:
         t1 = t + d * eta
         np.copyto(self._qk, q); np.copyto(self._pk, p); np.copyto(self._lk, lam)
         if self._endpoint_term or (o.soft_start > 0 and self.k == 0):
-            qd = velocities_from_momenta(self.model, q[None], p[None], t1)[0]
+            qd = self._velocities(q, p, t1)
             self._ydot_k[:] = np.array(self.model.output_jacobian(q)) @ qd
         return t1
 
