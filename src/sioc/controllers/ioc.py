@@ -649,11 +649,8 @@ class SymplecticIOC:
             np.copyto(self._pk, np.array(self._M(q)) @ qd)
         np.copyto(self._qk, q)
         if self._endpoint_term or (self.options.soft_start > 0 and self.k == 0):
-            if p is not None and not projected:      # the momentum was used: qdot as measured if
-                qd = getattr(state, "qdot", None)     # given (a plant's qdot of its momentum), else
-                qd = None if qd is None else np.asarray(qd, dtype=float)     # from p_k
-                if qd is None or qd.shape != (sz.n,) or not np.all(np.isfinite(qd)):
-                    qd = self._velocities(q, self._pk, t)
+            if p is not None and not projected:      # the momentum was used (a given qdot is not)
+                qd = self._velocities(q, self._pk, t)
             self._ydot_k[:] = np.array(self.model.output_jacobian(q)) @ qd
 
     def _velocities(self, q: np.ndarray, p: np.ndarray, t: float) -> np.ndarray:
