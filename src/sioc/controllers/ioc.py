@@ -77,6 +77,36 @@ __all__ = ["IOCOptions", "SymplecticIOC", "IOCQPDebug", "output_sensitivity_rank
            "QD_RATIO", "PAPER_METHOD", "ROBUST_METHOD"]
 
 
+class _DenseCall:
+    """A CasADi Function evaluated into preallocated arrays (``Function.buffer``): the inputs
+    are copied into fixed vectors, each output's nonzeros scattered into a dense array (no
+    DM conversion, ~5 us instead of ~300 us for the delta's 49 x 49 mass matrix).  The
+    returned arrays are overwritten by the next call."""
+
+    def __init__(self, f):
+        self._buf, self._eval = f.buffer()
+        self._args = [np.zeros(f.nnz_in(i)) for i in range(f.n_in())]
+        for i, a in enumerate(self._args):
+            self._buf.set_arg(i, memoryview(a))
+        self._nz, self._idx, self.out = [], [], []
+        for j in range(f.n_out()):
+            sp = f.sparsity_out(j)
+            nz = np.zeros(sp.nnz())
+            self._buf.set_res(j, memoryview(nz))
+            r, c = sp.get_triplet()
+            self._nz.append(nz)
+            self._idx.append((np.asarray(r, dtype=np.intp), np.asarray(c, dtype=np.intp)))
+            self.out.append(np.zeros((sp.size1(), sp.size2())))
+
+    def __call__(self, *args) -> list:
+        for a, v in zip(self._args, args):
+            a[:] = v
+        self._eval()
+        for nz, (r, c), o in zip(self._nz, self._idx, self.out):
+            o[r, c] = nz
+        return self.out
+
+
 def output_sensitivity(cm: CompiledModel, q=None, t: float = 0.0) -> np.ndarray:
     """S (r, m) = y_q d(qdd)/du at rest at q (default: the model's reference configuration): the
     constrained accelerations per unit input (KKT [[M, Phi_q^T], [Phi_q, 0]]) seen by the output.
@@ -551,6 +581,10 @@ class SymplecticIOC:
         self._M = model.mass_matrix
         self._kkt = np.zeros((sz.n + sz.s, sz.n + sz.s))     # scratch of _velocities
         self._kkt_rhs = np.zeros(sz.n + sz.s)
+        self._M_dense = _DenseCall(model.mass_matrix)
+        self._J_dense = _DenseCall(model.constraint_jacobian) if sz.s else None
+        self._Pt_dense = _DenseCall(model.constraint_time_derivatives) if sz.s else None
+        self._C_dense = _DenseCall(model.output_jacobian)
         o = self.options
         # sioc_ioc_step with its buffer addresses resolved once (see sioc.compiled.binder)
         self._hot = self.lib.ioc_step_call(
@@ -651,7 +685,7 @@ class SymplecticIOC:
         if self._endpoint_term or (self.options.soft_start > 0 and self.k == 0):
             if p is not None and not projected:      # the momentum was used (a given qdot is not)
                 qd = self._velocities(q, self._pk, t)
-            self._ydot_k[:] = np.array(self.model.output_jacobian(q)) @ qd
+            self._ydot_k[:] = self._C_dense(q)[0] @ qd
 
     def _velocities(self, q: np.ndarray, p: np.ndarray, t: float) -> np.ndarray:
         """qdot (n,) from (q, p): [M Phi_q^T; Phi_q 0] [qdot; mu] = [p; -Phi_t] (as
@@ -659,14 +693,14 @@ class SymplecticIOC:
         sz = self.sizes
         n, s = sz.n, sz.s
         K = self._kkt
-        K[:n, :n] = np.array(self._M(q))
+        K[:n, :n] = self._M_dense(q)[0]
         rhs = self._kkt_rhs
         rhs[:n] = p
         if s:
-            J = np.array(self.model.constraint_jacobian(q, t)).reshape(s, n)
+            J = self._J_dense(q, t)[0]
             K[:n, n:] = J.T
             K[n:, :n] = J
-            rhs[n:] = -np.array(self.model.constraint_time_derivatives(q, t)[0]).ravel()
+            rhs[n:] = -self._Pt_dense(q, t)[0].ravel()
         return np.linalg.solve(K, rhs)[:n]
 
     def _target(self, t: float) -> np.ndarray:
@@ -763,7 +797,7 @@ class SymplecticIOC:
         np.copyto(self._qk, q); np.copyto(self._pk, p); np.copyto(self._lk, lam)
         if self._endpoint_term or (o.soft_start > 0 and self.k == 0):
             qd = self._velocities(q, p, t1)
-            self._ydot_k[:] = np.array(self.model.output_jacobian(q)) @ qd
+            self._ydot_k[:] = self._C_dense(q)[0] @ qd
         return t1
 
     def _solve(self, t: float) -> np.ndarray:
