@@ -171,7 +171,9 @@ def run_tracking(cm, reference, initial: InitialState, options: IOCOptions | Non
     initial : InitialState
         Start state (on the path: see :func:`joint_state`).
     options : IOCOptions
-        Weights, bounds (default: the model's ``input_bounds`` when they exist), eta.
+        Weights, bounds (default: the model's ``input_bounds`` when they exist), eta; default
+        ``IOCOptions()`` (its defaults include the robust extensions: end-point velocity
+        weight and 1 s soft start, see :mod:`sioc.controllers.ioc`).
     t_final : float
         End time (s).
     plants : sequence of {"internal", "mujoco"}
@@ -390,7 +392,9 @@ def track(model, frame: str, *, path: str = "circle", radius: float = 0.1, perio
         configuration (default).
     options : IOCOptions, optional
         Default: Q_hat = 1e13, Qv_hat = 0, R_hat = 1, eta = 2 ms, bounds = the model's
-        ``input_bounds`` (a URDF's effort limits; +-inf where unbounded).
+        ``input_bounds`` (a URDF's effort limits; +-inf where unbounded), the other fields the
+        IOCOptions defaults (end-point velocity weight Qd_hat = 0.5 eta^2 Q_hat, 1 s soft start:
+        a user's robot gets the robust law, not the paper's bare one).
     parts : {"pose", "position"}
         Track the whole pose (default) or the frame origin only (3 rows, m).
     Other parameters as in :func:`run_tracking`.
