@@ -149,7 +149,7 @@ def test_long_simulate_post_processes_in_c(arm, monkeypatch):
 def _pair(cm, plant_cm=None, ioc=None, plant=None):
     opts = dict(Q_hat=1e12, R_hat=1.0, u_min=-50, u_max=50)
     opts.update(ioc or {})
-    c = SymplecticIOC(cm, Circle(), IOCOptions(**opts), disturbance=paper_disturbance)
+    c = SymplecticIOC(cm, Circle(), IOCOptions.paper(**opts), disturbance=paper_disturbance)
     pk = dict(disturbance=paper_disturbance)
     pk.update(plant or {})
     sub = pk.pop("substeps", 1)
@@ -243,7 +243,7 @@ def test_pairs_the_chunked_loop_does_not_support_use_the_generic_loop(arm):
 
     class Sub(SymplecticIOC):
         pass
-    assert "Sub" in compiled_pairing(Sub(arm, Circle(), IOCOptions()), p)
+    assert "Sub" in compiled_pairing(Sub(arm, Circle(), IOCOptions.paper()), p)
     # and the robust options give the same run with chunked on or off (both generic)
     c1, p1 = _pair(arm, ioc=dict(Qd_hat=None, soft_start=0.2))
     c2, p2 = _pair(arm, ioc=dict(Qd_hat=None, soft_start=0.2))
@@ -286,8 +286,8 @@ def test_ioc_hot_path_calls_an_overridden_reference(arm):
         def __call__(self, t):
             return super().__call__(t) + 0.01
 
-    c1 = SymplecticIOC(arm, Shifted(), IOCOptions(), disturbance=paper_disturbance)
-    c2 = SymplecticIOC(arm, Shifted(), IOCOptions(), disturbance=paper_disturbance)
+    c1 = SymplecticIOC(arm, Shifted(), IOCOptions.paper(), disturbance=paper_disturbance)
+    c2 = SymplecticIOC(arm, Shifted(), IOCOptions.paper(), disturbance=paper_disturbance)
     assert c1._ref_eval is None
     st0 = consistent_initial_state(arm)
     c1.reset(st0); c2.reset(st0)

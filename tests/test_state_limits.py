@@ -292,7 +292,9 @@ DELTA_LIMITS = StateLimits(position={"R1": (-0.35, 0.012), "R2": (-INF, 0.005), 
 
 @pytest.mark.parametrize("bounds", [(-50.0, 50.0), (-INF, [50.0, 40.0, 200.0])])
 def test_delta_controller_qp_with_limits_equals_qpoases(delta_tr, bounds):
-    opts = IOCOptions(Q_hat=1e13, R_hat=1.0, u_min=bounds[0], u_max=bounds[1], joint_limits=DELTA_LIMITS)
+    # the paper's method: its start-up drives the motor joints into these limits within 0.3 s
+    # (the default soft start moves them too little to reach the limit rows)
+    opts = IOCOptions.paper(Q_hat=1e13, R_hat=1.0, u_min=bounds[0], u_max=bounds[1], joint_limits=DELTA_LIMITS)
     _, res = _closed_loop(delta_tr, Helix(), opts, 0.3)
     assert res.status == "completed", res.metadata.get("message")
     ctrl = SymplecticIOC(delta_tr, Helix(), opts)
@@ -329,7 +331,9 @@ def test_limit_rows_are_the_step_sensitivity_by_finite_differences(arm):
     u = ctrl.step(0.0, state)
     q1, l1, _ = ctrl.prediction
     dbg = ctrl.debug_qp(0.0, state, x=np.concatenate([q1, l1]))
-    stepper = SymplecticStepper(arm, StepOptions(eta=opts.eta, eps=1e-12, max_iter=50))
+    # eps 1e-11: the relative change of this step's Newton iterate stalls at ~2e-12 (rounding,
+    # measured at the soft-start state of the defaults); the differences' own error is ~h^2
+    stepper = SymplecticStepper(arm, StepOptions(eta=opts.eta, eps=1e-11, max_iter=50))
     theta = lambda q: np.array(ctrl.model.output(q)).ravel()[-2:]
     fd = np.zeros((2, arm.sizes.m))
     for c in range(arm.sizes.m):
@@ -395,8 +399,8 @@ def test_position_limit_holds_in_closed_loop(arm):
 def test_velocity_limit_holds_in_closed_loop(arm):
     """J1 follows the circle at ~1 rad/s; vmax = 0.6 rad/s on the end-point velocity."""
     lim = StateLimits(position={"J1": (-INF, INF), "J2": (-INF, INF)}, velocity={"J1": 0.6})
-    opts = IOCOptions(u_min=-3000.0, u_max=3000.0, joint_limits=lim)
-    ctrl_f, res_f = _closed_loop(arm, Circle(), IOCOptions(u_min=-3000.0, u_max=3000.0), 1.0)
+    opts = IOCOptions.paper(u_min=-3000.0, u_max=3000.0, joint_limits=lim)
+    ctrl_f, res_f = _closed_loop(arm, Circle(), IOCOptions.paper(u_min=-3000.0, u_max=3000.0), 1.0)
     ctrl, res = _closed_loop(arm, Circle(), opts, 1.0)
     assert res.status == "completed"
     th, thd = _joint(ctrl, res, 0)
