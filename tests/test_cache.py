@@ -4,6 +4,7 @@ Each test points ``SIOC_CACHE_DIR`` at its own tmp folder.  Runs that load a pos
 corrupt library go through a subprocess, so a SIGBUS fails the test instead of killing pytest.
 """
 import ctypes
+import hashlib
 import json
 import os
 import re
@@ -193,3 +194,72 @@ def test_stale_build_temporaries_are_removed(cache):
 def test_compile_error_is_typed(cache):
     with pytest.raises(CompilationError, match="compiling broken failed"):
         cbuild.build_library({"b.c": "int f( {"}, "broken")
+
+
+# ------------------------------------------------------------- translation units, object cache
+_UNITS = {"main.c": 'int sioc_part(void);\nint sioc_whole(void) { return 2 * sioc_part(); }\n',
+          "part.c": '#include "val.h"\nint sioc_part(void) { return VAL; }\n',
+          "val.h": "#define VAL 21\n"}
+
+
+def test_units_are_linked_and_shared_objects_reused(cache, monkeypatch):
+    lib = cbuild.build_library(_UNITS, "units", unit_flags={"part.c": ("-O1",)}, share=("part.c",))
+    assert lib.sioc_whole() == 42
+    objs = sorted(cache.glob("obj_*.o"))
+    assert len(objs) == 1                              # only the shared unit is kept
+    calls = []
+    real = cbuild._run_units
+    monkeypatch.setattr(cbuild, "_run_units", lambda jobs, *a: (calls.append([j[0] for j in jobs]),
+                                                               real(jobs, *a))[1])
+    other = dict(_UNITS, **{"main.c": _UNITS["main.c"].replace("2 *", "3 *")})
+    lib2 = cbuild.build_library(other, "units2", unit_flags={"part.c": ("-O1",)}, share=("part.c",))
+    assert lib2.sioc_whole() == 63 and calls == [["main.c"]]     # part.o came from the cache
+    changed = dict(other, **{"val.h": "#define VAL 5\n"})        # an included file is in the key
+    lib3 = cbuild.build_library(changed, "units3", unit_flags={"part.c": ("-O1",)}, share=("part.c",))
+    assert lib3.sioc_part() == 5 and sorted(calls[-1]) == ["main.c", "part.c"]
+
+
+def test_unit_flags_are_in_the_key(cache):
+    a = cbuild.library_path(_UNITS, "k")
+    b = cbuild.library_path(_UNITS, "k", {"part.c": ("-O1",)})
+    c = cbuild.library_path(_UNITS, "k", {"part.c": ("-O2",)})
+    assert len({a, b, c}) == 3
+
+
+def test_damaged_shared_object_is_compiled_again(cache):
+    cbuild.build_library(_UNITS, "dmg", share=("part.c",))
+    (obj,) = cache.glob("obj_*.o")
+    obj.write_bytes(b"not an object file")
+    other = dict(_UNITS, **{"main.c": _UNITS["main.c"].replace("2 *", "4 *")})
+    with pytest.warns(cbuild.CacheWarning, match="does not match its hash"):
+        lib = cbuild.build_library(other, "dmg2", share=("part.c",))
+    assert lib.sioc_whole() == 84
+    (new,) = cache.glob("obj_*.o")                      # replaced by a good object
+    assert new.read_bytes()[:4] == b"\x7fELF" and not obj.exists()
+
+
+def test_unlinkable_shared_object_is_compiled_again(cache):
+    cbuild.build_library(_UNITS, "bad", share=("part.c",))
+    (obj,) = cache.glob("obj_*.o")
+    blob = b"not an object file"                        # hash-consistent, but not an object
+    fake = obj.with_name(obj.name.rsplit("_", 1)[0] + "_" + hashlib.sha256(blob).hexdigest()[:16] + ".o")
+    obj.unlink()
+    fake.write_bytes(blob)
+    other = dict(_UNITS, **{"main.c": _UNITS["main.c"].replace("2 *", "5 *")})
+    with pytest.warns(cbuild.CacheWarning, match="cached objects failed"):
+        lib = cbuild.build_library(other, "bad2", share=("part.c",))
+    assert lib.sioc_whole() == 105 and not fake.exists()
+
+
+def test_compile_error_in_one_of_several_units_is_typed(cache, monkeypatch):
+    monkeypatch.setenv("SIOC_BUILD_JOBS", "2")
+    bad = dict(_UNITS, **{"part.c": "int sioc_part(void) { return 1 }\n"})
+    with pytest.raises(CompilationError, match="compiling units failed .*part.c"):
+        cbuild.build_library(bad, "units")
+
+
+@pytest.mark.parametrize("value", ["0", "-1", "two"])
+def test_build_jobs_must_be_positive(monkeypatch, value):
+    monkeypatch.setenv("SIOC_BUILD_JOBS", value)
+    with pytest.raises(CompilationError, match="SIOC_BUILD_JOBS"):
+        cbuild.build_jobs()

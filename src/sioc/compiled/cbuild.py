@@ -26,6 +26,22 @@ Cache entries
   (``.<file>.<pid>-<id>.tmp``) and renamed into place, so concurrent processes
   never load a half-written file; temporaries of killed builds are deleted by
   the next build.
+
+Translation units and object files
+----------------------------------
+Each ``.c`` source is one translation unit, compiled to an object file on its own
+(``-c``) with the library flags plus its optional per-unit flags (``unit_flags``,
+e.g. ``-O1`` for large generated model code), up to :func:`build_jobs` units at a
+time, largest first; the objects are then linked into the ``.so``.  Units named in
+``share`` (generated model code that other libraries contain verbatim, such as the
+Newton residual of a model and of its copy with posture outputs) are also kept in
+the cache as ``obj_<key>_<sha>.o``, keyed by SHA-256 of the unit's text, the text of the
+sources it includes, its flags, the compiler and the CPU, so a second library with
+the same unit links the cached object instead of compiling it again.  The file name
+ends with the first 16 hex digits of the object's own SHA-256 (``obj_<key>_<sha>.o``),
+checked before use: a damaged object is deleted and compiled again, with a
+:class:`CacheWarning`; if linking with cached objects still fails, every unit is
+compiled afresh once, with a :class:`CacheWarning`.
 """
 from __future__ import annotations
 
@@ -46,7 +62,8 @@ from pathlib import Path
 from ..errors import CompilationError
 from ..results import atomic_write_bytes, atomic_write_text, clean_stale_temporaries
 
-__all__ = ["cache_dir", "core_source", "build_library", "library_path", "CFLAGS", "CacheWarning"]
+__all__ = ["cache_dir", "core_source", "build_library", "library_path", "build_jobs", "CFLAGS",
+           "CacheWarning"]
 
 CFLAGS = ("-O3", "-march=native", "-fPIC", "-shared", "-std=gnu99", "-fno-math-errno")
 
@@ -140,7 +157,8 @@ def _safe_name(name: str) -> str:
     return safe or "lib"
 
 
-def _cache_key(sources: dict[str, str], name: str, cc: str) -> tuple[str, str]:
+def _cache_key(sources: dict[str, str], name: str, cc: str,
+               unit_flags: dict[str, tuple] | None = None) -> tuple[str, str]:
     """(key, cpu digest) of a library: see the module docstring."""
     cpu = hashlib.sha256(_cpu_signature(cc).encode()).hexdigest()
     digest = hashlib.sha256()
@@ -149,13 +167,58 @@ def _cache_key(sources: dict[str, str], name: str, cc: str) -> tuple[str, str]:
     for fname in sorted(sources):
         digest.update(fname.encode() + b"\0")
         digest.update(sources[fname].encode() + b"\0")
+        extra = tuple((unit_flags or {}).get(fname, ()))
+        if extra:
+            digest.update(("flags:" + " ".join(extra)).encode() + b"\0")
     return digest.hexdigest()[:24], cpu
 
 
-def library_path(sources: dict[str, str], name: str) -> Path:
+_INCLUDE = re.compile(r'^[ \t]*#[ \t]*include[ \t]*"([^"]+)"', re.M)
+
+
+def _included(sources: dict[str, str], fname: str) -> list[str]:
+    """Names of the sources that ``fname`` includes, directly or not (``#include "..."``)."""
+    seen, todo = [], [fname]
+    while todo:
+        for inc in _INCLUDE.findall(sources.get(todo.pop(), "")):
+            if inc in sources and inc not in seen and inc != fname:
+                seen.append(inc)
+                todo.append(inc)
+    return sorted(seen)
+
+
+def _object_key(sources: dict[str, str], fname: str, flags: tuple, cc: str, cpu: str) -> str:
+    """Cache key of the object file of unit ``fname`` (see the module docstring)."""
+    digest = hashlib.sha256()
+    for part in (f"sioc-obj-{_CACHE_FORMAT}", " ".join(flags), _compiler_version(cc), cpu):
+        digest.update(part.encode("utf-8", "surrogateescape") + b"\0")
+    for f in [fname, *_included(sources, fname)]:
+        digest.update(Path(f).name.encode() + b"\0" + sources[f].encode() + b"\0")
+    return digest.hexdigest()[:32]
+
+
+def build_jobs() -> int:
+    """Number of translation units compiled at a time: ``$SIOC_BUILD_JOBS`` if set (>= 1),
+    else the CPUs this process may run on."""
+    env = os.environ.get("SIOC_BUILD_JOBS", "").strip()
+    if env:
+        try:
+            jobs = int(env)
+        except ValueError:
+            raise CompilationError(f"SIOC_BUILD_JOBS must be a positive integer, got {env!r}") from None
+        if jobs < 1:
+            raise CompilationError(f"SIOC_BUILD_JOBS must be a positive integer, got {env!r}")
+        return jobs
+    try:
+        return max(1, len(os.sched_getaffinity(0)))
+    except (AttributeError, OSError):      # pragma: no cover - non-Linux
+        return max(1, os.cpu_count() or 1)
+
+
+def library_path(sources: dict[str, str], name: str, unit_flags: dict[str, tuple] | None = None) -> Path:
     """Path of the cached library that :func:`build_library` uses for these arguments."""
     cc = _compiler()
-    key, _ = _cache_key(sources, name, cc)
+    key, _ = _cache_key(sources, name, cc, unit_flags)
     return _entry_path(name, key)
 
 
@@ -208,26 +271,120 @@ def _entry_problem(lib_path: Path, key: str, cpu: str) -> str | None:
     return None
 
 
-def _compile(sources: dict[str, str], name: str, cc: str, lib_path: Path, key: str, cpu: str) -> None:
+_COMPILE_FLAGS = tuple(f for f in CFLAGS if f != "-shared")
+
+
+def _cached_object(root: Path, okey: str) -> Path | None:
+    """The cached object ``obj_<okey>_<sha>.o`` whose content hashes to its ``<sha>``, or None;
+    an entry that does not (damaged) is deleted with a CacheWarning."""
+    for p in sorted(root.glob(f"obj_{okey}_*.o")):
+        want = p.stem.rsplit("_", 1)[-1]
+        try:
+            sha, _ = _sha256_file(p)
+        except OSError:
+            continue
+        if sha[:16] == want:
+            return p
+        warnings.warn(f"cached object {p} does not match its hash (damaged); compiling the unit again",
+                      CacheWarning, stacklevel=5)
+        try:
+            p.unlink()
+        except OSError:
+            pass
+    return None
+
+
+def _run_units(jobs: list[tuple[str, list[str]]], name: str, parallel: int) -> None:
+    """Run the compiler commands ``jobs`` ((unit, argv), largest unit first), ``parallel``
+    at a time (a pool of threads, each waiting on one compiler process); CompilationError
+    naming the command on the first failure (units not yet started are skipped)."""
+    from concurrent.futures import ThreadPoolExecutor
+    failed: list[CompilationError] = []
+
+    def run(job):
+        if failed:
+            return
+        cmd = job[1]
+        try:
+            proc = subprocess.run(cmd, capture_output=True, text=True)
+        except OSError as exc:
+            failed.append(CompilationError(f"cannot run the C compiler {cmd[0]!r}: {exc}"))
+            return
+        if proc.returncode != 0:
+            failed.append(CompilationError(f"compiling {name} failed ({' '.join(cmd)}):\n"
+                                           f"{proc.stderr[-4000:]}"))
+
+    if len(jobs) <= 1 or parallel <= 1:
+        for job in jobs:
+            run(job)
+    else:
+        with ThreadPoolExecutor(max_workers=min(parallel, len(jobs))) as pool:
+            list(pool.map(run, jobs))
+    if failed:
+        raise failed[0]
+
+
+def _compile(sources: dict[str, str], name: str, cc: str, lib_path: Path, key: str, cpu: str,
+             unit_flags: dict[str, tuple] | None = None, share=()) -> None:
+    unit_flags = unit_flags or {}
+    root = lib_path.parent
     with tempfile.TemporaryDirectory(prefix="sioc_build_") as tmp:
-        files = []
+        units = []
         for fname, text in sources.items():
             p = Path(tmp) / Path(fname).name
             p.write_text(text)
             if fname.endswith(".c"):
-                files.append(str(p))
+                units.append(fname)
+        units.sort(key=lambda f: -len(sources[f]))         # largest first: shortest makespan
         out = Path(tmp) / "lib.so"
-        cmd = [cc, *CFLAGS, "-I", tmp, *files, "-o", str(out), "-lm"]
-        try:
-            proc = subprocess.run(cmd, capture_output=True, text=True)
-        except OSError as exc:
-            raise CompilationError(f"cannot run the C compiler {cc!r}: {exc}") from exc
-        if proc.returncode != 0:
-            raise CompilationError(
-                f"compiling {name} failed ({' '.join(cmd)}):\n{proc.stderr[-4000:]}")
-        data = out.read_bytes()
+
+        def link_and_read(use_cache: bool) -> tuple[bytes | None, str, list[str]]:
+            objects, jobs, store, cached = [], [], [], []
+            for fname in units:
+                flags = (*_COMPILE_FLAGS, *tuple(unit_flags.get(fname, ())))
+                obj = Path(tmp) / (Path(fname).name[:-2] + ".o")
+                if fname in share:
+                    okey = _object_key(sources, fname, flags, cc, cpu)
+                    entry = _cached_object(root, okey) if use_cache else None
+                    if entry is not None:
+                        objects.append(str(entry)); cached.append(str(entry))
+                        continue
+                    store.append((obj, okey))
+                jobs.append((fname, [cc, *flags, "-I", tmp, "-c", str(Path(tmp) / Path(fname).name),
+                                     "-o", str(obj)]))
+                objects.append(str(obj))
+            _run_units(jobs, name, build_jobs())
+            cmd = [cc, *CFLAGS, *objects, "-o", str(out), "-lm"]
+            try:
+                proc = subprocess.run(cmd, capture_output=True, text=True)
+            except OSError as exc:
+                raise CompilationError(f"cannot run the C compiler {cc!r}: {exc}") from exc
+            if proc.returncode != 0:
+                return None, f"linking {name} failed ({' '.join(cmd)}):\n{proc.stderr[-4000:]}", cached
+            for obj, okey in store:               # publish the new shared objects
+                try:
+                    blob = obj.read_bytes()
+                    sha = hashlib.sha256(blob).hexdigest()[:16]
+                    atomic_write_bytes(root / f"obj_{okey}_{sha}.o", blob)
+                except OSError:                   # an unwritable cache only loses the reuse
+                    pass
+            return out.read_bytes(), "", cached
+
+        data, err, cached = link_and_read(True)
+        if data is None and cached:
+            warnings.warn(f"linking {name} with cached objects failed; compiling every unit again",
+                          CacheWarning, stacklevel=3)
+            for c in cached:
+                try:
+                    Path(c).unlink(missing_ok=True)
+                except OSError:
+                    pass
+            data, err, _ = link_and_read(False)
+        if data is None:
+            raise CompilationError(err)
     sidecar = {"format": _CACHE_FORMAT, "name": str(name), "key": key, "cpu": cpu,
                "cflags": list(CFLAGS), "compiler": _compiler_version(cc),
+               "unit_flags": {k: list(v) for k, v in sorted(unit_flags.items())},
                "bytes": len(data), "sha256": hashlib.sha256(data).hexdigest()}
     try:
         clean_stale_temporaries(lib_path.parent, min_age=600.0)   # spare NFS peers
@@ -238,15 +395,22 @@ def _compile(sources: dict[str, str], name: str, cc: str, lib_path: Path, key: s
                                "set SIOC_CACHE_DIR to a writable folder") from exc
 
 
-def build_library(sources: dict[str, str], name: str) -> ctypes.CDLL:
+def build_library(sources: dict[str, str], name: str, *, unit_flags: dict[str, tuple] | None = None,
+                  share=()) -> ctypes.CDLL:
     """Compile ``sources`` (file name -> C text) into one shared library, cached.
 
     Parameters
     ----------
     sources : dict
-        Mapping of file names to C source text; all files are compiled together.
+        Mapping of file names to C source text; every ``.c`` file is a translation unit
+        (compiled in parallel, see the module docstring), the others are included by them.
     name : str
         Human-readable prefix of the cached library file (sanitized; any string is safe).
+    unit_flags : dict, optional
+        Extra compiler flags per ``.c`` file, after :data:`CFLAGS` (so ``("-O1",)`` overrides
+        the library's ``-O3`` for that unit); part of the cache key.
+    share : collection of str, optional
+        ``.c`` files whose object files are cached for reuse by other libraries.
 
     Returns
     -------
@@ -260,7 +424,8 @@ def build_library(sources: dict[str, str], name: str) -> ctypes.CDLL:
         cannot be loaded after one rebuild.
     """
     cc = _compiler()
-    key, cpu = _cache_key(sources, name, cc)
+    unit_flags = {k: tuple(v) for k, v in (unit_flags or {}).items()}
+    key, cpu = _cache_key(sources, name, cc, unit_flags)
     lib_path = _entry_path(name, key)
     problem = _entry_problem(lib_path, key, cpu)
     if problem is None:
@@ -275,7 +440,7 @@ def build_library(sources: dict[str, str], name: str) -> ctypes.CDLL:
                 p.unlink(missing_ok=True)
             except OSError:
                 pass
-    _compile(sources, name, cc, lib_path, key, cpu)
+    _compile(sources, name, cc, lib_path, key, cpu, unit_flags, frozenset(share))
     try:
         return ctypes.CDLL(str(lib_path))
     except OSError as exc:

@@ -214,11 +214,15 @@ class CompiledModel:
         Phi(q, t) and Phi_q(q, t) with every row of the model (for checks).
     """
 
-    def __init__(self, model: Model):
+    def __init__(self, model: Model, base: "CompiledModel | None" = None):
         import casadi as cs
         if not isinstance(model, Model):
             raise ModelError(f"CompiledModel expects a sioc.model.Model, got {type(model).__name__}")
         model = model.freeze()
+        if base is not None:
+            self._init_from_base(model, base)
+            return
+        self._base = None
         self.model = model
         n = model.n
         nb = len(model.bodies)
@@ -282,6 +286,29 @@ class CompiledModel:
                                 [-cs.gradient(U, q) + Qa + c, gamma])
         self._sym = dict(q=q, v=v, lam=lam, t=t, fext=fext)
         self._libs = {}
+        self.sizes = self._sizes_from_functions()
+
+    def _init_from_base(self, model: Model, base: "CompiledModel") -> None:
+        """``model`` is ``base.model`` with outputs appended: share everything else with
+        ``base`` (functions, kept rows, the generated step code of the C library) and
+        build only y(q) and dy/dq."""
+        import casadi as cs
+        if not isinstance(base, CompiledModel):
+            raise ModelError(f"base must be a CompiledModel, got {type(base).__name__}")
+        problem = _differs_beyond_outputs(base.model, model)
+        if problem:
+            raise ModelError(f"model {model.name!r} cannot be compiled from base {base.model.name!r}: "
+                             f"{problem} (only appended outputs may differ)")
+        root = base._base if base._base is not None else base
+        skip = ("model", "output", "output_jacobian", "_libs", "sizes", "_base")
+        self.__dict__.update({k: v for k, v in root.__dict__.items() if k not in skip})
+        self.model = model
+        self._base = root
+        self._libs = {}
+        q = self._sym["q"]
+        y = model.symbolic_outputs(q)
+        self.output = cs.Function("y", [q], [y])
+        self.output_jacobian = cs.Function("y_q", [q], [cs.jacobian(y, q)])
         self.sizes = self._sizes_from_functions()
 
     def _symbolic_phi(self, q, t, full=None):
@@ -522,6 +549,8 @@ class CompiledModel:
         """
         if variant not in VARIANTS:
             raise ModelError(f"unknown scheme variant {variant!r}; valid: {VARIANTS}")
+        if self._base is not None:              # same step as the base (outputs aside)
+            return self._base.step_residual(variant)
         key = ("residual", variant)
         if key in self._libs:
             return self._libs[key]
@@ -613,6 +642,48 @@ def cs_densify(m) -> np.ndarray:
     return cs.DM(cs.densify(m)).full()
 
 
+def _step_code(cm: CompiledModel, variant: str) -> dict:
+    """Everything of the model library but the outputs, for ``variant``: the sparse pattern
+    of J, its static-pivot analysis and the generated step units (Newton blocks, momentum,
+    inputs, Phi).  Computed once per compiled model and variant and kept; a compiled model
+    made from a ``base`` (:func:`compile_model`) takes its base's."""
+    import casadi as cs
+    from . import codegen, sparse
+    root = getattr(cm, "_base", None) or cm
+    key = ("step_code", variant)
+    if key in root._libs:
+        return root._libs[key]
+    res = root.step_residual(variant)
+    sx_in = res.sx_in()
+    outs = res(*sx_in)
+    Jsp = cs.sparsify(outs[1])
+    # numeric J at sample points for the pivot order (CasADi's virtual machine)
+    newton = cs.Function("newton_samples", sx_in, [outs[0], Jsp])
+    n = res.size1_in(0)
+    s = res.size1_in(2) - n
+    d = res.size1_in(5)
+    nf = res.size1_in(6) // 3
+    q = cs.SX.sym("q", n)
+    t = cs.SX.sym("t")
+    A = root.input_matrix(q)
+    W = root.disturbance_matrix(q)
+    phi = root.constraints(q, t)
+    m = int(A.size2())
+    pattern = sparse.SparsePattern.from_casadi(Jsp.sparsity())
+    symbolic = sparse.analyze(pattern, _newton_matrix_samples(root, newton, n, s, d, nf))
+    nres = (outs[0].size1(), outs[0].size2(), Jsp.size1(), Jsp.size2(), outs[2].size1())
+    if nres != (n + s, 1, n + s, n + s, n) or phi.size1() != s or (n, s, m, d, nf) != tuple(
+            getattr(root.sizes, k) for k in ("n", "s", "m", "d", "nf")):
+        raise CompilationError(
+            f"model {cm.model.name!r}: the generated step has n={n}, s={s} (residual: "
+            f"{nres[0]} rows, Phi: {phi.size1()} rows), m={m}, d={d}, nf={nf}, but the CompiledModel has "
+            f"{root.sizes}; the model was changed after compile_model (compile it again)")
+    out = {"pattern": pattern, "symbolic": symbolic, "sizes": (n, s, m, d, nf),
+           "code": codegen.generate_step_code(sx_in, outs[0], Jsp, outs[2], q, t, A, W, phi)}
+    root._libs[key] = out
+    return out
+
+
 def _build_c_library(cm: CompiledModel, variant: str) -> ctypes.CDLL:
     """Generate and compile the model library of ``cm`` for ``variant``.
 
@@ -621,88 +692,93 @@ def _build_c_library(cm: CompiledModel, variant: str) -> ctypes.CDLL:
     ``sioc_sizes`` reports what the code really computes (checked at load against
     ``cm.sizes``).
 
-    Scaling choices (issue 11, measured in ``benchmarks/bench_scaling.py``):
+    Scaling choices (issue 11, measured in ``benchmarks/bench_scaling.py`` and
+    ``benchmarks/bench_compile.py``):
 
     * J (eq 34) is emitted in compressed column storage on its structural pattern
       (``cs.sparsify`` of the residual's J drops the exact zeros), never densified; its
       fill-reducing static-pivot ordering and symbolic LU (:mod:`sioc.compiled.sparse`)
       are emitted as C tables for the numeric refactorization in ``csrc/sparse.c``.
     * Every generated function shares common subexpressions (CasADi ``cse``).
-    * The generated model code is compiled at ``GEN_OPT_LEVEL`` (a ``#pragma GCC
-      optimize`` around it), the hand-written core at the library's -O3: gcc's time on
-      the large straight-line model code grows fast with -O level for little run time.
+    * The generated code is split into translation units (:mod:`sioc.compiled.codegen`):
+      the Newton residual in blocks of bodies of bounded size, the outputs apart, sparse
+      A, W and dy/dq scattered into their dense arrays; the units are compiled in parallel
+      at ``GEN_OPT_LEVEL`` (the hand-written core at the library's -O3), and their objects
+      are cached for reuse by libraries that contain the same unit (a model and its copy
+      with posture outputs, which also reuses the step code generated here: see
+      :func:`compile_model`).  gcc's time on one large straight-line function grows faster
+      than its length, and its time on model code grows fast with the -O level for little
+      run time.
     """
     import casadi as cs
-    from . import sparse
-    res = cm.step_residual(variant)
-    sx_in = res.sx_in()
-    outs = res(*sx_in)
-    opts = {"cse": True}
-    Jsp = cs.sparsify(outs[1])
-    newton = cs.Function("sioc_gen_newton", sx_in, [outs[0], Jsp], opts)
-    momentum = cs.Function("sioc_gen_momentum", sx_in, [outs[2]], opts)
-    n = res.size1_in(0)
-    s = res.size1_in(2) - n
-    d = res.size1_in(5)
-    nf = res.size1_in(6) // 3
+    from . import codegen, sparse
+    step = _step_code(cm, variant)
+    n, s, m, d, nf = step["sizes"]
     q = cs.SX.sym("q", n)
-    t = cs.SX.sym("t")
-    A = cm.input_matrix(q)
-    W = cm.disturbance_matrix(q)
-    inputs = cs.Function("sioc_gen_inputs", [q], [cs.densify(A), cs.densify(W)], opts)
     y = cm.output(q)
-    outputs = cs.Function("sioc_gen_output", [q], [cs.densify(y), cs.densify(cm.output_jacobian(q))],
-                          opts)
-    phi = cs.Function("sioc_gen_phi", [q, t], [cs.densify(cm.constraints(q, t))], opts)
-    m = inputs.size2_out(0)
-    r = outputs.size1_out(0)
-    pattern = sparse.SparsePattern.from_casadi(newton.sparsity_out(1))
-    symbolic = sparse.analyze(pattern, _newton_matrix_samples(cm, newton, n, s, d, nf))
-    nres = (newton.size1_out(0), newton.size2_out(0), newton.size1_out(1), newton.size2_out(1),
-            momentum.size1_out(0))
-    if nres != (n + s, 1, n + s, n + s, n) or phi.size1_out(0) != s or (n, s, m, r, d, nf) != tuple(
-            getattr(cm.sizes, k) for k in ("n", "s", "m", "r", "d", "nf")):
-        raise CompilationError(
-            f"model {cm.model.name!r}: the generated step has n={n}, s={s} (residual: "
-            f"{nres[0]} rows, Phi: {phi.size1_out(0)} rows), m={m}, r={r}, d={d}, nf={nf}, but the CompiledModel has "
-            f"{cm.sizes}; the model was changed after compile_model (compile it again)")
-    funcs = [newton, momentum, inputs, outputs, phi]
-    cg = cs.CodeGenerator("sioc_model.c", {"with_header": False, "casadi_int": "long long int"})
-    for f in funcs:
-        cg.add(f)
-    gen = cg.dump()
+    Yq = cm.output_jacobian(q)
+    r = int(y.size1())
+    if r != cm.sizes.r or int(Yq.size2()) != n:
+        raise CompilationError(f"model {cm.model.name!r}: the generated outputs have {r} rows, the "
+                               f"CompiledModel has {cm.sizes}; compile the model again")
+    code = codegen.merge(step["code"], codegen.generate_output_code(q, y, Yq))
+    pattern, symbolic = step["pattern"], step["symbolic"]
     defines = [f"#define SIOC_N {n}", f"#define SIOC_S {s}", f"#define SIOC_M {m}",
                f"#define SIOC_R {r}", f"#define SIOC_D {d}", f"#define SIOC_NF {nf}",
                f"#define SIOC_VARIANT_START {1 if variant == 'start' else 0}"]
-    for f in funcs:
-        up = f.name().upper()
-        defines += [f"#define {up}_SZ_ARG {f.sz_arg()}", f"#define {up}_SZ_RES {f.sz_res()}",
-                    f"#define {up}_SZ_IW {max(1, f.sz_iw())}", f"#define {up}_SZ_W {max(1, f.sz_w())}"]
-    head = f'#pragma GCC push_options\n#pragma GCC optimize ("{GEN_OPT_LEVEL}")\n'
-    text = (head + gen + "\n#pragma GCC pop_options\n/* ---- sioc sizes ---- */\n"
-            + "\n".join(defines) + "\n/* ---- sparse Newton matrix (sioc.compiled.sparse) ---- */\n"
+    text = (code.core_prelude + "/* ---- sioc sizes ---- */\n" + "\n".join(defines)
+            + "\n/* ---- sparse Newton matrix (sioc.compiled.sparse) ---- */\n"
             + sparse.c_tables(pattern, symbolic))
     sources = {"model.c": text + '#include "lemke.inc"\n#include "iocqp.inc"\n#include "core.inc"\n',
                "core.inc": cbuild.core_source("core.c"),
                "sparse.inc": cbuild.core_source("sparse.c"),
                "iocqp.inc": cbuild.core_source("iocqp.c"),
                "lemke.inc": cbuild.core_source("lemke.c")}
-    lib = cbuild.build_library(sources, f"sioc_{cm.model.name}_{variant}")
-    lib.sioc_generated_bytes = len(text)          # generated model code (benchmarks)
+    sources.update(code.units)
+    flags = {u: (f"-{GEN_OPT_LEVEL}",) for u in code.units}
+    lib = cbuild.build_library(sources, f"sioc_{cm.model.name}_{variant}", unit_flags=flags,
+                               share=tuple(code.units))
+    lib.sioc_generated_bytes = sum(len(t) for t in code.units.values()) + len(text)
+    lib.sioc_generated_units = {u: len(t) for u, t in code.units.items()}
+    lib.sioc_newton_blocks = len(code.newton_blocks)
     lib.sioc_symbolic = symbolic                  # static pivot sequence (benchmarks)
     return lib
 
 
-def compile_model(model: Model) -> CompiledModel:
+def _differs_beyond_outputs(a: Model, b: Model) -> str:
+    """What makes ``b`` more than ``a`` with outputs appended ("" if nothing): the same
+    model class, gravity and items (the same objects, in order) but for outputs, of which
+    ``a``'s come first in ``b``."""
+    from ..model.assembly import _ITEM_LISTS
+    if type(a) is not type(b):
+        return f"model class {type(b).__name__} differs from {type(a).__name__}"
+    if not np.array_equal(np.asarray(a.gravity, float), np.asarray(b.gravity, float)):
+        return "gravity differs"
+    for key in _ITEM_LISTS:
+        la, lb = list(getattr(a, key)), list(getattr(b, key))
+        if key == "outputs":
+            lb = lb[:len(la)]
+        if len(la) != len(lb) or any(x is not y for x, y in zip(la, lb)):
+            return f"its {key} differ" if key != "outputs" else "the base's outputs do not come first"
+    return ""
+
+
+def compile_model(model: Model, *, base: CompiledModel | None = None) -> CompiledModel:
     """Compile a snapshot of ``model`` into numeric functions (see :class:`CompiledModel`).
 
     The model is frozen first (:meth:`sioc.model.Model.freeze`): changing the builder
     afterwards changes nothing compiled.  Dependent constraint rows are eliminated
     (see :class:`CompiledModel`) with one ``UserWarning`` naming them.
+
+    ``base``: a compiled model of which ``model`` is a copy with outputs appended (the same
+    item objects otherwise, as :func:`sioc.controllers.ioc.with_posture_outputs` makes):
+    everything but the outputs - CasADi functions, kept constraint rows, and the generated
+    step code and static-pivot analysis of the C library - is taken from it, so only the
+    outputs are compiled.  A ``model`` that differs otherwise raises ModelError.
     """
     if not isinstance(model, Model):
         raise ModelError(f"compile_model expects a sioc.model.Model, got {type(model).__name__}")
-    cm = CompiledModel(model)
+    cm = CompiledModel(model, base)
     if cm.dropped_rows:
         import warnings
         warnings.warn(f"model {cm.model.name!r}: redundant constraints at q0: rank of Phi_q is "

@@ -417,7 +417,7 @@ class SymplecticIOC:
             elif o.posture_nominal is not None and np.size(o.posture_nominal) != k:
                 raise OptionsError(f"posture_nominal has {np.size(o.posture_nominal)} entries; the posture "
                                    f"joints are {self.posture_joints} ({k})")
-            model = compile_model(with_posture_outputs(model.model, self.posture_joints))
+            model = compile_model(with_posture_outputs(model.model, self.posture_joints), base=model)
             Qc = np.zeros((sz.r + k, sz.r + k)); Qc[:sz.r, :sz.r] = self.Q
             Qc[sz.r:, sz.r:] = o.posture_weight * np.eye(k)
             Qvc = np.zeros_like(Qc); Qvc[:sz.r, :sz.r] = self.Qv

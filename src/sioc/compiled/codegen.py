@@ -1,0 +1,260 @@
+"""Generated model code split into translation units that stay small as the model grows.
+
+The C core (``csrc/core.c``) calls five generated functions with CasADi's calling
+convention ``f(const double** arg, double** res, long long* iw, double* w, int mem)``:
+``sioc_gen_newton`` (F of eq 30 and the nonzeros of J, eq 34), ``sioc_gen_momentum``,
+``sioc_gen_inputs`` (dense A, W), ``sioc_gen_output`` (dense y, dy/dq) and ``sioc_gen_phi``.
+This module emits them so that the work of gcc grows about linearly with the model:
+
+* **The Newton residual in blocks of bodies.**  The columns of J (and the same entries of
+  F: f1 rows go with the coordinates, f3 rows with their multipliers) are grouped by body -
+  a coordinate column by its body, a multiplier column by the last body its constraint row
+  acts on - and the groups are cut into blocks of about :data:`NEWTON_UNIT_JNZ` nonzeros of
+  J.  Each block is one CasADi function (own common-subexpression elimination) in its own
+  translation unit; ``sioc_gen_newton`` is a small hand-made C wrapper that calls the blocks
+  with their output pointers offset into F and J.  gcc's time on one straight-line function
+  grows faster than its length; bounded blocks, compiled in parallel, keep it linear.  A
+  model whose J has fewer nonzeros than that is one function, generated as before.
+* **Sparse outputs scattered into the dense arrays.**  A (n x m), W (n x d) and dy/dq
+  (r x n) are mostly zero; they are generated on their sparsity pattern and a wrapper
+  clears the dense array and scatters the nonzeros (a table), instead of one generated
+  store per zero (O(N^2) code for the chain).
+* **Sharing.**  The output unit is separate from the others, so a model and its copy with
+  posture outputs (:func:`sioc.controllers.ioc.with_posture_outputs`) generate the same
+  Newton / momentum / inputs / Phi units, whose objects :mod:`sioc.compiled.cbuild` caches
+  and links again instead of compiling them again.
+
+The wrappers keep the symbol names, signatures and ``*_SZ_*`` size macros the core reads, so
+``csrc/core.c`` and :mod:`sioc.compiled.binder` are unchanged by the split.
+"""
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+import numpy as np
+
+__all__ = ["NEWTON_UNIT_JNZ", "GeneratedCode", "column_blocks", "generate_step_code", "generate_output_code",
+           "merge"]
+
+#: Target number of nonzeros of J per generated Newton block (one translation unit each).
+#: Measured in benchmarks/bench_compile.py.
+NEWTON_UNIT_JNZ = 4000
+
+_CG_OPTS = {"with_header": False, "casadi_int": "long long int"}
+
+
+@dataclass
+class GeneratedCode:
+    """The generated translation units and what the core TU needs to call them.
+
+    ``units``: file name -> C text of each generated unit; ``core_prelude``: prototypes,
+    wrappers and ``*_SZ_*`` macros for the core translation unit; ``newton_blocks``: the
+    column blocks of J (one array of column indices each)."""
+
+    units: dict = field(default_factory=dict)
+    core_prelude: str = ""
+    newton_blocks: list = field(default_factory=list)
+
+    @property
+    def generated_bytes(self) -> int:
+        return sum(len(t) for t in self.units.values()) + len(self.core_prelude)
+
+
+def _dump(unit: str, funcs) -> str:
+    """C text of ``funcs`` for translation unit ``unit`` (CasADi names its exported helpers
+    after the file, so every unit gets its own prefix)."""
+    import casadi as cs
+    cg = cs.CodeGenerator(unit, dict(_CG_OPTS))
+    for f in funcs:
+        cg.add(f)
+    return cg.dump()
+
+
+def _proto(name: str) -> str:
+    return (f"int {name}(const double** arg, double** res, long long int* iw, double* w, "
+            "int mem);\n")
+
+
+def _sizes(name: str, sz_arg: int, sz_res: int, sz_iw: int, sz_w: int) -> str:
+    up = name.upper()
+    return (f"#define {up}_SZ_ARG {max(1, sz_arg)}\n#define {up}_SZ_RES {max(1, sz_res)}\n"
+            f"#define {up}_SZ_IW {max(1, sz_iw)}\n#define {up}_SZ_W {max(1, sz_w)}\n")
+
+
+def _fsizes(f) -> tuple[int, int, int, int]:
+    return int(f.sz_arg()), int(f.sz_res()), int(f.sz_iw()), int(f.sz_w())
+
+
+def _int_table(name: str, vals) -> str:
+    vals = [int(v) for v in vals] or [0]
+    return f"static const int {name}[{len(vals)}] = {{{','.join(map(str, vals))}}};\n"
+
+
+def column_blocks(colptr: np.ndarray, rows: np.ndarray, n: int, target_nnz: int) -> list[np.ndarray]:
+    """Columns of J (nx = len(colptr) - 1) grouped into blocks of bodies with about
+    ``target_nnz`` nonzeros each.
+
+    A coordinate column c < n belongs to body c // 7; a multiplier column to the last body
+    whose coordinates its constraint row involves (rows of J's column below n).  Bodies are
+    taken in order and a block is closed, at a body boundary, once it holds its share of
+    the nonzeros; every column is in exactly one block, blocks are sorted column arrays."""
+    colptr = np.asarray(colptr, dtype=np.int64)
+    rows = np.asarray(rows, dtype=np.int64)
+    nx = len(colptr) - 1
+    per = 7 if n % 7 == 0 else 1
+    key = np.empty(nx, dtype=np.int64)
+    for c in range(nx):
+        if c < n:
+            key[c] = c // per
+        else:
+            r = rows[colptr[c]:colptr[c + 1]]
+            r = r[r < n]
+            key[c] = int(r.max()) // per if len(r) else 0
+    order = np.lexsort((np.arange(nx), key))
+    nnz = np.diff(colptr)
+    total = int(nnz.sum())
+    k = max(1, int(round(total / max(1, target_nnz))))
+    goal = total / k
+    blocks, cur, acc = [], [], 0
+    for i, c in enumerate(order):
+        cur.append(int(c))
+        acc += int(nnz[c])
+        end_of_body = i + 1 == nx or key[order[i + 1]] != key[c]
+        if end_of_body and len(blocks) < k - 1 and acc >= goal * (len(blocks) + 1):
+            blocks.append(np.asarray(sorted(cur), dtype=np.int64))
+            cur = []
+    if cur:
+        blocks.append(np.asarray(sorted(cur), dtype=np.int64))
+    return blocks
+
+
+def _runs(cols: np.ndarray) -> list[tuple[int, int]]:
+    """Maximal ranges [a, b) of consecutive integers in the sorted array ``cols``."""
+    out = []
+    a = prev = int(cols[0])
+    for c in cols[1:]:
+        c = int(c)
+        if c != prev + 1:
+            out.append((a, prev + 1))
+            a = c
+        prev = c
+    out.append((a, prev + 1))
+    return out
+
+
+def _newton(sx_in, F, J, opts, target_nnz, code: GeneratedCode) -> None:
+    """Units and wrapper of sioc_gen_newton(arg) -> (F (nx,), nonzeros of J (jnz,))."""
+    import casadi as cs
+    sp = J.sparsity()
+    colptr = np.asarray(sp.colind(), dtype=np.int64)
+    rows = np.asarray(sp.row(), dtype=np.int64)
+    n = int(sx_in[0].numel())
+    blocks = column_blocks(colptr, rows, n, target_nnz)
+    code.newton_blocks = blocks
+    if len(blocks) == 1:          # small model: one function, as it always was
+        f = cs.Function("sioc_gen_newton", sx_in, [F, J], opts)
+        code.units["gen_newton.c"] = _dump("sioc_gen_newton.c", [f])
+        code.core_prelude += _proto("sioc_gen_newton") + _sizes("sioc_gen_newton", *_fsizes(f))
+        return
+    Jnz = J.nz[:]
+    sizes = np.zeros(4, dtype=np.int64)
+    calls = []
+    for b, cols in enumerate(blocks):
+        name = f"sioc_gen_newton_b{b}"
+        outs, ptrs = [], []
+        for a, e in _runs(cols):
+            outs += [cs.densify(F[a:e]), Jnz[int(colptr[a]):int(colptr[e])]]
+            ptrs += [f"F ? F + {a} : 0", f"J ? J + {int(colptr[a])} : 0"]
+        f = cs.Function(name, sx_in, outs, opts)
+        code.units[f"gen_newton_b{b}.c"] = _dump(f"sioc_gen_newton_b{b}.c", [f])
+        sizes = np.maximum(sizes, _fsizes(f))
+        code.core_prelude += _proto(name)
+        sets = " ".join(f"r[{i}] = {p};" for i, p in enumerate(ptrs))
+        calls.append(f"  {sets}\n  if ({name}(arg, r, iw, w, mem)) return 1;\n")
+    sz_arg, sz_res, sz_iw, sz_w = (int(v) for v in sizes)
+    code.core_prelude += (
+        _sizes("sioc_gen_newton", sz_arg, 2, sz_iw, sz_w)
+        + f"/* F and J (eq 30, 34) from {len(blocks)} blocks of bodies (sioc.compiled.codegen) */\n"
+        + "static int sioc_gen_newton(const double** arg, double** res, long long int* iw, double* w,"
+        + " int mem) {\n"
+        + f"  double* r[{max(1, sz_res)}];\n  double* F = res[0]; double* J = res[1];\n"
+        + "".join(calls) + "  return 0;\n}\n")
+
+
+def _dense_wrapper(name: str, inner, shapes) -> str:
+    """Wrapper ``name`` that evaluates ``inner`` (sparse outputs) into scratch and scatters
+    every output into a cleared dense column-major array; returns the C text (prototype of
+    ``inner``, size macros of ``name``, index tables, the wrapper)."""
+    sz_arg, sz_res, sz_iw, sz_w = _fsizes(inner)
+    lines, tables, off = [], [], 0
+    for i, (r, c) in enumerate(shapes):
+        sp = inner.sparsity_out(i)
+        rr, cc = sp.get_triplet()
+        idx = [int(a) + int(b) * r for a, b in zip(rr, cc)]
+        nnz = len(idx)
+        tables.append(_int_table(f"{name}_idx{i}", idx))
+        lines.append((i, off, nnz, r * c))
+        off += nnz
+    text = "".join(tables)
+    text += (f"static int {name}(const double** arg, double** res, long long int* iw, double* w, int mem) {{\n"
+             f"  double* r[{max(1, sz_res)}];\n  double* nz = w + {sz_w};\n")
+    for i, o, nnz, _ in lines:
+        text += f"  r[{i}] = res[{i}] ? nz + {o} : 0;\n"
+    text += f"  if ({inner.name()}(arg, r, iw, w, mem)) return 1;\n"
+    for i, o, nnz, dense in lines:
+        if dense:
+            text += (f"  if (res[{i}]) {{ memset(res[{i}], 0, sizeof(double) * {dense});"
+                     f" for (int k = 0; k < {nnz}; k++) res[{i}][{name}_idx{i}[k]] = nz[{o} + k]; }}\n")
+    text += "  return 0;\n}\n"
+    return (_proto(inner.name()) + _sizes(name, sz_arg, max(sz_res, len(shapes)), sz_iw, sz_w + off)
+            + text)
+
+
+def generate_step_code(sx_in, F, J, p1, q, t, A, W, phi, *, cse: bool = True,
+                       target_nnz: int | None = None) -> GeneratedCode:
+    """Generate every unit but the outputs (see the module docstring).
+
+    Parameters
+    ----------
+    sx_in : list of casadi.SX
+        Inputs (qk, pk, x, tk, eta, sigma, fext) of the step functions.
+    F, J, p1 : casadi.SX
+        Residual (nx x 1), Newton matrix on its structural pattern (nx x nx), momentum (n x 1).
+    q, t : casadi.SX
+        Inputs of the configuration functions.
+    A, W, phi : casadi.SX
+        Functions of q (and t for phi): input matrix (n x m), disturbance matrix (n x d),
+        kept constraint rows (s x 1).
+    target_nnz : int, optional
+        Nonzeros of J per Newton block (default :data:`NEWTON_UNIT_JNZ`, read at call time).
+    """
+    import casadi as cs
+    opts = {"cse": bool(cse)}
+    code = GeneratedCode(core_prelude="#include <string.h>\n")
+    _newton(sx_in, F, J, opts, NEWTON_UNIT_JNZ if target_nnz is None else int(target_nnz), code)
+    momentum = cs.Function("sioc_gen_momentum", sx_in, [p1], opts)
+    code.core_prelude += _proto("sioc_gen_momentum") + _sizes("sioc_gen_momentum", *_fsizes(momentum))
+    phi_f = cs.Function("sioc_gen_phi", [q, t], [cs.densify(phi)], opts)
+    code.core_prelude += _proto("sioc_gen_phi") + _sizes("sioc_gen_phi", *_fsizes(phi_f))
+    inputs = cs.Function("sioc_gen_inputs_nz", [q], [A, W], opts)
+    code.units["gen_misc.c"] = _dump("sioc_gen_misc.c", [momentum, phi_f, inputs])
+    code.core_prelude += _dense_wrapper("sioc_gen_inputs", inputs, [A.shape, W.shape])
+    return code
+
+
+def generate_output_code(q, y, Yq, *, cse: bool = True) -> GeneratedCode:
+    """Generate the output unit: y (r x 1) and dy/dq (r x n) as functions of q."""
+    import casadi as cs
+    outputs = cs.Function("sioc_gen_output_nz", [q], [cs.densify(y), Yq], {"cse": bool(cse)})
+    return GeneratedCode(units={"gen_output.c": _dump("sioc_gen_out.c", [outputs])},
+                         core_prelude=_dense_wrapper("sioc_gen_output", outputs, [y.shape, Yq.shape]))
+
+
+def merge(*parts: GeneratedCode) -> GeneratedCode:
+    """One GeneratedCode from several (units and preludes in order)."""
+    out = GeneratedCode()
+    for p in parts:
+        out.units.update(p.units)
+        out.core_prelude += p.core_prelude
+        out.newton_blocks += list(p.newton_blocks)
+    return out
