@@ -14,7 +14,9 @@ For the spatial N-link chain (:func:`sioc.robots.spatial_chain`) and each N, col
 * ``ioc``       - with ``--ioc``: building the IOC controller on top (its posture copy of the model
   and that library, which shares every unit but the outputs with the first one).
 
-The phases are timed by wrapping those functions (nothing else changes), so the script
+Wall-clock times, and CPU times (``cpu``: this process and its compilers; ``gcc cpu``: the
+compilers alone), since on a shared machine the wall clock of parallel compiles depends on the
+load.  The phases are timed by wrapping those functions (nothing else changes), so the script
 measures the tree on ``PYTHONPATH`` as it is: run it on two trees to compare them.  Also
 prints the size of the generated model C (bytes and lines; the hand-written core excluded)
 and the fitted exponents (log-log least squares over N >= 8).
@@ -26,6 +28,7 @@ from __future__ import annotations
 import argparse
 import contextlib
 import os
+import resource
 import tempfile
 import time
 import warnings
@@ -35,6 +38,11 @@ import numpy as np
 PHASES = ("model", "residual", "function", "samples", "analyze", "codegen", "gcc", "other")
 
 
+def _cpu(who) -> float:
+    r = resource.getrusage(who)
+    return r.ru_utime + r.ru_stime
+
+
 class _Timer:
     def __init__(self):
         self.t = {k: 0.0 for k in PHASES}
@@ -42,6 +50,7 @@ class _Timer:
         self.gen_bytes = 0
         self.gen_lines = 0
         self.units = 0
+        self.gcc_cpu = 0.0
 
     def wrap(self, owner, attr, phase, on_call=None):
         orig = getattr(owner, attr)
@@ -53,11 +62,13 @@ class _Timer:
             if on_call is not None:
                 on_call(a, k)
             timer.depth += 1
-            t0 = time.perf_counter()
+            t0, c0 = time.perf_counter(), _cpu(resource.RUSAGE_CHILDREN)
             try:
                 return orig(*a, **k)
             finally:
                 timer.t[phase] += time.perf_counter() - t0
+                if phase == "gcc":
+                    timer.gcc_cpu += _cpu(resource.RUSAGE_CHILDREN) - c0
                 timer.depth -= 1
         setattr(owner, attr, wrapped)
         return orig
@@ -103,6 +114,7 @@ def measure(k: int, ioc: bool) -> dict:
     os.environ["SIOC_CACHE_DIR"] = tempfile.mkdtemp(prefix=f"sioc_bench_compile_{k}_")
     mdl = spatial_chain(k)
     with instrumented() as tm:
+        c0 = _cpu(resource.RUSAGE_SELF) + _cpu(resource.RUSAGE_CHILDREN)
         t0 = time.perf_counter()
         with warnings.catch_warnings():
             warnings.simplefilter("ignore")
@@ -115,8 +127,9 @@ def measure(k: int, ioc: bool) -> dict:
         inner = sum(tm.t[p] for p in PHASES if p not in ("model", "other")) - f_model
         tm.t["other"] = (t2 - t1) - inner
         tm.t["function"] -= f_model          # functions built by compile_model count as "model"
+        cpu = _cpu(resource.RUSAGE_SELF) + _cpu(resource.RUSAGE_CHILDREN) - c0
         row = {"N": k, "n": cm.sizes.n, "s": cm.sizes.s, "nx": cm.sizes.n + cm.sizes.s,
-               "total": t2 - t0, **tm.t, "bytes": tm.gen_bytes, "lines": tm.gen_lines,
+               "total": t2 - t0, "cpu": cpu, "gcc_cpu": tm.gcc_cpu, **tm.t, "bytes": tm.gen_bytes, "lines": tm.gen_lines,
                "units": tm.units, "jnz": lib.jnz}
     if ioc:
         from sioc.controllers.ioc import IOCOptions, SymplecticIOC
@@ -142,18 +155,18 @@ def main(argv=None):
     args = ap.parse_args(argv)
     print(f"uptime: {os.popen('uptime').read().strip()}", flush=True)
     head = "".join(f"{p:>9}" for p in PHASES)
-    print(f"{'N':>3} {'nx':>5} {'total s':>8}{head} {'ioc s':>7} {'gen kB':>8} {'lines':>8} {'units':>5}"
+    print(f"{'N':>3} {'nx':>5} {'total s':>8} {'cpu s':>7} {'gcc cpu':>7}{head} {'ioc s':>7} {'gen kB':>8} {'lines':>8} {'units':>5}"
           f" {'J nnz':>6}  load", flush=True)
     rows = []
     for k in args.n:
         r = measure(k, args.ioc)
         rows.append(r)
         ph = "".join(f"{r[p]:9.2f}" for p in PHASES)
-        print(f"{k:3d} {r['nx']:5d} {r['total']:8.2f}{ph} {r.get('ioc', float('nan')):7.2f} "
+        print(f"{k:3d} {r['nx']:5d} {r['total']:8.2f} {r['cpu']:7.2f} {r['gcc_cpu']:7.2f}{ph} {r.get('ioc', float('nan')):7.2f} "
               f"{r['bytes'] / 1024:8.0f} {r['lines']:8d} {r['units']:5d} {r['jnz']:6d}  "
               f"{os.getloadavg()[0]:.2f}", flush=True)
     ns = [r["N"] for r in rows]
-    keys = ("total", *PHASES, "bytes", "lines") + (("ioc",) if args.ioc else ())
+    keys = ("total", "cpu", "gcc_cpu", *PHASES, "bytes", "lines") + (("ioc",) if args.ioc else ())
     print("exponents (N >= 8): " + ", ".join(f"{k} {fit(ns, [r[k] for r in rows]):.2f}" for k in keys))
     print(f"uptime: {os.popen('uptime').read().strip()}", flush=True)
 

@@ -151,3 +151,28 @@ def test_small_static_pivot_falls_back(chain5):
     assert st == 0 and fb == 1
     ref = spla.splu(J).solve(F)
     assert np.abs(x - ref).max() <= 1e-8 * np.abs(ref).max()
+
+
+@pytest.mark.parametrize("name", MODELS)
+def test_incremental_pivot_analysis_equals_the_dense_reference(request, name):
+    """sparse.diagonal_markowitz (updates only the pivot's neighbours) gives the same static
+    pivot sequence and tables as the dense reference implementation, on the samples the
+    library was analysed with; and the library's tables are that sequence."""
+    import casadi as cs
+    from sioc.compiled import functions, sparse
+    cm = request.getfixturevalue(name)
+    res = cm.step_residual("midpoint")
+    outs = res(*res.sx_in())
+    Jsp = cs.sparsify(outs[1])
+    newton = cs.Function("newton", res.sx_in(), [outs[0], Jsp])
+    pat = sparse.SparsePattern.from_casadi(Jsp.sparsity())
+    z = cm.sizes
+    samples = functions._newton_matrix_samples(cm, newton, z.n, z.s, z.d, z.nf)
+    assert len(samples) == 3
+    fast = sparse.diagonal_markowitz(pat, samples)
+    ref = sparse.diagonal_markowitz_dense(pat, samples)
+    for key in ("perm", "lp", "li", "up", "ui", "ap", "ai", "asrc"):
+        assert np.array_equal(getattr(fast, key), getattr(ref, key)), key
+    assert np.array_equal(cm.library("midpoint").pivot_order, ref.perm)
+    none = sparse.diagonal_markowitz(pat, [])
+    assert np.array_equal(none.perm, sparse.diagonal_markowitz_dense(pat, []).perm)

@@ -37,8 +37,9 @@ __all__ = ["NEWTON_UNIT_JNZ", "GeneratedCode", "column_blocks", "generate_step_c
            "merge"]
 
 #: Target number of nonzeros of J per generated Newton block (one translation unit each).
-#: Measured in benchmarks/bench_compile.py.
-NEWTON_UNIT_JNZ = 4000
+#: Blocks of this size change neither the values (bit-identical F, J for the chain of 16) nor
+#: the evaluation time (21.2 vs 21.3 us, chain of 16), and gcc time per line stays flat.
+NEWTON_UNIT_JNZ = 1000
 
 _CG_OPTS = {"with_header": False, "casadi_int": "long long int"}
 

@@ -359,6 +359,88 @@ def diagonal_markowitz(pat: SparsePattern, samples, u: float = 1e-5) -> Symbolic
     """Symmetric static pivot sequence: at each step, among the diagonal entries that pass
     the threshold test |a_jj| >= u max_i |a_ij| on the equilibrated J at *every* sample
     (dense nx x nx values at a few configurations), the one of least degree (minimum
+    degree; ties to the lowest index); when none passes at all samples, the one with the
+    best worst-case ratio.  Several samples (q0 and perturbations of it) keep pivots that
+    vanish at one configuration out: a quaternion coordinate's mass entry is zero at the
+    identity orientation, a planar loop's last multipliers have a zero Schur complement.
+
+    Cost: each elimination updates only the rows and columns of the pivot's neighbours
+    (their degrees, column maxima and threshold ratios are recomputed, eliminated rows and
+    columns are zeroed in place), O(nx * number of neighbours) numpy work per step, so
+    the analysis grows with nx times the fill instead of nx^3 (chain of 32: 5.8 s -> see
+    benchmarks/bench_compile.py).  The sequence is the one of
+    :func:`diagonal_markowitz_dense` (same arithmetic on the same entries; checked in
+    tests/test_sparse_solve.py)."""
+    nx = pat.nx
+    S = np.zeros((nx, nx), dtype=bool)
+    for c in range(nx):
+        S[pat.rows[pat.colptr[c]:pat.colptr[c + 1]], c] = True
+    S |= S.T
+    Vs = []
+    for A in samples:
+        d = ruiz_scale(A)
+        Vs.append(np.where(S, A, 0.0) * d[:, None] * d[None, :])
+    K = len(Vs)
+    V = np.stack(Vs) if Vs else np.zeros((0, nx, nx))
+    alive = np.ones(nx, dtype=bool)
+    diag_s = np.diagonal(S).copy()
+    deg = S.sum(axis=1)
+    worst = np.full(nx, np.inf)
+
+    def refresh(cols):
+        """Threshold ratio (worst over samples) of the columns ``cols`` (eliminated rows
+        and columns of V are zero, so the max runs over the active submatrix)."""
+        if not K:
+            worst[cols] = np.where(diag_s[cols], np.inf, 0.0)
+            return
+        blk = np.abs(V[:, :, cols])                       # (K, nx, len(cols))
+        dv = blk[:, cols, np.arange(len(cols))].copy()    # |a_jj|
+        blk[:, cols, np.arange(len(cols))] = 0.0
+        cmax = blk.max(axis=1)
+        ratio = np.where(cmax > 0, dv / np.where(cmax > 0, cmax, 1.0), np.where(dv > 0, np.inf, 0.0))
+        worst[cols] = ratio.min(axis=0)
+
+    refresh(np.arange(nx))
+    seq = []
+    for _ in range(nx):
+        ok = alive & diag_s & (worst >= u)
+        if ok.any():
+            idx = np.flatnonzero(ok)
+            j = int(idx[np.argmin(deg[idx])])
+        else:
+            cand = np.where(alive & diag_s, worst, -1.0)
+            if cand.max() < 0:
+                k = int(alive.sum())
+                raise CompilationError("the Newton matrix has no static diagonal pivot left "
+                                       f"({k} of {nx} rows remain): structurally singular J")
+            j = int(np.argmax(cand))
+        nb = np.flatnonzero(S[:, j] & alive)
+        nb = nb[nb != j]
+        if K and len(nb):
+            piv = V[:, j, j]
+            piv = np.where(piv != 0.0, piv, 1.0)
+            V[:, nb[:, None], nb[None, :]] -= (V[:, nb, j] / piv[:, None])[:, :, None] * V[:, j, nb][:, None, :]
+        S[np.ix_(nb, nb)] = True
+        seq.append(j)
+        alive[j] = False
+        S[j, :] = False
+        S[:, j] = False
+        if K:
+            V[:, j, :] = 0.0
+            V[:, :, j] = 0.0
+        if len(nb):
+            diag_s[nb] = True
+            deg[nb] = S[nb].sum(axis=1)
+            refresh(nb)
+    return symbolic_lu(pat, np.asarray(seq, dtype=np.int64), "diagonal markowitz")
+
+
+def diagonal_markowitz_dense(pat: SparsePattern, samples, u: float = 1e-5) -> SymbolicLU:
+    """The reference implementation of :func:`diagonal_markowitz` on the dense active
+    submatrix (compacted as it shrinks, about nx^3 / 3 numpy work per sample); kept for
+    the tests.  Symmetric static pivot sequence: at each step, among the diagonal entries that pass
+    the threshold test |a_jj| >= u max_i |a_ij| on the equilibrated J at *every* sample
+    (dense nx x nx values at a few configurations), the one of least degree (minimum
     degree); when none passes at all samples, the one with the best worst-case ratio.
     Several samples (q0 and perturbations of it) keep pivots that vanish at one
     configuration out: a quaternion coordinate's mass entry is zero at the identity
