@@ -15,7 +15,7 @@ N = 2 ... 64, a planar ladder of N four-bar loops, the delta robot, UR5 and Pand
 
 Prints medians, ratios and the fitted exponents (N = 8 ... 64) and writes
 results/bench/scaling.png (time vs N, log-log).  ``--opt-levels`` instead measures the
-gcc optimisation level of the generated code (compile and run time at -O1/-O2/-O3, N=16).
+gcc optimisation level of the large generated units (compile and run time at -Og/-O1/-O2/-O3, N=16).
 
 Run: ``PYTHONPATH=src .venv/bin/python benchmarks/bench_scaling.py [--max-n 64] [--opt-levels]``.
 """
@@ -328,17 +328,21 @@ def opt_levels(k=16):
     from sioc.compiled import functions as fn
     keep = fn.GEN_OPT_LEVEL
     try:
-        for lvl in ("O1", "O2", "O3"):
+        import resource
+        for lvl in ("Og", "O1", "O2", "O3"):
             fn.GEN_OPT_LEVEL = lvl
             with warnings.catch_warnings():
                 warnings.simplefilter("ignore")
                 cm = compile_model(spatial_chain(k))
+            c0 = resource.getrusage(resource.RUSAGE_CHILDREN)
             t0 = time.perf_counter(); lib = cm.library("midpoint"); tc = time.perf_counter() - t0
+            c1 = resource.getrusage(resource.RUSAGE_CHILDREN)
+            gcc = c1.ru_utime + c1.ru_stime - c0.ru_utime - c0.ru_stime
             from sioc.compiled import consistent_initial_state
             s0 = consistent_initial_state(cm)
             ws = lib.workspace(); x = np.concatenate([s0.q, s0.lam])
             ev = min(lib.bench_phase(ws, 0, 2000, s0.q, s0.p, x, 0.0, ETA) for _ in range(5)) / 1e3
-            print(f"chain{k}: generated code at -{lvl}: compile {tc:6.1f} s, model evaluation F, J "
+            print(f"chain{k}: generated code at -{lvl}: compile {tc:6.1f} s (gcc CPU {gcc:6.1f} s), model evaluation F, J "
                   f"{ev:7.2f} us (min of 5)", flush=True)
     finally:
         fn.GEN_OPT_LEVEL = keep

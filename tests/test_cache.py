@@ -235,7 +235,8 @@ def test_damaged_shared_object_is_compiled_again(cache):
         lib = cbuild.build_library(other, "dmg2", share=("part.c",))
     assert lib.sioc_whole() == 84
     (new,) = cache.glob("obj_*.o")                      # replaced by a good object
-    assert new.read_bytes()[:4] == b"\x7fELF" and not obj.exists()
+    assert new.read_bytes()[:4] == b"\x7fELF"
+    assert hashlib.sha256(new.read_bytes()).hexdigest()[:16] == new.stem.rsplit("_", 1)[-1]
 
 
 def test_unlinkable_shared_object_is_compiled_again(cache):

@@ -7,7 +7,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from sioc.compiled import codegen, compile_model, consistent_initial_state
+from sioc.compiled import codegen, compile_model, consistent_initial_state, functions
 from sioc.controllers.ioc import IOCOptions, SymplecticIOC, with_posture_outputs
 from sioc.errors import ModelError
 from sioc.integrators import StepOptions
@@ -27,8 +27,10 @@ def _compiled(k, target, monkeypatch):
 
 @pytest.fixture(scope="module")
 def chains():
-    """chain5 generated as one Newton function and as blocks of about 150 nonzeros of J."""
+    """chain5 generated as one Newton function and as blocks of about 150 nonzeros of J,
+    every unit at the same -O level (so that the blocks are the only difference)."""
     mp = pytest.MonkeyPatch()
+    mp.setattr(functions, "GEN_SMALL_UNIT_LINES", 0)
     try:
         single = _compiled(5, 10 ** 9, mp)
         blocked = _compiled(5, 150, mp)
@@ -89,10 +91,13 @@ def test_scattered_inputs_and_outputs_equal_casadi(chains):
     q, _, _ = _point(cm, 9)
     A, W = lib.eval_inputs(ws, q)
     y, Yq = lib.eval_output(ws, q)
-    assert np.array_equal(A, np.array(cm.input_matrix(q)))
+    # gcc may contract a*b+c into FMAs (-march=native): last-bit differences from CasADi's VM
+    Ac = np.array(cm.input_matrix(q))
+    assert _rel(A, Ac) < 1e-14 and np.array_equal(A == 0, Ac == 0)     # zeros cleared, not left
     assert W.shape == (cm.sizes.n, 0)
-    assert _rel(y, np.array(cm.output(q)).ravel()) < 1e-15
-    assert _rel(Yq, np.array(cm.output_jacobian(q))) < 1e-15
+    Yc = np.array(cm.output_jacobian(q))
+    assert _rel(y, np.array(cm.output(q)).ravel()) < 1e-14
+    assert _rel(Yq, Yc) < 1e-14 and np.array_equal(Yq == 0, Yc == 0)
     lib.eval_output(ws, q + 1.0)                 # stale values are overwritten, zeros cleared
     y2, Yq2 = lib.eval_output(ws, q)
     assert np.array_equal(y2, y) and np.array_equal(Yq2, Yq)
@@ -111,7 +116,7 @@ def test_blocked_steps_equal_single_function_steps(chains):
             q, p, lam = r.q, r.p, r.lam
             out.append(np.concatenate([q, p]))
         traj.append(np.array(out))
-    assert _rel(traj[1], traj[0]) < 1e-12
+    assert np.array_equal(traj[1], traj[0])      # same expressions, same operations: bit-identical
 
 
 def test_posture_copy_shares_the_step_code(chains):
@@ -129,9 +134,9 @@ def test_posture_copy_shares_the_step_code(chains):
     Fb, Jb = b.eval_newton(wb, q, p, x, 0.0, ETA)
     assert np.array_equal(Fa, Fb) and np.array_equal(Ja, Jb)
     yb, Yb = b.eval_output(wb, q)
-    assert _rel(yb, np.array(post.output(q)).ravel()) < 1e-15
-    assert _rel(Yb, np.array(post.output_jacobian(q))) < 1e-15
-    assert np.array_equal(yb[:3], a.eval_output(wa, q)[0])
+    assert _rel(yb, np.array(post.output(q)).ravel()) < 1e-14
+    assert _rel(Yb, np.array(post.output_jacobian(q))) < 1e-14
+    assert _rel(yb[:3], a.eval_output(wa, q)[0]) < 1e-14     # the user's outputs come first
 
 
 def test_base_must_differ_only_by_appended_outputs(chains):

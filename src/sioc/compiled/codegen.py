@@ -37,9 +37,11 @@ __all__ = ["NEWTON_UNIT_JNZ", "GeneratedCode", "column_blocks", "generate_step_c
            "merge"]
 
 #: Target number of nonzeros of J per generated Newton block (one translation unit each).
-#: Blocks of this size change neither the values (bit-identical F, J for the chain of 16) nor
-#: the evaluation time (21.2 vs 21.3 us, chain of 16), and gcc time per line stays flat.
-NEWTON_UNIT_JNZ = 1000
+#: Blocks change neither the values (bit-identical F, J for the chain of 16) nor the evaluation
+#: time (21.2 vs 21.3 us, chain of 16).  Measured gcc -Og CPU time on the chain of 32: one
+#: function 7.5 s; blocks of 500 nonzeros (10 units of ~9000 lines) 8.7-9.7 s in all, 1.4 s at
+#: most per unit, so about half the wall time on 2 cores; blocks of 1000: 12.3 s.
+NEWTON_UNIT_JNZ = 500
 
 _CG_OPTS = {"with_header": False, "casadi_int": "long long int"}
 

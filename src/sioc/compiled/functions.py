@@ -607,9 +607,22 @@ class CompiledModel:
         return self._libs[key]
 
 
-#: gcc optimisation level of the generated model code (see _build_c_library; measured in
-#: benchmarks/bench_scaling.py --opt-levels).
-GEN_OPT_LEVEL = "O1"
+#: gcc optimisation level of the large generated units (see _build_c_library; measured in
+#: benchmarks/bench_compile.py and bench_scaling.py --opt-levels).  -Og evaluates F, J as fast
+#: as -O1 (chain of 8: 13.1 vs 13.3 us; -O0: 55 us) for about 35 % less gcc time (register
+#: allocation dominates gcc's time on this straight-line code).
+GEN_OPT_LEVEL = "Og"
+
+#: Generated units shorter than this (lines) are compiled at GEN_SMALL_OPT_LEVEL instead:
+#: small models (the serial arm, the delta), where gcc's time is set by the -O3 core
+#: compiled alongside and -O2 evaluates about 10 % faster than -O1 (chain of 8).
+GEN_SMALL_UNIT_LINES = 8000
+GEN_SMALL_OPT_LEVEL = "O2"
+
+
+def _unit_opt_level(text: str) -> str:
+    """gcc -O level of one generated unit (see GEN_OPT_LEVEL, GEN_SMALL_UNIT_LINES)."""
+    return GEN_SMALL_OPT_LEVEL if text.count("\n") < GEN_SMALL_UNIT_LINES else GEN_OPT_LEVEL
 
 
 def _newton_matrix_samples(cm: CompiledModel, newton, n: int, s: int, d: int, nf: int) -> list:
@@ -702,8 +715,9 @@ def _build_c_library(cm: CompiledModel, variant: str) -> ctypes.CDLL:
     * Every generated function shares common subexpressions (CasADi ``cse``).
     * The generated code is split into translation units (:mod:`sioc.compiled.codegen`):
       the Newton residual in blocks of bodies of bounded size, the outputs apart, sparse
-      A, W and dy/dq scattered into their dense arrays; the units are compiled in parallel
-      at ``GEN_OPT_LEVEL`` (the hand-written core at the library's -O3), and their objects
+      A, W and dy/dq scattered into their dense arrays; the units are compiled in parallel,
+      large ones at ``GEN_OPT_LEVEL``, small ones at ``GEN_SMALL_OPT_LEVEL`` (the
+      hand-written core at the library's -O3), and their objects
       are cached for reuse by libraries that contain the same unit (a model and its copy
       with posture outputs, which also reuses the step code generated here: see
       :func:`compile_model`).  gcc's time on one large straight-line function grows faster
@@ -735,7 +749,7 @@ def _build_c_library(cm: CompiledModel, variant: str) -> ctypes.CDLL:
                "iocqp.inc": cbuild.core_source("iocqp.c"),
                "lemke.inc": cbuild.core_source("lemke.c")}
     sources.update(code.units)
-    flags = {u: (f"-{GEN_OPT_LEVEL}",) for u in code.units}
+    flags = {u: (f"-{_unit_opt_level(t)}",) for u, t in code.units.items()}
     lib = cbuild.build_library(sources, f"sioc_{cm.model.name}_{variant}", unit_flags=flags,
                                share=tuple(code.units))
     lib.sioc_generated_bytes = sum(len(t) for t in code.units.values()) + len(text)
