@@ -38,10 +38,12 @@ __all__ = ["NEWTON_UNIT_JNZ", "GeneratedCode", "column_blocks", "generate_step_c
 
 #: Target number of nonzeros of J per generated Newton block (one translation unit each).
 #: Blocks change neither the values (bit-identical F, J for the chain of 16) nor the evaluation
-#: time (21.2 vs 21.3 us, chain of 16).  Measured gcc -Og CPU time on the chain of 32: one
-#: function 7.5 s; blocks of 500 nonzeros (10 units of ~9000 lines) 8.7-9.7 s in all, 1.4 s at
-#: most per unit, so about half the wall time on 2 cores; blocks of 1000: 12.3 s.
-NEWTON_UNIT_JNZ = 500
+#: time (21.2 vs 21.3 us, chain of 16).  gcc -Og CPU time of the Newton code, measured
+#: (/tmp one-off, load 6, noisy to +-20 %): chain of 64, one function 26.6 s (0.18 ms per line,
+#: growing with the function), blocks of 2000 nonzeros (5 units of 30000 lines) 12.6 s, of 500
+#: 22.6 s; chain of 32: 9.7 s, 6.0 s (2 units), 1500: 6.2 s (3 units).  Blocks of 6-8 bodies
+#: came out slow for a reason not found (chain of 16 in 2 blocks: 7.0 s against 2.8 s).
+NEWTON_UNIT_JNZ = 2000
 
 _CG_OPTS = {"with_header": False, "casadi_int": "long long int"}
 
