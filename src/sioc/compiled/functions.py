@@ -614,10 +614,12 @@ class CompiledModel:
 GEN_OPT_LEVEL = "Og"
 
 #: Generated units shorter than this (lines) are compiled at GEN_SMALL_OPT_LEVEL instead:
-#: small models (the serial arm, the delta), where gcc's time is set by the -O3 core
-#: compiled alongside and -O2 evaluates about 10 % faster than -O1 (chain of 8).
+#: small models (the serial arm, the delta's inputs), where gcc's time is set by the -O3 core
+#: compiled alongside.  -O1 there, as before: its results are bit-identical to -Og's and to the
+#: earlier code's; -O2 evaluates F, J about 10 % faster (chain of 8) but contracts a*b+c into
+#: FMAs, which changes the last bits (A of the arm 2e-16, the IOC's u after 100 steps 2.5e-11).
 GEN_SMALL_UNIT_LINES = 8000
-GEN_SMALL_OPT_LEVEL = "O2"
+GEN_SMALL_OPT_LEVEL = "O1"
 
 
 def _unit_opt_level(text: str) -> str:
