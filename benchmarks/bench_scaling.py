@@ -4,8 +4,10 @@ Models: a spatial N-link chain (all revolute, all actuated, public model API) fo
 N = 2 ... 64, a planar ladder of N four-bar loops, the delta robot, UR5 and Panda
 (``sioc.load_urdf`` on example-robot-data).  Per model, side by side in one run:
 
-* compile time: ``compile_model`` + the C library (fresh cache directory, so gcc runs),
-  size of the generated model code, fill (nnz of L + U) of the static-pivot sparse LU;
+* compile time: ``compile_model`` + the C library (fresh cache directory, so gcc runs), wall
+  clock and CPU time (this process and its compilers: the generated units compile in
+  parallel, so on a loaded machine the wall clock depends on the load), size of the generated
+  model code, fill (nnz of L + U) of the static-pivot sparse LU;
 * symplectic step: ``sioc_step`` through its pre-bound ctypes call (C, ~0.3 us ctypes);
 * IOC step: ``sioc_ioc_step`` the same way, replayed on the states of a closed-loop run;
 * MuJoCo: ``mj_step`` with the RK4 integrator at the same eta on ``sioc.plants`` MJCF
@@ -111,7 +113,12 @@ def measure_sioc(mdl, t_final=0.2):
     from sioc.integrators import StepOptions
     from sioc.integrators.symplectic import SymplecticStepper
     from sioc.plants import InternalPlant
-    t0 = time.perf_counter()
+    import resource
+
+    def cpu():
+        a, b = resource.getrusage(resource.RUSAGE_SELF), resource.getrusage(resource.RUSAGE_CHILDREN)
+        return a.ru_utime + a.ru_stime + b.ru_utime + b.ru_stime
+    t0, c0 = time.perf_counter(), cpu()
     with warnings.catch_warnings():
         warnings.simplefilter("ignore")
         cm = compile_model(mdl)
@@ -119,7 +126,7 @@ def measure_sioc(mdl, t_final=0.2):
     lib = cm.library("midpoint")
     t2 = time.perf_counter()
     out = {"n": cm.sizes.n, "s": cm.sizes.s, "m": cm.sizes.m, "nx": cm.sizes.n + cm.sizes.s,
-           "compile_s": t2 - t0, "casadi_s": t1 - t0, "gen_kb": lib.lib.sioc_generated_bytes / 1024,
+           "compile_s": t2 - t0, "compile_cpu_s": cpu() - c0, "casadi_s": t1 - t0, "gen_kb": lib.lib.sioc_generated_bytes / 1024,
            "jnz": lib.jnz, "lu_nnz": lib.lnz + lib.unz, "flops": lib.lib.sioc_symbolic.flops}
     s0 = consistent_initial_state(cm)
     y0 = np.asarray(cm.output(s0.q), dtype=float).ravel()
@@ -287,7 +294,8 @@ def _print_row(r):
         print(f"{r['model']:>9}: {r['error']}", flush=True)
         return
     ratio = r["ioc_us"] / r["mj_us"] if "mj_us" in r else float("nan")
-    print(f"{r['model']:>9} nx={r['nx']:4d} compile {r['compile_s']:6.1f} s  code {r['gen_kb']:7.0f} kB  "
+    print(f"{r['model']:>9} nx={r['nx']:4d} compile {r['compile_s']:6.1f} s (cpu {r['compile_cpu_s']:6.1f} s)  "
+          f"code {r['gen_kb']:7.0f} kB  "
           f"J nnz {r['jnz']:5d} LU nnz {r['lu_nnz']:6d} | step {_f(r['step_us'])} us  IOC {_f(r['ioc_us'])} us "
           f"({r['ioc_its']:.0f} it, fb {r['fallbacks']}) | eval {_f(r['eval_us'], '6.1f')} sparse "
           f"{_f(r['sparse_us'], '6.1f')} dense {_f(r['dense_us'], '8.1f')} splu {_f(r['splu_us'], '7.1f')} us | "
@@ -385,7 +393,8 @@ def parse_log(path):
     import re
     rows = []
     num = r"([0-9.]+|n/a)"
-    pat = re.compile(r"^\s*(\w+?)(\d*) nx=\s*(\d+) compile\s+([0-9.]+) s\s+code\s+([0-9.]+) kB.*?step\s+"
+    pat = re.compile(r"^\s*(\w+?)(\d*) nx=\s*(\d+) compile\s+([0-9.]+) s(?: \(cpu\s+[0-9.]+ s\))?\s+code\s+"
+                     r"([0-9.]+) kB.*?step\s+"
                      + num + r" us\s+IOC\s+" + num + r" us.*?MuJoCo RK4\s+" + num
                      + r" us\s+Pin ABA\+RK4\s+" + num)
     for line in Path(path).read_text().splitlines():
