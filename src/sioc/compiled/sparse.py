@@ -367,8 +367,8 @@ def diagonal_markowitz(pat: SparsePattern, samples, u: float = 1e-5) -> Symbolic
     Cost: each elimination updates only the rows and columns of the pivot's neighbours
     (their degrees, column maxima and threshold ratios are recomputed, eliminated rows and
     columns are zeroed in place), O(nx * number of neighbours) numpy work per step, so
-    the analysis grows with nx times the fill instead of nx^3 (chain of 32: 5.8 s -> see
-    benchmarks/bench_compile.py).  The sequence is the one of
+    the analysis grows with nx times the fill instead of nx^3 (benchmarks/bench_compile.py,
+    loaded machine: chain of 32 1.7-5.8 s -> 0.1-0.2 s, chain of 64 14.0 s -> 0.5-0.7 s).  The sequence is the one of
     :func:`diagonal_markowitz_dense` (same arithmetic on the same entries; checked in
     tests/test_sparse_solve.py)."""
     nx = pat.nx
