@@ -4,8 +4,10 @@ Models: a spatial N-link chain (all revolute, all actuated, public model API) fo
 N = 2 ... 64, a planar ladder of N four-bar loops, the delta robot, UR5 and Panda
 (``sioc.load_urdf`` on example-robot-data).  Per model, side by side in one run:
 
-* compile time: ``compile_model`` + the C library (fresh cache directory, so gcc runs),
-  size of the generated model code, fill (nnz of L + U) of the static-pivot sparse LU;
+* compile time: ``compile_model`` + the C library (fresh cache directory, so gcc runs), wall
+  clock and CPU time (this process and its compilers: the generated units compile in
+  parallel, so on a loaded machine the wall clock depends on the load), size of the generated
+  model code, fill (nnz of L + U) of the static-pivot sparse LU;
 * symplectic step: ``sioc_step`` through its pre-bound ctypes call (C, ~0.3 us ctypes);
 * IOC step: ``sioc_ioc_step`` the same way, replayed on the states of a closed-loop run,
   side by side with the reference mode of the same library (xi2 = J^-1 B by m solves, the
@@ -18,7 +20,7 @@ N = 2 ... 64, a planar ladder of N four-bar loops, the delta robot, UR5 and Pand
 
 Prints medians, ratios and the fitted exponents (N = 8 ... 64) and writes
 results/bench/scaling.png (time vs N, log-log).  ``--opt-levels`` instead measures the
-gcc optimisation level of the generated code (compile and run time at -O1/-O2/-O3, N=16).
+gcc optimisation level of the large generated units (compile and run time at -Og/-O1/-O2/-O3, N=16).
 
 Run: ``PYTHONPATH=src .venv/bin/python benchmarks/bench_scaling.py [--max-n 64] [--opt-levels]``.
 """
@@ -121,7 +123,12 @@ def measure_sioc(mdl, t_final=0.2):
     from sioc.integrators import StepOptions
     from sioc.integrators.symplectic import SymplecticStepper
     from sioc.plants import InternalPlant
-    t0 = time.perf_counter()
+    import resource
+
+    def cpu():
+        a, b = resource.getrusage(resource.RUSAGE_SELF), resource.getrusage(resource.RUSAGE_CHILDREN)
+        return a.ru_utime + a.ru_stime + b.ru_utime + b.ru_stime
+    t0, c0 = time.perf_counter(), cpu()
     with warnings.catch_warnings():
         warnings.simplefilter("ignore")
         cm = compile_model(mdl)
@@ -129,7 +136,7 @@ def measure_sioc(mdl, t_final=0.2):
     lib = cm.library("midpoint")
     t2 = time.perf_counter()
     out = {"n": cm.sizes.n, "s": cm.sizes.s, "m": cm.sizes.m, "nx": cm.sizes.n + cm.sizes.s,
-           "compile_s": t2 - t0, "casadi_s": t1 - t0, "gen_kb": lib.lib.sioc_generated_bytes / 1024,
+           "compile_s": t2 - t0, "compile_cpu_s": cpu() - c0, "casadi_s": t1 - t0, "gen_kb": lib.lib.sioc_generated_bytes / 1024,
            "jnz": lib.jnz, "lu_nnz": lib.lnz + lib.unz, "flops": lib.lib.sioc_symbolic.flops}
     s0 = consistent_initial_state(cm)
     y0 = np.asarray(cm.output(s0.q), dtype=float).ravel()
@@ -321,7 +328,8 @@ def _print_row(r):
           f"LCP solved on {r['lcp_steps']} steps, max {r['lcp_pivots_max']} pivots per step; "
           f"per iteration (us): {ph}", flush=True)
     ratio = r["ioc_us"] / r["mj_us"] if "mj_us" in r else float("nan")
-    print(f"{r['model']:>9} nx={r['nx']:4d} compile {r['compile_s']:6.1f} s  code {r['gen_kb']:7.0f} kB  "
+    print(f"{r['model']:>9} nx={r['nx']:4d} compile {r['compile_s']:6.1f} s (cpu {r['compile_cpu_s']:6.1f} s)  "
+          f"code {r['gen_kb']:7.0f} kB  "
           f"J nnz {r['jnz']:5d} LU nnz {r['lu_nnz']:6d} | step {_f(r['step_us'])} us  IOC {_f(r['ioc_us'])} us "
           f"({r['ioc_its']:.0f} it, fb {r['fallbacks']}) | eval {_f(r['eval_us'], '6.1f')} sparse "
           f"{_f(r['sparse_us'], '6.1f')} dense {_f(r['dense_us'], '8.1f')} splu {_f(r['splu_us'], '7.1f')} us | "
@@ -362,17 +370,21 @@ def opt_levels(k=16):
     from sioc.compiled import functions as fn
     keep = fn.GEN_OPT_LEVEL
     try:
-        for lvl in ("O1", "O2", "O3"):
+        import resource
+        for lvl in ("Og", "O1", "O2", "O3"):
             fn.GEN_OPT_LEVEL = lvl
             with warnings.catch_warnings():
                 warnings.simplefilter("ignore")
                 cm = compile_model(spatial_chain(k))
+            c0 = resource.getrusage(resource.RUSAGE_CHILDREN)
             t0 = time.perf_counter(); lib = cm.library("midpoint"); tc = time.perf_counter() - t0
+            c1 = resource.getrusage(resource.RUSAGE_CHILDREN)
+            gcc = c1.ru_utime + c1.ru_stime - c0.ru_utime - c0.ru_stime
             from sioc.compiled import consistent_initial_state
             s0 = consistent_initial_state(cm)
             ws = lib.workspace(); x = np.concatenate([s0.q, s0.lam])
             ev = min(lib.bench_phase(ws, 0, 2000, s0.q, s0.p, x, 0.0, ETA) for _ in range(5)) / 1e3
-            print(f"chain{k}: generated code at -{lvl}: compile {tc:6.1f} s, model evaluation F, J "
+            print(f"chain{k}: generated code at -{lvl}: compile {tc:6.1f} s (gcc CPU {gcc:6.1f} s), model evaluation F, J "
                   f"{ev:7.2f} us (min of 5)", flush=True)
     finally:
         fn.GEN_OPT_LEVEL = keep
@@ -415,7 +427,8 @@ def parse_log(path):
     import re
     rows = []
     num = r"([0-9.]+|n/a)"
-    pat = re.compile(r"^\s*(\w+?)(\d*) nx=\s*(\d+) compile\s+([0-9.]+) s\s+code\s+([0-9.]+) kB.*?step\s+"
+    pat = re.compile(r"^\s*(\w+?)(\d*) nx=\s*(\d+) compile\s+([0-9.]+) s(?: \(cpu\s+[0-9.]+ s\))?\s+code\s+"
+                     r"([0-9.]+) kB.*?step\s+"
                      + num + r" us\s+IOC\s+" + num + r" us.*?MuJoCo RK4\s+" + num
                      + r" us\s+Pin ABA\+RK4\s+" + num)
     for line in Path(path).read_text().splitlines():
