@@ -144,7 +144,7 @@ def _controller(cm, mode):
     s0 = consistent_initial_state(cm)
     y0 = np.asarray(cm.output(s0.q), dtype=float).ravel()
     ref = lambda t: y0 + 0.02 * np.array([np.sin(3 * t), 1 - np.cos(3 * t), 0.5 * np.sin(2 * t)])[:len(y0)]
-    ctrl = SymplecticIOC(cm, ref, IOCOptions(Q_hat=1e8, R_hat=1.0, u_min=-5.0, u_max=5.0))
+    ctrl = SymplecticIOC(cm, ref, IOCOptions.paper(Q_hat=1e8, R_hat=1.0, u_min=-5.0, u_max=5.0))
     ctrl.lib.set_ioc_mode(ctrl._ws, mode)
     ctrl.reset(s0)
     return ctrl, s0
