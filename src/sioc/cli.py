@@ -358,6 +358,11 @@ def _cmd_study(args):
     return run_study_command(args)
 
 
+def _cmd_study_figure(args):
+    from .studies.cli import study_figure_command
+    return study_figure_command(args)
+
+
 def build_parser() -> argparse.ArgumentParser:
     fmt = argparse.ArgumentDefaultsHelpFormatter
     p = argparse.ArgumentParser(prog="sioc", description="sioc: symplectic instantaneous optimal control of robots modelled as multibody DAEs. Every table and figure of the paper has a command.", formatter_class=fmt,
@@ -445,8 +450,19 @@ def build_parser() -> argparse.ArgumentParser:
     s.add_argument("--overwrite", action="store_true", help="delete the rows of a previous study in --out")
     s.add_argument("--retries", type=int, default=None, help="re-runs of a failed case; None: the spec's")
     s.add_argument("--no-summary", action="store_true", help="skip the summary figures and tables")
+    s.add_argument("--executor", choices=("dask", "inprocess"), default="dask",
+                   help="dask: a LocalCluster (or --scheduler); inprocess: the cases one by one in this process")
     _add_quiet(s)
     s.set_defaults(func=_cmd_study)
+    s = sub.add_parser("study-figure", formatter_class=fmt,
+                       help="issue 12's robustness map (with / without the fixes) over one or more study directories")
+    s.add_argument("dirs", nargs="+", help="study directories (e.g. results/studies/robustness_map_serial ...)")
+    s.add_argument("--out", default="results/studies/robustness_map.png", help="PNG to write")
+    s.add_argument("--x", default="mass_scale", help="parameter on the horizontal axis")
+    s.add_argument("--y", default="noise_std", help="parameter on the vertical axis")
+    s.add_argument("--metrics", default="error_rms_m,error_max_m,saturated_fraction_window",
+                   help="comma-separated row metrics, one pair of panels (without | with fixes) each")
+    s.set_defaults(func=_cmd_study_figure)
     return p
 
 

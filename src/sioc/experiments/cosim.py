@@ -11,9 +11,13 @@ of eq 58 for 15 s, Q = 1e13 I3, R = I3, |u| <= 200 N m).  Each writes
 
 Robustness cases (MuJoCo plant only, controller unchanged): plant masses +-10 %,
 measurement noise 1e-5 m (orientations 1e-5 rad, velocities 1e-4 m/s and rad/s),
-actuators saturating at 80 % of the controller's bound, joint dry friction.
-Tracking errors are reported on the *true* MuJoCo state (and, for noise, also on
-the measured one).
+actuators saturating at 80 % of the controller's bound, joint dry friction.  They are
+the study specs ``cosim_robustness_serial`` / ``cosim_robustness_delta``
+(:data:`ROBUSTNESS_SPECS`; ``studies/<name>.toml`` in a checkout, rerun with
+``sioc study studies/<name>.toml``), run through :func:`sioc.studies.run_study` in this
+process into ``<out>/robustness_study``; the tables and figures are drawn from the
+study's rows and saved Results.  Tracking errors are reported on the *true* MuJoCo
+state (and, for noise, also on the measured one).
 """
 from __future__ import annotations
 
@@ -38,8 +42,8 @@ from .uncontrolled import prepare_output_dir
 from .tables import fmt, markdown_table
 from .metrics import control_stats, tracking_stats
 
-__all__ = ["cosim_serial", "cosim_delta", "cosim_delta_controllers", "FIG7_MUJOCO_CONTROLLERS", "run_pair", "render_scene", "ROBUSTNESS_CASES",
-           "PAPER_DELTA_VIRTUAL_ERROR_M"]
+__all__ = ["cosim_serial", "cosim_delta", "cosim_delta_controllers", "FIG7_MUJOCO_CONTROLLERS", "run_pair", "render_scene",
+           "ROBUSTNESS_SPECS", "run_robustness_study", "PAPER_DELTA_VIRTUAL_ERROR_M"]
 
 class MujocoUnavailableError(SiocError, RuntimeError):
     """The co-simulation needs the optional package ``mujoco``, which cannot be imported."""
@@ -55,10 +59,74 @@ def _require_mujoco() -> None:
 #: The paper's statement on its V-rep virtual experiment of the delta robot (sec. V.B)
 PAPER_DELTA_VIRTUAL_ERROR_M = 1e-3
 
-#: name -> MujocoPlant keyword arguments (friction is filled in per robot)
-ROBUSTNESS_CASES = {"masses +10%": {"mass_scale": 1.1}, "masses -10%": {"mass_scale": 0.9},
-                    "noise 1e-5 m": {"noise_std": 1e-5}, "actuator 80%": {"actuator_scale": 0.8},
-                    "friction": {"friction": None}}
+#: robot -> the shipped study spec of its co-simulation robustness cases (:func:`sioc.studies.shipped_spec`)
+ROBUSTNESS_SPECS = {"serial_arm": "cosim_robustness_serial", "delta": "cosim_robustness_delta"}
+
+
+def _case_name(params) -> str:
+    """Label of a robustness case from its deviations from the nominal CaseParams
+    ("masses +10%", "noise 1e-5 m", "actuator 80%", "friction", or "name=value, ...")."""
+    from ..studies import CaseParams
+    nominal = CaseParams()
+    parts = []
+    for k in ("mass_scale", "inertia_scale", "noise_std", "actuator_limit", "actuator_gain", "friction",
+              "damping", "delay_steps"):
+        v = getattr(params, k)
+        if v == getattr(nominal, k):
+            continue
+        parts.append({"mass_scale": lambda: f"masses {100 * (v - 1):+.0f}%", "noise_std": lambda: f"noise {v:g} m".replace("e-0", "e-"),
+                      "actuator_limit": lambda: f"actuator {100 * v:.0f}%", "friction": lambda: "friction"}
+                     .get(k, lambda: f"{k}={v:g}")())
+    return ", ".join(parts) or "nominal"
+
+
+def run_robustness_study(robot: str, out, *, t_final: float | None = None, window_s: float | None = None,
+                         progress: bool = False):
+    """Run the shipped robustness spec of ``robot`` (:data:`ROBUSTNESS_SPECS`) in this process
+    into ``out`` (a study directory, rewritten).  ``t_final`` / ``window_s`` (s) replace the
+    spec's run length and error window start (the quick mode).  Returns (spec, {case name: (CaseParams, row dict, Result)},
+    StudyReport); each Result has ``y_true``, ``error_true``, ``u_applied`` and a NaN
+    ``advance_s`` (plant timings are not recorded by a study case)."""
+    from ..results import Result
+    from ..studies import StudyStore, load_spec, run_study
+    from ..studies.spec import shipped_spec
+    spec = load_spec(shipped_spec(ROBUSTNESS_SPECS[robot]))
+    base = {k: float(v) for k, v in (("t_final", t_final), ("window_s", window_s)) if v is not None}
+    if base:
+        spec = spec.with_base(**base)
+    rep = run_study(spec, out, executor="inprocess", overwrite=True, progress=progress)
+    store = StudyStore(out)
+    rows = {r["key"]: r for r in store.rows()}
+    cases = {}
+    for c in spec.cases():
+        res = Result.load(store.results_dir / c.key())
+        res = res.with_arrays(advance_s=np.full(len(res.t), np.nan))
+        cases[_case_name(c)] = (c, rows[c.key()], res)
+    return spec, cases, rep
+
+
+def _deviations(params) -> dict:
+    """The parameters of a case that differ from the nominal CaseParams."""
+    from ..studies import CaseParams
+    nominal = CaseParams()
+    return {k: getattr(params, k) for k in ("mass_scale", "inertia_scale", "noise_std", "actuator_limit",
+                                            "actuator_gain", "friction", "damping", "delay_steps")
+            if getattr(params, k) != getattr(nominal, k)}
+
+
+def _study_info(spec, rep, sdir) -> dict:
+    """Where the robustness cases came from, and the command that reruns them."""
+    return {"spec": str(spec.source), "study_dir": str(sdir), "cases": rep.total, "wall_s": rep.wall_s,
+            "by_status": rep.by_status,
+            "command": f"sioc study studies/{Path(spec.source).name} --out results/studies/{spec.name}"}
+
+
+def _check_study_mujoco(integrator, substeps):
+    """The robustness specs run MujocoPlant's defaults (RK4, 10 substeps per period)."""
+    if (integrator, substeps) != ("RK4", 10):
+        from ..errors import OptionsError
+        raise OptionsError(f"the robustness study cases run MuJoCo RK4 with 10 substeps (the spec); got "
+                           f"integrator={integrator!r}, substeps={substeps!r}: pass robustness=False")
 
 
 def _tag(name: str) -> str:
@@ -110,14 +178,19 @@ def run_pair(cm, reference, opts, t_final, *, disturbance=None, progress=False, 
     return ri, rm, plant
 
 
-def _stats(res, t0, t1, names, bound):
+def _stats(res, t0, t1, names, bound, plant_bound=None):
+    """Statistics of one co-simulation run over [t0, t1] (s); ``plant_bound`` (N m) where the
+    plant's actuators saturate (default: from the run's ``plant_options`` metadata)."""
     ts = tracking_stats(res, t0, t1)
     true = tracking_stats(res.with_arrays(error=res.error_true), t0, t1)
     u = res.u[1:]
     adv = res.advance_s[np.isfinite(res.advance_s)]
     ua = res.u_applied[1:]
     po = res.metadata.get("plant_options")
-    plant_bound = (np.asarray(po["u_bound"], float) * po["actuator_scale"]) if po else np.full(u.shape[1:], np.inf)
+    if plant_bound is not None:
+        plant_bound = np.broadcast_to(np.asarray(plant_bound, float), u.shape[1:])
+    else:
+        plant_bound = (np.asarray(po["u_bound"], float) * po["actuator_scale"]) if po else np.full(u.shape[1:], np.inf)
     sat = (np.abs(ua) >= plant_bound * (1 - 1e-12)) if ua.size else np.zeros((0, 1), bool)
     w = (res.t >= t0 - 1e-9) & (res.t <= t1 + 1e-9)
     wsat = sat[w[1:]] if ua.size else sat
@@ -396,7 +469,7 @@ def _fig_delta(out, pairs, bound):
 
 # ---------------------------------------------------------------------------------- experiments
 def cosim_serial(out, *, quick: bool = False, progress: bool = True, integrator: str = "RK4",
-                 substeps: int = 10, friction: float = 0.5, robustness: bool = True) -> dict:
+                 substeps: int = 10, robustness: bool = True) -> dict:
     """Serial arm against MuJoCo: Tables I-II and Figs 2-3 beside the internal plant, robustness.
 
     Parameters
@@ -406,10 +479,10 @@ def cosim_serial(out, *, quick: bool = False, progress: bool = True, integrator:
     quick : bool
         4.5 s runs, statistics over 4-4.5 s (for tests); else 20 s, 4-20 s.
     integrator, substeps : MuJoCo integrator and steps per 2 ms sampling period.
-    friction : float
-        Dry friction (N m) of the plant's joints in the friction case.
     robustness : bool
-        Run the robustness cases.
+        Run the robustness cases: the study spec ``cosim_robustness_serial`` (masses +-10 %,
+        noise 1e-5 m, actuators at 80 %, 0.5 N m dry friction at both joints) in this process,
+        into ``<out>/robustness_study`` (needs the default MuJoCo integrator and substeps).
     """
     from .serial import paper_disturbance
     _require_mujoco()
@@ -435,11 +508,12 @@ def cosim_serial(out, *, quick: bool = False, progress: bool = True, integrator:
     other = "implicitfast" if integrator == "RK4" else "RK4"
     rm_other, _ = run_mujoco(cm, Circle(), opts, T, disturbance=dist, progress=progress,
                                    desc=f"circle MuJoCo {other}", integrator=other, substeps=substeps)
-    robust = {}
-    for case, pk in (ROBUSTNESS_CASES.items() if robustness else ()):
-        pk = {k: (friction if v is None else v) for k, v in pk.items()}
-        robust[case], _ = run_mujoco(cm, Circle(), opts, T, disturbance=dist, progress=progress,
-                                     desc=f"circle MuJoCo {case}", **kw, **pk)
+    robust, rcases = {}, {}
+    if robustness:
+        _check_study_mujoco(integrator, substeps)
+        rspec, rcases, rrep = run_robustness_study("serial_arm", out / "robustness_study",
+                                                   t_final=T if quick else None, progress=progress)
+        robust = {name: res for name, (_, _, res) in rcases.items()}
     summary = {"robot": "serial_arm", "quick": quick, "window_s": [t0, t1], "t_final_s": T,
                "mujoco": {"integrator": integrator, "substeps": substeps, "timestep_s": 0.002 / substeps},
                "controller": {"Q_hat": 1e12, "R_hat": 1.0, "bound_Nm": bound, "eta_s": 0.002,
@@ -478,22 +552,27 @@ def cosim_serial(out, *, quick: bool = False, progress: bool = True, integrator:
     base = runs["circle"][1]
     rows3 = []
     for case, r in [("nominal", base)] + list(robust.items()):
-        s = _stats(r, t0, t1, names, bound)
+        pb = None if case == "nominal" else bound * min(1.0, rcases[case][0].actuator_limit)
+        s = _stats(r, t0, t1, names, bound, plant_bound=pb)
         if case != "nominal":
             summary["robustness"][case] = s
         rows3.append([case, fmt(s["tracking_true"]["norm"]["rms_m"]), fmt(s["tracking_true"]["norm"]["max_abs_m"]),
                       f"{s['max_abs_u']:.2f}", f"{s['max_abs_u_applied']:.2f}", s["bound_violations"],
                       f"{s['fraction_of_steps_plant_saturated']:.3f}", f"{s['first_unsaturated_time_s']:.3f}",
                       s["status"]])
-    summary["robustness_cases"] = {c: {k: (friction if v is None else v) for k, v in pk.items()}
-                                   for c, pk in ROBUSTNESS_CASES.items()}
+    summary["robustness_cases"] = {c: _deviations(p) for c, (p, _, _) in rcases.items()}
+    if rcases:
+        summary["robustness_study"] = _study_info(rspec, rrep, out / "robustness_study")
+    friction = max([p.friction for p, _, _ in rcases.values()] + [0.0])
     h3 = ["case (MuJoCo plant)", "norm E RMS [m]", "norm E max [m]", "max abs u [N m]", "max abs u applied [N m]", "bound violations",
           "fraction of steps the plant saturates", "saturation-free after [s]", "status"]
     atomic_write_text(out / "table_robustness_serial.md",
                       "# Serial arm, circle: robustness in co-simulation\n\n" + markdown_table(rows3, h3)
                       + f"\nWindow {t0:g}-{t1:g} s, true errors. Friction case: {friction:g} N m dry friction "
                       "(MuJoCo frictionloss) at both joints. Noise case: 1e-5 m on positions, 1e-5 rad on "
-                      "orientations, 1e-4 m/s and rad/s on velocities.\n")
+                      "orientations, 1e-4 m/s and rad/s on velocities. The cases are the study "
+                      "`studies/cosim_robustness_serial.toml` (rerun: `sioc study "
+                      "studies/cosim_robustness_serial.toml`).\n")
     summary["tables"] = {"I": str(out / "table1_tracking_errors_cosim.md"),
                          "II": str(out / "table2_control_inputs_cosim.md"),
                          "robustness": str(out / "table_robustness_serial.md")}
@@ -516,8 +595,7 @@ def cosim_serial(out, *, quick: bool = False, progress: bool = True, integrator:
 
 
 def cosim_delta(out, *, quick: bool = False, variants=("translational", "paper"), progress: bool = True,
-                integrator: str = "RK4", substeps: int = 10, friction: float = 0.2,
-                robustness: bool = True) -> dict:
+                integrator: str = "RK4", substeps: int = 10, robustness: bool = True) -> dict:
     """Delta robot against MuJoCo (the paper's virtual experiment, sec. V.B): helix of eq (58).
 
     Parameters
@@ -527,10 +605,11 @@ def cosim_delta(out, *, quick: bool = False, variants=("translational", "paper")
         1.5 s runs, statistics over 1-1.5 s; else 15 s, 1-15 s.
     variants : sequence of {"translational", "paper"}
         Delta joint variants (see :func:`sioc.robots.delta_robot`).
-    friction : float
-        Dry friction (N m) of every joint dof of the plant in the friction case.
     robustness : bool
-        Run the robustness cases (on the first variant).
+        Run the robustness cases: the study spec ``cosim_robustness_delta`` (translational
+        variant; masses +-10 %, noise 1e-5 m, actuators at 80 %, 0.2 N m dry friction on every
+        joint dof) in this process, into ``<out>/robustness_study`` (needs the default MuJoCo
+        integrator and substeps, and "translational" among ``variants``).
     """
     _require_mujoco()
     out = prepare_output_dir(out)
@@ -584,15 +663,18 @@ def cosim_delta(out, *, quick: bool = False, variants=("translational", "paper")
     figs = summary["figures"]
     figs["fig7a"], figs["fig7b"], figs["errors"], figs["fig6"] = _fig_delta(out, pairs, bound)
     if robustness and variants:
-        v0 = variants[0]
-        cm = plants[v0].model
+        _check_study_mujoco(integrator, substeps)
+        v0 = "translational"
+        if v0 not in pairs:
+            from ..errors import OptionsError
+            raise OptionsError(f"the robustness study runs the translational delta; variants = {variants!r}")
+        rspec, rcases, rrep = run_robustness_study("delta", out / "robustness_study",
+                                                   t_final=T if quick else None, progress=progress)
         robust = {}
         rows3 = []
-        for case, pk in ROBUSTNESS_CASES.items():
-            pk = {k: (friction if v is None else v) for k, v in pk.items()}
-            r, _ = run_mujoco(cm, Helix(), opts, T, progress=progress, desc=f"delta {v0} MuJoCo {case}", **kw, **pk)
+        for case, (cp, _, r) in rcases.items():
             robust[case] = r
-            s = _stats(r, t0, t1, names, bound)
+            s = _stats(r, t0, t1, names, bound, plant_bound=bound * min(1.0, cp.actuator_limit))
             s["meets_targets"] = bool(s["status"] == "completed" and s["max_true_error_after_1s_m"] <= 1e-4
                                       and s["bounds_held"])
             summary["robustness"][case] = s
@@ -603,8 +685,9 @@ def cosim_delta(out, *, quick: bool = False, variants=("translational", "paper")
                           s["status"]])
             r.save(out / "runs" / f"robustness_{_tag(case)}")
         summary["robustness_variant"] = v0
-        summary["robustness_cases"] = {c: {k: (friction if v is None else v) for k, v in pk.items()}
-                                       for c, pk in ROBUSTNESS_CASES.items()}
+        summary["robustness_cases"] = {c: _deviations(p) for c, (p, _, _) in rcases.items()}
+        summary["robustness_study"] = _study_info(rspec, rrep, out / "robustness_study")
+        friction = max([p.friction for p, _, _ in rcases.values()] + [0.0])
         h3 = ["case (MuJoCo plant)", "true norm E RMS [m]", "true max norm E after 1 s [m]", "measured norm E RMS [m]",
               "max abs u [N m]", "max abs u applied [N m]", "bound violations", "fraction of steps the plant saturates",
               "saturation-free after [s]", "status"]
@@ -613,7 +696,9 @@ def cosim_delta(out, *, quick: bool = False, variants=("translational", "paper")
                           + f"\nWindow {t0:g}-{t1:g} s. Friction case: {friction:g} N m dry friction (MuJoCo "
                             "frictionloss) on every joint dof. Noise case: 1e-5 m on positions, 1e-5 rad on "
                             "orientations, 1e-4 m/s and rad/s on velocities. Actuator case: the plant saturates at "
-                            "160 N m, the controller assumes 200 N m.\n")
+                            "160 N m, the controller assumes 200 N m. The cases are the study "
+                            "`studies/cosim_robustness_delta.toml` (rerun: `sioc study "
+                            "studies/cosim_robustness_delta.toml`).\n")
         summary["tables"]["robustness"] = str(out / "table_robustness_delta.md")
         figs["robustness"] = _fig_robustness(out, pairs[v0][1], robust,
                                              f"Delta robot ({v0}): robustness cases (MuJoCo plant)",

@@ -23,7 +23,7 @@ from .metrics import (chatter_index, control_stats, iteration_histogram, paper_e
                       tracking_stats)
 
 __all__ = ["reproduce_serial", "paper_disturbance", "circle_inverse_dynamics", "PAPER_TABLE_I",
-           "PAPER_TABLE_II", "run_ioc"]
+           "PAPER_TABLE_II", "run_ioc", "run_weight_sweep_study"]
 
 #: Paper Table I (tracking errors, 1e-3 m) and Table II (inputs, N m), IOC column
 PAPER_TABLE_I = {"IOC": {"X": {"rms": 0.005e-3, "max_abs": 0.011e-3}, "Y": {"rms": 0.010e-3, "max_abs": 0.016e-3}},
@@ -274,29 +274,29 @@ def reproduce_serial(out, *, quick: bool = False, progress: bool = True) -> dict
                                    "bound_violations": int(tight.bound_violations.sum()),
                                    "tracking": tracking_stats(tight, t0, t1), "status": tight.status}
 
-    # Q/R sweep: trade-off between tracking error and input smoothness
-    ratios = [1e8, 1e10, 1e12, 1e14] if quick else [1e8, 1e9, 1e10, 1e11, 1e12, 1e13, 1e14, 1e15, 1e16]
-    sweep = []
-    for ratio in ratios:
-        r = run_ioc(cm, circle, t_final=T, Q_hat=ratio, R_hat=1.0, progress=False)
+    # Q/R sweep (trade-off between tracking error and input smoothness) and the velocity-weight
+    # sweep: the study spec serial_weight_sweep, run in this process into <out>/weight_sweep_study
+    wspec, sweep_runs, wrep = run_weight_sweep_study(out / "weight_sweep_study", t_final=T if quick else None,
+                                                     progress=progress)
+    sweep, vsweep = [], []
+    main_grid = dict(wspec.grid)       # [grid]: the Q_hat / R_hat sweep; [[grids]]: Qv_hat at Q_hat = 4e12
+    for c, r in sweep_runs:
         ts = tracking_stats(r, t0, t1)
-        sweep.append({"Q_over_R": ratio, "rms_x_m": ts["X"]["rms_m"], "rms_y_m": ts["Y"]["rms_m"],
-                      "max_abs_x_m": ts["X"]["max_abs_m"], "max_abs_y_m": ts["Y"]["max_abs_m"],
-                      "chatter_after_1s_Nm": chatter_index(r, 1.0), "chatter_first_1s_Nm": chatter_index(r, 0.0, 1.0),
-                      "chatter_after_3s_Nm": chatter_index(r, 3.0),
-                      "last_saturated_step_s": _last_saturated(r, bound=50.0),
-                      "bound_violations": int(r.bound_violations.sum()), "status": r.status,
-                      "newton_iterations_median": float(np.median(r.iterations[1:]))})
+        entry = {"rms_x_m": ts["X"]["rms_m"], "rms_y_m": ts["Y"]["rms_m"],
+                 "last_saturated_step_s": _last_saturated(r, c.bound),
+                 "chatter_after_1s_Nm": chatter_index(r, 1.0), "chatter_after_3s_Nm": chatter_index(r, 3.0),
+                 "bound_violations": int(r.bound_violations.sum()), "status": r.status}
+        if c.Q_hat in main_grid["Q_hat"] and c.Qv_hat in main_grid["Qv_hat"]:
+            sweep.append({"Q_over_R": c.Q_hat / c.R_hat, **entry, "max_abs_x_m": ts["X"]["max_abs_m"],
+                          "max_abs_y_m": ts["Y"]["max_abs_m"], "chatter_first_1s_Nm": chatter_index(r, 0.0, 1.0),
+                          "newton_iterations_median": float(np.median(r.iterations[1:]))})
+        else:
+            vsweep.append({"Q_hat": c.Q_hat, "Qv_hat": c.Qv_hat, **entry})
     summary["weight_sweep"] = sweep
-    vsweep = []
-    for Qv in ([0.0, 3e7] if quick else [0.0, 1e7, 3e7, 5e7, 1e8]):
-        r = run_ioc(cm, circle, t_final=T, Q_hat=4e12, R_hat=1.0, Qv_hat=Qv, progress=False)
-        ts = tracking_stats(r, t0, t1)
-        vsweep.append({"Q_hat": 4e12, "Qv_hat": Qv, "rms_x_m": ts["X"]["rms_m"], "rms_y_m": ts["Y"]["rms_m"],
-                       "last_saturated_step_s": _last_saturated(r, 50.0),
-                       "chatter_after_1s_Nm": chatter_index(r, 1.0), "chatter_after_3s_Nm": chatter_index(r, 3.0),
-                       "bound_violations": int(r.bound_violations.sum()), "status": r.status})
     summary["velocity_weight_sweep"] = vsweep
+    summary["weight_sweep_study"] = {"spec": str(wspec.source), "study_dir": str(out / "weight_sweep_study"),
+                                     "cases": wrep.total, "wall_s": wrep.wall_s, "by_status": wrep.by_status,
+                                     "command": "sioc study studies/serial_weight_sweep.toml"}
     ok = [s for s in sweep if s["rms_x_m"] <= 5e-6 and s["rms_y_m"] <= 1e-5 and s["status"] == "completed"]
     summary["paper_table_I_accuracy_reached_at_Q_over_R"] = ok[0]["Q_over_R"] if ok else None
 
@@ -319,6 +319,22 @@ def reproduce_serial(out, *, quick: bool = False, progress: bool = True) -> dict
         figs["animation"] = f"not written: {exc}"
     atomic_write_text(out / "summary.json", json.dumps(summary, indent=2, default=str) + "\n")
     return summary
+
+
+def run_weight_sweep_study(out, *, t_final: float | None = None, progress: bool = False):
+    """Run the shipped study spec ``serial_weight_sweep`` (the Q_hat / R_hat sweep and the
+    Qv_hat sweep at Q_hat = 4e12, paper's method, internal plant) in this process into ``out``
+    (a study directory, rewritten); ``t_final`` (s) replaces the spec's 20 s (quick mode).
+    Returns (spec, [(CaseParams, Result), ...] in the spec's case order, StudyReport)."""
+    from ..results import Result
+    from ..studies import StudyStore, load_spec, run_study
+    from ..studies.spec import shipped_spec
+    spec = load_spec(shipped_spec("serial_weight_sweep"))
+    if t_final is not None:
+        spec = spec.with_base(t_final=float(t_final))
+    rep = run_study(spec, out, executor="inprocess", overwrite=True, progress=progress)
+    store = StudyStore(out)
+    return spec, [(c, Result.load(store.results_dir / c.key())) for c in spec.cases()], rep
 
 
 def _last_saturated(res, bound: float) -> float:

@@ -9,10 +9,15 @@ from ..errors import ModelError
 from .chain import spatial_chain
 from .delta import DELTA_GEOMETRY, DELTA_TABLE_III, delta_robot
 from .serial_arm import SERIAL_ARM_Q0, serial_arm
+from .spatial3 import spatial_arm3
 
 ROBOTS: dict[str, Callable] = {"serial_arm": serial_arm, "delta": delta_robot}
+#: test robots beyond the paper's, by name (not in :data:`ROBOTS`, the CLI's and the contract
+#: test's registry): the studies accept them as ``robot``
+TEST_ROBOTS: dict[str, Callable] = {"spatial3": spatial_arm3}
 
-__all__ = ["serial_arm", "SERIAL_ARM_Q0", "delta_robot", "DELTA_TABLE_III", "DELTA_GEOMETRY", "ROBOTS", "get_robot", "spatial_chain"]
+__all__ = ["serial_arm", "SERIAL_ARM_Q0", "delta_robot", "DELTA_TABLE_III", "DELTA_GEOMETRY", "ROBOTS", "get_robot", "spatial_chain",
+           "spatial_arm3", "TEST_ROBOTS"]
 
 
 def get_robot(name, **options):

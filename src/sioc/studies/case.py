@@ -25,11 +25,12 @@ import numpy as np
 from ..errors import SiocError
 from .spec import CaseParams
 
-__all__ = ["run_case", "compiled_model", "PerturbedPlant", "ROW_METRICS"]
+__all__ = ["run_case", "compiled_model", "PerturbedPlant", "ROW_METRICS", "spatial3_reference"]
 
 #: metric columns of a row (besides the parameters and ``key``)
 ROW_METRICS = ("status", "message", "failure_type", "failure_step", "failure_time_s", "failure_residual",
-               "steps", "error_rms_m", "error_max_m", "saturated_fraction", "newton_iterations_mean",
+               "steps", "error_rms_m", "error_max_m", "saturated_fraction", "saturated_fraction_window",
+               "newton_iterations_mean",
                "newton_iterations_max", "cpu_median_us", "cpu_p99_us", "wall_s", "worker_pid",
                "worker_rss_mb", "worker_peak_rss_mb", "finished_unix_s")
 
@@ -47,8 +48,8 @@ def compiled_model(robot: str, mass_scale: float = 1.0, inertia_scale: float = 1
 def _compiled(robot: str, mass_scale: float, inertia_scale: float, damping: float, variant: str):
     from ..compiled import compile_model
     from ..model.forces import JointDamping
-    from ..robots import get_robot
-    model = get_robot(robot, **({"variant": variant} if variant else {}))
+    from ..robots import TEST_ROBOTS, get_robot
+    model = get_robot(TEST_ROBOTS.get(robot, robot), **({"variant": variant} if variant else {}))
     if (mass_scale, inertia_scale, damping) != (1.0, 1.0, 0.0):
         model = copy.copy(model)
         bodies = [dataclasses.replace(b, mass=b.mass * mass_scale,
@@ -84,7 +85,9 @@ class PerturbedPlant:
     hide_momentum : bool
         Pass p = None to the controller (a plant with another model has another momentum).
 
-    The true states are kept in ``true_q`` (list of (n,) arrays, one per sample).
+    The true states are kept in ``true_q`` (list of (n,) arrays, one per sample): the inner
+    plant's own ``true_q`` record when it has one (MujocoPlant adds its measurement noise
+    itself), else the state it returns.
     """
 
     def __init__(self, plant, *, gain=1.0, limit=math.inf, delay_steps=0, noise_std=0.0, seed=0,
@@ -108,7 +111,8 @@ class PerturbedPlant:
 
     def _measure(self, st):
         from ..interfaces import PlantState
-        self.true_q.append(np.array(st.q))
+        inner_true = getattr(self.plant, "true_q", None)      # a plant that adds its own noise (MujocoPlant)
+        self.true_q.append(np.array(inner_true[-1] if inner_true else st.q))
         q, qd = st.q, st.qdot
         if self.noise_std > 0:
             q = q + self.noise_std * self.rng.standard_normal(q.shape)
@@ -138,10 +142,24 @@ def _paper_disturbance(robot):
     return None
 
 
+def spatial3_reference():
+    """The ``"default"`` reference of ``robot = "spatial3"``: a tilted circle of the tip,
+    y~(t) = (0.6 + 0.1 cos t, 0.1 sin t, 0.5 + 0.05 sin t) m (period 2 pi s; as in
+    benchmarks/robustness_targets.py)."""
+    from ..controllers.references import CallableReference
+    c = np.array([0.6, 0.0, 0.5])
+
+    def f(t):
+        return c + np.array([0.1 * np.cos(t), 0.1 * np.sin(t), 0.05 * np.sin(t)])
+    return CallableReference(f, 3, "tilted circle")
+
+
 def _reference(p: CaseParams):
     from ..controllers.references import Circle, Helix, RandomPath
     name = p.reference
     if name == "default":
+        if p.robot == "spatial3":
+            return spatial3_reference()
         name = "circle" if p.robot == "serial_arm" else "helix"
     return {"circle": Circle, "helix": Helix}[name]() if name != "random" else RandomPath(seed=p.seed)
 
@@ -159,21 +177,36 @@ def _controller(p: CaseParams, cm, ref, dist):
     if "disturbance_known" in names:
         opts["disturbance_known"] = p.disturbance_known
     opts = {k: v for k, v in opts.items() if k in names}
+    if p.controller == "ioc":     # the preset named by ioc_method, never the bare IOCOptions default
+        from ..controllers.ioc import IOCOptions, SymplecticIOC
+        preset = {"paper": IOCOptions.paper, "robust": IOCOptions.robust}[p.ioc_method]
+        return SymplecticIOC(cm, ref, preset(**opts), disturbance=dist)
     return make_controller(p.controller, cm, ref, disturbance=dist, **opts)
 
 
-def _plant(p: CaseParams, cm_nominal, dist):
+def _initial_state(p: CaseParams, cm_nominal, cm, ref):
+    """The plant's initial state for ``p.start`` (None: the plant's default, the model's poses)."""
+    if p.start == "model":
+        return None
+    from ..analysis.closed_loop import path_state
+    from ..compiled import consistent_initial_state
+    q, qd = path_state(cm_nominal, ref, 0.0)
+    return consistent_initial_state(cm, q, np.zeros_like(qd), 0.0)
+
+
+def _plant(p: CaseParams, cm_nominal, dist, ref=None):
     from ..integrators import StepOptions
     cm = compiled_model(p.robot, p.mass_scale, p.inertia_scale, p.damping if p.plant == "internal" else 0.0,
                         p.robot_variant)
+    init = _initial_state(p, cm_nominal, cm, ref)
     if p.plant == "internal":
         from ..plants import InternalPlant
-        inner = InternalPlant(cm, StepOptions(eta=p.eta, eps=1e-10), disturbance=dist)
+        inner = InternalPlant(cm, StepOptions(eta=p.eta, eps=1e-10), disturbance=dist, initial_state=init)
         noise = p.noise_std
     else:
         from ..plants.mujoco_plant import MujocoPlant
         inner = MujocoPlant(cm, eta=p.eta, disturbance=dist, friction=p.friction, damping=p.damping,
-                            noise_std=p.noise_std, seed=p.seed)
+                            noise_std=p.noise_std, seed=p.seed, initial_state=init)
         noise = 0.0
     perturbed = cm is not cm_nominal
     return PerturbedPlant(inner, gain=p.actuator_gain, limit=p.actuator_limit * p.bound,
@@ -194,8 +227,8 @@ def _worker_memory():
 def _empty_row(p: CaseParams, status: str, message: str, failure_type: str = "") -> dict:
     row = {"key": p.key(), **p.as_dict(), "status": status, "message": message, "failure_type": failure_type,
            "failure_step": -1, "failure_time_s": float("nan"), "failure_residual": float("nan"), "steps": 0}
-    for nm in ("error_rms_m", "error_max_m", "saturated_fraction", "newton_iterations_mean", "cpu_median_us",
-               "cpu_p99_us"):
+    for nm in ("error_rms_m", "error_max_m", "saturated_fraction", "saturated_fraction_window",
+               "newton_iterations_mean", "cpu_median_us", "cpu_p99_us"):
         row[nm] = float("nan")
     row["newton_iterations_max"] = -1
     return row
@@ -213,11 +246,15 @@ def run_case(params, *, result_path=None) -> dict:
 
     Row metrics: ``error_rms_m`` / ``error_max_m`` (m) of the Euclidean output error
     |y - y~| of the *true* plant state over t >= window_s; ``saturated_fraction`` the share of
-    steps in which some controller input sits at its bound (|u| >= bound (1 - 1e-9));
+    steps in which some controller input sits at its bound (|u| >= bound (1 - 1e-9)),
+    ``saturated_fraction_window`` the same over the steps ending at t >= window_s;
     ``newton_iterations_mean`` / ``_max`` of the controller; ``cpu_median_us`` /
     ``cpu_p99_us`` the controller's time per step (us); ``wall_s`` the whole case (s,
     including the build); ``worker_rss_mb`` / ``worker_peak_rss_mb`` the worker process's
     resident memory after the case (MiB); ``finished_unix_s`` the time the case ended (Unix s).
+    The saved Result has the extra arrays ``y_true`` / ``error_true`` (outputs and errors of
+    the true plant state, m) and ``u_applied`` (the input the plant applied after the delay,
+    gain and actuator limit; NaN at t0).
     """
     from ..controllers.registry import PeerUnavailableError
     from ..experiments.closed_loop import run_closed_loop
@@ -231,7 +268,7 @@ def run_case(params, *, result_path=None) -> dict:
             dist = None
         ref = _reference(p)
         ctrl = _controller(p, cm, ref, dist)
-        plant = _plant(p, cm, dist)
+        plant = _plant(p, cm, dist, ref)
         res = run_closed_loop(ctrl, plant, p.t_final, disturbance=dist, raise_on_failure=False)
     except PeerUnavailableError as exc:
         row = _empty_row(p, "skipped", str(exc), type(exc).__name__)
@@ -258,6 +295,8 @@ def run_case(params, *, result_path=None) -> dict:
             tol = 1e-9 * np.maximum(np.abs(lo), np.abs(hi))
             sat = np.any((u >= hi - tol) | (u <= lo + tol), axis=1)
             row["saturated_fraction"] = float(np.mean(sat))
+            ws = res.t[1:len(u) + 1] >= p.window_s - 1e-12
+            row["saturated_fraction_window"] = float(np.mean(sat[ws])) if np.any(ws) else float("nan")
             its = res.iterations[1:]
             row["newton_iterations_mean"] = float(np.mean(its))
             row["newton_iterations_max"] = int(np.max(its))
@@ -266,7 +305,10 @@ def run_case(params, *, result_path=None) -> dict:
                 row["cpu_median_us"] = float(np.median(cpu) * 1e6)
                 row["cpu_p99_us"] = float(np.percentile(cpu, 99) * 1e6)
         if result_path is not None:
-            res.with_arrays(y_true=y_true, error_true=y_true - res.y_ref[:len(qt)]).save(result_path)
+            ua = np.full((len(res.t), res.u.shape[1]), np.nan)
+            ap = np.asarray(plant.applied, float).reshape(-1, res.u.shape[1])[:len(res.t) - 1]
+            ua[1:1 + len(ap)] = ap
+            res.with_arrays(y_true=y_true, error_true=y_true - res.y_ref[:len(qt)], u_applied=ua).save(result_path)
     rss, peak = _worker_memory()
     row.update(wall_s=time.perf_counter() - w0, worker_pid=os.getpid(), worker_rss_mb=rss,
                worker_peak_rss_mb=peak, finished_unix_s=time.time())

@@ -13,6 +13,10 @@ interrupted study loses only the cases in flight.  A task whose worker dies is r
 the scheduler (up to ``retries`` times on the LocalCluster, via
 ``distributed.scheduler.allowed-failures``), a task that raises is re-run ``retries`` times;
 a row is written once per key whatever happens.
+
+``executor="inprocess"`` runs the cases one after the other in the calling process instead
+(no cluster to start: for a handful of cases, e.g. the robustness cases of
+:mod:`sioc.experiments.cosim`); a case that raises is re-run ``retries`` times there too.
 """
 from __future__ import annotations
 
@@ -27,7 +31,10 @@ from ..errors import SiocError
 from .spec import StudySpec, load_spec
 from .store import StudyStore
 
-__all__ = ["run_study", "local_cluster", "StudyReport", "StudyInterrupted", "TRACE_ENV"]
+__all__ = ["run_study", "local_cluster", "StudyReport", "StudyInterrupted", "TRACE_ENV", "EXECUTORS"]
+
+#: ``run_study(executor=...)``: a Dask cluster (LocalCluster or ``scheduler``), or this process
+EXECUTORS = ("dask", "inprocess")
 
 #: environment variable naming a directory where every executed case leaves a marker file
 #: ``<key>.<tag>.<uuid>`` (tests count executions with it; the tag comes from TRACE_TAG_ENV)
@@ -112,7 +119,7 @@ def _client(workers, scheduler, retries):
 
 def run_study(spec, out, *, workers: int | None = None, scheduler: str | None = None, resume: bool = False,
               overwrite: bool = False, progress: bool = True, retries: int | None = None,
-              client=None) -> StudyReport:
+              client=None, executor: str = "dask") -> StudyReport:
     """Run every case of ``spec`` not yet stored under ``out``.
 
     Parameters
@@ -133,6 +140,9 @@ def run_study(spec, out, *, workers: int | None = None, scheduler: str | None = 
         Re-runs of a failed task (default: the spec's ``study.retries``).
     client : distributed.Client, optional
         Use this client (and leave it open).
+    executor : {"dask", "inprocess"}
+        ``"inprocess"``: run the cases sequentially in this process (no Dask; ``workers``,
+        ``scheduler`` and ``client`` must not be given).
 
     Returns
     -------
@@ -143,6 +153,12 @@ def run_study(spec, out, *, workers: int | None = None, scheduler: str | None = 
     StudyInterrupted
         On KeyboardInterrupt (SIGINT): pending tasks are cancelled, finished rows kept.
     """
+    if executor not in EXECUTORS:
+        from ..errors import OptionsError
+        raise OptionsError(f"executor must be one of {list(EXECUTORS)}, got {executor!r}")
+    if executor == "inprocess" and (workers or scheduler or client is not None):
+        from ..errors import OptionsError
+        raise OptionsError("executor='inprocess' runs in this process: do not pass workers, scheduler or client")
     if not isinstance(spec, StudySpec):
         spec = load_spec(spec)
     from ..results import atomic_write_text
@@ -160,7 +176,33 @@ def run_study(spec, out, *, workers: int | None = None, scheduler: str | None = 
     bar = None
     futures = []
     try:
-        if pending:
+        if pending and executor == "inprocess":
+            rep.workers = 1
+            if store.results_dir and spec.save_results:
+                store.results_dir.mkdir(parents=True, exist_ok=True)
+            if progress:
+                from tqdm import tqdm
+                bar = tqdm(total=len(cases), initial=rep.skipped_done, unit="case", desc=spec.name,
+                           smoothing=0.1, mininterval=0.5)
+            for c in pending:
+                k = c.key()
+                rp = str(store.results_dir / k) if spec.save_results else None
+                for attempt in range(retries + 1):
+                    try:
+                        row = _task(c.as_dict(), rp)
+                    except Exception as exc:  # noqa: BLE001 - recorded after the last retry
+                        if attempt == retries:
+                            store.write_error(k, c.as_dict(), exc)
+                            rep.errors.append(k)
+                    else:
+                        if store.write_row(row):
+                            rep.written += 1
+                        else:
+                            rep.duplicates += 1
+                        break
+                if bar is not None:
+                    bar.update(1)
+        elif pending:
             if client is None:
                 client, own = _client(workers, scheduler, retries)
                 own = (client, own)

@@ -15,6 +15,9 @@ type or an empty grid raises :class:`StudySpecError` naming the key)::
     mass_scale = [0.9, 1.0, 1.1]
     controller = ["ioc", "nmpc1"]
 
+    [[grids]]                   # optional: further product grids; the cases are the union
+    delay_steps = [1]           # ([grid] first, then each [[grids]] table, duplicates dropped)
+
     [random]                    # optional: n seeded random draws per grid point
     n = 10
     seed = 1
@@ -41,11 +44,15 @@ import numpy as np
 from ..errors import OptionsError
 
 __all__ = ["StudySpecError", "CaseParams", "StudySpec", "RandomSpec", "load_spec", "parse_spec",
-           "PLANTS", "CONTROLLERS", "REFERENCES"]
+           "PLANTS", "CONTROLLERS", "REFERENCES", "IOC_METHODS", "STARTS", "SPECS_DIR", "shipped_spec"]
 
 PLANTS = ("internal", "mujoco")
 CONTROLLERS = ("ioc", "pd", "nmpc1", "nmpc2", "acados")
 REFERENCES = ("default", "circle", "random", "helix")
+#: ``ioc_method``: the IOC preset, :meth:`IOCOptions.paper` or :meth:`IOCOptions.robust` (issue 12)
+IOC_METHODS = ("paper", "robust")
+#: ``start``: the plant's initial state
+STARTS = ("model", "path")
 
 
 class StudySpecError(OptionsError):
@@ -63,16 +70,24 @@ class CaseParams:
     Attributes
     ----------
     robot : str
-        Bundled robot (``"serial_arm"``, ``"delta"``; :func:`sioc.robots.get_robot`).
+        Bundled robot (``"serial_arm"``, ``"delta"``; :func:`sioc.robots.get_robot`), or
+        ``"spatial3"``, the spatial 3-joint test arm :func:`sioc.robots.spatial_arm3`
+        (:data:`sioc.robots.TEST_ROBOTS`).
     robot_variant : str
         Passed as ``variant=`` to the robot builder when not empty (the delta's
         ``"paper"`` / ``"translational"`` joints).
     reference : str
         ``"default"`` (circle of eq 54 for the serial arm, helix of eq 58 for the delta),
-        ``"circle"``, ``"helix"`` or ``"random"`` (seeded by ``seed``).
+        ``"circle"``, ``"helix"`` or ``"random"`` (seeded by ``seed``); ``"default"`` of
+        ``"spatial3"`` is its tilted circle (:func:`sioc.studies.case.spatial3_reference`).
     controller : str
         ``"ioc"``, ``"pd"``, ``"nmpc1"``, ``"nmpc2"`` or ``"acados"`` (the peer; a case is
         recorded as ``skipped`` with the reason when it is not importable).
+    ioc_method : str
+        ``"paper"`` (:meth:`~sioc.controllers.ioc.IOCOptions.paper`, every extension off) or
+        ``"robust"`` (:meth:`~sioc.controllers.ioc.IOCOptions.robust`: Qd_hat = 0.5 eta^2 Q_hat,
+        1 s soft start); always one of the two presets, never the bare IOCOptions default.
+        Controller ``"ioc"`` only.
     Q_hat, R_hat, Qv_hat : float
         Controller weights (scalars times identity; eq 37, Qv the velocity-term extension).
     bound : float
@@ -85,6 +100,9 @@ class CaseParams:
         Error statistics over t >= window_s (s), to leave out the start-up transient.
     plant : str
         ``"internal"`` (the symplectic DAE plant) or ``"mujoco"`` (:class:`MujocoPlant`).
+    start : str
+        Initial state of the plant: ``"model"`` (the bodies' initial poses, at rest) or
+        ``"path"`` (on the reference at t = 0, by inverse kinematics, at rest).
     mass_scale, inertia_scale : float
         Plant body masses times mass_scale; inertia tensors times mass_scale * inertia_scale.
     damping : float
@@ -112,6 +130,7 @@ class CaseParams:
     robot_variant: str = ""
     reference: str = "default"
     controller: str = "ioc"
+    ioc_method: str = "paper"
     Q_hat: float = 1e12
     R_hat: float = 1.0
     Qv_hat: float = 0.0
@@ -120,6 +139,7 @@ class CaseParams:
     t_final: float = 1.0
     window_s: float = 0.0
     plant: str = "internal"
+    start: str = "model"
     mass_scale: float = 1.0
     inertia_scale: float = 1.0
     damping: float = 0.0
@@ -138,16 +158,20 @@ class CaseParams:
             _check_type(f.name, v, f.type, f.name)
             if f.type == "float":
                 object.__setattr__(self, f.name, float(v))
-        choices = {"plant": PLANTS, "controller": CONTROLLERS, "reference": REFERENCES}
+        choices = {"plant": PLANTS, "controller": CONTROLLERS, "reference": REFERENCES,
+                   "ioc_method": IOC_METHODS, "start": STARTS}
         for nm, ok in choices.items():
             if getattr(self, nm) not in ok:
                 raise StudySpecError(f"{getattr(self, nm)!r} is not one of {list(ok)}", nm)
-        from ..robots import ROBOTS
-        if self.robot not in ROBOTS:
-            raise StudySpecError(f"unknown robot {self.robot!r}; bundled: {sorted(ROBOTS)}", "robot")
+        if self.ioc_method != "paper" and self.controller != "ioc":
+            raise StudySpecError(f"applies to controller 'ioc' only, not {self.controller!r}", "ioc_method")
+        from ..robots import ROBOTS, TEST_ROBOTS
+        if self.robot not in ROBOTS and self.robot not in TEST_ROBOTS:
+            raise StudySpecError(f"unknown robot {self.robot!r}; bundled: {sorted(ROBOTS) + sorted(TEST_ROBOTS)}",
+                                 "robot")
         if self.robot_variant:
             import inspect
-            if "variant" not in inspect.signature(ROBOTS[self.robot]).parameters:
+            if "variant" not in inspect.signature({**ROBOTS, **TEST_ROBOTS}[self.robot]).parameters:
                 raise StudySpecError(f"robot {self.robot!r} has no variants", "robot_variant")
         positive = ("R_hat", "bound", "eta", "t_final", "mass_scale", "inertia_scale", "actuator_gain",
                     "actuator_limit")
@@ -217,35 +241,52 @@ class StudySpec:
     description: str = ""
     base: tuple = ()           # ((param, value), ...)
     grid: tuple = ()           # ((param, (v1, v2, ...)), ...)
+    extra_grids: tuple = ()    # further grids like ``grid`` ([[grids]] tables), cases unioned
     random: RandomSpec | None = None
     retries: int = 2
     save_results: bool = False
     source: str = ""
 
     def cases(self) -> list[CaseParams]:
-        """Every case, in a deterministic order (grid in row-major order of the keys as
-        written, then the random draws of each grid point); duplicates are dropped."""
+        """Every case, in a deterministic order (each grid in row-major order of the keys as
+        written, ``grid`` first then ``extra_grids``; the random draws of each grid point);
+        duplicates are dropped."""
         base = dict(self.base)
-        names = [k for k, _ in self.grid]
-        combos = itertools.product(*[v for _, v in self.grid]) if names else [()]
         out, seen = [], set()
         rng = np.random.default_rng(self.random.seed) if self.random else None
-        for combo in combos:
-            point = {**base, **dict(zip(names, combo))}
-            draws = [{}]
-            if self.random is not None:
-                draws = [self._draw(rng) for _ in range(self.random.n)]
-            for d in draws:
-                try:
-                    c = CaseParams(**{**point, **d})
-                except StudySpecError as exc:
-                    where = "grid" if exc.key in names else "random" if exc.key in d else "base"
-                    raise StudySpecError(str(exc).split(": ", 1)[-1], f"{where}.{exc.key}") from None
-                k = c.key()
-                if k not in seen:
-                    seen.add(k)
-                    out.append(c)
+        grids = [("grid", self.grid)] if self.grid or not self.extra_grids else []
+        grids += [(f"grids[{i}]", g) for i, g in enumerate(self.extra_grids)]
+        for gname, grid in grids:
+            names = [k for k, _ in grid]
+            combos = itertools.product(*[v for _, v in grid]) if names else [()]
+            for combo in combos:
+                point = {**base, **dict(zip(names, combo))}
+                draws = [{}]
+                if self.random is not None:
+                    draws = [self._draw(rng) for _ in range(self.random.n)]
+                for d in draws:
+                    try:
+                        c = CaseParams(**{**point, **d})
+                    except StudySpecError as exc:
+                        where = gname if exc.key in names else "random" if exc.key in d else "base"
+                        raise StudySpecError(str(exc).split(": ", 1)[-1], f"{where}.{exc.key}") from None
+                    k = c.key()
+                    if k not in seen:
+                        seen.add(k)
+                        out.append(c)
         return out
+
+    def with_base(self, **params) -> "StudySpec":
+        """This study with base parameters replaced or added (e.g. a shorter ``t_final`` for a
+        quick run); StudySpecError if a parameter is unknown, invalid or varied by a grid."""
+        gridded = {k for g in (self.grid,) + self.extra_grids for k, _ in g}
+        for k, v in params.items():
+            if k in gridded:
+                raise StudySpecError("varied by a grid of the study; cannot be set in the base", f"base.{k}")
+            params[k] = _param(k, v, f"base.{k}")
+        spec = dataclasses.replace(self, base=tuple({**dict(self.base), **params}.items()))
+        spec.cases()
+        return spec
 
     def _draw(self, rng) -> dict:
         d = {}
@@ -282,9 +323,22 @@ def _param(name, value, where):
     return float(value) if _FIELD_TYPES[name] == "float" else value
 
 
+def _grid(tab, where) -> tuple:
+    """A product grid table (parameter -> non-empty list of values) as ((param, values), ...)."""
+    tab = _table(tab, where, _FIELD_TYPES)
+    out = []
+    for k, vals in tab.items():
+        if not isinstance(vals, list):
+            raise StudySpecError(f"a grid entry must be a list of values, got {vals!r}", f"{where}.{k}")
+        if not vals:
+            raise StudySpecError("empty grid (no values): the study would have no cases", f"{where}.{k}")
+        out.append((k, tuple(_param(k, v, f"{where}.{k}[{i}]") for i, v in enumerate(vals))))
+    return tuple(out)
+
+
 def parse_spec(data: dict, source: str = "") -> StudySpec:
     """Build a :class:`StudySpec` from a parsed TOML document (a dict); StudySpecError names the key."""
-    _table(data, "", ("study", "base", "grid", "random"))
+    _table(data, "", ("study", "base", "grid", "grids", "random"))
     study = _table(data.get("study", {}), "study", ("name", "description", "retries", "save_results"))
     name = study.get("name", Path(source).stem if source else "study")
     for k, typ in (("name", str), ("description", str)):
@@ -298,14 +352,11 @@ def parse_spec(data: dict, source: str = "") -> StudySpec:
         raise StudySpecError(f"expected true or false, got {save!r}", "study.save_results")
     base = _table(data.get("base", {}), "base", _FIELD_TYPES)
     base_t = tuple((k, _param(k, v, f"base.{k}")) for k, v in base.items())
-    grid = _table(data.get("grid", {}), "grid", _FIELD_TYPES)
-    grid_t = []
-    for k, vals in grid.items():
-        if not isinstance(vals, list):
-            raise StudySpecError(f"a grid entry must be a list of values, got {vals!r}", f"grid.{k}")
-        if not vals:
-            raise StudySpecError("empty grid (no values): the study would have no cases", f"grid.{k}")
-        grid_t.append((k, tuple(_param(k, v, f"grid.{k}[{i}]") for i, v in enumerate(vals))))
+    grid_t = _grid(data.get("grid", {}), "grid")
+    extra = data.get("grids", [])
+    if not isinstance(extra, list):
+        raise StudySpecError(f"expected an array of tables ([[grids]]), got {type(extra).__name__}", "grids")
+    extra_t = tuple(_grid(g, f"grids[{i}]") for i, g in enumerate(extra))
     rnd = None
     if "random" in data:
         r = _table(data["random"], "random", ("n", "seed", "uniform", "loguniform", "choice"))
@@ -339,10 +390,24 @@ def parse_spec(data: dict, source: str = "") -> StudySpec:
         if not any(parts.values()):
             raise StudySpecError("no parameter to draw (give uniform, loguniform or choice)", "random")
         rnd = RandomSpec(n=n, seed=seed, **parts)
-    spec = StudySpec(name=name, description=study.get("description", ""), base=base_t, grid=tuple(grid_t),
-                     random=rnd, retries=retries, save_results=save, source=source)
+    spec = StudySpec(name=name, description=study.get("description", ""), base=base_t, grid=grid_t,
+                     extra_grids=extra_t, random=rnd, retries=retries, save_results=save, source=source)
     spec.cases()          # validate every case now (the error names the key)
     return spec
+
+
+#: the study specs shipped inside the package (``studies/<name>.toml`` in a checkout links here)
+SPECS_DIR = Path(__file__).resolve().parent / "specs"
+
+
+def shipped_spec(name: str) -> Path:
+    """Path of the shipped spec ``name`` (e.g. ``"cosim_robustness_delta"``); StudySpecError
+    listing the shipped ones if there is none."""
+    path = SPECS_DIR / f"{name}.toml"
+    if not path.is_file():
+        have = sorted(p.stem for p in SPECS_DIR.glob("*.toml"))
+        raise StudySpecError(f"no shipped study spec {name!r}; shipped: {have}", "spec")
+    return path
 
 
 def load_spec(path) -> StudySpec:

@@ -12,7 +12,8 @@ import numpy as np
 
 from ..results import atomic_write_text
 
-__all__ = ["UNITS", "robustness_table", "heatmap", "pareto", "pareto_front", "summarize", "varying"]
+__all__ = ["UNITS", "robustness_table", "heatmap", "pareto", "pareto_front", "summarize", "varying",
+           "robustness_map", "plane_rows", "MAP_PARAMS", "MAP_PLANES", "robustness_map_figures"]
 
 #: axis labels with units for parameters and metrics
 UNITS = {"Q_hat": "Q̂ (weight, 1)", "R_hat": "R̂ (weight, 1)", "Qv_hat": "Q̂v (weight, s²)", "bound": "|u| bound (N m)",
@@ -22,7 +23,8 @@ UNITS = {"Q_hat": "Q̂ (weight, 1)", "R_hat": "R̂ (weight, 1)", "Qv_hat": "Q̂v
          "noise_std": "sensor noise σ (m)", "delay_steps": "input delay (steps)",
          "error_rms_m": "tracking error RMS (m)", "error_max_m": "tracking error max (m)",
          "cpu_median_us": "controller CPU per step, median (µs)", "cpu_p99_us": "controller CPU per step, p99 (µs)",
-         "saturated_fraction": "saturated steps (fraction)", "newton_iterations_mean": "Newton iterations / step"}
+         "saturated_fraction": "saturated steps (fraction)", "newton_iterations_mean": "Newton iterations / step",
+         "saturated_fraction_window": "saturated steps after the window start (fraction)"}
 
 _TABLE_COLS = ("cases", "completed", "error_rms_median_m", "error_rms_max_m", "error_max_m", "saturated_fraction",
                "cpu_median_us", "cpu_p99_us", "failures")
@@ -33,7 +35,7 @@ def varying(rows, exclude=("seed",)) -> list[str]:
     from .spec import CaseParams
     import dataclasses
     names = [f.name for f in dataclasses.fields(CaseParams) if f.name not in exclude]
-    return [n for n in names if len({_hashable(r[n]) for r in rows}) > 1]
+    return [n for n in names if len({_hashable(r.get(n)) for r in rows}) > 1]
 
 
 def _hashable(v):
@@ -201,4 +203,132 @@ def summarize(out, *, rows=None) -> dict:
                                                        title=title)))
     if {"controller", "Q_hat", "R_hat", "Qv_hat"} & set(var):
         outputs["pareto"] = str(pareto(rows, out / "pareto.png"))
+    if "ioc_method" in var:          # issue 12's robustness map: with and without the fixes
+        outputs["robustness_maps"] = robustness_map_figures(rows, out)
     return outputs
+
+
+# ------------------------------------------------------------------ robustness map (issue 12)
+#: model-error parameters of a robustness map; a map plane fixes all but two at their nominal
+#: (CaseParams default) values
+MAP_PARAMS = ("mass_scale", "inertia_scale", "noise_std", "delay_steps", "friction", "damping", "actuator_gain",
+              "actuator_limit")
+#: the planes :func:`robustness_map_figures` draws when the study has them
+MAP_PLANES = (("mass_scale", "noise_std"), ("mass_scale", "inertia_scale"), ("mass_scale", "delay_steps"),
+              ("mass_scale", "friction"))
+_MAP_AXES = {"mass_scale": ("plant mass error (%)", lambda v: f"{100 * (v - 1):+.0f}"),
+             "inertia_scale": ("plant inertia error (%, on top of the mass)", lambda v: f"{100 * (v - 1):+.0f}"),
+             "noise_std": ("sensor noise σ (m)", lambda v: "0" if v == 0 else f"{v:.0e}".replace("e-0", "e-")),
+             "delay_steps": ("input delay (sampling periods η)", lambda v: f"{v:d}"),
+             "friction": ("joint dry friction (N m)", lambda v: f"{v:g}")}
+_METHOD_LABEL = {"paper": "without fixes (paper's method)", "robust": "with fixes (Q̂d = 0.5 η² Q̂, 1 s soft start)"}
+
+
+def plane_rows(rows, x, y):
+    """The rows of the (x, y) plane: every other :data:`MAP_PARAMS` entry at its nominal value."""
+    from .spec import CaseParams
+    nominal = CaseParams()
+    others = [k for k in MAP_PARAMS if k not in (x, y)]
+    return [r for r in rows if all(r[k] == getattr(nominal, k) for k in others if k in r)]
+
+
+def _cell_grid(rows, x, y, value):
+    """xs, ys, Z (median of value over the completed cases), failed mask (no completed case)."""
+    xs = sorted({r[x] for r in rows})
+    ys = sorted({r[y] for r in rows})
+    Z = np.full((len(ys), len(xs)), np.nan)
+    failed = np.zeros(Z.shape, bool)
+    for (vx, vy), grp in _groups(rows, [x, y]).items():
+        vals = [r[value] for r in grp if r["status"] == "completed" and np.isfinite(r[value])]
+        i, j = ys.index(vy), xs.index(vx)
+        if vals:
+            Z[i, j] = np.median(vals)
+        else:
+            failed[i, j] = True
+    return xs, ys, Z, failed
+
+
+def robustness_map(rows, path, *, x="mass_scale", y="noise_std",
+                   metrics=("error_rms_m", "error_max_m", "saturated_fraction_window"), title=None):
+    """Issue 12's robustness map: heatmaps of ``metrics`` over the (x, y) plane
+    (:func:`plane_rows`), one row of panels per robot, and per metric the paper's method and the
+    fixes (``ioc_method`` "paper" / "robust") side by side on one shared colour scale (errors in
+    m on a log10 scale, saturated fractions on 0..1).  Cell text: the value (median over the
+    cell's completed cases); red "fail": no case of the cell completed (a failed run).
+    Returns the path of the PNG."""
+    import matplotlib
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+    from matplotlib.colors import LogNorm, Normalize
+    rows = plane_rows(rows, x, y)
+    robots = sorted({r["robot"] for r in rows})
+    methods = [m for m in ("paper", "robust") if any(r["ioc_method"] == m for r in rows)]
+    nr, nc = len(robots), len(metrics) * len(methods)
+    W, H = 3.3 * nc + 1.0, 3.3 * nr + 1.0
+    fig, axes = plt.subplots(nr, nc, figsize=(W, H), squeeze=False)
+    fig.subplots_adjust(left=0.9 / W, right=1 - 0.2 / W, bottom=0.75 / H, top=1 - 0.85 / H, wspace=0.45,
+                        hspace=0.75)
+    xl, xf = _MAP_AXES.get(x, (UNITS.get(x, x), lambda v: f"{v:g}"))
+    yl, yf = _MAP_AXES.get(y, (UNITS.get(y, y), lambda v: f"{v:g}"))
+    for i, robot in enumerate(robots):
+        rr = [r for r in rows if r["robot"] == robot]
+        plant = ", ".join(sorted({r["plant"] for r in rr}))
+        window = min(r["window_s"] for r in rr)
+        for k, metric in enumerate(metrics):
+            grids = {m: _cell_grid([r for r in rr if r["ioc_method"] == m], x, y, metric) for m in methods}
+            vals = np.concatenate([g[2][np.isfinite(g[2])].ravel() for g in grids.values()] + [np.array([])])
+            is_err = metric.startswith("error")
+            if is_err:
+                pos = vals[vals > 0]
+                lo, hi = (pos.min(), pos.max()) if pos.size else (1e-9, 1e-8)
+                norm = LogNorm(vmin=lo, vmax=max(hi, lo * 10))
+                cmap = "viridis"
+            else:
+                norm, cmap = Normalize(vmin=0.0, vmax=1.0), "magma"
+            im = None
+            for jm, m in enumerate(methods):
+                ax = axes[i, k * len(methods) + jm]
+                xs, ys, Z, failed = grids[m]
+                ax.set_facecolor("0.85")
+                im = ax.imshow(np.ma.masked_invalid(np.where(Z > 0, Z, np.nan) if is_err else Z), origin="lower",
+                               aspect="auto", cmap=cmap, norm=norm)
+                for a in range(len(ys)):
+                    for b in range(len(xs)):
+                        if failed[a, b]:
+                            ax.text(b, a, "fail", ha="center", va="center", color="red", fontsize=7, weight="bold")
+                        elif np.isfinite(Z[a, b]):
+                            z = Z[a, b]
+                            light = (norm(z) if z > 0 or not is_err else 0.0) > 0.6
+                            ax.text(b, a, f"{z:.1g}" if is_err else f"{z:.2f}".replace("0.", "."), ha="center",
+                                    va="center", fontsize=6, color="k" if light else "w")
+                ax.set_xticks(range(len(xs)), [xf(v) for v in xs], fontsize=7)
+                ax.set_yticks(range(len(ys)), [yf(v) for v in ys], fontsize=7)
+                ax.set_xlabel(xl, fontsize=8)
+                if k == 0 and jm == 0:
+                    ax.set_ylabel(f"{robot} ({plant})\n{yl}", fontsize=8)
+                short = {"error_rms_m": f"error RMS, t ≥ {window:g} s (m)",
+                         "error_max_m": f"max error, t ≥ {window:g} s (m)",
+                         "saturated_fraction_window": f"saturated steps, t ≥ {window:g} s"}.get(metric, metric)
+                ax.set_title(f"{short}\n{_METHOD_LABEL.get(m, m)}", fontsize=7.5)
+            cb = fig.colorbar(im, ax=[axes[i, k * len(methods) + jm] for jm in range(len(methods))], shrink=0.9,
+                              pad=0.02)
+            cb.ax.tick_params(labelsize=7, which="both")
+            cb.set_label(UNITS.get(metric, metric) + (" (log)" if is_err else ""), fontsize=7)
+    fig.suptitle(title or f"Issue 12 robustness map: IOC over {xl} × {yl}, without and with the fixes "
+                          "(shared colour scale per metric; grey: no value, red: failed run)", fontsize=10)
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fig.savefig(path, dpi=100)
+    plt.close(fig)
+    return path
+
+
+def robustness_map_figures(rows, out, *, prefix="robustness_map", planes=MAP_PLANES) -> list[str]:
+    """:func:`robustness_map` for every plane of ``planes`` that the rows span (more than one
+    value of each axis on the plane), written as ``out/<prefix>__<x>__<y>.png``."""
+    paths = []
+    for x, y in planes:
+        pr = plane_rows(rows, x, y)
+        if len({r[x] for r in pr}) > 1 and len({r[y] for r in pr}) > 1:
+            paths.append(str(robustness_map(rows, Path(out) / f"{prefix}__{x}__{y}.png", x=x, y=y)))
+    return paths

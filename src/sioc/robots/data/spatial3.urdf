@@ -1,0 +1,23 @@
+<?xml version="1.0"?>
+<!-- A spatial 3-joint arm (issue 12's unseen test robot): base yaw, shoulder and elbow pitch. -->
+<robot name="spatial3">
+  <link name="base"/>
+  <link name="turret">
+    <inertial><origin xyz="0 0 0.1"/><mass value="2.0"/>
+      <inertia ixx="0.01" iyy="0.01" izz="0.008" ixy="0" ixz="0" iyz="0"/></inertial>
+  </link>
+  <link name="upper">
+    <inertial><origin xyz="0.25 0 0"/><mass value="1.5"/>
+      <inertia ixx="0.001" iyy="0.032" izz="0.032" ixy="0" ixz="0" iyz="0"/></inertial>
+  </link>
+  <link name="fore">
+    <inertial><origin xyz="0.2 0 0"/><mass value="1.0"/>
+      <inertia ixx="0.0008" iyy="0.0136" izz="0.0136" ixy="0" ixz="0" iyz="0"/></inertial>
+  </link>
+  <joint name="yaw" type="revolute"><parent link="base"/><child link="turret"/>
+    <origin xyz="0 0 0"/><axis xyz="0 0 1"/><limit lower="-3" upper="3" effort="50" velocity="5"/></joint>
+  <joint name="shoulder" type="revolute"><parent link="turret"/><child link="upper"/>
+    <origin xyz="0 0 0.3"/><axis xyz="0 1 0"/><limit lower="-3" upper="3" effort="50" velocity="5"/></joint>
+  <joint name="elbow" type="revolute"><parent link="upper"/><child link="fore"/>
+    <origin xyz="0.5 0 0" rpy="0 0 0"/><axis xyz="0 1 0"/><limit lower="-3" upper="3" effort="50" velocity="5"/></joint>
+</robot>
