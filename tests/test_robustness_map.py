@@ -70,7 +70,7 @@ def test_with_base_replaces_base_parameters_only(tmp_path):
 def test_shipped_specs_of_issue_12_and_13():
     n = {p.name: len(load_spec(p).cases()) for p in (ROOT / "studies").glob("*.toml")}
     for robot in ("serial", "delta", "spatial3"):
-        assert n[f"robustness_map_{robot}.toml"] == 168
+        assert n[f"robustness_map_{robot}.toml"] == (168 if robot == "serial" else 126)
         cases = load_spec(ROOT / "studies" / f"robustness_map_{robot}.toml").cases()
         assert {c.ioc_method for c in cases} == {"paper", "robust"} and {c.plant for c in cases} == {"mujoco"}
         assert min(c.mass_scale for c in cases) == 0.7 and max(c.mass_scale for c in cases) == 1.3

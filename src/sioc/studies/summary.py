@@ -299,8 +299,9 @@ def robustness_map(rows, path, *, x="mass_scale", y="noise_std",
                         elif np.isfinite(Z[a, b]):
                             z = Z[a, b]
                             light = (norm(z) if z > 0 or not is_err else 0.0) > 0.6
-                            ax.text(b, a, f"{z:.1g}" if is_err else f"{z:.2f}".replace("0.", "."), ha="center",
-                                    va="center", fontsize=6, color="k" if light else "w")
+                            txt = (f"{z:.0e}".replace("e-0", "e-").replace("e+00", "") if is_err
+                                   else f"{z:.2f}".replace("0.", ".").replace("1.00", "1"))
+                            ax.text(b, a, txt, ha="center", va="center", fontsize=6.5, color="k" if light else "w")
                 ax.set_xticks(range(len(xs)), [xf(v) for v in xs], fontsize=7)
                 ax.set_yticks(range(len(ys)), [yf(v) for v in ys], fontsize=7)
                 ax.set_xlabel(xl, fontsize=8)
