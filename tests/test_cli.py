@@ -44,11 +44,12 @@ def test_reproduce_serial_quick(tmp_path):
     assert summary["spectral_radius"]["all_below_one"]
     assert summary["circle"]["IOC (relative torques)"]["bound_violations"] == 0
     assert summary["inverse_dynamics_check"]["relative_max_abs_diff_Nm"] < 5e-3
-    # the weight sweeps come from the study spec serial_weight_sweep (run in-process, quick: 6 s)
-    assert len(summary["weight_sweep"]) == 9 and len(summary["velocity_weight_sweep"]) == 5
-    assert summary["weight_sweep_study"]["by_status"] == {"completed": 14}
+    # the weight sweeps come from the study spec serial_weight_sweep (in-process; quick: 4 + 2 cases of 6 s)
+    assert [s["Q_over_R"] for s in summary["weight_sweep"]] == [1e8, 1e10, 1e12, 1e14]
+    assert [s["Qv_hat"] for s in summary["velocity_weight_sweep"]] == [0.0, 3e7]
+    assert summary["weight_sweep_study"]["by_status"] == {"completed": 6}
     assert summary["figures"]["weight_sweep"].endswith("weight_sweep.png") and (d / "weight_sweep.png").is_file()
-    assert len(list((d / "weight_sweep_study" / "rows").glob("*.parquet"))) == 14
+    assert len(list((d / "weight_sweep_study" / "rows").glob("*.parquet"))) == 6
 
 
 @pytest.mark.slow       # 45-175 s; the CLI reproduce path keeps its fast instance (serial), the

@@ -14,7 +14,7 @@ pytest.importorskip("pyarrow")
 from sioc.errors import OptionsError  # noqa: E402
 from sioc.studies import CaseParams, StudySpecError, StudyStore, load_spec, run_case, run_study  # noqa: E402
 from sioc.studies.spec import shipped_spec  # noqa: E402
-from sioc.studies.summary import plane_rows, robustness_map, robustness_map_figures  # noqa: E402
+from sioc.studies.summary import plane_rows, robustness_map_figures  # noqa: E402
 
 ROOT = Path(__file__).resolve().parents[1]
 
@@ -65,6 +65,19 @@ def test_with_base_replaces_base_parameters_only(tmp_path):
     with pytest.raises(StudySpecError) as ei:
         spec.with_base(t_final=-1.0)
     assert ei.value.key == "base.t_final"
+
+
+def test_restrict_keeps_the_named_values_of_every_grid(tmp_path):
+    spec = load_spec(_spec(tmp_path, "[grid]\nQ_hat = [1e8, 1e10, 1e12]\nQv_hat = [0.0]\n"
+                                     "[[grids]]\nQ_hat = [4e12]\nQv_hat = [0.0, 1e7, 3e7]\n"))
+    got = [(c.Q_hat, c.Qv_hat) for c in spec.restrict(Q_hat=[1e8, 1e12, 4e12], Qv_hat=[0.0, 3e7]).cases()]
+    assert got == [(1e8, 0.0), (1e12, 0.0), (4e12, 0.0), (4e12, 3e7)]
+    assert [c.Q_hat for c in spec.restrict(Q_hat=[4e12]).cases()] == [4e12] * 3      # main grid dropped
+    with pytest.raises(StudySpecError) as ei:
+        spec.restrict(mass_scale=[1.0])
+    assert ei.value.key == "grid.mass_scale"
+    with pytest.raises(StudySpecError, match="no case left"):
+        spec.restrict(Q_hat=[5.0])
 
 
 def test_shipped_specs_of_issue_12_and_13():
@@ -193,12 +206,11 @@ def test_robustness_map_figure_and_cli(tmp_path):
     import matplotlib.image as mpimg
     from sioc.cli import main
     rows = _rows()
-    png = robustness_map(rows, tmp_path / "map.png")
-    img = mpimg.imread(png)
-    assert img.shape[0] > 300 and img.shape[1] > 1000
-    paths = robustness_map_figures(rows, tmp_path)
+    paths = robustness_map_figures(rows, tmp_path)       # the planes the rows span, nothing else
     assert [Path(p).name for p in paths] == ["robustness_map__mass_scale__noise_std.png",
                                              "robustness_map__mass_scale__delay_steps.png"]
+    img = mpimg.imread(paths[0])       # 2 robots x (3 metrics x 2 methods) panels
+    assert img.shape[0] > 500 and img.shape[1] > 1800
     for robot in ("serial_arm", "delta"):               # one study directory per robot, as shipped
         store = StudyStore(tmp_path / robot)
         store.prepare(resume=False, overwrite=False)
@@ -207,8 +219,8 @@ def test_robustness_map_figure_and_cli(tmp_path):
                 store.write_row(r)
     out = tmp_path / "combined.png"
     assert main(["study-figure", str(tmp_path / "serial_arm"), str(tmp_path / "delta"), "--out", str(out),
-                 "--y", "delay_steps", "--metrics", "error_max_m,saturated_fraction_window"]) == 0
-    assert mpimg.imread(out).shape[1] > 800
+                 "--y", "delay_steps", "--metrics", "error_max_m"]) == 0
+    assert 0 < mpimg.imread(out).shape[1] < img.shape[1]
     assert main(["study-figure", str(tmp_path / "serial_arm"), "--out", str(out), "--metrics", "bogus"]) != 0
     assert main(["study-figure", str(tmp_path / "empty"), "--out", str(out)]) != 0
 
@@ -236,3 +248,19 @@ def test_cosim_robustness_cases_from_the_spec_equal_the_hand_loop(tmp_path):
         got = cases[name][2]
         np.testing.assert_allclose(got.error_true, ref.error_true, rtol=0, atol=1e-9)
         np.testing.assert_allclose(got.u, ref.u, rtol=0, atol=1e-6)
+
+
+def test_weight_sweep_cases_equal_the_reproductions_run_ioc(tmp_path):
+    """Each case of the shipped serial_weight_sweep spec is the reproduction's former hand-loop
+    run (:func:`sioc.experiments.serial.run_ioc`, paper's method plus Qv_hat): same error."""
+    from sioc.controllers.references import Circle
+    from sioc.experiments.serial import run_ioc
+    from sioc.studies.case import compiled_model
+    spec = load_spec(shipped_spec("serial_weight_sweep")).with_base(t_final=0.2, window_s=0.0)
+    cm = compiled_model("serial_arm")
+    for c in [x for x in spec.cases() if (x.Q_hat, x.Qv_hat) in ((1e10, 0.0), (4e12, 3e7))]:
+        row = run_case(c)
+        res = run_ioc(cm, Circle(), t_final=0.2, Q_hat=c.Q_hat, Qv_hat=c.Qv_hat)
+        e = np.linalg.norm(res.error, axis=1)
+        assert row["error_rms_m"] == pytest.approx(float(np.sqrt(np.mean(e ** 2))), rel=1e-12)
+        assert row["newton_iterations_max"] == int(res.iterations[1:].max())

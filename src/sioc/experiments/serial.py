@@ -276,8 +276,7 @@ def reproduce_serial(out, *, quick: bool = False, progress: bool = True) -> dict
 
     # Q/R sweep (trade-off between tracking error and input smoothness) and the velocity-weight
     # sweep: the study spec serial_weight_sweep, run in this process into <out>/weight_sweep_study
-    wspec, sweep_runs, wrep = run_weight_sweep_study(out / "weight_sweep_study", t_final=T if quick else None,
-                                                     progress=progress)
+    wspec, sweep_runs, wrep = run_weight_sweep_study(out / "weight_sweep_study", quick=quick, progress=progress)
     sweep, vsweep = [], []
     main_grid = dict(wspec.grid)       # [grid]: the Q_hat / R_hat sweep; [[grids]]: Qv_hat at Q_hat = 4e12
     for c, r in sweep_runs:
@@ -321,17 +320,21 @@ def reproduce_serial(out, *, quick: bool = False, progress: bool = True) -> dict
     return summary
 
 
-def run_weight_sweep_study(out, *, t_final: float | None = None, progress: bool = False):
+#: the quick mode's thinning of the weight sweep study (``StudySpec.restrict``): 4 + 2 cases of 6 s
+QUICK_SWEEP = {"Q_hat": (1e8, 1e10, 1e12, 1e14, 4e12), "Qv_hat": (0.0, 3e7)}
+
+
+def run_weight_sweep_study(out, *, quick: bool = False, progress: bool = False):
     """Run the shipped study spec ``serial_weight_sweep`` (the Q_hat / R_hat sweep and the
     Qv_hat sweep at Q_hat = 4e12, paper's method, internal plant) in this process into ``out``
-    (a study directory, rewritten); ``t_final`` (s) replaces the spec's 20 s (quick mode).
-    Returns (spec, [(CaseParams, Result), ...] in the spec's case order, StudyReport)."""
+    (a study directory, rewritten); ``quick``: 6 s runs of the :data:`QUICK_SWEEP` cases.
+    Returns (spec as run, [(CaseParams, Result), ...] in the spec's case order, StudyReport)."""
     from ..results import Result
     from ..studies import StudyStore, load_spec, run_study
     from ..studies.spec import shipped_spec
     spec = load_spec(shipped_spec("serial_weight_sweep"))
-    if t_final is not None:
-        spec = spec.with_base(t_final=float(t_final))
+    if quick:
+        spec = spec.with_base(t_final=6.0).restrict(**QUICK_SWEEP)
     rep = run_study(spec, out, executor="inprocess", overwrite=True, progress=progress)
     store = StudyStore(out)
     return spec, [(c, Result.load(store.results_dir / c.key())) for c in spec.cases()], rep

@@ -288,6 +288,27 @@ class StudySpec:
         spec.cases()
         return spec
 
+    def restrict(self, **values) -> "StudySpec":
+        """This study with its grids restricted to ``values`` (param -> allowed values) on the
+        named axes (e.g. a coarser sweep for a quick run); a grid left with an empty axis is
+        dropped.  StudySpecError if a name is not a grid axis or nothing is left."""
+        axes = {k for g in (self.grid,) + self.extra_grids for k, _ in g}
+        for k in values:
+            if k not in axes:
+                raise StudySpecError(f"not varied by any grid; grid axes: {sorted(axes)}", f"grid.{k}")
+        keep = {k: {_param(k, v, f"grid.{k}") for v in vs} for k, vs in values.items()}
+
+        def cut(grid):
+            g = tuple((k, tuple(v for v in vs if k not in keep or v in keep[k])) for k, vs in grid)
+            return g if all(vs for _, vs in g) else None
+        main = cut(self.grid) if self.grid else None
+        extra = tuple(g for g in (cut(x) for x in self.extra_grids) if g)
+        if main is None and not extra:
+            raise StudySpecError(f"no case left after restricting to {values}", "grid")
+        spec = dataclasses.replace(self, grid=main or (), extra_grids=extra)
+        spec.cases()
+        return spec
+
     def _draw(self, rng) -> dict:
         d = {}
         r = self.random
