@@ -30,12 +30,12 @@ import numpy as np
 from ..errors import SiocError
 from .spec import CaseParams
 
-__all__ = ["run_case", "compiled_model", "PerturbedPlant", "ROW_METRICS"]
+__all__ = ["run_case", "compiled_model", "PerturbedPlant", "ROW_METRICS", "spatial3_reference"]
 
 #: metric columns of a row (besides the parameters and ``key``)
 ROW_METRICS = ("status", "message", "failure_type", "failure_step", "failure_time_s", "failure_residual",
                "steps", "error_rms_m", "error_max_m", "orientation_error_rms_rad", "orientation_error_max_rad",
-               "saturated_fraction", "newton_iterations_mean",
+               "saturated_fraction", "saturated_fraction_window", "newton_iterations_mean",
                "newton_iterations_max", "cpu_median_us", "cpu_p99_us", "wall_s", "loop_wall_s", "worker_pid",
                "worker_rss_mb", "worker_peak_rss_mb", "finished_unix_s")
 
@@ -52,8 +52,8 @@ def compiled_model(robot: str, mass_scale: float = 1.0, inertia_scale: float = 1
 @functools.lru_cache(maxsize=16)
 def _compiled(robot: str, mass_scale: float, inertia_scale: float, damping: float, variant: str):
     from ..compiled import compile_model
-    from ..robots import get_robot
-    model = get_robot(robot, **({"variant": variant} if variant else {}))
+    from ..robots import TEST_ROBOTS, get_robot
+    model = get_robot(TEST_ROBOTS.get(robot, robot), **({"variant": variant} if variant else {}))
     return compile_model(_perturb(model, mass_scale, inertia_scale, damping))
 
 
@@ -125,7 +125,9 @@ class PerturbedPlant:
     hide_momentum : bool
         Pass p = None to the controller (a plant with another model has another momentum).
 
-    The true states are kept in ``true_q`` (list of (n,) arrays, one per sample).
+    The true states are kept in ``true_q`` (list of (n,) arrays, one per sample): the inner
+    plant's own ``true_q`` record when it has one (MujocoPlant adds its measurement noise
+    itself), else the state it returns.
     """
 
     def __init__(self, plant, *, gain=1.0, limit=math.inf, delay_steps=0, noise_std=0.0, seed=0,
@@ -149,7 +151,8 @@ class PerturbedPlant:
 
     def _measure(self, st):
         from ..interfaces import PlantState
-        self.true_q.append(np.array(st.q))
+        inner_true = getattr(self.plant, "true_q", None)      # a plant that adds its own noise (MujocoPlant)
+        self.true_q.append(np.array(inner_true[-1] if inner_true else st.q))
         q, qd = st.q, st.qdot
         if self.noise_std > 0:
             q = q + self.noise_std * self.rng.standard_normal(q.shape)
@@ -179,12 +182,26 @@ def _paper_disturbance(robot):
     return None
 
 
+def spatial3_reference():
+    """The ``"default"`` reference of ``robot = "spatial3"``: a tilted circle of the tip,
+    y~(t) = (0.6 + 0.1 cos t, 0.1 sin t, 0.5 + 0.05 sin t) m (period 2 pi s; as in
+    benchmarks/robustness_targets.py)."""
+    from ..controllers.references import CallableReference
+    c = np.array([0.6, 0.0, 0.5])
+
+    def f(t):
+        return c + np.array([0.1 * np.cos(t), 0.1 * np.sin(t), 0.05 * np.sin(t)])
+    return CallableReference(f, 3, "tilted circle")
+
+
 def _reference(p: CaseParams):
     if p.is_model_file:
         return _file_problem(_file_problem_key(p)).reference
     from ..controllers.references import Circle, Helix, RandomPath
     name = p.reference
     if name == "default":
+        if p.robot == "spatial3":
+            return spatial3_reference()
         name = "circle" if p.robot == "serial_arm" else "helix"
     return {"circle": Circle, "helix": Helix}[name]() if name != "random" else RandomPath(seed=p.seed)
 
@@ -202,12 +219,8 @@ def _controller(p: CaseParams, cm, ref, dist):
     from ..controllers.registry import OPTIONS, make_controller, CONTROLLERS
     lo, hi = _bounds(p, cm)
     opts = {"Q_hat": p.Q_hat, "R_hat": p.R_hat, "u_min": lo, "u_max": hi, "eta": p.eta}
-    if p.controller == "ioc":
-        from ..controllers.ioc import PAPER_METHOD
-        if p.ioc_method == "paper":
-            opts.update(PAPER_METHOD)
-        if p.compensate_delay:
-            opts["input_delay_steps"] = p.delay_steps
+    if p.controller == "ioc" and p.compensate_delay:
+        opts["input_delay_steps"] = p.delay_steps
     cls = CONTROLLERS.get(p.controller)
     names = {f.name for f in dataclasses.fields(OPTIONS[cls])} if cls in OPTIONS else set(opts) | {"disturbance_known"}
     if "Qv_hat" in names:
@@ -222,10 +235,24 @@ def _controller(p: CaseParams, cm, ref, dist):
         if nominal is not None:
             opts["posture_nominal"] = nominal
     opts = {k: v for k, v in opts.items() if k in names}
+    if p.controller == "ioc":     # the options named by ioc_method (spec.IOC_METHODS)
+        from ..controllers.ioc import IOCOptions, SymplecticIOC
+        preset = {"default": IOCOptions, "paper": IOCOptions.paper, "robust": IOCOptions.robust}[p.ioc_method]
+        return SymplecticIOC(cm, ref, preset(**opts), disturbance=dist)
     return make_controller(p.controller, cm, ref, disturbance=dist, **opts)
 
 
-def _plant(p: CaseParams, cm_nominal, dist):
+def _initial_state(p: CaseParams, cm_nominal, cm, ref):
+    """The plant's initial state for ``p.start`` (None: the plant's default, the model's poses)."""
+    if p.start == "model":
+        return None
+    from ..analysis.closed_loop import path_state
+    from ..compiled import consistent_initial_state
+    q, qd = path_state(cm_nominal, ref, 0.0)
+    return consistent_initial_state(cm, q, np.zeros_like(qd), 0.0)
+
+
+def _plant(p: CaseParams, cm_nominal, dist, ref=None):
     from ..integrators import StepOptions
     damping = p.damping if p.plant == "internal" else 0.0
     initial = None
@@ -238,6 +265,7 @@ def _plant(p: CaseParams, cm_nominal, dist):
             initial = consistent_initial_state(cm, initial.q, initial.qdot, initial.t)
     else:
         cm = compiled_model(p.robot, p.mass_scale, p.inertia_scale, damping, p.robot_variant)
+        initial = _initial_state(p, cm_nominal, cm, ref)
     if p.plant == "internal":
         from ..plants import InternalPlant
         inner = InternalPlant(cm, StepOptions(eta=p.eta, eps=1e-10), disturbance=dist, initial_state=initial)
@@ -268,7 +296,8 @@ def _empty_row(p: CaseParams, status: str, message: str, failure_type: str = "")
     row = {"key": p.key(), **p.as_dict(), "status": status, "message": message, "failure_type": failure_type,
            "failure_step": -1, "failure_time_s": float("nan"), "failure_residual": float("nan"), "steps": 0}
     for nm in ("error_rms_m", "error_max_m", "orientation_error_rms_rad", "orientation_error_max_rad",
-               "saturated_fraction", "newton_iterations_mean", "cpu_median_us", "cpu_p99_us"):
+               "saturated_fraction", "saturated_fraction_window", "newton_iterations_mean", "cpu_median_us",
+               "cpu_p99_us"):
         row[nm] = float("nan")
     row["newton_iterations_max"] = -1
     row["loop_wall_s"] = float("nan")
@@ -290,12 +319,16 @@ def run_case(params, *, result_path=None) -> dict:
     at the *true* plant state over t >= window_s; ``orientation_error_rms_rad`` / ``_max_rad``
     the angle (rad, arcsin of the norm of the ``sin(theta) a`` rows) of a tracked frame's
     orientation error (NaN without orientation rows); ``saturated_fraction`` the share of
-    steps in which some controller input sits at its bound (|u| >= bound (1 - 1e-9));
+    steps in which some controller input sits at its bound (|u| >= bound (1 - 1e-9)),
+    ``saturated_fraction_window`` the same over the steps ending at t >= window_s;
     ``newton_iterations_mean`` / ``_max`` of the controller; ``cpu_median_us`` /
     ``cpu_p99_us`` the controller's time per step (us); ``wall_s`` the whole case (s,
     including the build); ``loop_wall_s`` the closed loop alone (s; wall_s - loop_wall_s is
     the case's overhead: setup and reduction); ``worker_rss_mb`` / ``worker_peak_rss_mb`` the worker process's
     resident memory after the case (MiB); ``finished_unix_s`` the time the case ended (Unix s).
+    The saved Result has the extra arrays ``y_true`` / ``error_true`` (outputs and errors of
+    the true plant state, m) and ``u_applied`` (the input the plant applied after the delay,
+    gain and actuator limit; NaN at t0).
     """
     from ..controllers.registry import PeerUnavailableError
     from ..experiments.closed_loop import run_closed_loop
@@ -313,7 +346,7 @@ def run_case(params, *, result_path=None) -> dict:
             dist = None
         ref = _reference(p)
         ctrl = _controller(p, cm, ref, dist)
-        plant = _plant(p, cm, dist)
+        plant = _plant(p, cm, dist, ref)
         res = run_closed_loop(ctrl, plant, p.t_final, disturbance=dist, raise_on_failure=False)
     except PeerUnavailableError as exc:
         row = _empty_row(p, "skipped", str(exc), type(exc).__name__)
@@ -347,6 +380,8 @@ def run_case(params, *, result_path=None) -> dict:
             tol = 1e-9 * np.maximum(np.abs(lo), np.abs(hi))
             sat = np.any((u >= hi - tol) | (u <= lo + tol), axis=1)
             row["saturated_fraction"] = float(np.mean(sat))
+            ws = res.t[1:len(u) + 1] >= p.window_s - 1e-12
+            row["saturated_fraction_window"] = float(np.mean(sat[ws])) if np.any(ws) else float("nan")
             its = res.iterations[1:]
             row["newton_iterations_mean"] = float(np.mean(its))
             row["newton_iterations_max"] = int(np.max(its))
@@ -355,7 +390,10 @@ def run_case(params, *, result_path=None) -> dict:
                 row["cpu_median_us"] = float(np.median(cpu) * 1e6)
                 row["cpu_p99_us"] = float(np.percentile(cpu, 99) * 1e6)
         if result_path is not None:
-            res.with_arrays(y_true=y_true, error_true=e_rows).save(result_path)
+            ua = np.full((len(res.t), res.u.shape[1]), np.nan)
+            ap = np.asarray(plant.applied, float).reshape(-1, res.u.shape[1])[:len(res.t) - 1]
+            ua[1:1 + len(ap)] = ap
+            res.with_arrays(y_true=y_true, error_true=e_rows, u_applied=ua).save(result_path)
     rss, peak = _worker_memory()
     row.update(wall_s=time.perf_counter() - w0, worker_pid=os.getpid(), worker_rss_mb=rss,
                worker_peak_rss_mb=peak, finished_unix_s=time.time())

@@ -15,6 +15,9 @@ type or an empty grid raises :class:`StudySpecError` naming the key)::
     mass_scale = [0.9, 1.0, 1.1]
     controller = ["ioc", "nmpc1"]
 
+    [[grids]]                   # optional: further product grids; the cases are the union
+    delay_steps = [1]           # ([grid] first, then each [[grids]] table, duplicates dropped)
+
     [random]                    # optional: n seeded random draws per grid point
     n = 10
     seed = 1
@@ -50,10 +53,9 @@ from ..errors import OptionsError
 
 __all__ = ["StudySpecError", "CaseParams", "StudySpec", "RandomSpec", "load_spec", "parse_spec",
            "PLANTS", "CONTROLLERS", "REFERENCES", "FILE_REFERENCES", "FILE_FIELDS", "is_model_file",
-           "resolve_robot_file", "EXAMPLE_ROBOT_DATA", "IOC_METHODS"]
+           "resolve_robot_file", "EXAMPLE_ROBOT_DATA", "IOC_METHODS", "STARTS", "SPECS_DIR", "shipped_spec"]
 
 PLANTS = ("internal", "mujoco")
-IOC_METHODS = ("default", "paper")
 CONTROLLERS = ("ioc", "pd", "nmpc1", "nmpc2", "acados")
 REFERENCES = ("default", "circle", "random", "helix")
 #: references of a model-file robot (``sioc track``'s paths; "default" is "circle")
@@ -67,6 +69,11 @@ _DERIVED = ("robot_sha256", "robot_path")
 #: prefix of a robot file of the PyPI package example-robot-data
 EXAMPLE_ROBOT_DATA = "example-robot-data:"
 _MODEL_SUFFIXES = (".urdf", ".xml", ".mjcf")
+#: ``ioc_method``: the IOC options: "default" (the IOCOptions defaults), or a preset named
+#: explicitly, :meth:`IOCOptions.robust` (today equal to the defaults) or :meth:`IOCOptions.paper`
+IOC_METHODS = ("default", "robust", "paper")
+#: ``start``: the plant's initial state
+STARTS = ("model", "path")
 
 
 class StudySpecError(OptionsError):
@@ -87,7 +94,8 @@ class CaseParams:
         Bundled robot (``"serial_arm"``, ``"delta"``; :func:`sioc.robots.get_robot`), or a
         model file: a ``.urdf`` or MJCF ``.xml`` / ``.mjcf`` path (in a spec: relative to the
         spec file; in Python: to the working directory) or
-        ``"example-robot-data:<path in its robots folder>"``.
+        ``"example-robot-data:<path in its robots folder>"``, or ``"spatial3"``, the spatial 3-joint test arm
+        :func:`sioc.robots.spatial_arm3` (:data:`sioc.robots.TEST_ROBOTS`).
     robot_variant : str
         Passed as ``variant=`` to the robot builder when not empty (the delta's
         ``"paper"`` / ``"translational"`` joints).
@@ -115,7 +123,8 @@ class CaseParams:
         ``"default"`` (circle of eq 54 for the serial arm, helix of eq 58 for the delta, the
         circle through the frame's start point for a model file), ``"circle"``, ``"helix"``
         or ``"random"`` (seeded by ``seed``; bundled robots), ``"hold"`` (the frame's start
-        pose; model files).
+        pose; model files); ``"default"`` of
+        ``"spatial3"`` is its tilted circle (:func:`sioc.studies.case.spatial3_reference`).
     controller : str
         ``"ioc"``, ``"pd"``, ``"nmpc1"``, ``"nmpc2"`` or ``"acados"`` (the peer; a case is
         recorded as ``skipped`` with the reason when it is not importable).
@@ -123,8 +132,10 @@ class CaseParams:
         Controller weights (scalars times identity; eq 37, Qv the velocity-term extension).
     ioc_method : str
         ``"default"``: the IOCOptions defaults (the robust extensions of issue 12: end-point
-        velocity weight, 1 s soft start); ``"paper"``: the paper's method
-        (:meth:`~sioc.controllers.ioc.IOCOptions.paper`).  IOC only.
+        velocity weight, 1 s soft start); ``"robust"``: that preset named explicitly
+        (:meth:`~sioc.controllers.ioc.IOCOptions.robust`, Qd_hat = 0.5 eta^2 Q_hat, 1 s soft
+        start; the same options as the defaults today); ``"paper"``: the paper's method
+        (:meth:`~sioc.controllers.ioc.IOCOptions.paper`, every extension off).  IOC only.
     compensate_delay : bool
         The IOC knows the input delay and compensates it (``IOCOptions.input_delay_steps =
         delay_steps``: it predicts the state ``delay_steps`` periods ahead).  IOC only.
@@ -140,6 +151,9 @@ class CaseParams:
         Error statistics over t >= window_s (s), to leave out the start-up transient.
     plant : str
         ``"internal"`` (the symplectic DAE plant) or ``"mujoco"`` (:class:`MujocoPlant`).
+    start : str
+        Initial state of the plant: ``"model"`` (the bodies' initial poses, at rest) or
+        ``"path"`` (on the reference at t = 0, by inverse kinematics, at rest).
     mass_scale, inertia_scale : float
         Plant body masses times mass_scale; inertia tensors times mass_scale * inertia_scale.
     damping : float
@@ -185,6 +199,7 @@ class CaseParams:
     t_final: float = 1.0
     window_s: float = 0.0
     plant: str = "internal"
+    start: str = "model"
     mass_scale: float = 1.0
     inertia_scale: float = 1.0
     damping: float = 0.0
@@ -207,10 +222,12 @@ class CaseParams:
                 object.__setattr__(self, f.name, float(v))
             elif f.type == "tuple":
                 object.__setattr__(self, f.name, tuple(float(x) for x in v))
-        choices = {"plant": PLANTS, "controller": CONTROLLERS, "ioc_method": IOC_METHODS}
+        choices = {"plant": PLANTS, "controller": CONTROLLERS, "ioc_method": IOC_METHODS, "start": STARTS}
         for nm, ok in choices.items():
             if getattr(self, nm) not in ok:
                 raise StudySpecError(f"{getattr(self, nm)!r} is not one of {list(ok)}", nm)
+        if self.ioc_method != "default" and self.controller != "ioc":
+            raise StudySpecError(f"applies to controller 'ioc' only, not {self.controller!r}", "ioc_method")
         if is_model_file(self.robot):
             self._check_model_file()
         else:
@@ -240,7 +257,8 @@ class CaseParams:
                                  "friction")
 
     def _check_bundled(self):
-        from ..robots import ROBOTS
+        from ..robots import ROBOTS, TEST_ROBOTS
+        ROBOTS = {**ROBOTS, **TEST_ROBOTS}
         if self.robot not in ROBOTS:
             raise StudySpecError(f"unknown robot {self.robot!r}; bundled: {sorted(ROBOTS)}, or a model file "
                                  f"(.urdf, MJCF .xml / .mjcf, or {EXAMPLE_ROBOT_DATA}<path>)", "robot")
@@ -426,39 +444,77 @@ class StudySpec:
     description: str = ""
     base: tuple = ()           # ((param, value), ...)
     grid: tuple = ()           # ((param, (v1, v2, ...)), ...)
+    extra_grids: tuple = ()    # further grids like ``grid`` ([[grids]] tables), cases unioned
     random: RandomSpec | None = None
     retries: int = 2
     save_results: bool = False
     source: str = ""
 
     def cases(self) -> list[CaseParams]:
-        """Every case, in a deterministic order (grid in row-major order of the keys as
-        written, then the random draws of each grid point); duplicates are dropped."""
+        """Every case, in a deterministic order (each grid in row-major order of the keys as
+        written, ``grid`` first then ``extra_grids``; the random draws of each grid point);
+        duplicates are dropped."""
         base = dict(self.base)
-        names = [k for k, _ in self.grid]
-        combos = itertools.product(*[v for _, v in self.grid]) if names else [()]
         out, seen = [], set()
         rng = np.random.default_rng(self.random.seed) if self.random else None
-        for combo in combos:
-            point = {**base, **dict(zip(names, combo))}
-            draws = [{}]
-            if self.random is not None:
-                draws = [self._draw(rng) for _ in range(self.random.n)]
-            for d in draws:
-                params = {**point, **d}
-                try:
-                    if is_model_file(params.get("robot", "")):
-                        base_dir = Path(self.source).parent if self.source else None
-                        params["robot_path"] = str(resolve_robot_file(params["robot"], base_dir))
-                    c = CaseParams(**params)
-                except StudySpecError as exc:
-                    where = "grid" if exc.key in names else "random" if exc.key in d else "base"
-                    raise StudySpecError(str(exc).split(": ", 1)[-1], f"{where}.{exc.key}") from None
-                k = c.key()
-                if k not in seen:
-                    seen.add(k)
-                    out.append(c)
+        grids = [("grid", self.grid)] if self.grid or not self.extra_grids else []
+        grids += [(f"grids[{i}]", g) for i, g in enumerate(self.extra_grids)]
+        for gname, grid in grids:
+            names = [k for k, _ in grid]
+            combos = itertools.product(*[v for _, v in grid]) if names else [()]
+            for combo in combos:
+                point = {**base, **dict(zip(names, combo))}
+                draws = [{}]
+                if self.random is not None:
+                    draws = [self._draw(rng) for _ in range(self.random.n)]
+                for d in draws:
+                    params = {**point, **d}
+                    try:
+                        if is_model_file(params.get("robot", "")):
+                            base_dir = Path(self.source).parent if self.source else None
+                            params["robot_path"] = str(resolve_robot_file(params["robot"], base_dir))
+                        c = CaseParams(**params)
+                    except StudySpecError as exc:
+                        where = gname if exc.key in names else "random" if exc.key in d else "base"
+                        raise StudySpecError(str(exc).split(": ", 1)[-1], f"{where}.{exc.key}") from None
+                    k = c.key()
+                    if k not in seen:
+                        seen.add(k)
+                        out.append(c)
         return out
+
+    def with_base(self, **params) -> "StudySpec":
+        """This study with base parameters replaced or added (e.g. a shorter ``t_final`` for a
+        quick run); StudySpecError if a parameter is unknown, invalid or varied by a grid."""
+        gridded = {k for g in (self.grid,) + self.extra_grids for k, _ in g}
+        for k, v in params.items():
+            if k in gridded:
+                raise StudySpecError("varied by a grid of the study; cannot be set in the base", f"base.{k}")
+            params[k] = _param(k, v, f"base.{k}")
+        spec = dataclasses.replace(self, base=tuple({**dict(self.base), **params}.items()))
+        spec.cases()
+        return spec
+
+    def restrict(self, **values) -> "StudySpec":
+        """This study with its grids restricted to ``values`` (param -> allowed values) on the
+        named axes (e.g. a coarser sweep for a quick run); a grid left with an empty axis is
+        dropped.  StudySpecError if a name is not a grid axis or nothing is left."""
+        axes = {k for g in (self.grid,) + self.extra_grids for k, _ in g}
+        for k in values:
+            if k not in axes:
+                raise StudySpecError(f"not varied by any grid; grid axes: {sorted(axes)}", f"grid.{k}")
+        keep = {k: {_param(k, v, f"grid.{k}") for v in vs} for k, vs in values.items()}
+
+        def cut(grid):
+            g = tuple((k, tuple(v for v in vs if k not in keep or v in keep[k])) for k, vs in grid)
+            return g if all(vs for _, vs in g) else None
+        main = cut(self.grid) if self.grid else None
+        extra = tuple(g for g in (cut(x) for x in self.extra_grids) if g)
+        if main is None and not extra:
+            raise StudySpecError(f"no case left after restricting to {values}", "grid")
+        spec = dataclasses.replace(self, grid=main or (), extra_grids=extra)
+        spec.cases()
+        return spec
 
     def _draw(self, rng) -> dict:
         d = {}
@@ -497,9 +553,22 @@ def _param(name, value, where):
     return float(value) if _FIELD_TYPES[name] == "float" else value
 
 
+def _grid(tab, where) -> tuple:
+    """A product grid table (parameter -> non-empty list of values) as ((param, values), ...)."""
+    tab = _table(tab, where, _SPEC_FIELDS)
+    out = []
+    for k, vals in tab.items():
+        if not isinstance(vals, list):
+            raise StudySpecError(f"a grid entry must be a list of values, got {vals!r}", f"{where}.{k}")
+        if not vals:
+            raise StudySpecError("empty grid (no values): the study would have no cases", f"{where}.{k}")
+        out.append((k, tuple(_param(k, v, f"{where}.{k}[{i}]") for i, v in enumerate(vals))))
+    return tuple(out)
+
+
 def parse_spec(data: dict, source: str = "") -> StudySpec:
     """Build a :class:`StudySpec` from a parsed TOML document (a dict); StudySpecError names the key."""
-    _table(data, "", ("study", "base", "grid", "random"))
+    _table(data, "", ("study", "base", "grid", "grids", "random"))
     study = _table(data.get("study", {}), "study", ("name", "description", "retries", "save_results"))
     name = study.get("name", Path(source).stem if source else "study")
     for k, typ in (("name", str), ("description", str)):
@@ -513,14 +582,11 @@ def parse_spec(data: dict, source: str = "") -> StudySpec:
         raise StudySpecError(f"expected true or false, got {save!r}", "study.save_results")
     base = _table(data.get("base", {}), "base", _SPEC_FIELDS)
     base_t = tuple((k, _param(k, v, f"base.{k}")) for k, v in base.items())
-    grid = _table(data.get("grid", {}), "grid", _SPEC_FIELDS)
-    grid_t = []
-    for k, vals in grid.items():
-        if not isinstance(vals, list):
-            raise StudySpecError(f"a grid entry must be a list of values, got {vals!r}", f"grid.{k}")
-        if not vals:
-            raise StudySpecError("empty grid (no values): the study would have no cases", f"grid.{k}")
-        grid_t.append((k, tuple(_param(k, v, f"grid.{k}[{i}]") for i, v in enumerate(vals))))
+    grid_t = _grid(data.get("grid", {}), "grid")
+    extra = data.get("grids", [])
+    if not isinstance(extra, list):
+        raise StudySpecError(f"expected an array of tables ([[grids]]), got {type(extra).__name__}", "grids")
+    extra_t = tuple(_grid(g, f"grids[{i}]") for i, g in enumerate(extra))
     rnd = None
     if "random" in data:
         r = _table(data["random"], "random", ("n", "seed", "uniform", "loguniform", "choice"))
@@ -554,10 +620,24 @@ def parse_spec(data: dict, source: str = "") -> StudySpec:
         if not any(parts.values()):
             raise StudySpecError("no parameter to draw (give uniform, loguniform or choice)", "random")
         rnd = RandomSpec(n=n, seed=seed, **parts)
-    spec = StudySpec(name=name, description=study.get("description", ""), base=base_t, grid=tuple(grid_t),
-                     random=rnd, retries=retries, save_results=save, source=source)
+    spec = StudySpec(name=name, description=study.get("description", ""), base=base_t, grid=grid_t,
+                     extra_grids=extra_t, random=rnd, retries=retries, save_results=save, source=source)
     spec.cases()          # validate every case now (the error names the key)
     return spec
+
+
+#: the study specs shipped inside the package (``studies/<name>.toml`` in a checkout links here)
+SPECS_DIR = Path(__file__).resolve().parent / "specs"
+
+
+def shipped_spec(name: str) -> Path:
+    """Path of the shipped spec ``name`` (e.g. ``"cosim_robustness_delta"``); StudySpecError
+    listing the shipped ones if there is none."""
+    path = SPECS_DIR / f"{name}.toml"
+    if not path.is_file():
+        have = sorted(p.stem for p in SPECS_DIR.glob("*.toml"))
+        raise StudySpecError(f"no shipped study spec {name!r}; shipped: {have}", "spec")
+    return path
 
 
 def load_spec(path) -> StudySpec:
