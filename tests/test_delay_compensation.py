@@ -181,7 +181,7 @@ def test_study_case_options_for_method_and_delay_compensation():
     with pytest.raises(StudySpecError, match="compensate_delay"):
         CaseParams(controller="nmpc1", compensate_delay=True)
     with pytest.raises(StudySpecError, match="ioc_method"):
-        CaseParams(ioc_method="robust")
+        CaseParams(ioc_method="fancy")     # "default", "robust" and "paper" only
 
 
 def test_controller_velocities_from_momenta_match_the_simulator(arm, delta_tr):

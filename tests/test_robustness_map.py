@@ -44,7 +44,7 @@ def test_malformed_spec_names_the_key(tmp_path, text, key):
 
 
 def test_grids_are_a_union_in_order_without_duplicates(tmp_path):
-    spec = load_spec(_spec(tmp_path, "[base]\nt_final = 0.1\n[grid]\nmass_scale = [0.9, 1.0]\n"
+    spec = load_spec(_spec(tmp_path, "[base]\nt_final = 0.1\nioc_method = 'paper'\n[grid]\nmass_scale = [0.9, 1.0]\n"
                                      "ioc_method = ['paper', 'robust']\n[[grids]]\nmass_scale = [1.0]\n"
                                      "delay_steps = [0, 1]\n[[grids]]\nfriction = [0.5]\nplant = ['mujoco']\n"))
     got = [(c.mass_scale, c.ioc_method, c.delay_steps, c.friction) for c in spec.cases()]
