@@ -1257,7 +1257,8 @@ def _ioc_lcp_failure(ctx):
     class Forced(SymplecticIOC):
         def step(self, t, state):
             if self.k == 3:
-                self._hot = lambda t: int(StepStatus.LCP_RAY)
+                # both C entries: the checked hot path and the full path's plain step
+                self._hot = self._hot_plain = lambda t: int(StepStatus.LCP_RAY)
             return super().step(t, state)
     return Forced(ctx.arm, "circle", IOCOptions()), ctx.plant()
 
