@@ -161,7 +161,7 @@ def main(argv=None):
 
     # ---- IOC: C step and step() via Python on closed-loop states
     def pair():
-        c = SymplecticIOC(cm, Circle(), IOCOptions(), disturbance=paper_disturbance)
+        c = SymplecticIOC(cm, Circle(), IOCOptions.paper(), disturbance=paper_disturbance)
         pl = InternalPlant(cm, StepOptions(eta=eta, eps=1e-10), disturbance=paper_disturbance)
         return c, pl
     ctrl, plant = pair()
