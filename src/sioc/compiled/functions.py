@@ -750,6 +750,7 @@ def _build_c_library(cm: CompiledModel, variant: str) -> ctypes.CDLL:
                "core.inc": cbuild.core_source("core.c"),
                "loop.inc": cbuild.core_source("loop.c"),
                "sparse.inc": cbuild.core_source("sparse.c"),
+               "denselu.inc": cbuild.core_source("denselu.c"),
                "iocqp.inc": cbuild.core_source("iocqp.c"),
                "lemke.inc": cbuild.core_source("lemke.c")}
     sources.update(code.units)

@@ -77,7 +77,7 @@ def _build(cm) -> PostLibrary:
             + "\n#pragma GCC pop_options\n" + "\n".join(defines) + "\n"
             + sparse.c_tables(pattern, symbolic) + '#include "post.inc"\n')
     sources = {"post.c": text, "post.inc": cbuild.core_source("post.c"),
-               "sparse.inc": cbuild.core_source("sparse.c")}
+               "sparse.inc": cbuild.core_source("sparse.c"), "denselu.inc": cbuild.core_source("denselu.c")}
     lib = cbuild.build_library(sources, f"sioc_{cm.model.name}_post")
     return PostLibrary(lib, sz, cm.model.name)
 

@@ -42,30 +42,13 @@ int sioc_post_sizes(int* out) {
   return 0;
 }
 
-/* dense partial-pivoting LU (column-major a, N x N) and solve: the fallback */
+/* the dense fallback: lu_factor / lu_solve of denselu.c (shared with core.c) */
+#include "denselu.inc"
+
 static int post_lu(double* a, int* piv, double* b, int N) {
-  for (int k = 0; k < N; k++) {
-    int p = k;
-    double amax = fabs(a[k + k * N]);
-    for (int i = k + 1; i < N; i++) {
-      double v = fabs(a[i + k * N]);
-      if (v > amax) { amax = v; p = i; }
-    }
-    piv[k] = p;
-    if (!(amax > 0.0)) return k + 1;
-    if (p != k)
-      for (int j = 0; j < N; j++) { double t = a[k + j * N]; a[k + j * N] = a[p + j * N]; a[p + j * N] = t; }
-    const double inv = 1.0 / a[k + k * N];
-    for (int i = k + 1; i < N; i++) a[i + k * N] *= inv;
-    for (int j = k + 1; j < N; j++) {
-      const double akj = a[k + j * N];
-      if (akj != 0.0) for (int i = k + 1; i < N; i++) a[i + j * N] -= a[i + k * N] * akj;
-    }
-  }
-  for (int k = 0; k < N; k++) { int p = piv[k]; if (p != k) { double t = b[k]; b[k] = b[p]; b[p] = t; } }
-  for (int j = 0; j < N; j++) { const double bj = b[j]; if (bj != 0.0) for (int i = j + 1; i < N; i++) b[i] -= a[i + j * N] * bj; }
-  for (int j = N - 1; j >= 0; j--) { b[j] /= a[j + j * N]; const double bj = b[j]; for (int i = 0; i < j; i++) b[i] -= a[i + j * N] * bj; }
-  return 0;
+  const int bad = lu_factor(a, piv, N);
+  if (!bad) lu_solve(a, piv, b, N);
+  return bad;
 }
 
 /* Rows 0 .. N-1 of Q, P (N, n), t (N): qdot into QD (N, n), T, V (N) and y into Y (N, r)
