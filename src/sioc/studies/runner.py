@@ -119,6 +119,14 @@ def _client(workers, scheduler, retries):
     return Client(cluster), cluster
 
 
+def _record(store, rep, row) -> None:
+    """Write a finished case's row (once per key: a second write is counted as a duplicate)."""
+    if store.write_row(row):
+        rep.written += 1
+    else:
+        rep.duplicates += 1
+
+
 def run_study(spec, out, *, workers: int | None = None, scheduler: str | None = None, resume: bool = False,
               overwrite: bool = False, progress: bool = True, retries: int | None = None,
               client=None, executor: str = "dask") -> StudyReport:
@@ -197,10 +205,7 @@ def run_study(spec, out, *, workers: int | None = None, scheduler: str | None = 
                             store.write_error(k, c.as_dict(), exc)
                             rep.errors.append(k)
                     else:
-                        if store.write_row(row):
-                            rep.written += 1
-                        else:
-                            rep.duplicates += 1
+                        _record(store, rep, row)
                         break
                 if bar is not None:
                     bar.update(1)
@@ -231,10 +236,7 @@ def run_study(spec, out, *, workers: int | None = None, scheduler: str | None = 
                     store.write_error(k, c.as_dict(), exc)
                     rep.errors.append(k)
                 else:
-                    if store.write_row(row):
-                        rep.written += 1
-                    else:
-                        rep.duplicates += 1
+                    _record(store, rep, row)
                 fut.release()
                 if bar is not None:
                     bar.update(1)
