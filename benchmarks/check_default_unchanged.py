@@ -5,11 +5,12 @@ Qv_hat + one-sided bounds, 0.6 s; ``IOCOptions.robust`` + S_hat, 0.6 s; delta ro
 0.3 s) on the internal plant and saves q, p, u, iterations and pivots to an .npz; with
 ``--compare other.npz`` it reports every array that differs bitwise.
 
-Run (base = the commit before the joint limits)::
+Run from the repository root (base = the commit before the joint limits; BASE any scratch
+directory)::
 
-    git archive a3e8863 src | tar -x -C /tmp/base
-    PYTHONPATH=/tmp/base/src .venv/bin/python benchmarks/check_default_unchanged.py /tmp/base.npz
-    PYTHONPATH=src .venv/bin/python benchmarks/check_default_unchanged.py /tmp/new.npz --compare /tmp/base.npz
+    BASE=$(mktemp -d); git archive a3e8863 src | tar -x -C "$BASE"
+    PYTHONPATH="$BASE/src" .venv/bin/python benchmarks/check_default_unchanged.py "$BASE/base.npz"
+    PYTHONPATH=src .venv/bin/python benchmarks/check_default_unchanged.py "$BASE/new.npz" --compare "$BASE/base.npz"
 """
 from __future__ import annotations
 
