@@ -45,7 +45,7 @@ def main():
         res = run_closed_loop(ctrl, plant, 2.0)
         st0 = consistent_initial_state(cm)
         ctrl.reset(st0)
-        times = {"transposed": [], "reference": []}
+        times = {"transposed": [], "reference": [], "auto": []}
         its, piv, phases = [], [], []
         pc = time.perf_counter_ns
         for prof in (False, True):
@@ -56,9 +56,9 @@ def main():
                 args = list(ctrl._hot_plain.args); args[4] = res.t[k]
                 lam_k = ctrl._lk.copy()
                 if res.t[k] >= 1.0:
-                    # side by side: the transposed output sensitivity (default) and the
-                    # reference (xi2 = J^-1 B by m solves), interleaved per state
-                    for mode in (("transposed",) if prof else ("reference", "transposed")):
+                    # side by side: the transposed output sensitivity, the
+                    # reference (xi2 = J^-1 B by m solves) and the mode in use (auto), interleaved per state
+                    for mode in (("auto",) if prof else ("reference", "transposed", "auto")):
                         ctrl.lib.set_ioc_mode(ctrl._ws, mode, profile=prof)
                         for _ in range(1 if prof else 10):
                             ctrl._lk[:] = lam_k
@@ -73,9 +73,11 @@ def main():
                     ctrl._hot_plain.func(*args)
                 ctrl._lk[:] = ctrl._l1
         lib = ctrl.lib                 # sioc.compiled.binder.ModelLibrary
-        lib.set_ioc_mode(ctrl._ws, "transposed")
-        tt = np.array(times["transposed"]) / 1e3
+        lib.set_ioc_mode(ctrl._ws, "auto")
+        tt = np.array(times["auto"]) / 1e3
         tr = np.array(times["reference"]) / 1e3
+        ttr = np.array(times["transposed"]) / 1e3
+        in_use = "reference" if cm.sizes.m <= 3 else "transposed"
         ws = lib.workspace()
         q, p = res.q[600].copy(), res.p[600].copy()
         x = np.concatenate([q, ctrl._l1])
@@ -93,8 +95,8 @@ def main():
         print(f"  IOC step (C via ctypes)  median {med:8.2f} us   p99 {np.percentile(tt, 99):8.2f} us"
               f"   median {np.median(its):.0f} iterations   = {100 * med / 2000:.2f} % of the 2 ms period"
               f"   target <= 30 us")
-        print(f"  reference IOC step (xi2 by m solves, same run) median {medr:8.2f} us"
-              f"   ratio reference / transposed {medr / med:.2f}")
+        print(f"  mode in use (auto, m <= 3): {in_use}; same run, same states: reference (xi2 by m "
+              f"solves) {medr:.2f} us, transposed solves {np.median(ttr):.2f} us")
         print(f"  LCP pivots per step: median {np.median(piv):.0f}, max {max(piv)}")
         print("  per IOC iteration (in C, profiled replay, medians): "
               + "  ".join(f"{k} {v:.2f}" for k, v in phase_medians(phases).items()) + " us")

@@ -175,7 +175,7 @@ def measure_sioc(mdl, t_final=0.2):
                 its.append(int(ctrl._info[0])); fb += int(ctrl._info[8])
                 piv.append(int(ctrl._info[3])); lcp += int(ctrl._info[3] > 0)
             ctrl._lk[:] = ctrl._l1
-    ctrl.lib.set_ioc_mode(ctrl._ws, "transposed")
+    ctrl.lib.set_ioc_mode(ctrl._ws, "auto")
     out["ioc_phase_us"] = phase_medians(phases)
     out["ioc_ref_us"] = float(np.median(ioc_t["reference"])) / 1e3
     out["lcp_pivots_max"], out["lcp_steps"] = int(max(piv)), lcp

@@ -83,7 +83,7 @@ def main(argv=None):
     # --- full IOC step (Newton + LCP) on closed-loop states: for each recorded state
     # (q_k, p_k, lambda_k) replay the controller's step; time only the C call
     ifun = ctrl._hot_plain.func
-    times = {"transposed": [], "reference": []}
+    times = {"transposed": [], "reference": [], "auto": []}
     its, phases = [], []
     pc = time.perf_counter_ns
     # lambda_k guesses: re-run the loop's sequence of controller steps; the reference mode
@@ -96,7 +96,7 @@ def main(argv=None):
             iargs = list(ctrl._hot_plain.args); iargs[4] = res.t[k]
             lam_k = ctrl._lk.copy()
             if k >= ks[0]:
-                for mode in (("transposed",) if prof else ("reference", "transposed")):
+                for mode in (("auto",) if prof else ("reference", "transposed", "auto")):
                     ctrl.lib.set_ioc_mode(ctrl._ws, mode, profile=prof)
                     for r in range(1 if prof else 50):
                         ctrl._lk[:] = lam_k
@@ -110,14 +110,17 @@ def main(argv=None):
             else:
                 ifun(*iargs)
             ctrl._lk[:] = ctrl._l1
-    ctrl.lib.set_ioc_mode(ctrl._ws, "transposed")
+    ctrl.lib.set_ioc_mode(ctrl._ws, "auto")
     keys = [k for k in phases[0] if k != "iterations"]
     out["ioc_phase_us"] = {k: float(np.median([p[k] / max(1, p["iterations"]) for p in phases])) / 1e3
                            for k in keys}
     tref = np.array(times["reference"]) / 1e3
-    times = np.array(times["transposed"]) / 1e3
+    ttr = np.array(times["transposed"]) / 1e3
+    times = np.array(times["auto"]) / 1e3
+    out["ioc_mode_in_use"] = "reference" if cm.sizes.m <= 3 else "transposed"
     out["ioc_step_c_us"], out["ioc_step_c_p99_us"] = float(np.median(times)), float(np.percentile(times, 99))
     out["ioc_step_reference_c_us"] = float(np.median(tref))
+    out["ioc_step_transposed_c_us"] = float(np.median(ttr))
     out["ioc_iterations"] = float(np.median(its))
     k0 = ks[0]
     from sioc.controllers.base import PlantState
@@ -143,8 +146,9 @@ def main(argv=None):
     print(f"  ratio step_c / scipy LU factor   {out['step_c_us']/out['scipy_lu_factor_us']:7.2f}")
     print(f"  IOC step Newton+LCP (C)          median {out['ioc_step_c_us']:7.2f} us  p99 {out['ioc_step_c_p99_us']:.2f} us"
           f"  (median {out['ioc_iterations']:.0f} iterations, states t in [1.2, 4] s)   target <= 10 us")
-    print(f"    reference (xi2 by m solves)    median {out['ioc_step_reference_c_us']:7.2f} us (same run), ratio "
-          f"{out['ioc_step_reference_c_us'] / out['ioc_step_c_us']:.2f}")
+    print(f"    mode in use (auto, m <= 3)     {out['ioc_mode_in_use']}; same run, same states: "
+          f"reference (xi2 by m solves) {out['ioc_step_reference_c_us']:.2f} us, "
+          f"transposed solves {out['ioc_step_transposed_c_us']:.2f} us")
     print("    per IOC iteration (in C, profiled replay, medians): "
           + "  ".join(f"{k} {v:.2f}" for k, v in out["ioc_phase_us"].items()) + " us")
     print(f"  IOC step() Python API            {out['ioc_step_python_api_us']:7.2f} us")

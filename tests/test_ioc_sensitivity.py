@@ -209,6 +209,19 @@ def test_debug_qp_and_psi_equal_reference(request, name):
     assert np.abs(d0.zeta2).max() > 0 and np.abs(p0 - x).max() > 0
 
 
+@pytest.mark.parametrize("name", ["arm", "delta_tr", "chain5"])
+def test_auto_mode_picks_the_mode_with_fewer_solves(request, name):
+    """A fresh workspace's mode ("auto") is the reference (m single solves) for m <= 3 - the
+    arm (m = 2), the delta (m = 3) - and the blocked transposed solves otherwise: the 5-link
+    chain (m = 5).  Same closed loop to the last bit as the mode it picks."""
+    cm = request.getfixturevalue(name)
+    auto, its_auto, ctrl = _closed_loop(cm, "auto")
+    picked = "reference" if ctrl.sizes.m <= 3 else "transposed"
+    assert picked == ("transposed" if name == "chain5" else "reference")
+    ref, its_ref, _ = _closed_loop(cm, picked)
+    assert its_auto == its_ref and np.array_equal(auto, ref)
+
+
 def test_profile_counts_iterations(delta_tr):
     ctrl, s0 = _controller(delta_tr, "transposed")
     ctrl.lib.set_ioc_mode(ctrl._ws, "transposed", profile=True)

@@ -154,6 +154,28 @@ def test_small_static_pivot_falls_back(chain5):
 
 
 @pytest.mark.parametrize("name", MODELS)
+def test_stale_scale_never_causes_a_fallback(request, name):
+    """The pivot test's equilibration is warm-started from the workspace's previous J (one
+    Ruiz sweep instead of six from d = 1); a stale scale that fails the test is recomputed
+    from scratch before the dense fallback.  A J rescaled by 1e+-6 on a third of its rows
+    and columns right after J: no fallback (as with a fresh workspace) and the same
+    solution bits (the scale enters the test only, never the factors)."""
+    cm = request.getfixturevalue(name)
+    lib, ws, F, J = _newton_system(cm)
+    rng = np.random.default_rng(4)
+    nx = J.shape[0]
+    d = np.where(rng.random(nx) < 1 / 3, 10.0 ** rng.choice([-6, 6], nx), 1.0)
+    import scipy.sparse as sps
+    J2 = (sps.diags(d) @ J @ sps.diags(d)).tocsc()
+    st, x, fb = lib.newton_solve(ws, J, F)             # leaves J's scale in ws
+    assert st == 0 and fb == 0
+    st, x_warm, fb_warm = lib.newton_solve(ws, J2, F)
+    st2, x_fresh, fb_fresh = lib.newton_solve(lib.workspace(), J2, F)
+    assert st == st2 == 0 and fb_warm == fb_fresh == 0
+    assert np.array_equal(x_warm, x_fresh)
+
+
+@pytest.mark.parametrize("name", MODELS)
 def test_crout_factor_equals_left_looking(request, name):
     """The numeric factorization in Crout form (straight-line code for these small models,
     dot products over the compile-time term tables otherwise) gives the same L and U, to

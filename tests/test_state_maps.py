@@ -76,3 +76,25 @@ def test_min_norm_step_matches_lstsq_and_falls_back_when_rank_deficient():
     Jd = np.vstack([J[:4], J[0] + J[1]])                   # rank 4: J J^T singular
     rd = Jd @ rng.standard_normal(8)                       # a consistent right-hand side
     np.testing.assert_allclose(_min_norm(Jd, rd), np.linalg.lstsq(Jd, rd, rcond=None)[0], rtol=1e-9, atol=1e-12)
+
+
+def test_plant_velocity_by_the_sparse_kkt_solve_equals_the_dense_one(cm):
+    """InternalPlant's measured qdot comes from the post-processing library's sparse KKT
+    solve (one workspace per plant): equal to the dense solve of velocity_from_momentum to
+    1e-12, and two plants of one model do not share a workspace."""
+    from sioc.compiled.binder import PostVelocity
+    from sioc.compiled.postprocess import post_library
+    from sioc.errors import ShapeError
+    from sioc.integrators import StepOptions
+    from sioc.plants import InternalPlant
+    rng = np.random.default_rng(6)
+    n = cm.sizes.n
+    a, b = InternalPlant(cm, StepOptions(eta=0.002)), InternalPlant(cm, StepOptions(eta=0.002))
+    assert a._velocity._ws is not b._velocity._ws
+    a.reset()
+    for _ in range(3):
+        st = a.advance(rng.standard_normal(cm.sizes.m))
+        ref = velocity_from_momentum(cm, st.q, st.p, st.t)
+        assert np.abs(st.qdot - ref).max() <= 1e-12 * max(1.0, np.abs(ref).max())
+    with pytest.raises(ShapeError, match="shape"):
+        PostVelocity(post_library(cm))(np.zeros(n + 1), np.zeros(n), 0.0)

@@ -567,12 +567,17 @@ class ModelLibrary:
                     code_tab=int(out[4]), d_tab=float(out[5]), straight_line=bool(out[6]),
                     d_solve=float(out[7]))
 
-    def set_ioc_mode(self, ws, mode: str = "transposed", profile: bool = False) -> None:
+    #: modes of :meth:`set_ioc_mode` (the codes of csrc/core.c's SIOC_IOC_*)
+    IOC_MODES = {"auto": 0, "reference": 1, "transposed": 2}
+
+    def set_ioc_mode(self, ws, mode: str = "auto", profile: bool = False) -> None:
         """How the IOC iterations of workspace ``ws`` get zeta2 = C J^-1 B: ``"transposed"``
-        (r transposed solves, the default) or ``"reference"`` (xi2 = J^-1 B by m solves, as
-        before issue 11's IOC scaling; kept for tests and benchmarks).  ``profile``: time
-        the phases of every IOC iteration (see :meth:`ioc_profile`)."""
-        modes = {"transposed": 0, "reference": 1}
+        (r transposed solves and one solve of J^-1 (B u)), ``"reference"`` (xi2 = J^-1 B by
+        m solves, as before issue 11's IOC scaling), or ``"auto"`` (the default of a fresh
+        workspace: the reference for m <= 3 inputs, else the transposed solves, whose
+        blocks of 16 right-hand sides cost less than m single solves; see csrc/core.c).
+        ``profile``: time the phases of every IOC iteration (see :meth:`ioc_profile`)."""
+        modes = self.IOC_MODES
         if mode not in modes:
             raise ValueError(f"IOC mode must be one of {sorted(modes)}, got {mode!r}")
         check_buffer(ws, self.workspace_words, "workspace")
@@ -828,6 +833,39 @@ class PostLibrary:
                       addr(kinetic), addr(potential), addr(y), float(tau), self._fb.ctypes.data)
         self.fallbacks = int(self._fb[0])
         return int(bad)
+
+
+class PostVelocity:
+    """qdot (n,) of one state (q, p, t) by a post-processing library's sparse KKT solve
+    ([M Phi_q^T; Phi_q 0][qdot; mu] = [p; -Phi_t], ``csrc/post.c``) through a pre-bound call
+    with its own workspace and buffers: re-entrant across objects (one per caller, e.g. a
+    plant), about the cost of the C solve plus a few microseconds.  The returned array is
+    a reused buffer."""
+
+    def __init__(self, post: PostLibrary):
+        self._f, n = post._f, post.n
+        self._ws = np.zeros_like(post._ws)
+        self._q, self._p, self._t = np.zeros((1, n)), np.zeros((1, n)), np.zeros(1)
+        self._qd, self._fb = np.zeros((1, n)), np.zeros(1, dtype=np.intc)
+        self._args = (self._ws.ctypes.data, 1, self._q.ctypes.data, self._p.ctypes.data,
+                      self._t.ctypes.data, self._qd.ctypes.data, None, None, None, 0.0,
+                      self._fb.ctypes.data)
+        self.qdot = self._qd[0]
+
+    def __call__(self, q, p, t: float) -> np.ndarray:
+        """qdot at (q (n,), p (n,), t s) (ShapeError for other shapes); NaN entries when the
+        KKT matrix is singular (the return value of :meth:`singular` says so)."""
+        q0, p0 = self._q[0], self._p[0]
+        if np.shape(q) != q0.shape or np.shape(p) != p0.shape:
+            raise ShapeError(f"q and p must have shape {q0.shape}, got {np.shape(q)} and {np.shape(p)}")
+        q0[:] = q; p0[:] = p; self._t[0] = t
+        self._bad = int(self._f(*self._args))
+        return self.qdot
+
+    @property
+    def singular(self) -> bool:
+        """The last call's KKT matrix was singular (its qdot is NaN)."""
+        return bool(getattr(self, "_bad", 0))
 
 
 # --------------------------------------------------------------------------- LCP library

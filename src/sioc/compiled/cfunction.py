@@ -30,12 +30,17 @@ class CFunction:
         C symbol and cache-file prefix (letters, digits, underscores).
     expand : bool
         Expand MX functions to SX before generating code.
+    model_opt_level : bool
+        Compile at the optimisation level of the generated model units
+        (:func:`sioc.compiled.functions._unit_opt_level`: -O1 for small code, -Og for large)
+        instead of the library's -O3: for large straight-line model code, whose gcc time
+        grows fast with the level (a 64-link chain's state maps: minutes at -O3).
 
     Calling returns a tuple of NumPy arrays: vectors as (k,), matrices as (rows, cols).  The
     arrays are reused buffers: copy them to keep values across calls.
     """
 
-    def __init__(self, f, name: str, *, expand: bool = True):
+    def __init__(self, f, name: str, *, expand: bool = True, model_opt_level: bool = False):
         import casadi as cs
         from . import cbuild
         from .binder import GeneratedFunction
@@ -49,7 +54,12 @@ class CFunction:
         fd = cs.Function(name, sym_in, [cs.densify(o) for o in outs])
         cg = cs.CodeGenerator(f"{name}.c", {"with_header": False, "casadi_int": "long long int"})
         cg.add(fd)
-        lib = cbuild.build_library({f"{name}.c": cg.dump()}, f"sioc_fn_{name}")
+        text = cg.dump()
+        flags = None
+        if model_opt_level:
+            from .functions import _unit_opt_level
+            flags = {f"{name}.c": (f"-{_unit_opt_level(text)}",)}
+        lib = cbuild.build_library({f"{name}.c": text}, f"sioc_fn_{name}", unit_flags=flags)
         self.name = name
         self.n_in, self.n_out = fd.n_in(), fd.n_out()
         # every ctypes declaration and raw address lives in the binder

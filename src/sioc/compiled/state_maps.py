@@ -18,6 +18,40 @@ from .joint_coordinates import model_cache
 __all__ = ["state_maps", "velocity_from_momentum"]
 
 
+class _StateMaps:
+    """(q, t) -> (Phi, Phi_q, Phi_t, M) from generated C that computes only the structural
+    nonzeros of Phi_q and M, scattered into dense buffers whose zeros are written once.
+    Dense generated outputs cost one store per zero, O(N^2) code for an N-link chain (its
+    gcc time reached minutes at N = 64); the nonzeros alone are O(N)."""
+
+    def __init__(self, cm: CompiledModel):
+        import casadi as cs
+        from .cfunction import CFunction
+        n, s = cm.sizes.n, cm.sizes.s
+        q, t = cs.SX.sym("q", n), cs.SX.sym("t")
+        G = cs.sparsify(cm.constraint_jacobian(q, t))
+        M = cs.sparsify(cm.mass_matrix(q))
+        self._idx = []
+        nz = []
+        for A in (G, M):
+            sp = A.sparsity()
+            rows, cols = np.asarray(sp.get_triplet()[0]), np.asarray(sp.get_triplet()[1])
+            self._idx.append((rows, cols))
+            nz.append(cs.vertcat(*A.nonzeros()) if A.nnz() else cs.SX(0, 1))
+        F = cs.Function("state_maps", [q, t], [cm.constraints(q, t), nz[0],
+                                               cm.constraint_time_derivatives(q, t)[0], nz[1]],
+                        {"cse": True})
+        self._f = CFunction(F, "sioc_state_maps", model_opt_level=True)
+        self._G, self._M = np.zeros((s, n)), np.zeros((n, n))
+
+    def __call__(self, q, t):
+        phi, gnz, pt, mnz = self._f(q, t)
+        (gr, gc), (mr, mc) = self._idx
+        self._G[gr, gc] = gnz
+        self._M[mr, mc] = mnz
+        return phi, self._G, pt, self._M
+
+
 def state_maps(cm: CompiledModel):
     """The compiled map (q (n,), t) -> (Phi (s,), Phi_q (s, n), Phi_t (s,), M (n, n)) of ``cm``
     (kept constraint rows; units of the constraints, per unit of q, per s, and kg / kg m^2),
@@ -25,15 +59,7 @@ def state_maps(cm: CompiledModel):
     reused buffers (copy them to keep values across calls)."""
     c = model_cache(cm)
     if "state_maps_c" not in c:
-        f = None
-        if cm.sizes.s:
-            import casadi as cs
-            from .cfunction import CFunction
-            q, t = cs.SX.sym("q", cm.sizes.n), cs.SX.sym("t")
-            F = cs.Function("state_maps", [q, t], [cm.constraints(q, t), cm.constraint_jacobian(q, t),
-                                                   cm.constraint_time_derivatives(q, t)[0], cm.mass_matrix(q)])
-            f = CFunction(F, "sioc_state_maps")
-        c["state_maps_c"] = f
+        c["state_maps_c"] = _StateMaps(cm) if cm.sizes.s else None
     return c["state_maps_c"]
 
 

@@ -38,12 +38,20 @@
  * below the diagonal| (diagonal pivots of a saddle-point matrix grow at the quaternion rows,
  * measured ratios down to 1.7e-5; see sioc.compiled.sparse.analyze) */
 #define SIOC_PIVOT_TAU 1e-8
-/* IOC sensitivity modes of a workspace (sioc_set_ioc_mode): 0 zeta2 = C J^-1 B by r
- * transposed solves (output_sensitivity, default), 1 the reference: xi2 = J^-1 B by m
- * solves and zeta2 = C xi2 (the implementation before issue 11's IOC scaling, kept for
- * the equality tests and the side-by-side benchmark). */
-#define SIOC_IOC_TRANSPOSED 0
+/* IOC sensitivity modes of a workspace (sioc_set_ioc_mode): 2 zeta2 = C J^-1 B by r
+ * transposed solves and xi2 u = J^-1 (B u) by one more (output_sensitivity), 1 the
+ * reference: xi2 = J^-1 B by m solves and zeta2 = C xi2 (the implementation before issue
+ * 11's IOC scaling); 0 (the default of a fresh workspace) picks the reference for m <= 3
+ * inputs, else the transposed solves.  The reference costs m single solves, the transposed
+ * mode one single solve plus ceil(r / 16) blocked solves of up to 16 right-hand sides (a
+ * block of 4 costs about two single solves); measured (bench_step, bench_delta,
+ * bench_scaling, IOC step reference / transposed): serial arm m = 2 0.90, 2-link chain
+ * m = 2 0.91, delta m = 3 0.98, 4-link chain m = 4 1.05, 8-link chain 1.27, 32-link 3.29. */
+#define SIOC_IOC_AUTO 0
 #define SIOC_IOC_REFERENCE 1
+#define SIOC_IOC_TRANSPOSED 2
+#define SIOC_IOC_USE_REFERENCE(ws) \
+  ((ws)->ioc_mode == SIOC_IOC_REFERENCE || ((ws)->ioc_mode == SIOC_IOC_AUTO && SIOC_M <= 3))
 /* right-hand sides per block of the transposed solve (sparse_solve_t_block): blocks of
  * 16, the last one of 4, 8 or 16 (the inner loops are fixed-length vector operations;
  * 16 keeps four independent 4-wide accumulations in flight) */
@@ -63,8 +71,9 @@ typedef struct {
   int use_dense;                     /* the current factorization is the dense one */
   int lu_fallbacks;                  /* dense fallbacks since the counter was reset */
   int scaled;                        /* dscale holds the scale of this step's J */
+  int scale_warm;                    /* dscale holds the scale of an earlier J (warm start) */
   double tau;
-  int ioc_mode;                      /* SIOC_IOC_TRANSPOSED or SIOC_IOC_REFERENCE */
+  int ioc_mode;                      /* SIOC_IOC_AUTO, _REFERENCE or _TRANSPOSED */
   int profile;                       /* accumulate the phase times of ioc_iteration */
   double prof[SIOC_NPROF], prof_last, prof_iters, tick_ns;
   double dscale[SIOC_NX], dperm[SIOC_NX];
@@ -211,14 +220,27 @@ static void lu_solve_t(const double* a, const int* piv, double* b, int N) {
 static int newton_factor(sioc_ws* ws) {
   if (ws->solver_mode != SIOC_SOLVER_DENSE) {
     const double tau = ws->tau > 0.0 ? ws->tau : SIOC_PIVOT_TAU;
-    if (!ws->scaled) {          /* once per step: J changes little between iterations */
-      sparse_scale(ws->Jnz, ws->dscale, ws->wcol, 6);
+    /* the scale only enters the threshold test (the factors do not depend on it): once
+     * per step, as J changes little between iterations; warm-started from the previous
+     * step's scale by one sweep (J changes little between steps either), and recomputed
+     * from scratch (6 sweeps from d = 1) before a failing test sends the step to the
+     * dense LU, so a stale scale never causes a fallback */
+    int fresh = 0;
+    if (!ws->scaled) {
+      fresh = !ws->scale_warm;
+      sparse_scale(ws->Jnz, ws->dscale, ws->wcol, fresh ? 6 : 1, !fresh);
       for (int j = 0; j < SIOC_NX; j++) ws->dperm[j] = ws->dscale[sioc_perm[j]];
-      ws->scaled = 1;
+      ws->scaled = 1; ws->scale_warm = 1;
     }
-    if (sparse_factor(ws->Jnz, ws->Lx, ws->Ux, ws->wcol, ws->dperm, tau) == 0) {
-      ws->use_dense = 0;
-      return 0;
+    for (;;) {
+      if (sparse_factor(ws->Jnz, ws->Lx, ws->Ux, ws->wcol, ws->dperm, tau) == 0) {
+        ws->use_dense = 0;
+        return 0;
+      }
+      if (fresh) break;
+      sparse_scale(ws->Jnz, ws->dscale, ws->wcol, 6, 0);
+      for (int j = 0; j < SIOC_NX; j++) ws->dperm[j] = ws->dscale[sioc_perm[j]];
+      fresh = 1;
     }
     ws->lu_fallbacks++;
   }
@@ -489,7 +511,7 @@ int sioc_sparse_factor_compare(void* wsp, const double* Jnz, double* out) {
   sioc_ws* ws = (sioc_ws*)wsp;
   const double tau = ws->tau > 0.0 ? ws->tau : SIOC_PIVOT_TAU;
   memcpy(ws->Jnz, Jnz, sizeof(double) * SIOC_JNZ);
-  sparse_scale(ws->Jnz, ws->dscale, ws->wcol, 6);
+  sparse_scale(ws->Jnz, ws->dscale, ws->wcol, 6, 0);
   for (int j = 0; j < SIOC_NX; j++) ws->dperm[j] = ws->dscale[sioc_perm[j]];
   double* L2 = ws->J;
   double* U2 = ws->J + SIOC_LNZ;
@@ -523,12 +545,12 @@ int sioc_sparse_factor_compare(void* wsp, const double* Jnz, double* out) {
   return 0;
 }
 
-/* IOC sensitivity mode of a workspace: 0 transposed solves (default), 1 the reference
- * (xi2 = J^-1 B by m solves); profile != 0 accumulates the phase times of every IOC
- * iteration (read by sioc_ioc_profile). */
+/* IOC sensitivity mode of a workspace: 0 automatic (default), 1 the reference (xi2 =
+ * J^-1 B by m solves), 2 transposed solves (see SIOC_IOC_AUTO); profile != 0 accumulates
+ * the phase times of every IOC iteration (read by sioc_ioc_profile). */
 int sioc_set_ioc_mode(void* wsp, int mode, int profile) {
   sioc_ws* ws = (sioc_ws*)wsp;
-  if (mode != SIOC_IOC_TRANSPOSED && mode != SIOC_IOC_REFERENCE) return -1;
+  if (mode != SIOC_IOC_AUTO && mode != SIOC_IOC_TRANSPOSED && mode != SIOC_IOC_REFERENCE) return -1;
   ws->ioc_mode = mode; ws->profile = profile != 0;
   if (ws->profile && !(ws->tick_ns > 0.0)) ws->tick_ns = prof_calibrate();
   return 0;
@@ -638,7 +660,7 @@ static int ioc_iteration(sioc_ws* ws, const double* qk, const double* pk, const 
                          const double* uprev, double* xnew, double* u, int* pivots,
                          int* fallbacks, int* limit_relaxed, double* resnorm) {
   const int N = SIOC_NX, n = SIOC_N, m = SIOC_M, r = SIOC_R;
-  const int reference = ws->ioc_mode == SIOC_IOC_REFERENCE;
+  const int reference = SIOC_IOC_USE_REFERENCE(ws);
   double* zeta2 = ws->zeta2; double* e = ws->e; double* QZ = ws->QZ;
   double* H = ws->H; double* g = ws->g;
   prof_mark(ws, -1);
@@ -835,7 +857,7 @@ int sioc_ioc_step(void* wsp, const double* qk, const double* pk, const double* l
                   const double* Qv, const double* yref_k) {
   sioc_ws* ws = (sioc_ws*)wsp;
   eval_inputs(ws, qk, ws->A, ws->W);
-  build_B(ws, eta, ws->ioc_mode == SIOC_IOC_REFERENCE);
+  build_B(ws, eta, SIOC_IOC_USE_REFERENCE(ws));
   set_velocity_term(ws, qk, Qv, yref_k);
   double* x = ws->x;
   double* xn = ws->xn;
@@ -893,7 +915,7 @@ int sioc_ioc_psi(void* wsp, const double* qk, const double* pk, const double* x,
   int piv = 0, fb = 0, lr = 0; double res = 0.0;
   ws->scaled = 0;
   eval_inputs(ws, qk, ws->A, ws->W);
-  build_B(ws, eta, ws->ioc_mode == SIOC_IOC_REFERENCE);
+  build_B(ws, eta, SIOC_IOC_USE_REFERENCE(ws));
   set_velocity_term(ws, qk, Qv, yref_k);
   return ioc_iteration(ws, qk, pk, x, tk, eta, sigma, fext, yref, Q, R, umin, umax, 1.0, 0,
                        xnew, u, &piv, &fb, &lr, &res);
@@ -921,7 +943,7 @@ int sioc_ioc_debug(void* wsp, const double* qk, const double* pk, const double* 
   int piv = 0, fb = 0, lr = 0; double res = 0.0;
   ws->scaled = 0;
   eval_inputs(ws, qk, ws->A, ws->W);
-  build_B(ws, eta, ws->ioc_mode == SIOC_IOC_REFERENCE);
+  build_B(ws, eta, SIOC_IOC_USE_REFERENCE(ws));
   set_velocity_term(ws, qk, Qv, yref_k);
   const int st = ioc_iteration(ws, qk, pk, x, tk, eta, sigma, fext, yref, Q, R, umin, umax,
                                1.0, 0, xnew, ubuf, &piv, &fb, &lr, &res);
@@ -988,7 +1010,7 @@ double sioc_bench_phase(void* wsp, int kind, int reps, const double* qk, const d
     } else if (kind == 9) {
       sparse_factor_tab(ws->Jnz, ws->Lx, ws->Ux, ws->dperm, SIOC_PIVOT_TAU);
     } else if (kind == 7) {
-      sparse_scale(ws->Jnz, ws->dscale, ws->wcol, 6);
+      sparse_scale(ws->Jnz, ws->dscale, ws->wcol, 6, 0);
     } else if (kind == 4) {
       memcpy(ws->xi2, ws->B, sizeof(double) * SIOC_NX * SIOC_M);
       for (int c = 0; c < SIOC_M; c++) newton_solve(ws, ws->xi2 + c * SIOC_NX);

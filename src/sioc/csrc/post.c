@@ -75,14 +75,14 @@ int sioc_post_rows(void* wsp, int N, const double* Q, const double* P, const dou
       /* the equilibration d only enters the pivot test (the factors are those of K itself);
        * it is computed on the call's first row and again after a row that fell back */
       if (k == 0 || rescale) {
-        sparse_scale(ws->Knz, ws->d, ws->w, 6);
+        sparse_scale(ws->Knz, ws->d, ws->w, 6, 0);
         for (int j = 0; j < SIOC_NX; j++) ws->dp[j] = ws->d[sioc_perm[j]];
         rescale = 0;
       }
       int bad = 0;
       if (sparse_factor(ws->Knz, ws->Lx, ws->Ux, ws->w, ws->dp, tau) != 0) {
         /* a stale scale may fail the test: rescale on this row and try once more */
-        sparse_scale(ws->Knz, ws->d, ws->w, 6);
+        sparse_scale(ws->Knz, ws->d, ws->w, 6, 0);
         for (int j = 0; j < SIOC_NX; j++) ws->dp[j] = ws->d[sioc_perm[j]];
         bad = sparse_factor(ws->Knz, ws->Lx, ws->Ux, ws->w, ws->dp, tau);
       }

@@ -30,10 +30,12 @@
 
 /* Symmetric Ruiz equilibration of J: d (NX) such that every row and column of D J D has
  * max-abs close to 1 (iters sweeps, each halves the log imbalance); r: NX scratch.
+ * warm != 0 starts from the d passed in (the scale of an earlier, nearby J) instead of 1.
  * (Straight-line code for a sweep was measured no faster on the delta robot: 5.5 against
  * 5.0 us; the work, three products and two maxima per entry, is what it costs.) */
-static void sparse_scale(const double* Jnz, double* d, double* r, int iters) {
-  for (int i = 0; i < SIOC_NX; i++) d[i] = 1.0;
+static void sparse_scale(const double* Jnz, double* d, double* r, int iters, int warm) {
+  if (!warm)
+    for (int i = 0; i < SIOC_NX; i++) d[i] = 1.0;
   for (int it = 0; it < iters; it++) {
     for (int i = 0; i < SIOC_NX; i++) r[i] = 0.0;
     for (int c = 0; c < SIOC_NX; c++) {

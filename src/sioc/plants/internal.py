@@ -3,8 +3,10 @@ from __future__ import annotations
 
 from ..compiled.functions import CompiledModel
 from ..compiled.initial_state import InitialState, consistent_initial_state
-from ..errors import OptionsError
-from ..compiled.state_maps import state_maps, velocity_from_momentum
+from ..compiled.binder import PostVelocity
+from ..compiled.postprocess import post_library
+from ..compiled.state_maps import velocity_from_momentum
+from ..errors import ConstraintRankError, OptionsError
 from ..integrators.symplectic import StepOptions, SymplecticStepper
 from ..interfaces import PlantState, StepStats, disturbance_value
 
@@ -57,8 +59,9 @@ class InternalPlant:
         self.phi_max = 0.0
         self.iterations = 0
         self.k = 0
-        # qdot from (q, p) after each advance: generated C (one library per model, cached)
-        self._maps = state_maps(model)
+        # qdot from (q, p) after each advance: the sparse KKT solve of the model's generated
+        # post-processing library (built once per model, cached), with this plant's own workspace
+        self._velocity = PostVelocity(post_library(model)) if model.sizes.s else None
 
     @property
     def stats(self) -> StepStats:
@@ -90,6 +93,18 @@ class InternalPlant:
 
     def measured_state(self) -> PlantState:
         """The current state as :meth:`advance` returns it: t (s), copies of q, p and
-        qdot (n,) from the momentum (:func:`sioc.compiled.state_maps.velocity_from_momentum`)."""
-        qd = velocity_from_momentum(self.model, self.q, self.p, self.t, self._maps)
+        qdot (n,) from the momentum: [M Phi_q^T; Phi_q 0][qdot; mu] = [p; -Phi_t] (eq 17), by
+        the sparse KKT solve of :mod:`sioc.compiled.postprocess`.
+
+        Raises ConstraintRankError when that matrix is singular at the state (Phi_q lost
+        rank, or M is singular)."""
+        if self._velocity is None:       # no constraints: M qdot = p
+            qd = velocity_from_momentum(self.model, self.q, self.p, self.t, None)
+        else:
+            qd = self._velocity(self.q, self.p, self.t).copy()
+            if self._velocity.singular:
+                raise ConstraintRankError(
+                    f"InternalPlant: the KKT matrix [M Phi_q'; Phi_q 0] of model "
+                    f"{self.model.model.name!r} is singular at t = {self.t:.6g} s (step {self.k}): "
+                    "the constraint Jacobian lost rank or M is singular", step=self.k, time=self.t)
         return PlantState(self.t, self.q.copy(), qd, self.p.copy())
