@@ -149,7 +149,11 @@ def measure_sioc(mdl, t_final=0.2):
     # the paper's method: the C IOC step is replayed directly below (its scaling with the size),
     # without the Python-side targets of the end-point velocity term of the IOCOptions defaults
     ctrl = SymplecticIOC(cm, ref, IOCOptions.paper(eta=ETA, Q_hat=1e8, R_hat=1.0, u_min=-50.0, u_max=50.0))
-    plant = InternalPlant(cm, StepOptions(eta=ETA, eps=1e-10))
+    # the plant's Newton tolerance: 1e-10, but 1e-9 beyond nx = 500 unknowns, where the relative
+    # change of the iterate stalls at ~1.4e-10 from rounding (64-link chain: |F| = 2.5e-13)
+    eps = 1e-10 if out["nx"] <= 500 else 1e-9
+    out["plant_eps"] = eps
+    plant = InternalPlant(cm, StepOptions(eta=ETA, eps=eps))
     res = run_closed_loop(ctrl, plant, t_final, check_eta=False)
     # IOC step replayed on the closed loop's states, the transposed sensitivity (default)
     # and the reference (xi2 = J^-1 B by m solves) interleaved state by state
@@ -180,7 +184,7 @@ def measure_sioc(mdl, t_final=0.2):
     out["ioc_ref_us"] = float(np.median(ioc_t["reference"])) / 1e3
     out["lcp_pivots_max"], out["lcp_steps"] = int(max(piv)), lcp
     ioc_t = ioc_t["transposed"]
-    st = SymplecticStepper(cm, StepOptions(eta=ETA, eps=1e-10))
+    st = SymplecticStepper(cm, StepOptions(eta=ETA, eps=eps))
     step_t, sfb = [], 0
     lam = s0.lam.copy()
     for k in range(len(res.t) - 1):

@@ -421,6 +421,7 @@ class ModelLibrary:
                                    [W, vec(n), vec(n), vec(nx), _d, _d, vec(d1), vec(f1), F2, _i, _i,
                                     F2, ivec(1)])
         self._set_ioc_mode = _typed(lib, "sioc_set_ioc_mode", [W, _i, _i])
+        self._set_ioc_guess = _typed(lib, "sioc_set_ioc_guess", [W, _i])
         self._factor_compare = _typed(lib, "sioc_sparse_factor_compare", [W, vec(self.jnz), vec(8)])
         self._ioc_profile = _typed(lib, "sioc_ioc_profile", [W, vec(8), _i])
         cp, rows, perm = (np.zeros(nx + 1, dtype=np.intc), np.zeros(self.jnz, dtype=np.intc),
@@ -582,6 +583,19 @@ class ModelLibrary:
             raise ValueError(f"IOC mode must be one of {sorted(modes)}, got {mode!r}")
         check_buffer(ws, self.workspace_words, "workspace")
         _call(self._set_ioc_mode, ws, modes[mode], int(bool(profile)))
+
+    #: initial guesses of :meth:`set_ioc_guess`
+    IOC_GUESSES = {"paper": 0, "extrapolate": 1}
+
+    def set_ioc_guess(self, ws, guess: str = "paper") -> None:
+        """Initial guess x^(0) of the IOC iteration of workspace ``ws``: ``"paper"``
+        (x^(0) = x_k = (q_k, lambda_k), the paper's, the default) or ``"extrapolate"`` (q_k
+        plus the increment q_{k+1} - q_k of the workspace's last converged step, when q_k
+        continues that step; see ``sioc_ioc_step``).  Forgets the last step."""
+        if guess not in self.IOC_GUESSES:
+            raise ValueError(f"IOC guess must be one of {sorted(self.IOC_GUESSES)}, got {guess!r}")
+        check_buffer(ws, self.workspace_words, "workspace")
+        _call(self._set_ioc_guess, ws, self.IOC_GUESSES[guess])
 
     #: phases of :meth:`ioc_profile`
     IOC_PHASES = ("eval_F_J", "factor", "xi1_output", "zeta2", "qp_assembly", "qp", "update")

@@ -742,9 +742,10 @@ def _build_c_library(cm: CompiledModel, variant: str) -> ctypes.CDLL:
     defines = [f"#define SIOC_N {n}", f"#define SIOC_S {s}", f"#define SIOC_M {m}",
                f"#define SIOC_R {r}", f"#define SIOC_D {d}", f"#define SIOC_NF {nf}",
                f"#define SIOC_VARIANT_START {1 if variant == 'start' else 0}"]
+    lu_units: dict = {}
     text = (code.core_prelude + "/* ---- sioc sizes ---- */\n" + "\n".join(defines)
             + "\n/* ---- sparse Newton matrix (sioc.compiled.sparse) ---- */\n"
-            + sparse.c_tables(pattern, symbolic))
+            + sparse.c_tables(pattern, symbolic, lu_units))
     sources = {"model.c": text + '#include "lemke.inc"\n#include "iocqp.inc"\n#include "core.inc"\n'
                           '#include "loop.inc"\n',
                "core.inc": cbuild.core_source("core.c"),
@@ -754,10 +755,13 @@ def _build_c_library(cm: CompiledModel, variant: str) -> ctypes.CDLL:
                "iocqp.inc": cbuild.core_source("iocqp.c"),
                "lemke.inc": cbuild.core_source("lemke.c")}
     sources.update(code.units)
+    sources.update(lu_units)
     flags = {u: (f"-{_unit_opt_level(t)}",) for u, t in code.units.items()}
+    flags.update({u: (f"-{sparse.LU_UNIT_OPT_LEVEL}",) for u in lu_units})
     lib = cbuild.build_library(sources, f"sioc_{cm.model.name}_{variant}", unit_flags=flags,
-                               share=tuple(code.units))
-    lib.sioc_generated_bytes = sum(len(t) for t in code.units.values()) + len(text)
+                               share=tuple(code.units) + tuple(lu_units))
+    lib.sioc_generated_bytes = (sum(len(t) for t in code.units.values())
+                                + sum(len(t) for t in lu_units.values()) + len(text))
     lib.sioc_generated_units = {u: len(t) for u, t in code.units.items()}
     lib.sioc_newton_blocks = len(code.newton_blocks)
     lib.sioc_symbolic = symbolic                  # static pivot sequence (benchmarks)

@@ -288,6 +288,137 @@ def crout_terms(sym: SymbolicLU) -> CroutTerms:
 STRAIGHT_LINE_MAX_TERMS = 12000
 
 
+#: Crout terms per generated function of the split straight-line LU of larger models
+#: (:func:`c_lu_units`): each part is its own translation unit, compiled in parallel at
+#: :data:`LU_UNIT_OPT_LEVEL` (gcc's time on one straight-line function grows faster than
+#: its length)
+LU_PART_TERMS = 6000
+
+#: gcc optimisation level of the split LU units (the inline form of the small models is
+#: compiled with the core at -O3); the factors are the same bits at every level (every
+#: multiply-subtract is an explicit fma, nothing else is contracted)
+LU_UNIT_OPT_LEVEL = "O1"
+
+_FMS_PRELUDE = ["#include <math.h>",
+                "#if defined(__FMA__) || defined(FP_FAST_FMA)",
+                "#define SIOC_GEN_FMS(a, b, c) fma(-(a), (b), (c))",
+                "#else",
+                "#define SIOC_GEN_FMS(a, b, c) ((c) - (a) * (b))",
+                "#endif"]
+
+
+def _factor_column_lines(sym: SymbolicLU, ct: CroutTerms, j: int) -> list:
+    """Straight-line C of column j of the Crout factorization (see :func:`c_factor_code`)."""
+    unz = int(sym.up[-1])
+
+    def expr(e):
+        a = int(ct.a[e])
+        v = f"J[{a}]" if a >= 0 else "0.0"
+        for t in range(ct.tp[e], ct.tp[e + 1]):
+            v = f"SIOC_GEN_FMS(L[{int(ct.tl[t])}], U[{int(ct.tu[t])}], {v})"
+        return v
+    lines = []
+    for p in range(sym.up[j], sym.up[j + 1]):
+        lines.append(f"  U[{p}] = {expr(p)};")
+    lines.append("  cmax = 0.0;")
+    for q in range(sym.lp[j], sym.lp[j + 1]):
+        lines.append(f"  L[{q}] = {expr(unz + q)};")
+        lines.append(f"  r = fabs(L[{q}]) * dp[{int(sym.li[q])}]; "
+                     "cmax = r > cmax ? r : (r == r ? cmax : r);")
+    d = int(sym.up[j + 1]) - 1
+    lines.append(f"  piv = U[{d}];")
+    lines.append(f"  if (!(fabs(piv) * dp[{j}] >= tau * cmax) || !(fabs(piv) > 0.0) || "
+                 f"!isfinite(piv)) return {j + 1};")
+    if sym.lp[j + 1] > sym.lp[j]:
+        lines.append("  inv = 1.0 / piv;")
+        lines.append("  " + " ".join(f"L[{q}] *= inv;" for q in range(sym.lp[j], sym.lp[j + 1])))
+    return lines
+
+
+def _column_terms(sym: SymbolicLU, ct: CroutTerms) -> np.ndarray:
+    """Crout terms (plus entries) of each column j: the work of column j's code."""
+    unz = int(sym.up[-1])
+    tp = np.asarray(ct.tp)
+    out = np.zeros(sym.nx, dtype=np.int64)
+    for j in range(sym.nx):
+        u0, u1 = int(sym.up[j]), int(sym.up[j + 1])
+        l0, l1 = unz + int(sym.lp[j]), unz + int(sym.lp[j + 1])
+        out[j] = (tp[u1] - tp[u0]) + (tp[l1] - tp[l0]) + (u1 - u0) + (l1 - l0)
+    return out
+
+
+def _parts(weights, per_part: int) -> list:
+    """Consecutive ranges [a, b) of indices with about ``per_part`` total weight each."""
+    out, a, acc = [], 0, 0
+    for i, w in enumerate(weights):
+        acc += int(w)
+        if acc >= per_part:
+            out.append((a, i + 1)); a, acc = i + 1, 0
+    if a < len(weights):
+        out.append((a, len(weights)))
+    return out
+
+
+def c_lu_units(sym: SymbolicLU, ct: CroutTerms, part_terms: int = LU_PART_TERMS) -> tuple[str, dict]:
+    """The straight-line factorization and solve of :func:`c_factor_code` and
+    :func:`c_solve_code` (the same operations in the same order, so the same bits) split into
+    functions of about ``part_terms`` Crout terms (factorization, by columns) or nonzeros
+    (solve, by columns of L and then of U), one translation unit each, for models too large
+    for one inline function.  Returns (prelude for the core unit: prototypes and the
+    ``sioc_factor_gen`` / ``sioc_solve_gen`` wrappers that call the parts in order,
+    {file name: C text of each part})."""
+    nx = sym.nx
+    units, protos = {}, []
+    fparts = _parts(_column_terms(sym, ct), part_terms)
+    for k, (a, b) in enumerate(fparts):
+        name = f"sioc_factor_part_{k}"
+        sig = (f"int {name}(const double* restrict J, double* restrict L, double* restrict U, "
+               "const double* restrict dp, double tau)")
+        body = ["  double cmax, r, piv, inv;"]
+        for j in range(a, b):
+            body += _factor_column_lines(sym, ct, j)
+        body += ["  (void)inv; (void)r; (void)cmax;", "  return 0;", "}", ""]
+        units[f"sioc_lu_f{k}.c"] = "\n".join(_FMS_PRELUDE + [sig + " {"] + body)
+        protos.append(sig + ";")
+    # solve: L forward (column order), then U backward, in parts of about part_terms updates
+    steps = []                                       # (kind, j) in execution order
+    steps += [("L", j) for j in range(nx)]
+    steps += [("U", j) for j in range(nx - 1, -1, -1)]
+    w = [(sym.lp[j + 1] - sym.lp[j]) if kd == "L" else (sym.up[j + 1] - sym.up[j]) for kd, j in steps]
+    sparts = _parts(w, part_terms)
+    for k, (a, b) in enumerate(sparts):
+        name = f"sioc_solve_part_{k}"
+        sig = f"void {name}(const double* restrict L, const double* restrict U, double* restrict w)"
+        body = []
+        for kd, j in steps[a:b]:
+            if kd == "L":
+                for p in range(sym.lp[j], sym.lp[j + 1]):
+                    i = int(sym.li[p])
+                    body.append(f"  w[{i}] = SIOC_GEN_FMS(L[{p}], w[{j}], w[{i}]);")
+            else:
+                d = int(sym.up[j + 1]) - 1
+                body.append(f"  w[{j}] /= U[{d}];")
+                for p in range(sym.up[j], d):
+                    i = int(sym.ui[p])
+                    body.append(f"  w[{i}] = SIOC_GEN_FMS(U[{p}], w[{j}], w[{i}]);")
+        units[f"sioc_lu_s{k}.c"] = "\n".join(_FMS_PRELUDE + [sig + " {"] + body + ["}", ""])
+        protos.append(sig + ";")
+    pre = ["/* split straight-line LU (sioc.compiled.sparse.c_lu_units) */", *protos,
+           "#define SIOC_FACTOR_GEN 1",
+           "static int sioc_factor_gen(const double* restrict J, double* restrict L, "
+           "double* restrict U, const double* restrict dp, double tau) {",
+           "  int st;"]
+    pre += [f"  if ((st = sioc_factor_part_{k}(J, L, U, dp, tau))) return st;" for k in range(len(fparts))]
+    pre += ["  return 0;", "}",
+            "#define SIOC_SOLVE_GEN 1",
+            "static void sioc_solve_gen(const double* restrict L, const double* restrict U, "
+            "double* restrict b, double* restrict w) {",
+            "  " + " ".join(f"w[{j}] = b[{int(sym.perm[j])}];" for j in range(nx))]
+    pre += [f"  sioc_solve_part_{k}(L, U, w);" for k in range(len(sparts))]
+    pre += ["  " + " ".join(f"b[{int(sym.colperm[j])}] = w[{j}];" for j in range(nx)), "}", ""]
+    return "\n".join(pre), units
+
+
 def c_factor_code(sym: SymbolicLU, ct: CroutTerms) -> str:
     """``sioc_factor_gen``: the Crout factorization of :class:`CroutTerms` as straight-line
     C (every index a constant, each entry one nested fused multiply-subtract expression in
@@ -355,13 +486,15 @@ def c_solve_code(sym: SymbolicLU) -> str:
     return "\n".join(lines)
 
 
-def c_tables(pat: SparsePattern, sym: SymbolicLU) -> str:
+def c_tables(pat: SparsePattern, sym: SymbolicLU, units: dict | None = None) -> str:
     """C definitions of the pattern of J and its symbolic LU (read by ``csrc/core.c``):
     SIOC_JNZ, SIOC_LNZ, SIOC_UNZ, SIOC_NT and the const int tables sioc_jp/ji (J, CCS),
     sioc_perm (row order), sioc_pcol (column order), sioc_lp/li, sioc_up/ui,
     sioc_ap/ai/asrc, the Crout terms sioc_ca/ctp/ctl/ctu (:class:`CroutTerms`) and, up to
     STRAIGHT_LINE_MAX_TERMS terms, the straight-line factorization and solve
-    (:func:`c_factor_code`, :func:`c_solve_code`)."""
+    (:func:`c_factor_code`, :func:`c_solve_code`).  With ``units`` (a dict), larger models
+    get the straight-line code too, split into translation units added to ``units``
+    (:func:`c_lu_units`; compile them at :data:`LU_UNIT_OPT_LEVEL`)."""
     ct = crout_terms(sym)
     out = [f"#define SIOC_SPARSE 1\n#define SIOC_JNZ {max(1, pat.nnz)}\n",
            f"#define SIOC_LNZ {max(1, int(sym.lp[-1]))}\n#define SIOC_UNZ {max(1, int(sym.up[-1]))}\n",
@@ -377,6 +510,10 @@ def c_tables(pat: SparsePattern, sym: SymbolicLU) -> str:
     if ct.terms <= STRAIGHT_LINE_MAX_TERMS:
         out.append(c_factor_code(sym, ct))
         out.append(c_solve_code(sym))
+    elif units is not None:
+        pre, parts = c_lu_units(sym, ct)
+        units.update(parts)
+        out.append(pre)
     return "".join(out)
 
 

@@ -240,12 +240,13 @@ QD_RATIO = 0.5
 
 #: the options that select the paper's method exactly (no extension beyond it); see :meth:`IOCOptions.paper`
 PAPER_METHOD = {"Qv_hat": 0.0, "Qd_hat": 0.0, "Qa_hat": 0.0, "S_hat": 0.0, "soft_start": 0.0,
-                "joint_limits": None}
+                "joint_limits": None, "initial_guess": "paper"}
 
 #: the extensions beyond the paper chosen from the closed-loop analysis (issue 12), which are the
 #: defaults of :class:`IOCOptions`: the end-point velocity weight Qd_hat = QD_RATIO eta^2 Q_hat
-#: (Qd_hat None) and a 1 s soft start; :meth:`IOCOptions.robust` names them explicitly
-ROBUST_METHOD = {"Qd_hat": None, "soft_start": 1.0}
+#: (Qd_hat None), a 1 s soft start and the extrapolated initial guess of the iteration;
+#: :meth:`IOCOptions.robust` names them explicitly
+ROBUST_METHOD = {"Qd_hat": None, "soft_start": 1.0, "initial_guess": "extrapolate"}
 
 
 @dataclass(frozen=True)
@@ -373,6 +374,17 @@ class IOCOptions:
         applied (zero before the first ones), and solves the one-step problem from there
         (module docstring, "Known input delay").
 
+    initial_guess : {"extrapolate", "paper"}
+        Initial iterate x^(0) of the IOC iteration (eq 33) at t_{k+1}.  ``"paper"``: x^(0) =
+        x_k = (q_k, lambda_k), as in the paper.  ``"extrapolate"`` (default): q_k plus the
+        increment q_{k+1} - q_k of the controller's previous step (when the measured q_k
+        continues it: |q_k - q_{k+1}^prev| <= |q_{k+1}^prev - q_k^prev|, inf-norms; else q_k),
+        lambda_k as before.  The converged step is the same to the tolerance eps (robust
+        defaults, 4 s closed loops: u within 1.2e-9 N m on the serial arm, 3.6e-10 on the
+        delta); it saves an iteration (arm median 4 -> 3, delta 3 -> 2, 8-link chain 3 -> 2-3).
+        With the paper's undamped law the closed loop amplifies those differences (its input
+        chatters, see Qd_hat), so the paper's method keeps x^(0) = x_k.
+
     Defaults
     --------
     The defaults are NOT the paper's bare method: they switch on the extensions chosen from
@@ -409,6 +421,7 @@ class IOCOptions:
     soft_start: float = 1.0
     input_delay_steps: int = 0
     joint_limits: object = None
+    initial_guess: str = "extrapolate"
 
     def __post_init__(self):
         validate_step_settings(self.eta, self.eps, self.max_iter, self.variant)
@@ -427,6 +440,8 @@ class IOCOptions:
             elif not np.all(np.isfinite(a)):
                 raise OptionsError(f"{name} must be finite")
         check_bounds(self.u_min, self.u_max)
+        if self.initial_guess not in ("extrapolate", "paper"):
+            raise OptionsError(f"initial_guess must be 'extrapolate' or 'paper', got {self.initial_guess!r}")
         d = self.input_delay_steps
         if isinstance(d, bool) or not isinstance(d, (int, np.integer)) or d < 0:
             raise OptionsError(f"input_delay_steps must be a whole number of sampling periods >= 0, got {d!r}")
@@ -674,6 +689,7 @@ class SymplecticIOC:
         # _hot_plain (sioc_ioc_step alone) serves the full path
         self._hot = self.lib.ioc_checked_step_call(self._hot_plain, float(o.project_tol))
         self._fast_measure = not self._endpoint_term and not o.soft_start > 0 and self.limits is None
+        self.lib.set_ioc_guess(self._ws, o.initial_guess)
         self._nshape, self._dshape = (sz.n,), (sz.d,)
         self._sig_d = self._sig[:sz.d]          # view of the d entries of the C buffer
         ref = self._ref_internal
@@ -731,6 +747,7 @@ class SymplecticIOC:
         self.k = 0
         lam = getattr(state, "lam", None)
         self._lk[:] = 0.0 if lam is None else lam
+        self.lib.set_ioc_guess(self._ws, self.options.initial_guess)    # forget the last step
         self.projections = 0
         self._yref_time = None
         self._u_prev = None

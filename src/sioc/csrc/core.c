@@ -85,6 +85,10 @@ typedef struct {
   int piv[SIOC_NX];
   double x[SIOC_NX];
   double xn[SIOC_NX];
+  /* initial guess of the IOC iteration (sioc_set_ioc_guess): q_k and q_{k+1} of the last
+   * converged step of this workspace, for x^(0) = (q_k + (q_{k+1} - q_k)_last, lambda_k) */
+  int guess_mode, guess_valid;
+  double guess_qk[SIOC_N], guess_q1[SIOC_N];
   double dx[SIOC_NX];
   double A[SIOC_N * SIOC_M1];
   double W[SIOC_N * SIOC_D1];
@@ -864,6 +868,19 @@ int sioc_ioc_step(void* wsp, const double* qk, const double* pk, const double* l
   double* uprev = ws->uprev;
   memcpy(x, qk, sizeof(double) * SIOC_N);
   memcpy(x + SIOC_N, lamk, sizeof(double) * SIOC_S);
+  if (ws->guess_mode && ws->guess_valid) {
+    /* x^(0) = (q_k + d, lambda_k) with d = q_{k+1} - q_k of the workspace's last converged
+     * step (the paper: x^(0) = x_k), when this q_k continues it: |q_k - q_{k+1}^last| <=
+     * |d| (inf-norms), e.g. a closed loop whose plant differs from the model */
+    double dn = 0.0, jn = 0.0;
+    for (int i = 0; i < SIOC_N; i++) {
+      const double d = fabs(ws->guess_q1[i] - ws->guess_qk[i]), j = fabs(qk[i] - ws->guess_q1[i]);
+      dn = d > dn ? d : dn; jn = j > jn ? j : (j == j ? jn : j);
+    }
+    if (jn <= dn)
+      for (int i = 0; i < SIOC_N; i++) x[i] = qk[i] + (ws->guess_q1[i] - ws->guess_qk[i]);
+  }
+  ws->guess_valid = 0;
   ws->lu_fallbacks = 0; ws->scaled = 0; ws->qp_frozen = 0;
   int status = SIOC_NOT_CONVERGED, it = 0, pivots = 0, relaxations = 0, fallbacks = 0;
   int limit_relaxed = 0;
@@ -902,8 +919,21 @@ int sioc_ioc_step(void* wsp, const double* qk, const double* pk, const double* l
   if (status == SIOC_OK) {
     eval_momentum(ws, qk, pk, x, tk, eta, sigma, fext, p1);
     if (want_phi) info[4] = eval_phi_max(ws, q1, tk + eta);
+    memcpy(ws->guess_qk, qk, sizeof(double) * SIOC_N);
+    memcpy(ws->guess_q1, q1, sizeof(double) * SIOC_N);
+    ws->guess_valid = 1;
   }
   return status;
+}
+
+/* Initial guess of the IOC iteration of a workspace: mode 0 x^(0) = x_k (the paper, the
+ * default of a fresh workspace), 1 the last converged step's increment added to q_k (see
+ * sioc_ioc_step); either call forgets the last step.  Returns 0, or -1 for another mode. */
+int sioc_set_ioc_guess(void* wsp, int mode) {
+  sioc_ws* ws = (sioc_ws*)wsp;
+  if (mode != 0 && mode != 1) return -1;
+  ws->guess_mode = mode; ws->guess_valid = 0;
+  return 0;
 }
 
 /* The closed-loop map psi of Remark 2 (eqs 52-53): one IOC iteration from x. */
