@@ -13,9 +13,13 @@ Run: ``.venv/bin/python benchmarks/bench_delta.py``.
 from __future__ import annotations
 
 import os
-import time
+import sys
+from pathlib import Path
 
 import numpy as np
+
+sys.path.insert(0, str(Path(__file__).parent))
+from _replay import median_us, replay_ioc  # noqa: E402
 
 
 def phase_medians(profiles) -> dict:
@@ -37,46 +41,23 @@ def main():
     for variant, kw in (("translational", {}), ("paper, hanging", {"gravity": 9.8})):
         cm = compile_model(delta_robot(variant=variant.split(",")[0], **kw))
         n, s = cm.sizes.n, cm.sizes.s
-        # the paper's method (its Fig 6 run); the C core is replayed directly below, without the
-        # Python-side targets of the end-point velocity term of the IOCOptions defaults
-        opts = IOCOptions.paper(Q_hat=1e13, R_hat=1.0, u_min=-200, u_max=200)
-        ctrl = SymplecticIOC(cm, Helix(), opts)
-        plant = InternalPlant(cm, StepOptions(eta=0.002, eps=1e-10))
-        res = run_closed_loop(ctrl, plant, 2.0)
+        # the paper's method (its Fig 6 run) and the defaults (end-point velocity term, soft
+        # start, extrapolated initial guess): each recorded state replayed in order through the
+        # controller's Python side, only the C call timed (10 times per state and sensitivity
+        # mode, each from the workspace as the loop left it; benchmarks/_replay.py)
         st0 = consistent_initial_state(cm)
-        ctrl.reset(st0)
-        times = {"transposed": [], "reference": [], "auto": []}
-        its, piv, phases = [], [], []
-        pc = time.perf_counter_ns
-        for prof in (False, True):
-            ctrl.reset(st0)
-            for k in range(len(res.t) - 1):
-                ctrl._qk[:] = res.q[k]; ctrl._pk[:] = res.p[k]
-                ctrl._yref[:] = ctrl._target(res.t[k] + 0.002)
-                args = list(ctrl._hot_plain.args); args[4] = res.t[k]
-                lam_k = ctrl._lk.copy()
-                if res.t[k] >= 1.0:
-                    # side by side: the transposed output sensitivity, the
-                    # reference (xi2 = J^-1 B by m solves) and the mode in use (auto), interleaved per state
-                    for mode in (("auto",) if prof else ("reference", "transposed", "auto")):
-                        ctrl.lib.set_ioc_mode(ctrl._ws, mode, profile=prof)
-                        for _ in range(1 if prof else 10):
-                            ctrl._lk[:] = lam_k
-                            t0 = pc(); ctrl._hot_plain.func(*args); t1 = pc()
-                            if not prof:
-                                times[mode].append(t1 - t0)
-                            else:
-                                phases.append(ctrl.lib.ioc_profile(ctrl._ws, reset=True))
-                    if not prof:
-                        its.append(int(ctrl._info[0])); piv.append(int(ctrl._info[3]))
-                else:
-                    ctrl._hot_plain.func(*args)
-                ctrl._lk[:] = ctrl._l1
+        reps = {}
+        for label, opts in (("paper", IOCOptions.paper(Q_hat=1e13, R_hat=1.0, u_min=-200, u_max=200)),
+                            ("defaults", IOCOptions(Q_hat=1e13, R_hat=1.0, u_min=-200, u_max=200))):
+            ctrl = SymplecticIOC(cm, Helix(), opts)
+            plant = InternalPlant(cm, StepOptions(eta=0.002, eps=1e-10))
+            res = run_closed_loop(ctrl, plant, 2.0)
+            k0 = int(np.searchsorted(res.t, 1.0))
+            rep = replay_ioc(ctrl, res, st0, modes=("reference", "transposed", "auto"), reps=10, start=k0)
+            rep["phases"] = replay_ioc(ctrl, res, st0, profile=True, start=k0)["phases"]
+            rep["api_us"] = float(np.nanmedian(res.cpu_s)) * 1e6
+            reps[label] = rep
         lib = ctrl.lib                 # sioc.compiled.binder.ModelLibrary
-        lib.set_ioc_mode(ctrl._ws, "auto")
-        tt = np.array(times["auto"]) / 1e3
-        tr = np.array(times["reference"]) / 1e3
-        ttr = np.array(times["transposed"]) / 1e3
         in_use = "reference" if cm.sizes.m <= 3 else "transposed"
         ws = lib.workspace()
         q, p = res.q[600].copy(), res.p[600].copy()
@@ -90,19 +71,23 @@ def main():
         for _ in range(200):
             for kd in kinds:
                 best[kd] = min(best[kd], lib.bench_phase(ws, kd, 20, q, p, x, 0.0, 0.002) / 1e3)
-        med, medr = float(np.median(tt)), float(np.median(tr))
         print(f"delta robot ({variant}): n={n}, s={s}, Newton matrix {n+s}x{n+s}")
-        print(f"  IOC step (C via ctypes)  median {med:8.2f} us   p99 {np.percentile(tt, 99):8.2f} us"
-              f"   median {np.median(its):.0f} iterations   = {100 * med / 2000:.2f} % of the 2 ms period"
-              f"   target <= 30 us")
-        print(f"  mode in use (auto, m <= 3): {in_use}; same run, same states: reference (xi2 by m "
-              f"solves) {medr:.2f} us, transposed solves {np.median(ttr):.2f} us")
-        print(f"  LCP pivots per step: median {np.median(piv):.0f}, max {max(piv)}")
-        print("  per IOC iteration (in C, profiled replay, medians): "
-              + "  ".join(f"{k} {v:.2f}" for k, v in phase_medians(phases).items()) + " us")
+        for label, rep in reps.items():
+            tt = np.array(rep["times"]["auto"]) / 1e3
+            med = float(np.median(tt))
+            what = "the paper's method" if label == "paper" else "the defaults"
+            print(f"  IOC step (C via ctypes), {what}: median {med:8.2f} us   p99 {np.percentile(tt, 99):8.2f} us"
+                  f"   median {np.median(rep['iterations']):.0f} iterations   = {100 * med / 2000:.2f} % of the 2 ms period"
+                  f"   target <= 30 us")
+            print(f"    mode in use (auto, m <= 3): {in_use}; same run, same states: reference (xi2 by m "
+                  f"solves) {median_us(rep['times']['reference']):.2f} us, transposed solves "
+                  f"{median_us(rep['times']['transposed']):.2f} us")
+            print(f"    LCP pivots per step: median {np.median(rep['pivots']):.0f}, max {max(rep['pivots'])}")
+            print("    per IOC iteration (in C, profiled replay, medians): "
+                  + "  ".join(f"{k} {v:.2f}" for k, v in phase_medians(rep["phases"]).items()) + " us")
+            print(f"    IOC step() Python API in the closed loop: median {rep['api_us']:.1f} us")
         print("  phases in C (min of 200 x 20 calls): "
               + "  ".join(f"{kinds[kd]} {v:.2f}" for kd, v in best.items()) + " us")
-        print(f"  IOC step() Python API in the closed loop: median {np.nanmedian(res.cpu_s) * 1e6:.1f} us")
 
 
 if __name__ == "__main__":

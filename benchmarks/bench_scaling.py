@@ -37,6 +37,10 @@ import numpy as np
 
 from sioc.robots import spatial_chain
 
+import sys
+sys.path.insert(0, str(Path(__file__).parent))
+from _replay import median_us, replay_ioc  # noqa: E402
+
 ETA = 0.002
 
 
@@ -146,44 +150,33 @@ def measure_sioc(mdl, t_final=0.2):
     def ref(t):
         return y0 + amp * np.array([np.sin(3 * t), 1 - np.cos(3 * t), 0.5 * np.sin(2 * t)])[:r]
 
-    # the paper's method: the C IOC step is replayed directly below (its scaling with the size),
-    # without the Python-side targets of the end-point velocity term of the IOCOptions defaults
-    ctrl = SymplecticIOC(cm, ref, IOCOptions.paper(eta=ETA, Q_hat=1e8, R_hat=1.0, u_min=-50.0, u_max=50.0))
     # the plant's Newton tolerance: 1e-10, but 1e-9 beyond nx = 500 unknowns, where the relative
     # change of the iterate stalls at ~1.4e-10 from rounding (64-link chain: |F| = 2.5e-13)
     eps = 1e-10 if out["nx"] <= 500 else 1e-9
     out["plant_eps"] = eps
-    plant = InternalPlant(cm, StepOptions(eta=ETA, eps=eps))
-    res = run_closed_loop(ctrl, plant, t_final, check_eta=False)
-    # IOC step replayed on the closed loop's states, the transposed sensitivity (default)
-    # and the reference (xi2 = J^-1 B by m solves) interleaved state by state
-    ioc_t = {"transposed": [], "reference": []}
-    its, fb, piv, lcp, phases = [], 0, [], 0, []
-    for prof in (False, True):
-        ctrl.reset(s0)
-        for k in range(len(res.t) - 1):
-            ctrl._qk[:] = res.q[k]; ctrl._pk[:] = res.p[k]
-            ctrl._yref[:] = ctrl._target(res.t[k] + ETA)
-            args = list(ctrl._hot_plain.args); args[4] = res.t[k]
-            lam_k = ctrl._lk.copy()
-            for mode in (("transposed",) if prof else ("reference", "transposed")):
-                ctrl.lib.set_ioc_mode(ctrl._ws, mode, profile=prof)
-                for _ in range(1 if prof else 3):
-                    ctrl._lk[:] = lam_k
-                    a = time.perf_counter_ns(); ctrl._hot_plain.func(*args)
-                    if not prof:
-                        ioc_t[mode].append(time.perf_counter_ns() - a)
-                    else:
-                        phases.append(ctrl.lib.ioc_profile(ctrl._ws, reset=True))
-            if not prof:
-                its.append(int(ctrl._info[0])); fb += int(ctrl._info[8])
-                piv.append(int(ctrl._info[3])); lcp += int(ctrl._info[3] > 0)
-            ctrl._lk[:] = ctrl._l1
-    ctrl.lib.set_ioc_mode(ctrl._ws, "auto")
-    out["ioc_phase_us"] = phase_medians(phases)
-    out["ioc_ref_us"] = float(np.median(ioc_t["reference"])) / 1e3
-    out["lcp_pivots_max"], out["lcp_steps"] = int(max(piv)), lcp
-    ioc_t = ioc_t["transposed"]
+    # the IOC step as sioc runs it: the defaults (end-point velocity term, soft start,
+    # extrapolated initial guess) and, side by side, the paper's method; each recorded state
+    # of the closed loop replayed in order through the controller's Python side, only the C
+    # call timed (3 times per state and sensitivity mode, each from the workspace as the loop
+    # left it: benchmarks/_replay.py); "auto" is the mode in use, "reference" xi2 = J^-1 B by
+    # m solves, "transposed" the blocked transposed solves
+    w = dict(eta=ETA, Q_hat=1e8, R_hat=1.0, u_min=-50.0, u_max=50.0)
+    for label, opts in (("paper", IOCOptions.paper(**w)), ("defaults", IOCOptions(**w))):
+        ctrl = SymplecticIOC(cm, ref, opts)
+        plant = InternalPlant(cm, StepOptions(eta=ETA, eps=eps))
+        res = run_closed_loop(ctrl, plant, t_final, check_eta=False)
+        rep = replay_ioc(ctrl, res, s0, modes=("auto", "reference", "transposed"), reps=3)
+        if label == "defaults":
+            out["ioc_phase_us"] = phase_medians(replay_ioc(ctrl, res, s0, profile=True)["phases"])
+            out["ioc_ref_us"] = median_us(rep["times"]["reference"])
+            out["ioc_transposed_us"] = median_us(rep["times"]["transposed"])
+            out["lcp_pivots_max"], out["lcp_steps"] = int(max(rep["pivots"])), sum(v > 0 for v in rep["pivots"])
+            out.update(ioc_us=median_us(rep["times"]["auto"]), ioc_its=float(np.median(rep["iterations"])),
+                       status=res.status, py_ioc_us=float(np.nanmedian(res.cpu_s)) * 1e6)
+            fb = rep["fallbacks"]
+        else:
+            out.update(ioc_paper_us=median_us(rep["times"]["auto"]),
+                       ioc_paper_its=float(np.median(rep["iterations"])), status_paper=res.status)
     st = SymplecticStepper(cm, StepOptions(eta=ETA, eps=eps))
     step_t, sfb = [], 0
     lam = s0.lam.copy()
@@ -195,9 +188,7 @@ def measure_sioc(mdl, t_final=0.2):
             a = time.perf_counter_ns(); st._hot.func(*args); step_t.append(time.perf_counter_ns() - a)
         sfb += int(st._info[4])
         lam = st._l1.copy()
-    out.update(step_us=float(np.median(step_t)) / 1e3, ioc_us=float(np.median(ioc_t)) / 1e3,
-               ioc_its=float(np.median(its)), fallbacks=fb + sfb, status=res.status,
-               py_ioc_us=float(np.nanmedian(res.cpu_s)) * 1e6)
+    out.update(step_us=float(np.median(step_t)) / 1e3, fallbacks=fb + sfb)
     # in-C split of one iteration (no ctypes): model evaluation, sparse solve, dense solve
     ws = lib.workspace()
     q, p = res.q[len(res.t) // 2], res.p[len(res.t) // 2]
@@ -327,8 +318,10 @@ def _print_row(r):
         print(f"{r['model']:>9}: {r['error']}", flush=True)
         return
     ph = "  ".join(f"{k} {v:.1f}" for k, v in r["ioc_phase_us"].items())
-    print(f"{r['model']:>9} n={r['n']} s={r['s']} m={r['m']}: IOC step transposed {r['ioc_us']:.1f} us, "
-          f"reference (xi2 by m solves) {r['ioc_ref_us']:.1f} us, ratio {r['ioc_ref_us'] / r['ioc_us']:.2f}; "
+    print(f"{r['model']:>9} n={r['n']} s={r['s']} m={r['m']}: IOC step (defaults) {r['ioc_us']:.1f} us "
+          f"({r['ioc_its']:.0f} it; paper's method {r['ioc_paper_us']:.1f} us, {r['ioc_paper_its']:.0f} it), "
+          f"sensitivity modes: reference (xi2 by m solves) {r['ioc_ref_us']:.1f} us, transposed "
+          f"{r['ioc_transposed_us']:.1f} us; "
           f"LCP solved on {r['lcp_steps']} steps, max {r['lcp_pivots_max']} pivots per step; "
           f"per iteration (us): {ph}", flush=True)
     ratio = r["ioc_us"] / r["mj_us"] if "mj_us" in r else float("nan")

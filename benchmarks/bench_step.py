@@ -80,48 +80,31 @@ def main(argv=None):
     out["scipy_lu_factor_solve_us"], _ = median_us(
         lambda: sla.lu_solve(sla.lu_factor(Jm, check_finite=False), F, check_finite=False), reps=5000)
 
-    # --- full IOC step (Newton + LCP) on closed-loop states: for each recorded state
-    # (q_k, p_k, lambda_k) replay the controller's step; time only the C call
-    ifun = ctrl._hot_plain.func
-    times = {"transposed": [], "reference": [], "auto": []}
-    its, phases = [], []
-    pc = time.perf_counter_ns
-    # lambda_k guesses: re-run the loop's sequence of controller steps; the reference mode
-    # (xi2 = J^-1 B by m solves) is timed on the same states, interleaved
-    for prof in (False, True):
-        ctrl.reset(st0)
-        for k in range(len(res.t) - 1):
-            ctrl._qk[:] = res.q[k]; ctrl._pk[:] = res.p[k]
-            ctrl._yref[:] = ctrl._target(res.t[k] + 0.002); ctrl._sig[:2] = dist(res.t[k] + 0.001)
-            iargs = list(ctrl._hot_plain.args); iargs[4] = res.t[k]
-            lam_k = ctrl._lk.copy()
-            if k >= ks[0]:
-                for mode in (("auto",) if prof else ("reference", "transposed", "auto")):
-                    ctrl.lib.set_ioc_mode(ctrl._ws, mode, profile=prof)
-                    for r in range(1 if prof else 50):
-                        ctrl._lk[:] = lam_k
-                        t0 = pc(); ifun(*iargs); t1 = pc()
-                        if not prof:
-                            times[mode].append(t1 - t0)
-                        else:
-                            phases.append(ctrl.lib.ioc_profile(ctrl._ws, reset=True))
-                if not prof:
-                    its.append(int(ctrl._info[0]))
-            else:
-                ifun(*iargs)
-            ctrl._lk[:] = ctrl._l1
-    ctrl.lib.set_ioc_mode(ctrl._ws, "auto")
-    keys = [k for k in phases[0] if k != "iterations"]
-    out["ioc_phase_us"] = {k: float(np.median([p[k] / max(1, p["iterations"]) for p in phases])) / 1e3
-                           for k in keys}
-    tref = np.array(times["reference"]) / 1e3
-    ttr = np.array(times["transposed"]) / 1e3
-    times = np.array(times["auto"]) / 1e3
+    # --- full IOC step (Newton + LCP) on closed-loop states: each recorded state replayed
+    # in order through the controller's own Python side, only the C call timed (50 times per
+    # state and sensitivity mode, each from the workspace as the loop left it); the paper's
+    # method and the defaults (end-point velocity term, soft start, extrapolated guess)
+    sys.path.insert(0, str(Path(__file__).parent))
+    from _replay import median_us as med_ns, replay_ioc
+    runs = {"paper": (ctrl, res)}
+    dctrl = SymplecticIOC(cm, Circle(), IOCOptions(), disturbance=dist)
+    runs["defaults"] = (dctrl, run_closed_loop(dctrl, InternalPlant(cm, StepOptions(eta=0.002, eps=1e-10),
+                                                                    disturbance=dist), 4.0, disturbance=dist))
     out["ioc_mode_in_use"] = "reference" if cm.sizes.m <= 3 else "transposed"
-    out["ioc_step_c_us"], out["ioc_step_c_p99_us"] = float(np.median(times)), float(np.percentile(times, 99))
-    out["ioc_step_reference_c_us"] = float(np.median(tref))
-    out["ioc_step_transposed_c_us"] = float(np.median(ttr))
-    out["ioc_iterations"] = float(np.median(its))
+    out["ioc"] = {}
+    for label, (c, r) in runs.items():
+        rep = replay_ioc(c, r, st0, modes=("reference", "transposed", "auto"), reps=50, start=int(ks[0]))
+        prof = replay_ioc(c, r, st0, profile=True, start=int(ks[0]))
+        tt = np.array(rep["times"]["auto"]) / 1e3
+        ph = prof["phases"]
+        keys = [k for k in ph[0] if k != "iterations"]
+        out["ioc"][label] = {
+            "c_us": float(np.median(tt)), "c_p99_us": float(np.percentile(tt, 99)),
+            "reference_c_us": med_ns(rep["times"]["reference"]),
+            "transposed_c_us": med_ns(rep["times"]["transposed"]),
+            "iterations": float(np.median(rep["iterations"])),
+            "phase_us": {k: float(np.median([p[k] / max(1, p["iterations"]) for p in ph])) / 1e3 for k in keys}}
+    out["ioc_step_c_us"] = out["ioc"]["paper"]["c_us"]
     k0 = ks[0]
     from sioc.controllers.base import PlantState
     stt = PlantState(res.t[k0], res.q[k0], np.zeros(n), res.p[k0])
@@ -144,14 +127,15 @@ def main(argv=None):
     print(f"  scipy.linalg.lu_factor same J    {out['scipy_lu_factor_us']:7.2f} us"
           f"  (factor+solve {out['scipy_lu_factor_solve_us']:.2f} us)")
     print(f"  ratio step_c / scipy LU factor   {out['step_c_us']/out['scipy_lu_factor_us']:7.2f}")
-    print(f"  IOC step Newton+LCP (C)          median {out['ioc_step_c_us']:7.2f} us  p99 {out['ioc_step_c_p99_us']:.2f} us"
-          f"  (median {out['ioc_iterations']:.0f} iterations, states t in [1.2, 4] s)   target <= 10 us")
-    print(f"    mode in use (auto, m <= 3)     {out['ioc_mode_in_use']}; same run, same states: "
-          f"reference (xi2 by m solves) {out['ioc_step_reference_c_us']:.2f} us, "
-          f"transposed solves {out['ioc_step_transposed_c_us']:.2f} us")
-    print("    per IOC iteration (in C, profiled replay, medians): "
-          + "  ".join(f"{k} {v:.2f}" for k, v in out["ioc_phase_us"].items()) + " us")
-    print(f"  IOC step() Python API            {out['ioc_step_python_api_us']:7.2f} us")
+    for label, d in out["ioc"].items():
+        what = "the paper's method" if label == "paper" else "the defaults"
+        print(f"  IOC step Newton+LCP (C), {what:18s} median {d['c_us']:7.2f} us  p99 {d['c_p99_us']:.2f} us"
+              f"  (median {d['iterations']:.0f} iterations, states t in [1.2, 4] s)   target <= 10 us")
+        print(f"    mode in use (auto, m <= 3): {out['ioc_mode_in_use']}; same run, same states: "
+              f"reference (xi2 by m solves) {d['reference_c_us']:.2f} us, transposed solves {d['transposed_c_us']:.2f} us")
+        print("    per IOC iteration (in C, profiled replay, medians): "
+              + "  ".join(f"{k} {v:.2f}" for k, v in d["phase_us"].items()) + " us")
+    print(f"  IOC step() Python API (paper)    {out['ioc_step_python_api_us']:7.2f} us")
     print(f"  IOC in closed loop (API, median) {out['ioc_closed_loop_step_api_median_us']:7.2f} us"
           f"  (median iterations {out['ioc_closed_loop_iterations_median']:.0f})")
     if argv and "--json" in argv:

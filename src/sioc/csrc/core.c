@@ -729,16 +729,21 @@ static int ioc_iteration(sioc_ws* ws, const double* qk, const double* pk, const 
     for (int i = 0; i < r; i++) s += QZ[i + a * r] * e[i] - zeta2[i + a * r] * ws->vd[i];
     g[a] = s + ws->gS[a];
   }
+  /* the upper triangle a <= b (H is symmetric: Q and R are, checked by the options), each
+   * entry summed as before; the lower triangle mirrored from it */
   for (int b = 0; b < m; b++) {
     double* restrict hb = H + b * m;
     const double* qzb = QZ + b * r;
-    for (int a = 0; a < m; a++) hb[a] = R[a + b * m];
+    const int na = b + 1;
+    for (int a = 0; a < na; a++) hb[a] = R[a + b * m];
     for (int i = 0; i < r; i++) {
       const double qi = qzb[i];
       const double* restrict zi = zt + i * m;
-      for (int a = 0; a < m; a++) hb[a] += zi[a] * qi;
+      for (int a = 0; a < na; a++) hb[a] += zi[a] * qi;
     }
   }
+  for (int b = 0; b < m; b++)
+    for (int a = b + 1; a < m; a++) H[a + b * m] = H[b + a * m];
   prof_mark(ws, 4);
   int st;
   const int frozen = ws->nlim > 0 && alpha == 0.0 && uprev && ws->qp_frozen < 2;
