@@ -591,7 +591,7 @@ class ModelLibrary:
         """Initial guess x^(0) of the IOC iteration of workspace ``ws``: ``"paper"``
         (x^(0) = x_k = (q_k, lambda_k), the paper's, the default) or ``"extrapolate"`` (q_k
         plus the increment q_{k+1} - q_k of the workspace's last converged step, when q_k
-        continues that step; see ``sioc_ioc_step``).  Forgets the last step."""
+        continues that step - within half of it of its q_{k+1}; see ``sioc_ioc_step``).  Forgets the last step."""
         if guess not in self.IOC_GUESSES:
             raise ValueError(f"IOC guess must be one of {sorted(self.IOC_GUESSES)}, got {guess!r}")
         check_buffer(ws, self.workspace_words, "workspace")

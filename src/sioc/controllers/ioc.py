@@ -378,7 +378,7 @@ class IOCOptions:
         Initial iterate x^(0) of the IOC iteration (eq 33) at t_{k+1}.  ``"paper"``: x^(0) =
         x_k = (q_k, lambda_k), as in the paper.  ``"extrapolate"`` (default): q_k plus the
         increment q_{k+1} - q_k of the controller's previous step (when the measured q_k
-        continues it: |q_k - q_{k+1}^prev| <= |q_{k+1}^prev - q_k^prev|, inf-norms; else q_k),
+        continues it: |q_k - q_{k+1}^prev| <= |q_{k+1}^prev - q_k^prev| / 2, inf-norms; else q_k),
         lambda_k as before.  The converged step is the same to the tolerance eps (robust
         defaults, 4 s closed loops: u within 1.2e-9 N m on the serial arm, 3.6e-10 on the
         delta); it saves an iteration (arm median 4 -> 3, delta 3 -> 2, 8-link chain 3 -> 2-3).

@@ -876,13 +876,14 @@ int sioc_ioc_step(void* wsp, const double* qk, const double* pk, const double* l
   if (ws->guess_mode && ws->guess_valid) {
     /* x^(0) = (q_k + d, lambda_k) with d = q_{k+1} - q_k of the workspace's last converged
      * step (the paper: x^(0) = x_k), when this q_k continues it: |q_k - q_{k+1}^last| <=
-     * |d| (inf-norms), e.g. a closed loop whose plant differs from the model */
+     * |d| / 2 (inf-norms; a closed loop whose plant differs a little from the model), else
+     * x_k (e.g. the same q_k again, a jump, another trajectory) */
     double dn = 0.0, jn = 0.0;
     for (int i = 0; i < SIOC_N; i++) {
       const double d = fabs(ws->guess_q1[i] - ws->guess_qk[i]), j = fabs(qk[i] - ws->guess_q1[i]);
       dn = d > dn ? d : dn; jn = j > jn ? j : (j == j ? jn : j);
     }
-    if (jn <= dn)
+    if (jn <= 0.5 * dn)
       for (int i = 0; i < SIOC_N; i++) x[i] = qk[i] + (ws->guess_q1[i] - ws->guess_qk[i]);
   }
   ws->guess_valid = 0;
