@@ -198,6 +198,11 @@ def _dense_wrapper(name: str, inner, shapes) -> str:
         idx = [int(a) + int(b) * r for a, b in zip(rr, cc)]
         nnz = len(idx)
         tables.append(_int_table(f"{name}_idx{i}", idx))
+        if name == "sioc_gen_output" and i == 1:
+            # the pattern of dy/dq (column-major order: columns ascending, rows ascending
+            # within), for the core's sparse products with it (SIOC_YQ_NNZ, csrc/core.c)
+            tables.append(f"#define SIOC_YQ_NNZ {nnz}\n" + _int_table("sioc_yq_row", rr)
+                          + _int_table("sioc_yq_col", cc))
         lines.append((i, off, nnz, r * c))
         off += nnz
     text = "".join(tables)

@@ -290,6 +290,21 @@ static inline __attribute__((always_inline)) void output_sensitivity_block(
   double* W = ws->wblk;
   memset(W, 0, sizeof(double) * SIOC_NX * KB);
   int j0 = SIOC_NX;
+#ifdef SIOC_YQ_NNZ
+  if (C == ws->Yq && ldc == SIOC_R) {      /* dy/dq: over its structural nonzeros */
+    for (int t = 0; t < SIOC_YQ_NNZ; t++) {
+      const int k = sioc_yq_row[t] - i0;
+      if (k < 0 || k >= kb) continue;
+      const int col = sioc_yq_col[t];
+      const double v = C[(i0 + k) + (long)col * ldc];
+      if (v != 0.0) {
+        const int j = ws->ipcol[col];
+        W[j * KB + k] = v;
+        if (j < j0) j0 = j;
+      }
+    }
+  } else
+#endif
   for (int k = 0; k < kb; k++)
     for (int col = 0; col < SIOC_N; col++) {
       const double v = C[(i0 + k) + (long)col * ldc];
@@ -683,11 +698,20 @@ static int ioc_iteration(sioc_ws* ws, const double* qk, const double* pk, const 
   {                                        /* zeta1 = y + C dx, column by column */
     double* restrict z1 = ws->zeta1;
     for (int i = 0; i < r; i++) z1[i] = ws->y[i];
+#ifdef SIOC_YQ_NNZ
+    /* over the structural nonzeros of C = dy/dq (columns ascending, as the dense loop: the
+     * same sums, without the r n - nnz products by zero) */
+    for (int t = 0; t < SIOC_YQ_NNZ; t++) {
+      const int i = sioc_yq_row[t], k = sioc_yq_col[t];
+      z1[i] += ws->Yq[i + k * r] * ws->dx[k];
+    }
+#else
     for (int k = 0; k < n; k++) {
       const double dk = ws->dx[k];
       const double* restrict yk = ws->Yq + k * r;
       for (int i = 0; i < r; i++) z1[i] += yk[i] * dk;
     }
+#endif
     for (int i = 0; i < r; i++) e[i] = z1[i] - yref[i];
   }
   prof_mark(ws, 2);
