@@ -254,6 +254,32 @@ class StructCall:
         return self.func(self._ref)
 
 
+class EndpointArgs(ctypes.Structure):
+    """Mirror of ``sioc_ioc_ep_args`` in csrc/loop.c: the checked step's :class:`IOCArgs`, the
+    post-processing library's ``sioc_post_rows`` and workspace, the reference rows and maps of
+    the end-point velocity term (see :meth:`ModelLibrary.ioc_endpoint_step_call`)."""
+
+    _fields_ = ([(nm, _vp) for nm in ("step", "post_fn", "post_ws", "RW", "TM", "Av", "Ad", "Aa", "e0",
+                                      "ed0", "yref", "yref_k", "qdot", "ydot", "rows", "post_fb")]
+                + [(nm, _d) for nm in ("t0", "Ts", "h")]
+                + [(nm, _i) for nm in ("soft", "rate_derivative", "y0_raw", "lookahead")])
+
+
+class EndpointCall:
+    """``sioc_ioc_endpoint_step`` on an :class:`EndpointArgs` filled once; ``call(t)`` sets t_k
+    in the checked step's arguments and passes one pointer."""
+
+    __slots__ = ("func", "args", "checked", "_ref", "_keep")
+
+    def __init__(self, func, args: "EndpointArgs", checked: "StructCall", keep):
+        self.func, self.args, self.checked, self._keep = func, args, checked, keep
+        self._ref = ctypes.byref(args)
+
+    def __call__(self, t: float) -> int:
+        self.checked.args.tk = t
+        return self.func(self._ref)
+
+
 class LoopArgs(ctypes.Structure):
     """Mirror of ``sioc_loop`` in csrc/loop.c (pointers, then doubles, then ints)."""
 
@@ -748,6 +774,48 @@ class ModelLibrary:
         s.project_tol = float(project_tol)
         f = _typed(self.lib, "sioc_ioc_checked_step_args", [ctypes.POINTER(IOCArgs)])
         return StructCall(f, s, ioc_hot._keep)
+
+    def ioc_endpoint_step_call(self, checked: "StructCall", post: "PostLibrary", *, rows_in, times,
+                               Av, Ad, Aa, e0, ed0, qdot, ydot, rows) -> "EndpointCall":
+        """``sioc_ioc_endpoint_step`` (csrc/loop.c): the checked IOC step ``checked`` (from
+        :meth:`ioc_checked_step_call`) with the end-point velocity term's data computed in C from
+        the measured state: qdot_k by the sparse KKT solve of ``post`` (the model's
+        post-processing library, :mod:`sioc.compiled.postprocess`; a workspace of its own here),
+        ydot_k = dy/dq(q_k) qdot_k, the soft-start blend of the reference rows and the effective
+        y~_k of the core's velocity term (see :class:`EndpointArgs`).
+
+        Buffers (float64, C-contiguous, checked here and kept alive by the call): ``rows_in``
+        (5, r) raw reference rows and ``times`` (5,) their times (s), written by the caller before
+        each call; ``Av``, ``Ad``, ``Aa`` (r, r) the maps of ``SymplecticIOC._velocity_target``;
+        ``e0``, ``ed0`` (r,) the soft start's offset (m) and rate (m/s); outputs ``qdot`` (n,),
+        ``ydot`` (r,), scratch ``rows`` (5, r).  The scalars (t0, Ts, h, flags) are fields of
+        the returned call's ``args``."""
+        if not isinstance(checked, StructCall):
+            raise ShapeError("ioc_endpoint_step_call needs a call built by ioc_checked_step_call")
+        if (post.n, post.s) != (self.sizes.n, self.sizes.s):
+            raise ShapeError(f"post-processing library with n, s = {post.n, post.s}, model library "
+                             f"{self.sizes.n, self.sizes.s}")
+        n, r = self.sizes.n, self.sizes.r
+        for a, shape, nm in ((rows_in, (5, r), "rows_in"), (times, (5,), "times"), (Av, (r, r), "Av"),
+                             (Ad, (r, r), "Ad"), (Aa, (r, r), "Aa"), (e0, (r,), "e0"), (ed0, (r,), "ed0"),
+                             (qdot, (n,), "qdot"), (ydot, (r,), "ydot"), (rows, (5, r), "rows")):
+            if not (isinstance(a, np.ndarray) and a.dtype == np.float64 and a.shape == shape
+                    and a.flags.c_contiguous):
+                raise ShapeError(f"{nm}: need a C-contiguous float64 array of shape {shape}, got "
+                                 f"{type(a).__name__} {getattr(a, 'dtype', '')} {getattr(a, 'shape', '')}")
+        post_ws = np.zeros_like(post._ws)
+        fb = np.zeros(1, dtype=np.intc)
+        e = EndpointArgs()
+        e.step = ctypes.addressof(checked.args)
+        e.post_fn = ctypes.cast(post.lib.sioc_post_rows, _vp).value
+        e.post_ws = post_ws.ctypes.data
+        for nm, arr in (("RW", rows_in), ("TM", times), ("Av", Av), ("Ad", Ad), ("Aa", Aa), ("e0", e0),
+                        ("ed0", ed0), ("qdot", qdot), ("ydot", ydot), ("rows", rows), ("post_fb", fb)):
+            setattr(e, nm, arr.ctypes.data)
+        e.yref, e.yref_k = checked.args.yref, checked.args.yref_k
+        f = _typed(self.lib, "sioc_ioc_endpoint_step", [ctypes.POINTER(EndpointArgs)])
+        return EndpointCall(f, e, checked, (post, post_ws, fb, rows_in, times, Av, Ad, Aa, e0, ed0,
+                                            qdot, ydot, rows))
 
     def input_rate_call(self, ws, Su_prev: np.ndarray):
         """``f()`` copying ``Su_prev`` (m,) = S u_prev of the input-rate term into workspace ``ws``

@@ -673,7 +673,13 @@ class SymplecticIOC:
         # term, soft start, the joint-limit rows' per-step bounds of _velocity_limits);
         # _hot_plain (sioc_ioc_step alone) serves the full path
         self._hot = self.lib.ioc_checked_step_call(self._hot_plain, float(o.project_tol))
-        self._fast_measure = not self._endpoint_term and not o.soft_start > 0 and self.limits is None
+        # the hot path serves every option but the joint-limit rows and the delay prediction; the
+        # soft start's first step (which measures e0, edot0) takes the full path.  With the
+        # end-point velocity (or look-ahead) term the C entry sioc_ioc_endpoint_step also
+        # computes qdot_k, ydot_k and the effective y~_k (built on first use, _endpoint_call)
+        self._fast_measure = self.limits is None and not int(o.input_delay_steps)
+        self._soft_opt = o.soft_start > 0
+        self._ep = None
         self._nshape, self._dshape = (sz.n,), (sz.d,)
         self._sig_d = self._sig[:sz.d]          # view of the d entries of the C buffer
         ref = self._ref_internal
@@ -902,6 +908,82 @@ class SymplecticIOC:
             out = out - self._Aa @ (self._target(t + 2 * eta) - yk + eta * self._ydot_k)
         return out
 
+    def _endpoint_call(self):
+        """The C entry of the end-point velocity term (``sioc_ioc_endpoint_step``) bound to this
+        controller's buffers, with a post-processing library of the model for the KKT solve of
+        qdot_k (:mod:`sioc.compiled.postprocess`, built and cached on first use; its own
+        workspace here); None when it cannot be built (every step then takes the full path)."""
+        if self._ep is None:
+            from ..compiled.postprocess import post_library
+            sz = self.sizes
+            try:
+                post = post_library(self.user_model)      # same M, Phi as self.model (outputs differ)
+                self._ep_RW = np.zeros((5, sz.r)); self._ep_TM = np.zeros(5)
+                self._ep_e0 = np.zeros(sz.r); self._ep_ed0 = np.zeros(sz.r)
+                self._ep_qdot = np.zeros(sz.n); self._ep_rows = np.zeros((5, sz.r))
+                self._ep_A = [np.ascontiguousarray(a, dtype=float) for a in (self._Av, self._Ad, self._Aa)]
+                ep = self.lib.ioc_endpoint_step_call(
+                    self._hot, post, rows_in=self._ep_RW, times=self._ep_TM, Av=self._ep_A[0],
+                    Ad=self._ep_A[1], Aa=self._ep_A[2], e0=self._ep_e0, ed0=self._ep_ed0,
+                    qdot=self._ep_qdot, ydot=self._ydot_k, rows=self._ep_rows)
+            except Exception:        # noqa: BLE001 - no C entry: the full path computes the same
+                self._ep = False
+                return None
+            a = ep.args
+            a.Ts, a.h, a.lookahead = float(self.options.soft_start), 1e-5, int(self._lookahead_term)
+            self._ep_soft = None             # the soft start copied into the C arguments
+            d = getattr(self._ref_internal, "derivative", None)
+            self._ep_derivative = d if callable(d) else None
+            self._ep = ep
+        return self._ep or None
+
+    def _raw_reference(self, out: np.ndarray, t: float) -> None:
+        """y~(t) (r,) into ``out``: the reference's ``_eval`` without the checks of
+        ``Reference.__call__`` when possible (its finiteness is checked in C), else the call."""
+        ev = self._ref_eval
+        y = ev(float(t)) if ev is not None else self._ref_internal(t)
+        if len(y) != self.sizes.r:
+            raise ShapeError("reference shape")      # the full path names it
+        out[:] = y
+
+    def _endpoint_rows(self, t: float) -> None:
+        """The reference rows of ``sioc_ioc_endpoint_step`` for the step from t_k = ``t`` (s): the
+        values _prepare / _velocity_target / _reference_rate use, before the soft start's blend
+        (applied in C)."""
+        ep = self._ep
+        a, RW, TM = ep.args, self._ep_RW, self._ep_TM
+        if self._soft is not self._ep_soft:
+            if self._soft is None:
+                a.soft = 0
+            else:
+                a.t0 = self._soft[0]; self._ep_e0[:] = self._soft[1]; self._ep_ed0[:] = self._soft[2]
+                a.soft = 1
+            self._ep_soft = self._soft
+        eta = self.options.eta
+        t1 = t + eta
+        TM[0] = t1
+        self._raw_reference(RW[0], t1)
+        d = self._ep_derivative
+        if d is not None and self._soft is None:       # as _reference_rate
+            RW[1] = np.asarray(d(t1), float).reshape(self.sizes.r)
+            a.rate_derivative = 1
+        else:
+            h = 1e-5
+            TM[1] = t1 + h; TM[2] = t1 - h
+            self._raw_reference(RW[1], t1 + h)
+            self._raw_reference(RW[2], t1 - h)
+            a.rate_derivative = 0
+        if self._yref_time == t:           # y~_k: the previous step's y~(t_{k-1} + eta)
+            RW[3] = self._yref
+            a.y0_raw = 0
+        else:
+            TM[3] = t
+            self._raw_reference(RW[3], t)
+            a.y0_raw = 1
+        if self._lookahead_term:
+            TM[4] = t + 2 * eta
+            self._raw_reference(RW[4], t + 2 * eta)
+
     def step(self, t: float, state) -> np.ndarray:
         """Compute u_{k+1} for the interval [t, t + eta] from the measured state at t.
 
@@ -923,7 +1005,7 @@ class SymplecticIOC:
         ------
         MeasurementError, ConvergenceError, LCPError
         """
-        if self._fast_measure:
+        if self._fast_measure and (self._soft is not None or not self._soft_opt):
             q, p = state.q, getattr(state, "p", None)
             # the hot path: float64 arrays of shape (n,) are copied as they are and checked in C
             # (finite, max |Phi| <= project_tol, sioc_ioc_checked_step); anything else, and a
@@ -935,8 +1017,15 @@ class SymplecticIOC:
                 # the velocity term reads the previous reference: restore it for the full path
                 saved = (self._yref_time, self._yref.copy()) if self._velocity_term else None
                 try:
-                    self._prepare(t, checked_in_c=True)
-                    st = self._hot(t)
+                    if self._endpoint_term:
+                        ep = self._ep if self._ep else self._endpoint_call()
+                        if ep is None:
+                            raise OptionsError("no C entry of the end-point term")
+                        self._prepare(t, checked_in_c=True, endpoint=True)
+                        st = ep(t)
+                    else:
+                        self._prepare(t, checked_in_c=True)
+                        st = self._hot(t)
                 except Exception:        # noqa: BLE001 - the full path below raises it in order
                     st = LOOP_PYTHON
                 if st != LOOP_PYTHON:
@@ -983,20 +1072,24 @@ class SymplecticIOC:
         self._prepare(t)
         return self._finish(self._hot_plain(t), t)
 
-    def _prepare(self, t: float, checked_in_c: bool = False) -> None:
+    def _prepare(self, t: float, checked_in_c: bool = False, endpoint: bool = False) -> None:
         """The Python side of the step from t_k = ``t``: the reference rows y~(t_k + eta) (and
         the effective y~_k of the velocity terms), sigma and the point forces of the internal
         model at the midpoint, the input-rate term; into the buffers of the C call.
         ``checked_in_c``: the finiteness of sigma is left to ``sioc_ioc_checked_step`` (a
-        non-finite one sends the step to the full path, which raises the typed error)."""
+        non-finite one sends the step to the full path, which raises the typed error).
+        ``endpoint``: only the raw reference rows of ``sioc_ioc_endpoint_step`` (which forms
+        y~_{k+1} and the effective y~_k in C from them and the measured state)."""
         sz, o = self.sizes, self.options
         eta = o.eta
-        if self._velocity_term:
+        if endpoint:
+            self._endpoint_rows(t)
+        elif self._velocity_term:
             # y~(t_k) is the previous step's y~(t_{k-1} + eta) when the steps follow each other
             yk = self._yref.copy() if self._yref_time == t else self._target(t)
             np.copyto(self._yref, self._target(t + eta))
             np.copyto(self._yref_k, self._velocity_target(t, self._yref, yk))
-        elif checked_in_c and self._ref_eval is not None:
+        elif checked_in_c and self._ref_eval is not None and self._soft is None:
             # Reference.__call__ without its checks: the length here, a non-number raises, and the
             # finiteness is checked in C (sioc_ioc_checked_step); the full path raises the typed error
             y = self._ref_eval(float(t + eta))

@@ -195,3 +195,116 @@ int sioc_ioc_loop_rows(sioc_loop* a) {
   a->done = i;
   return st;
 }
+
+/* ------------------------------------------------------------------ end-point velocity term
+ * sioc_ioc_checked_step for the IOC's end-point output-velocity term (Qd_hat, the default of
+ * IOCOptions) and look-ahead term (Qa_hat), with the soft start of the reference: everything
+ * SymplecticIOC._measured / _prepare / _velocity_target compute in Python from the measured
+ * state and the reference values, here in C, so that Python only evaluates the reference.
+ *
+ * Rows of RW (5, r), raw reference values y~ at the times TM (5):
+ *   0: y~(t_k + eta)            -> y~_{k+1} (blended by the soft start), written to yref
+ *   1, 2: y~(t_k + eta +- h)    -> ydot~_{k+1} = (row 1 - row 2) / (2 h)  (rate_derivative = 0;
+ *                                  both blended), or row 1 = ydot~_{k+1} itself (rate_derivative = 1)
+ *   3: y~_k                     (blended when y0_raw = 1, else taken as it is: the previous
+ *                                  step's y~_{k+1}, already blended)
+ *   4: y~(t_k + 2 eta)          (look-ahead only, blended)
+ * The soft start (soft = 1): a row y at time t with tau = (t - t0)/Ts < 1 becomes
+ * y + (1 - s(max(tau, 0))) (e0 + ed0 (t - t0)), s(tau) = tau^3 (10 - 15 tau + 6 tau^2).
+ * Then qdot_k from (q_k, p_k) by the post-processing library's sparse KKT solve (post_fn =
+ * its sioc_post_rows, on its own workspace post_ws), ydot_k = dy/dq(q_k) qdot_k and the
+ * effective y~_k of the core's velocity term
+ *   yref_k = y~_{k+1} - Av (y~_{k+1} - y~_k) - Ad (ydot_k + ydot~_{k+1})
+ *            [- Aa (y~(t_k + 2 eta) - y(q_k) + eta ydot_k)]
+ * (Av, Ad, Aa: (r, r) row-major), written with ydot_k into the caller's buffers.
+ * Returns SIOC_LOOP_PYTHON (the IOC step not taken) when q_k, p_k, sigma or a used reference
+ * row is not finite, max |Phi(q_k)| > project_tol, or the KKT matrix is singular; else the
+ * status of sioc_ioc_step.  No allocation, no static data (scratch in the caller's buffers
+ * and the model workspace's yk / Yk, which sioc_ioc_step recomputes). */
+typedef int (*sioc_post_rows_fn)(void*, int, const double*, const double*, const double*,
+                                 double*, double*, double*, double*, double, int*);
+
+typedef struct {
+  const sioc_ioc_args* step;     /* the checked step's arguments (yref, yref_k written here) */
+  void* post_fn;
+  void* post_ws;
+  const double *RW, *TM, *Av, *Ad, *Aa, *e0, *ed0;
+  double *yref, *yref_k, *qdot, *ydot, *rows;   /* rows: (5, r) scratch, the blended rows */
+  int* post_fb;
+  double t0, Ts, h;
+  int soft, rate_derivative, y0_raw, lookahead;
+} sioc_ioc_ep_args;
+
+/* the soft start's blend of one row (the arithmetic of SymplecticIOC._target, unfused) */
+__attribute__((optimize("fp-contract=off")))
+static void soft_blend(const sioc_ioc_ep_args* a, const double* y, double t, double* out) {
+  const int r = SIOC_R;
+  double tau = (t - a->t0) / a->Ts;
+  if (!a->soft || tau >= 1.0) { memcpy(out, y, sizeof(double) * r); return; }
+  if (tau < 0.0) tau = 0.0;
+  const double sm = pow(tau, 3.0) * (10.0 - 15.0 * tau + 6.0 * pow(tau, 2.0));
+  const double w = 1.0 - sm, dt = t - a->t0;
+  for (int i = 0; i < r; i++) out[i] = y[i] + w * (a->e0[i] + a->ed0[i] * dt);
+}
+
+__attribute__((optimize("fp-contract=off")))
+int sioc_ioc_endpoint_step(const sioc_ioc_ep_args* a) {
+  const sioc_ioc_args* s = a->step;
+  sioc_ws* ws = (sioc_ws*)s->ws;
+  const int r = SIOC_R, n = SIOC_N;
+  const int nrows = a->lookahead ? 5 : 4;
+  if (!all_finite(s->qk, n) || !all_finite(s->pk, n) || !all_finite(s->sigma, SIOC_D))
+    return SIOC_LOOP_PYTHON;
+  for (int k = 0; k < nrows; k++) if (!all_finite(a->RW + k * r, r)) return SIOC_LOOP_PYTHON;
+  if (eval_phi_max(ws, s->qk, s->tk) > s->project_tol) return SIOC_LOOP_PYTHON;
+  /* the targets */
+  double* y1 = a->rows;                 /* y~_{k+1} */
+  double* rate = a->rows + r;           /* ydot~_{k+1} */
+  double* ym = a->rows + 2 * r;         /* scratch: the blended row 2 */
+  double* y0 = a->rows + 3 * r;         /* y~_k */
+  double* y2 = a->rows + 4 * r;         /* y~(t_k + 2 eta) */
+  soft_blend(a, a->RW, a->TM[0], y1);
+  if (a->rate_derivative) {
+    memcpy(rate, a->RW + r, sizeof(double) * r);
+  } else {
+    soft_blend(a, a->RW + r, a->TM[1], rate);
+    soft_blend(a, a->RW + 2 * r, a->TM[2], ym);
+    for (int i = 0; i < r; i++) rate[i] = (rate[i] - ym[i]) / (2 * a->h);
+  }
+  if (a->y0_raw) soft_blend(a, a->RW + 3 * r, a->TM[3], y0);
+  else memcpy(y0, a->RW + 3 * r, sizeof(double) * r);
+  if (a->lookahead) soft_blend(a, a->RW + 4 * r, a->TM[4], y2);
+  for (int i = 0; i < r; i++) if (!isfinite(y1[i]) || !isfinite(rate[i]) || !isfinite(y0[i]))
+    return SIOC_LOOP_PYTHON;
+  /* qdot_k, ydot_k from the measured state */
+  double tk = s->tk;
+  const int bad = ((sioc_post_rows_fn)a->post_fn)(a->post_ws, 1, s->qk, s->pk, &tk, a->qdot,
+                                                  0, 0, 0, 0.0, a->post_fb);
+  if (bad || !all_finite(a->qdot, n)) return SIOC_LOOP_PYTHON;
+  eval_output(ws, s->qk, ws->yk, ws->Yk);
+  for (int i = 0; i < r; i++) {
+    double acc = 0.0;
+    for (int j = 0; j < n; j++) acc += ws->Yk[i + j * r] * a->qdot[j];
+    a->ydot[i] = acc;
+  }
+  /* the effective y~_k (SymplecticIOC._velocity_target) */
+  for (int i = 0; i < r; i++) {
+    double sv = 0.0, sd = 0.0;
+    for (int j = 0; j < r; j++) {
+      sv += a->Av[i * r + j] * (y1[j] - y0[j]);
+      sd += a->Ad[i * r + j] * (a->ydot[j] + rate[j]);
+    }
+    a->yref_k[i] = (y1[i] - sv) - sd;
+  }
+  if (a->lookahead) {
+    for (int i = 0; i < r; i++) {
+      double sa = 0.0;
+      for (int j = 0; j < r; j++) sa += a->Aa[i * r + j] * ((y2[j] - ws->yk[j]) + s->eta * a->ydot[j]);
+      a->yref_k[i] -= sa;
+    }
+  }
+  memcpy(a->yref, y1, sizeof(double) * r);
+  return sioc_ioc_step(s->ws, s->qk, s->pk, s->lamk, s->tk, s->eta, s->yref, s->sigma, s->fext,
+                       s->Q, s->R, s->umin, s->umax, s->eps, s->maxit, s->want_phi, s->q1,
+                       s->lam1, s->p1, s->u, s->info, s->Qv, s->yref_k);
+}
