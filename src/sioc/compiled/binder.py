@@ -259,7 +259,7 @@ class EndpointArgs(ctypes.Structure):
     post-processing library's ``sioc_post_rows`` and workspace, the reference rows and maps of
     the end-point velocity term (see :meth:`ModelLibrary.ioc_endpoint_step_call`)."""
 
-    _fields_ = ([(nm, _vp) for nm in ("step", "post_fn", "post_ws", "RW", "TM", "Av", "Ad", "Aa", "e0",
+    _fields_ = ([(nm, _vp) for nm in ("step", "post_fn", "post_ws", "RW", "Av", "Ad", "Aa", "e0",
                                       "ed0", "yref", "yref_k", "qdot", "ydot", "rows", "post_fb")]
                 + [(nm, _d) for nm in ("t0", "Ts", "h")]
                 + [(nm, _i) for nm in ("soft", "rate_derivative", "y0_raw", "lookahead")])
@@ -775,8 +775,7 @@ class ModelLibrary:
         f = _typed(self.lib, "sioc_ioc_checked_step_args", [ctypes.POINTER(IOCArgs)])
         return StructCall(f, s, ioc_hot._keep)
 
-    def ioc_endpoint_step_call(self, checked: "StructCall", post: "PostLibrary", *, rows_in, times,
-                               Av, Ad, Aa, e0, ed0, qdot, ydot, rows) -> "EndpointCall":
+    def ioc_endpoint_step_call(self, checked: "StructCall", post: "PostLibrary", *, rows_in, Av, Ad, Aa, e0, ed0, qdot, ydot, rows) -> "EndpointCall":
         """``sioc_ioc_endpoint_step`` (csrc/loop.c): the checked IOC step ``checked`` (from
         :meth:`ioc_checked_step_call`) with the end-point velocity term's data computed in C from
         the measured state: qdot_k by the sparse KKT solve of ``post`` (the model's
@@ -785,8 +784,8 @@ class ModelLibrary:
         y~_k of the core's velocity term (see :class:`EndpointArgs`).
 
         Buffers (float64, C-contiguous, checked here and kept alive by the call): ``rows_in``
-        (5, r) raw reference rows and ``times`` (5,) their times (s), written by the caller before
-        each call; ``Av``, ``Ad``, ``Aa`` (r, r) the maps of ``SymplecticIOC._velocity_target``;
+        (5, r) raw reference rows at t_k + eta, t_k + eta +- h, t_k, t_k + 2 eta, written by the
+        caller before each call; ``Av``, ``Ad``, ``Aa`` (r, r) the maps of ``SymplecticIOC._velocity_target``;
         ``e0``, ``ed0`` (r,) the soft start's offset (m) and rate (m/s); outputs ``qdot`` (n,),
         ``ydot`` (r,), scratch ``rows`` (5, r).  The scalars (t0, Ts, h, flags) are fields of
         the returned call's ``args``."""
@@ -796,7 +795,7 @@ class ModelLibrary:
             raise ShapeError(f"post-processing library with n, s = {post.n, post.s}, model library "
                              f"{self.sizes.n, self.sizes.s}")
         n, r = self.sizes.n, self.sizes.r
-        for a, shape, nm in ((rows_in, (5, r), "rows_in"), (times, (5,), "times"), (Av, (r, r), "Av"),
+        for a, shape, nm in ((rows_in, (5, r), "rows_in"), (Av, (r, r), "Av"),
                              (Ad, (r, r), "Ad"), (Aa, (r, r), "Aa"), (e0, (r,), "e0"), (ed0, (r,), "ed0"),
                              (qdot, (n,), "qdot"), (ydot, (r,), "ydot"), (rows, (5, r), "rows")):
             if not (isinstance(a, np.ndarray) and a.dtype == np.float64 and a.shape == shape
@@ -809,12 +808,12 @@ class ModelLibrary:
         e.step = ctypes.addressof(checked.args)
         e.post_fn = ctypes.cast(post.lib.sioc_post_rows, _vp).value
         e.post_ws = post_ws.ctypes.data
-        for nm, arr in (("RW", rows_in), ("TM", times), ("Av", Av), ("Ad", Ad), ("Aa", Aa), ("e0", e0),
+        for nm, arr in (("RW", rows_in), ("Av", Av), ("Ad", Ad), ("Aa", Aa), ("e0", e0),
                         ("ed0", ed0), ("qdot", qdot), ("ydot", ydot), ("rows", rows), ("post_fb", fb)):
             setattr(e, nm, arr.ctypes.data)
         e.yref, e.yref_k = checked.args.yref, checked.args.yref_k
         f = _typed(self.lib, "sioc_ioc_endpoint_step", [ctypes.POINTER(EndpointArgs)])
-        return EndpointCall(f, e, checked, (post, post_ws, fb, rows_in, times, Av, Ad, Aa, e0, ed0,
+        return EndpointCall(f, e, checked, (post, post_ws, fb, rows_in, Av, Ad, Aa, e0, ed0,
                                             qdot, ydot, rows))
 
     def input_rate_call(self, ws, Su_prev: np.ndarray):

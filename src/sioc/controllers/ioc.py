@@ -918,71 +918,72 @@ class SymplecticIOC:
             sz = self.sizes
             try:
                 post = post_library(self.user_model)      # same M, Phi as self.model (outputs differ)
-                self._ep_RW = np.zeros((5, sz.r)); self._ep_TM = np.zeros(5)
+                self._ep_RW = np.zeros((5, sz.r))
                 self._ep_e0 = np.zeros(sz.r); self._ep_ed0 = np.zeros(sz.r)
                 self._ep_qdot = np.zeros(sz.n); self._ep_rows = np.zeros((5, sz.r))
                 self._ep_A = [np.ascontiguousarray(a, dtype=float) for a in (self._Av, self._Ad, self._Aa)]
                 ep = self.lib.ioc_endpoint_step_call(
-                    self._hot, post, rows_in=self._ep_RW, times=self._ep_TM, Av=self._ep_A[0],
-                    Ad=self._ep_A[1], Aa=self._ep_A[2], e0=self._ep_e0, ed0=self._ep_ed0,
-                    qdot=self._ep_qdot, ydot=self._ydot_k, rows=self._ep_rows)
+                    self._hot, post, rows_in=self._ep_RW, Av=self._ep_A[0], Ad=self._ep_A[1],
+                    Aa=self._ep_A[2], e0=self._ep_e0, ed0=self._ep_ed0, qdot=self._ep_qdot,
+                    ydot=self._ydot_k, rows=self._ep_rows)
             except Exception:        # noqa: BLE001 - no C entry: the full path computes the same
                 self._ep = False
                 return None
             a = ep.args
             a.Ts, a.h, a.lookahead = float(self.options.soft_start), 1e-5, int(self._lookahead_term)
-            self._ep_soft = None             # the soft start copied into the C arguments
+            self._ep_soft = ()               # the soft start copied into the C arguments (none yet)
+            self._ep_y0_raw = 0
             d = getattr(self._ref_internal, "derivative", None)
             self._ep_derivative = d if callable(d) else None
+            # the reference without the checks of Reference.__call__ when possible (the values'
+            # finiteness is checked in C, their number here; the full path raises the typed error)
+            self._ep_eval = self._ref_eval if self._ref_eval is not None else self._ref_internal
             self._ep = ep
         return self._ep or None
 
-    def _raw_reference(self, out: np.ndarray, t: float) -> None:
-        """y~(t) (r,) into ``out``: the reference's ``_eval`` without the checks of
-        ``Reference.__call__`` when possible (its finiteness is checked in C), else the call."""
-        ev = self._ref_eval
-        y = ev(float(t)) if ev is not None else self._ref_internal(t)
-        if len(y) != self.sizes.r:
-            raise ShapeError("reference shape")      # the full path names it
-        out[:] = y
-
     def _endpoint_rows(self, t: float) -> None:
-        """The reference rows of ``sioc_ioc_endpoint_step`` for the step from t_k = ``t`` (s): the
-        values _prepare / _velocity_target / _reference_rate use, before the soft start's blend
-        (applied in C)."""
-        ep = self._ep
-        a, RW, TM = ep.args, self._ep_RW, self._ep_TM
+        """The raw reference rows of ``sioc_ioc_endpoint_step`` for the step from t_k = ``t`` (s):
+        the values _prepare / _velocity_target / _reference_rate evaluate, before the soft
+        start's blend (applied in C): y~(t_k + eta), y~(t_k + eta +- h) (or the reference's
+        ``derivative`` at t_k + eta), y~(t_k) unless the previous step left it, y~(t_k + 2 eta)."""
+        a, RW = self._ep.args, self._ep_RW
         if self._soft is not self._ep_soft:
             if self._soft is None:
                 a.soft = 0
             else:
                 a.t0 = self._soft[0]; self._ep_e0[:] = self._soft[1]; self._ep_ed0[:] = self._soft[2]
                 a.soft = 1
+            a.rate_derivative = int(self._ep_derivative is not None and self._soft is None)
             self._ep_soft = self._soft
-        eta = self.options.eta
+        eta, ev, r = self.options.eta, self._ep_eval, self.sizes.r
         t1 = t + eta
-        TM[0] = t1
-        self._raw_reference(RW[0], t1)
-        d = self._ep_derivative
-        if d is not None and self._soft is None:       # as _reference_rate
-            RW[1] = np.asarray(d(t1), float).reshape(self.sizes.r)
-            a.rate_derivative = 1
+        if a.rate_derivative:               # as _reference_rate
+            y1 = ev(float(t1))
+            if len(y1) != r:
+                raise ShapeError("reference shape")   # the full path names it
+            RW[0] = y1
+            RW[1] = np.asarray(self._ep_derivative(t1), float).reshape(r)
         else:
             h = 1e-5
-            TM[1] = t1 + h; TM[2] = t1 - h
-            self._raw_reference(RW[1], t1 + h)
-            self._raw_reference(RW[2], t1 - h)
-            a.rate_derivative = 0
-        if self._yref_time == t:           # y~_k: the previous step's y~(t_{k-1} + eta)
-            RW[3] = self._yref
-            a.y0_raw = 0
+            y1, yp, ym = ev(float(t1)), ev(float(t1 + h)), ev(float(t1 - h))
+            if len(y1) != r or len(yp) != r or len(ym) != r:
+                raise ShapeError("reference shape")
+            RW[:3] = (y1, yp, ym)
+        if self._yref_time == t:           # y~_k: the previous step's y~(t_{k-1} + eta), in C
+            if self._ep_y0_raw:
+                a.y0_raw = self._ep_y0_raw = 0
         else:
-            TM[3] = t
-            self._raw_reference(RW[3], t)
-            a.y0_raw = 1
+            y0 = ev(float(t))
+            if len(y0) != r:
+                raise ShapeError("reference shape")
+            RW[3] = y0
+            if not self._ep_y0_raw:
+                a.y0_raw = self._ep_y0_raw = 1
         if self._lookahead_term:
-            TM[4] = t + 2 * eta
-            self._raw_reference(RW[4], t + 2 * eta)
+            y2 = ev(float(t + 2 * eta))
+            if len(y2) != r:
+                raise ShapeError("reference shape")
+            RW[4] = y2
 
     def step(self, t: float, state) -> np.ndarray:
         """Compute u_{k+1} for the interval [t, t + eta] from the measured state at t.
@@ -1012,20 +1013,27 @@ class SymplecticIOC:
             # measurement the C check hands back, goes through _measured (typed errors, projection)
             if (type(q) is np.ndarray and type(p) is np.ndarray and q.dtype == _F8 and p.dtype == _F8
                     and q.shape == self._nshape and p.shape == self._nshape):
-                np.copyto(self._qk, q)
-                np.copyto(self._pk, p)
+                self._qk[:] = q
+                self._pk[:] = p
+                if self._endpoint_term:
+                    # sioc_ioc_endpoint_step leaves y~ untouched when it hands the step back
+                    ep = self._ep if self._ep else self._endpoint_call()
+                    st = LOOP_PYTHON
+                    if ep is not None:
+                        try:
+                            self._prepare(t, checked_in_c=True, endpoint=True)
+                            st = ep(t)
+                        except Exception:    # noqa: BLE001 - the full path below raises it in order
+                            st = LOOP_PYTHON
+                    if st != LOOP_PYTHON:
+                        self._yref_time = t + self.options.eta
+                        return self._finish(st, t)
+                    return self._slow_step(t, state)
                 # the velocity term reads the previous reference: restore it for the full path
                 saved = (self._yref_time, self._yref.copy()) if self._velocity_term else None
                 try:
-                    if self._endpoint_term:
-                        ep = self._ep if self._ep else self._endpoint_call()
-                        if ep is None:
-                            raise OptionsError("no C entry of the end-point term")
-                        self._prepare(t, checked_in_c=True, endpoint=True)
-                        st = ep(t)
-                    else:
-                        self._prepare(t, checked_in_c=True)
-                        st = self._hot(t)
+                    self._prepare(t, checked_in_c=True)
+                    st = self._hot(t)
                 except Exception:        # noqa: BLE001 - the full path below raises it in order
                     st = LOOP_PYTHON
                 if st != LOOP_PYTHON:
@@ -1083,7 +1091,7 @@ class SymplecticIOC:
         sz, o = self.sizes, self.options
         eta = o.eta
         if endpoint:
-            self._endpoint_rows(t)
+            self._endpoint_rows(t)           # (y~_{k+1} and _yref_time: set by the caller)
         elif self._velocity_term:
             # y~(t_k) is the previous step's y~(t_{k-1} + eta) when the steps follow each other
             yk = self._yref.copy() if self._yref_time == t else self._target(t)
@@ -1098,7 +1106,8 @@ class SymplecticIOC:
             self._yref[:] = y
         else:
             np.copyto(self._yref, self._target(t + eta))
-        self._yref_time = t + eta
+        if not endpoint:
+            self._yref_time = t + eta
         if sz.d:
             if o.disturbance_known and self.disturbance is not None:
                 if checked_in_c:
@@ -1141,7 +1150,7 @@ class SymplecticIOC:
                                iterations=self.iterations)
             raise ConvergenceError(msg, step=k, time=t + eta, residual=float(self._info[1]),
                                    iterations=self.iterations)
-        np.copyto(self._lk, self._l1)   # warm start of lambda for the next step
+        self._lk[:] = self._l1          # warm start of lambda for the next step
         if self._rate_term:             # u_prev is read by the input-rate term only
             self._u_prev = self._u.copy()
         self.k += 1

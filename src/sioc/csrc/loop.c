@@ -202,12 +202,13 @@ int sioc_ioc_loop_rows(sioc_loop* a) {
  * SymplecticIOC._measured / _prepare / _velocity_target compute in Python from the measured
  * state and the reference values, here in C, so that Python only evaluates the reference.
  *
- * Rows of RW (5, r), raw reference values y~ at the times TM (5):
+ * Rows of RW (5, r), raw reference values y~ at the times (computed here as in Python:
+ * t1 = t_k + eta, t1 + h, t1 - h, t_k, t_k + 2 eta):
  *   0: y~(t_k + eta)            -> y~_{k+1} (blended by the soft start), written to yref
  *   1, 2: y~(t_k + eta +- h)    -> ydot~_{k+1} = (row 1 - row 2) / (2 h)  (rate_derivative = 0;
  *                                  both blended), or row 1 = ydot~_{k+1} itself (rate_derivative = 1)
- *   3: y~_k                     (blended when y0_raw = 1, else taken as it is: the previous
- *                                  step's y~_{k+1}, already blended)
+ *   3: y~_k, blended (y0_raw = 1); with y0_raw = 0 row 3 is unused and y~_k is the content
+ *      of yref on entry (the previous step's y~_{k+1}, already blended)
  *   4: y~(t_k + 2 eta)          (look-ahead only, blended)
  * The soft start (soft = 1): a row y at time t with tau = (t - t0)/Ts < 1 becomes
  * y + (1 - s(max(tau, 0))) (e0 + ed0 (t - t0)), s(tau) = tau^3 (10 - 15 tau + 6 tau^2).
@@ -217,9 +218,9 @@ int sioc_ioc_loop_rows(sioc_loop* a) {
  *   yref_k = y~_{k+1} - Av (y~_{k+1} - y~_k) - Ad (ydot_k + ydot~_{k+1})
  *            [- Aa (y~(t_k + 2 eta) - y(q_k) + eta ydot_k)]
  * (Av, Ad, Aa: (r, r) row-major), written with ydot_k into the caller's buffers.
- * Returns SIOC_LOOP_PYTHON (the IOC step not taken) when q_k, p_k, sigma or a used reference
- * row is not finite, max |Phi(q_k)| > project_tol, or the KKT matrix is singular; else the
- * status of sioc_ioc_step.  No allocation, no static data (scratch in the caller's buffers
+ * Returns SIOC_LOOP_PYTHON (the IOC step not taken, yref and yref_k unchanged) when q_k, p_k,
+ * sigma or a used reference row is not finite, max |Phi(q_k)| > project_tol, or the KKT matrix
+ * is singular; else the status of sioc_ioc_step.  No allocation, no static data (scratch in the caller's buffers
  * and the model workspace's yk / Yk, which sioc_ioc_step recomputes). */
 typedef int (*sioc_post_rows_fn)(void*, int, const double*, const double*, const double*,
                                  double*, double*, double*, double*, double, int*);
@@ -228,7 +229,7 @@ typedef struct {
   const sioc_ioc_args* step;     /* the checked step's arguments (yref, yref_k written here) */
   void* post_fn;
   void* post_ws;
-  const double *RW, *TM, *Av, *Ad, *Aa, *e0, *ed0;
+  const double *RW, *Av, *Ad, *Aa, *e0, *ed0;
   double *yref, *yref_k, *qdot, *ydot, *rows;   /* rows: (5, r) scratch, the blended rows */
   int* post_fb;
   double t0, Ts, h;
@@ -255,7 +256,9 @@ int sioc_ioc_endpoint_step(const sioc_ioc_ep_args* a) {
   const int nrows = a->lookahead ? 5 : 4;
   if (!all_finite(s->qk, n) || !all_finite(s->pk, n) || !all_finite(s->sigma, SIOC_D))
     return SIOC_LOOP_PYTHON;
-  for (int k = 0; k < nrows; k++) if (!all_finite(a->RW + k * r, r)) return SIOC_LOOP_PYTHON;
+  for (int k = 0; k < nrows; k++)
+    if ((k != 2 || !a->rate_derivative) && (k != 3 || a->y0_raw) && !all_finite(a->RW + k * r, r))
+      return SIOC_LOOP_PYTHON;
   if (eval_phi_max(ws, s->qk, s->tk) > s->project_tol) return SIOC_LOOP_PYTHON;
   /* the targets */
   double* y1 = a->rows;                 /* y~_{k+1} */
@@ -263,17 +266,18 @@ int sioc_ioc_endpoint_step(const sioc_ioc_ep_args* a) {
   double* ym = a->rows + 2 * r;         /* scratch: the blended row 2 */
   double* y0 = a->rows + 3 * r;         /* y~_k */
   double* y2 = a->rows + 4 * r;         /* y~(t_k + 2 eta) */
-  soft_blend(a, a->RW, a->TM[0], y1);
+  const double t1 = s->tk + s->eta;
+  soft_blend(a, a->RW, t1, y1);
   if (a->rate_derivative) {
     memcpy(rate, a->RW + r, sizeof(double) * r);
   } else {
-    soft_blend(a, a->RW + r, a->TM[1], rate);
-    soft_blend(a, a->RW + 2 * r, a->TM[2], ym);
+    soft_blend(a, a->RW + r, t1 + a->h, rate);
+    soft_blend(a, a->RW + 2 * r, t1 - a->h, ym);
     for (int i = 0; i < r; i++) rate[i] = (rate[i] - ym[i]) / (2 * a->h);
   }
-  if (a->y0_raw) soft_blend(a, a->RW + 3 * r, a->TM[3], y0);
-  else memcpy(y0, a->RW + 3 * r, sizeof(double) * r);
-  if (a->lookahead) soft_blend(a, a->RW + 4 * r, a->TM[4], y2);
+  if (a->y0_raw) soft_blend(a, a->RW + 3 * r, s->tk, y0);
+  else memcpy(y0, a->yref, sizeof(double) * r);      /* the previous step's y~_{k+1} */
+  if (a->lookahead) soft_blend(a, a->RW + 4 * r, s->tk + 2.0 * s->eta, y2);
   for (int i = 0; i < r; i++) if (!isfinite(y1[i]) || !isfinite(rate[i]) || !isfinite(y0[i]))
     return SIOC_LOOP_PYTHON;
   /* qdot_k, ydot_k from the measured state */
