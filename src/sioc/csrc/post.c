@@ -26,6 +26,7 @@ typedef struct {
   double w[SIOC_NX], d[SIOC_NX], dp[SIOC_NX], b[SIOC_NX], pt[SIOC_P1(SIOC_S)];
   double K[SIOC_NX * SIOC_NX];
   int piv[SIOC_NX];
+  int scale_warm;                      /* d holds the scale of an earlier call's K */
   long long int iw_kkt[SIOC_POST_KKT_SZ_IW];
   double w_kkt[SIOC_POST_KKT_SZ_W];
   long long int iw_en[SIOC_POST_ENERGY_SZ_IW];
@@ -59,7 +60,7 @@ int sioc_post_rows(void* wsp, int N, const double* Q, const double* P, const dou
                    double* QD, double* T, double* V, double* Y, double tau, int* fallbacks) {
   sioc_post_ws* ws = (sioc_post_ws*)wsp;
   const int n = SIOC_N, s = SIOC_S;
-  int singular = 0, fb = 0, rescale = 1;
+  int singular = 0, fb = 0, rescale = !ws->scale_warm;
   if (!(tau > 0.0)) tau = 1e-8;
   for (long k = 0; k < N; k++) {
     const double* q = Q + k * n;
@@ -73,11 +74,14 @@ int sioc_post_rows(void* wsp, int N, const double* Q, const double* P, const dou
       for (int i = 0; i < n; i++) ws->b[i] = P[k * n + i];
       for (int i = 0; i < s; i++) ws->b[n + i] = -ws->pt[i];
       /* the equilibration d only enters the pivot test (the factors are those of K itself);
-       * it is computed on the call's first row and again after a row that fell back */
-      if (k == 0 || rescale) {
+       * it is computed on the workspace's first row and again after a row that fell back, and
+       * kept across calls (one-row calls, e.g. a plant's or a controller's velocity: 6 sweeps
+       * cost about as much as the factorization) */
+      if (rescale) {
         sparse_scale(ws->Knz, ws->d, ws->w, 6, 0);
         for (int j = 0; j < SIOC_NX; j++) ws->dp[j] = ws->d[sioc_perm[j]];
         rescale = 0;
+        ws->scale_warm = 1;
       }
       int bad = 0;
       if (sparse_factor(ws->Knz, ws->Lx, ws->Ux, ws->w, ws->dp, tau) != 0) {
@@ -91,6 +95,7 @@ int sioc_post_rows(void* wsp, int N, const double* Q, const double* P, const dou
       } else {
         fb++;
         rescale = 1;
+        ws->scale_warm = 0;
         sparse_to_dense(ws->Knz, ws->K);
         bad = post_lu(ws->K, ws->piv, ws->b, SIOC_NX);
       }
