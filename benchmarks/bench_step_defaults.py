@@ -18,8 +18,8 @@ separately, and the medians printed side by side:
   default step took before),
 
 with the ratio step() / C core (issue 11 target: <= 1.5 on the arm) and a split of step():
-the C entry, the reference rows (``_endpoint_rows``), the rest of ``_prepare`` (disturbance),
-``_finish``, and the remainder (checks, copies, calls).  For context, the paper's options
+the C entry, the reference rows (``_endpoint_rows``), the internal model's disturbance and
+point forces (``_prepare_model``), ``_finish``, and the remainder (checks, copies, calls).  For context, the paper's options
 (``IOCOptions.paper()``, the hot path without the end-point term) on the same states.
 
 Run: ``PYTHONPATH=src .venv/bin/python benchmarks/bench_step_defaults.py [--reps 30] [--json FILE]``.
@@ -61,7 +61,7 @@ def bench_robot(name, cm, ref, opts, dist, T, reps):
     pc = time.perf_counter_ns
     out = {}
     for label, ks in (("after the soft start", late), ("inside the soft start", early)):
-        T_ = {k: [] for k in ("core", "entry", "step", "slow", "rows", "prepare", "finish")}
+        T_ = {k: [] for k in ("core", "entry", "step", "slow", "rows", "model", "finish")}
         for k in ks:
             t = float(res.t[k])
             ctrl.reset(st0)
@@ -88,7 +88,7 @@ def bench_robot(name, cm, ref, opts, dist, T, reps):
                 again(); t0 = pc(); ep(t); T_["entry"].append(pc() - t0)
                 again(); t0 = pc(); ctrl.step(t, s); T_["step"].append(pc() - t0)
                 again(); t0 = pc(); ctrl._endpoint_rows(t); T_["rows"].append(pc() - t0)
-                again(); t0 = pc(); ctrl._prepare(t, checked_in_c=True, endpoint=True); T_["prepare"].append(pc() - t0)
+                again(); t0 = pc(); ctrl._prepare_model(t, True); T_["model"].append(pc() - t0)
                 again(); t0 = pc(); ctrl._finish(0, t); T_["finish"].append(pc() - t0)
                 again(); t0 = pc(); ctrl._slow_step(t, s); T_["slow"].append(pc() - t0)
         out[label] = {k: float(np.median(v)) / 1e3 for k, v in T_.items()}
@@ -117,8 +117,7 @@ def report(name, o):
     for label in ("after the soft start", "inside the soft start"):
         d = o[label]
         c = d["core"]
-        rest_prepare = d["prepare"] - d["rows"]
-        other = d["step"] - d["entry"] - d["prepare"] - d["finish"]
+        other = d["step"] - d["entry"] - d["rows"] - d["model"] - d["finish"]
         print(f"  {label}:")
         print(f"    C core sioc_ioc_step, same options   {c:8.2f} us")
         print(f"    C entry sioc_ioc_endpoint_step       {d['entry']:8.2f} us   "
@@ -126,7 +125,7 @@ def report(name, o):
         print(f"    step() defaults, hot path            {d['step']:8.2f} us   ratio to C core {d['step'] / c:.2f}"
               f" (target <= 1.5), to C entry {d['step'] / d['entry']:.2f}")
         print(f"      split: C entry {d['entry']:.2f} + reference rows {d['rows']:.2f} + disturbance etc "
-              f"{rest_prepare:.2f} + _finish {d['finish']:.2f} + checks/copies/calls {other:.2f} us")
+              f"{d['model']:.2f} + _finish {d['finish']:.2f} + checks/copies/calls {other:.2f} us")
         print(f"    step() full path (_slow_step)        {d['slow']:8.2f} us   ratio to C core {d['slow'] / c:.2f}")
     p = o["paper options"]
     print(f"  paper options, same states: C core {p['core']:.2f} us, step() {p['step']:.2f} us, "

@@ -938,6 +938,8 @@ class SymplecticIOC:
             # the reference without the checks of Reference.__call__ when possible (the values'
             # finiteness is checked in C, their number here; the full path raises the typed error)
             self._ep_eval = self._ref_eval if self._ref_eval is not None else self._ref_internal
+            self._ep_r, self._ep_rate_d = sz.r, 0
+            self._ep_RW3 = self._ep_RW.reshape(-1)[:3 * sz.r]      # view of rows 0-2
             self._ep = ep
         return self._ep or None
 
@@ -946,18 +948,19 @@ class SymplecticIOC:
         the values _prepare / _velocity_target / _reference_rate evaluate, before the soft
         start's blend (applied in C): y~(t_k + eta), y~(t_k + eta +- h) (or the reference's
         ``derivative`` at t_k + eta), y~(t_k) unless the previous step left it, y~(t_k + 2 eta)."""
-        a, RW = self._ep.args, self._ep_RW
+        RW = self._ep_RW
         if self._soft is not self._ep_soft:
+            a = self._ep.args
             if self._soft is None:
                 a.soft = 0
             else:
                 a.t0 = self._soft[0]; self._ep_e0[:] = self._soft[1]; self._ep_ed0[:] = self._soft[2]
                 a.soft = 1
-            a.rate_derivative = int(self._ep_derivative is not None and self._soft is None)
+            a.rate_derivative = self._ep_rate_d = int(self._ep_derivative is not None and self._soft is None)
             self._ep_soft = self._soft
-        eta, ev, r = self.options.eta, self._ep_eval, self.sizes.r
+        eta, ev, r = self.options.eta, self._ep_eval, self._ep_r
         t1 = t + eta
-        if a.rate_derivative:               # as _reference_rate
+        if self._ep_rate_d:                 # as _reference_rate
             y1 = ev(float(t1))
             if len(y1) != r:
                 raise ShapeError("reference shape")   # the full path names it
@@ -968,17 +971,17 @@ class SymplecticIOC:
             y1, yp, ym = ev(float(t1)), ev(float(t1 + h)), ev(float(t1 - h))
             if len(y1) != r or len(yp) != r or len(ym) != r:
                 raise ShapeError("reference shape")
-            RW[:3] = (y1, yp, ym)
+            self._ep_RW3[:] = (*y1, *yp, *ym)         # rows 0-2 (one conversion)
         if self._yref_time == t:           # y~_k: the previous step's y~(t_{k-1} + eta), in C
             if self._ep_y0_raw:
-                a.y0_raw = self._ep_y0_raw = 0
+                self._ep.args.y0_raw = self._ep_y0_raw = 0
         else:
             y0 = ev(float(t))
             if len(y0) != r:
                 raise ShapeError("reference shape")
             RW[3] = y0
             if not self._ep_y0_raw:
-                a.y0_raw = self._ep_y0_raw = 1
+                self._ep.args.y0_raw = self._ep_y0_raw = 1
         if self._lookahead_term:
             y2 = ev(float(t + 2 * eta))
             if len(y2) != r:
@@ -1013,15 +1016,16 @@ class SymplecticIOC:
             # measurement the C check hands back, goes through _measured (typed errors, projection)
             if (type(q) is np.ndarray and type(p) is np.ndarray and q.dtype == _F8 and p.dtype == _F8
                     and q.shape == self._nshape and p.shape == self._nshape):
-                self._qk[:] = q
-                self._pk[:] = p
+                self._qk[...] = q
+                self._pk[...] = p
                 if self._endpoint_term:
                     # sioc_ioc_endpoint_step leaves y~ untouched when it hands the step back
                     ep = self._ep if self._ep else self._endpoint_call()
                     st = LOOP_PYTHON
                     if ep is not None:
                         try:
-                            self._prepare(t, checked_in_c=True, endpoint=True)
+                            self._endpoint_rows(t)
+                            self._prepare_model(t, True)
                             st = ep(t)
                         except Exception:    # noqa: BLE001 - the full path below raises it in order
                             st = LOOP_PYTHON
@@ -1080,19 +1084,15 @@ class SymplecticIOC:
         self._prepare(t)
         return self._finish(self._hot_plain(t), t)
 
-    def _prepare(self, t: float, checked_in_c: bool = False, endpoint: bool = False) -> None:
+    def _prepare(self, t: float, checked_in_c: bool = False) -> None:
         """The Python side of the step from t_k = ``t``: the reference rows y~(t_k + eta) (and
         the effective y~_k of the velocity terms), sigma and the point forces of the internal
         model at the midpoint, the input-rate term; into the buffers of the C call.
         ``checked_in_c``: the finiteness of sigma is left to ``sioc_ioc_checked_step`` (a
-        non-finite one sends the step to the full path, which raises the typed error).
-        ``endpoint``: only the raw reference rows of ``sioc_ioc_endpoint_step`` (which forms
-        y~_{k+1} and the effective y~_k in C from them and the measured state)."""
+        non-finite one sends the step to the full path, which raises the typed error)."""
         sz, o = self.sizes, self.options
         eta = o.eta
-        if endpoint:
-            self._endpoint_rows(t)           # (y~_{k+1} and _yref_time: set by the caller)
-        elif self._velocity_term:
+        if self._velocity_term:
             # y~(t_k) is the previous step's y~(t_{k-1} + eta) when the steps follow each other
             yk = self._yref.copy() if self._yref_time == t else self._target(t)
             np.copyto(self._yref, self._target(t + eta))
@@ -1106,12 +1106,20 @@ class SymplecticIOC:
             self._yref[:] = y
         else:
             np.copyto(self._yref, self._target(t + eta))
-        if not endpoint:
-            self._yref_time = t + eta
+        self._yref_time = t + eta
+        self._prepare_model(t, checked_in_c)
+
+    def _prepare_model(self, t: float, checked_in_c: bool) -> None:
+        """sigma and the point forces of the internal model at t + eta/2, the input-rate term
+        (the part of :meth:`_prepare` after the reference)."""
+        sz, o = self.sizes, self.options
+        eta = o.eta
         if sz.d:
             if o.disturbance_known and self.disturbance is not None:
                 if checked_in_c:
-                    sig = np.asarray(self.disturbance(t + eta / 2), dtype=float)
+                    sig = self.disturbance(t + eta / 2)
+                    if type(sig) is not np.ndarray or sig.dtype != _F8:
+                        sig = np.asarray(sig, dtype=float)
                     if sig.shape != self._dshape:
                         raise ShapeError("disturbance shape")      # the full path names it
                     self._sig_d[:] = sig
@@ -1133,11 +1141,10 @@ class SymplecticIOC:
 
     def _finish(self, st: int, t: float) -> np.ndarray:
         """Counters, the typed error of a failing C status ``st``, the warm start; returns u."""
-        eta = self.options.eta
         info = self._info
         self.iterations, self.pivots, self.relaxations = int(info[0]), int(info[3]), int(info[5])
-        k = self.k
         if st != 0:
+            eta, k = self.options.eta, self.k
             status = StepStatus(st)
             if status == StepStatus.SINGULAR:     # a rank change of Phi_q names the joints
                 self.model.check_constraint_rank(self._qk, t, step=k, time=t + eta)
@@ -1150,7 +1157,7 @@ class SymplecticIOC:
                                iterations=self.iterations)
             raise ConvergenceError(msg, step=k, time=t + eta, residual=float(self._info[1]),
                                    iterations=self.iterations)
-        self._lk[:] = self._l1          # warm start of lambda for the next step
+        self._lk[...] = self._l1        # warm start of lambda for the next step
         if self._rate_term:             # u_prev is read by the input-rate term only
             self._u_prev = self._u.copy()
         self.k += 1
