@@ -115,6 +115,7 @@ class _CircleWithRate(Circle):
 
 @pytest.mark.parametrize("extra", [
     dict(soft_start=0.0),                                    # Qd only, central-difference rate
+    dict(Qd_hat=0.0),                                        # soft start only (no end-point term)
     dict(Qv_hat=3e7),                                        # difference term + Qd + soft start
     dict(Qd_hat=0.0, Qa_hat=2e11, soft_start=0.0),           # look-ahead term only
     dict(Qa_hat=1e11, S_hat=1e-4),                           # look-ahead + Qd + input rate + soft start
@@ -122,6 +123,14 @@ class _CircleWithRate(Circle):
 ])
 def test_endpoint_options_fast_equals_full(arm, extra):
     opts = IOCOptions(**extra)
+    if not opts.endpoint_velocity_weight(2).any() and not np.any(opts.Qa_hat):
+        # no velocity term: the one-ulp twin would not differ (no effective y~_k); its own test
+        a, calls = _loop(SymplecticIOC, arm, Circle(), opts, 0.8, paper_disturbance)
+        b, _ = _loop(FullPath, arm, Circle(), opts, 0.8, paper_disturbance)
+        for k in ("u", "q", "p", "iterations"):
+            assert np.array_equal(getattr(a, k), getattr(b, k)), k
+        assert len(calls) == 1
+        return
     calls = _three(arm, Circle(), opts, 0.8, paper_disturbance)
     assert len(calls) == (1 if opts.soft_start > 0 else 0)
 
@@ -260,16 +269,40 @@ class _Bad(Circle):
 
 
 @pytest.mark.parametrize("bad,match", [((np.nan, 1.0), "non-finite"), ((1.0,), "shape")])
-def test_bad_reference_raises_the_typed_error_with_defaults(arm, bad, match):
-    ref = _Bad(0.0091, bad)
-    ctrl = SymplecticIOC(arm, ref, IOCOptions(), disturbance=paper_disturbance)
+@pytest.mark.parametrize("t_bad", [0.010005, 0.0099])
+def test_bad_reference_raises_the_typed_error_with_defaults(arm, bad, match, t_bad):
+    """A reference value that is not finite or has the wrong length, at t_k + eta + h only (a row
+    of the rate's central difference: t_bad = 0.010005) or from t_k + eta - h on (0.0099)."""
+    ctrl = SymplecticIOC(arm, _Bad(t_bad, bad), IOCOptions(), disturbance=paper_disturbance)
     st0 = consistent_initial_state(arm)
     ctrl.reset(st0)
     s = PlantState(0.0, st0.q, st0.qdot, st0.p)
-    for k in range(3):
+    for k in range(4):
         ctrl.step(0.002 * k, s)
+    assert ctrl._ep
     with pytest.raises(ShapeError, match=match):
-        ctrl.step(0.008, s)       # t + eta + h = 0.01 is bad: only a rate row
+        ctrl.step(0.008, s)       # t_k + eta = 0.01
+
+
+def test_bad_disturbance_raises_the_same_error_as_the_full_path(arm):
+    """A disturbance that turns NaN, or to the wrong shape, with the defaults: the hot path hands
+    the step to the full path, which raises its typed error (the same as a full-path controller)."""
+    st0 = consistent_initial_state(arm)
+    s = PlantState(0.0, st0.q, st0.qdot, st0.p)
+    for bad in (np.array([np.nan, 0.0]), np.zeros(3), 1.0):
+        def dist(t, _b=bad):
+            return _b if t > 0.006 else paper_disturbance(t)
+        errors = []
+        for cls in (SymplecticIOC, FullPath):
+            ctrl = cls(arm, Circle(), IOCOptions(), disturbance=dist)
+            ctrl.reset(st0)
+            for k in range(3):
+                ctrl.step(0.002 * k, s)
+            with pytest.raises(Exception) as exc:
+                ctrl.step(0.006, s)
+            errors.append(exc.value)
+        assert type(errors[0]) is type(errors[1]) and str(errors[0]) == str(errors[1])
+        assert isinstance(errors[0], (ShapeError, MeasurementError, ValueError))
 
 
 # ------------------------------------------------------------------ options the hot path hands on

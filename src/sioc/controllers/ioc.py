@@ -669,14 +669,15 @@ class SymplecticIOC:
         self._velocity_term = bool(np.any(Qvc != 0)) or self._endpoint_term
         self._yref_time = None      # time of the reference held in self._yref
         # the hot path of step(): sioc_ioc_step behind the measurement checks of _measured
-        # (sioc_ioc_checked_step, csrc/loop.c), when no option needs the measured velocity (end-point
-        # term, soft start, the joint-limit rows' per-step bounds of _velocity_limits);
-        # _hot_plain (sioc_ioc_step alone) serves the full path
+        # (sioc_ioc_checked_step, csrc/loop.c); with the end-point velocity (or look-ahead) term
+        # the C entry sioc_ioc_endpoint_step, which also computes qdot_k (the post-processing
+        # library's sparse KKT solve), ydot_k, the soft start's blend and the effective y~_k from
+        # the measured state and the raw reference rows (built on first use, _endpoint_call).
+        # It serves every option but the joint-limit rows (per-step bounds of _velocity_limits)
+        # and the delay prediction (_predict); the soft start's first step after reset (which
+        # measures e0, edot0) takes the full path.  _hot_plain (sioc_ioc_step alone) serves the
+        # full path.
         self._hot = self.lib.ioc_checked_step_call(self._hot_plain, float(o.project_tol))
-        # the hot path serves every option but the joint-limit rows and the delay prediction; the
-        # soft start's first step (which measures e0, edot0) takes the full path.  With the
-        # end-point velocity (or look-ahead) term the C entry sioc_ioc_endpoint_step also
-        # computes qdot_k, ydot_k and the effective y~_k (built on first use, _endpoint_call)
         self._fast_measure = self.limits is None and not int(o.input_delay_steps)
         self._soft_opt = o.soft_start > 0
         self._ep = None
