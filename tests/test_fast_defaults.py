@@ -328,3 +328,26 @@ def test_reference_call_override_is_respected(arm):
             return Reference.__call__(self, t) + 0.01
 
     assert len(_three(arm, Shifted(), IOCOptions(), 0.2, paper_disturbance)) == 1
+
+
+@pytest.fixture(scope="module")
+def chain5():
+    from sioc.compiled import compile_model
+    from sioc.robots import spatial_chain
+    return compile_model(spatial_chain(5))
+
+
+def test_posture_task_with_defaults_fast_equals_full(chain5):
+    """A spatial 5-link chain (rank-deficient output sensitivity: the posture rows are added, so
+    the internal model has more outputs than the user's; the KKT solve uses the user's model's
+    post-processing library): the defaults on the hot path equal the full path to rounding."""
+    s0 = consistent_initial_state(chain5)
+    y0 = np.asarray(chain5.output(s0.q), dtype=float).ravel()
+
+    def ref(t):
+        return y0 + 0.02 * np.array([np.sin(3 * t), 1 - np.cos(3 * t), 0.5 * np.sin(2 * t)])[:len(y0)]
+    opts = IOCOptions(Q_hat=1e8, R_hat=1.0, u_min=-5.0, u_max=5.0, soft_start=0.1)
+    probe = SymplecticIOC(chain5, ref, opts)
+    assert probe.posture_joints and probe.sizes.r > chain5.sizes.r
+    calls = _three(chain5, ref, opts, 0.3)
+    assert len(calls) == 1
