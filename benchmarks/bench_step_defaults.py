@@ -12,7 +12,9 @@ states (after the soft start, and inside it) the following are timed interleaved
 separately, and the medians printed side by side:
 
 * the C core ``sioc_ioc_step`` on the controller's buffers (same weights, y~ and effective y~_k:
-  the C step with the same options),
+  the C step with the same options), through its 23-argument ctypes call as bench_step.py and
+  bench_loop.py time it, and behind the measurement checks through the one-pointer struct call
+  (``sioc_ioc_checked_step``, about a microsecond less marshalling),
 * the C entry ``sioc_ioc_endpoint_step`` (the core plus what depends on the measured state),
 * ``step()`` (hot path) and ``_slow_step()`` (the full Python measurement path, the one every
   default step took before),
@@ -61,7 +63,7 @@ def bench_robot(name, cm, ref, opts, dist, T, reps):
     pc = time.perf_counter_ns
     out = {}
     for label, ks in (("after the soft start", late), ("inside the soft start", early)):
-        T_ = {k: [] for k in ("core", "entry", "step", "slow", "rows", "model", "finish")}
+        T_ = {k: [] for k in ("core", "checked", "entry", "step", "slow", "rows", "model", "finish")}
         for k in ks:
             t = float(res.t[k])
             ctrl.reset(st0)
@@ -85,6 +87,7 @@ def bench_robot(name, cm, ref, opts, dist, T, reps):
                 ctrl._yref_time = t
             for _ in range(reps):
                 again(); t0 = pc(); core(*args); T_["core"].append(pc() - t0)
+                again(); t0 = pc(); ctrl._hot(t); T_["checked"].append(pc() - t0)
                 again(); t0 = pc(); ep(t); T_["entry"].append(pc() - t0)
                 again(); t0 = pc(); ctrl.step(t, s); T_["step"].append(pc() - t0)
                 again(); t0 = pc(); ctrl._endpoint_rows(t); T_["rows"].append(pc() - t0)
@@ -119,7 +122,9 @@ def report(name, o):
         c = d["core"]
         other = d["step"] - d["entry"] - d["rows"] - d["model"] - d["finish"]
         print(f"  {label}:")
-        print(f"    C core sioc_ioc_step, same options   {c:8.2f} us")
+        print(f"    C core sioc_ioc_step, same options   {c:8.2f} us   (ctypes call with 23 arguments, as "
+              "bench_step / bench_loop time it)")
+        print(f"    C core behind the checks (one-pointer struct call, sioc_ioc_checked_step) {d['checked']:.2f} us")
         print(f"    C entry sioc_ioc_endpoint_step       {d['entry']:8.2f} us   "
               f"(+{d['entry'] - c:.2f} us: qdot_k KKT solve, ydot_k, targets)")
         print(f"    step() defaults, hot path            {d['step']:8.2f} us   ratio to C core {d['step'] / c:.2f}"

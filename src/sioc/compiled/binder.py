@@ -266,8 +266,8 @@ class EndpointArgs(ctypes.Structure):
 
 
 class EndpointCall:
-    """``sioc_ioc_endpoint_step`` on an :class:`EndpointArgs` filled once; ``call(t)`` sets t_k
-    in the checked step's arguments and passes one pointer."""
+    """``sioc_ioc_endpoint_step`` on an :class:`EndpointArgs` filled once: ``call(t)`` passes its
+    pointer and t_k (``func(ref, t)`` is the same call without the method)."""
 
     __slots__ = ("func", "args", "checked", "_ref", "_keep")
 
@@ -275,9 +275,13 @@ class EndpointCall:
         self.func, self.args, self.checked, self._keep = func, args, checked, keep
         self._ref = ctypes.byref(args)
 
+    @property
+    def ref(self):
+        """The pointer argument of ``func``."""
+        return self._ref
+
     def __call__(self, t: float) -> int:
-        self.checked.args.tk = t
-        return self.func(self._ref)
+        return self.func(self._ref, t)
 
 
 class LoopArgs(ctypes.Structure):
@@ -812,7 +816,7 @@ class ModelLibrary:
                         ("ed0", ed0), ("qdot", qdot), ("ydot", ydot), ("rows", rows), ("post_fb", fb)):
             setattr(e, nm, arr.ctypes.data)
         e.yref, e.yref_k = checked.args.yref, checked.args.yref_k
-        f = _typed(self.lib, "sioc_ioc_endpoint_step", [ctypes.POINTER(EndpointArgs)])
+        f = _typed(self.lib, "sioc_ioc_endpoint_step", [ctypes.POINTER(EndpointArgs), _d])
         return EndpointCall(f, e, checked, (post, post_ws, fb, rows_in, Av, Ad, Aa, e0, ed0,
                                             qdot, ydot, rows))
 

@@ -940,6 +940,7 @@ class SymplecticIOC:
             # finiteness is checked in C, their number here; the full path raises the typed error)
             self._ep_eval = self._ref_eval if self._ref_eval is not None else self._ref_internal
             self._ep_r, self._ep_rate_d = sz.r, 0
+            self._ep_func, self._ep_ref = ep.func, ep.ref
             self._ep_RW3 = self._ep_RW.reshape(-1)[:3 * sz.r]      # view of rows 0-2
             self._ep = ep
         return self._ep or None
@@ -1027,7 +1028,7 @@ class SymplecticIOC:
                         try:
                             self._endpoint_rows(t)
                             self._prepare_model(t, True)
-                            st = ep(t)
+                            st = self._ep_func(self._ep_ref, t)
                         except Exception:    # noqa: BLE001 - the full path below raises it in order
                             st = LOOP_PYTHON
                     if st != LOOP_PYTHON:

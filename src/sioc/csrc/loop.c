@@ -218,6 +218,7 @@ int sioc_ioc_loop_rows(sioc_loop* a) {
  *   yref_k = y~_{k+1} - Av (y~_{k+1} - y~_k) - Ad (ydot_k + ydot~_{k+1})
  *            [- Aa (y~(t_k + 2 eta) - y(q_k) + eta ydot_k)]
  * (Av, Ad, Aa: (r, r) row-major), written with ydot_k into the caller's buffers.
+ * tk: t_k (s), also stored in the step's arguments.
  * Returns SIOC_LOOP_PYTHON (the IOC step not taken, yref and yref_k unchanged) when q_k, p_k,
  * sigma or a used reference row is not finite, max |Phi(q_k)| > project_tol, or the KKT matrix
  * is singular; else the status of sioc_ioc_step.  No allocation, no static data (scratch in the caller's buffers
@@ -226,7 +227,7 @@ typedef int (*sioc_post_rows_fn)(void*, int, const double*, const double*, const
                                  double*, double*, double*, double*, double, int*);
 
 typedef struct {
-  const sioc_ioc_args* step;     /* the checked step's arguments (yref, yref_k written here) */
+  sioc_ioc_args* step;           /* the checked step's arguments (tk, yref, yref_k written here) */
   void* post_fn;
   void* post_ws;
   const double *RW, *Av, *Ad, *Aa, *e0, *ed0;
@@ -249,8 +250,9 @@ static void soft_blend(const sioc_ioc_ep_args* a, const double* y, double t, dou
 }
 
 __attribute__((optimize("fp-contract=off")))
-int sioc_ioc_endpoint_step(const sioc_ioc_ep_args* a) {
-  const sioc_ioc_args* s = a->step;
+int sioc_ioc_endpoint_step(const sioc_ioc_ep_args* a, double tk) {
+  sioc_ioc_args* s = a->step;
+  s->tk = tk;
   sioc_ws* ws = (sioc_ws*)s->ws;
   const int r = SIOC_R, n = SIOC_N;
   const int nrows = a->lookahead ? 5 : 4;
@@ -281,7 +283,6 @@ int sioc_ioc_endpoint_step(const sioc_ioc_ep_args* a) {
   for (int i = 0; i < r; i++) if (!isfinite(y1[i]) || !isfinite(rate[i]) || !isfinite(y0[i]))
     return SIOC_LOOP_PYTHON;
   /* qdot_k, ydot_k from the measured state */
-  double tk = s->tk;
   const int bad = ((sioc_post_rows_fn)a->post_fn)(a->post_ws, 1, s->qk, s->pk, &tk, a->qdot,
                                                   0, 0, 0, 0.0, a->post_fb);
   if (bad || !all_finite(a->qdot, n)) return SIOC_LOOP_PYTHON;
