@@ -221,8 +221,8 @@ int sioc_ioc_loop_rows(sioc_loop* a) {
  * tk: t_k (s), also stored in the step's arguments.
  * Returns SIOC_LOOP_PYTHON (the IOC step not taken, yref and yref_k unchanged) when q_k, p_k,
  * sigma or a used reference row is not finite, max |Phi(q_k)| > project_tol, or the KKT matrix
- * is singular; else the status of sioc_ioc_step.  No allocation, no static data (scratch in the caller's buffers
- * and the model workspace's yk / Yk, which sioc_ioc_step recomputes). */
+ * is singular; else the status of sioc_ioc_step.  No allocation, no static data (scratch in
+ * the caller's buffers and the model workspace's yk / Yk, which sioc_ioc_step recomputes). */
 typedef int (*sioc_post_rows_fn)(void*, int, const double*, const double*, const double*,
                                  double*, double*, double*, double*, double, int*);
 
