@@ -684,11 +684,18 @@ class SymplecticIOC:
         self._velocity_term = bool(np.any(Qvc != 0)) or self._endpoint_term
         self._yref_time = None      # time of the reference held in self._yref
         # the hot path of step(): sioc_ioc_step behind the measurement checks of _measured
-        # (sioc_ioc_checked_step, csrc/loop.c), when no option needs the measured velocity (end-point
-        # term, soft start, the joint-limit rows' per-step bounds of _velocity_limits);
-        # _hot_plain (sioc_ioc_step alone) serves the full path
+        # (sioc_ioc_checked_step, csrc/loop.c); with the end-point velocity (or look-ahead) term
+        # the C entry sioc_ioc_endpoint_step, which also computes qdot_k (the post-processing
+        # library's sparse KKT solve), ydot_k, the soft start's blend and the effective y~_k from
+        # the measured state and the raw reference rows (built on first use, _endpoint_call).
+        # It serves every option but the joint-limit rows (per-step bounds of _velocity_limits)
+        # and the delay prediction (_predict); the soft start's first step after reset (which
+        # measures e0, edot0) takes the full path.  _hot_plain (sioc_ioc_step alone) serves the
+        # full path.
         self._hot = self.lib.ioc_checked_step_call(self._hot_plain, float(o.project_tol))
-        self._fast_measure = not self._endpoint_term and not o.soft_start > 0 and self.limits is None
+        self._fast_measure = self.limits is None and not int(o.input_delay_steps)
+        self._soft_opt = o.soft_start > 0
+        self._ep = None
         self.lib.set_ioc_guess(self._ws, o.initial_guess)
         self._nshape, self._dshape = (sz.n,), (sz.d,)
         self._sig_d = self._sig[:sz.d]          # view of the d entries of the C buffer
@@ -919,6 +926,87 @@ class SymplecticIOC:
             out = out - self._Aa @ (self._target(t + 2 * eta) - yk + eta * self._ydot_k)
         return out
 
+    def _endpoint_call(self):
+        """The C entry of the end-point velocity term (``sioc_ioc_endpoint_step``) bound to this
+        controller's buffers, with a post-processing library of the model for the KKT solve of
+        qdot_k (:mod:`sioc.compiled.postprocess`, built and cached on first use; its own
+        workspace here); None when it cannot be built (every step then takes the full path)."""
+        if self._ep is None:
+            from ..compiled.postprocess import post_library
+            sz = self.sizes
+            try:
+                post = post_library(self.user_model)      # same M, Phi as self.model (outputs differ)
+                self._ep_RW = np.zeros((5, sz.r))
+                self._ep_e0 = np.zeros(sz.r); self._ep_ed0 = np.zeros(sz.r)
+                self._ep_qdot = np.zeros(sz.n); self._ep_rows = np.zeros((5, sz.r))
+                self._ep_A = [np.ascontiguousarray(a, dtype=float) for a in (self._Av, self._Ad, self._Aa)]
+                ep = self.lib.ioc_endpoint_step_call(
+                    self._hot, post, rows_in=self._ep_RW, Av=self._ep_A[0], Ad=self._ep_A[1],
+                    Aa=self._ep_A[2], e0=self._ep_e0, ed0=self._ep_ed0, qdot=self._ep_qdot,
+                    ydot=self._ydot_k, rows=self._ep_rows)
+            except Exception:        # noqa: BLE001 - no C entry: the full path computes the same
+                self._ep = False
+                return None
+            a = ep.args
+            a.Ts, a.h, a.lookahead = float(self.options.soft_start), 1e-5, int(self._lookahead_term)
+            self._ep_soft = ()               # the soft start copied into the C arguments (none yet)
+            self._ep_y0_raw = 0
+            d = getattr(self._ref_internal, "derivative", None)
+            self._ep_derivative = d if callable(d) else None
+            # the reference without the checks of Reference.__call__ when possible (the values'
+            # finiteness is checked in C, their number here; the full path raises the typed error)
+            self._ep_eval = self._ref_eval if self._ref_eval is not None else self._ref_internal
+            self._ep_r, self._ep_rate_d = sz.r, 0
+            self._ep_func, self._ep_ref = ep.func, ep.ref
+            self._ep_RW3 = self._ep_RW.reshape(-1)[:3 * sz.r]      # view of rows 0-2
+            self._ep = ep
+        return self._ep or None
+
+    def _endpoint_rows(self, t: float) -> None:
+        """The raw reference rows of ``sioc_ioc_endpoint_step`` for the step from t_k = ``t`` (s):
+        the values _prepare / _velocity_target / _reference_rate evaluate, before the soft
+        start's blend (applied in C): y~(t_k + eta), y~(t_k + eta +- h) (or the reference's
+        ``derivative`` at t_k + eta), y~(t_k) unless the previous step left it, y~(t_k + 2 eta)."""
+        RW = self._ep_RW
+        if self._soft is not self._ep_soft:
+            a = self._ep.args
+            if self._soft is None:
+                a.soft = 0
+            else:
+                a.t0 = self._soft[0]; self._ep_e0[:] = self._soft[1]; self._ep_ed0[:] = self._soft[2]
+                a.soft = 1
+            a.rate_derivative = self._ep_rate_d = int(self._ep_derivative is not None and self._soft is None)
+            self._ep_soft = self._soft
+        eta, ev, r = self.options.eta, self._ep_eval, self._ep_r
+        t1 = t + eta
+        if self._ep_rate_d:                 # as _reference_rate
+            y1 = ev(float(t1))
+            if len(y1) != r:
+                raise ShapeError("reference shape")   # the full path names it
+            RW[0] = y1
+            RW[1] = np.asarray(self._ep_derivative(t1), float).reshape(r)
+        else:
+            h = 1e-5
+            y1, yp, ym = ev(float(t1)), ev(float(t1 + h)), ev(float(t1 - h))
+            if len(y1) != r or len(yp) != r or len(ym) != r:
+                raise ShapeError("reference shape")
+            self._ep_RW3[:] = (*y1, *yp, *ym)         # rows 0-2 (one conversion)
+        if self._yref_time == t:           # y~_k: the previous step's y~(t_{k-1} + eta), in C
+            if self._ep_y0_raw:
+                self._ep.args.y0_raw = self._ep_y0_raw = 0
+        else:
+            y0 = ev(float(t))
+            if len(y0) != r:
+                raise ShapeError("reference shape")
+            RW[3] = y0
+            if not self._ep_y0_raw:
+                self._ep.args.y0_raw = self._ep_y0_raw = 1
+        if self._lookahead_term:
+            y2 = ev(float(t + 2 * eta))
+            if len(y2) != r:
+                raise ShapeError("reference shape")
+            RW[4] = y2
+
     def step(self, t: float, state) -> np.ndarray:
         """Compute u_{k+1} for the interval [t, t + eta] from the measured state at t.
 
@@ -940,15 +1028,30 @@ class SymplecticIOC:
         ------
         MeasurementError, ConvergenceError, LCPError
         """
-        if self._fast_measure:
+        if self._fast_measure and (self._soft is not None or not self._soft_opt):
             q, p = state.q, getattr(state, "p", None)
             # the hot path: float64 arrays of shape (n,) are copied as they are and checked in C
             # (finite, max |Phi| <= project_tol, sioc_ioc_checked_step); anything else, and a
             # measurement the C check hands back, goes through _measured (typed errors, projection)
             if (type(q) is np.ndarray and type(p) is np.ndarray and q.dtype == _F8 and p.dtype == _F8
                     and q.shape == self._nshape and p.shape == self._nshape):
-                np.copyto(self._qk, q)
-                np.copyto(self._pk, p)
+                self._qk[...] = q
+                self._pk[...] = p
+                if self._endpoint_term:
+                    # sioc_ioc_endpoint_step leaves y~ untouched when it hands the step back
+                    ep = self._ep if self._ep else self._endpoint_call()
+                    st = LOOP_PYTHON
+                    if ep is not None:
+                        try:
+                            self._endpoint_rows(t)
+                            self._prepare_model(t, True)
+                            st = self._ep_func(self._ep_ref, t)
+                        except Exception:    # noqa: BLE001 - the full path below raises it in order
+                            st = LOOP_PYTHON
+                    if st != LOOP_PYTHON:
+                        self._yref_time = t + self.options.eta
+                        return self._finish(st, t)
+                    return self._slow_step(t, state)
                 # the velocity term reads the previous reference: restore it for the full path
                 saved = (self._yref_time, self._yref.copy()) if self._velocity_term else None
                 try:
@@ -1013,7 +1116,7 @@ class SymplecticIOC:
             yk = self._yref.copy() if self._yref_time == t else self._target(t)
             np.copyto(self._yref, self._target(t + eta))
             np.copyto(self._yref_k, self._velocity_target(t, self._yref, yk))
-        elif checked_in_c and self._ref_eval is not None:
+        elif checked_in_c and self._ref_eval is not None and self._soft is None:
             # Reference.__call__ without its checks: the length here, a non-number raises, and the
             # finiteness is checked in C (sioc_ioc_checked_step); the full path raises the typed error
             y = self._ref_eval(float(t + eta))
@@ -1023,10 +1126,19 @@ class SymplecticIOC:
         else:
             np.copyto(self._yref, self._target(t + eta))
         self._yref_time = t + eta
+        self._prepare_model(t, checked_in_c)
+
+    def _prepare_model(self, t: float, checked_in_c: bool) -> None:
+        """sigma and the point forces of the internal model at t + eta/2, the input-rate term
+        (the part of :meth:`_prepare` after the reference)."""
+        sz, o = self.sizes, self.options
+        eta = o.eta
         if sz.d:
             if o.disturbance_known and self.disturbance is not None:
                 if checked_in_c:
-                    sig = np.asarray(self.disturbance(t + eta / 2), dtype=float)
+                    sig = self.disturbance(t + eta / 2)
+                    if type(sig) is not np.ndarray or sig.dtype != _F8:
+                        sig = np.asarray(sig, dtype=float)
                     if sig.shape != self._dshape:
                         raise ShapeError("disturbance shape")      # the full path names it
                     self._sig_d[:] = sig
@@ -1048,11 +1160,10 @@ class SymplecticIOC:
 
     def _finish(self, st: int, t: float) -> np.ndarray:
         """Counters, the typed error of a failing C status ``st``, the warm start; returns u."""
-        eta = self.options.eta
         info = self._info
         self.iterations, self.pivots, self.relaxations = int(info[0]), int(info[3]), int(info[5])
-        k = self.k
         if st != 0:
+            eta, k = self.options.eta, self.k
             status = StepStatus(st)
             if status == StepStatus.SINGULAR:     # a rank change of Phi_q names the joints
                 self.model.check_constraint_rank(self._qk, t, step=k, time=t + eta)
@@ -1065,7 +1176,7 @@ class SymplecticIOC:
                                iterations=self.iterations)
             raise ConvergenceError(msg, step=k, time=t + eta, residual=float(self._info[1]),
                                    iterations=self.iterations)
-        np.copyto(self._lk, self._l1)   # warm start of lambda for the next step
+        self._lk[...] = self._l1        # warm start of lambda for the next step
         if self._rate_term:             # u_prev is read by the input-rate term only
             self._u_prev = self._u.copy()
         self.k += 1
