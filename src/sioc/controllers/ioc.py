@@ -904,13 +904,18 @@ class SymplecticIOC:
             self._yref_time = None
 
     def _reference_rate(self, t: float) -> np.ndarray:
-        """ydot~(t) (r,) in m/s: the reference's ``derivative`` if it has one, else a central
+        """ydot~(t) (r,) in m/s: the reference's ``derivative`` if it has one (and the soft
+        start's blend is over at t - h: the target is the reference there), else a central
         difference with h = 1e-5 s."""
         d = getattr(self._ref_internal, "derivative", None)
-        if callable(d) and self._soft is None:
+        if callable(d) and self._rate_exact(t):
             return np.asarray(d(t), float).reshape(self.sizes.r)
         h = 1e-5
         return (self._target(t + h) - self._target(t - h)) / (2 * h)
+
+    def _rate_exact(self, t: float) -> bool:
+        """The soft start does not touch the target on [t - h, t + h] (h = 1e-5 s)."""
+        return self._soft is None or t - 1e-5 >= self._soft[0] + self.options.soft_start
 
     def _velocity_target(self, t: float, yref1: np.ndarray, yref0: np.ndarray) -> np.ndarray:
         """The effective y~_k passed to the core: y~_1 - W^+ (Qv' (y~_1 - y~_k) + Qd' (eta/2)
@@ -975,10 +980,13 @@ class SymplecticIOC:
             else:
                 a.t0 = self._soft[0]; self._ep_e0[:] = self._soft[1]; self._ep_ed0[:] = self._soft[2]
                 a.soft = 1
-            a.rate_derivative = self._ep_rate_d = int(self._ep_derivative is not None and self._soft is None)
             self._ep_soft = self._soft
+            self._ep_rate_d = -1
         eta, ev, r = self.options.eta, self._ep_eval, self._ep_r
         t1 = t + eta
+        rate_d = int(self._ep_derivative is not None and self._rate_exact(t1))   # as _reference_rate
+        if rate_d != self._ep_rate_d:
+            self._ep.args.rate_derivative = self._ep_rate_d = rate_d
         if self._ep_rate_d:                 # as _reference_rate
             y1 = ev(float(t1))
             if len(y1) != r:
