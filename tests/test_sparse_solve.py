@@ -215,3 +215,30 @@ def test_incremental_pivot_analysis_equals_the_dense_reference(request, name):
     assert np.array_equal(cm.library("midpoint").pivot_order, ref.perm)
     none = sparse.diagonal_markowitz(pat, [])
     assert np.array_equal(none.perm, sparse.diagonal_markowitz_dense(pat, []).perm)
+
+
+def test_split_straight_line_lu_equals_the_table_form(monkeypatch):
+    """Models beyond STRAIGHT_LINE_MAX_TERMS Crout terms get the straight-line factorization
+    and solve split into -O1 translation units of about LU_PART_TERMS terms
+    (sparse.c_lu_units).  Forced here on the 5-link chain (threshold 100, parts of 400 terms,
+    so several units of each): the same L, U and solution bits as the table form, the same
+    pivot failures, and the same symplectic trajectory as a library with the inline form."""
+    from test_core_c import spatial_chain
+    from sioc.compiled import sparse
+    ref = compile_model(spatial_chain(5))
+    monkeypatch.setattr(sparse, "STRAIGHT_LINE_MAX_TERMS", 100)
+    monkeypatch.setattr(sparse, "LU_PART_TERMS", 400)
+    cm = compile_model(spatial_chain(5))
+    lib = cm.library("midpoint")
+    units = list(lib.lib.sioc_generated_units)
+    assert sum(u.startswith("sioc_lu_f") for u in units) >= 3 and sum(u.startswith("sioc_lu_s") for u in units) >= 2
+    lib, ws, F, J = _newton_system(cm)
+    c = lib.sparse_factor_compare(ws, J)
+    assert c["straight_line"] and (c["code"], c["code_ll"], c["code_tab"]) == (0, 0, 0)
+    assert c["dL"] == 0.0 and c["dU"] == 0.0 and c["d_tab"] == 0.0 and c["d_solve"] == 0.0
+    lib.set_solver(ws, "sparse", 2.0)
+    c = lib.sparse_factor_compare(ws, J)
+    assert c["code"] == c["code_ll"] == c["code_tab"] > 0
+    a, fa = _run_stepper(cm, "sparse", steps=20)
+    b, fb = _run_stepper(ref, "sparse", steps=20)
+    assert fa == fb == 0 and np.array_equal(a, b)

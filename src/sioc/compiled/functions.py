@@ -762,7 +762,7 @@ def _build_c_library(cm: CompiledModel, variant: str) -> ctypes.CDLL:
                                share=tuple(code.units) + tuple(lu_units))
     lib.sioc_generated_bytes = (sum(len(t) for t in code.units.values())
                                 + sum(len(t) for t in lu_units.values()) + len(text))
-    lib.sioc_generated_units = {u: len(t) for u, t in code.units.items()}
+    lib.sioc_generated_units = {u: len(t) for u, t in {**code.units, **lu_units}.items()}
     lib.sioc_newton_blocks = len(code.newton_blocks)
     lib.sioc_symbolic = symbolic                  # static pivot sequence (benchmarks)
     return lib

@@ -359,15 +359,16 @@ def _parts(weights, per_part: int) -> list:
     return out
 
 
-def c_lu_units(sym: SymbolicLU, ct: CroutTerms, part_terms: int = LU_PART_TERMS) -> tuple[str, dict]:
+def c_lu_units(sym: SymbolicLU, ct: CroutTerms, part_terms: int | None = None) -> tuple[str, dict]:
     """The straight-line factorization and solve of :func:`c_factor_code` and
     :func:`c_solve_code` (the same operations in the same order, so the same bits) split into
-    functions of about ``part_terms`` Crout terms (factorization, by columns) or nonzeros
+    functions of about ``part_terms`` (default :data:`LU_PART_TERMS`) Crout terms (factorization, by columns) or nonzeros
     (solve, by columns of L and then of U), one translation unit each, for models too large
     for one inline function.  Returns (prelude for the core unit: prototypes and the
     ``sioc_factor_gen`` / ``sioc_solve_gen`` wrappers that call the parts in order,
     {file name: C text of each part})."""
     nx = sym.nx
+    part_terms = LU_PART_TERMS if part_terms is None else int(part_terms)
     units, protos = {}, []
     fparts = _parts(_column_terms(sym, ct), part_terms)
     for k, (a, b) in enumerate(fparts):
