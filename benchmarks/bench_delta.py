@@ -19,7 +19,7 @@ from pathlib import Path
 import numpy as np
 
 sys.path.insert(0, str(Path(__file__).parent))
-from _replay import median_us, replay_ioc  # noqa: E402
+from _replay import median_us, replay_ioc, replay_modes  # noqa: E402
 
 
 def phase_medians(profiles) -> dict:
@@ -43,8 +43,8 @@ def main():
         n, s = cm.sizes.n, cm.sizes.s
         # the paper's method (its Fig 6 run) and the defaults (end-point velocity term, soft
         # start, extrapolated initial guess): each recorded state replayed in order through the
-        # controller's Python side, only the C call timed (10 times per state and sensitivity
-        # mode, each from the workspace as the loop left it; benchmarks/_replay.py)
+        # controller's Python side, only the C call timed (one pass per sensitivity mode, 10
+        # rounds interleaved; benchmarks/_replay.py)
         st0 = consistent_initial_state(cm)
         reps = {}
         for label, opts in (("paper", IOCOptions.paper(Q_hat=1e13, R_hat=1.0, u_min=-200, u_max=200)),
@@ -53,7 +53,7 @@ def main():
             plant = InternalPlant(cm, StepOptions(eta=0.002, eps=1e-10))
             res = run_closed_loop(ctrl, plant, 2.0)
             k0 = int(np.searchsorted(res.t, 1.0))
-            rep = replay_ioc(ctrl, res, st0, modes=("reference", "transposed", "auto"), reps=10, start=k0)
+            rep = replay_modes(ctrl, res, st0, rounds=10, start=k0)
             rep["phases"] = replay_ioc(ctrl, res, st0, profile=True, start=k0)["phases"]
             rep["api_us"] = float(np.nanmedian(res.cpu_s)) * 1e6
             reps[label] = rep
@@ -73,15 +73,15 @@ def main():
                 best[kd] = min(best[kd], lib.bench_phase(ws, kd, 20, q, p, x, 0.0, 0.002) / 1e3)
         print(f"delta robot ({variant}): n={n}, s={s}, Newton matrix {n+s}x{n+s}")
         for label, rep in reps.items():
-            tt = np.array(rep["times"]["auto"]) / 1e3
+            tt = np.array(rep["auto"]) / 1e3
             med = float(np.median(tt))
             what = "the paper's method" if label == "paper" else "the defaults"
             print(f"  IOC step (C via ctypes), {what}: median {med:8.2f} us   p99 {np.percentile(tt, 99):8.2f} us"
                   f"   median {np.median(rep['iterations']):.0f} iterations   = {100 * med / 2000:.2f} % of the 2 ms period"
                   f"   target <= 30 us")
             print(f"    mode in use (auto, m <= 3): {in_use}; same run, same states: reference (xi2 by m "
-                  f"solves) {median_us(rep['times']['reference']):.2f} us, transposed solves "
-                  f"{median_us(rep['times']['transposed']):.2f} us")
+                  f"solves) {median_us(rep['reference']):.2f} us, transposed solves "
+                  f"{median_us(rep['transposed']):.2f} us")
             print(f"    LCP pivots per step: median {np.median(rep['pivots']):.0f}, max {max(rep['pivots'])}")
             print("    per IOC iteration (in C, profiled replay, medians): "
                   + "  ".join(f"{k} {v:.2f}" for k, v in phase_medians(rep["phases"]).items()) + " us")

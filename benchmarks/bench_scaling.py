@@ -39,7 +39,7 @@ from sioc.robots import spatial_chain
 
 import sys
 sys.path.insert(0, str(Path(__file__).parent))
-from _replay import median_us, replay_ioc  # noqa: E402
+from _replay import median_us, replay_ioc, replay_modes  # noqa: E402
 
 ETA = 0.002
 
@@ -157,25 +157,25 @@ def measure_sioc(mdl, t_final=0.2):
     # the IOC step as sioc runs it: the defaults (end-point velocity term, soft start,
     # extrapolated initial guess) and, side by side, the paper's method; each recorded state
     # of the closed loop replayed in order through the controller's Python side, only the C
-    # call timed (3 times per state and sensitivity mode, each from the workspace as the loop
-    # left it: benchmarks/_replay.py); "auto" is the mode in use, "reference" xi2 = J^-1 B by
-    # m solves, "transposed" the blocked transposed solves
+    # call timed (one pass per sensitivity mode, 3 rounds interleaved: benchmarks/_replay.py);
+    # "auto" is the mode in use, "reference" xi2 = J^-1 B by m solves, "transposed" the blocked
+    # transposed solves
     w = dict(eta=ETA, Q_hat=1e8, R_hat=1.0, u_min=-50.0, u_max=50.0)
     for label, opts in (("paper", IOCOptions.paper(**w)), ("defaults", IOCOptions(**w))):
         ctrl = SymplecticIOC(cm, ref, opts)
         plant = InternalPlant(cm, StepOptions(eta=ETA, eps=eps))
         res = run_closed_loop(ctrl, plant, t_final, check_eta=False)
-        rep = replay_ioc(ctrl, res, s0, modes=("auto", "reference", "transposed"), reps=3)
+        rep = replay_modes(ctrl, res, s0, rounds=3)
         if label == "defaults":
             out["ioc_phase_us"] = phase_medians(replay_ioc(ctrl, res, s0, profile=True)["phases"])
-            out["ioc_ref_us"] = median_us(rep["times"]["reference"])
-            out["ioc_transposed_us"] = median_us(rep["times"]["transposed"])
+            out["ioc_ref_us"] = median_us(rep["reference"])
+            out["ioc_transposed_us"] = median_us(rep["transposed"])
             out["lcp_pivots_max"], out["lcp_steps"] = int(max(rep["pivots"])), sum(v > 0 for v in rep["pivots"])
-            out.update(ioc_us=median_us(rep["times"]["auto"]), ioc_its=float(np.median(rep["iterations"])),
+            out.update(ioc_us=median_us(rep["auto"]), ioc_its=float(np.median(rep["iterations"])),
                        status=res.status, py_ioc_us=float(np.nanmedian(res.cpu_s)) * 1e6)
             fb = rep["fallbacks"]
         else:
-            out.update(ioc_paper_us=median_us(rep["times"]["auto"]),
+            out.update(ioc_paper_us=median_us(rep["auto"]),
                        ioc_paper_its=float(np.median(rep["iterations"])), status_paper=res.status)
     st = SymplecticStepper(cm, StepOptions(eta=ETA, eps=eps))
     step_t, sfb = [], 0

@@ -81,11 +81,11 @@ def main(argv=None):
         lambda: sla.lu_solve(sla.lu_factor(Jm, check_finite=False), F, check_finite=False), reps=5000)
 
     # --- full IOC step (Newton + LCP) on closed-loop states: each recorded state replayed
-    # in order through the controller's own Python side, only the C call timed (50 times per
-    # state and sensitivity mode, each from the workspace as the loop left it); the paper's
-    # method and the defaults (end-point velocity term, soft start, extrapolated guess)
+    # in order through the controller's own Python side, only the C call timed (one pass per
+    # sensitivity mode, 20 rounds interleaved; benchmarks/_replay.py); the paper's method and
+    # the defaults (end-point velocity term, soft start, extrapolated guess)
     sys.path.insert(0, str(Path(__file__).parent))
-    from _replay import median_us as med_ns, replay_ioc
+    from _replay import median_us as med_ns, replay_ioc, replay_modes
     runs = {"paper": (ctrl, res)}
     dctrl = SymplecticIOC(cm, Circle(), IOCOptions(), disturbance=dist)
     runs["defaults"] = (dctrl, run_closed_loop(dctrl, InternalPlant(cm, StepOptions(eta=0.002, eps=1e-10),
@@ -93,15 +93,15 @@ def main(argv=None):
     out["ioc_mode_in_use"] = "reference" if cm.sizes.m <= 3 else "transposed"
     out["ioc"] = {}
     for label, (c, r) in runs.items():
-        rep = replay_ioc(c, r, st0, modes=("reference", "transposed", "auto"), reps=50, start=int(ks[0]))
+        rep = replay_modes(c, r, st0, rounds=20, start=int(ks[0]))
         prof = replay_ioc(c, r, st0, profile=True, start=int(ks[0]))
-        tt = np.array(rep["times"]["auto"]) / 1e3
+        tt = np.array(rep["auto"]) / 1e3
         ph = prof["phases"]
         keys = [k for k in ph[0] if k != "iterations"]
         out["ioc"][label] = {
             "c_us": float(np.median(tt)), "c_p99_us": float(np.percentile(tt, 99)),
-            "reference_c_us": med_ns(rep["times"]["reference"]),
-            "transposed_c_us": med_ns(rep["times"]["transposed"]),
+            "reference_c_us": med_ns(rep["reference"]),
+            "transposed_c_us": med_ns(rep["transposed"]),
             "iterations": float(np.median(rep["iterations"])),
             "phase_us": {k: float(np.median([p[k] / max(1, p["iterations"]) for p in ph])) / 1e3 for k in keys}}
     out["ioc_step_c_us"] = out["ioc"]["paper"]["c_us"]

@@ -294,6 +294,11 @@ STRAIGHT_LINE_MAX_TERMS = 12000
 #: its length)
 LU_PART_TERMS = 6000
 
+#: largest number of Crout terms for which the split straight-line LU is emitted; beyond it the
+#: term tables (gcc's time grows with the code: a ladder of 8 four-bar loops, 130k terms, took
+#: 143 s to compile, the 64-link chain, 70.5k terms, 63 s in all on a loaded machine)
+SPLIT_MAX_TERMS = 80000
+
 #: gcc optimisation level of the split LU units (the inline form of the small models is
 #: compiled with the core at -O3); the factors are the same bits at every level (every
 #: multiply-subtract is an explicit fma, nothing else is contracted)
@@ -493,9 +498,9 @@ def c_tables(pat: SparsePattern, sym: SymbolicLU, units: dict | None = None) -> 
     sioc_perm (row order), sioc_pcol (column order), sioc_lp/li, sioc_up/ui,
     sioc_ap/ai/asrc, the Crout terms sioc_ca/ctp/ctl/ctu (:class:`CroutTerms`) and, up to
     STRAIGHT_LINE_MAX_TERMS terms, the straight-line factorization and solve
-    (:func:`c_factor_code`, :func:`c_solve_code`).  With ``units`` (a dict), larger models
-    get the straight-line code too, split into translation units added to ``units``
-    (:func:`c_lu_units`; compile them at :data:`LU_UNIT_OPT_LEVEL`)."""
+    (:func:`c_factor_code`, :func:`c_solve_code`).  With ``units`` (a dict), larger models up
+    to :data:`SPLIT_MAX_TERMS` get the straight-line code too, split into translation units
+    added to ``units`` (:func:`c_lu_units`; compile them at :data:`LU_UNIT_OPT_LEVEL`)."""
     ct = crout_terms(sym)
     out = [f"#define SIOC_SPARSE 1\n#define SIOC_JNZ {max(1, pat.nnz)}\n",
            f"#define SIOC_LNZ {max(1, int(sym.lp[-1]))}\n#define SIOC_UNZ {max(1, int(sym.up[-1]))}\n",
@@ -511,7 +516,7 @@ def c_tables(pat: SparsePattern, sym: SymbolicLU, units: dict | None = None) -> 
     if ct.terms <= STRAIGHT_LINE_MAX_TERMS:
         out.append(c_factor_code(sym, ct))
         out.append(c_solve_code(sym))
-    elif units is not None:
+    elif units is not None and ct.terms <= SPLIT_MAX_TERMS:
         pre, parts = c_lu_units(sym, ct)
         units.update(parts)
         out.append(pre)
