@@ -1257,8 +1257,10 @@ def _ioc_lcp_failure(ctx):
     class Forced(SymplecticIOC):
         def step(self, t, state):
             if self.k == 3:
-                # both C entries: the checked hot path and the full path's plain step
+                # every C entry: the defaults' end-point hot path, the checked hot path and
+                # the full path's plain step
                 self._hot = self._hot_plain = lambda t: int(StepStatus.LCP_RAY)
+                self._ep_func = lambda ref, t: int(StepStatus.LCP_RAY)
             return super().step(t, state)
     return Forced(ctx.arm, "circle", IOCOptions()), ctx.plant()
 
