@@ -161,7 +161,10 @@ def measure_sioc(mdl, t_final=0.2):
     # "auto" is the mode in use, "reference" xi2 = J^-1 B by m solves, "transposed" the blocked
     # transposed solves
     w = dict(eta=ETA, Q_hat=1e8, R_hat=1.0, u_min=-50.0, u_max=50.0)
-    for label, opts in (("paper", IOCOptions.paper(**w)), ("defaults", IOCOptions(**w))):
+    # and the defaults without the posture task (r = the tip's 3 rows instead of 3 + m: zeta2
+    # by 3 transposed solves, H of rank 3 + R), to separate the O(r m) sensitivity from the rest
+    for label, opts in (("paper", IOCOptions.paper(**w)), ("defaults", IOCOptions(**w)),
+                        ("no_posture", IOCOptions(posture=False, **w))):
         ctrl = SymplecticIOC(cm, ref, opts)
         plant = InternalPlant(cm, StepOptions(eta=ETA, eps=eps))
         res = run_closed_loop(ctrl, plant, t_final, check_eta=False)
@@ -174,9 +177,12 @@ def measure_sioc(mdl, t_final=0.2):
             out.update(ioc_us=median_us(rep["auto"]), ioc_its=float(np.median(rep["iterations"])),
                        status=res.status, py_ioc_us=float(np.nanmedian(res.cpu_s)) * 1e6)
             fb = rep["fallbacks"]
-        else:
+        elif label == "paper":
             out.update(ioc_paper_us=median_us(rep["auto"]),
                        ioc_paper_its=float(np.median(rep["iterations"])), status_paper=res.status)
+        else:
+            out.update(ioc_noposture_us=median_us(rep["auto"]),
+                       ioc_noposture_its=float(np.median(rep["iterations"])))
     st = SymplecticStepper(cm, StepOptions(eta=ETA, eps=eps))
     step_t, sfb = [], 0
     lam = s0.lam.copy()
@@ -319,7 +325,8 @@ def _print_row(r):
         return
     ph = "  ".join(f"{k} {v:.1f}" for k, v in r["ioc_phase_us"].items())
     print(f"{r['model']:>9} n={r['n']} s={r['s']} m={r['m']}: IOC step (defaults) {r['ioc_us']:.1f} us "
-          f"({r['ioc_its']:.0f} it; paper's method {r['ioc_paper_us']:.1f} us, {r['ioc_paper_its']:.0f} it), "
+          f"({r['ioc_its']:.0f} it; paper's method {r['ioc_paper_us']:.1f} us, {r['ioc_paper_its']:.0f} it; "
+          f"defaults without posture rows {r['ioc_noposture_us']:.1f} us, {r['ioc_noposture_its']:.0f} it), "
           f"sensitivity modes: reference (xi2 by m solves) {r['ioc_ref_us']:.1f} us, transposed "
           f"{r['ioc_transposed_us']:.1f} us; "
           f"LCP solved on {r['lcp_steps']} steps, max {r['lcp_pivots_max']} pivots per step; "
@@ -448,7 +455,9 @@ def _fits(rows):
             N = [r["N"] for r in rr]
             print(f"{fam}: fitted exponent (N >= 8): step {fit_exponent(N, [r['step_us'] for r in rr]):.2f}, "
                   f"IOC {fit_exponent(N, [r['ioc_us'] for r in rr]):.2f} "
-                  f"(reference {fit_exponent(N, [r.get('ioc_ref_us', np.nan) for r in rr]):.2f}), "
+                  f"(reference {fit_exponent(N, [r.get('ioc_ref_us', np.nan) for r in rr]):.2f}; paper's "
+                  f"method {fit_exponent(N, [r.get('ioc_paper_us', np.nan) for r in rr]):.2f}; without posture "
+                  f"rows {fit_exponent(N, [r.get('ioc_noposture_us', np.nan) for r in rr]):.2f}), "
                   f"compile {fit_exponent(N, [r['compile_s'] for r in rr]):.2f}, "
                   f"code size {fit_exponent(N, [r['gen_kb'] for r in rr]):.2f}, "
                   f"MuJoCo {fit_exponent(N, [r.get('mj_us', np.nan) for r in rr]):.2f}")
