@@ -4,10 +4,11 @@ For each recorded step k the controller's own Python side runs as in ``step()`` 
 soft start, the reference rows and velocity targets of its options: ``_measured``,
 ``_start_soft``, ``_prepare``), then the C call ``sioc_ioc_step`` is timed, once per state, in
 the loop's order: state carried between steps in the workspace (the extrapolated initial
-guess, the pivot-test scale) is what the loop has.  (Repeating a call on one state would
-either change that state or, restoring the workspace - megabytes for large models, its dense
-fallback matrix - flush the caches before the timed call.)  Each sensitivity mode is one
-such pass.  Any options work: the paper's method and the defaults.
+guess, the pivot-test scale) is what the loop has.  :func:`replay_modes`: one timed call per
+state and pass (cold: the Python work between calls evicts the C code), one pass per
+sensitivity mode.  :func:`replay_warm`: repeated calls per state, each from a copy of the
+workspace (warm, as the symplectic step is timed; small models only - restoring a workspace
+of megabytes flushes the caches).  Any options work: the paper's method and the defaults.
 """
 from __future__ import annotations
 
@@ -54,6 +55,50 @@ def replay_ioc(ctrl, res, initial_state, *, mode: str = "auto", start: int = 0,
             lib.ioc_profile(ws, reset=True)
         ctrl._finish(st, t)
     lib.set_ioc_mode(ws, "auto")
+    return out
+
+
+def replay_warm(ctrl, res, initial_state, modes=("auto", "reference", "transposed"), *,
+                reps: int = 20, start: int = 0) -> dict:
+    """{mode: [ns, ...]}: the warm C call - for each state k >= ``start`` (in the loop's order)
+    and each mode, ``reps`` calls, each from a copy of the workspace as the loop left it
+    (the extrapolated guess and the pivot-test scale of the sequential loop), the way the
+    symplectic step is timed by repeated calls; plus "iterations" / "pivots" / "fallbacks".
+    For small models only: restoring a workspace of megabytes (a large model's dense
+    fallback matrix) would flush the caches before each call (use :func:`replay_modes`)."""
+    from sioc.interfaces import PlantState
+    lib, ws = ctrl.lib, ctrl._ws
+    ctrl.reset(initial_state)
+    f = ctrl._hot_plain.func
+    pc = time.perf_counter_ns
+    out = {m: [] for m in modes}
+    out.update(iterations=[], pivots=[], fallbacks=0)
+    zeros = np.zeros(ctrl.sizes.n)
+    for k in range(len(res.t) - 1):
+        t = float(res.t[k])
+        ctrl._measured(t, PlantState(t, res.q[k], zeros, res.p[k]))
+        ctrl._start_soft(t)
+        ctrl._prepare(t)
+        args = list(ctrl._hot_plain.args)
+        args[4] = t
+        if k >= start:
+            ws0, lam0 = ws.copy(), ctrl._lk.copy()
+            for m in modes:
+                for _ in range(reps):
+                    ws[:] = ws0
+                    ctrl._lk[:] = lam0
+                    lib.set_ioc_mode(ws, m)
+                    t0 = pc(); f(*args); t1 = pc()
+                    out[m].append(t1 - t0)
+            ws[:] = ws0
+            ctrl._lk[:] = lam0
+            lib.set_ioc_mode(ws, "auto")
+        st = f(*args)                  # the loop's own call (auto mode)
+        if k >= start:
+            out["iterations"].append(int(ctrl._info[0]))
+            out["pivots"].append(int(ctrl._info[3]))
+            out["fallbacks"] += int(ctrl._info[8])
+        ctrl._finish(st, t)
     return out
 
 

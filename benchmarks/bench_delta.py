@@ -19,7 +19,7 @@ from pathlib import Path
 import numpy as np
 
 sys.path.insert(0, str(Path(__file__).parent))
-from _replay import median_us, replay_ioc, replay_modes  # noqa: E402
+from _replay import median_us, replay_ioc, replay_modes, replay_warm  # noqa: E402
 
 
 def phase_medians(profiles) -> dict:
@@ -43,8 +43,9 @@ def main():
         n, s = cm.sizes.n, cm.sizes.s
         # the paper's method (its Fig 6 run) and the defaults (end-point velocity term, soft
         # start, extrapolated initial guess): each recorded state replayed in order through the
-        # controller's Python side, only the C call timed (one pass per sensitivity mode, 10
-        # rounds interleaved; benchmarks/_replay.py)
+        # controller's Python side, only the C call timed: warm (10 calls per state and mode,
+        # each from the workspace as the loop left it) and cold (one call per state, 3 passes;
+        # benchmarks/_replay.py)
         st0 = consistent_initial_state(cm)
         reps = {}
         for label, opts in (("paper", IOCOptions.paper(Q_hat=1e13, R_hat=1.0, u_min=-200, u_max=200)),
@@ -53,7 +54,8 @@ def main():
             plant = InternalPlant(cm, StepOptions(eta=0.002, eps=1e-10))
             res = run_closed_loop(ctrl, plant, 2.0)
             k0 = int(np.searchsorted(res.t, 1.0))
-            rep = replay_modes(ctrl, res, st0, rounds=10, start=k0)
+            rep = replay_warm(ctrl, res, st0, reps=10, start=k0)
+            rep["cold"] = replay_modes(ctrl, res, st0, modes=("auto",), rounds=3, start=k0)["auto"]
             rep["phases"] = replay_ioc(ctrl, res, st0, profile=True, start=k0)["phases"]
             rep["api_us"] = float(np.nanmedian(res.cpu_s)) * 1e6
             reps[label] = rep
@@ -78,7 +80,7 @@ def main():
             what = "the paper's method" if label == "paper" else "the defaults"
             print(f"  IOC step (C via ctypes), {what}: median {med:8.2f} us   p99 {np.percentile(tt, 99):8.2f} us"
                   f"   median {np.median(rep['iterations']):.0f} iterations   = {100 * med / 2000:.2f} % of the 2 ms period"
-                  f"   target <= 30 us")
+                  f"   target <= 30 us; one cold call per state {median_us(rep['cold']):.2f} us")
             print(f"    mode in use (auto, m <= 3): {in_use}; same run, same states: reference (xi2 by m "
                   f"solves) {median_us(rep['reference']):.2f} us, transposed solves "
                   f"{median_us(rep['transposed']):.2f} us")

@@ -81,11 +81,12 @@ def main(argv=None):
         lambda: sla.lu_solve(sla.lu_factor(Jm, check_finite=False), F, check_finite=False), reps=5000)
 
     # --- full IOC step (Newton + LCP) on closed-loop states: each recorded state replayed
-    # in order through the controller's own Python side, only the C call timed (one pass per
-    # sensitivity mode, 20 rounds interleaved; benchmarks/_replay.py); the paper's method and
-    # the defaults (end-point velocity term, soft start, extrapolated guess)
+    # in order through the controller's own Python side, only the C call timed: warm (20 calls
+    # per state and mode, each from the workspace as the loop left it) and cold (one call per
+    # state, 3 passes) (benchmarks/_replay.py); the paper's method and the defaults (end-point
+    # velocity term, soft start, extrapolated guess)
     sys.path.insert(0, str(Path(__file__).parent))
-    from _replay import median_us as med_ns, replay_ioc, replay_modes
+    from _replay import median_us as med_ns, replay_ioc, replay_modes, replay_warm
     runs = {"paper": (ctrl, res)}
     dctrl = SymplecticIOC(cm, Circle(), IOCOptions(), disturbance=dist)
     runs["defaults"] = (dctrl, run_closed_loop(dctrl, InternalPlant(cm, StepOptions(eta=0.002, eps=1e-10),
@@ -93,7 +94,8 @@ def main(argv=None):
     out["ioc_mode_in_use"] = "reference" if cm.sizes.m <= 3 else "transposed"
     out["ioc"] = {}
     for label, (c, r) in runs.items():
-        rep = replay_modes(c, r, st0, rounds=20, start=int(ks[0]))
+        rep = replay_warm(c, r, st0, reps=20, start=int(ks[0]))
+        cold = replay_modes(c, r, st0, modes=("auto",), rounds=3, start=int(ks[0]))
         prof = replay_ioc(c, r, st0, profile=True, start=int(ks[0]))
         tt = np.array(rep["auto"]) / 1e3
         ph = prof["phases"]
@@ -102,7 +104,7 @@ def main(argv=None):
             "c_us": float(np.median(tt)), "c_p99_us": float(np.percentile(tt, 99)),
             "reference_c_us": med_ns(rep["reference"]),
             "transposed_c_us": med_ns(rep["transposed"]),
-            "iterations": float(np.median(rep["iterations"])),
+            "iterations": float(np.median(rep["iterations"])), "cold_c_us": med_ns(cold["auto"]),
             "phase_us": {k: float(np.median([p[k] / max(1, p["iterations"]) for p in ph])) / 1e3 for k in keys}}
     out["ioc_step_c_us"] = out["ioc"]["paper"]["c_us"]
     k0 = ks[0]
@@ -130,7 +132,8 @@ def main(argv=None):
     for label, d in out["ioc"].items():
         what = "the paper's method" if label == "paper" else "the defaults"
         print(f"  IOC step Newton+LCP (C), {what:18s} median {d['c_us']:7.2f} us  p99 {d['c_p99_us']:.2f} us"
-              f"  (median {d['iterations']:.0f} iterations, states t in [1.2, 4] s)   target <= 10 us")
+              f"  (median {d['iterations']:.0f} iterations, states t in [1.2, 4] s)   target <= 10 us;"
+              f" one cold call per state {d['cold_c_us']:.2f} us")
         print(f"    mode in use (auto, m <= 3): {out['ioc_mode_in_use']}; same run, same states: "
               f"reference (xi2 by m solves) {d['reference_c_us']:.2f} us, transposed solves {d['transposed_c_us']:.2f} us")
         print("    per IOC iteration (in C, profiled replay, medians): "
