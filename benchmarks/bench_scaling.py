@@ -358,12 +358,18 @@ def plot(rows, path):
             if np.any(np.isfinite(v)):
                 ax.loglog(N, v, marker=mk, ls="-" if fam == "chain" else "--", label=f"{fam}: {lab}")
         axes[1].loglog(N, [r["compile_s"] for r in rr], marker=mk, label=f"{fam}: compile time")
+    from matplotlib.ticker import FixedLocator, NullLocator, ScalarFormatter
+    ticks = sorted({r["N"] for r in rows if r["family"] in ("chain", "ladder") and "error" not in r})
+    for ax in axes:                            # N as plain numbers at the measured sizes
+        ax.xaxis.set_major_locator(FixedLocator(ticks))
+        ax.xaxis.set_minor_locator(NullLocator())
+        ax.xaxis.set_major_formatter(ScalarFormatter())
     axes[0].set_xlabel("N (links / loops)"); axes[0].set_ylabel("time per step (µs)")
     axes[0].legend(fontsize=6); axes[0].grid(True, which="both", alpha=0.3)
     axes[1].set_xlabel("N (links / loops)"); axes[1].set_ylabel("compile time (s)")
     axes[1].legend(fontsize=7); axes[1].grid(True, which="both", alpha=0.3)
-    fig.suptitle(f"sioc scaling, eta = {ETA * 1e3:.0f} ms, {os.uname().nodename} "
-                 f"(load {os.getloadavg()[0]:.1f})", fontsize=9)
+    fig.suptitle(f"sioc scaling (issue 11): time per step and compile time vs N, eta = {ETA * 1e3:.0f} ms, "
+                 f"{os.uname().nodename} (load {os.getloadavg()[0]:.1f})", fontsize=9)
     fig.tight_layout()
     path.parent.mkdir(parents=True, exist_ok=True)
     fig.savefig(path, dpi=120)
