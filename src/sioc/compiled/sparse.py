@@ -340,6 +340,23 @@ def _factor_column_lines(sym: SymbolicLU, ct: CroutTerms, j: int) -> list:
     return lines
 
 
+def _solve_steps(sym: SymbolicLU) -> list:
+    """The column steps of the straight-line solve in execution order: ("L", j) forward for
+    j ascending, then ("U", j) backward for j descending."""
+    return [("L", j) for j in range(sym.nx)] + [("U", j) for j in range(sym.nx - 1, -1, -1)]
+
+
+def _solve_step_lines(sym: SymbolicLU, step) -> list:
+    """Straight-line C of one column step of the solve (see :func:`c_solve_code`)."""
+    kind, j = step
+    if kind == "L":
+        return [f"  w[{int(sym.li[p])}] = SIOC_GEN_FMS(L[{p}], w[{j}], w[{int(sym.li[p])}]);"
+                for p in range(sym.lp[j], sym.lp[j + 1])]
+    d = int(sym.up[j + 1]) - 1
+    return [f"  w[{j}] /= U[{d}];"] + [f"  w[{int(sym.ui[p])}] = SIOC_GEN_FMS(U[{p}], w[{j}], w[{int(sym.ui[p])}]);"
+                                        for p in range(sym.up[j], d)]
+
+
 def _column_terms(sym: SymbolicLU, ct: CroutTerms) -> np.ndarray:
     """Crout terms (plus entries) of each column j: the work of column j's code."""
     unz = int(sym.up[-1])
@@ -387,26 +404,15 @@ def c_lu_units(sym: SymbolicLU, ct: CroutTerms, part_terms: int | None = None) -
         units[f"sioc_lu_f{k}.c"] = "\n".join(_FMS_PRELUDE + [sig + " {"] + body)
         protos.append(sig + ";")
     # solve: L forward (column order), then U backward, in parts of about part_terms updates
-    steps = []                                       # (kind, j) in execution order
-    steps += [("L", j) for j in range(nx)]
-    steps += [("U", j) for j in range(nx - 1, -1, -1)]
+    steps = _solve_steps(sym)
     w = [(sym.lp[j + 1] - sym.lp[j]) if kd == "L" else (sym.up[j + 1] - sym.up[j]) for kd, j in steps]
     sparts = _parts(w, part_terms)
     for k, (a, b) in enumerate(sparts):
         name = f"sioc_solve_part_{k}"
         sig = f"void {name}(const double* restrict L, const double* restrict U, double* restrict w)"
         body = []
-        for kd, j in steps[a:b]:
-            if kd == "L":
-                for p in range(sym.lp[j], sym.lp[j + 1]):
-                    i = int(sym.li[p])
-                    body.append(f"  w[{i}] = SIOC_GEN_FMS(L[{p}], w[{j}], w[{i}]);")
-            else:
-                d = int(sym.up[j + 1]) - 1
-                body.append(f"  w[{j}] /= U[{d}];")
-                for p in range(sym.up[j], d):
-                    i = int(sym.ui[p])
-                    body.append(f"  w[{i}] = SIOC_GEN_FMS(U[{p}], w[{j}], w[{i}]);")
+        for step in steps[a:b]:
+            body += _solve_step_lines(sym, step)
         units[f"sioc_lu_s{k}.c"] = "\n".join(_FMS_PRELUDE + [sig + " {"] + body + ["}", ""])
         protos.append(sig + ";")
     pre = ["/* split straight-line LU (sioc.compiled.sparse.c_lu_units) */", *protos,
@@ -431,39 +437,13 @@ def c_factor_code(sym: SymbolicLU, ct: CroutTerms) -> str:
     the terms' order; the same operations as ``sparse_factor`` in csrc/sparse.c, so the
     same factors), with the same threshold test per pivot.  Without the index loads of the
     table form it runs about twice as fast on the delta robot (benchmarks/bench_delta.py)."""
-    unz = int(sym.up[-1])
-    lines = ["#include <math.h>",
-             "#if defined(__FMA__) || defined(FP_FAST_FMA)",
-             "#define SIOC_GEN_FMS(a, b, c) fma(-(a), (b), (c))",
-             "#else",
-             "#define SIOC_GEN_FMS(a, b, c) ((c) - (a) * (b))",
-             "#endif",
-             "#define SIOC_FACTOR_GEN 1",
-             "static int sioc_factor_gen(const double* restrict J, double* restrict L, "
-             "double* restrict U, const double* restrict dp, double tau) {",
-             "  double cmax, r, piv, inv;"]
-
-    def expr(e):
-        a = int(ct.a[e])
-        v = f"J[{a}]" if a >= 0 else "0.0"
-        for t in range(ct.tp[e], ct.tp[e + 1]):
-            v = f"SIOC_GEN_FMS(L[{int(ct.tl[t])}], U[{int(ct.tu[t])}], {v})"
-        return v
+    lines = _FMS_PRELUDE + [
+        "#define SIOC_FACTOR_GEN 1",
+        "static int sioc_factor_gen(const double* restrict J, double* restrict L, "
+        "double* restrict U, const double* restrict dp, double tau) {",
+        "  double cmax, r, piv, inv;"]
     for j in range(sym.nx):
-        for p in range(sym.up[j], sym.up[j + 1]):
-            lines.append(f"  U[{p}] = {expr(p)};")
-        lines.append("  cmax = 0.0;")
-        for q in range(sym.lp[j], sym.lp[j + 1]):
-            lines.append(f"  L[{q}] = {expr(unz + q)};")
-            lines.append(f"  r = fabs(L[{q}]) * dp[{int(sym.li[q])}]; "
-                         "cmax = r > cmax ? r : (r == r ? cmax : r);")
-        d = int(sym.up[j + 1]) - 1
-        lines.append(f"  piv = U[{d}];")
-        lines.append(f"  if (!(fabs(piv) * dp[{j}] >= tau * cmax) || !(fabs(piv) > 0.0) || "
-                     f"!isfinite(piv)) return {j + 1};")
-        if sym.lp[j + 1] > sym.lp[j]:
-            lines.append("  inv = 1.0 / piv;")
-            lines.append("  " + " ".join(f"L[{q}] *= inv;" for q in range(sym.lp[j], sym.lp[j + 1])))
+        lines += _factor_column_lines(sym, ct, j)
     lines += ["  (void)inv; (void)r;", "  return 0;", "}", ""]
     return "\n".join(lines)
 
@@ -477,16 +457,8 @@ def c_solve_code(sym: SymbolicLU) -> str:
              "static void sioc_solve_gen(const double* restrict L, const double* restrict U, "
              "double* restrict b, double* restrict w) {"]
     lines.append("  " + " ".join(f"w[{j}] = b[{int(sym.perm[j])}];" for j in range(nx)))
-    for j in range(nx):
-        for p in range(sym.lp[j], sym.lp[j + 1]):
-            i = int(sym.li[p])
-            lines.append(f"  w[{i}] = SIOC_GEN_FMS(L[{p}], w[{j}], w[{i}]);")
-    for j in range(nx - 1, -1, -1):
-        d = int(sym.up[j + 1]) - 1
-        lines.append(f"  w[{j}] /= U[{d}];")
-        for p in range(sym.up[j], d):
-            i = int(sym.ui[p])
-            lines.append(f"  w[{i}] = SIOC_GEN_FMS(U[{p}], w[{j}], w[{i}]);")
+    for step in _solve_steps(sym):
+        lines += _solve_step_lines(sym, step)
     lines.append("  " + " ".join(f"b[{int(sym.colperm[j])}] = w[{j}];" for j in range(nx)))
     lines += ["}", ""]
     return "\n".join(lines)
