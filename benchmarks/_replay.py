@@ -17,6 +17,25 @@ import time
 import numpy as np
 
 
+def _prepared_steps(ctrl, res, initial_state):
+    """Reset ``ctrl`` to ``initial_state`` and yield (k, t_k, C call, its arguments) for each
+    recorded step after the controller's own Python side ran for it (measurement from (q, p):
+    qdot is unused when p is given; soft start; reference rows, sigma, velocity targets); the
+    caller makes the call and passes its status to ``ctrl._finish``."""
+    from sioc.interfaces import PlantState
+    ctrl.reset(initial_state)
+    f = ctrl._hot_plain.func
+    zeros = np.zeros(ctrl.sizes.n)
+    for k in range(len(res.t) - 1):
+        t = float(res.t[k])
+        ctrl._measured(t, PlantState(t, res.q[k], zeros, res.p[k]))
+        ctrl._start_soft(t)
+        ctrl._prepare(t)
+        args = list(ctrl._hot_plain.args)
+        args[4] = t
+        yield k, t, f, args
+
+
 def replay_ioc(ctrl, res, initial_state, *, mode: str = "auto", start: int = 0,
                profile: bool = False) -> dict:
     """One pass of ``ctrl`` (a SymplecticIOC) over the rows of ``res`` (a closed-loop Result
@@ -25,24 +44,14 @@ def replay_ioc(ctrl, res, initial_state, *, mode: str = "auto", start: int = 0,
 
     Returns {"times": [ns, ...], "iterations": [...], "pivots": [...], "fallbacks": int,
     "phases": [ioc_profile dicts] (with ``profile``)} over the steps k >= ``start``."""
-    from sioc.interfaces import PlantState
     lib, ws = ctrl.lib, ctrl._ws
-    ctrl.reset(initial_state)
-    lib.set_ioc_mode(ws, mode, profile=profile)
-    f = ctrl._hot_plain.func
     pc = time.perf_counter_ns
     out = {"times": [], "iterations": [], "pivots": [], "fallbacks": 0, "phases": []}
-    zeros = np.zeros(ctrl.sizes.n)
+    steps = _prepared_steps(ctrl, res, initial_state)
+    lib.set_ioc_mode(ws, mode, profile=profile)
     if profile:
         lib.ioc_profile(ws, reset=True)
-    for k in range(len(res.t) - 1):
-        t = float(res.t[k])
-        # the measured (q, p) (qdot unused when p is given: the controller derives it from p)
-        ctrl._measured(t, PlantState(t, res.q[k], zeros, res.p[k]))
-        ctrl._start_soft(t)
-        ctrl._prepare(t)              # the reference rows, sigma (the controller's disturbance)
-        args = list(ctrl._hot_plain.args)
-        args[4] = t
+    for k, t, f, args in steps:
         t0 = pc(); st = f(*args); t1 = pc()
         if k >= start:
             if profile:
@@ -66,21 +75,11 @@ def replay_warm(ctrl, res, initial_state, modes=("auto", "reference", "transpose
     symplectic step is timed by repeated calls; plus "iterations" / "pivots" / "fallbacks".
     For small models only: restoring a workspace of megabytes (a large model's dense
     fallback matrix) would flush the caches before each call (use :func:`replay_modes`)."""
-    from sioc.interfaces import PlantState
     lib, ws = ctrl.lib, ctrl._ws
-    ctrl.reset(initial_state)
-    f = ctrl._hot_plain.func
     pc = time.perf_counter_ns
     out = {m: [] for m in modes}
     out.update(iterations=[], pivots=[], fallbacks=0)
-    zeros = np.zeros(ctrl.sizes.n)
-    for k in range(len(res.t) - 1):
-        t = float(res.t[k])
-        ctrl._measured(t, PlantState(t, res.q[k], zeros, res.p[k]))
-        ctrl._start_soft(t)
-        ctrl._prepare(t)
-        args = list(ctrl._hot_plain.args)
-        args[4] = t
+    for k, t, f, args in _prepared_steps(ctrl, res, initial_state):
         if k >= start:
             ws0, lam0 = ws.copy(), ctrl._lk.copy()
             for m in modes:

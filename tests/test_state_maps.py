@@ -98,3 +98,16 @@ def test_plant_velocity_by_the_sparse_kkt_solve_equals_the_dense_one(cm):
         assert np.abs(st.qdot - ref).max() <= 1e-12 * max(1.0, np.abs(ref).max())
     with pytest.raises(ShapeError, match="shape"):
         PostVelocity(post_library(cm))(np.zeros(n + 1), np.zeros(n), 0.0)
+
+
+def test_plant_velocity_at_a_singular_state_is_a_typed_error(cm):
+    """All-zero coordinates (zero Euler parameters: M and Phi_q degenerate) make the KKT
+    matrix singular: ConstraintRankError naming the model and the time, not NaN velocities."""
+    from sioc.errors import ConstraintRankError
+    from sioc.integrators import StepOptions
+    from sioc.plants import InternalPlant
+    plant = InternalPlant(cm, StepOptions(eta=0.002))
+    plant.reset()
+    plant.q = np.zeros(cm.sizes.n)
+    with pytest.raises(ConstraintRankError, match=f"{cm.model.name}.*singular at t = 0"):
+        plant.measured_state()

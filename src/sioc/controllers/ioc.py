@@ -380,8 +380,9 @@ class IOCOptions:
         increment q_{k+1} - q_k of the controller's previous step (when the measured q_k
         continues it: |q_k - q_{k+1}^prev| <= |q_{k+1}^prev - q_k^prev| / 2, inf-norms; else q_k),
         lambda_k as before.  The converged step is the same to the tolerance eps (robust
-        defaults, 4 s closed loops: u within 1.2e-9 N m on the serial arm, 3.6e-10 on the
-        delta); it saves an iteration (arm median 4 -> 3, delta 3 -> 2, 8-link chain 3 -> 2-3).
+        defaults: u within 1.1e-9 N m on the serial arm over 4 s, 4.0e-10 on the delta over
+        2 s, ``benchmarks/check_initial_guess.py``); it saves an iteration (median after 1 s:
+        arm 4 -> 3, delta 3 -> 2).
         With the paper's undamped law the closed loop amplifies those differences (its input
         chatters, see Qd_hat), so the paper's method keeps x^(0) = x_k.
 
