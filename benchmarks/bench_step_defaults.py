@@ -3,8 +3,10 @@
 ``IOCOptions()`` switches on the end-point velocity weight (Qd_hat = 0.5 eta^2 Q_hat) and a 1 s
 soft start.  ``step()`` then takes the hot path from its second step: ``sioc_ioc_endpoint_step``
 (csrc/loop.c) computes qdot_k (sparse KKT solve of the post-processing library), ydot_k, the soft
-start's blend and the effective y~_k in C; Python evaluates the reference (y~ at t_k + eta and
-t_k + eta +- h for the rate) and the disturbance.
+start's blend and the effective y~_k in C.  References and disturbances with a symbolic form
+(Circle, Helix, the TimeFunction of eq 55: ``Reference.symbolic``) are generated as C
+(:mod:`sioc.compiled.time_function`) and evaluated by the C entry too; others are evaluated in
+Python before the call (the split below shows what is left in Python).
 
 On the serial arm (circle of eq 54, eq 55 disturbance) and the delta robot (helix of eq 58),
 states are recorded along a default closed loop with the internal plant; for each of a set of
@@ -91,7 +93,7 @@ def bench_robot(name, cm, ref, opts, dist, T, reps):
                 again(); t0 = pc(); ep(t); T_["entry"].append(pc() - t0)
                 again(); t0 = pc(); ctrl.step(t, s); T_["step"].append(pc() - t0)
                 again(); t0 = pc(); ctrl._endpoint_rows(t); T_["rows"].append(pc() - t0)
-                again(); t0 = pc(); ctrl._prepare_model(t, True); T_["model"].append(pc() - t0)
+                again(); t0 = pc(); ctrl._prepare_model(t, True, ctrl._ep_sigma_c); T_["model"].append(pc() - t0)
                 again(); t0 = pc(); ctrl._finish(0, t); T_["finish"].append(pc() - t0)
                 again(); t0 = pc(); ctrl._slow_step(t, s); T_["slow"].append(pc() - t0)
         out[label] = {k: float(np.median(v)) / 1e3 for k, v in T_.items()}

@@ -102,9 +102,25 @@ def test_sigkill_at_several_delays_leaves_complete_or_marked_runs(tmp_path):
 
 @pytest.mark.slow
 def test_sigkill_dense_sweep(tmp_path):
+    """Kills spread densely over the whole run, up to and past its end.
+
+    The killed runs may be slower than the measured full run (the other test worker loads the
+    machine), so the sweep goes on past 1x with growing delays until a kill lands after the run
+    has finished (at most 4x the measured time): every outcome is checked by ``_check_run_dir``,
+    and the late ones must include a completed run.
+    """
     fr = [0.05 + 0.03 * i for i in range(34)]
     seen = _kill_sweep(tmp_path, fr)
-    assert "completed" in seen
+    t0 = time.perf_counter()
+    full = subprocess.run(SIMULATE + [str(tmp_path / "full2")], env=ENV, capture_output=True)
+    wall = time.perf_counter() - t0
+    assert full.returncode == 0
+    f = 1.1
+    while "completed" not in seen and f <= 4.0:
+        seen.append(_kill_at(tmp_path / f"late{len(seen)}", f * wall))
+        f *= 1.25
+    print("late outcomes", seen[len(fr):])
+    assert "completed" in seen, seen
 
 
 # ------------------------------------------------------------------ markers

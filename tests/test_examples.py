@@ -49,6 +49,7 @@ def test_fourbar(tmp_path):
     assert s["status"] == "completed" and s["joint_error"] < 1e-5 and s["bound_violations"] == 0
 
 
+@pytest.mark.slow      # ~60 s (compiles the UR5 model); CI runs it in make test-slow
 def test_ur5_pose(tmp_path):
     _needs_robot_data()
     s, _, _ = _run("ur5_pose", tmp_path)
@@ -57,6 +58,7 @@ def test_ur5_pose(tmp_path):
     assert s["position_error_m"] <= 1e-5 and s["orientation_error_rad"] <= 1e-4
 
 
+@pytest.mark.slow      # ~80 s (the 7-joint Panda with posture rows); CI runs it in make test-slow
 def test_panda_posture(tmp_path):
     _needs_robot_data()
     s, _, _ = _run("panda_posture", tmp_path)

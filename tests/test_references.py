@@ -85,3 +85,24 @@ def test_stacked_reference_concatenates():
     s = StackedReference(CirclePath3D((0, 0, 0), 1.0, 2.0), ConstantReference([0.1, 0.2]))
     assert s.size == 5
     assert np.abs(s(0.5)[3:] - [0.1, 0.2]).max() == 0.0
+
+
+@pytest.mark.parametrize("ref", ["circle", "helix", "circle3d"])
+def test_trigonometric_references_have_exact_derivatives(ref):
+    """Circle (eq 54), Helix (eq 58), CirclePath3D: ``derivative(t, n)`` for n = 1, 2, 3 against
+    central differences of the order below (h = 1e-4 s, so errors ~h^2 ~ 1e-8), and order 1
+    against the values' difference directly; a bad order is an OptionsError."""
+    from sioc.controllers.references import Circle, Helix
+    r = {"circle": Circle(radius=0.7, omega=1.3, phase=0.2, center=(0.1, -0.2)),
+         "helix": Helix(),
+         "circle3d": CirclePath3D([0.3, 0.1, 0.4], 0.12, -2.5, (0.2, 0.5, 1.0), phase=0.4)}[ref]
+    h = 1e-4
+    for t in (0.0, 0.83, 3.1):
+        assert np.abs(r.derivative(t) - (r(t + h) - r(t - h)) / (2 * h)).max() < 1e-8
+        for n in (2, 3):
+            fd = (r.derivative(t + h, n - 1) - r.derivative(t - h, n - 1)) / (2 * h)
+            assert np.abs(r.derivative(t, n) - fd).max() < 1e-7 * max(1.0, np.abs(fd).max())
+    assert r.derivative(0.5, 1).shape == (r.size,)
+    for bad in (0, -1, 1.5, True, "1"):
+        with pytest.raises(OptionsError, match="derivative order"):
+            r.derivative(0.5, bad)

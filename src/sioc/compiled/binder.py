@@ -231,11 +231,24 @@ class StepRows:
         return int(st), int(self._done[0])
 
 
+class TimeFnArgs(ctypes.Structure):
+    """Mirror of ``sioc_timefn`` in csrc/loop.c: a generated function of time called from C
+    (the addresses of :meth:`sioc.compiled.time_function.CompiledTimeFunction.c_entry`;
+    fn = 0: none, the caller fills the values)."""
+
+    _fields_ = [(nm, _vp) for nm in ("fn", "arg", "res", "iw", "w", "t", "y", "yd")]
+
+    def set(self, entry: dict | None) -> None:
+        for nm, _ in self._fields_:
+            setattr(self, nm, 0 if entry is None else entry[nm])
+
+
 class IOCArgs(ctypes.Structure):
     """Mirror of ``sioc_ioc_args`` in csrc/loop.c (pointers, then doubles, then ints)."""
 
     _fields_ = ([(nm, _vp) for nm in ("ws", "qk", "pk", "lamk", "yref", "sigma", "fext", "Q", "R",
                                       "umin", "umax", "q1", "lam1", "p1", "u", "info", "Qv", "yref_k")]
+                + [(nm, TimeFnArgs) for nm in ("ref", "dist")]
                 + [(nm, _d) for nm in ("tk", "eta", "eps", "project_tol")]
                 + [(nm, _i) for nm in ("maxit", "want_phi")])
 
@@ -261,6 +274,7 @@ class EndpointArgs(ctypes.Structure):
 
     _fields_ = ([(nm, _vp) for nm in ("step", "post_fn", "post_ws", "RW", "Av", "Ad", "Aa", "e0",
                                       "ed0", "yref", "yref_k", "qdot", "ydot", "rows", "post_fb")]
+                + [(nm, TimeFnArgs) for nm in ("ref", "dist")]
                 + [(nm, _d) for nm in ("t0", "Ts", "h")]
                 + [(nm, _i) for nm in ("soft", "rate_derivative", "y0_raw", "lookahead")])
 
@@ -773,11 +787,15 @@ class ModelLibrary:
         return StepRows(self, ws, Q, P, L, t, U, S, FX, phi, its, eta=eta, eps=eps,
                         max_iter=max_iter, want_phi=want_phi)
 
-    def ioc_checked_step_call(self, ioc_hot: HotCall, project_tol: float) -> "StructCall":
+    def ioc_checked_step_call(self, ioc_hot: HotCall, project_tol: float, *, ref_fn=None,
+                              dist_fn=None) -> "StructCall":
         """``sioc_ioc_checked_step`` (csrc/loop.c, through its struct form) on the buffers of the
         ``sioc_ioc_step`` call ``ioc_hot`` (from :meth:`ioc_step_call`, already checked): the
         measurement checks of the IOC (finite q_k, p_k, y~, sigma; max |Phi| <= project_tol) in
-        C, then the step; returns :data:`LOOP_PYTHON` when the Python side must take the step."""
+        C, then the step; returns :data:`LOOP_PYTHON` when the Python side must take the step.
+        ``ref_fn`` (r entries) / ``dist_fn`` (d entries): generated functions of time
+        (:class:`sioc.compiled.time_function.CompiledTimeFunction`) that the C entry evaluates
+        into y~ at t_k + eta / sigma at t_k + eta/2 before the step (kept alive by the call)."""
         if ioc_hot.func is not self._ioc_raw:
             raise ShapeError("ioc_checked_step_call needs a call built by ioc_step_call")
         a = ioc_hot.args
@@ -790,10 +808,15 @@ class ModelLibrary:
             setattr(s, nm, a[i])
         s.eta, s.eps, s.maxit, s.want_phi = a[5], a[13], a[14], a[15]
         s.project_tol = float(project_tol)
+        for nm, fn, size in (("ref", ref_fn, self.sizes.r), ("dist", dist_fn, self.sizes.d)):
+            if fn is not None and fn.size != size:
+                raise ShapeError(f"{nm}_fn: a generated function of {fn.size} entries, need {size}")
+            getattr(s, nm).set(None if fn is None else fn.c_entry())
         f = _typed(self.lib, "sioc_ioc_checked_step_args", [ctypes.POINTER(IOCArgs)])
-        return StructCall(f, s, ioc_hot._keep)
+        return StructCall(f, s, (ioc_hot._keep, ref_fn, dist_fn))
 
-    def ioc_endpoint_step_call(self, checked: "StructCall", post: "PostLibrary", *, rows_in, Av, Ad, Aa, e0, ed0, qdot, ydot, rows) -> "EndpointCall":
+    def ioc_endpoint_step_call(self, checked: "StructCall", post: "PostLibrary", *, rows_in, Av, Ad, Aa, e0, ed0, qdot, ydot, rows,
+                               ref_fn=None, dist_fn=None) -> "EndpointCall":
         """``sioc_ioc_endpoint_step`` (csrc/loop.c): the checked IOC step ``checked`` (from
         :meth:`ioc_checked_step_call`) with the end-point velocity term's data computed in C from
         the measured state: qdot_k by the sparse KKT solve of ``post`` (the model's
@@ -806,7 +829,10 @@ class ModelLibrary:
         caller before each call; ``Av``, ``Ad``, ``Aa`` (r, r) the maps of ``SymplecticIOC._velocity_target``;
         ``e0``, ``ed0`` (r,) the soft start's offset (m) and rate (m/s); outputs ``qdot`` (n,),
         ``ydot`` (r,), scratch ``rows`` (5, r).  The scalars (t0, Ts, h, flags) are fields of
-        the returned call's ``args``."""
+        the returned call's ``args``.  ``ref_fn`` (r entries, with its rate) / ``dist_fn`` (d
+        entries): :class:`sioc.compiled.time_function.CompiledTimeFunction` that the C entry
+        evaluates itself (the reference rows into ``rows_in``, sigma(t_k + eta/2) into the step's
+        sigma), kept alive by the call; None: the caller writes those values before each call."""
         if not isinstance(checked, StructCall):
             raise ShapeError("ioc_endpoint_step_call needs a call built by ioc_checked_step_call")
         if (post.n, post.s) != (self.sizes.n, self.sizes.s):
@@ -830,9 +856,14 @@ class ModelLibrary:
                         ("ed0", ed0), ("qdot", qdot), ("ydot", ydot), ("rows", rows), ("post_fb", fb)):
             setattr(e, nm, arr.ctypes.data)
         e.yref, e.yref_k = checked.args.yref, checked.args.yref_k
+        for nm, fn, size in (("ref", ref_fn, r), ("dist", dist_fn, self.sizes.d)):
+            if fn is not None and (fn.size != size or (nm == "ref" and not fn.rate)):
+                raise ShapeError(f"{nm}_fn: a generated function of {fn.size} entries (rate {fn.rate}), "
+                                 f"need {size}" + (" with its rate" if nm == "ref" else ""))
+            getattr(e, nm).set(None if fn is None else fn.c_entry())
         f = _typed(self.lib, "sioc_ioc_endpoint_step", [ctypes.POINTER(EndpointArgs), _d])
         return EndpointCall(f, e, checked, (post, post_ws, fb, rows_in, Av, Ad, Aa, e0, ed0,
-                                            qdot, ydot, rows))
+                                            qdot, ydot, rows, ref_fn, dist_fn))
 
     def input_rate_call(self, ws, Su_prev: np.ndarray):
         """``f()`` copying ``Su_prev`` (m,) = S u_prev of the input-rate term into workspace ``ws``
@@ -1114,3 +1145,14 @@ class GeneratedFunction:
     def call(self) -> int:
         """Evaluate on the current input buffers (hot path); the C return value (0: success)."""
         return self._hot(0)
+
+    def c_entry(self) -> dict:
+        """The raw addresses for a call from C (csrc/loop.c's ``sioc_timefn``): the function
+        (``fn``), its pointer tables and work arrays (``arg``, ``res``, ``iw``, ``w``) and the
+        buffers (``in0``, ``in1``... ``out0``, ``out1``...).  The caller keeps this binding
+        alive while C holds them."""
+        d = {"fn": ctypes.cast(self.lib[self.name], _vp).value, "arg": self._arg.ctypes.data,
+             "res": self._res.ctypes.data, "iw": self._iw.ctypes.data, "w": self._w.ctypes.data}
+        d.update({f"in{i}": b.ctypes.data for i, b in enumerate(self.inputs)})
+        d.update({f"out{i}": b.ctypes.data for i, b in enumerate(self.outputs)})
+        return d

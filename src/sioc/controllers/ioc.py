@@ -232,6 +232,20 @@ class _PaddedReference(Reference):
         return np.concatenate([self.inner(t), self._zeros])
 
 
+class _CompiledReference(Reference):
+    """The controller's internal reference as generated C (a
+    :class:`sioc.compiled.time_function.CompiledTimeFunction`): values and the exact rate."""
+
+    def __init__(self, fn, name: str):
+        self._fn, self.size, self.name = fn, fn.size, name
+        self._eval = fn.value
+
+    def derivative(self, t: float, order: int = 1) -> np.ndarray:
+        if order != 1:
+            raise OptionsError(f"the compiled reference has the first derivative only, not order {order!r}")
+        return self._fn.derivative(t)
+
+
 #: end-point velocity weight of the defaults (:data:`ROBUST_METHOD`): Qd_hat = QD_RATIO eta^2 Q_hat:
 #: from the linearized loop (:func:`sioc.analysis.closed_loop.scalar_loop`) the worst spectral
 #: radius over mass errors within +-20 % and every gain Q_hat b^2 >= 1 is 0.61 at this ratio
@@ -626,7 +640,8 @@ class SymplecticIOC:
             sz = model.sizes
         self.model = model
         self.sizes = sz
-        self.disturbance = disturbance
+        self._disturbance = disturbance
+        self._compile_time_functions()
         self.lib = model.library(self.options.variant)
         self._ws = self.lib.workspace()      # own C workspace: controllers may run in threads
         eta = self.options.eta
@@ -693,7 +708,13 @@ class SymplecticIOC:
         # and the delay prediction (_predict); the soft start's first step after reset (which
         # measures e0, edot0) takes the full path.  _hot_plain (sioc_ioc_step alone) serves the
         # full path.
-        self._hot = self.lib.ioc_checked_step_call(self._hot_plain, float(o.project_tol))
+        # the generated reference / disturbance evaluated in C by the checked step: y~ only
+        # without velocity terms and soft start (there y~(t_k + eta) is the target itself)
+        self._chk_rows_c = self._ref_c is not None and not self._velocity_term and not o.soft_start > 0
+        self._chk_sigma_c = self._dist_c is not None
+        self._hot = self.lib.ioc_checked_step_call(self._hot_plain, float(o.project_tol),
+                                                   ref_fn=self._ref_c if self._chk_rows_c else None,
+                                                   dist_fn=self._dist_c)
         self._fast_measure = self.limits is None and not int(o.input_delay_steps)
         self._soft_opt = o.soft_start > 0
         self._ep = None
@@ -732,12 +753,83 @@ class SymplecticIOC:
             self._predictor = SymplecticStepper(model, StepOptions(eta=o.eta, eps=o.eps, max_iter=o.max_iter,
                                                                    variant=o.variant))
         self.k = 0
-        self.iterations = 0
-        self.pivots = 0
-        self.relaxations = 0
         self.projections = 0
 
+    def _compile_time_functions(self) -> None:
+        """The internal reference y~(t) (with its exact rate) and the known disturbance sigma(t)
+        as generated C (:mod:`sioc.compiled.time_function`) when they have a symbolic form
+        (``symbolic``): then every evaluation - the full path's in Python and the hot path's
+        in C (``sioc_ioc_endpoint_step``) - runs the same code.  Without a form (a plain
+        callable, a spline), the Python objects are evaluated as they are."""
+        from ..compiled.time_function import compile_time_function
+        from .references import stack_symbolic, symbolic_of
+        sz = self.sizes
+        self._ref_c = self._dist_c = None
+        self._dist_fun = self.disturbance
+        r_user, k = self.user_model.sizes.r, len(self.posture_joints)
+        nl = sz.r - r_user - k                      # joint-limit rows (zero targets)
+        if not (self.posture_joints and self._posture_fun is not None):
+            user = self.reference
+
+            def form(t, _u=user, _k=k + nl):
+                import casadi as cs
+                f = symbolic_of(_u, t)
+                return f if f is None or not _k else stack_symbolic([f, (cs.SX.zeros(_k), cs.SX.zeros(0), ())])
+            c = compile_time_function(form, sz.r)
+            if c is not None:
+                self._ref_c = c
+                if k:          # the posture rows' targets: the offset input (set at reset)
+                    c.offset[r_user:r_user + k] = self._posture_value
+                    self._posture_value = c.offset[r_user:r_user + k]
+                self._ref_internal = _CompiledReference(c, self._ref_internal.name)
+        self._compile_disturbance()
+
+    def _compile_disturbance(self) -> None:
+        """sigma(t) as generated C when it has a symbolic form (see _compile_time_functions)."""
+        from ..compiled.time_function import compile_time_function
+        from .references import symbolic_of
+        sz, dist = self.sizes, self._disturbance
+        self._dist_c, self._dist_fun = None, dist
+        if sz.d and self.options.disturbance_known and dist is not None and callable(getattr(dist, "symbolic", None)):
+            c = compile_time_function(lambda t, _d=dist: symbolic_of(_d, t), sz.d, rate=False)
+            if c is not None:
+                self._dist_c = c
+                self._dist_fun = c.value
+
+    @property
+    def disturbance(self):
+        """sigma(t) (d,) of the internal model (N or N m; used when ``options.disturbance_known``).
+        Assigning a new one takes effect at the next step (its compiled form too)."""
+        return self._disturbance
+
+    @disturbance.setter
+    def disturbance(self, fun) -> None:
+        self._disturbance = fun
+        self._compile_disturbance()
+        self._chk_sigma_c = self._dist_c is not None
+        self._hot.args.dist.set(None if self._dist_c is None else self._dist_c.c_entry())
+        self._hot._keep = (self._hot._keep[0], self._hot._keep[1], self._dist_c)
+        if self._ep:
+            self._ep.args.dist.set(None if self._dist_c is None else self._dist_c.c_entry())
+            self._ep._keep = self._ep._keep + (self._dist_c,)
+            self._ep_sigma_c = self._dist_c is not None
+
     # ------------------------------------------------------------------ interface
+    @property
+    def iterations(self) -> int:
+        """Newton iterations of the last step (its C status record, info[0])."""
+        return int(self._info[0])
+
+    @property
+    def pivots(self) -> int:
+        """Lemke pivots of the last step (info[3])."""
+        return int(self._info[3])
+
+    @property
+    def relaxations(self) -> int:
+        """Relaxations of the last step (info[5])."""
+        return int(self._info[5])
+
     @property
     def eta(self) -> float:
         """Sampling period (s) = the internal model's step length."""
@@ -949,7 +1041,7 @@ class SymplecticIOC:
                 ep = self.lib.ioc_endpoint_step_call(
                     self._hot, post, rows_in=self._ep_RW, Av=self._ep_A[0], Ad=self._ep_A[1],
                     Aa=self._ep_A[2], e0=self._ep_e0, ed0=self._ep_ed0, qdot=self._ep_qdot,
-                    ydot=self._ydot_k, rows=self._ep_rows)
+                    ydot=self._ydot_k, rows=self._ep_rows, ref_fn=self._ref_c, dist_fn=self._dist_c)
             except Exception:        # noqa: BLE001 - no C entry: the full path computes the same
                 self._ep = False
                 return None
@@ -964,6 +1056,8 @@ class SymplecticIOC:
             self._ep_eval = self._ref_eval if self._ref_eval is not None else self._ref_internal
             self._ep_r, self._ep_rate_d = sz.r, 0
             self._ep_func, self._ep_ref = ep.func, ep.ref
+            self._ep_rows_c = self._ref_c is not None       # C evaluates the reference rows
+            self._ep_sigma_c = self._dist_c is not None     # and sigma
             self._ep_RW3 = self._ep_RW.reshape(-1)[:3 * sz.r]      # view of rows 0-2
             self._ep = ep
         return self._ep or None
@@ -983,6 +1077,11 @@ class SymplecticIOC:
                 a.soft = 1
             self._ep_soft = self._soft
             self._ep_rate_d = -1
+        if self._ep_rows_c:                 # the C entry evaluates the rows (same code as _target)
+            y0_raw = int(self._yref_time != t)
+            if y0_raw != self._ep_y0_raw:
+                self._ep.args.y0_raw = self._ep_y0_raw = y0_raw
+            return
         eta, ev, r = self.options.eta, self._ep_eval, self._ep_r
         t1 = t + eta
         rate_d = int(self._ep_derivative is not None and self._rate_exact(t1))   # as _reference_rate
@@ -993,7 +1092,10 @@ class SymplecticIOC:
             if len(y1) != r:
                 raise ShapeError("reference shape")   # the full path names it
             RW[0] = y1
-            RW[1] = np.asarray(self._ep_derivative(t1), float).reshape(r)
+            try:
+                RW[1] = self._ep_derivative(t1)
+            except ValueError:             # e.g. an (r, 1) array, as _reference_rate reshapes it
+                RW[1] = np.asarray(self._ep_derivative(t1), float).reshape(r)
         else:
             h = 1e-5
             y1, yp, ym = ev(float(t1)), ev(float(t1 + h)), ev(float(t1 - h))
@@ -1053,7 +1155,7 @@ class SymplecticIOC:
                     if ep is not None:
                         try:
                             self._endpoint_rows(t)
-                            self._prepare_model(t, True)
+                            self._prepare_model(t, True, self._ep_sigma_c)
                             st = self._ep_func(self._ep_ref, t)
                         except Exception:    # noqa: BLE001 - the full path below raises it in order
                             st = LOOP_PYTHON
@@ -1097,7 +1199,7 @@ class SymplecticIOC:
         q, p, lam = self._qk, self._pk, self._lk
         for j in range(d):
             tj = t + j * eta
-            sig = (disturbance_value(self.disturbance, tj + eta / 2, sz.d, owner="IOC delay prediction",
+            sig = (disturbance_value(self._dist_fun, tj + eta / 2, sz.d, owner="IOC delay prediction",
                                      step=self.k) if known else None)
             r = self._predictor.step(q, p, lam, tj, self._pend[(self._head + j) % d], sig, k=self.k)
             q, p, lam = r.q, r.p, r.lam
@@ -1125,6 +1227,8 @@ class SymplecticIOC:
             yk = self._yref.copy() if self._yref_time == t else self._target(t)
             np.copyto(self._yref, self._target(t + eta))
             np.copyto(self._yref_k, self._velocity_target(t, self._yref, yk))
+        elif checked_in_c and self._chk_rows_c:
+            pass                                # sioc_ioc_checked_step evaluates y~(t_k + eta)
         elif checked_in_c and self._ref_eval is not None and self._soft is None:
             # Reference.__call__ without its checks: the length here, a non-number raises, and the
             # finiteness is checked in C (sioc_ioc_checked_step); the full path raises the typed error
@@ -1135,24 +1239,25 @@ class SymplecticIOC:
         else:
             np.copyto(self._yref, self._target(t + eta))
         self._yref_time = t + eta
-        self._prepare_model(t, checked_in_c)
+        self._prepare_model(t, checked_in_c, checked_in_c and self._chk_sigma_c)
 
-    def _prepare_model(self, t: float, checked_in_c: bool) -> None:
+    def _prepare_model(self, t: float, checked_in_c: bool, sigma_in_c: bool = False) -> None:
         """sigma and the point forces of the internal model at t + eta/2, the input-rate term
-        (the part of :meth:`_prepare` after the reference)."""
+        (the part of :meth:`_prepare` after the reference).  ``sigma_in_c``: the C entry
+        evaluates sigma itself (the compiled disturbance of sioc_ioc_endpoint_step)."""
         sz, o = self.sizes, self.options
         eta = o.eta
-        if sz.d:
+        if sz.d and not sigma_in_c:
             if o.disturbance_known and self.disturbance is not None:
                 if checked_in_c:
-                    sig = self.disturbance(t + eta / 2)
+                    sig = self._dist_fun(t + eta / 2)
                     if type(sig) is not np.ndarray or sig.dtype != _F8:
                         sig = np.asarray(sig, dtype=float)
                     if sig.shape != self._dshape:
                         raise ShapeError("disturbance shape")      # the full path names it
                     self._sig_d[:] = sig
                 else:
-                    self._sig[:sz.d] = disturbance_value(self.disturbance, t + eta / 2, sz.d,
+                    self._sig[:sz.d] = disturbance_value(self._dist_fun, t + eta / 2, sz.d,
                                                          owner="IOC internal model", step=self.k)
             else:
                 self._sig[:sz.d] = 0.0
@@ -1169,8 +1274,6 @@ class SymplecticIOC:
 
     def _finish(self, st: int, t: float) -> np.ndarray:
         """Counters, the typed error of a failing C status ``st``, the warm start; returns u."""
-        info = self._info
-        self.iterations, self.pivots, self.relaxations = int(info[0]), int(info[3]), int(info[5])
         if st != 0:
             eta, k = self.options.eta, self.k
             status = StepStatus(st)
@@ -1319,7 +1422,7 @@ class SymplecticIOC:
         yref_k = self._velocity_target(t, yref, np.array(self._target(t), dtype=float).reshape(sz.r))
         sig = np.zeros(max(1, sz.d))
         if sz.d and o.disturbance_known and self.disturbance is not None:
-            sig[:sz.d] = self.disturbance(t + o.eta / 2)
+            sig[:sz.d] = self._dist_fun(t + o.eta / 2)
         fext = np.zeros(max(1, 3 * sz.nf))
         if sz.nf:
             fext[:3 * sz.nf] = self.model.point_force_values(t + o.eta / 2)

@@ -13,7 +13,7 @@ import numpy as np
 
 from ..errors import OptionsError, ShapeError
 
-__all__ = ["Reference", "Circle", "RandomPath", "Helix", "CallableReference", "make_reference",
+__all__ = ["Reference", "Circle", "RandomPath", "Helix", "CallableReference", "make_reference", "TimeFunction",
            "CirclePath3D", "PosePath", "JointTrajectory", "StackedReference", "ConstantReference"]
 
 
@@ -27,6 +27,20 @@ def _finite(ref, *names) -> None:
             raise OptionsError(f"{type(ref).__name__}: {name} must be numeric, got {value!r}") from None
         if not np.all(np.isfinite(a)):
             raise OptionsError(f"{type(ref).__name__}: {name} must be finite, got {value!r}")
+
+
+def _order(order) -> int:
+    """The derivative order as a positive int (OptionsError otherwise)."""
+    if isinstance(order, bool) or not isinstance(order, (int, np.integer)) or order < 1:
+        raise OptionsError(f"derivative order must be a positive integer, got {order!r}")
+    return int(order)
+
+
+def _trig_derivative(a: float, omega: float, order: int):
+    """(d^n/dt^n cos(a(t)), d^n/dt^n sin(a(t))) for a(t) = omega t + phase at angle a."""
+    s = omega ** order
+    shift = a + order * 0.5 * math.pi        # d^n cos(a) = omega^n cos(a + n pi/2), same for sin
+    return s * math.cos(shift), s * math.sin(shift)
 
 
 class Reference:
@@ -49,6 +63,25 @@ class Reference:
     def sample(self, t: np.ndarray) -> np.ndarray:
         return np.array([self(tt) for tt in np.asarray(t, float)])
 
+    def symbolic(self, t):
+        """The path as a CasADi expression, for code generation (or None: not available).
+
+        Parameters
+        ----------
+        t : casadi.SX
+            Scalar time symbol (s).
+
+        Returns
+        -------
+        (expr, params, values) or None
+            ``expr`` an SX column (size,) of ``t`` and of the SX column ``params``, whose
+            numeric values are ``values`` (1-D array): the generated code depends only on
+            the path's form, so references that differ only in their numbers share it.
+            The controller evaluates the generated y~(t) and its exact derivative (by
+            CasADi's AD) in C, in the full and the hot path alike.
+        """
+        return None
+
 
 @dataclass(frozen=True)
 class Circle(Reference):
@@ -68,7 +101,22 @@ class Circle(Reference):
 
     def _eval(self, t):
         a = self.omega * t + self.phase
-        return (self.center[0] + self.radius * np.cos(a), self.center[1] + self.radius * np.sin(a))
+        return (self.center[0] + self.radius * math.cos(a), self.center[1] + self.radius * math.sin(a))
+
+    def symbolic(self, t):
+        import casadi as cs
+        p = cs.SX.sym("circle", 5)           # radius, omega, phase, center
+        a = p[1] * t + p[2]
+        expr = cs.vertcat(p[3] + p[0] * cs.cos(a), p[4] + p[0] * cs.sin(a))
+        return expr, p, np.array([self.radius, self.omega, self.phase, *self.center], dtype=float)
+
+    def derivative(self, t: float, order: int = 1) -> np.ndarray:
+        """d^order y~/dt^order (2,) at t (m/s^order), exact."""
+        if order == 1 and type(order) is int:       # the controller's rate, once per step
+            a, w = self.omega * t + self.phase, self.radius * self.omega
+            return np.array((-w * math.sin(a), w * math.cos(a)))
+        dc, ds = _trig_derivative(self.omega * float(t) + self.phase, self.omega, _order(order))
+        return np.array([self.radius * dc, self.radius * ds])
 
 
 @dataclass(frozen=True)
@@ -85,7 +133,21 @@ class Helix(Reference):
         _finite(self, "radius", "rise", "z0")
 
     def _eval(self, t):
-        return (self.radius * np.sin(t), self.radius - self.radius * np.cos(t), self.rise * t + self.z0)
+        return (self.radius * math.sin(t), self.radius - self.radius * math.cos(t), self.rise * t + self.z0)
+
+    def symbolic(self, t):
+        import casadi as cs
+        p = cs.SX.sym("helix", 3)            # radius, rise, z0
+        expr = cs.vertcat(p[0] * cs.sin(t), p[0] - p[0] * cs.cos(t), p[1] * t + p[2])
+        return expr, p, np.array([self.radius, self.rise, self.z0], dtype=float)
+
+    def derivative(self, t: float, order: int = 1) -> np.ndarray:
+        """d^order y~/dt^order (3,) at t (m/s^order), exact."""
+        if order == 1 and type(order) is int:       # the controller's rate, once per step
+            return np.array((self.radius * math.cos(t), self.radius * math.sin(t), self.rise))
+        n = _order(order)
+        dc, ds = _trig_derivative(float(t), 1.0, n)
+        return np.array([self.radius * ds, -self.radius * dc, self.rise if n == 1 else 0.0])
 
 
 @dataclass(frozen=True)
@@ -241,6 +303,20 @@ class CirclePath3D(Reference):
         a = self.omega * t + self.phase
         return self.radius * self.omega * (-np.sin(a) * self.e1 + np.cos(a) * self.e2)
 
+    def derivative(self, t: float, order: int = 1) -> np.ndarray:
+        """d^order p/dt^order (3,) at t (m/s^order), exact."""
+        dc, ds = _trig_derivative(self.omega * float(t) + self.phase, self.omega, _order(order))
+        return self.radius * (dc * self.e1 + ds * self.e2)
+
+    def symbolic(self, t):
+        import casadi as cs
+        p = cs.SX.sym("circle3d", 12)        # radius, omega, phase, center, radius e1, radius e2
+        a = p[1] * t + p[2]
+        expr = p[3:6] + cs.cos(a) * p[6:9] + cs.sin(a) * p[9:12]
+        vals = np.concatenate([[self.radius, self.omega, self.phase], self.center,
+                               self.radius * self.e1, self.radius * self.e2])
+        return expr, p, vals
+
 
 def _as_rotation(spec, what):
     """scipy Rotation of a 3x3 rotation matrix or unit Euler parameters (w, x, y, z)."""
@@ -318,6 +394,17 @@ class PosePath(Reference):
         rows = self._const_rows if self._slerp is None else self._rows(self.orientation(t))
         return np.concatenate([self.position(t), rows])
 
+    def symbolic(self, t):
+        """With a constant orientation: the position path's form and the orientation rows as
+        parameters (a slerped orientation has none: None)."""
+        import casadi as cs
+        pos = symbolic_of(self.position, t) if self._slerp is None else None
+        if pos is None:
+            return None
+        e, p, v = pos
+        c = cs.SX.sym("pose_rows", 3)
+        return cs.vertcat(e, c), cs.vertcat(p, c), np.concatenate([v, self._const_rows])
+
 
 class JointTrajectory(Reference):
     """Joint-space reference through waypoints: a SciPy spline per joint (rad or m).
@@ -390,6 +477,11 @@ class ConstantReference(Reference):
     def _eval(self, t):
         return self.value
 
+    def symbolic(self, t):
+        import casadi as cs
+        p = cs.SX.sym("constant", self.size)
+        return p, p, self.value.copy()
+
 
 class StackedReference(Reference):
     """The concatenation (r1 + r2 + ...,) of references, in order (e.g. a pose and a posture)."""
@@ -404,6 +496,103 @@ class StackedReference(Reference):
 
     def _eval(self, t):
         return np.concatenate([p(t) for p in self.parts])
+
+    def symbolic(self, t):
+        return stack_symbolic([symbolic_of(p, t) for p in self.parts])
+
+
+def symbolic_of(obj, t):
+    """``obj.symbolic(t)`` when it describes ``obj``: None if a subclass overrides the values
+    (``_eval``, ``__call__`` or ``derivative``) below the class that defines ``symbolic``, or the
+    instance replaces one of them, since the form would then describe another function."""
+    f = getattr(obj, "symbolic", None)
+    if not callable(f):
+        return None
+    mro = type(obj).__mro__
+
+    def owner(name):
+        return next((k for k in mro if name in k.__dict__), None)
+    sym = owner("symbolic")
+    if sym is None:
+        return None
+    for nm in ("_eval", "__call__", "derivative"):
+        o = owner(nm)
+        if o is not None and o is not sym and issubclass(o, sym):
+            return None
+    if any(nm in getattr(obj, "__dict__", {}) for nm in ("_eval", "__call__", "derivative", "symbolic")):
+        return None
+    return f(t)
+
+
+def stack_symbolic(parts):
+    """The concatenation of ``symbolic`` forms (expr, params, values), or None if one is None."""
+    import casadi as cs
+    if any(f is None for f in parts):
+        return None
+    return (cs.vertcat(*[f[0] for f in parts]), cs.vertcat(*[f[1] for f in parts]),
+            np.concatenate([np.asarray(f[2], dtype=float).ravel() for f in parts]))
+
+
+class TimeFunction:
+    """A function of time f(t) (size,) with a CasADi form, e.g. a known disturbance sigma(t)
+    (N or N m) that the IOC's C step then evaluates itself.
+
+    Parameters
+    ----------
+    symbolic : callable
+        ``symbolic(t, p) -> expression`` of the scalar CasADi SX ``t`` (s) and the SX column
+        ``p`` of the parameters (use casadi functions: ``casadi.sin``...).
+    size : int
+        Number of entries.
+    params : array_like, optional
+        Numeric values of ``p``.
+    numeric : callable, optional
+        ``numeric(t) -> (size,)``: a Python evaluation of the same function (fast, for the
+        callers that evaluate in Python, e.g. plants); default: CasADi's evaluation of the
+        expression (tens of microseconds).
+    name : str
+    """
+
+    def __init__(self, symbolic: Callable, size: int, params=(), numeric: Callable | None = None,
+                 name: str = "time function"):
+        if not callable(symbolic) or (numeric is not None and not callable(numeric)):
+            raise OptionsError("TimeFunction needs a callable symbolic(t, p) (and numeric(t), if given)")
+        if isinstance(size, bool) or not isinstance(size, (int, np.integer)) or size < 1:
+            raise OptionsError(f"TimeFunction needs a positive integer size, got {size!r}")
+        self.size, self.name = int(size), name
+        self.params = np.asarray(params, dtype=float).ravel()
+        if not np.all(np.isfinite(self.params)):
+            raise OptionsError(f"TimeFunction {name!r}: params must be finite, got {self.params.tolist()}")
+        self._symbolic, self._numeric, self._casadi = symbolic, numeric, None
+        import casadi as cs
+        ts, ps = cs.SX.sym("t"), cs.SX.sym("p", self.params.size)
+        try:
+            e = symbolic(ts, ps)
+            e = cs.vec(cs.vertcat(*e) if isinstance(e, (list, tuple)) else cs.SX(e))
+        except Exception as exc:       # noqa: BLE001 - any failure of the user's expression
+            raise OptionsError(f"TimeFunction {name!r}: symbolic(t, p) failed: {exc}") from None
+        if e.numel() != self.size:
+            raise ShapeError(f"TimeFunction {name!r}: symbolic(t, p) has {e.numel()} entries, size is {self.size}")
+        self._expr = (ts, ps, e)
+
+    def symbolic(self, t):
+        """(expr, params, values) as :meth:`Reference.symbolic`."""
+        import casadi as cs
+        ts, ps, e = self._expr
+        p = cs.SX.sym("tf", self.params.size)
+        return cs.substitute(e, cs.vertcat(ts, ps), cs.vertcat(t, p)), p, self.params.copy()
+
+    def __call__(self, t: float) -> np.ndarray:
+        if self._numeric is not None:
+            return self._numeric(t)
+        if self._casadi is None:
+            import casadi as cs
+            ts, ps, e = self._expr
+            self._casadi = cs.Function("f", [ts, ps], [e])
+        return np.asarray(self._casadi(float(t), self.params), dtype=float).ravel()
+
+    def __repr__(self) -> str:
+        return f"TimeFunction({self.name!r}, size={self.size})"
 
 
 _REFS = {"circle": Circle, "random": RandomPath, "helix": Helix}

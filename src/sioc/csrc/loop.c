@@ -75,18 +75,44 @@ int sioc_ioc_checked_step(void* wsp, const double* qk, const double* pk, const d
                        maxit, want_phi, q1, lam1, p1, u, info, Qv, yref_k);
 }
 
+/* A generated function of time (sioc.compiled.time_function): CasADi's
+ * fn(arg, res, iw, w, 0) with arg[0] -> *t (s), res[0] -> y, res[1] -> yd (dy/dt, or NULL). */
+typedef int (*sioc_casadi_fn)(const double**, double**, long long*, double*, int);
+typedef struct {
+  void *fn, *arg, *res, *iw, *w;
+  double *t;
+  const double *y, *yd;
+} sioc_timefn;
+
+static int timefn_eval(const sioc_timefn* f, double t) {
+  *f->t = t;
+  return ((sioc_casadi_fn)f->fn)((const double**)f->arg, (double**)f->res, (long long*)f->iw,
+                                 (double*)f->w, 0);
+}
+
 /* The arguments of sioc_ioc_checked_step in one struct (pointers, then doubles, then ints;
- * mirrored by sioc.compiled.binder.IOCArgs): one ctypes argument instead of 24. */
+ * mirrored by sioc.compiled.binder.IOCArgs): one ctypes argument instead of 24.
+ * ref.fn != NULL: y~(t_k + eta) is evaluated here into yref (the generated reference, no soft
+ * start); dist.fn != NULL: sigma(t_k + eta/2) into sigma (the first SIOC_D entries). */
 typedef struct {
   void* ws;
   const double *qk, *pk, *lamk, *yref, *sigma, *fext, *Q, *R, *umin, *umax;
   double *q1, *lam1, *p1, *u, *info;
   const double *Qv, *yref_k;
+  sioc_timefn ref, dist;
   double tk, eta, eps, project_tol;
   int maxit, want_phi;
 } sioc_ioc_args;
 
 int sioc_ioc_checked_step_args(const sioc_ioc_args* a) {
+  if (a->ref.fn) {
+    if (timefn_eval(&a->ref, a->tk + a->eta)) return SIOC_LOOP_PYTHON;
+    memcpy((double*)a->yref, a->ref.y, sizeof(double) * SIOC_R);
+  }
+  if (a->dist.fn) {
+    if (timefn_eval(&a->dist, a->tk + a->eta / 2)) return SIOC_LOOP_PYTHON;
+    memcpy((double*)a->sigma, a->dist.y, sizeof(double) * SIOC_D);
+  }
   return sioc_ioc_checked_step(a->ws, a->qk, a->pk, a->lamk, a->tk, a->eta, a->yref, a->sigma,
                                a->fext, a->Q, a->R, a->umin, a->umax, a->eps, a->maxit,
                                a->want_phi, a->q1, a->lam1, a->p1, a->u, a->info, a->Qv,
@@ -230,12 +256,42 @@ typedef struct {
   sioc_ioc_args* step;           /* the checked step's arguments (tk, yref, yref_k written here) */
   void* post_fn;
   void* post_ws;
-  const double *RW, *Av, *Ad, *Aa, *e0, *ed0;
+  double *RW;
+  const double *Av, *Ad, *Aa, *e0, *ed0;
   double *yref, *yref_k, *qdot, *ydot, *rows;   /* rows: (5, r) scratch, the blended rows */
   int* post_fb;
+  /* ref.fn != NULL: the reference rows RW are evaluated here (y~ and its exact rate by the
+   * generated code, which the Python side also calls); dist.fn != NULL: sigma(t_k + eta/2) */
+  sioc_timefn ref, dist;
   double t0, Ts, h;
   int soft, rate_derivative, y0_raw, lookahead;
 } sioc_ioc_ep_args;
+
+/* the reference rows of the caller's _endpoint_rows, by the generated y~(t): same times,
+ * same arithmetic; returns the rate flag (exact derivative once the soft start is over) */
+__attribute__((optimize("fp-contract=off")))
+static int endpoint_rows_c(const sioc_ioc_ep_args* a, double tk, double eta) {
+  const int r = SIOC_R;
+  double* RW = a->RW;
+  const double t1 = tk + eta;
+  const int rd = !a->soft || t1 - a->h >= a->t0 + a->Ts;    /* SymplecticIOC._rate_exact */
+  int bad = timefn_eval(&a->ref, t1);
+  memcpy(RW, a->ref.y, sizeof(double) * r);
+  if (rd) {
+    memcpy(RW + r, a->ref.yd, sizeof(double) * r);
+  } else {
+    bad |= timefn_eval(&a->ref, t1 + a->h);
+    memcpy(RW + r, a->ref.y, sizeof(double) * r);
+    bad |= timefn_eval(&a->ref, t1 - a->h);
+    memcpy(RW + 2 * r, a->ref.y, sizeof(double) * r);
+  }
+  if (a->y0_raw) { bad |= timefn_eval(&a->ref, tk); memcpy(RW + 3 * r, a->ref.y, sizeof(double) * r); }
+  if (a->lookahead) {
+    bad |= timefn_eval(&a->ref, tk + 2 * eta);
+    memcpy(RW + 4 * r, a->ref.y, sizeof(double) * r);
+  }
+  return bad ? -1 : rd;
+}
 
 /* the soft start's blend of one row (the arithmetic of SymplecticIOC._target, unfused) */
 __attribute__((optimize("fp-contract=off")))
@@ -256,10 +312,16 @@ int sioc_ioc_endpoint_step(const sioc_ioc_ep_args* a, double tk) {
   sioc_ws* ws = (sioc_ws*)s->ws;
   const int r = SIOC_R, n = SIOC_N;
   const int nrows = a->lookahead ? 5 : 4;
+  int rate_d = a->rate_derivative;
+  if (a->dist.fn) {
+    if (timefn_eval(&a->dist, tk + s->eta / 2)) return SIOC_LOOP_PYTHON;
+    memcpy(s->sigma, a->dist.y, sizeof(double) * SIOC_D);
+  }
+  if (a->ref.fn && (rate_d = endpoint_rows_c(a, tk, s->eta)) < 0) return SIOC_LOOP_PYTHON;
   if (!all_finite(s->qk, n) || !all_finite(s->pk, n) || !all_finite(s->sigma, SIOC_D))
     return SIOC_LOOP_PYTHON;
   for (int k = 0; k < nrows; k++)
-    if ((k != 2 || !a->rate_derivative) && (k != 3 || a->y0_raw) && !all_finite(a->RW + k * r, r))
+    if ((k != 2 || !rate_d) && (k != 3 || a->y0_raw) && !all_finite(a->RW + k * r, r))
       return SIOC_LOOP_PYTHON;
   if (eval_phi_max(ws, s->qk, s->tk) > s->project_tol) return SIOC_LOOP_PYTHON;
   /* the targets */
@@ -270,7 +332,7 @@ int sioc_ioc_endpoint_step(const sioc_ioc_ep_args* a, double tk) {
   double* y2 = a->rows + 4 * r;         /* y~(t_k + 2 eta) */
   const double t1 = s->tk + s->eta;
   soft_blend(a, a->RW, t1, y1);
-  if (a->rate_derivative) {
+  if (rate_d) {
     memcpy(rate, a->RW + r, sizeof(double) * r);
   } else {
     soft_blend(a, a->RW + r, t1 + a->h, rate);

@@ -143,7 +143,7 @@ class _CompiledLoop:
                     self.YR[i] = c._target(tk + eta)
                     self.YK[i] = c._yref_k
                 if cs_.d:
-                    self.CS[i, :cs_.d] = (disturbance_value(c.disturbance, tk + eta / 2, cs_.d,
+                    self.CS[i, :cs_.d] = (disturbance_value(c._dist_fun, tk + eta / 2, cs_.d,
                                                             owner="IOC internal model", step=c.k + i)
                                           if o.disturbance_known and c.disturbance is not None else 0.0)
                 if cs_.nf:
@@ -180,8 +180,8 @@ class _CompiledLoop:
             c._yref_time = self.t[k0 + i] + eta
             np.copyto(c._sig, self.CS[i]); np.copyto(c._fext, self.CF[i])
         if completed:
-            c.iterations, c.pivots, c.relaxations = int(c._info[0]), int(c._info[3]), int(c._info[5])
-            c.k += completed              # (u_prev: only the input-rate term reads it, not supported here)
+            c.k += completed    # (its iterations/pivots/relaxations read c._info; u_prev: only the
+                                # input-rate term reads it, not supported here)
         # plant: completed steps
         U = self.A["u"]
         if done:

@@ -5,13 +5,14 @@
 from __future__ import annotations
 
 import json
+import math
 from pathlib import Path
 
 import numpy as np
 
 from ..compiled import compile_model
 from ..controllers.ioc import IOCOptions, SymplecticIOC
-from ..controllers.references import Circle, RandomPath
+from ..controllers.references import Circle, RandomPath, TimeFunction
 from ..integrators import StepOptions, simulate
 from ..plants import InternalPlant
 from ..results import atomic_write_text
@@ -36,9 +37,19 @@ PAPER_TABLE_II = {"IOC": {"M1": {"rms": 10.31, "max": 14.24, "min": -15.24}, "M2
                   "PID": {"M1": {"rms": 20.94, "max": 30.49, "min": -20.18}, "M2": {"rms": 2.47, "max": 3.85, "min": -3.96}}}
 
 
-def paper_disturbance(t: float) -> np.ndarray:
-    """Eq (55): sigma = (sin t, 1 - cos t) N m at the joints."""
-    return np.array([np.sin(t), 1.0 - np.cos(t)])
+def _paper_disturbance_value(t: float) -> np.ndarray:
+    return np.array((math.sin(t), 1.0 - math.cos(t)))
+
+
+def _paper_disturbance_form(t, p):
+    import casadi as cs
+    return cs.vertcat(cs.sin(t), 1.0 - cs.cos(t))
+
+
+#: Eq (55): sigma(t) = (sin t, 1 - cos t) N m at the joints; a TimeFunction, so that the IOC's
+#: C step evaluates it itself (``paper_disturbance(t)`` returns the (2,) array)
+paper_disturbance = TimeFunction(_paper_disturbance_form, 2, numeric=_paper_disturbance_value,
+                                 name="eq (55) disturbance")
 
 
 def circle_inverse_dynamics(t, *, actuation="relative", mass=2.0, length=1.0, radius=0.01, g=9.8,
