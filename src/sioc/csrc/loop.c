@@ -226,7 +226,9 @@ int sioc_ioc_loop_rows(sioc_loop* a) {
  * sioc_ioc_checked_step for the IOC's end-point output-velocity term (Qd_hat, the default of
  * IOCOptions) and look-ahead term (Qa_hat), with the soft start of the reference: everything
  * SymplecticIOC._measured / _prepare / _velocity_target compute in Python from the measured
- * state and the reference values, here in C, so that Python only evaluates the reference.
+ * state and the reference values, here in C, so that Python only evaluates the reference -
+ * or nothing, when the reference (ref) and the disturbance (dist) are generated functions of
+ * time (sioc.compiled.time_function), evaluated here first (endpoint_rows_c: the rows below).
  *
  * Rows of RW (5, r), raw reference values y~ at the times (computed here as in Python:
  * t1 = t_k + eta, t1 + h, t1 - h, t_k, t_k + 2 eta):
