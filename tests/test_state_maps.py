@@ -111,3 +111,24 @@ def test_plant_velocity_at_a_singular_state_is_a_typed_error(cm):
     plant.q = np.zeros(cm.sizes.n)
     with pytest.raises(ConstraintRankError, match=f"{cm.model.name}.*singular at t = 0"):
         plant.measured_state()
+
+
+def test_controller_velocity_by_the_sparse_kkt_solve(cm):
+    """The IOC's measured qdot (full path, SymplecticIOC._velocities) comes from the same sparse
+    KKT solve as its C hot path: equal to the dense solve to 1e-12 on states of a run, and a
+    ConstraintRankError naming the model at a singular KKT matrix (zero coordinates)."""
+    from sioc.controllers.ioc import IOCOptions, SymplecticIOC
+    from sioc.errors import ConstraintRankError
+    from sioc.integrators import StepOptions
+    from sioc.plants import InternalPlant
+    rng = np.random.default_rng(8)
+    ctrl = SymplecticIOC(cm, lambda t: np.zeros(cm.sizes.r), IOCOptions())
+    plant = InternalPlant(cm, StepOptions(eta=0.002))
+    plant.reset()
+    for _ in range(3):
+        st = plant.advance(rng.standard_normal(cm.sizes.m))
+        ref = velocity_from_momentum(cm, st.q, st.p, st.t)
+        qd = ctrl._velocities(st.q, st.p, st.t)
+        assert np.abs(qd - ref).max() <= 1e-12 * max(1.0, np.abs(ref).max())
+    with pytest.raises(ConstraintRankError, match=f"{cm.model.name}.*singular"):
+        ctrl._velocities(np.zeros(cm.sizes.n), np.zeros(cm.sizes.n), 0.0)

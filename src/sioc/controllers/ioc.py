@@ -80,7 +80,7 @@ from ..compiled.functions import CompiledModel, compile_model
 from ..compiled.initial_state import (MAX_PROJECTION, InitialState, project_measurement,
                                       project_velocities)
 from ..compiled.state_maps import state_maps
-from ..errors import ConvergenceError, LCPError, MeasurementError, OptionsError, ShapeError
+from ..errors import ConstraintRankError, ConvergenceError, LCPError, MeasurementError, OptionsError, ShapeError
 from ..integrators.symplectic import STATUS_MESSAGES, StepStatus, validate_step_settings
 from ..interfaces import StepStats, disturbance_value
 from .base import PlantState, as_bounds, as_weight_matrix, check_bounds
@@ -685,11 +685,8 @@ class SymplecticIOC:
         self._info = np.zeros(10)   # info[8]: LU fallbacks (sioc_ioc_step)
         self._M = model.mass_matrix
         self._state_maps = None          # (state_maps(model),) once a measurement needs it
-        self._kkt = np.zeros((sz.n + sz.s, sz.n + sz.s))     # scratch of _velocities
-        self._kkt_rhs = np.zeros(sz.n + sz.s)
+        self._post_velocity = None       # PostVelocity of _velocities, built on first use
         self._M_dense = _DenseCall(model.mass_matrix)
-        self._J_dense = _DenseCall(model.constraint_jacobian) if sz.s else None
-        self._Pt_dense = _DenseCall(model.constraint_time_derivatives) if sz.s else None
         self._C_dense = _DenseCall(model.output_jacobian)
         o = self.options
         # sioc_ioc_step with its buffer addresses resolved once (see sioc.compiled.binder)
@@ -926,20 +923,32 @@ class SymplecticIOC:
             self._ydot_k[:] = self._C_dense(q)[0] @ qd
 
     def _velocities(self, q: np.ndarray, p: np.ndarray, t: float) -> np.ndarray:
-        """qdot (n,) from (q, p): [M Phi_q^T; Phi_q 0] [qdot; mu] = [p; -Phi_t] (as
-        :func:`sioc.integrators.simulate.velocities_from_momenta`, one state, no CasADi map)."""
+        """qdot (n,) from (q, p): [M Phi_q^T; Phi_q 0] [qdot; mu] = [p; -Phi_t], by the
+        post-processing library's sparse KKT solve (:class:`sioc.compiled.binder.PostVelocity`,
+        the solve the C hot path uses; built on first use); M qdot = p without constraints.
+
+        Raises
+        ------
+        ConstraintRankError
+            The KKT matrix is singular at q (Phi_q lost rank, or M is singular); the joints
+            are named when the rank check finds them.
+        """
         sz = self.sizes
-        n, s = sz.n, sz.s
-        K = self._kkt
-        K[:n, :n] = self._M_dense(q)[0]
-        rhs = self._kkt_rhs
-        rhs[:n] = p
-        if s:
-            J = self._J_dense(q, t)[0]
-            K[:n, n:] = J.T
-            K[n:, :n] = J
-            rhs[n:] = -self._Pt_dense(q, t)[0].ravel()
-        return np.linalg.solve(K, rhs)[:n]
+        if not sz.s:
+            return np.linalg.solve(self._M_dense(q)[0], p)
+        if self._post_velocity is None:
+            from ..compiled.binder import PostVelocity
+            from ..compiled.postprocess import post_library
+            self._post_velocity = PostVelocity(post_library(self.user_model))
+        f = self._post_velocity
+        qd = f(q, p, t)
+        if f.singular:
+            self.model.check_constraint_rank(q, t, step=self.k, time=t)
+            raise ConstraintRankError(
+                f"IOC: the KKT matrix [M Phi_q'; Phi_q 0] of model {self.user_model.model.name!r} is "
+                f"singular at the measured state (t = {t:.6g} s, step {self.k}): the constraint "
+                "Jacobian lost rank or M is singular", step=self.k, time=t)
+        return qd.copy()
 
     def _velocity_limits(self, q: np.ndarray, qd: np.ndarray) -> None:
         """Bounds on theta(q_{k+1}) (rad or m) from the measured theta_k = theta(q_k) and
