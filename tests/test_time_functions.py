@@ -126,3 +126,19 @@ def test_posture_rows_take_their_targets_from_the_offset():
     y = c._ref_internal(0.7)
     assert np.abs(y[:3] - ref(0.7)).max() < 1e-15 and np.array_equal(y[3:3 + k], c.posture_nominal())
     assert np.array_equal(c._ref_internal.derivative(0.7)[3:], np.zeros(k))
+
+
+def test_time_function_pickles():
+    """Specs and Dask workers pickle disturbances: the CasADi expression is rebuilt after
+    loading (SX objects do not pickle), the values are the same."""
+    import pickle
+
+    import casadi as cs
+    import cloudpickle
+    w = TimeFunction(lambda t, p: cs.vertcat(p[0] * cs.sin(t), p[1]), 2, params=(0.5, 2.0), name="w")
+    for tf in (paper_disturbance, w):
+        for mod in (pickle, cloudpickle) if tf is paper_disturbance else (cloudpickle,):
+            back = mod.loads(mod.dumps(tf))
+            assert np.array_equal(back(0.3), tf(0.3)) and back.name == tf.name
+            assert CompiledTimeFunction(back.symbolic, tf.size, rate=False).value(0.3).tolist() == \
+                CompiledTimeFunction(tf.symbolic, tf.size, rate=False).value(0.3).tolist()

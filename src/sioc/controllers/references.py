@@ -563,17 +563,32 @@ class TimeFunction:
         self.params = np.asarray(params, dtype=float).ravel()
         if not np.all(np.isfinite(self.params)):
             raise OptionsError(f"TimeFunction {name!r}: params must be finite, got {self.params.tolist()}")
-        self._symbolic, self._numeric, self._casadi = symbolic, numeric, None
+        self._symbolic, self._numeric = symbolic, numeric
+        self._build()
+
+    def _build(self) -> None:
+        """The CasADi expression (checked); rebuilt after unpickling (SX objects do not pickle)."""
         import casadi as cs
+        self._casadi = None
         ts, ps = cs.SX.sym("t"), cs.SX.sym("p", self.params.size)
         try:
-            e = symbolic(ts, ps)
+            e = self._symbolic(ts, ps)
             e = cs.vec(cs.vertcat(*e) if isinstance(e, (list, tuple)) else cs.SX(e))
         except Exception as exc:       # noqa: BLE001 - any failure of the user's expression
-            raise OptionsError(f"TimeFunction {name!r}: symbolic(t, p) failed: {exc}") from None
+            raise OptionsError(f"TimeFunction {self.name!r}: symbolic(t, p) failed: {exc}") from None
         if e.numel() != self.size:
-            raise ShapeError(f"TimeFunction {name!r}: symbolic(t, p) has {e.numel()} entries, size is {self.size}")
+            raise ShapeError(f"TimeFunction {self.name!r}: symbolic(t, p) has {e.numel()} entries, "
+                             f"size is {self.size}")
         self._expr = (ts, ps, e)
+
+    def __getstate__(self):
+        d = dict(self.__dict__)
+        d.pop("_expr", None); d.pop("_casadi", None)
+        return d
+
+    def __setstate__(self, d):
+        self.__dict__.update(d)
+        self._build()
 
     def symbolic(self, t):
         """(expr, params, values) as :meth:`Reference.symbolic`."""
