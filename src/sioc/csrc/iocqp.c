@@ -140,18 +140,27 @@ static int qp_solve_free(const qp_ctx* c, const int* state, double* ustar)
     return 0;
 }
 
+/* Primal part of the KKT checks: u finite, free inputs within their bounds (clipped when
+ * within tolerance of one).  Returns 1 on a violation. */
+static int qp_clip_free(int m, const double* lo, const double* hi, double uscale,
+                        const int* state, double* u)
+{
+    const double tb = SIOC_QP_KKT_TOL * uscale;
+    for (int a = 0; a < m; ++a) {
+        if (!isfinite(u[a])) return 1;
+        if (state[a]) continue;
+        if (u[a] > hi[a]) { if (u[a] - hi[a] > tb) return 1; u[a] = hi[a]; }
+        if (u[a] < lo[a]) { if (lo[a] - u[a] > tb) return 1; u[a] = lo[a]; }
+    }
+    return 0;
+}
+
 /* KKT check of u (state: active set).  Clips free inputs within tolerance of a bound.
  * Returns 0 if u is verified optimal.  mu receives s_a (g - H u)_a (0 for free). */
 static int qp_verify(const qp_ctx* c, const int* state, double* u, double* mu)
 {
     const int m = c->m;
-    const double tb = SIOC_QP_KKT_TOL * c->uscale;
-    for (int a = 0; a < m; ++a) {
-        if (!isfinite(u[a])) return 1;
-        if (state[a]) continue;
-        if (u[a] > c->hi[a]) { if (u[a] - c->hi[a] > tb) return 1; u[a] = c->hi[a]; }
-        if (u[a] < c->lo[a]) { if (c->lo[a] - u[a] > tb) return 1; u[a] = c->lo[a]; }
-    }
+    if (qp_clip_free(m, c->lo, c->hi, c->uscale, state, u)) return 1;
     for (int a = 0; a < m; ++a) {
         double r = c->g[a], sc = fabs(c->g[a]);
         for (int b = 0; b < m; ++b) { r -= c->H[a + b * m] * u[b]; sc += fabs(c->H[a + b * m] * u[b]); }
@@ -514,13 +523,7 @@ static int qpr_resolve_verify(const qpr_ctx* c, const int* state, const int* act
     }
     for (int i = 0; i < nf; ++i) u[c->fidx[i]] = u0[i];
     /* primal: free inputs within their bounds (clipped within tolerance) */
-    const double tb = SIOC_QP_KKT_TOL * c->uscale;
-    for (int a = 0; a < m; ++a) {
-        if (!isfinite(u[a])) return 1;
-        if (state[a]) continue;
-        if (u[a] > c->hi[a]) { if (u[a] - c->hi[a] > tb) return 1; u[a] = c->hi[a]; }
-        if (u[a] < c->lo[a]) { if (c->lo[a] - u[a] > tb) return 1; u[a] = c->lo[a]; }
-    }
+    if (qp_clip_free(m, c->lo, c->hi, c->uscale, state, u)) return 1;
     /* dual: the multiplier s_a (2 (g - H u) - A_S' beta_S)_a of each active bound >= 0 */
     double dscale = 0.0;
     for (int a = 0; a < m; ++a) {
