@@ -142,3 +142,42 @@ def test_time_function_pickles():
             assert np.array_equal(back(0.3), tf(0.3)) and back.name == tf.name
             assert CompiledTimeFunction(back.symbolic, tf.size, rate=False).value(0.3).tolist() == \
                 CompiledTimeFunction(tf.symbolic, tf.size, rate=False).value(0.3).tolist()
+
+
+def test_non_finite_generated_values_raise_the_typed_errors(arm):
+    """A generated reference or disturbance that turns NaN (sqrt of a negative number after
+    t = 0.01 s): the C entry hands the step back and the full path raises the typed error
+    naming the value, as for a Python callable."""
+    import casadi as cs
+
+    from sioc.compiled import consistent_initial_state
+    from sioc.controllers.references import Reference
+    from sioc.interfaces import PlantState
+
+    class Fading(Reference):
+        size, name = 2, "fading"
+
+        def _eval(self, t):
+            return np.array([np.sqrt(0.01 - t) if t <= 0.01 else np.nan, 1.0])
+
+        def symbolic(self, t):
+            p = cs.SX.sym("p", 1)
+            return cs.vertcat(cs.sqrt(p[0] - t), 1.0), p, np.array([0.01])
+
+    sqrt_dist = TimeFunction(lambda t, p: cs.vertcat(cs.sqrt(p[0] - t), 0.0), 2, params=(0.007,))
+    st0 = consistent_initial_state(arm)
+    s = PlantState(0.0, st0.q, st0.qdot, st0.p)
+    for ref, dist, match in ((Fading(), paper_disturbance, "non-finite"),
+                             (Circle(), sqrt_dist, "non-finite")):
+        for opts in (IOCOptions(), IOCOptions.paper()):
+            ctrl = SymplecticIOC(arm, ref, opts, disturbance=dist)
+            assert ctrl._ref_c is not None and ctrl._dist_c is not None
+            ctrl.reset(st0)
+            with pytest.raises(ShapeError, match=match):
+                for k in range(6):
+                    ctrl.step(0.002 * k, s)
+            # the first step that needs a value past the end: y~ at t_k + eta (+ h for the soft
+            # start's rate) > 0.01 s (k = 4 with the defaults, 5 with the paper's method), or
+            # sigma at t_k + eta/2 > 0.007 s (k = 4)
+            expected = 5 if (dist is paper_disturbance and opts.soft_start == 0) else 4
+            assert ctrl.k == expected
