@@ -33,6 +33,7 @@ def test_simulate_writes_csv_and_figure(tmp_path, capsys):
     assert json.loads((out / "run.json").read_text())["status"] == "completed"
 
 
+@pytest.mark.slow      # ~40 s on the slow VM; CI runs it in make test-slow
 def test_reproduce_serial_quick(tmp_path):
     assert main(["reproduce", "serial", "--quick", "--quiet", "--no-baselines", "--out", str(tmp_path)]) == 0
     d = tmp_path / "serial"

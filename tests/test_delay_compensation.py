@@ -154,6 +154,7 @@ def test_delta_one_step_delay_fails_without_and_tracks_with_compensation(delta_t
     _check_delay_runs(delta_tr, Helix(), dict(Q_hat=1e13, u_min=-200.0, u_max=200.0), 1.5)
 
 
+@pytest.mark.slow      # ~25 s on the slow VM; CI runs it in make test-slow
 def test_arm_linearization_with_delay_compensation(arm):
     from sioc.analysis.closed_loop import arm_loop_jacobian
     from sioc.compiled import compile_model

@@ -35,6 +35,7 @@ def _needs_robot_data():
         pytest.skip("example-robot-data is not installed")
 
 
+@pytest.mark.slow      # ~30 s on the slow VM; CI runs it in make test-slow
 def test_planar_3link(tmp_path):
     s, out, _ = _run("planar_3link", tmp_path)
     s = s["internal"]

@@ -60,6 +60,7 @@ def _instance(rng, m):
     return zeta2, e, Q, R
 
 
+@pytest.mark.slow      # ~23 s on the slow VM; CI runs it in make test-slow
 def test_ioc_qp_fuzz_against_bvls():
     """1e4 seeded IOC QPs, m = 1..8 (1250 each), with one- and two-sided infinite
     bounds, cond(H) <= 1e5 (see _instance): |u - u_bvls|_inf <= 1e-9 s, s = the problem's input scale

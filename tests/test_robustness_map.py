@@ -121,6 +121,7 @@ def test_ioc_method_selects_the_preset_explicitly():
     assert rows["paper"]["error_rms_m"] != rows["robust"]["error_rms_m"]
 
 
+@pytest.mark.slow      # ~20 s on the slow VM; CI runs it in make test-slow
 def test_spatial3_case_starts_on_its_path_and_counts_window_saturation(tmp_path):
     from sioc.compiled import compile_model
     from sioc.integrators.simulate import outputs

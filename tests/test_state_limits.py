@@ -290,6 +290,7 @@ DELTA_LIMITS = StateLimits(position={"R1": (-0.35, 0.012), "R2": (-INF, 0.005), 
                            velocity={"R3": 0.1})
 
 
+@pytest.mark.slow      # ~30 s per case on the slow VM; CI runs it in make test-slow
 @pytest.mark.parametrize("bounds", [(-50.0, 50.0), (-INF, [50.0, 40.0, 200.0])])
 def test_delta_controller_qp_with_limits_equals_qpoases(delta_tr, bounds):
     # the paper's method: its start-up drives the motor joints into these limits within 0.3 s

@@ -129,6 +129,7 @@ def test_urdf_and_mjcf_cases_run_the_track_code_path(arm_dir):
     assert rows[1]["error_rms_m"] == pytest.approx(rows[0]["error_rms_m"], rel=1e-9)
 
 
+@pytest.mark.slow      # ~32 s on the slow VM; CI runs it in make test-slow
 def test_perturbed_file_robot_plant_and_pose_rows(arm_dir):
     """A heavier plant (another load of the file, its mass matrix 1.3 times the nominal one)
     tracks worse than the nominal one; pose rows (6) report the orientation error in rad next

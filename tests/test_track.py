@@ -59,6 +59,7 @@ def test_rank_is_generic_and_matches_finite_differences(arm):
         assert np.abs(S[:, k] - Yq @ (ap - am) / (2 * h)).max() < 1e-6 * np.abs(S).max()
 
 
+@pytest.mark.slow      # ~27 s on the slow VM; CI runs it in make test-slow
 def test_posture_is_on_by_default_and_its_absence_warns(arm):
     cm, ref, _ = arm
     ctrl = SymplecticIOC(cm, ref, IOCOptions(u_min=-60, u_max=60))
