@@ -138,7 +138,8 @@ def main(argv=None):
               f"reference (xi2 by m solves) {d['reference_c_us']:.2f} us, transposed solves {d['transposed_c_us']:.2f} us")
         print("    per IOC iteration (in C, profiled replay, medians): "
               + "  ".join(f"{k} {v:.2f}" for k, v in d["phase_us"].items()) + " us")
-    print(f"  IOC step() Python API (paper)    {out['ioc_step_python_api_us']:7.2f} us")
+    print(f"  IOC step() Python API (paper)    {out['ioc_step_python_api_us']:7.2f} us  (repeated calls at one "
+          "state; step() / C step side by side over the same states: bench_step_defaults.py)")
     print(f"  IOC in closed loop (API, median) {out['ioc_closed_loop_step_api_median_us']:7.2f} us"
           f"  (median iterations {out['ioc_closed_loop_iterations_median']:.0f})")
     if argv and "--json" in argv:
