@@ -69,7 +69,8 @@ def test_no_form_means_no_generated_code():
                          key_orientations=[np.eye(3), np.eye(3)])):
         assert symbolic_of(ref, None) is None
         assert compile_time_function(lambda t, _r=ref: symbolic_of(_r, t), ref.size) is None
-    assert compile_time_function(lambda t: (t, None, ()), 1) is None
+    with pytest.warns(RuntimeWarning, match="bad form: its symbolic form is not used"):
+        assert compile_time_function(lambda t: (t, None, ()), 1, what="bad form") is None
 
 
 def test_time_function_checks_and_evaluates():

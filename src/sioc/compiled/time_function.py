@@ -84,10 +84,18 @@ class CompiledTimeFunction:
                 "t": d["in0"], "y": d["out0"], "yd": d.get("out1", 0)}
 
 
-def compile_time_function(symbolic: Callable, size: int, *, rate: bool = True) -> CompiledTimeFunction | None:
+def compile_time_function(symbolic: Callable, size: int, *, rate: bool = True,
+                          what: str = "time function") -> CompiledTimeFunction | None:
     """A :class:`CompiledTimeFunction`, or None when there is no symbolic form (``symbolic(t)``
-    returns None) or it cannot be generated; the caller then evaluates in Python."""
+    returns None) or it cannot be generated (a RuntimeWarning naming ``what`` and the reason);
+    the caller then evaluates in Python."""
+    import casadi as cs
     try:
+        if symbolic(cs.SX.sym("t")) is None:
+            return None
         return CompiledTimeFunction(symbolic, size, rate=rate)
-    except Exception:        # noqa: BLE001 - no form / a form CasADi cannot generate: Python path
+    except Exception as exc:     # noqa: BLE001 - a form CasADi cannot generate: the Python path
+        import warnings
+        warnings.warn(f"{what}: its symbolic form is not used ({type(exc).__name__}: {exc}); it is "
+                      "evaluated in Python", RuntimeWarning, stacklevel=3)
         return None

@@ -772,7 +772,7 @@ class SymplecticIOC:
                 import casadi as cs
                 f = symbolic_of(_u, t)
                 return f if f is None or not _k else stack_symbolic([f, (cs.SX.zeros(_k), cs.SX.zeros(0), ())])
-            c = compile_time_function(form, sz.r)
+            c = compile_time_function(form, sz.r, what=f"reference {user.name!r}")
             if c is not None:
                 self._ref_c = c
                 if k:          # the posture rows' targets: the offset input (set at reset)
@@ -788,7 +788,8 @@ class SymplecticIOC:
         sz, dist = self.sizes, self._disturbance
         self._dist_c, self._dist_fun = None, dist
         if sz.d and self.options.disturbance_known and dist is not None and callable(getattr(dist, "symbolic", None)):
-            c = compile_time_function(lambda t, _d=dist: symbolic_of(_d, t), sz.d, rate=False)
+            c = compile_time_function(lambda t, _d=dist: symbolic_of(_d, t), sz.d, rate=False,
+                                      what=f"disturbance {getattr(dist, 'name', type(dist).__name__)!r}")
             if c is not None:
                 self._dist_c = c
                 self._dist_fun = c.value
