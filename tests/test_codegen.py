@@ -25,6 +25,10 @@ def _compiled(k, target, monkeypatch):
     return cm
 
 
+#: the module compiles chains up to 16 links (~40 s on the slow VM); CI runs it in make test-slow
+pytestmark = pytest.mark.slow
+
+
 @pytest.fixture(scope="module")
 def chains():
     """chain5 generated as one Newton function and as blocks of about 150 nonzeros of J,

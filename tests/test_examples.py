@@ -44,6 +44,7 @@ def test_planar_3link(tmp_path):
     assert (out / "internal.png").stat().st_size > 0
 
 
+@pytest.mark.slow      # ~20 s; CI runs it in make test-slow
 def test_fourbar(tmp_path):
     s, out, _ = _run("fourbar", tmp_path)
     s = s["internal"]

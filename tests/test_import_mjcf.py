@@ -220,7 +220,7 @@ def test_closed_chain_matches_mujoco_hard_constraints_at_rest(name, dof):
     assert worst < 1e-9, f"{name}: sioc vs MuJoCo hard-constraint accelerations: {worst:.2e}"
 
 
-@pytest.mark.parametrize("name", ["fourbar.xml", "fivebar.xml"])
+@pytest.mark.parametrize("name", ["fourbar.xml", pytest.param("fivebar.xml", marks=pytest.mark.slow)])  # ~15 s
 def test_closed_chain_simulates(name):
     """Brief symplectic simulation of the loaded closed chain under constant motor torque.
 

@@ -360,6 +360,7 @@ def test_dropped_row_that_stops_being_implied_raises():
     assert info.value.joints == ("xlock",) and info.value.step == 99
 
 
+@pytest.mark.slow      # ~14 s; CI runs it in make test-slow
 def test_a_singular_newton_matrix_is_explained_by_the_rank_check():
     """When the C core reports SINGULAR (status 3), the stepper runs the rank check at
     q_k first: at the parallelogram's change point the error names the loop; at a

@@ -199,6 +199,7 @@ def _write_spec(tmp_path, n_q, t_final, name="s.toml"):
                            f"[grid]\nQ_hat = [{qs}]\n", name)
 
 
+@pytest.mark.slow      # ~30 s (a 2-worker Dask cluster); CI runs it in make test-slow
 def test_local_cluster_with_two_workers_runs_a_small_spec(tmp_path):
     spec = load_spec(_spec(tmp_path, TINY))
     rep = run_study(spec, tmp_path / "out", workers=2, progress=False)
@@ -263,6 +264,7 @@ def _cli(args, env):
                             stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
 
 
+@pytest.mark.slow      # ~15 s; CI runs it in make test-slow
 def test_sigint_then_resume_completes_without_recomputing(tmp_path):
     spec_path = _write_spec(tmp_path, 16, 1.0)
     keys = {c.key() for c in load_spec(spec_path).cases()}

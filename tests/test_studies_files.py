@@ -97,6 +97,7 @@ def _spec(folder, text, name="s.toml"):
     return p
 
 
+@pytest.mark.slow      # ~17 s; CI runs it in make test-slow
 def test_urdf_and_mjcf_cases_run_the_track_code_path(arm_dir):
     """The row of a file-robot case equals the closed loop built by hand from
     track_problem (the code of ``sioc track``), and the URDF and the MJCF of one arm give
