@@ -19,6 +19,10 @@ from ..errors import OptionsError
 __all__ = ["CompiledTimeFunction", "compile_time_function"]
 
 
+class _NoForm(OptionsError):
+    """``symbolic(t)`` returned None: nothing to generate."""
+
+
 class CompiledTimeFunction:
     """y(t) = expr(t, p) + c (size,) and, with ``rate``, dy/dt (size,) (CasADi's AD), as C.
 
@@ -43,7 +47,7 @@ class CompiledTimeFunction:
         t = cs.SX.sym("t")
         form = symbolic(t)
         if form is None:
-            raise OptionsError("no symbolic form")
+            raise _NoForm("no symbolic form")
         expr, p, values = form
         expr = cs.vec(cs.SX(expr))
         values = np.asarray(values, dtype=float).ravel()
@@ -89,11 +93,10 @@ def compile_time_function(symbolic: Callable, size: int, *, rate: bool = True,
     """A :class:`CompiledTimeFunction`, or None when there is no symbolic form (``symbolic(t)``
     returns None) or it cannot be generated (a RuntimeWarning naming ``what`` and the reason);
     the caller then evaluates in Python."""
-    import casadi as cs
     try:
-        if symbolic(cs.SX.sym("t")) is None:
-            return None
         return CompiledTimeFunction(symbolic, size, rate=rate)
+    except _NoForm:
+        return None
     except Exception as exc:     # noqa: BLE001 - a form CasADi cannot generate: the Python path
         import warnings
         warnings.warn(f"{what}: its symbolic form is not used ({type(exc).__name__}: {exc}); it is "

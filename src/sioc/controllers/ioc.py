@@ -1102,10 +1102,7 @@ class SymplecticIOC:
             if len(y1) != r:
                 raise ShapeError("reference shape")   # the full path names it
             RW[0] = y1
-            try:
-                RW[1] = self._ep_derivative(t1)
-            except ValueError:             # e.g. an (r, 1) array, as _reference_rate reshapes it
-                RW[1] = np.asarray(self._ep_derivative(t1), float).reshape(r)
+            RW[1] = np.asarray(self._ep_derivative(t1), float).reshape(r)
         else:
             h = 1e-5
             y1, yp, ym = ev(float(t1)), ev(float(t1 + h)), ev(float(t1 - h))

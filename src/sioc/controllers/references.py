@@ -112,9 +112,6 @@ class Circle(Reference):
 
     def derivative(self, t: float, order: int = 1) -> np.ndarray:
         """d^order y~/dt^order (2,) at t (m/s^order), exact."""
-        if order == 1 and type(order) is int:       # the controller's rate, once per step
-            a, w = self.omega * t + self.phase, self.radius * self.omega
-            return np.array((-w * math.sin(a), w * math.cos(a)))
         dc, ds = _trig_derivative(self.omega * float(t) + self.phase, self.omega, _order(order))
         return np.array([self.radius * dc, self.radius * ds])
 
@@ -143,8 +140,6 @@ class Helix(Reference):
 
     def derivative(self, t: float, order: int = 1) -> np.ndarray:
         """d^order y~/dt^order (3,) at t (m/s^order), exact."""
-        if order == 1 and type(order) is int:       # the controller's rate, once per step
-            return np.array((self.radius * math.cos(t), self.radius * math.sin(t), self.rise))
         n = _order(order)
         dc, ds = _trig_derivative(float(t), 1.0, n)
         return np.array([self.radius * ds, -self.radius * dc, self.rise if n == 1 else 0.0])
@@ -300,8 +295,7 @@ class CirclePath3D(Reference):
 
     def velocity(self, t: float) -> np.ndarray:
         """dp/dt (3,) (m/s)."""
-        a = self.omega * t + self.phase
-        return self.radius * self.omega * (-np.sin(a) * self.e1 + np.cos(a) * self.e2)
+        return self.derivative(t, 1)
 
     def derivative(self, t: float, order: int = 1) -> np.ndarray:
         """d^order p/dt^order (3,) at t (m/s^order), exact."""
