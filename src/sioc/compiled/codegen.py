@@ -203,19 +203,30 @@ def _dense_wrapper(name: str, inner, shapes) -> str:
             # within), for the core's sparse products with it (SIOC_YQ_NNZ, csrc/core.c)
             tables.append(f"#define SIOC_YQ_NNZ {nnz}\n" + _int_table("sioc_yq_row", rr)
                           + _int_table("sioc_yq_col", cc))
+        if name == "sioc_gen_inputs" and i == 0:
+            # the pattern of A (same order), for B = (eta/2) [I; 0] A built from A's
+            # nonzeros (SIOC_A_NNZ, build_B in csrc/core.c) instead of the dense n x m A
+            tables.append(f"#define SIOC_A_NNZ {nnz}\n" + _int_table("sioc_a_row", rr)
+                          + _int_table("sioc_a_col", cc))
         lines.append((i, off, nnz, r * c))
         off += nnz
     text = "".join(tables)
-    text += (f"static int {name}(const double** arg, double** res, long long int* iw, double* w, int mem) {{\n"
-             f"  double* r[{max(1, sz_res)}];\n  double* nz = w + {sz_w};\n")
-    for i, o, nnz, _ in lines:
-        text += f"  r[{i}] = res[{i}] ? nz + {o} : 0;\n"
-    text += f"  if ({inner.name()}(arg, r, iw, w, mem)) return 1;\n"
-    for i, o, nnz, dense in lines:
-        if dense:
-            text += (f"  if (res[{i}]) {{ memset(res[{i}], 0, sizeof(double) * {dense});"
-                     f" for (int k = 0; k < {nnz}; k++) res[{i}][{name}_idx{i}[k]] = nz[{o} + k]; }}\n")
-    text += "  return 0;\n}\n"
+    # two wrappers: ``name`` clears each dense destination and scatters the nonzeros into
+    # it; ``name``_ws only scatters, for destinations whose other entries are zero and stay
+    # so (arrays of the zeroed workspace that nothing else writes: dy/dq of the IOC
+    # iteration, r x n, which the clear made O(r n) per call instead of O(nnz))
+    for fname, clear in ((name, True), (f"{name}_ws", False)):
+        text += (f"static {'' if clear else '__attribute__((unused)) '}int {fname}(const double** arg, double** res, long long int* iw, double* w, "
+                 f"int mem) {{\n  double* r[{max(1, sz_res)}];\n  double* nz = w + {sz_w};\n")
+        for i, o, nnz, _ in lines:
+            text += f"  r[{i}] = res[{i}] ? nz + {o} : 0;\n"
+        text += f"  if ({inner.name()}(arg, r, iw, w, mem)) return 1;\n"
+        for i, o, nnz, dense in lines:
+            if dense:
+                text += (f"  if (res[{i}]) {{ " + (f"memset(res[{i}], 0, sizeof(double) * {dense}); "
+                                                   if clear else "")
+                         + f"for (int k = 0; k < {nnz}; k++) res[{i}][{name}_idx{i}[k]] = nz[{o} + k]; }}\n")
+        text += "  return 0;\n}\n"
     return (_proto(inner.name()) + _sizes(name, sz_arg, max(sz_res, len(shapes)), sz_iw, sz_w + off)
             + text)
 
@@ -246,6 +257,11 @@ def generate_step_code(sx_in, F, J, p1, q, t, A, W, phi, *, cse: bool = True,
     code.core_prelude += _proto("sioc_gen_momentum") + _sizes("sioc_gen_momentum", *_fsizes(momentum))
     phi_f = cs.Function("sioc_gen_phi", [q, t], [cs.densify(phi)], opts)
     code.core_prelude += _proto("sioc_gen_phi") + _sizes("sioc_gen_phi", *_fsizes(phi_f))
+    # A and W on their structural nonzeros: the model builds their columns from dense
+    # zeros (a joint torque's column is nonzero on its two bodies' rows only), which left
+    # every entry in the generated code and the pattern (the 64-link chain: 28672 entries
+    # for 512 nonzeros, 0.6 MB of machine code)
+    A, W = cs.sparsify(A), cs.sparsify(W)
     inputs = cs.Function("sioc_gen_inputs_nz", [q], [A, W], opts)
     code.units["gen_misc.c"] = _dump("sioc_gen_misc.c", [momentum, phi_f, inputs])
     code.core_prelude += _dense_wrapper("sioc_gen_inputs", inputs, [A.shape, W.shape])

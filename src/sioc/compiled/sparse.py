@@ -295,9 +295,18 @@ STRAIGHT_LINE_MAX_TERMS = 12000
 LU_PART_TERMS = 6000
 
 #: largest number of Crout terms for which the split straight-line LU is emitted; beyond it the
-#: term tables (gcc's time grows with the code: a ladder of 8 four-bar loops, 130k terms, took
-#: 143 s to compile, the 64-link chain, 70.5k terms, 63 s in all on a loaded machine)
-SPLIT_MAX_TERMS = 80000
+#: term tables.  The straight-line code is about 28 bytes of machine code per term: beyond
+#: ~40k terms (~1 MB, twice this machine's 512 kB L2 per core) it no longer stays in cache
+#: between the iterations, where the model code (1.6 MB for the 64-link chain) runs too, and
+#: the table form (4-byte indices streamed in order) is faster inside the iteration although
+#: it is ~2x slower in a tight loop (``benchmarks/bench_lu_forms.py``).  Measured side by side
+#: in one process (2026-12-24, chain, IOC defaults, replayed closed loop): 32 links (33.9k
+#: terms) symplectic step 338 (straight-line) vs 455 us (tables), IOC step 885 vs 869 us; 64
+#: links (70.5k terms) step 2107 vs 1275 us, IOC 3197 / 2417 vs 2523 / 2147 us (two runs), the
+#: factorization inside the IOC iteration 484 / 300 vs 208 / 189 us.  gcc's time grows with
+#: the code too (a ladder of 8 four-bar loops, 130k terms, took 143 s to compile; the 64-link
+#: chain's straight-line LU units 50 s of a 73 s compile)
+SPLIT_MAX_TERMS = 40000
 
 #: gcc optimisation level of the split LU units (the inline form of the small models is
 #: compiled with the core at -O3); the factors are the same bits at every level (every

@@ -91,6 +91,7 @@ typedef struct {
   double guess_qk[SIOC_N], guess_q1[SIOC_N];
   double dx[SIOC_NX];
   double A[SIOC_N * SIOC_M1];
+  double Anz[SIOC_MAX1(SIOC_A_NNZ)];   /* A(q_k)'s structural nonzeros (eval_inputs_nz) */
   double W[SIOC_N * SIOC_D1];
   double B[SIOC_NX * SIOC_M1];
   double xi2[SIOC_NX * SIOC_M1];     /* J^-1 B of the reference mode */
@@ -176,11 +177,30 @@ static void eval_inputs(sioc_ws* ws, const double* q, double* A, double* W) {
   sioc_gen_inputs(arg, res, ws->iw_inp, ws->w_inp, 0);
 }
 
+/* A(q_k)'s structural nonzeros (the order of sioc_a_row / sioc_a_col: columns ascending,
+ * rows ascending within) into ws->Anz; W is not evaluated */
+static void eval_inputs_nz(sioc_ws* ws, const double* q) {
+  const double* arg[SIOC_GEN_INPUTS_SZ_ARG];
+  double* res[SIOC_GEN_INPUTS_SZ_RES];
+  arg[0] = q; res[0] = ws->Anz; res[1] = 0;
+  sioc_gen_inputs_nz(arg, res, ws->iw_inp, ws->w_inp, 0);
+}
+
 static void eval_output(sioc_ws* ws, const double* q, double* y, double* Yq) {
   const double* arg[SIOC_GEN_OUTPUT_SZ_ARG];
   double* res[SIOC_GEN_OUTPUT_SZ_RES];
   arg[0] = q; res[0] = y; res[1] = Yq;
   sioc_gen_output(arg, res, ws->iw_out, ws->w_out, 0);
+}
+
+/* eval_output into workspace arrays Yq (ws->Yq, ws->Yk) whose entries off dy/dq's pattern
+ * are zero (the workspace starts zeroed) and written by nothing else: only the nonzeros are
+ * written (no O(r n) clear per call) */
+static void eval_output_ws(sioc_ws* ws, const double* q, double* y, double* Yq) {
+  const double* arg[SIOC_GEN_OUTPUT_SZ_ARG];
+  double* res[SIOC_GEN_OUTPUT_SZ_RES];
+  arg[0] = q; res[0] = y; res[1] = Yq;
+  sioc_gen_output_ws(arg, res, ws->iw_out, ws->w_out, 0);
 }
 
 static double eval_phi_max(sioc_ws* ws, const double* q, double t) {
@@ -380,11 +400,14 @@ static double norm_inf(const double* v, int N) {
  * when `dense` (the reference mode), B itself, stored NX x M */
 static void build_B(sioc_ws* ws, double eta, int dense) {
   if (dense) memset(ws->B, 0, sizeof(ws->B));
-  int nz = 0;
+  int nz = 0, t = 0;
   ws->bptr[0] = 0;
+  /* over A's structural nonzeros (ws->Anz, eval_inputs_nz), in the order of the dense
+   * loop it replaced (columns, rows ascending): the same list, O(nnz A) instead of O(n m) */
   for (int c = 0; c < SIOC_M; c++) {
-    for (int i = 0; i < SIOC_N; i++) {
-      const double v = 0.5 * eta * ws->A[i + c * SIOC_N];
+    for (; t < SIOC_A_NNZ && sioc_a_col[t] == c; t++) {
+      const int i = sioc_a_row[t];
+      const double v = 0.5 * eta * ws->Anz[t];
       if (dense) ws->B[i + c * SIOC_NX] = v;
       if (v != 0.0) { ws->brow[nz] = i; ws->bval[nz] = v; nz++; }
     }
@@ -508,7 +531,7 @@ int sioc_output_sensitivity(void* wsp, const double* qk, const double* pk, const
                             const double* C, int rows, int ldc, double* out, int* fallback) {
   sioc_ws* ws = (sioc_ws*)wsp;
   if (rows < 0 || ldc < rows || ldc < 1) return -1;
-  eval_inputs(ws, qk, ws->A, ws->W);
+  eval_inputs_nz(ws, qk);
   build_B(ws, eta, 0);
   eval_newton(ws, qk, pk, x, tk, eta, sigma, fext, ws->F, ws->Jnz);
   if (!isfinite(norm_inf(ws->F, SIOC_NX))) return SIOC_NONFINITE;
@@ -619,9 +642,9 @@ int sioc_step(void* wsp, const double* qk, const double* pk, const double* lamk,
   double Bu[SIOC_N];
   memset(Bu, 0, sizeof(Bu));
   if (SIOC_M > 0) {
-    eval_inputs(ws, qk, ws->A, ws->W);
-    for (int c = 0; c < SIOC_M; c++)
-      for (int i = 0; i < SIOC_N; i++) Bu[i] += 0.5 * eta * ws->A[i + c * SIOC_N] * u[c];
+    eval_inputs_nz(ws, qk);
+    for (int t = 0; t < SIOC_A_NNZ; t++)
+      Bu[sioc_a_row[t]] += 0.5 * eta * ws->Anz[t] * u[sioc_a_col[t]];
   }
   double* x = ws->x;
   memcpy(x, qk, sizeof(double) * SIOC_N);
@@ -694,7 +717,7 @@ static int ioc_iteration(sioc_ws* ws, const double* qk, const double* pk, const 
   newton_solve(ws, ws->dx);
   for (int i = 0; i < N; i++) xnew[i] = x[i] + ws->dx[i];
   /* output linearization at q^(j) */
-  eval_output(ws, x, ws->y, ws->Yq);
+  eval_output_ws(ws, x, ws->y, ws->Yq);
   {                                        /* zeta1 = y + C dx, column by column */
     double* restrict z1 = ws->zeta1;
     for (int i = 0; i < r; i++) z1[i] = ws->y[i];
@@ -841,7 +864,7 @@ static void set_velocity_term(sioc_ws* ws, const double* qk, const double* Qv,
   int any = 0;
   for (int i = 0; i < SIOC_R * SIOC_R; i++) if (Qv[i] != 0.0) { any = 1; break; }
   if (!any) return;
-  eval_output(ws, qk, ws->yk, ws->Yk);
+  eval_output_ws(ws, qk, ws->yk, ws->Yk);
   for (int i = 0; i < SIOC_R; i++) {
     double s = 0.0;
     for (int k = 0; k < SIOC_R; k++) s += Qv[i + k * SIOC_R] * (ws->yk[k] - yref_k[k]);
@@ -889,7 +912,7 @@ int sioc_ioc_step(void* wsp, const double* qk, const double* pk, const double* l
                   double* q1, double* lam1, double* p1, double* u, double* info,
                   const double* Qv, const double* yref_k) {
   sioc_ws* ws = (sioc_ws*)wsp;
-  eval_inputs(ws, qk, ws->A, ws->W);
+  eval_inputs_nz(ws, qk);
   build_B(ws, eta, SIOC_IOC_USE_REFERENCE(ws));
   set_velocity_term(ws, qk, Qv, yref_k);
   double* x = ws->x;
@@ -974,7 +997,7 @@ int sioc_ioc_psi(void* wsp, const double* qk, const double* pk, const double* x,
   sioc_ws* ws = (sioc_ws*)wsp;
   int piv = 0, fb = 0, lr = 0; double res = 0.0;
   ws->scaled = 0;
-  eval_inputs(ws, qk, ws->A, ws->W);
+  eval_inputs_nz(ws, qk);
   build_B(ws, eta, SIOC_IOC_USE_REFERENCE(ws));
   set_velocity_term(ws, qk, Qv, yref_k);
   return ioc_iteration(ws, qk, pk, x, tk, eta, sigma, fext, yref, Q, R, umin, umax, 1.0, 0,
@@ -1002,7 +1025,7 @@ int sioc_ioc_debug(void* wsp, const double* qk, const double* pk, const double* 
   double ubuf[SIOC_M1];
   int piv = 0, fb = 0, lr = 0; double res = 0.0;
   ws->scaled = 0;
-  eval_inputs(ws, qk, ws->A, ws->W);
+  eval_inputs_nz(ws, qk);
   build_B(ws, eta, SIOC_IOC_USE_REFERENCE(ws));
   set_velocity_term(ws, qk, Qv, yref_k);
   const int st = ioc_iteration(ws, qk, pk, x, tk, eta, sigma, fext, yref, Q, R, umin, umax,
@@ -1037,9 +1060,9 @@ double sioc_bench_phase(void* wsp, int kind, int reps, const double* qk, const d
   eval_newton(ws, qk, pk, x, tk, eta, sigma, fext, ws->F, ws->Jnz);
   ws->scaled = 0;
   if (kind >= 3) {
-    eval_inputs(ws, qk, ws->A, ws->W);
+    eval_inputs_nz(ws, qk);
     build_B(ws, eta, 1);
-    eval_output(ws, x, ws->y, ws->Yq);
+    eval_output_ws(ws, x, ws->y, ws->Yq);
     newton_factor(ws);
   }
   clock_gettime(CLOCK_MONOTONIC, &t0);

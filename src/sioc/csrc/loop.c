@@ -350,7 +350,7 @@ int sioc_ioc_endpoint_step(const sioc_ioc_ep_args* a, double tk) {
   const int bad = ((sioc_post_rows_fn)a->post_fn)(a->post_ws, 1, s->qk, s->pk, &tk, a->qdot,
                                                   0, 0, 0, 0.0, a->post_fb);
   if (bad || !all_finite(a->qdot, n)) return SIOC_LOOP_PYTHON;
-  eval_output(ws, s->qk, ws->yk, ws->Yk);
+  eval_output_ws(ws, s->qk, ws->yk, ws->Yk);
   for (int i = 0; i < r; i++) {
     double acc = 0.0;
     for (int j = 0; j < n; j++) acc += ws->Yk[i + j * r] * a->qdot[j];
