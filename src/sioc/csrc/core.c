@@ -24,6 +24,12 @@
 
 #define SIOC_NX (SIOC_N + SIOC_S)
 #define SIOC_MAX1(a) ((a) > 0 ? (a) : 1)
+/* a b + c, fused (one rounding) where the machine has FMA */
+#if defined(__FMA__) || defined(FP_FAST_FMA)
+#define SIOC_FMADD(a, b, c) fma((a), (b), (c))
+#else
+#define SIOC_FMADD(a, b, c) ((c) + (a) * (b))
+#endif
 #define SIOC_M1 SIOC_MAX1(SIOC_M)
 #define SIOC_R1 SIOC_MAX1(SIOC_R)
 #define SIOC_D1 SIOC_MAX1(SIOC_D)
@@ -777,16 +783,31 @@ static int ioc_iteration(sioc_ws* ws, const double* qk, const double* pk, const 
     g[a] = s + ws->gS[a];
   }
   /* the upper triangle a <= b (H is symmetric: Q and R are, checked by the options), each
-   * entry summed as before; the lower triangle mirrored from it */
+   * entry summed as before (R, then i ascending); the lower triangle mirrored from it.
+   * Eight entries of a column at a time are kept in registers over the whole sum over i
+   * (one load of zeta2' per multiply-add instead of a load and a store of H as well: the
+   * O(m^2 r) part of the iteration when r and m grow with the robot, posture rows); the
+   * multiply-adds explicitly fused where the machine has FMA, as gcc contracted the loop
+   * this replaced (left to itself it fuses only some of the eight: other last bits) */
   for (int b = 0; b < m; b++) {
     double* restrict hb = H + b * m;
     const double* qzb = QZ + b * r;
     const int na = b + 1;
-    for (int a = 0; a < na; a++) hb[a] = R[a + b * m];
-    for (int i = 0; i < r; i++) {
-      const double qi = qzb[i];
-      const double* restrict zi = zt + i * m;
-      for (int a = 0; a < na; a++) hb[a] += zi[a] * qi;
+    int a0 = 0;
+    for (; a0 + 8 <= na; a0 += 8) {
+      double acc[8];
+      for (int k = 0; k < 8; k++) acc[k] = R[a0 + k + b * m];
+      for (int i = 0; i < r; i++) {
+        const double qi = qzb[i];
+        const double* restrict zi = zt + i * m + a0;
+        for (int k = 0; k < 8; k++) acc[k] = SIOC_FMADD(zi[k], qi, acc[k]);
+      }
+      for (int k = 0; k < 8; k++) hb[a0 + k] = acc[k];
+    }
+    for (int a = a0; a < na; a++) {
+      double acc = R[a + b * m];
+      for (int i = 0; i < r; i++) acc = SIOC_FMADD(zt[a + i * m], qzb[i], acc);
+      hb[a] = acc;
     }
   }
   for (int b = 0; b < m; b++)

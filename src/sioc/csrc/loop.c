@@ -351,11 +351,19 @@ int sioc_ioc_endpoint_step(const sioc_ioc_ep_args* a, double tk) {
                                                   0, 0, 0, 0.0, a->post_fb);
   if (bad || !all_finite(a->qdot, n)) return SIOC_LOOP_PYTHON;
   eval_output_ws(ws, s->qk, ws->yk, ws->Yk);
+#ifdef SIOC_YQ_NNZ
+  /* over dy/dq's structural nonzeros (columns ascending: each row summed in the order of
+   * the dense loop below) */
+  for (int i = 0; i < r; i++) a->ydot[i] = 0.0;
+  for (int t = 0; t < SIOC_YQ_NNZ; t++)
+    a->ydot[sioc_yq_row[t]] += ws->Yk[sioc_yq_row[t] + sioc_yq_col[t] * r] * a->qdot[sioc_yq_col[t]];
+#else
   for (int i = 0; i < r; i++) {
     double acc = 0.0;
     for (int j = 0; j < n; j++) acc += ws->Yk[i + j * r] * a->qdot[j];
     a->ydot[i] = acc;
   }
+#endif
   /* the effective y~_k (SymplecticIOC._velocity_target) */
   for (int i = 0; i < r; i++) {
     double sv = 0.0, sd = 0.0;
