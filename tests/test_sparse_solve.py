@@ -242,3 +242,35 @@ def test_split_straight_line_lu_equals_the_table_form(monkeypatch):
     a, fa = _run_stepper(cm, "sparse", steps=20)
     b, fb = _run_stepper(ref, "sparse", steps=20)
     assert fa == fb == 0 and np.array_equal(a, b)
+
+
+@pytest.mark.parametrize("compact", [True, False])
+def test_table_form_lu_equals_the_inline_form(monkeypatch, compact):
+    """Models beyond SPLIT_MAX_TERMS Crout terms get the table form of the factorization and
+    solve, its terms as interleaved 16-bit index pairs (``sioc_ct16``) where L and U have at
+    most 65535 nonzeros each (COMPACT_TERMS), else as two int tables.  Forced here on the
+    5-link chain (thresholds 100): the generator emits the form asked for, the factors equal
+    the left-looking form's bits, the pivot failures are the same, and the symplectic
+    trajectory is the one of the library with the inline straight-line form."""
+    from test_core_c import spatial_chain
+    from sioc.compiled import sparse
+    ref = compile_model(spatial_chain(5))
+    monkeypatch.setattr(sparse, "STRAIGHT_LINE_MAX_TERMS", 100)
+    monkeypatch.setattr(sparse, "SPLIT_MAX_TERMS", 100)
+    monkeypatch.setattr(sparse, "COMPACT_TERMS", compact)
+    cm = compile_model(spatial_chain(5))
+    lib = cm.library("midpoint")
+    assert not any(u.startswith("sioc_lu_") for u in lib.lib.sioc_generated_units)
+    sym = lib.lib.sioc_symbolic
+    text = sparse.c_tables(sparse.SparsePattern(sym.nx, *lib.jacobian_pattern), sym, {})
+    assert ("SIOC_CT16" in text) == compact and ("sioc_ctl" in text) != compact
+    lib, ws, F, J = _newton_system(cm)
+    c = lib.sparse_factor_compare(ws, J)
+    assert not c["straight_line"] and (c["code"], c["code_ll"], c["code_tab"]) == (0, 0, 0)
+    assert c["dL"] == 0.0 and c["dU"] == 0.0 and c["d_tab"] == 0.0 and c["d_solve"] == 0.0
+    lib.set_solver(ws, "sparse", 2.0)
+    c = lib.sparse_factor_compare(ws, J)
+    assert c["code"] == c["code_ll"] == c["code_tab"] > 0
+    a, fa = _run_stepper(cm, "sparse", steps=20)
+    b, fb = _run_stepper(ref, "sparse", steps=20)
+    assert fa == fb == 0 and np.array_equal(a, b)

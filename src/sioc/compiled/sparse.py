@@ -308,6 +308,10 @@ LU_PART_TERMS = 6000
 #: chain's straight-line LU units 50 s of a 73 s compile)
 SPLIT_MAX_TERMS = 40000
 
+#: the table form (beyond SPLIT_MAX_TERMS) reads its terms as interleaved 16-bit index pairs
+#: where L and U have at most 65535 nonzeros each (``sioc_ct16``, csrc/sparse.c)
+COMPACT_TERMS = True
+
 #: gcc optimisation level of the split LU units (the inline form of the small models is
 #: compiled with the core at -O3); the factors are the same bits at every level (every
 #: multiply-subtract is an explicit fma, nothing else is contracted)
@@ -477,7 +481,9 @@ def c_tables(pat: SparsePattern, sym: SymbolicLU, units: dict | None = None) -> 
     """C definitions of the pattern of J and its symbolic LU (read by ``csrc/core.c``):
     SIOC_JNZ, SIOC_LNZ, SIOC_UNZ, SIOC_NT and the const int tables sioc_jp/ji (J, CCS),
     sioc_perm (row order), sioc_pcol (column order), sioc_lp/li, sioc_up/ui,
-    sioc_ap/ai/asrc, the Crout terms sioc_ca/ctp/ctl/ctu (:class:`CroutTerms`) and, up to
+    sioc_ap/ai/asrc, the Crout terms sioc_ca/ctp/ctl/ctu (:class:`CroutTerms`; for the table
+    form with at most 65535 nonzeros in L and in U, ctl/ctu as the interleaved 16-bit pairs
+    sioc_ct16 instead, :data:`COMPACT_TERMS`) and, up to
     STRAIGHT_LINE_MAX_TERMS terms, the straight-line factorization and solve
     (:func:`c_factor_code`, :func:`c_solve_code`).  With ``units`` (a dict), larger models up
     to :data:`SPLIT_MAX_TERMS` get the straight-line code too, split into translation units
@@ -492,8 +498,11 @@ def c_tables(pat: SparsePattern, sym: SymbolicLU, units: dict | None = None) -> 
             _c_array("int", "sioc_up", sym.up), _c_array("int", "sioc_ui", sym.ui),
             _c_array("int", "sioc_ap", sym.ap), _c_array("int", "sioc_ai", sym.ai),
             _c_array("int", "sioc_asrc", sym.asrc),
-            _c_array("int", "sioc_ca", ct.a), _c_array("int", "sioc_ctp", ct.tp),
-            _c_array("int", "sioc_ctl", ct.tl), _c_array("int", "sioc_ctu", ct.tu)]
+            _c_array("int", "sioc_ca", ct.a), _c_array("int", "sioc_ctp", ct.tp)]
+    compact = (ct.terms > STRAIGHT_LINE_MAX_TERMS and (units is None or ct.terms > SPLIT_MAX_TERMS)
+               and COMPACT_TERMS and max(int(sym.lp[-1]), int(sym.up[-1])) <= 0xFFFF)
+    if not compact:
+        out += [_c_array("int", "sioc_ctl", ct.tl), _c_array("int", "sioc_ctu", ct.tu)]
     if ct.terms <= STRAIGHT_LINE_MAX_TERMS:
         out.append(c_factor_code(sym, ct))
         out.append(c_solve_code(sym))
@@ -501,6 +510,13 @@ def c_tables(pat: SparsePattern, sym: SymbolicLU, units: dict | None = None) -> 
         pre, parts = c_lu_units(sym, ct)
         units.update(parts)
         out.append(pre)
+    elif compact:
+        # the table form's terms as interleaved 16-bit (L index, U index) pairs: one stream
+        # of 4 bytes per term instead of two of 4 bytes each (the tables are what the table
+        # form reads from memory; the same terms in the same order)
+        pairs = np.empty(2 * ct.terms, dtype=np.int64)
+        pairs[0::2], pairs[1::2] = ct.tl, ct.tu
+        out.append("#define SIOC_CT16 1\n" + _c_array("unsigned short", "sioc_ct16", pairs))
     return "".join(out)
 
 

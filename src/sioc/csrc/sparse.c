@@ -64,6 +64,17 @@ static void sparse_scale(const double* Jnz, double* d, double* r, int iters, int
  * chains made it latency bound.  Returns 0 on success, j + 1 if pivot j fails the
  * threshold test (or is not finite).  dp: the scale d in the row order
  * (dp[i] = d[sioc_perm[i]]). */
+/* the terms of entry e: (L index, U index) pairs from the interleaved 16-bit table where
+ * the model has one (sioc.compiled.sparse.COMPACT_TERMS), else the two int tables */
+#ifdef SIOC_CT16
+#define SIOC_TERMS(e, v) \
+  for (int t = sioc_ctp[e]; t < sioc_ctp[(e) + 1]; t++) \
+    v = SIOC_FMS(Lx[sioc_ct16[2 * t]], Ux[sioc_ct16[2 * t + 1]], v)
+#else
+#define SIOC_TERMS(e, v) \
+  for (int t = sioc_ctp[e]; t < sioc_ctp[(e) + 1]; t++) v = SIOC_FMS(Lx[sioc_ctl[t]], Ux[sioc_ctu[t]], v)
+#endif
+
 static int sparse_factor_tab(const double* Jnz, double* Lx, double* Ux, const double* dp,
                              double tau) {
   for (int j = 0; j < SIOC_NX; j++) {
@@ -71,7 +82,7 @@ static int sparse_factor_tab(const double* Jnz, double* Lx, double* Ux, const do
     for (int p = sioc_up[j]; p <= uend; p++) {
       const int a = sioc_ca[p];
       double v = a >= 0 ? Jnz[a] : 0.0;
-      for (int t = sioc_ctp[p]; t < sioc_ctp[p + 1]; t++) v = SIOC_FMS(Lx[sioc_ctl[t]], Ux[sioc_ctu[t]], v);
+      SIOC_TERMS(p, v);
       Ux[p] = v;
     }
     double cmax = 0.0;
@@ -79,7 +90,7 @@ static int sparse_factor_tab(const double* Jnz, double* Lx, double* Ux, const do
       const int e = SIOC_UNZ + q;
       const int a = sioc_ca[e];
       double v = a >= 0 ? Jnz[a] : 0.0;
-      for (int t = sioc_ctp[e]; t < sioc_ctp[e + 1]; t++) v = SIOC_FMS(Lx[sioc_ctl[t]], Ux[sioc_ctu[t]], v);
+      SIOC_TERMS(e, v);
       Lx[q] = v;
       const double r = fabs(v) * dp[sioc_li[q]];
       cmax = r > cmax ? r : (r == r ? cmax : r);  /* max, NaN sticks */
