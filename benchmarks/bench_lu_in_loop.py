@@ -1,0 +1,115 @@
+"""Benchmark: the forms of the sparse LU inside the closed loop, side by side (issue 11).
+
+``bench_lu_forms.py`` times the factorization forms in a tight loop, where the code and the
+tables stay in cache.  Inside the IOC iteration the model evaluation, the sensitivity and the
+QP run between two factorizations, and on large models the straight-line form's code (about
+28 bytes of machine code per Crout term) no longer fits in L2.  This benchmark builds the
+spatial N-link chain once per form, in one process:
+
+* ``split``: the split straight-line factorization and solve (-O1 units, constant indices),
+* ``tables``: the table form with the terms as two int tables,
+* ``compact``: the table form with the terms as interleaved 16-bit pairs (``sioc_ct16``),
+
+runs one closed loop per form (the defaults, 0.2 s, internal plant), then replays the recorded
+states through each library's C IOC step (``benchmarks/_replay.py``, one cold call per state)
+and times the symplectic step on the same states (3 calls per state), alternating the forms
+for ``--rounds`` rounds so that the machine's speed changes hit every form alike.  Prints the
+medians, the IOC phase split per iteration and the ratios to the form the thresholds pick.
+
+Run: ``PYTHONPATH=src .venv/bin/python benchmarks/bench_lu_in_loop.py [--n 32 64] [--rounds 3]``
+(compiles 3 libraries per N: minutes at N = 64; ``SIOC_CACHE_DIR`` is honoured).
+"""
+from __future__ import annotations
+
+import argparse
+import sys
+import time
+import warnings
+from pathlib import Path
+
+import numpy as np
+
+sys.path.insert(0, str(Path(__file__).parent))
+from _replay import replay_ioc  # noqa: E402
+from bench_scaling import ETA, phase_medians  # noqa: E402
+
+FORMS = {"split": dict(split=10 ** 9, compact=False), "tables": dict(split=0, compact=False),
+         "compact": dict(split=0, compact=True)}
+
+
+def build(n: int, form: str):
+    from sioc.compiled import compile_model, consistent_initial_state, sparse
+    from sioc.controllers.ioc import IOCOptions, SymplecticIOC
+    from sioc.experiments.closed_loop import run_closed_loop
+    from sioc.integrators import StepOptions
+    from sioc.integrators.symplectic import SymplecticStepper
+    from sioc.plants import InternalPlant
+    from sioc.robots import spatial_chain
+    keep = sparse.SPLIT_MAX_TERMS, sparse.COMPACT_TERMS
+    sparse.SPLIT_MAX_TERMS, sparse.COMPACT_TERMS = FORMS[form]["split"], FORMS[form]["compact"]
+    try:
+        t0 = time.perf_counter()
+        with warnings.catch_warnings():
+            warnings.simplefilter("ignore")
+            cm = compile_model(spatial_chain(n))
+            lib = cm.library("midpoint")
+        tc = time.perf_counter() - t0
+    finally:
+        sparse.SPLIT_MAX_TERMS, sparse.COMPACT_TERMS = keep
+    s0 = consistent_initial_state(cm)
+    y0 = np.asarray(cm.output(s0.q), dtype=float).ravel()
+
+    def ref(t):
+        return y0 + 0.03 * np.array([np.sin(3 * t), 1 - np.cos(3 * t), 0.5 * np.sin(2 * t)])[:len(y0)]
+    eps = 1e-10 if cm.sizes.n + cm.sizes.s <= 500 else 1e-9
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")
+        ctrl = SymplecticIOC(cm, ref, IOCOptions(eta=ETA, Q_hat=1e8, R_hat=1.0, u_min=-50.0, u_max=50.0))
+    res = run_closed_loop(ctrl, InternalPlant(cm, StepOptions(eta=ETA, eps=eps)), 0.2, check_eta=False)
+    stepper = SymplecticStepper(cm, StepOptions(eta=ETA, eps=eps))
+    terms = int(sparse.crout_terms(lib.lib.sioc_symbolic).terms)
+    return dict(form=form, ctrl=ctrl, res=res, s0=s0, stepper=stepper, m=cm.sizes.m, compile_s=tc,
+                terms=terms, ioc=[], phases=[], step=[])
+
+
+def time_steps(b) -> None:
+    st, res, m = b["stepper"], b["res"], b["m"]
+    lam = b["s0"].lam.copy()
+    for k in range(len(res.t) - 1):
+        st._qk[:] = res.q[k]; st._pk[:] = res.p[k]; st._lk[:] = lam
+        st._u[:m] = res.u[k + 1] if len(res.u) > k + 1 else 0.0
+        args = list(st._hot.args); args[4] = res.t[k]
+        for _ in range(3):
+            a = time.perf_counter_ns(); st._hot.func(*args); b["step"].append(time.perf_counter_ns() - a)
+        lam = st._l1.copy()
+
+
+def main():
+    from sioc.compiled import sparse
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--n", type=int, nargs="+", default=[32, 64])
+    ap.add_argument("--rounds", type=int, default=3)
+    args = ap.parse_args()
+    for n in args.n:
+        builds = [build(n, f) for f in FORMS]
+        terms = builds[0]["terms"]
+        pick = ("split" if terms <= sparse.SPLIT_MAX_TERMS else "compact" if sparse.COMPACT_TERMS else "tables")
+        for _ in range(args.rounds):
+            for b in builds:
+                time_steps(b)
+                b["ioc"] += replay_ioc(b["ctrl"], b["res"], b["s0"])["times"]
+                b["phases"] += replay_ioc(b["ctrl"], b["res"], b["s0"], profile=True)["phases"]
+        base = next(b for b in builds if b["form"] == pick)
+        print(f"chain{n}: {terms} Crout terms; the thresholds pick '{pick}' (SPLIT_MAX_TERMS "
+              f"{sparse.SPLIT_MAX_TERMS}); {args.rounds} rounds alternating the forms", flush=True)
+        for b in builds:
+            st, ioc = np.median(b["step"]) / 1e3, np.median(b["ioc"]) / 1e3
+            ph = phase_medians(b["phases"])
+            print(f"  {b['form']:8s} compile {b['compile_s']:6.1f} s | symplectic step {st:8.1f} us "
+                  f"({st / (np.median(base['step']) / 1e3):4.2f}x) | IOC step {ioc:8.1f} us "
+                  f"({ioc / (np.median(base['ioc']) / 1e3):4.2f}x) | per IOC iteration: factor "
+                  f"{ph['factor']:6.1f} eval {ph['eval_F_J']:6.1f} zeta2 {ph['zeta2']:6.1f} us", flush=True)
+
+
+if __name__ == "__main__":
+    main()
