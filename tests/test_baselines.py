@@ -185,6 +185,7 @@ def test_controllers_track_the_circle_within_bounds(arm, name, tol):
     assert getattr(ctrl, "failures", 0) == 0
 
 
+@pytest.mark.slow      # 40-80 s on the 2-core VM (durations of a cold-cache run); in CI's make test-slow
 def test_nmpc2_tracks_the_delta_helix(delta_tr):
     ctrl = NMPC2(delta_tr, Helix(), NMPC2Options(Q_hat=1e13, u_min=-200, u_max=200))
     res = run_closed_loop(ctrl, _plant(delta_tr, None), 0.1)

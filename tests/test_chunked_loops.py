@@ -63,6 +63,7 @@ def test_simulate_chunks_give_the_per_step_trajectory(arm, monkeypatch, chunk):
     _same(a, b, TRAJECTORY + ("qdot", "energy", "y"))
 
 
+@pytest.mark.slow      # 40-80 s on the 2-core VM (durations of a cold-cache run); in CI's make test-slow
 def test_simulate_chunks_with_point_forces_and_rheonomic_constraint(all_joints, monkeypatch):
     monkeypatch.setattr(simulate_module, "STEP_CHUNK", 16)
     u = lambda t: np.array([0.1 * np.sin(t), 0.2, -0.05])          # noqa: E731

@@ -73,6 +73,7 @@ def test_posture_is_on_by_default_and_its_absence_warns(arm):
         SymplecticIOC(cm, ref, IOCOptions(posture_nominal=[0.0, 0.0]))
 
 
+@pytest.mark.slow      # 40-80 s on the 2-core VM (durations of a cold-cache run); in CI's make test-slow
 def test_planar_arm_target_with_the_default_posture_task(arm):
     """Target: 2-D point error <= 1e-5 m after 1 s (m = 3 > r = 2), default posture task."""
     cm, ref, init = arm
@@ -129,6 +130,7 @@ def test_pose_circle_targets_on_both_plants(robot, tmp_path):
         assert (tmp_path / f"{plant}.png").stat().st_size > 0
 
 
+@pytest.mark.slow      # 40-80 s on the 2-core VM (durations of a cold-cache run); in CI's make test-slow
 def test_cli_track_writes_figures_and_results(tmp_path):
     pytest.importorskip("yourdfpy")
     from sioc.cli import main
