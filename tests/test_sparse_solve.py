@@ -217,6 +217,23 @@ def test_incremental_pivot_analysis_equals_the_dense_reference(request, name):
     assert np.array_equal(none.perm, sparse.diagonal_markowitz_dense(pat, []).perm)
 
 
+def _assert_same_lu_as_inline(cm, ref, straight_line: bool) -> None:
+    """The factorization in use in ``cm``'s library (straight-line or not, as given) has the
+    left-looking form's L and U bits, the same pivot failures (a threshold of 2 fails a pivot)
+    and the table form's factors and solve (trivially so when the table form is the one in
+    use), and 20 symplectic steps give the trajectory bits of ``ref`` (the inline form)."""
+    lib, ws, F, J = _newton_system(cm)
+    c = lib.sparse_factor_compare(ws, J)
+    assert c["straight_line"] == straight_line and (c["code"], c["code_ll"], c["code_tab"]) == (0, 0, 0)
+    assert c["dL"] == 0.0 and c["dU"] == 0.0 and c["d_tab"] == 0.0 and c["d_solve"] == 0.0
+    lib.set_solver(ws, "sparse", 2.0)
+    c = lib.sparse_factor_compare(ws, J)
+    assert c["code"] == c["code_ll"] == c["code_tab"] > 0
+    a, fa = _run_stepper(cm, "sparse", steps=20)
+    b, fb = _run_stepper(ref, "sparse", steps=20)
+    assert fa == fb == 0 and np.array_equal(a, b)
+
+
 def test_split_straight_line_lu_equals_the_table_form(monkeypatch):
     """Models beyond STRAIGHT_LINE_MAX_TERMS Crout terms get the straight-line factorization
     and solve split into -O1 translation units of about LU_PART_TERMS terms
@@ -232,16 +249,7 @@ def test_split_straight_line_lu_equals_the_table_form(monkeypatch):
     lib = cm.library("midpoint")
     units = list(lib.lib.sioc_generated_units)
     assert sum(u.startswith("sioc_lu_f") for u in units) >= 3 and sum(u.startswith("sioc_lu_s") for u in units) >= 2
-    lib, ws, F, J = _newton_system(cm)
-    c = lib.sparse_factor_compare(ws, J)
-    assert c["straight_line"] and (c["code"], c["code_ll"], c["code_tab"]) == (0, 0, 0)
-    assert c["dL"] == 0.0 and c["dU"] == 0.0 and c["d_tab"] == 0.0 and c["d_solve"] == 0.0
-    lib.set_solver(ws, "sparse", 2.0)
-    c = lib.sparse_factor_compare(ws, J)
-    assert c["code"] == c["code_ll"] == c["code_tab"] > 0
-    a, fa = _run_stepper(cm, "sparse", steps=20)
-    b, fb = _run_stepper(ref, "sparse", steps=20)
-    assert fa == fb == 0 and np.array_equal(a, b)
+    _assert_same_lu_as_inline(cm, ref, straight_line=True)
 
 
 @pytest.mark.parametrize("compact", [True, False])
@@ -264,13 +272,4 @@ def test_table_form_lu_equals_the_inline_form(monkeypatch, compact):
     sym = lib.lib.sioc_symbolic
     text = sparse.c_tables(sparse.SparsePattern(sym.nx, *lib.jacobian_pattern), sym, {})
     assert ("SIOC_CT16" in text) == compact and ("sioc_ctl" in text) != compact
-    lib, ws, F, J = _newton_system(cm)
-    c = lib.sparse_factor_compare(ws, J)
-    assert not c["straight_line"] and (c["code"], c["code_ll"], c["code_tab"]) == (0, 0, 0)
-    assert c["dL"] == 0.0 and c["dU"] == 0.0 and c["d_tab"] == 0.0 and c["d_solve"] == 0.0
-    lib.set_solver(ws, "sparse", 2.0)
-    c = lib.sparse_factor_compare(ws, J)
-    assert c["code"] == c["code_ll"] == c["code_tab"] > 0
-    a, fa = _run_stepper(cm, "sparse", steps=20)
-    b, fb = _run_stepper(ref, "sparse", steps=20)
-    assert fa == fb == 0 and np.array_equal(a, b)
+    _assert_same_lu_as_inline(cm, ref, straight_line=False)

@@ -299,13 +299,13 @@ LU_PART_TERMS = 6000
 #: ~40k terms (~1 MB, twice this machine's 512 kB L2 per core) it no longer stays in cache
 #: between the iterations, where the model code (1.6 MB for the 64-link chain) runs too, and
 #: the table form (4-byte indices streamed in order) is faster inside the iteration although
-#: it is ~2x slower in a tight loop (``benchmarks/bench_lu_forms.py``).  Measured side by side
-#: in one process (2026-12-24, chain, IOC defaults, replayed closed loop): 32 links (33.9k
-#: terms) symplectic step 338 (straight-line) vs 455 us (tables), IOC step 885 vs 869 us; 64
-#: links (70.5k terms) step 2107 vs 1275 us, IOC 3197 / 2417 vs 2523 / 2147 us (two runs), the
-#: factorization inside the IOC iteration 484 / 300 vs 208 / 189 us.  gcc's time grows with
+#: it is ~2x slower in a tight loop (``benchmarks/bench_lu_forms.py``).  Side by side in one
+#: process (``benchmarks/bench_lu_in_loop.py``, 2026-12-24, a slow VM), symplectic step / IOC
+#: step, split straight-line vs 16-bit tables: 32 links (33.9k terms) 682 vs 985 us / 1881 vs
+#: 1959 us; 64 links (70.5k terms) 3088 vs 1130 us / 2780 vs 2344 us.  gcc's time grows with
 #: the code too (a ladder of 8 four-bar loops, 130k terms, took 143 s to compile; the 64-link
-#: chain's straight-line LU units 50 s of a 73 s compile)
+#: chain compiled in 66.1 s with the split units, 34.3 s with the tables: ``bench_scaling.py``
+#: on a slow VM, 2026-12-23 and -24)
 SPLIT_MAX_TERMS = 40000
 
 #: the table form (beyond SPLIT_MAX_TERMS) reads its terms as interleaved 16-bit index pairs
