@@ -34,7 +34,11 @@ from _replay import replay_ioc  # noqa: E402
 from bench_scaling import ETA, phase_medians  # noqa: E402
 
 FORMS = {"split": dict(split=10 ** 9, compact=False), "tables": dict(split=0, compact=False),
-         "compact": dict(split=0, compact=True)}
+         "compact": dict(split=0, compact=True),
+         # the Newton residual's code, each with the LU form the thresholds pick: one
+         # straight-line function of the whole model, or per-shape functions of the pieces
+         "straight": dict(shared=10 ** 12), "shared": dict(shared=0)}
+LU_FORMS = ("split", "tables", "compact")
 
 
 def build(n: int, form: str):
@@ -45,8 +49,11 @@ def build(n: int, form: str):
     from sioc.integrators.symplectic import SymplecticStepper
     from sioc.plants import InternalPlant
     from sioc.robots import spatial_chain
-    keep = sparse.SPLIT_MAX_TERMS, sparse.COMPACT_TERMS
-    sparse.SPLIT_MAX_TERMS, sparse.COMPACT_TERMS = FORMS[form]["split"], FORMS[form]["compact"]
+    from sioc.compiled import functions
+    keep = sparse.SPLIT_MAX_TERMS, sparse.COMPACT_TERMS, functions.SHARED_MIN_JNZ
+    sparse.SPLIT_MAX_TERMS = FORMS[form].get("split", keep[0])
+    sparse.COMPACT_TERMS = FORMS[form].get("compact", keep[1])
+    functions.SHARED_MIN_JNZ = FORMS[form].get("shared", keep[2])
     try:
         t0 = time.perf_counter()
         with warnings.catch_warnings():
@@ -55,7 +62,7 @@ def build(n: int, form: str):
             lib = cm.library("midpoint")
         tc = time.perf_counter() - t0
     finally:
-        sparse.SPLIT_MAX_TERMS, sparse.COMPACT_TERMS = keep
+        sparse.SPLIT_MAX_TERMS, sparse.COMPACT_TERMS, functions.SHARED_MIN_JNZ = keep
     s0 = consistent_initial_state(cm)
     y0 = np.asarray(cm.output(s0.q), dtype=float).ravel()
 
@@ -69,7 +76,7 @@ def build(n: int, form: str):
     stepper = SymplecticStepper(cm, StepOptions(eta=ETA, eps=eps))
     terms = int(sparse.crout_terms(lib.lib.sioc_symbolic).terms)
     return dict(form=form, ctrl=ctrl, res=res, s0=s0, stepper=stepper, m=cm.sizes.m, compile_s=tc,
-                terms=terms, ioc=[], phases=[], step=[])
+                terms=terms, jnz=int(lib.jnz), ioc=[], phases=[], step=[])
 
 
 def time_steps(b) -> None:
@@ -89,19 +96,29 @@ def main():
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--n", type=int, nargs="+", default=[32, 64])
     ap.add_argument("--rounds", type=int, default=3)
+    ap.add_argument("--forms", nargs="+", choices=list(FORMS), default=list(LU_FORMS),
+                    help="the LU forms (default), or 'straight shared': the Newton residual's "
+                         "code as one function or shared per piece shape")
     args = ap.parse_args()
+    from sioc.compiled import functions
     for n in args.n:
-        builds = [build(n, f) for f in FORMS]
+        builds = [build(n, f) for f in args.forms]
         terms = builds[0]["terms"]
-        pick = ("split" if terms <= sparse.SPLIT_MAX_TERMS else "compact" if sparse.COMPACT_TERMS else "tables")
+        if set(args.forms) <= set(LU_FORMS):
+            pick = ("split" if terms <= sparse.SPLIT_MAX_TERMS else "compact" if sparse.COMPACT_TERMS
+                    else "tables")
+        else:
+            pick = "shared" if builds[0]["jnz"] > functions.SHARED_MIN_JNZ else "straight"
+        pick = pick if pick in args.forms else args.forms[0]
         for _ in range(args.rounds):
             for b in builds:
                 time_steps(b)
                 b["ioc"] += replay_ioc(b["ctrl"], b["res"], b["s0"])["times"]
                 b["phases"] += replay_ioc(b["ctrl"], b["res"], b["s0"], profile=True)["phases"]
         base = next(b for b in builds if b["form"] == pick)
-        print(f"chain{n}: {terms} Crout terms; the thresholds pick '{pick}' (SPLIT_MAX_TERMS "
-              f"{sparse.SPLIT_MAX_TERMS}); {args.rounds} rounds alternating the forms", flush=True)
+        print(f"chain{n}: {terms} Crout terms, {builds[0]['jnz']} nonzeros of J; the thresholds pick "
+              f"'{pick}' (SPLIT_MAX_TERMS {sparse.SPLIT_MAX_TERMS}, SHARED_MIN_JNZ "
+              f"{functions.SHARED_MIN_JNZ}); {args.rounds} rounds alternating the forms", flush=True)
         for b in builds:
             st, ioc = np.median(b["step"]) / 1e3, np.median(b["ioc"]) / 1e3
             ph = phase_medians(b["phases"])

@@ -59,6 +59,9 @@ class GeneratedCode:
     units: dict = field(default_factory=dict)
     core_prelude: str = ""
     newton_blocks: list = field(default_factory=list)
+    newton_shapes: int = 0
+    jacobian: object = None
+    newton_pieces: int = 0
 
     @property
     def generated_bytes(self) -> int:
@@ -186,6 +189,152 @@ def _newton(sx_in, F, J, opts, target_nnz, code: GeneratedCode) -> None:
         + "".join(calls) + "  return 0;\n}\n")
 
 
+def _signature(f) -> tuple[tuple, list]:
+    """The operation sequence of the SX function ``f`` without its constants, and the
+    constants in the order they are loaded.  Two functions with the same signature compute
+    the same operations on their inputs and constants (CasADi's instruction list: opcode,
+    work-vector operands, destination)."""
+    import casadi as cs
+    ops, consts = [], []
+    for k in range(f.n_instructions()):
+        op = int(f.instruction_id(k))
+        if op == cs.OP_CONST:
+            consts.append(float(f.instruction_constant(k)))
+            ops.append((op, (), tuple(f.instruction_output(k))))
+        else:
+            ops.append((op, tuple(f.instruction_input(k)), tuple(f.instruction_output(k))))
+    shape = tuple((f.nnz_in(i),) for i in range(f.n_in())) + tuple((f.nnz_out(i),) for i in range(f.n_out()))
+    return (shape, tuple(ops)), consts
+
+
+def _parametric(f, nconst: int, name: str, opts):
+    """``f``'s operations replayed with its constants as a second input p (nconst,): a
+    function (z, p) -> outputs of ``f`` that equals ``f`` bit for bit when p holds ``f``'s
+    constants (:func:`_signature` order), and any function of the same signature with its
+    own constants.  None if ``f`` holds an operation that is not unary or binary."""
+    import casadi as cs
+    z = cs.SX.sym("z", f.nnz_in(0))
+    p = cs.SX.sym("p", nconst)
+    work: dict = {}
+    outs = [[cs.SX(0)] * f.nnz_out(i) for i in range(f.n_out())]
+    ci = 0
+    for k in range(f.n_instructions()):
+        op = int(f.instruction_id(k))
+        a = f.instruction_input(k)
+        o = f.instruction_output(k)
+        if op == cs.OP_CONST:
+            work[o[0]] = p[ci]
+            ci += 1
+        elif op == cs.OP_INPUT:
+            if a[0] != 0:
+                return None
+            work[o[0]] = z[a[1]]
+        elif op == cs.OP_OUTPUT:
+            outs[o[0]][o[1]] = work[a[0]]
+        elif op == cs.OP_PARAMETER or len(a) not in (1, 2):
+            return None
+        elif len(a) == 1:
+            work[o[0]] = cs.SX.unary(op, work[a[0]])
+        else:
+            work[o[0]] = cs.SX.binary(op, work[a[0]], work[a[1]])
+    return cs.Function(name, [z, p], [cs.vertcat(*v) if v else cs.SX(0, 1) for v in outs], opts)
+
+
+def _newton_shared(sx_in, pieces, opts, code: GeneratedCode):
+    """Units and wrapper of sioc_gen_newton from the pieces of F (CompiledModel.step_pieces):
+    one generated function per distinct piece shape, a loop over the pieces that gathers each
+    one's inputs, calls its shape's function with its own constants and adds its F rows and
+    its J entries into F and J.  Returns the pattern of J (casadi.Sparsity: the union of the
+    pieces' entries), or None when a piece cannot be made parametric (the caller generates
+    the blocks instead)."""
+    import casadi as cs
+    z = cs.vertcat(*sx_in)
+    prims = [z[i] for i in range(z.numel())]
+    pos = {e.element_hash(): i for i, e in enumerate(prims)}
+    n = int(sx_in[0].numel())
+    nx = int(sx_in[2].numel())
+    x0 = 2 * n
+    shapes: dict = {}
+    instances = []
+    for rows, expr in pieces:
+        idx = sorted(pos[e.element_hash()] for e in cs.symvar(expr))
+        xl = [i for i in idx if x0 <= i < x0 + nx]
+        Jl = cs.sparsify(cs.jacobian(expr, cs.vertcat(*[prims[i] for i in xl]) if xl else cs.SX(0, 1)))
+        rr, cc = Jl.sparsity().get_triplet()
+        entries = [(rows[a], xl[b] - x0) for a, b in zip(rr, cc)]
+        f = cs.Function("piece", [cs.vertcat(*[prims[i] for i in idx]) if idx else cs.SX(0, 1)],
+                        [cs.densify(expr), Jl.nz[:] if Jl.nnz() else cs.SX(0, 1)], opts)
+        sig, consts = _signature(f)
+        if not all(np.isfinite(consts)):
+            return None
+        if sig not in shapes:
+            shapes[sig] = (len(shapes), f, len(consts))
+        instances.append((shapes[sig][0], idx, consts, list(rows), entries, f))
+    # the pattern of J: every piece's entries (a superset of the summed J's structural pattern)
+    allent = sorted({e for inst in instances for e in inst[4]}, key=lambda e: (e[1], e[0]))
+    sp = cs.Sparsity.triplet(nx, nx, [e[0] for e in allent], [e[1] for e in allent])
+    nzpos = {e: k for k, e in enumerate(zip(sp.get_triplet()[0], sp.get_triplet()[1]))}
+    funcs, sizes, check = [], np.zeros(4, dtype=np.int64), np.random.default_rng(7)
+    for sig, (g, f, ncon) in shapes.items():
+        pf = _parametric(f, ncon, f"sioc_piece{g}", opts)
+        if pf is None:
+            return None
+        # the replay must be each piece's own function, to the bit, at a random point
+        for gi, idx, consts, _, _, fe in instances:
+            if gi != g:
+                continue
+            zv = check.standard_normal(fe.nnz_in(0))
+            ref = [np.asarray(v).ravel() for v in fe(zv)]
+            got = [np.asarray(v).ravel() for v in pf(zv, consts)]
+            if any(not np.array_equal(a, b) for a, b in zip(ref, got)):
+                return None
+        funcs.append(pf)
+        sizes = np.maximum(sizes, _fsizes(pf))
+    code.units["gen_newton.c"] = _dump("sioc_gen_newton.c", funcs)
+    nz = int(z.numel())
+    text = f"/* F and J (eq 30, 34) from {len(instances)} pieces of {len(shapes)} shapes (sioc.compiled.codegen) */\n"
+    loops = []
+    max_in = max_f = max_j = 1
+    for sig, (g, f, ncon) in shapes.items():
+        mine = [i for i in instances if i[0] == g]
+        nin, nf, nj = f.nnz_in(0), f.nnz_out(0), f.nnz_out(1)
+        max_in, max_f, max_j = max(max_in, nin), max(max_f, nf), max(max_j, nj)
+        text += _int_table(f"sioc_piece{g}_in", [v for i in mine for v in i[1]])
+        text += _int_table(f"sioc_piece{g}_f", [v for i in mine for v in i[3]])
+        text += _int_table(f"sioc_piece{g}_j", [nzpos[e] for i in mine for e in i[4]])
+        pars = [float(c).hex() for i in mine for c in i[2]] or ["0"]
+        text += f"static const double sioc_piece{g}_p[{len(pars)}] = {{{','.join(pars)}}};\n"
+        text += _proto(f"sioc_piece{g}")
+        loops.append(
+            f"  for (int e = 0; e < {len(mine)}; e++) {{\n"
+            f"    const int* gi = sioc_piece{g}_in + e * {nin};\n"
+            f"    for (int k = 0; k < {nin}; k++) zl[k] = z[gi[k]];\n"
+            f"    a[0] = zl; a[1] = sioc_piece{g}_p + e * {ncon}; r[0] = fl; r[1] = jl;\n"
+            f"    if (sioc_piece{g}(a, r, iw, wl, 0)) return 1;\n"
+            f"    if (F) {{ const int* fi = sioc_piece{g}_f + e * {nf}; for (int k = 0; k < {nf}; k++) F[fi[k]] += fl[k]; }}\n"
+            f"    if (J) {{ const int* ji = sioc_piece{g}_j + e * {nj}; for (int k = 0; k < {nj}; k++) J[ji[k]] += jl[k]; }}\n"
+            "  }\n")
+    sz_arg, sz_res, sz_iw, sz_w = (int(v) for v in sizes)
+    offs = np.cumsum([0] + [int(v.numel()) for v in sx_in])
+    copy = "".join(f"  for (int k = 0; k < {int(offs[i + 1] - offs[i])}; k++) z[{int(offs[i])} + k] = arg[{i}] ? arg[{i}][k] : 0;\n"
+                   for i in range(len(sx_in)) if offs[i + 1] > offs[i])
+    text += ("int sioc_gen_newton(const double** arg, double** res, long long int* iw, double* w, int mem) {\n"
+             f"  const double* a[{max(2, sz_arg)}]; double* r[{max(2, sz_res)}];\n"
+             f"  double* z = w; double* zl = z + {nz}; double* fl = zl + {max_in}; double* jl = fl + {max_f};\n"
+             f"  double* wl = jl + {max_j};\n  double* F = res[0]; double* J = res[1];\n  (void)mem;\n"
+             + copy
+             + f"  if (F) memset(F, 0, sizeof(double) * {nx});\n"
+             + f"  if (J) memset(J, 0, sizeof(double) * {int(sp.nnz())});\n"
+             + "".join(loops) + "  return 0;\n}\n")
+    code.units["gen_newton.c"] = "#include <string.h>\n" + code.units["gen_newton.c"] + text
+    code.core_prelude += (_proto("sioc_gen_newton")
+                          + _sizes("sioc_gen_newton", len(sx_in), 2, sz_iw, nz + max_in + max_f + max_j + sz_w))
+    code.newton_blocks = []
+    code.newton_shapes = len(shapes)
+    code.newton_pieces = len(instances)
+    return sp
+
+
 def _dense_wrapper(name: str, inner, shapes) -> str:
     """Wrapper ``name`` that evaluates ``inner`` (sparse outputs) into scratch and scatters
     every output into a cleared dense column-major array; returns the C text (prototype of
@@ -232,7 +381,7 @@ def _dense_wrapper(name: str, inner, shapes) -> str:
 
 
 def generate_step_code(sx_in, F, J, p1, q, t, A, W, phi, *, cse: bool = True,
-                       target_nnz: int | None = None) -> GeneratedCode:
+                       target_nnz: int | None = None, pieces=None) -> GeneratedCode:
     """Generate every unit but the outputs (see the module docstring).
 
     Parameters
@@ -248,11 +397,20 @@ def generate_step_code(sx_in, F, J, p1, q, t, A, W, phi, *, cse: bool = True,
         kept constraint rows (s x 1).
     target_nnz : int, optional
         Nonzeros of J per Newton block (default :data:`NEWTON_UNIT_JNZ`, read at call time).
+    pieces : list of (rows, expr), optional
+        F as a sum of pieces (:meth:`sioc.compiled.functions.CompiledModel.step_pieces`):
+        generate sioc_gen_newton as one function per piece shape and a loop over the pieces
+        (:func:`_newton_shared`) instead of the blocks of ``F``, ``J``.  ``code.jacobian``
+        is then the union of the pieces' patterns, which the caller must factorize on.
     """
     import casadi as cs
     opts = {"cse": bool(cse)}
     code = GeneratedCode(core_prelude="#include <string.h>\n")
-    _newton(sx_in, F, J, opts, NEWTON_UNIT_JNZ if target_nnz is None else int(target_nnz), code)
+    sp = _newton_shared(sx_in, pieces, opts, code) if pieces is not None else None
+    if sp is None:
+        _newton(sx_in, F, J, opts, NEWTON_UNIT_JNZ if target_nnz is None else int(target_nnz), code)
+        sp = J.sparsity()
+    code.jacobian = sp
     momentum = cs.Function("sioc_gen_momentum", sx_in, [p1], opts)
     code.core_prelude += _proto("sioc_gen_momentum") + _sizes("sioc_gen_momentum", *_fsizes(momentum))
     phi_f = cs.Function("sioc_gen_phi", [q, t], [cs.densify(phi)], opts)
@@ -283,4 +441,7 @@ def merge(*parts: GeneratedCode) -> GeneratedCode:
         out.units.update(p.units)
         out.core_prelude += p.core_prelude
         out.newton_blocks += list(p.newton_blocks)
+        out.newton_shapes += p.newton_shapes
+        out.newton_pieces += p.newton_pieces
+        out.jacobian = p.jacobian if p.jacobian is not None else out.jacobian
     return out

@@ -590,6 +590,56 @@ class CompiledModel:
         self._libs[key] = fun
         return fun
 
+    def step_pieces(self, variant: str, sx_in) -> list:
+        """The residual F of :meth:`step_residual` as a sum of pieces, one per body and one
+        per owner of constraint rows (a joint, a custom constraint, a body's Euler-parameter
+        normalization): ``[(rows, expr), ...]`` with ``expr`` a CasADi SX column over the
+        inputs ``sx_in`` = (qk, pk, x, tk, eta, sigma, fext) of :meth:`step_residual` and
+        ``rows`` the global rows of F it adds to.  Summed, the pieces are F (eq 30):
+
+        * body b, rows of its coordinates: p_k + dL_d/dq_k + (eta/2) [Q_a + W(q_k) sigma]
+          (whatever of these the rows depend on; a force coupling bodies makes the piece
+          depend on the others' coordinates, which stays exact);
+        * constraint rows R of one owner: -(eta/2) Phi_q,R(q~)^T lambda_R on the coordinates
+          those rows involve (eta Phi_q,R(q_k)^T lambda_R for the ``start`` variant), and
+          -(eta/2) Phi_R(q_{k+1}, t_{k+1}) on rows n + R.
+
+        Pieces of the same shape (same operations up to the values of constants: identical
+        links, joints of one kind and axis layout) share one generated function in
+        :func:`sioc.compiled.codegen.generate_step_code`."""
+        if variant not in VARIANTS:
+            raise ModelError(f"unknown scheme variant {variant!r}; valid: {VARIANTS}")
+        import casadi as cs
+        root = self._base or self
+        n = root.sizes.n
+        mdl = root.model
+        qk, pk, x, tk, eta, sigma, fext = sx_in
+        q1, lam = x[:n], x[n:]
+        qm = (qk + q1) / 2
+        vm = (q1 - qk) / eta
+        tm = tk + eta / 2
+        M = mdl.symbolic_mass_matrix(qm)
+        Ld = eta * (0.5 * cs.dot(vm, cs.mtimes(M, vm)) - mdl.symbolic_potential(qm))
+        body = pk + cs.gradient(Ld, qk)
+        forces = mdl.symbolic_applied_forces(qm, vm, fext)
+        if root.sizes.d:
+            forces = forces + cs.mtimes(mdl.symbolic_disturbance_matrix(qk), sigma)
+        body = body + (eta / 2) * forces
+        pieces = [(list(range(7 * b, 7 * b + 7)), body[7 * b:7 * b + 7]) for b in range(n // 7)]
+        if variant == "midpoint":
+            Jc, factor = root.constraint_jacobian(qm, tm), eta / 2
+        else:
+            Jc, factor = root.constraint_jacobian(qk, tk), eta
+        f3 = -(eta / 2) * root._symbolic_phi(q1, tk + eta)
+        owners: dict = {}
+        for k, row in enumerate(root.constraint_rows()):
+            owners.setdefault(row.owner, []).append(k)
+        for R in owners.values():
+            imp = cs.mtimes(Jc[R, :].T, lam[R])
+            C = sorted(set(int(i) for i in imp.sparsity().row()))
+            pieces.append((C + [n + k for k in R], cs.vertcat(-factor * imp[C], f3[R])))
+        return pieces
+
     def library(self, variant: str = "midpoint"):
         """The compiled model library for ``variant``: generated model code + the C core,
         bound with checked signatures (:class:`sioc.compiled.binder.ModelLibrary`).
@@ -620,6 +670,15 @@ GEN_OPT_LEVEL = "Og"
 #: FMAs, which changes the last bits (A of the arm 2e-16, the IOC's u after 100 steps 2.5e-11).
 GEN_SMALL_UNIT_LINES = 8000
 GEN_SMALL_OPT_LEVEL = "O1"
+
+
+#: Newton matrices with more structural nonzeros than this get F and J from shared per-piece
+#: code (one generated function per shape of body or constraint piece, a loop over the
+#: pieces: :meth:`CompiledModel.step_pieces`, :func:`sioc.compiled.codegen.generate_step_code`)
+#: instead of one straight-line function of the whole model, whose machine code outgrows the
+#: caches (the 64-link chain: 1.6 MB, 4.6x slower inside the IOC iteration than in a tight
+#: loop).  Smaller models keep the straight-line code (faster there, and their bits).
+SHARED_MIN_JNZ = 2000
 
 
 def _unit_opt_level(text: str) -> str:
@@ -684,7 +743,9 @@ def _step_code(cm: CompiledModel, variant: str) -> dict:
     W = root.disturbance_matrix(q)
     phi = root.constraints(q, t)
     m = int(A.size2())
-    pattern = sparse.SparsePattern.from_casadi(Jsp.sparsity())
+    pieces = root.step_pieces(variant, sx_in) if Jsp.nnz() > SHARED_MIN_JNZ else None
+    code = codegen.generate_step_code(sx_in, outs[0], Jsp, outs[2], q, t, A, W, phi, pieces=pieces)
+    pattern = sparse.SparsePattern.from_casadi(code.jacobian)
     symbolic = sparse.analyze(pattern, _newton_matrix_samples(root, newton, n, s, d, nf))
     nres = (outs[0].size1(), outs[0].size2(), Jsp.size1(), Jsp.size2(), outs[2].size1())
     if nres != (n + s, 1, n + s, n + s, n) or phi.size1() != s or (n, s, m, d, nf) != tuple(
@@ -693,8 +754,7 @@ def _step_code(cm: CompiledModel, variant: str) -> dict:
             f"model {cm.model.name!r}: the generated step has n={n}, s={s} (residual: "
             f"{nres[0]} rows, Phi: {phi.size1()} rows), m={m}, d={d}, nf={nf}, but the CompiledModel has "
             f"{root.sizes}; the model was changed after compile_model (compile it again)")
-    out = {"pattern": pattern, "symbolic": symbolic, "sizes": (n, s, m, d, nf),
-           "code": codegen.generate_step_code(sx_in, outs[0], Jsp, outs[2], q, t, A, W, phi)}
+    out = {"pattern": pattern, "symbolic": symbolic, "sizes": (n, s, m, d, nf), "code": code}
     root._libs[key] = out
     return out
 
@@ -764,6 +824,7 @@ def _build_c_library(cm: CompiledModel, variant: str) -> ctypes.CDLL:
                                 + sum(len(t) for t in lu_units.values()) + len(text))
     lib.sioc_generated_units = {u: len(t) for u, t in {**code.units, **lu_units}.items()}
     lib.sioc_newton_blocks = len(code.newton_blocks)
+    lib.sioc_newton_shapes = (code.newton_shapes, code.newton_pieces)   # 0: straight-line F, J
     lib.sioc_symbolic = symbolic                  # static pivot sequence (benchmarks)
     return lib
 

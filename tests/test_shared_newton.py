@@ -1,0 +1,140 @@
+"""F and J (eqs 30, 34) from shared per-shape code (issue 11).
+
+Large models evaluate the Newton residual as a loop over its pieces (one per body, one per
+owner of constraint rows: :meth:`CompiledModel.step_pieces`), each piece calling the one
+generated function of its shape with its own constants
+(:func:`sioc.compiled.codegen.generate_step_code`).  Checked here, forced onto small models
+(``SHARED_MIN_JNZ = 0``): the pieces sum to the straight-line residual, the shared C code
+gives the CasADi F and J, and trajectories (symplectic step, IOC closed loop) equal those of
+the straight-line code to 1e-12."""
+import sys
+import warnings
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+sys.path.insert(0, str(Path(__file__).parent))
+
+from sioc.compiled import compile_model, functions  # noqa: E402
+from sioc.robots import serial_arm  # noqa: E402
+from sioc.testing import all_joints_model, random_model_state  # noqa: E402
+
+
+def _models():
+    from test_core_c import spatial_chain
+    from test_redundant import four_bar
+    return {"chain5": lambda: spatial_chain(5), "four_bar": four_bar, "all_joints": all_joints_model,
+            "arm_abs_damped": lambda: serial_arm(actuation="absolute", joint_damping=0.3)}
+
+
+def _compile(name, shared: bool, variants=("midpoint",)):
+    keep = functions.SHARED_MIN_JNZ
+    functions.SHARED_MIN_JNZ = 0 if shared else 10 ** 12
+    try:
+        with warnings.catch_warnings():
+            warnings.simplefilter("ignore")
+            cm = compile_model(_models()[name]())
+            for variant in variants:
+                cm.library(variant)                    # generated under this threshold
+        return cm
+    finally:
+        functions.SHARED_MIN_JNZ = keep
+
+
+#: (model, variant) pairs the shared code is checked on: all_joints (every joint kind, a point
+#: force, a damping, a disturbance, a rheonomic custom constraint) in both scheme variants
+CASES = [("chain5", "midpoint"), ("four_bar", "midpoint"), ("all_joints", "midpoint"),
+         ("all_joints", "start")]
+
+
+@pytest.fixture(scope="module")
+def shared():
+    return {"chain5": _compile("chain5", True), "four_bar": _compile("four_bar", True),
+            "all_joints": _compile("all_joints", True, ("midpoint", "start"))}
+
+
+@pytest.fixture(scope="module")
+def straight():
+    return {name: _compile(name, False) for name in ("chain5", "four_bar")}
+
+
+def _inputs(cm, rng, t=0.37, eta=0.01):
+    q, qdot = random_model_state(cm, rng, t=t, scale=0.2)
+    n, s, d, nf = cm.sizes.n, cm.sizes.s, cm.sizes.d, cm.sizes.nf
+    pk = np.asarray(cm.mass_matrix(q)) @ qdot + 0.05 * rng.standard_normal(n)
+    x = np.concatenate([q + eta * qdot + 1e-3 * rng.standard_normal(n), 5 * rng.standard_normal(s)])
+    return q, pk, x, t, eta, rng.standard_normal(d), rng.standard_normal(3 * nf)
+
+
+@pytest.mark.parametrize("variant", ["midpoint", "start"])
+@pytest.mark.parametrize("name", ["chain5", "four_bar", "all_joints", "arm_abs_damped"])
+def test_pieces_sum_to_the_residual(name, variant):
+    import casadi as cs
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")
+        cm = compile_model(_models()[name]())
+    res = cm.step_residual(variant)
+    sx_in = res.sx_in()
+    pieces = cm.step_pieces(variant, sx_in)
+    nb = len(cm.model.bodies)
+    owners = {row.owner for row in cm.constraint_rows()}
+    assert len(pieces) == nb + len(owners)
+    total = cs.SX.zeros(cm.sizes.n + cm.sizes.s, 1)
+    for rows, expr in pieces:
+        total[rows] += expr
+    args = _inputs(cm, np.random.default_rng(5))
+    got = np.asarray(cs.Function("sum", sx_in, [total])(*args)).ravel()
+    ref = np.asarray(res(*args)[0]).ravel()
+    assert np.abs(got - ref).max() <= 1e-14 * np.abs(ref).max()
+
+
+@pytest.mark.parametrize("name, variant", CASES)
+def test_shared_code_matches_casadi(shared, name, variant):
+    """The shared C code: F to 1e-14 and J to 1e-14 of their largest entries (sums of the
+    same terms in another order), on the pattern the LU is built on."""
+    cm = shared[name]
+    lib = cm.library(variant)
+    shapes, pieces = lib.lib.sioc_newton_shapes
+    assert pieces == len(cm.model.bodies) + len({row.owner for row in cm.constraint_rows()})
+    assert 0 < shapes <= pieces
+    rng = np.random.default_rng(11)
+    ws = lib.workspace()
+    for _ in range(3):
+        args = _inputs(cm, rng)
+        F_ref, J_ref, _ = (np.asarray(a) for a in cm.step_residual(variant)(*args))
+        F_c, J_c = lib.eval_newton(ws, *args)
+        assert np.abs(F_c - F_ref.ravel()).max() <= 1e-14 * np.abs(F_ref).max()
+        assert np.abs(J_c - J_ref).max() <= 1e-14 * np.abs(J_ref).max()
+        _, Jsp = lib.eval_newton_sparse(ws, *args)
+        assert np.array_equal(Jsp.toarray(), J_c)
+
+
+def test_identical_links_share_one_function(shared):
+    """The 5-link chain's 15 pieces (5 links, 5 normalizations, 5 revolute joints) come from
+    a handful of shapes: the links are one shape, the normalizations another."""
+    shapes, pieces = shared["chain5"].library("midpoint").lib.sioc_newton_shapes
+    assert pieces == 15 and shapes <= 6
+
+
+@pytest.mark.parametrize("name", ["chain5", "four_bar"])
+def test_shared_code_trajectories_equal_straight_line(shared, straight, name):
+    from test_sparse_solve import _assert_same_trajectory, _run_stepper
+    a, fa = _run_stepper(shared[name], "sparse")
+    b, fb = _run_stepper(straight[name], "sparse")
+    n = shared[name].sizes.n
+    assert fa == 0 and fb == 0
+    _assert_same_trajectory(a[:, :n], b[:, :n], a[:, n:], b[:, n:])
+    assert np.abs(a[-1, :n] - a[0, :n]).max() > 1e-6
+
+
+def test_shared_code_ioc_closed_loop_equals_straight_line(shared, straight):
+    """Same comparison as the sparse-vs-dense IOC test (test_sparse_solve): the states to
+    1e-12 over the loop, the high-gain input to 1e-12 over the first 10 steps."""
+    from test_sparse_solve import _ioc_run
+    a, fa = _ioc_run(shared["chain5"], "sparse")
+    b, fb = _ioc_run(straight["chain5"], "sparse")
+    m = shared["chain5"].sizes.m
+    assert fa == 0 and fb == 0
+    assert np.abs(a[:, m:] - b[:, m:]).max() <= 1e-12 * max(1.0, np.abs(b[:, m:]).max())
+    assert np.abs(a[:10, :m] - b[:10, :m]).max() <= 1e-12 * max(1.0, np.abs(b[:, :m]).max())
