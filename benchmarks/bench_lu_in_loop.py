@@ -125,7 +125,10 @@ def main():
             print(f"  {b['form']:8s} compile {b['compile_s']:6.1f} s | symplectic step {st:8.1f} us "
                   f"({st / (np.median(base['step']) / 1e3):4.2f}x) | IOC step {ioc:8.1f} us "
                   f"({ioc / (np.median(base['ioc']) / 1e3):4.2f}x) | per IOC iteration: factor "
-                  f"{ph['factor']:6.1f} eval {ph['eval_F_J']:6.1f} zeta2 {ph['zeta2']:6.1f} us", flush=True)
+                  f"{ph['factor']:6.1f} eval {ph['eval_F_J']:6.1f} zeta2 {ph['zeta2']:6.1f} "
+                  f"xi1+output {ph['xi1_output']:5.1f} QP assembly {ph['qp_assembly']:5.1f} "
+                  f"QP {ph['qp']:5.1f} us; median iterations "
+                  f"{np.median([p['iterations'] for p in b['phases']]):.0f}", flush=True)
 
 
 if __name__ == "__main__":

@@ -108,6 +108,12 @@ def test_shared_code_matches_casadi(shared, name, variant):
         assert np.abs(J_c - J_ref).max() <= 1e-14 * np.abs(J_ref).max()
         _, Jsp = lib.eval_newton_sparse(ws, *args)
         assert np.array_equal(Jsp.toarray(), J_c)
+        # the constraint rows, shared per owner too (sioc_gen_phi); the momentum is checked
+        # by the trajectory tests below (p_{k+1})
+        q1, t1 = args[2][:cm.sizes.n], args[3] + args[4]
+        phi = np.abs(np.asarray(cm.constraints(q1, t1))).max()
+        assert abs(lib.phi_max(ws, q1, t1) - phi) <= 1e-15 * max(1.0, phi)
+    assert set(lib.lib.sioc_shared_functions) == {"sioc_gen_newton", "sioc_gen_momentum", "sioc_gen_phi"}
 
 
 def test_identical_links_share_one_function(shared):

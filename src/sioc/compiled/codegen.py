@@ -60,6 +60,7 @@ class GeneratedCode:
     core_prelude: str = ""
     newton_blocks: list = field(default_factory=list)
     newton_shapes: int = 0
+    shared: dict = field(default_factory=dict)
     jacobian: object = None
     newton_pieces: int = 0
 
@@ -240,43 +241,56 @@ def _parametric(f, nconst: int, name: str, opts):
     return cs.Function(name, [z, p], [cs.vertcat(*v) if v else cs.SX(0, 1) for v in outs], opts)
 
 
-def _newton_shared(sx_in, pieces, opts, code: GeneratedCode):
-    """Units and wrapper of sioc_gen_newton from the pieces of F (CompiledModel.step_pieces):
-    one generated function per distinct piece shape, a loop over the pieces that gathers each
-    one's inputs, calls its shape's function with its own constants and adds its F rows and
-    its J entries into F and J.  Returns the pattern of J (casadi.Sparsity: the union of the
-    pieces' entries), or None when a piece cannot be made parametric (the caller generates
-    the blocks instead)."""
+def _shared(fname: str, sx_in, pieces, nrows: int, jac_input: int | None, opts, code: GeneratedCode,
+            tag: str):
+    """Unit ``gen_{tag}.c`` defining ``fname(arg, res, iw, w, mem)`` as the sum of ``pieces``
+    (``[(rows, expr), ...]``, exprs over the inputs ``sx_in``): res[0] (nrows,) = the pieces
+    added into their rows and, when ``jac_input`` is an index into ``sx_in``, res[1] = the
+    nonzeros of the Jacobian with respect to that input on the union of the pieces' patterns.
+
+    One generated function per distinct piece shape (:func:`_signature`: the same operations
+    up to the values of constants, which become an input, :func:`_parametric`) and a loop
+    over the pieces that gathers each one's inputs, calls its shape's function with its own
+    constants and adds its rows and Jacobian entries in (a piece's rows may overlap another's).
+    The machine code stays the size of a few pieces however many bodies the model has.
+    Returns the Jacobian's pattern (casadi.Sparsity; a 0 x 0 one without ``jac_input``), or
+    None when a piece cannot be made parametric (the caller generates straight-line code)."""
     import casadi as cs
     z = cs.vertcat(*sx_in)
     prims = [z[i] for i in range(z.numel())]
     pos = {e.element_hash(): i for i, e in enumerate(prims)}
-    n = int(sx_in[0].numel())
-    nx = int(sx_in[2].numel())
-    x0 = 2 * n
+    offs = np.cumsum([0] + [int(v.numel()) for v in sx_in])
+    j0, nj_cols = ((int(offs[jac_input]), int(sx_in[jac_input].numel())) if jac_input is not None
+                   else (0, 0))
     shapes: dict = {}
     instances = []
     for rows, expr in pieces:
         idx = sorted(pos[e.element_hash()] for e in cs.symvar(expr))
-        xl = [i for i in idx if x0 <= i < x0 + nx]
-        Jl = cs.sparsify(cs.jacobian(expr, cs.vertcat(*[prims[i] for i in xl]) if xl else cs.SX(0, 1)))
-        rr, cc = Jl.sparsity().get_triplet()
-        entries = [(rows[a], xl[b] - x0) for a, b in zip(rr, cc)]
-        f = cs.Function("piece", [cs.vertcat(*[prims[i] for i in idx]) if idx else cs.SX(0, 1)],
-                        [cs.densify(expr), Jl.nz[:] if Jl.nnz() else cs.SX(0, 1)], opts)
+        zl = cs.vertcat(*[prims[i] for i in idx]) if idx else cs.SX(0, 1)
+        outs, entries = [cs.densify(expr)], []
+        if jac_input is not None:
+            xl = [i for i in idx if j0 <= i < j0 + nj_cols]
+            Jl = cs.sparsify(cs.jacobian(expr, cs.vertcat(*[prims[i] for i in xl]) if xl else cs.SX(0, 1)))
+            rr, cc = Jl.sparsity().get_triplet()
+            entries = [(rows[a], xl[b] - j0) for a, b in zip(rr, cc)]
+            outs.append(Jl.nz[:] if Jl.nnz() else cs.SX(0, 1))
+        f = cs.Function("piece", [zl], outs, opts)
         sig, consts = _signature(f)
         if not all(np.isfinite(consts)):
             return None
         if sig not in shapes:
             shapes[sig] = (len(shapes), f, len(consts))
         instances.append((shapes[sig][0], idx, consts, list(rows), entries, f))
-    # the pattern of J: every piece's entries (a superset of the summed J's structural pattern)
-    allent = sorted({e for inst in instances for e in inst[4]}, key=lambda e: (e[1], e[0]))
-    sp = cs.Sparsity.triplet(nx, nx, [e[0] for e in allent], [e[1] for e in allent])
-    nzpos = {e: k for k, e in enumerate(zip(sp.get_triplet()[0], sp.get_triplet()[1]))}
+    if jac_input is not None:
+        allent = sorted({e for inst in instances for e in inst[4]}, key=lambda e: (e[1], e[0]))
+        sp = cs.Sparsity.triplet(nrows, nj_cols, [e[0] for e in allent], [e[1] for e in allent])
+        rr, cc = sp.get_triplet()
+        nzpos = {e: k for k, e in enumerate(zip(rr, cc))}
+    else:
+        sp, nzpos = cs.Sparsity(0, 0), {}
     funcs, sizes, check = [], np.zeros(4, dtype=np.int64), np.random.default_rng(7)
     for sig, (g, f, ncon) in shapes.items():
-        pf = _parametric(f, ncon, f"sioc_piece{g}", opts)
+        pf = _parametric(f, ncon, f"sioc_{tag}_piece{g}", opts)
         if pf is None:
             return None
         # the replay must be each piece's own function, to the bit, at a random point
@@ -284,54 +298,67 @@ def _newton_shared(sx_in, pieces, opts, code: GeneratedCode):
             if gi != g:
                 continue
             zv = check.standard_normal(fe.nnz_in(0))
-            ref = [np.asarray(v).ravel() for v in fe(zv)]
-            got = [np.asarray(v).ravel() for v in pf(zv, consts)]
+            ref = [np.asarray(v).ravel() for v in fe.call([zv])]
+            got = [np.asarray(v).ravel() for v in pf.call([zv, consts])]
             if any(not np.array_equal(a, b) for a, b in zip(ref, got)):
                 return None
         funcs.append(pf)
         sizes = np.maximum(sizes, _fsizes(pf))
-    code.units["gen_newton.c"] = _dump("sioc_gen_newton.c", funcs)
     nz = int(z.numel())
-    text = f"/* F and J (eq 30, 34) from {len(instances)} pieces of {len(shapes)} shapes (sioc.compiled.codegen) */\n"
+    text = (f"/* {fname}: {len(instances)} pieces of {len(shapes)} shapes (sioc.compiled.codegen) */\n"
+            f"#define {tag.upper()}_PIECES {len(instances)}\n")
     loops = []
     max_in = max_f = max_j = 1
     for sig, (g, f, ncon) in shapes.items():
         mine = [i for i in instances if i[0] == g]
-        nin, nf, nj = f.nnz_in(0), f.nnz_out(0), f.nnz_out(1)
+        nin, nf = f.nnz_in(0), f.nnz_out(0)
+        nj = f.nnz_out(1) if jac_input is not None else 0
         max_in, max_f, max_j = max(max_in, nin), max(max_f, nf), max(max_j, nj)
-        text += _int_table(f"sioc_piece{g}_in", [v for i in mine for v in i[1]])
-        text += _int_table(f"sioc_piece{g}_f", [v for i in mine for v in i[3]])
-        text += _int_table(f"sioc_piece{g}_j", [nzpos[e] for i in mine for e in i[4]])
+        pre = f"sioc_{tag}_piece{g}"
+        text += _int_table(f"{pre}_in", [v for i in mine for v in i[1]])
+        text += _int_table(f"{pre}_f", [v for i in mine for v in i[3]])
+        if jac_input is not None:
+            text += _int_table(f"{pre}_j", [nzpos[e] for i in mine for e in i[4]])
         pars = [float(c).hex() for i in mine for c in i[2]] or ["0"]
-        text += f"static const double sioc_piece{g}_p[{len(pars)}] = {{{','.join(pars)}}};\n"
-        text += _proto(f"sioc_piece{g}")
+        text += f"static const double {pre}_p[{len(pars)}] = {{{','.join(pars)}}};\n"
+        text += _proto(pre)
         loops.append(
             f"  for (int e = 0; e < {len(mine)}; e++) {{\n"
-            f"    const int* gi = sioc_piece{g}_in + e * {nin};\n"
+            f"    const int* gi = {pre}_in + e * {nin};\n"
             f"    for (int k = 0; k < {nin}; k++) zl[k] = z[gi[k]];\n"
-            f"    a[0] = zl; a[1] = sioc_piece{g}_p + e * {ncon}; r[0] = fl; r[1] = jl;\n"
-            f"    if (sioc_piece{g}(a, r, iw, wl, 0)) return 1;\n"
-            f"    if (F) {{ const int* fi = sioc_piece{g}_f + e * {nf}; for (int k = 0; k < {nf}; k++) F[fi[k]] += fl[k]; }}\n"
-            f"    if (J) {{ const int* ji = sioc_piece{g}_j + e * {nj}; for (int k = 0; k < {nj}; k++) J[ji[k]] += jl[k]; }}\n"
-            "  }\n")
+            f"    a[0] = zl; a[1] = {pre}_p + e * {ncon}; r[0] = fl; r[1] = jl;\n"
+            f"    if ({pre}(a, r, iw, wl, 0)) return 1;\n"
+            f"    if (F) {{ const int* fi = {pre}_f + e * {nf}; for (int k = 0; k < {nf}; k++) F[fi[k]] += fl[k]; }}\n"
+            + (f"    if (J) {{ const int* ji = {pre}_j + e * {nj}; for (int k = 0; k < {nj}; k++) J[ji[k]] += jl[k]; }}\n"
+               if jac_input is not None else "")
+            + "  }\n")
     sz_arg, sz_res, sz_iw, sz_w = (int(v) for v in sizes)
-    offs = np.cumsum([0] + [int(v.numel()) for v in sx_in])
     copy = "".join(f"  for (int k = 0; k < {int(offs[i + 1] - offs[i])}; k++) z[{int(offs[i])} + k] = arg[{i}] ? arg[{i}][k] : 0;\n"
                    for i in range(len(sx_in)) if offs[i + 1] > offs[i])
-    text += ("int sioc_gen_newton(const double** arg, double** res, long long int* iw, double* w, int mem) {\n"
+    text += (f"int {fname}(const double** arg, double** res, long long int* iw, double* w, int mem) {{\n"
              f"  const double* a[{max(2, sz_arg)}]; double* r[{max(2, sz_res)}];\n"
              f"  double* z = w; double* zl = z + {nz}; double* fl = zl + {max_in}; double* jl = fl + {max_f};\n"
-             f"  double* wl = jl + {max_j};\n  double* F = res[0]; double* J = res[1];\n  (void)mem;\n"
-             + copy
-             + f"  if (F) memset(F, 0, sizeof(double) * {nx});\n"
-             + f"  if (J) memset(J, 0, sizeof(double) * {int(sp.nnz())});\n"
+             f"  double* wl = jl + {max_j};\n  double* F = res[0];\n"
+             + (f"  double* J = res[1];\n" if jac_input is not None else "")
+             + "  (void)mem;\n" + copy
+             + f"  if (F) memset(F, 0, sizeof(double) * {nrows});\n"
+             + (f"  if (J) memset(J, 0, sizeof(double) * {int(sp.nnz())});\n" if jac_input is not None else "")
              + "".join(loops) + "  return 0;\n}\n")
-    code.units["gen_newton.c"] = "#include <string.h>\n" + code.units["gen_newton.c"] + text
-    code.core_prelude += (_proto("sioc_gen_newton")
-                          + _sizes("sioc_gen_newton", len(sx_in), 2, sz_iw, nz + max_in + max_f + max_j + sz_w))
-    code.newton_blocks = []
-    code.newton_shapes = len(shapes)
-    code.newton_pieces = len(instances)
+    code.units[f"gen_{tag}.c"] = "#include <string.h>\n" + _dump(f"sioc_gen_{tag}.c", funcs) + text
+    code.core_prelude += (_proto(fname) + _sizes(fname, len(sx_in), 2 if jac_input is not None else 1,
+                                                 sz_iw, nz + max_in + max_f + max_j + sz_w))
+    code.shared[fname] = (len(shapes), len(instances))
+    return sp
+
+
+def _newton_shared(sx_in, pieces, opts, code: GeneratedCode):
+    """sioc_gen_newton from the pieces of F (CompiledModel.step_pieces) by :func:`_shared`:
+    F (n+s,) and the nonzeros of J = dF/dx.  Returns the pattern of J (the union of the
+    pieces' entries, a superset of the summed J's structural pattern) or None."""
+    nx = int(sx_in[2].numel())
+    sp = _shared("sioc_gen_newton", sx_in, pieces, nx, 2, opts, code, "newton")
+    if sp is not None:
+        code.newton_shapes, code.newton_pieces = code.shared["sioc_gen_newton"]
     return sp
 
 
@@ -397,31 +424,41 @@ def generate_step_code(sx_in, F, J, p1, q, t, A, W, phi, *, cse: bool = True,
         kept constraint rows (s x 1).
     target_nnz : int, optional
         Nonzeros of J per Newton block (default :data:`NEWTON_UNIT_JNZ`, read at call time).
-    pieces : list of (rows, expr), optional
-        F as a sum of pieces (:meth:`sioc.compiled.functions.CompiledModel.step_pieces`):
-        generate sioc_gen_newton as one function per piece shape and a loop over the pieces
-        (:func:`_newton_shared`) instead of the blocks of ``F``, ``J``.  ``code.jacobian``
-        is then the union of the pieces' patterns, which the caller must factorize on.
+    pieces : dict, optional
+        ``{"newton": F as a sum of pieces (rows, expr) over ``sx_in``
+        (:meth:`sioc.compiled.functions.CompiledModel.step_pieces`), "momentum": p1 by rows
+        (over ``sx_in``), "phi": phi by rows (over ``q, t``)}``: generate those functions as
+        one function per piece shape and a loop over the pieces (:func:`_shared`) instead of
+        straight-line code.  ``code.jacobian`` is then the union of the Newton pieces'
+        patterns, which the caller must factorize on.
     """
     import casadi as cs
     opts = {"cse": bool(cse)}
+    pieces = pieces or {}
     code = GeneratedCode(core_prelude="#include <string.h>\n")
-    sp = _newton_shared(sx_in, pieces, opts, code) if pieces is not None else None
+    sp = _newton_shared(sx_in, pieces["newton"], opts, code) if "newton" in pieces else None
     if sp is None:
         _newton(sx_in, F, J, opts, NEWTON_UNIT_JNZ if target_nnz is None else int(target_nnz), code)
         sp = J.sparsity()
     code.jacobian = sp
-    momentum = cs.Function("sioc_gen_momentum", sx_in, [p1], opts)
-    code.core_prelude += _proto("sioc_gen_momentum") + _sizes("sioc_gen_momentum", *_fsizes(momentum))
-    phi_f = cs.Function("sioc_gen_phi", [q, t], [cs.densify(phi)], opts)
-    code.core_prelude += _proto("sioc_gen_phi") + _sizes("sioc_gen_phi", *_fsizes(phi_f))
+    misc = []
+    if "momentum" not in pieces or _shared("sioc_gen_momentum", sx_in, pieces["momentum"], int(p1.numel()),
+                                           None, opts, code, "momentum") is None:
+        momentum = cs.Function("sioc_gen_momentum", sx_in, [p1], opts)
+        code.core_prelude += _proto("sioc_gen_momentum") + _sizes("sioc_gen_momentum", *_fsizes(momentum))
+        misc.append(momentum)
+    if "phi" not in pieces or _shared("sioc_gen_phi", [q, t], pieces["phi"], int(phi.numel()), None, opts,
+                                      code, "phi") is None:
+        phi_f = cs.Function("sioc_gen_phi", [q, t], [cs.densify(phi)], opts)
+        code.core_prelude += _proto("sioc_gen_phi") + _sizes("sioc_gen_phi", *_fsizes(phi_f))
+        misc.append(phi_f)
     # A and W on their structural nonzeros: the model builds their columns from dense
     # zeros (a joint torque's column is nonzero on its two bodies' rows only), which left
     # every entry in the generated code and the pattern (the 64-link chain: 28672 entries
     # for 512 nonzeros, 0.6 MB of machine code)
     A, W = cs.sparsify(A), cs.sparsify(W)
     inputs = cs.Function("sioc_gen_inputs_nz", [q], [A, W], opts)
-    code.units["gen_misc.c"] = _dump("sioc_gen_misc.c", [momentum, phi_f, inputs])
+    code.units["gen_misc.c"] = _dump("sioc_gen_misc.c", misc + [inputs])
     code.core_prelude += _dense_wrapper("sioc_gen_inputs", inputs, [A.shape, W.shape])
     return code
 
@@ -443,5 +480,6 @@ def merge(*parts: GeneratedCode) -> GeneratedCode:
         out.newton_blocks += list(p.newton_blocks)
         out.newton_shapes += p.newton_shapes
         out.newton_pieces += p.newton_pieces
+        out.shared.update(p.shared)
         out.jacobian = p.jacobian if p.jacobian is not None else out.jacobian
     return out

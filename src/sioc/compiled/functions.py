@@ -743,7 +743,15 @@ def _step_code(cm: CompiledModel, variant: str) -> dict:
     W = root.disturbance_matrix(q)
     phi = root.constraints(q, t)
     m = int(A.size2())
-    pieces = root.step_pieces(variant, sx_in) if Jsp.nnz() > SHARED_MIN_JNZ else None
+    pieces = None
+    if Jsp.nnz() > SHARED_MIN_JNZ:
+        owners: dict = {}
+        for k, row in enumerate(root.constraint_rows()):
+            owners.setdefault(row.owner, []).append(k)
+        pieces = {"newton": root.step_pieces(variant, sx_in),
+                  "momentum": [(list(range(7 * b, 7 * b + 7)), outs[2][7 * b:7 * b + 7])
+                               for b in range(n // 7)],
+                  "phi": [(R, phi[R]) for R in owners.values()]}
     code = codegen.generate_step_code(sx_in, outs[0], Jsp, outs[2], q, t, A, W, phi, pieces=pieces)
     pattern = sparse.SparsePattern.from_casadi(code.jacobian)
     symbolic = sparse.analyze(pattern, _newton_matrix_samples(root, newton, n, s, d, nf))
@@ -825,6 +833,7 @@ def _build_c_library(cm: CompiledModel, variant: str) -> ctypes.CDLL:
     lib.sioc_generated_units = {u: len(t) for u, t in {**code.units, **lu_units}.items()}
     lib.sioc_newton_blocks = len(code.newton_blocks)
     lib.sioc_newton_shapes = (code.newton_shapes, code.newton_pieces)   # 0: straight-line F, J
+    lib.sioc_shared_functions = dict(code.shared)     # name -> (shapes, pieces)
     lib.sioc_symbolic = symbolic                  # static pivot sequence (benchmarks)
     return lib
 
