@@ -113,7 +113,13 @@ def test_shared_code_matches_casadi(shared, name, variant):
         q1, t1 = args[2][:cm.sizes.n], args[3] + args[4]
         phi = np.abs(np.asarray(cm.constraints(q1, t1))).max()
         assert abs(lib.phi_max(ws, q1, t1) - phi) <= 1e-15 * max(1.0, phi)
-    assert set(lib.lib.sioc_shared_functions) == {"sioc_gen_newton", "sioc_gen_momentum", "sioc_gen_phi"}
+        # the outputs, shared per output object (sioc_gen_output)
+        y, Yq = lib.eval_output(ws, q1)
+        y_ref, Yq_ref = np.asarray(cm.output(q1)).ravel(), np.asarray(cm.output_jacobian(q1))
+        assert np.abs(y - y_ref).max() <= 1e-15 * max(1.0, np.abs(y_ref).max())
+        assert np.abs(Yq - Yq_ref).max() <= 1e-15 * max(1.0, np.abs(Yq_ref).max())
+    assert set(lib.lib.sioc_shared_functions) == {"sioc_gen_newton", "sioc_gen_momentum", "sioc_gen_phi",
+                                                  "sioc_gen_output_nz"}
 
 
 def test_identical_links_share_one_function(shared):

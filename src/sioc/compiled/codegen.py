@@ -19,6 +19,20 @@ This module emits them so that the work of gcc grows about linearly with the mod
   (r x n) are mostly zero; they are generated on their sparsity pattern and a wrapper
   clears the dense array and scatters the nonzeros (a table), instead of one generated
   store per zero (O(N^2) code for the chain).
+* **Shared per-shape code for large models** (Newton matrix with more than
+  ``functions.SHARED_MIN_JNZ`` nonzeros).  Straight-line code of the whole model grows with
+  it (the 64-link chain's F, J: 1.6 MB of machine code, evicted from the caches between two
+  IOC iterations and 4.6x slower there than in a tight loop).  F is instead a sum of pieces,
+  one per body and one per owner of constraint rows (``CompiledModel.step_pieces``), and the
+  momentum, the constraint rows and the outputs are split by rows the same way; pieces with
+  the same operations up to the values of constants (identical links, joints of one kind
+  and layout) share one generated function that takes the constants as an input
+  (:func:`_signature`, :func:`_parametric`: CasADi's instruction list replayed, checked to
+  the bit against each piece's own function at compile time), and a loop over the pieces
+  gathers each one's inputs, calls its shape's function and adds its rows and Jacobian
+  entries in (:func:`_shared`).  The code is then the size of a few pieces: the 64-link chain
+  has 192 Newton pieces of 5 shapes.  The sums run in another order than the straight-line
+  code's (last bits differ, trajectories equal to 1e-12: ``tests/test_shared_newton.py``).
 * **Sharing.**  The output unit is separate from the others, so a model and its copy with
   posture outputs (:func:`sioc.controllers.ioc.with_posture_outputs`) generate the same
   Newton / momentum / inputs / Phi units, whose objects :mod:`sioc.compiled.cbuild` caches
@@ -61,6 +75,7 @@ class GeneratedCode:
     newton_blocks: list = field(default_factory=list)
     newton_shapes: int = 0
     shared: dict = field(default_factory=dict)
+    shared_sizes: dict = field(default_factory=dict)
     jacobian: object = None
     newton_pieces: int = 0
 
@@ -345,9 +360,10 @@ def _shared(fname: str, sx_in, pieces, nrows: int, jac_input: int | None, opts, 
              + (f"  if (J) memset(J, 0, sizeof(double) * {int(sp.nnz())});\n" if jac_input is not None else "")
              + "".join(loops) + "  return 0;\n}\n")
     code.units[f"gen_{tag}.c"] = "#include <string.h>\n" + _dump(f"sioc_gen_{tag}.c", funcs) + text
-    code.core_prelude += (_proto(fname) + _sizes(fname, len(sx_in), 2 if jac_input is not None else 1,
-                                                 sz_iw, nz + max_in + max_f + max_j + sz_w))
+    wsizes = (len(sx_in), 2 if jac_input is not None else 1, sz_iw, nz + max_in + max_f + max_j + sz_w)
+    code.core_prelude += _proto(fname) + _sizes(fname, *wsizes)
     code.shared[fname] = (len(shapes), len(instances))
+    code.shared_sizes[fname] = wsizes
     return sp
 
 
@@ -362,14 +378,17 @@ def _newton_shared(sx_in, pieces, opts, code: GeneratedCode):
     return sp
 
 
-def _dense_wrapper(name: str, inner, shapes) -> str:
+def _dense_wrapper(name: str, inner, shapes, sparsities=None, sizes=None) -> str:
     """Wrapper ``name`` that evaluates ``inner`` (sparse outputs) into scratch and scatters
     every output into a cleared dense column-major array; returns the C text (prototype of
-    ``inner``, size macros of ``name``, index tables, the wrapper)."""
-    sz_arg, sz_res, sz_iw, sz_w = _fsizes(inner)
+    ``inner``, size macros of ``name``, index tables, the wrapper).  ``inner`` is a CasADi
+    function, or the name of a C function with the output ``sparsities`` and work ``sizes``
+    (sz_arg, sz_res, sz_iw, sz_w) given (a :func:`_shared` one)."""
+    sz_arg, sz_res, sz_iw, sz_w = _fsizes(inner) if sizes is None else sizes
+    inner_name = inner if isinstance(inner, str) else inner.name()
     lines, tables, off = [], [], 0
     for i, (r, c) in enumerate(shapes):
-        sp = inner.sparsity_out(i)
+        sp = inner.sparsity_out(i) if sparsities is None else sparsities[i]
         rr, cc = sp.get_triplet()
         idx = [int(a) + int(b) * r for a, b in zip(rr, cc)]
         nnz = len(idx)
@@ -396,14 +415,14 @@ def _dense_wrapper(name: str, inner, shapes) -> str:
                  f"int mem) {{\n  double* r[{max(1, sz_res)}];\n  double* nz = w + {sz_w};\n")
         for i, o, nnz, _ in lines:
             text += f"  r[{i}] = res[{i}] ? nz + {o} : 0;\n"
-        text += f"  if ({inner.name()}(arg, r, iw, w, mem)) return 1;\n"
+        text += f"  if ({inner_name}(arg, r, iw, w, mem)) return 1;\n"
         for i, o, nnz, dense in lines:
             if dense:
                 text += (f"  if (res[{i}]) {{ " + (f"memset(res[{i}], 0, sizeof(double) * {dense}); "
                                                    if clear else "")
                          + f"for (int k = 0; k < {nnz}; k++) res[{i}][{name}_idx{i}[k]] = nz[{o} + k]; }}\n")
         text += "  return 0;\n}\n"
-    return (_proto(inner.name()) + _sizes(name, sz_arg, max(sz_res, len(shapes)), sz_iw, sz_w + off)
+    return (_proto(inner_name) + _sizes(name, sz_arg, max(sz_res, len(shapes)), sz_iw, sz_w + off)
             + text)
 
 
@@ -463,9 +482,21 @@ def generate_step_code(sx_in, F, J, p1, q, t, A, W, phi, *, cse: bool = True,
     return code
 
 
-def generate_output_code(q, y, Yq, *, cse: bool = True) -> GeneratedCode:
-    """Generate the output unit: y (r x 1) and dy/dq (r x n) as functions of q."""
+def generate_output_code(q, y, Yq, *, cse: bool = True, row_groups=None) -> GeneratedCode:
+    """Generate the output unit: y (r x 1) and dy/dq (r x n) as functions of q; with
+    ``row_groups`` (lists of rows of y, one per output), as one function per shape of output
+    and a loop over the outputs (:func:`_shared`), else as straight-line code."""
     import casadi as cs
+    if row_groups is not None:
+        code = GeneratedCode()
+        sp = _shared("sioc_gen_output_nz", [q], [(rows, y[rows]) for rows in row_groups],
+                     int(y.numel()), 0, {"cse": bool(cse)}, code, "output")
+        if sp is not None:
+            sizes = code.shared_sizes["sioc_gen_output_nz"]
+            code.core_prelude += _dense_wrapper("sioc_gen_output", "sioc_gen_output_nz",
+                                                [y.shape, Yq.shape],
+                                                [cs.Sparsity.dense(y.numel(), 1), sp], sizes)
+            return code
     outputs = cs.Function("sioc_gen_output_nz", [q], [cs.densify(y), Yq], {"cse": bool(cse)})
     return GeneratedCode(units={"gen_output.c": _dump("sioc_gen_out.c", [outputs])},
                          core_prelude=_dense_wrapper("sioc_gen_output", outputs, [y.shape, Yq.shape]))

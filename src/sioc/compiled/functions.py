@@ -805,7 +805,15 @@ def _build_c_library(cm: CompiledModel, variant: str) -> ctypes.CDLL:
     if r != cm.sizes.r or int(Yq.size2()) != n:
         raise CompilationError(f"model {cm.model.name!r}: the generated outputs have {r} rows, the "
                                f"CompiledModel has {cm.sizes}; compile the model again")
-    code = codegen.merge(step["code"], codegen.generate_output_code(q, y, Yq))
+    groups = None
+    if step["code"].newton_shapes and r:          # a large model: outputs shared per shape too
+        kin, groups, k = cm.model.kinematics(q), [], 0
+        for o in cm.model.outputs:
+            nr = len(o.rows(kin))
+            groups.append(list(range(k, k + nr)))
+            k += nr
+        groups = groups if k == r else None
+    code = codegen.merge(step["code"], codegen.generate_output_code(q, y, Yq, row_groups=groups))
     pattern, symbolic = step["pattern"], step["symbolic"]
     defines = [f"#define SIOC_N {n}", f"#define SIOC_S {s}", f"#define SIOC_M {m}",
                f"#define SIOC_R {r}", f"#define SIOC_D {d}", f"#define SIOC_NF {nf}",
