@@ -44,19 +44,32 @@ def _compile(name, shared: bool, variants=("midpoint",)):
 
 #: (model, variant) pairs the shared code is checked on: all_joints (every joint kind, a point
 #: force, a damping, a disturbance, a rheonomic custom constraint) in both scheme variants
-CASES = [("chain5", "midpoint"), ("four_bar", "midpoint"), ("all_joints", "midpoint"),
-         ("all_joints", "start")]
+#: the closed four-bar (dropped redundant rows) costs one more cold compile: in the slow suite
+SLOW = pytest.mark.slow
+CASES = [("chain5", "midpoint"), pytest.param("four_bar", "midpoint", marks=SLOW),
+         ("all_joints", "midpoint"), ("all_joints", "start")]
+
+
+class _Lazy(dict):
+    """Compiled on first use (a test of the default suite never compiles the slow ones)."""
+
+    def __init__(self, shared: bool, variants: dict):
+        super().__init__()
+        self._shared, self._variants = shared, variants
+
+    def __missing__(self, name):
+        self[name] = _compile(name, self._shared, self._variants.get(name, ("midpoint",)))
+        return self[name]
 
 
 @pytest.fixture(scope="module")
 def shared():
-    return {"chain5": _compile("chain5", True), "four_bar": _compile("four_bar", True),
-            "all_joints": _compile("all_joints", True, ("midpoint", "start"))}
+    return _Lazy(True, {"all_joints": ("midpoint", "start")})
 
 
 @pytest.fixture(scope="module")
 def straight():
-    return {name: _compile(name, False) for name in ("chain5", "four_bar")}
+    return _Lazy(False, {})
 
 
 def _inputs(cm, rng, t=0.37, eta=0.01):
@@ -129,7 +142,7 @@ def test_identical_links_share_one_function(shared):
     assert pieces == 15 and shapes <= 6
 
 
-@pytest.mark.parametrize("name", ["chain5", "four_bar"])
+@pytest.mark.parametrize("name", ["chain5", pytest.param("four_bar", marks=SLOW)])
 def test_shared_code_trajectories_equal_straight_line(shared, straight, name):
     from test_sparse_solve import _assert_same_trajectory, _run_stepper
     a, fa = _run_stepper(shared[name], "sparse")

@@ -354,7 +354,7 @@ def _shared(fname: str, sx_in, pieces, nrows: int, jac_input: int | None, opts, 
              f"  const double* a[{max(2, sz_arg)}]; double* r[{max(2, sz_res)}];\n"
              f"  double* z = w; double* zl = z + {nz}; double* fl = zl + {max_in}; double* jl = fl + {max_f};\n"
              f"  double* wl = jl + {max_j};\n  double* F = res[0];\n"
-             + (f"  double* J = res[1];\n" if jac_input is not None else "")
+             + ("  double* J = res[1];\n" if jac_input is not None else "")
              + "  (void)mem;\n" + copy
              + f"  if (F) memset(F, 0, sizeof(double) * {nrows});\n"
              + (f"  if (J) memset(J, 0, sizeof(double) * {int(sp.nnz())});\n" if jac_input is not None else "")
