@@ -163,3 +163,47 @@ def test_shared_code_ioc_closed_loop_equals_straight_line(shared, straight):
     assert fa == 0 and fb == 0
     assert np.abs(a[:, m:] - b[:, m:]).max() <= 1e-12 * max(1.0, np.abs(b[:, m:]).max())
     assert np.abs(a[:10, :m] - b[:10, :m]).max() <= 1e-12 * max(1.0, np.abs(b[:, :m]).max())
+
+
+def test_parametric_replay_is_exact_and_takes_other_constants():
+    """The replay of a piece with its constants as an input equals the piece to the bit, and
+    with another piece's constants (same operations) equals that piece."""
+    import casadi as cs
+    from sioc.compiled import codegen
+    z = cs.SX.sym("z", 3)
+
+    def piece(a, b):
+        e = cs.vertcat(cs.sin(a * z[0]) + z[1] * z[2] / b, cs.sqrt(z[2] ** 2 + a) - b * cs.cos(z[0]))
+        return cs.Function("p", [z], [e, cs.jacobian(e, z).nz[:]], {"cse": True})
+
+    f1, f2 = piece(0.7, 1.9), piece(1.3, -2.2)
+    sig1, c1 = codegen._signature(f1)
+    sig2, c2 = codegen._signature(f2)
+    assert sig1 == sig2 and c1 != c2
+    pf = codegen._parametric(f1, len(c1), "pf", {"cse": True})
+    zv = np.array([0.3, -1.1, 2.4])
+    for f, c in ((f1, c1), (f2, c2)):
+        for a, b in zip(f.call([zv]), pf.call([zv, c])):
+            assert np.array_equal(np.asarray(a), np.asarray(b))
+
+
+def test_a_piece_that_cannot_be_replayed_falls_back_to_straight_line_code(monkeypatch):
+    """No parametric replay (``_parametric`` returns None): sioc_gen_newton is generated as
+    before, on the straight-line J's pattern."""
+    import casadi as cs
+    from sioc.compiled import codegen
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")
+        cm = compile_model(_models()["chain5"]())
+    res = cm.step_residual("midpoint")
+    sx_in = res.sx_in()
+    F, J, p1 = res(*sx_in)
+    Jsp = cs.sparsify(J)
+    q, t = cs.SX.sym("q", cm.sizes.n), cs.SX.sym("t")
+    args = (sx_in, F, Jsp, p1, q, t, cm.input_matrix(q), cm.disturbance_matrix(q), cm.constraints(q, t))
+    shared = codegen.generate_step_code(*args, pieces={"newton": cm.step_pieces("midpoint", sx_in)})
+    assert shared.newton_shapes > 0 and "gen_newton.c" in shared.units
+    monkeypatch.setattr(codegen, "_parametric", lambda *a, **k: None)
+    plain = codegen.generate_step_code(*args, pieces={"newton": cm.step_pieces("midpoint", sx_in)})
+    assert plain.newton_shapes == 0 and plain.shared == {}
+    assert plain.jacobian == Jsp.sparsity()
