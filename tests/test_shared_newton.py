@@ -5,7 +5,7 @@ owner of constraint rows: :meth:`CompiledModel.step_pieces`), each piece calling
 generated function of its shape with its own constants
 (:func:`sioc.compiled.codegen.generate_step_code`).  Checked here, forced onto small models
 (``SHARED_MIN_JNZ = 0``): the pieces sum to the straight-line residual, the shared C code
-gives the CasADi F and J, and trajectories (symplectic step, IOC closed loop) equal those of
+gives the CasADi F and J (to a few units in the last place), and trajectories (symplectic step, IOC closed loop) equal those of
 the straight-line code to 1e-12."""
 import sys
 import warnings
@@ -99,13 +99,14 @@ def test_pieces_sum_to_the_residual(name, variant):
     args = _inputs(cm, np.random.default_rng(5))
     got = np.asarray(cs.Function("sum", sx_in, [total])(*args)).ravel()
     ref = np.asarray(res(*args)[0]).ravel()
-    assert np.abs(got - ref).max() <= 1e-14 * np.abs(ref).max()
+    # the same terms summed in another order (measured: <= 1.2e-16 of max |F|)
+    assert np.abs(got - ref).max() <= 1e-15 * np.abs(ref).max()
 
 
 @pytest.mark.parametrize("name, variant", CASES)
 def test_shared_code_matches_casadi(shared, name, variant):
-    """The shared C code: F to 1e-14 and J to 1e-14 of their largest entries (sums of the
-    same terms in another order), on the pattern the LU is built on."""
+    """The shared C code: F and J to 2e-15 of their largest entries (sums of the same terms
+    in another order; measured <= 4.4e-16 and 1.4e-16), on the pattern the LU is built on."""
     cm = shared[name]
     lib = cm.library(variant)
     shapes, pieces = lib.lib.sioc_newton_shapes
@@ -117,8 +118,8 @@ def test_shared_code_matches_casadi(shared, name, variant):
         args = _inputs(cm, rng)
         F_ref, J_ref, _ = (np.asarray(a) for a in cm.step_residual(variant)(*args))
         F_c, J_c = lib.eval_newton(ws, *args)
-        assert np.abs(F_c - F_ref.ravel()).max() <= 1e-14 * np.abs(F_ref).max()
-        assert np.abs(J_c - J_ref).max() <= 1e-14 * np.abs(J_ref).max()
+        assert np.abs(F_c - F_ref.ravel()).max() <= 2e-15 * np.abs(F_ref).max()
+        assert np.abs(J_c - J_ref).max() <= 2e-15 * np.abs(J_ref).max()
         _, Jsp = lib.eval_newton_sparse(ws, *args)
         assert np.array_equal(Jsp.toarray(), J_c)
         # the constraint rows, shared per owner too (sioc_gen_phi); the momentum is checked
@@ -160,6 +161,11 @@ def test_shared_code_ioc_closed_loop_equals_straight_line(shared, straight):
     a, fa = _ioc_run(shared["chain5"], "sparse")
     b, fb = _ioc_run(straight["chain5"], "sparse")
     m = shared["chain5"].sizes.m
+    # the controller's model with its posture outputs (joint angles) shares the outputs too
+    from sioc.compiled import compile_model as cmodel
+    from sioc.controllers.ioc import with_posture_outputs
+    posture = cmodel(with_posture_outputs(shared["chain5"].model), base=shared["chain5"])
+    assert "sioc_gen_output_nz" in posture.library("midpoint").lib.sioc_shared_functions
     assert fa == 0 and fb == 0
     assert np.abs(a[:, m:] - b[:, m:]).max() <= 1e-12 * max(1.0, np.abs(b[:, m:]).max())
     assert np.abs(a[:10, :m] - b[:10, :m]).max() <= 1e-12 * max(1.0, np.abs(b[:, :m]).max())

@@ -73,11 +73,20 @@ class GeneratedCode:
     units: dict = field(default_factory=dict)
     core_prelude: str = ""
     newton_blocks: list = field(default_factory=list)
-    newton_shapes: int = 0
+    #: functions made of shared per-shape code (:func:`_shared`): name -> (shapes, pieces,
+    #: the wrapper's (sz_arg, sz_res, sz_iw, sz_w))
     shared: dict = field(default_factory=dict)
-    shared_sizes: dict = field(default_factory=dict)
+    #: the pattern of J the Newton code writes (casadi.Sparsity)
     jacobian: object = None
-    newton_pieces: int = 0
+
+    @property
+    def newton_shapes(self) -> int:
+        """Shapes of the shared Newton code (0: straight-line F, J)."""
+        return self.shared.get("sioc_gen_newton", (0, 0))[0]
+
+    @property
+    def newton_pieces(self) -> int:
+        return self.shared.get("sioc_gen_newton", (0, 0))[1]
 
     @property
     def generated_bytes(self) -> int:
@@ -303,25 +312,21 @@ def _shared(fname: str, sx_in, pieces, nrows: int, jac_input: int | None, opts, 
         nzpos = {e: k for k, e in enumerate(zip(rr, cc))}
     else:
         sp, nzpos = cs.Sparsity(0, 0), {}
-    funcs, sizes, check = [], np.zeros(4, dtype=np.int64), np.random.default_rng(7)
-    for sig, (g, f, ncon) in shapes.items():
-        pf = _parametric(f, ncon, f"sioc_{tag}_piece{g}", opts)
-        if pf is None:
+    funcs = [_parametric(f, ncon, f"sioc_{tag}_piece{g}", opts) for g, f, ncon in shapes.values()]
+    if any(pf is None for pf in funcs):
+        return None
+    # the replay must be each piece's own function, to the bit, at a random point (NaN
+    # where the piece is NaN there)
+    check = np.random.default_rng(7)
+    for g, _, consts, _, _, fe in instances:
+        zv = check.standard_normal(fe.nnz_in(0))
+        ref, got = fe.call([zv]), funcs[g].call([zv, consts])
+        if any(not np.array_equal(np.asarray(a).ravel(), np.asarray(b).ravel(), equal_nan=True)
+               for a, b in zip(ref, got)):
             return None
-        # the replay must be each piece's own function, to the bit, at a random point
-        for gi, idx, consts, _, _, fe in instances:
-            if gi != g:
-                continue
-            zv = check.standard_normal(fe.nnz_in(0))
-            ref = [np.asarray(v).ravel() for v in fe.call([zv])]
-            got = [np.asarray(v).ravel() for v in pf.call([zv, consts])]
-            if any(not np.array_equal(a, b) for a, b in zip(ref, got)):
-                return None
-        funcs.append(pf)
-        sizes = np.maximum(sizes, _fsizes(pf))
+    sizes = np.max([_fsizes(pf) for pf in funcs], axis=0) if funcs else np.zeros(4, dtype=np.int64)
     nz = int(z.numel())
-    text = (f"/* {fname}: {len(instances)} pieces of {len(shapes)} shapes (sioc.compiled.codegen) */\n"
-            f"#define {tag.upper()}_PIECES {len(instances)}\n")
+    text = f"/* {fname}: {len(instances)} pieces of {len(shapes)} shapes (sioc.compiled.codegen) */\n"
     loops = []
     max_in = max_f = max_j = 1
     for sig, (g, f, ncon) in shapes.items():
@@ -362,8 +367,7 @@ def _shared(fname: str, sx_in, pieces, nrows: int, jac_input: int | None, opts, 
     code.units[f"gen_{tag}.c"] = "#include <string.h>\n" + _dump(f"sioc_gen_{tag}.c", funcs) + text
     wsizes = (len(sx_in), 2 if jac_input is not None else 1, sz_iw, nz + max_in + max_f + max_j + sz_w)
     code.core_prelude += _proto(fname) + _sizes(fname, *wsizes)
-    code.shared[fname] = (len(shapes), len(instances))
-    code.shared_sizes[fname] = wsizes
+    code.shared[fname] = (len(shapes), len(instances), wsizes)
     return sp
 
 
@@ -371,11 +375,7 @@ def _newton_shared(sx_in, pieces, opts, code: GeneratedCode):
     """sioc_gen_newton from the pieces of F (CompiledModel.step_pieces) by :func:`_shared`:
     F (n+s,) and the nonzeros of J = dF/dx.  Returns the pattern of J (the union of the
     pieces' entries, a superset of the summed J's structural pattern) or None."""
-    nx = int(sx_in[2].numel())
-    sp = _shared("sioc_gen_newton", sx_in, pieces, nx, 2, opts, code, "newton")
-    if sp is not None:
-        code.newton_shapes, code.newton_pieces = code.shared["sioc_gen_newton"]
-    return sp
+    return _shared("sioc_gen_newton", sx_in, pieces, int(sx_in[2].numel()), 2, opts, code, "newton")
 
 
 def _dense_wrapper(name: str, inner, shapes, sparsities=None, sizes=None) -> str:
@@ -492,7 +492,7 @@ def generate_output_code(q, y, Yq, *, cse: bool = True, row_groups=None) -> Gene
         sp = _shared("sioc_gen_output_nz", [q], [(rows, y[rows]) for rows in row_groups],
                      int(y.numel()), 0, {"cse": bool(cse)}, code, "output")
         if sp is not None:
-            sizes = code.shared_sizes["sioc_gen_output_nz"]
+            sizes = code.shared["sioc_gen_output_nz"][2]
             code.core_prelude += _dense_wrapper("sioc_gen_output", "sioc_gen_output_nz",
                                                 [y.shape, Yq.shape],
                                                 [cs.Sparsity.dense(y.numel(), 1), sp], sizes)
@@ -509,8 +509,6 @@ def merge(*parts: GeneratedCode) -> GeneratedCode:
         out.units.update(p.units)
         out.core_prelude += p.core_prelude
         out.newton_blocks += list(p.newton_blocks)
-        out.newton_shapes += p.newton_shapes
-        out.newton_pieces += p.newton_pieces
         out.shared.update(p.shared)
         out.jacobian = p.jacobian if p.jacobian is not None else out.jacobian
     return out

@@ -556,28 +556,14 @@ class CompiledModel:
             return self._libs[key]
         import casadi as cs
         n, s, d = self.sizes.n, self.sizes.s, self.sizes.d
-        mdl = self.model
         qk, pk, q1 = _sym("qk", n), _sym("pk", n), _sym("q1", n)
         lam = _sym("lam", s)
         tk, eta = cs.SX.sym("tk"), cs.SX.sym("eta")
         sigma = _sym("sigma", d)
         fext = _sym("fext", 3 * self._nf)
-        qm = (qk + q1) / 2
-        vm = (q1 - qk) / eta
-        tm = tk + eta / 2
-        M = mdl.symbolic_mass_matrix(qm)
-        Ld = eta * (0.5 * cs.dot(vm, cs.mtimes(M, vm)) - mdl.symbolic_potential(qm))
-        D1 = cs.gradient(Ld, qk)
-        forces = mdl.symbolic_applied_forces(qm, vm, fext)
-        if d:
-            forces = forces + cs.mtimes(mdl.symbolic_disturbance_matrix(qk), sigma)
-        if variant == "midpoint":
-            Jc = self.constraint_jacobian(qm, tm)
-            impulse = (eta / 2) * cs.mtimes(Jc.T, lam)
-        else:
-            Jc = self.constraint_jacobian(qk, tk)
-            impulse = eta * cs.mtimes(Jc.T, lam)
-        f1 = pk + D1 + (eta / 2) * forces - impulse
+        body, Jc, factor, M, vm = self._scheme_terms(variant, qk, pk, q1, tk, eta, sigma, fext)
+        impulse = factor * cs.mtimes(Jc.T, lam)
+        f1 = body - impulse
         f3 = self._symbolic_phi(q1, tk + eta)
         x = cs.vertcat(q1, lam)
         Fres = cs.vertcat(f1, -(eta / 2) * f3)
@@ -589,6 +575,36 @@ class CompiledModel:
                           ["qk", "pk", "x", "tk", "eta", "sigma", "fext"], ["F", "J", "p1"])
         self._libs[key] = fun
         return fun
+
+    def _scheme_terms(self, variant, qk, pk, q1, tk, eta, sigma, fext):
+        """The terms of f1 (eq 30) but the constraint impulse, over the given symbols:
+        ``(body, Jc, factor, M, vm)`` with body = p_k + dL_d/dq_k + (eta/2) [Q_a(q~, v~) +
+        W(q_k) sigma] (n,), the impulse factor * Jc' lambda (Jc = Phi_q(q~) and eta/2 for the
+        ``midpoint`` variant, Phi_q(q_k) and eta for ``start``), M = M(q~) and v~."""
+        import casadi as cs
+        mdl = self.model
+        qm = (qk + q1) / 2
+        vm = (q1 - qk) / eta
+        tm = tk + eta / 2
+        M = mdl.symbolic_mass_matrix(qm)
+        Ld = eta * (0.5 * cs.dot(vm, cs.mtimes(M, vm)) - mdl.symbolic_potential(qm))
+        D1 = cs.gradient(Ld, qk)
+        forces = mdl.symbolic_applied_forces(qm, vm, fext)
+        if self.sizes.d:
+            forces = forces + cs.mtimes(mdl.symbolic_disturbance_matrix(qk), sigma)
+        if variant == "midpoint":
+            Jc, factor = self.constraint_jacobian(qm, tm), eta / 2
+        else:
+            Jc, factor = self.constraint_jacobian(qk, tk), eta
+        return pk + D1 + (eta / 2) * forces, Jc, factor, M, vm
+
+    def constraint_row_groups(self) -> list[list[int]]:
+        """The kept constraint rows grouped by owner (a joint, a custom constraint, a body's
+        normalization), in row order: lists of row indices into :attr:`constraints`."""
+        owners: dict = {}
+        for k, row in enumerate(self.constraint_rows()):
+            owners.setdefault(row.owner, []).append(k)
+        return list(owners.values())
 
     def step_pieces(self, variant: str, sx_in) -> list:
         """The residual F of :meth:`step_residual` as a sum of pieces, one per body and one
@@ -612,29 +628,12 @@ class CompiledModel:
         import casadi as cs
         root = self._base or self
         n = root.sizes.n
-        mdl = root.model
         qk, pk, x, tk, eta, sigma, fext = sx_in
         q1, lam = x[:n], x[n:]
-        qm = (qk + q1) / 2
-        vm = (q1 - qk) / eta
-        tm = tk + eta / 2
-        M = mdl.symbolic_mass_matrix(qm)
-        Ld = eta * (0.5 * cs.dot(vm, cs.mtimes(M, vm)) - mdl.symbolic_potential(qm))
-        body = pk + cs.gradient(Ld, qk)
-        forces = mdl.symbolic_applied_forces(qm, vm, fext)
-        if root.sizes.d:
-            forces = forces + cs.mtimes(mdl.symbolic_disturbance_matrix(qk), sigma)
-        body = body + (eta / 2) * forces
+        body, Jc, factor, _, _ = root._scheme_terms(variant, qk, pk, q1, tk, eta, sigma, fext)
         pieces = [(list(range(7 * b, 7 * b + 7)), body[7 * b:7 * b + 7]) for b in range(n // 7)]
-        if variant == "midpoint":
-            Jc, factor = root.constraint_jacobian(qm, tm), eta / 2
-        else:
-            Jc, factor = root.constraint_jacobian(qk, tk), eta
         f3 = -(eta / 2) * root._symbolic_phi(q1, tk + eta)
-        owners: dict = {}
-        for k, row in enumerate(root.constraint_rows()):
-            owners.setdefault(row.owner, []).append(k)
-        for R in owners.values():
+        for R in root.constraint_row_groups():
             imp = cs.mtimes(Jc[R, :].T, lam[R])
             C = sorted(set(int(i) for i in imp.sparsity().row()))
             pieces.append((C + [n + k for k in R], cs.vertcat(-factor * imp[C], f3[R])))
@@ -745,13 +744,10 @@ def _step_code(cm: CompiledModel, variant: str) -> dict:
     m = int(A.size2())
     pieces = None
     if Jsp.nnz() > SHARED_MIN_JNZ:
-        owners: dict = {}
-        for k, row in enumerate(root.constraint_rows()):
-            owners.setdefault(row.owner, []).append(k)
         pieces = {"newton": root.step_pieces(variant, sx_in),
                   "momentum": [(list(range(7 * b, 7 * b + 7)), outs[2][7 * b:7 * b + 7])
                                for b in range(n // 7)],
-                  "phi": [(R, phi[R]) for R in owners.values()]}
+                  "phi": [(R, phi[R]) for R in root.constraint_row_groups()]}
     code = codegen.generate_step_code(sx_in, outs[0], Jsp, outs[2], q, t, A, W, phi, pieces=pieces)
     pattern = sparse.SparsePattern.from_casadi(code.jacobian)
     symbolic = sparse.analyze(pattern, _newton_matrix_samples(root, newton, n, s, d, nf))
@@ -807,12 +803,8 @@ def _build_c_library(cm: CompiledModel, variant: str) -> ctypes.CDLL:
                                f"CompiledModel has {cm.sizes}; compile the model again")
     groups = None
     if step["code"].newton_shapes and r:          # a large model: outputs shared per shape too
-        kin, groups, k = cm.model.kinematics(q), [], 0
-        for o in cm.model.outputs:
-            nr = len(o.rows(kin))
-            groups.append(list(range(k, k + nr)))
-            k += nr
-        groups = groups if k == r else None
+        ends = np.cumsum([0] + [o.size for o in cm.model.outputs])
+        groups = [list(range(a, b)) for a, b in zip(ends[:-1], ends[1:])]
     code = codegen.merge(step["code"], codegen.generate_output_code(q, y, Yq, row_groups=groups))
     pattern, symbolic = step["pattern"], step["symbolic"]
     defines = [f"#define SIOC_N {n}", f"#define SIOC_S {s}", f"#define SIOC_M {m}",
@@ -841,7 +833,7 @@ def _build_c_library(cm: CompiledModel, variant: str) -> ctypes.CDLL:
     lib.sioc_generated_units = {u: len(t) for u, t in {**code.units, **lu_units}.items()}
     lib.sioc_newton_blocks = len(code.newton_blocks)
     lib.sioc_newton_shapes = (code.newton_shapes, code.newton_pieces)   # 0: straight-line F, J
-    lib.sioc_shared_functions = dict(code.shared)     # name -> (shapes, pieces)
+    lib.sioc_shared_functions = {k: v[:2] for k, v in code.shared.items()}   # name -> (shapes, pieces)
     lib.sioc_symbolic = symbolic                  # static pivot sequence (benchmarks)
     return lib
 
