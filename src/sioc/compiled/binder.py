@@ -466,6 +466,7 @@ class ModelLibrary:
                                     F2, ivec(1)])
         self._set_ioc_mode = _typed(lib, "sioc_set_ioc_mode", [W, _i, _i])
         self._set_ioc_guess = _typed(lib, "sioc_set_ioc_guess", [W, _i])
+        self._set_posture_rows = _typed(lib, "sioc_set_posture_rows", [W, _i, _i, _i])
         self._factor_compare = _typed(lib, "sioc_sparse_factor_compare", [W, vec(self.jnz), vec(8)])
         self._ioc_profile = _typed(lib, "sioc_ioc_profile", [W, vec(8), _i])
         cp, rows, perm = (np.zeros(nx + 1, dtype=np.intc), np.zeros(self.jnz, dtype=np.intc),
@@ -640,6 +641,20 @@ class ModelLibrary:
             raise ValueError(f"IOC guess must be one of {sorted(self.IOC_GUESSES)}, got {guess!r}")
         check_buffer(ws, self.workspace_words, "workspace")
         _call(self._set_ioc_guess, ws, self.IOC_GUESSES[guess])
+
+    def set_posture_rows(self, ws, r0: int, k: int, refresh: int) -> None:
+        """Output rows r0 .. r0+k-1 of workspace ``ws`` as posture rows whose part of the QP's
+        Hessian is recomputed at the first iteration of every ``refresh``-th IOC step (and
+        at the third and later iterations of a step) and reused in between, with the exact
+        gradient (``sioc_set_posture_rows``); ``refresh = 0`` or ``k = 0``: every iteration
+        exact.  The weights passed to the IOC step must not couple those rows with the
+        others.  Forgets the cached Hessian."""
+        check_buffer(ws, self.workspace_words, "workspace")
+        r = self._dims["r"]
+        if not (0 <= r0 and 0 <= k and r0 + k <= r and refresh >= 0):
+            raise ShapeError(f"{self.name}: posture rows {r0}..{r0 + k - 1} (refresh {refresh}) "
+                             f"outside the {r} output rows, or refresh < 0")
+        _call(self._set_posture_rows, ws, int(r0), int(k), int(refresh))
 
     #: phases of :meth:`ioc_profile`
     IOC_PHASES = ("eval_F_J", "factor", "xi1_output", "zeta2", "qp_assembly", "qp", "update")

@@ -318,6 +318,17 @@ class IOCOptions:
         Weight of the posture rows in Qv (damping of the joint velocities toward the nominal's,
         >= 0; default 1e3: holding a point with the 3-link arm it lowers the peak null-space
         joint rate from 0.9 to 0.06 rad/s, the error unchanged).
+    posture_refresh : int
+        How often the posture rows' part of the QP Hessian, zeta2_p' Q_p zeta2_p, is
+        recomputed (>= 0; 0: at every iteration, the exact method).  K > 0: at the first
+        iteration of every K-th step and at the third and later iterations of any step, and
+        reused at the others, whose gradient stays exact (one solve and one transposed solve),
+        so a converged step meets the same QP optimality conditions and only the
+        iteration's path changes (results agree to the Newton tolerance: |du| <= 1e-12 N m
+        on the 64-link chain's loop).  That part costs k transposed solves and O(m^2 k) per
+        iteration - O(N^2) for an N-joint arm, against O(N) for the rest.  Default 10
+        (measured, ``benchmarks/bench_posture_refresh.py``: IOC step of the 64-link chain
+        0.70x, of the 32-link chain 0.77x, 8 and 16 links within noise; 100 gains no more).
     posture_nominal : array (k,) or callable, optional
         Nominal joint coordinates (rad or m, zero at the model's q0) of :func:`posture_joints`,
         constant or a function of time t (s) -> (k,) (e.g. a
@@ -430,6 +441,7 @@ class IOCOptions:
     posture_weight: float = 1e8
     posture_damping: float = 1e3
     posture_nominal: object = None
+    posture_refresh: int = 10
     S_hat: object = 0.0
     Qd_hat: object = None
     Qa_hat: object = 0.0
@@ -480,6 +492,9 @@ class IOCOptions:
             v = getattr(self, name)
             if isinstance(v, bool) or not isinstance(v, (int, float)) or not (math.isfinite(v) and v >= 0):
                 raise OptionsError(f"{name} must be a finite number >= 0, got {v!r}")
+        if isinstance(self.posture_refresh, bool) or not isinstance(self.posture_refresh, (int, np.integer)) \
+                or self.posture_refresh < 0:
+            raise OptionsError(f"posture_refresh must be an int >= 0 (steps), got {self.posture_refresh!r}")
         if self.posture_nominal is not None and not callable(self.posture_nominal):
             try:
                 a = np.asarray(self.posture_nominal, dtype=float)
@@ -716,6 +731,14 @@ class SymplecticIOC:
         self._soft_opt = o.soft_start > 0
         self._ep = None
         self.lib.set_ioc_guess(self._ws, o.initial_guess)
+        if self.posture_joints and o.posture_refresh > 0:
+            # the posture rows' Hessian lagged (sioc_set_posture_rows): Q (Q_hat + velocity
+            # terms) must not couple them with the other rows, which holds by construction
+            p0, kp = r_user, len(self.posture_joints)
+            rows = np.zeros(sz.r, dtype=bool); rows[p0:p0 + kp] = True
+            if np.any(self._Qf[np.ix_(rows, ~rows)]) or np.any(self._Qf[np.ix_(~rows, rows)]):  # pragma: no cover
+                raise OptionsError("the weights couple the posture rows with the others; use posture_refresh=0")
+            self.lib.set_posture_rows(self._ws, p0, kp, int(o.posture_refresh))
         self._nshape, self._dshape = (sz.n,), (sz.d,)
         self._sig_d = self._sig[:sz.d]          # view of the d entries of the C buffer
         ref = self._ref_internal

@@ -59,7 +59,7 @@
 #define SIOC_IOC_USE_REFERENCE(ws) \
   ((ws)->ioc_mode == SIOC_IOC_REFERENCE || ((ws)->ioc_mode == SIOC_IOC_AUTO && SIOC_M <= 3))
 /* right-hand sides per block of the transposed solve (sparse_solve_t_block): blocks of
- * 16, the last one of 4, 8 or 16 (the inner loops are fixed-length vector operations;
+ * 16, the last one of 1, 4, 8 or 16 (the inner loops are fixed-length vector operations;
  * 16 keeps four independent 4-wide accumulations in flight) */
 #define SIOC_KB 16
 /* IOC phases timed when profiling is on (sioc_set_ioc_mode, sioc_ioc_profile) */
@@ -134,6 +134,15 @@ typedef struct {
                             * 2: the input itself is frozen (plain Newton) */
   double lim_relax;
   double Hfz[SIOC_M1 * SIOC_M1], gfz[SIOC_M1];
+  /* posture rows with a lagged Hessian (sioc_set_posture_rows): output rows post_r0 ..
+   * post_r0+post_k-1, whose part Hp = zeta2_p' Q_p zeta2_p of H is recomputed at the first
+   * iteration of every post_refresh-th step and at the third and later iterations of a
+   * step, and reused in between (post_k = 0: off, every iteration exact) */
+  int post_r0, post_k, post_refresh, post_age, post_valid, post_uvalid;
+  double Hp[SIOC_M1 * SIOC_M1];
+  double post_u[SIOC_M1];                /* u of the last converged step (u0 of its next) */
+  double zo[SIOC_R1 * SIOC_M1], Qo[SIOC_R1 * SIOC_R1], eo[SIOC_R1], vdo[SIOC_R1];
+  double post_c[SIOC_N], post_v[SIOC_R1], post_w[SIOC_M1];
   double lim_lo[SIOC_R1], lim_hi[SIOC_R1], glo[SIOC_R1], ghi[SIOC_R1];
   double qpinfo[8];
   double qp_work[SIOC_IOC_QPR_WORK(SIOC_M1, SIOC_R1)];
@@ -311,7 +320,7 @@ static void newton_solve_t(sioc_ws* ws, double* X, int nrhs, int ldx) {
 
 /* One block of output_sensitivity on the sparse LU: rows i0 .. i0+kb-1 of C (kb <= KB). */
 static inline __attribute__((always_inline)) void output_sensitivity_block(
-    sioc_ws* ws, const double* C, int rows, int ldc, double* out, int i0, int kb, int j1,
+    sioc_ws* ws, const double* C, int ldc, double* out, int ldo, int i0, int kb, int j1,
     const int KB) {
   double* W = ws->wblk;
   memset(W, 0, sizeof(double) * SIOC_NX * KB);
@@ -343,7 +352,7 @@ static inline __attribute__((always_inline)) void output_sensitivity_block(
   if (j0 == SIOC_NX) return;                    /* zero rows of C: zero rows of out */
   sparse_solve_t_block(ws->Lx, ws->Ux, W, j0, j1, KB);
   for (int c = 0; c < SIOC_M; c++) {
-    double* restrict oc = out + i0 + (long)c * rows;
+    double* restrict oc = out + (long)c * ldo;
     for (int p = ws->bptr[c]; p < ws->bptr[c + 1]; p++) {
       const double b = ws->bval[p];
       const double* restrict wi = W + (long)ws->iperm[ws->brow[p]] * KB;
@@ -352,26 +361,31 @@ static inline __attribute__((always_inline)) void output_sensitivity_block(
   }
 }
 
-/* out (rows x m, column-major) = C[:, :n] J^-1 B; C is rows x n column-major with leading dimension ldc; J is factored in ws, B = ws->B */
 /* The output sensitivity zeta2 = C xi2 of eqs (36), (40) without forming xi2 = J^-1 B:
- * Z = J^-T [C'; 0] by `rows` transposed solves (in blocks of SIOC_KB right-hand sides,
+ * rows row0 .. row0+rows-1 of Z = C[:, :n] J^-1 B (C column-major, leading dimension ldc)
+ * into out (rows x m, column-major, leading dimension ldo >= rows; out's row 0 is C's row
+ * row0), by `rows` transposed solves J^-T [C'; 0] (in blocks of SIOC_KB right-hand sides,
  * starting at the first nonzero of the block and stopping at the first row B touches),
  * then out = Z' B over the nonzeros of B (ws->bptr/brow/bval: B = ws->B in compressed
- * columns, set by build_B, which must have run for q_k).  Any
- * rows >= 0 (not limited to SIOC_R); ldc >= rows. */
-static void output_sensitivity(sioc_ws* ws, const double* C, int rows, int ldc, double* out) {
-  for (long i = 0; i < (long)rows * SIOC_M; i++) out[i] = 0.0;
+ * columns, set by build_B, which must have run for q_k).  J is factored in ws. */
+/* (not inlined: inlined into ioc_iteration, whose exact path then ran its blocked solves
+ * 1.5x slower on the 64-link chain, 331 against 207 us per iteration) */
+static __attribute__((noinline)) void output_sensitivity(sioc_ws* ws, const double* C, int ldc,
+                                                         int row0, int rows, double* out,
+                                                         int ldo) {
+  for (int c = 0; c < SIOC_M; c++)
+    for (int i = 0; i < rows; i++) out[i + (long)c * ldo] = 0.0;
   if (rows <= 0 || SIOC_M <= 0 || ws->bptr[SIOC_M] == 0) return;
   if (ws->use_dense) {
     double* z = ws->wz;
     for (int i = 0; i < rows; i++) {
-      for (int k = 0; k < SIOC_N; k++) z[k] = C[i + (long)k * ldc];
+      for (int k = 0; k < SIOC_N; k++) z[k] = C[row0 + i + (long)k * ldc];
       for (int k = SIOC_N; k < SIOC_NX; k++) z[k] = 0.0;
       lu_solve_t(ws->J, ws->piv, z, SIOC_NX);
       for (int c = 0; c < SIOC_M; c++) {
         double sum = 0.0;
         for (int p = ws->bptr[c]; p < ws->bptr[c + 1]; p++) sum += ws->bval[p] * z[ws->brow[p]];
-        out[i + (long)c * rows] = sum;
+        out[i + (long)c * ldo] = sum;
       }
     }
     return;
@@ -382,11 +396,13 @@ static void output_sensitivity(sioc_ws* ws, const double* C, int rows, int ldc, 
     const int j = ws->iperm[ws->brow[p]];
     if (j < j1) j1 = j;
   }
-  for (int i0 = 0; i0 < rows; i0 += SIOC_KB) {
-    const int kb = rows - i0 < SIOC_KB ? rows - i0 : SIOC_KB;
-    if (kb <= 4) output_sensitivity_block(ws, C, rows, ldc, out, i0, kb, j1, 4);
-    else if (kb <= 8) output_sensitivity_block(ws, C, rows, ldc, out, i0, kb, j1, 8);
-    else output_sensitivity_block(ws, C, rows, ldc, out, i0, kb, j1, 16);
+  for (int i = 0; i < rows; i += SIOC_KB) {
+    const int kb = rows - i < SIOC_KB ? rows - i : SIOC_KB;
+    double* o = out + i;
+    if (kb == 1) output_sensitivity_block(ws, C, ldc, o, ldo, row0 + i, kb, j1, 1);
+    else if (kb <= 4) output_sensitivity_block(ws, C, ldc, o, ldo, row0 + i, kb, j1, 4);
+    else if (kb <= 8) output_sensitivity_block(ws, C, ldc, o, ldo, row0 + i, kb, j1, 8);
+    else output_sensitivity_block(ws, C, ldc, o, ldo, row0 + i, kb, j1, 16);
   }
 }
 
@@ -543,7 +559,7 @@ int sioc_output_sensitivity(void* wsp, const double* qk, const double* pk, const
   if (!isfinite(norm_inf(ws->F, SIOC_NX))) return SIOC_NONFINITE;
   ws->lu_fallbacks = 0; ws->scaled = 0;
   if (newton_factor(ws)) return SIOC_SINGULAR;
-  output_sensitivity(ws, C, rows, ldc, out);
+  output_sensitivity(ws, C, ldc, 0, rows, out, rows);
   *fallback = ws->lu_fallbacks;
   return 0;
 }
@@ -683,6 +699,129 @@ int sioc_step(void* wsp, const double* qk, const double* pk, const double* lamk,
   return status;
 }
 
+/* The QP's H = zeta2' Q zeta2 + R (m x m) and g = zeta2' Q e - zeta2' vd + S u_prev (m) of
+ * r output rows (zeta2 r x m, Q r x r, e, vd r; all leading dimension r); R = NULL: neither
+ * R nor S u_prev; g = NULL: H only.  Scratch: ws->QZ, ws->zt, ws->qnz_*. */
+static void assemble_qp(sioc_ws* ws, int r, const double* zeta2, const double* Q,
+                        const double* e, const double* vd, const double* R, double* H,
+                        double* g) {
+  double* QZ = ws->QZ;
+  /* QZ = Q zeta2; H = zeta2' Q zeta2 + R; g = zeta2' Q e - zeta2' vd + S u_prev
+   * (the caller passes R_hat + S as R and S u_prev through sioc_set_input_rate).
+   * Q's exact zeros are skipped and H is accumulated column by column (vector loops over
+   * a); each entry is summed in the same order as the plain triple loop it replaced. */
+  const int m = SIOC_M;
+  int nq = 0;
+  for (int k = 0; k < r; k++)
+    for (int i = 0; i < r; i++) {
+      const double v = Q[i + k * r];
+      if (v != 0.0) { ws->qnz_i[nq] = i; ws->qnz_k[nq] = k; ws->qnz_v[nq] = v; nq++; }
+    }
+  for (int c = 0; c < m; c++) {
+    double* qz = QZ + c * r;
+    const double* z2 = zeta2 + c * r;
+    for (int i = 0; i < r; i++) qz[i] = 0.0;
+    for (int t = 0; t < nq; t++) qz[ws->qnz_i[t]] += ws->qnz_v[t] * z2[ws->qnz_k[t]];
+  }
+  double* zt = ws->zt;                     /* zeta2' (m x r) */
+  for (int a = 0; a < m; a++)
+    for (int i = 0; i < r; i++) zt[a + i * m] = zeta2[i + a * r];
+  if (g)
+    for (int a = 0; a < m; a++) {
+      double s = 0.0;
+      for (int i = 0; i < r; i++) s += QZ[i + a * r] * e[i] - zeta2[i + a * r] * vd[i];
+      g[a] = R ? s + ws->gS[a] : s;
+    }
+  /* the upper triangle a <= b (H is symmetric: Q and R are, checked by the options), each
+   * entry summed as before (R, then i ascending); the lower triangle mirrored from it.
+   * Eight entries of a column at a time are kept in registers over the whole sum over i
+   * (one load of zeta2' per multiply-add instead of a load and a store of H as well: the
+   * O(m^2 r) part of the iteration when r and m grow with the robot, posture rows); the
+   * multiply-adds explicitly fused where the machine has FMA, as gcc contracted the loop
+   * this replaced (left to itself it fuses only some of the eight: other last bits) */
+  for (int b = 0; b < m; b++) {
+    double* restrict hb = H + b * m;
+    const double* qzb = QZ + b * r;
+    const int na = b + 1;
+    int a0 = 0;
+    for (; a0 + 8 <= na; a0 += 8) {
+      double acc[8];
+      for (int k = 0; k < 8; k++) acc[k] = R ? R[a0 + k + b * m] : 0.0;
+      for (int i = 0; i < r; i++) {
+        const double qi = qzb[i];
+        const double* restrict zi = zt + i * m + a0;
+        for (int k = 0; k < 8; k++) acc[k] = SIOC_FMADD(zi[k], qi, acc[k]);
+      }
+      for (int k = 0; k < 8; k++) hb[a0 + k] = acc[k];
+    }
+    for (int a = a0; a < na; a++) {
+      double acc = R ? R[a + b * m] : 0.0;
+      for (int i = 0; i < r; i++) acc = SIOC_FMADD(zt[a + i * m], qzb[i], acc);
+      hb[a] = acc;
+    }
+  }
+  for (int b = 0; b < m; b++)
+    for (int a = b + 1; a < m; a++) H[a + b * m] = H[b + a * m];
+}
+
+/* ws->zo, Qo (leading dimension r - post_k) <- the rows of zeta2 and Q outside the posture
+ * rows (and eo, vdo of e, vd when given) */
+static void posture_compact(sioc_ws* ws, int r, const double* zeta2, const double* Q,
+                            const double* e, const double* vd) {
+  const int r0 = ws->post_r0, k = ws->post_k, ro = r - k;
+  for (int i = 0, io = 0; i < r; i++) {
+    if (i >= r0 && i < r0 + k) continue;
+    for (int c = 0; c < SIOC_M; c++) ws->zo[io + c * ro] = zeta2[i + c * r];
+    for (int j = 0, jo = 0; j < r; j++) {
+      if (j >= r0 && j < r0 + k) continue;
+      ws->Qo[io + jo * ro] = Q[i + j * r]; jo++;
+    }
+    if (e) { ws->eo[io] = e[i]; ws->vdo[io] = vd[i]; }
+    io++;
+  }
+}
+
+/* ws->zo, Qo, eo, vdo (leading dimension post_k) <- the posture rows of zeta2, e, vd and
+ * their block of Q */
+static void posture_rows(sioc_ws* ws, int r, const double* zeta2, const double* Q,
+                         const double* e, const double* vd) {
+  const int r0 = ws->post_r0, k = ws->post_k;
+  for (int i = 0; i < k; i++) {
+    for (int c = 0; c < SIOC_M; c++) ws->zo[i + c * k] = zeta2[r0 + i + c * r];
+    for (int j = 0; j < k; j++) ws->Qo[i + j * k] = Q[r0 + i + (r0 + j) * r];
+    ws->eo[i] = e[r0 + i]; ws->vdo[i] = vd[r0 + i];
+  }
+}
+
+/* Posture part of a lagged iteration.  With y(u) = e - zeta2 u, the QP min 1/2 u'Hu - g'u
+ * has the gradient H u0 - g at u0; replacing the posture rows' part Zp' Qp Zp of H by the
+ * cached Hp keeps that gradient when g gains Zp' (Qp (e_p - Zp u0) - vd_p) + Hp u0: then
+ * H += Hp, g += that.  e_p - Zp u0 is the posture rows' e at u = u0 (ioc_iteration evaluates
+ * them there: e holds it on the posture rows); Zp' v = B' J^-T [C_p' v; 0] takes one
+ * transposed solve (Q has no entries between posture and other rows: checked by the
+ * caller, sioc_set_posture_rows' contract).  Leaves that addition to g in ws->post_w. */
+static void posture_gradient(sioc_ws* ws, int r, const double* Q, const double* e) {
+  const int m = SIOC_M, n = SIOC_N, r0 = ws->post_r0, k = ws->post_k;
+  double* v = ws->post_v;                    /* Qp (e_p - Zp u0) - vd_p */
+  for (int i = 0; i < k; i++) {
+    double s = -ws->vd[r0 + i];
+    for (int j = 0; j < k; j++) s += Q[r0 + i + (r0 + j) * r] * e[r0 + j];
+    v[i] = s;
+  }
+  double* c = ws->post_c;                    /* C_p' v */
+  for (int col = 0; col < n; col++) c[col] = 0.0;
+#ifdef SIOC_YQ_NNZ
+  for (int t = 0; t < SIOC_YQ_NNZ; t++) {
+    const int i = sioc_yq_row[t] - r0, col = sioc_yq_col[t];
+    if (i >= 0 && i < k) c[col] += ws->Yq[r0 + i + col * r] * v[i];
+  }
+#else
+  for (int col = 0; col < n; col++)
+    for (int i = 0; i < k; i++) c[col] += ws->Yq[r0 + i + col * r] * v[i];
+#endif
+  output_sensitivity(ws, c, 1, 0, 1, ws->post_w, 1);
+}
+
 /* One IOC iteration (eqs 35-46) from x^(j): xi1 (eq 36) from the factorized Jacobian,
  * the output linearized at q^(j) (zeta1 = y(q^j) + C (xi1 - x^j), zeta2 = C xi2 with
  * C = [dy/dq, 0] and xi2 = J^-1 B; eqs 38-40), the QP of eq (37)
@@ -706,11 +845,16 @@ static int ioc_iteration(sioc_ws* ws, const double* qk, const double* pk, const 
                          const double* yref, const double* Q, const double* R,
                          const double* umin, const double* umax, double alpha,
                          const double* uprev, double* xnew, double* u, int* pivots,
-                         int* fallbacks, int* limit_relaxed, double* resnorm) {
+                         int* fallbacks, int* limit_relaxed, double* resnorm, int post,
+                         const double* u0) {
   const int N = SIOC_NX, n = SIOC_N, m = SIOC_M, r = SIOC_R;
   const int reference = SIOC_IOC_USE_REFERENCE(ws);
-  double* zeta2 = ws->zeta2; double* e = ws->e; double* QZ = ws->QZ;
+  double* zeta2 = ws->zeta2; double* e = ws->e;
   double* H = ws->H; double* g = ws->g;
+  /* post (sioc_set_posture_rows): > 0 lagged posture Hessian, 0 exact refreshing it, < 0
+   * exact without the cache (also without posture rows and in the reference mode) */
+  if (reference || ws->post_k <= 0) post = -1;
+  else if (post > 0 && (!ws->post_valid || !u0)) post = 0;
   prof_mark(ws, -1);
   eval_newton(ws, qk, pk, x, tk, eta, sigma, fext, ws->F, ws->Jnz);
   prof_mark(ws, 0);
@@ -718,8 +862,12 @@ static int ioc_iteration(sioc_ws* ws, const double* qk, const double* pk, const 
   if (!isfinite(*resnorm)) return SIOC_NONFINITE;
   if (newton_factor(ws)) return SIOC_SINGULAR;
   prof_mark(ws, 1);
-  /* xi1 = x - J^-1 F, stored in xnew */
+  /* xi1 = x - J^-1 F, stored in xnew (lagged posture Hessian: x - J^-1 (F + B u0), the
+   * state at u = u0, and zeta1, e below at u0 as well) */
   for (int i = 0; i < N; i++) ws->dx[i] = -ws->F[i];
+  if (post > 0)
+    for (int c = 0; c < m; c++)
+      for (int p = ws->bptr[c]; p < ws->bptr[c + 1]; p++) ws->dx[ws->brow[p]] -= ws->bval[p] * u0[c];
   newton_solve(ws, ws->dx);
   for (int i = 0; i < N; i++) xnew[i] = x[i] + ws->dx[i];
   /* output linearization at q^(j) */
@@ -754,64 +902,48 @@ static int ioc_iteration(sioc_ws* ws, const double* qk, const double* pk, const 
         for (int k = 0; k < n; k++) s2 += ws->Yq[i + k * r] * ws->xi2[k + c * N];
         zeta2[i + c * r] = s2;
       }
+  } else if (post > 0) {
+    /* the rows outside the posture rows only (their posture rows keep the last exact ones) */
+    const int r1 = ws->post_r0 + ws->post_k;
+    output_sensitivity(ws, ws->Yq, r, 0, ws->post_r0, zeta2, r);
+    output_sensitivity(ws, ws->Yq, r, r1, r - r1, zeta2 + r1, r);
+    /* the other rows' zeta1 and e at u = 0: + zeta2_o u0 (the posture rows keep e at u0) */
+    for (int i = 0; i < r; i++) {
+      if (i >= ws->post_r0 && i < r1) continue;
+      double s = 0.0;
+      for (int c = 0; c < m; c++) s += zeta2[i + c * r] * u0[c];
+      ws->zeta1[i] += s; e[i] += s;
+    }
+    posture_gradient(ws, r, Q, e);
   } else {
-    output_sensitivity(ws, ws->Yq, r, r, zeta2);
+    output_sensitivity(ws, ws->Yq, r, 0, r, zeta2, r);
   }
   prof_mark(ws, 3);
-  /* QZ = Q zeta2; H = zeta2' Q zeta2 + R; g = zeta2' Q e - zeta2' vd + S u_prev
-   * (the caller passes R_hat + S as R and S u_prev through sioc_set_input_rate).
-   * Q's exact zeros are skipped and H is accumulated column by column (vector loops over
-   * a); each entry is summed in the same order as the plain triple loop it replaced. */
-  int nq = 0;
-  for (int k = 0; k < r; k++)
-    for (int i = 0; i < r; i++) {
-      const double v = Q[i + k * r];
-      if (v != 0.0) { ws->qnz_i[nq] = i; ws->qnz_k[nq] = k; ws->qnz_v[nq] = v; nq++; }
+  if (post > 0) {
+    /* lagged posture Hessian: H = zeta2_o' Q_o zeta2_o + R + Hp over the other rows o and
+     * the cached Hp, and g such that the QP's gradient at u0 is the exact one (see
+     * posture_gradient), so a converged step solves the exact QP's KKT conditions */
+    posture_compact(ws, r, zeta2, Q, e, ws->vd);
+    assemble_qp(ws, r - ws->post_k, ws->zo, ws->Qo, ws->eo, ws->vdo, R, H, g);
+    for (int a = 0; a < m; a++) {
+      double s = g[a] + ws->post_w[a];
+      for (int b = 0; b < m; b++) s += ws->Hp[a + b * m] * u0[b];
+      g[a] = s;
     }
-  for (int c = 0; c < m; c++) {
-    double* qz = QZ + c * r;
-    const double* z2 = zeta2 + c * r;
-    for (int i = 0; i < r; i++) qz[i] = 0.0;
-    for (int t = 0; t < nq; t++) qz[ws->qnz_i[t]] += ws->qnz_v[t] * z2[ws->qnz_k[t]];
+    for (int a = 0; a < m * m; a++) H[a] += ws->Hp[a];
+  } else if (post == 0 && ws->post_k > 0) {
+    /* exact, refreshing the cache: H = (zeta2_o' Q_o zeta2_o + R) + Hp with
+     * Hp = zeta2_p' Q_p zeta2_p, g likewise from the two groups of rows */
+    posture_rows(ws, r, zeta2, Q, e, ws->vd);
+    assemble_qp(ws, ws->post_k, ws->zo, ws->Qo, ws->eo, ws->vdo, 0, ws->Hp, ws->post_w);
+    posture_compact(ws, r, zeta2, Q, e, ws->vd);
+    assemble_qp(ws, r - ws->post_k, ws->zo, ws->Qo, ws->eo, ws->vdo, R, H, g);
+    for (int a = 0; a < m; a++) g[a] += ws->post_w[a];
+    for (int a = 0; a < m * m; a++) H[a] += ws->Hp[a];
+    ws->post_valid = 1; ws->post_age = 0;
+  } else {
+    assemble_qp(ws, r, zeta2, Q, e, ws->vd, R, H, g);
   }
-  double* zt = ws->zt;                     /* zeta2' (m x r) */
-  for (int a = 0; a < m; a++)
-    for (int i = 0; i < r; i++) zt[a + i * m] = zeta2[i + a * r];
-  for (int a = 0; a < m; a++) {
-    double s = 0.0;
-    for (int i = 0; i < r; i++) s += QZ[i + a * r] * e[i] - zeta2[i + a * r] * ws->vd[i];
-    g[a] = s + ws->gS[a];
-  }
-  /* the upper triangle a <= b (H is symmetric: Q and R are, checked by the options), each
-   * entry summed as before (R, then i ascending); the lower triangle mirrored from it.
-   * Eight entries of a column at a time are kept in registers over the whole sum over i
-   * (one load of zeta2' per multiply-add instead of a load and a store of H as well: the
-   * O(m^2 r) part of the iteration when r and m grow with the robot, posture rows); the
-   * multiply-adds explicitly fused where the machine has FMA, as gcc contracted the loop
-   * this replaced (left to itself it fuses only some of the eight: other last bits) */
-  for (int b = 0; b < m; b++) {
-    double* restrict hb = H + b * m;
-    const double* qzb = QZ + b * r;
-    const int na = b + 1;
-    int a0 = 0;
-    for (; a0 + 8 <= na; a0 += 8) {
-      double acc[8];
-      for (int k = 0; k < 8; k++) acc[k] = R[a0 + k + b * m];
-      for (int i = 0; i < r; i++) {
-        const double qi = qzb[i];
-        const double* restrict zi = zt + i * m + a0;
-        for (int k = 0; k < 8; k++) acc[k] = SIOC_FMADD(zi[k], qi, acc[k]);
-      }
-      for (int k = 0; k < 8; k++) hb[a0 + k] = acc[k];
-    }
-    for (int a = a0; a < na; a++) {
-      double acc = R[a + b * m];
-      for (int i = 0; i < r; i++) acc = SIOC_FMADD(zt[a + i * m], qzb[i], acc);
-      hb[a] = acc;
-    }
-  }
-  for (int b = 0; b < m; b++)
-    for (int a = b + 1; a < m; a++) H[a + b * m] = H[b + a * m];
   prof_mark(ws, 4);
   int st;
   const int frozen = ws->nlim > 0 && alpha == 0.0 && uprev && ws->qp_frozen < 2;
@@ -861,10 +993,10 @@ static int ioc_iteration(sioc_ws* ws, const double* qk, const double* pk, const 
       for (int i = 0; i < N; i++) xnew[i] -= col[i] * uc;
     }
   } else {
-    double* bu = ws->bu;                   /* xi2 u = J^-1 (B u) */
+    double* bu = ws->bu;                   /* xi2 u = J^-1 (B u); lagged: xi2 (u - u0) */
     for (int i = 0; i < N; i++) bu[i] = 0.0;
     for (int c = 0; c < m; c++) {
-      const double uc = u[c];
+      const double uc = post > 0 ? u[c] - u0[c] : u[c];
       for (int p = ws->bptr[c]; p < ws->bptr[c + 1]; p++) bu[ws->brow[p]] += ws->bval[p] * uc;
     }
     newton_solve(ws, bu);
@@ -960,9 +1092,15 @@ int sioc_ioc_step(void* wsp, const double* qk, const double* pk, const double* l
   int limit_relaxed = 0;
   double res = NAN, rel = NAN, rel_prev = INFINITY, alpha = 1.0;
   for (it = 1; it <= maxit; it++) {
+    /* posture rows (sioc_set_posture_rows): the cached Hp at the first iteration of a step
+     * within post_refresh steps of the last refresh (u0: the last step's u) and at the
+     * second (u0: the first's u); exact, refreshing Hp, otherwise */
+    int post = 0; const double* u0 = 0;
+    if (it == 1 && ws->post_uvalid && ws->post_age < ws->post_refresh) { post = 1; u0 = ws->post_u; }
+    else if (it == 2) { post = 1; u0 = uprev; }
     int st = ioc_iteration(ws, qk, pk, x, tk, eta, sigma, fext, yref, Q, R, umin, umax,
                            alpha, it > 1 ? uprev : 0, xn, u, &pivots, &fallbacks,
-                           &limit_relaxed, &res);
+                           &limit_relaxed, &res, post, u0);
     if (st != SIOC_OK) { status = st; break; }
     memcpy(uprev, u, sizeof(double) * SIOC_M);
     double nd = 0.0, nx = 0.0;
@@ -996,7 +1134,12 @@ int sioc_ioc_step(void* wsp, const double* qk, const double* pk, const double* l
     memcpy(ws->guess_qk, qk, sizeof(double) * SIOC_N);
     memcpy(ws->guess_q1, q1, sizeof(double) * SIOC_N);
     ws->guess_valid = 1;
+    memcpy(ws->post_u, u, sizeof(double) * SIOC_M);
+    ws->post_uvalid = 1;
+  } else {
+    ws->post_uvalid = 0;
   }
+  ws->post_age++;
   return status;
 }
 
@@ -1007,6 +1150,25 @@ int sioc_set_ioc_guess(void* wsp, int mode) {
   sioc_ws* ws = (sioc_ws*)wsp;
   if (mode != 0 && mode != 1) return -1;
   ws->guess_mode = mode; ws->guess_valid = 0;
+  ws->post_valid = 0; ws->post_uvalid = 0;
+  return 0;
+}
+
+/* Posture rows with a lagged Hessian (extension, see sioc.controllers.ioc): output rows
+ * r0 .. r0+k-1 (the posture task's joint coordinates) whose part of H, zeta2_p' Q_p zeta2_p
+ * (r0 + k transposed solves and O(m^2 k) per iteration), is computed exactly at the first
+ * iteration of every refresh-th step and at the third and later iterations of any step,
+ * and reused in the other iterations, which then compute only the other rows of zeta2
+ * plus one solve and one transposed solve for the exact gradient (posture_gradient).  A
+ * converged step then meets the exact QP's KKT conditions; only the iteration's path
+ * changes.  Q must have no entries between the posture rows and the others.  k = 0 or
+ * refresh = 0: off (every iteration exact, the default of a fresh workspace).  Forgets the
+ * cache; returns 0, or -1 for r0, k outside the outputs or refresh < 0. */
+int sioc_set_posture_rows(void* wsp, int r0, int k, int refresh) {
+  sioc_ws* ws = (sioc_ws*)wsp;
+  if (r0 < 0 || k < 0 || r0 + k > SIOC_R || refresh < 0) return -1;
+  ws->post_r0 = r0; ws->post_k = refresh > 0 ? k : 0; ws->post_refresh = refresh;
+  ws->post_valid = 0; ws->post_uvalid = 0; ws->post_age = 0;
   return 0;
 }
 
@@ -1022,7 +1184,7 @@ int sioc_ioc_psi(void* wsp, const double* qk, const double* pk, const double* x,
   build_B(ws, eta, SIOC_IOC_USE_REFERENCE(ws));
   set_velocity_term(ws, qk, Qv, yref_k);
   return ioc_iteration(ws, qk, pk, x, tk, eta, sigma, fext, yref, Q, R, umin, umax, 1.0, 0,
-                       xnew, u, &piv, &fb, &lr, &res);
+                       xnew, u, &piv, &fb, &lr, &res, -1, 0);
 }
 
 /* Debug entry point: one IOC iteration from the iterate x (as sioc_ioc_psi) exposing the
@@ -1050,7 +1212,7 @@ int sioc_ioc_debug(void* wsp, const double* qk, const double* pk, const double* 
   build_B(ws, eta, SIOC_IOC_USE_REFERENCE(ws));
   set_velocity_term(ws, qk, Qv, yref_k);
   const int st = ioc_iteration(ws, qk, pk, x, tk, eta, sigma, fext, yref, Q, R, umin, umax,
-                               1.0, 0, xnew, ubuf, &piv, &fb, &lr, &res);
+                               1.0, 0, xnew, ubuf, &piv, &fb, &lr, &res, -1, 0);
   memcpy(H, ws->H, sizeof(double) * SIOC_M * SIOC_M);
   memcpy(g, ws->g, sizeof(double) * SIOC_M);
   memcpy(uunc, ws->uunc, sizeof(double) * SIOC_M);
@@ -1100,7 +1262,7 @@ double sioc_bench_phase(void* wsp, int kind, int reps, const double* qk, const d
       for (int i = 0; i < SIOC_NX; i++) ws->dx[i] = ws->F[i];
       lu_solve(ws->J, ws->piv, ws->dx, SIOC_NX);
     } else if (kind == 3) {
-      output_sensitivity(ws, ws->Yq, SIOC_R, SIOC_R, ws->zeta2);
+      output_sensitivity(ws, ws->Yq, SIOC_R, 0, SIOC_R, ws->zeta2, SIOC_R);
     } else if (kind == 5) {
       sparse_factor(ws->Jnz, ws->Lx, ws->Ux, ws->wcol, ws->dperm, SIOC_PIVOT_TAU);
     } else if (kind == 6) {
