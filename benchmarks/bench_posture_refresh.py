@@ -7,15 +7,15 @@ With ``posture_refresh = K > 0`` the posture rows' part of H is recomputed at th
 iteration of every K-th step (and at the third and later iterations of a step) and reused
 at the others, whose gradient stays exact (one solve and one transposed solve).
 
-For each N this builds the chain once, runs one closed loop per K (the defaults otherwise,
-internal plant), replays each loop's recorded states through its controller's C IOC step
-(``benchmarks/_replay.py``, one cold call per state), alternating the K for ``--rounds``
-rounds so that the machine's speed changes hit every K alike, and prints the median IOC
-step, its ratio to K = 0 (every iteration exact), the iterations, the largest difference of
-u and q from the K = 0 loop, and the cost exponent over N of each K.
+For each N this builds the chain once and runs one closed loop per K (the defaults otherwise,
+internal plant); then it replays each loop's recorded states through its controller's C IOC
+step (``benchmarks/_replay.py``, one cold call per state), every (N, K) once per round for
+``--rounds`` rounds, so that the machine's speed changes hit every N and K alike, and prints
+the median IOC step, its ratio to K = 0 (every iteration exact), the iterations, the largest
+difference of u and q from the K = 0 loop, and the cost exponent over N of each K.
 
 Run: ``PYTHONPATH=src .venv/bin/python benchmarks/bench_posture_refresh.py [--n 8 16 32 64]
-[--refresh 0 1 10] [--t-final 0.3] [--rounds 3]`` (compiles the chain and its posture model
+[--refresh 0 1 10] [--t-final 0.3] [--rounds 5]`` (compiles the chain and its posture model
 per N: about a minute at N = 64; ``SIOC_CACHE_DIR`` is honoured).
 """
 from __future__ import annotations
@@ -71,17 +71,21 @@ def main():
     ap.add_argument("--n", type=int, nargs="+", default=[8, 16, 32, 64])
     ap.add_argument("--refresh", type=int, nargs="+", default=[0, 1, 10])
     ap.add_argument("--t-final", type=float, default=0.3)
-    ap.add_argument("--rounds", type=int, default=3)
+    ap.add_argument("--rounds", type=int, default=5)
     args = ap.parse_args()
     if 0 not in args.refresh:
         args.refresh = [0] + args.refresh
     medians = {k: [] for k in args.refresh}
-    for n in args.n:
-        b = build(n, args.refresh, args.t_final)
-        for _ in range(args.rounds):
+    builds = [build(n, args.refresh, args.t_final) for n in args.n]
+    # every (N, K) pass in each round, so that the VM's speed changes (about 1.5x within a
+    # minute on this machine) hit every N alike and the exponent is a side-by-side figure too
+    for _ in range(args.rounds):
+        for b in builds:
             for r in b["runs"]:
                 rep = replay_ioc(r["ctrl"], r["res"], b["s0"])
                 r["times"] += rep["times"]; r["its"] += rep["iterations"]
+    for b in builds:
+        n = b["n"]
         base = b["runs"][0]
         t_base = np.median(base["times"]) / 1e3
         print(f"chain{n} (m = {b['m']}, r = {3 + b['m']}; built and run in {b['build_s']:.0f} s), "

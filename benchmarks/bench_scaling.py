@@ -18,6 +18,11 @@ N = 2 ... 64, a planar ladder of N four-bar loops, the delta robot, UR5 and Pand
 * Pinocchio: ABA + classical RK4 (4 ``pin.aba`` calls + numpy) from Python, open chains only;
   the Python call overhead is reported (time of ``pin.aba`` on a 1-dof model).
 
+Then the chains' IOC step (defaults) and symplectic step are timed again, every chain once per
+round (``--interleave-rounds``, default 3), so that the exponents of these medians are
+side-by-side figures: the rows above are minutes apart, and this VM's speed changes by 1.5-2x
+within a minute.  ``--n`` picks the chain sizes, ``--skip-delta`` drops the delta.
+
 Prints medians, ratios and the fitted exponents (N = 8 ... 64) and writes
 results/bench/scaling.png (time vs N, log-log).  ``--opt-levels`` instead measures the
 gcc optimisation level of the large generated units (compile and run time at -Og/-O1/-O2/-O3, N=16).
@@ -119,6 +124,46 @@ def phase_medians(profiles) -> dict:
     return {k: float(np.median([p[k] / max(1, p["iterations"]) for p in profiles])) / 1e3 for k in keys}
 
 
+def time_steps(st, res, s0):
+    """The C symplectic step on the states of a recorded loop, 3 calls per state (ns each),
+    and the dense-LU fallbacks counted."""
+    m = st.model.sizes.m
+    step_t, sfb = [], 0
+    lam = s0.lam.copy()
+    for k in range(len(res.t) - 1):
+        st._qk[:] = res.q[k]; st._pk[:] = res.p[k]; st._lk[:] = lam
+        st._u[:m] = res.u[k + 1] if len(res.u) > k + 1 else 0.0
+        args = list(st._hot.args); args[4] = res.t[k]
+        for _ in range(3):
+            a = time.perf_counter_ns(); st._hot.func(*args); step_t.append(time.perf_counter_ns() - a)
+        sfb += int(st._info[4])
+        lam = st._l1.copy()
+    return step_t, sfb
+
+
+def interleaved(rows, rounds: int) -> None:
+    """The IOC step (defaults) and the symplectic step of every chain again, every model once
+    per round for ``rounds`` rounds (the rows above are measured one model after the other,
+    minutes apart, and this VM's speed changes by 1.5-2x within a minute), and the exponents
+    of these side-by-side medians."""
+    rr = [r for r in rows if r["family"] == "chain" and "_keep" in r]
+    if rounds <= 0 or len(rr) < 2:
+        return
+    ioc, step = {r["N"]: [] for r in rr}, {r["N"]: [] for r in rr}
+    for _ in range(rounds):
+        for r in rr:
+            k = r["_keep"]
+            ioc[r["N"]] += replay_ioc(k["ctrl"], k["res"], k["s0"])["times"]
+            step[r["N"]] += time_steps(k["stepper"], k["steps_res"], k["s0"])[0]
+    N = [r["N"] for r in rr]
+    ti = [median_us(ioc[n]) for n in N]
+    ts = [median_us(step[n]) for n in N]
+    print(f"\ninterleaved ({rounds} rounds, every chain once per round): " + ", ".join(
+        f"N = {n}: IOC {a:.1f} us, step {b:.1f} us" for n, a, b in zip(N, ti, ts)))
+    print(f"chain, interleaved: fitted exponent (N >= 8): step {fit_exponent(N, ts):.2f}, "
+          f"IOC {fit_exponent(N, ti):.2f}", flush=True)
+
+
 def measure_sioc(mdl, t_final=0.2):
     """Compile time, code size, fill, C symplectic step and C IOC step (medians, us)."""
     from sioc.compiled import compile_model, consistent_initial_state
@@ -170,6 +215,7 @@ def measure_sioc(mdl, t_final=0.2):
         res = run_closed_loop(ctrl, plant, t_final, check_eta=False)
         rep = replay_modes(ctrl, res, s0, rounds=3)
         if label == "defaults":
+            keep = dict(ctrl=ctrl, res=res)
             out["ioc_phase_us"] = phase_medians(replay_ioc(ctrl, res, s0, profile=True)["phases"])
             out["ioc_ref_us"] = median_us(rep["reference"])
             out["ioc_transposed_us"] = median_us(rep["transposed"])
@@ -184,17 +230,9 @@ def measure_sioc(mdl, t_final=0.2):
             out.update(ioc_noposture_us=median_us(rep["auto"]),
                        ioc_noposture_its=float(np.median(rep["iterations"])))
     st = SymplecticStepper(cm, StepOptions(eta=ETA, eps=eps))
-    step_t, sfb = [], 0
-    lam = s0.lam.copy()
-    for k in range(len(res.t) - 1):
-        st._qk[:] = res.q[k]; st._pk[:] = res.p[k]; st._lk[:] = lam
-        st._u[:cm.sizes.m] = res.u[k + 1] if len(res.u) > k + 1 else 0.0
-        args = list(st._hot.args); args[4] = res.t[k]
-        for _ in range(3):
-            a = time.perf_counter_ns(); st._hot.func(*args); step_t.append(time.perf_counter_ns() - a)
-        sfb += int(st._info[4])
-        lam = st._l1.copy()
+    step_t, sfb = time_steps(st, res, s0)
     out.update(step_us=float(np.median(step_t)) / 1e3, fallbacks=fb + sfb)
+    out["_keep"] = dict(keep, stepper=st, steps_res=res, s0=s0)
     # in-C split of one iteration (no ctypes): model evaluation, sparse solve, dense solve
     ws = lib.workspace()
     q, p = res.q[len(res.t) // 2], res.p[len(res.t) // 2]
@@ -278,14 +316,16 @@ def fit_exponent(ns, ts):
     return float(np.polyfit(np.log(ns[ok]), np.log(ts[ok]), 1)[0])
 
 
-def run_models(max_n: int, ladder_max: int, skip_urdf: bool):
+def run_models(max_n: int, ladder_max: int, skip_urdf: bool, chain_n=None, skip_delta=False):
     from sioc.plants import to_mjcf
     rows = []
     overhead = pin_call_overhead()
-    jobs = [("chain", k, lambda k=k: spatial_chain(k)) for k in (2, 4, 8, 16, 32, 64) if k <= max_n]
+    chain_n = [k for k in (2, 4, 8, 16, 32, 64) if k <= max_n] if chain_n is None else chain_n
+    jobs = [("chain", k, lambda k=k: spatial_chain(k)) for k in chain_n]
     jobs += [("ladder", k, lambda k=k: ladder(k)) for k in (1, 2, 4, 8, 16) if k <= ladder_max]
     from sioc.robots import delta_robot
-    jobs += [("delta", 3, lambda: delta_robot(variant="translational"))]
+    if not skip_delta:
+        jobs += [("delta", 3, lambda: delta_robot(variant="translational"))]
     if not skip_urdf:
         jobs += [("ur5", 6, lambda: urdf_robot("ur5")), ("panda", 7, lambda: urdf_robot("panda"))]
     for fam, k, make in jobs:
@@ -403,6 +443,10 @@ def opt_levels(k=16):
 def main():
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--max-n", type=int, default=64)
+    ap.add_argument("--n", type=int, nargs="+", help="the chain's N (default: 2, 4, ... up to --max-n)")
+    ap.add_argument("--skip-delta", action="store_true")
+    ap.add_argument("--interleave-rounds", type=int, default=3,
+                    help="rounds of the chains' IOC and step timed again side by side (0: off)")
     ap.add_argument("--ladder-max", type=int, default=16)
     ap.add_argument("--skip-urdf", action="store_true")
     ap.add_argument("--opt-levels", action="store_true")
@@ -422,10 +466,11 @@ def main():
     if args.opt_levels:
         opt_levels()
         return
-    rows, overhead = run_models(args.max_n, args.ladder_max, args.skip_urdf)
+    rows, overhead = run_models(args.max_n, args.ladder_max, args.skip_urdf, args.n, args.skip_delta)
     print(f"\nPinocchio: pin.aba on a 1-dof model from Python = {overhead:.2f} us per call "
           f"(the RK4 step makes 4 aba + 4 integrate calls: ~{8 * overhead:.1f} us of it is call overhead)")
     _fits(rows)
+    interleaved(rows, args.interleave_rounds)
     out = Path(__file__).resolve().parents[1] / "results" / "bench" / "scaling.png"
     plot(rows, out)
     print(f"plot: {out}")
