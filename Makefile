@@ -37,7 +37,7 @@ docs: $(DOCSTAMP)
 	NO_MKDOCS_2_WARNING=1 $(BIN)/mkdocs build --strict --quiet
 
 test: $(TESTSTAMP)
-	$(BIN)/python -m pytest -q -n 2
+	$(BIN)/python -m pytest -q -n 2 --durations=25
 
 test-slow: $(TESTSTAMP)
 	$(BIN)/python -m pytest -q -n 2 -m slow
