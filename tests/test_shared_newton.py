@@ -28,26 +28,35 @@ def _models():
             "arm_abs_damped": lambda: serial_arm(actuation="absolute", joint_damping=0.3)}
 
 
-def _compile(name, shared: bool, variants=("midpoint",)):
+def _library(cm, variant, shared: bool):
+    """cm's library of ``variant``, generated with shared code forced on (or off)."""
     keep = functions.SHARED_MIN_JNZ
     functions.SHARED_MIN_JNZ = 0 if shared else 10 ** 12
     try:
         with warnings.catch_warnings():
             warnings.simplefilter("ignore")
-            cm = compile_model(_models()[name]())
-            for variant in variants:
-                cm.library(variant)                    # generated under this threshold
-        return cm
+            return cm.library(variant)                 # generated under this threshold
     finally:
         functions.SHARED_MIN_JNZ = keep
+
+
+def _compile(name, shared: bool, variants=("midpoint",)):
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")
+        cm = compile_model(_models()[name]())
+    for variant in variants:
+        _library(cm, variant, shared)
+    return cm
 
 
 #: (model, variant) pairs the shared code is checked on: all_joints (every joint kind, a point
 #: force, a damping, a disturbance, a rheonomic custom constraint) in both scheme variants
 #: the closed four-bar (dropped redundant rows) costs one more cold compile: in the slow suite
 SLOW = pytest.mark.slow
+#: all_joints with midpoint: 39 s of a cold default suite (CI, 2026-12-24), so in the slow suite;
+#: the default suite keeps every joint kind in the start variant and the chain in midpoint
 CASES = [("chain5", "midpoint"), pytest.param("four_bar", "midpoint", marks=SLOW),
-         ("all_joints", "midpoint"), ("all_joints", "start")]
+         pytest.param("all_joints", "midpoint", marks=SLOW), ("all_joints", "start")]
 
 
 class _Lazy(dict):
@@ -64,7 +73,7 @@ class _Lazy(dict):
 
 @pytest.fixture(scope="module")
 def shared():
-    return _Lazy(True, {"all_joints": ("midpoint", "start")})
+    return _Lazy(True, {"all_joints": ("start",)})     # its midpoint library: slow suite
 
 
 @pytest.fixture(scope="module")
@@ -108,7 +117,7 @@ def test_shared_code_matches_casadi(shared, name, variant):
     """The shared C code: F and J to 2e-15 of their largest entries (sums of the same terms
     in another order; measured <= 4.4e-16 and 1.4e-16), on the pattern the LU is built on."""
     cm = shared[name]
-    lib = cm.library(variant)
+    lib = _library(cm, variant, shared=True)
     shapes, pieces = lib.lib.sioc_newton_shapes
     assert pieces == len(cm.model.bodies) + len({row.owner for row in cm.constraint_rows()})
     assert 0 < shapes <= pieces
