@@ -177,6 +177,8 @@ def test_scalar_loop_has_the_minus_one_mode_and_qd_damps_it():
     assert worst < 0.62
 
 
+# 22-27 s of a cold default suite (CI, 2026-12-24; two arm models of its own): slow suite
+@pytest.mark.slow
 def test_arm_linearization_agrees_with_the_scalar_model(arm):
     from sioc.analysis.closed_loop import arm_loop_jacobian, scalar_radius
     from sioc.compiled import compile_model

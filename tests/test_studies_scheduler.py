@@ -84,6 +84,9 @@ def dask_cluster(tmp_path, request):
     yield address, {w.pid for w in workers}, env
 
 
+# 25-33 s of a cold default suite (CI, 2026-12-24: the suite took 9:15-10:49): slow suite;
+# test_studies.py keeps a study on a 2-worker cluster in the default suite
+@pytest.mark.slow
 def test_study_on_an_existing_scheduler_runs_every_case_once_on_its_workers(tmp_path, dask_cluster):
     address, worker_pids, env = dask_cluster
     spec_path = tmp_path / "s.toml"

@@ -86,6 +86,8 @@ def test_planar_arm_target_with_the_default_posture_task(arm):
     assert s["posture_deviation_rad"] < 0.05, s
 
 
+# 29-44 s of a cold default suite (CI, 2026-12-24): slow suite
+@pytest.mark.slow
 def test_a_growing_error_ends_degraded_never_completed(arm):
     cm, ref, init = arm
     # bounds far too tight to hold the arm against gravity: the error grows
