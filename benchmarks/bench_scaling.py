@@ -158,6 +158,8 @@ def interleaved(rows, rounds: int) -> None:
     N = [r["N"] for r in rr]
     ti = [median_us(ioc[n]) for n in N]
     ts = [median_us(step[n]) for n in N]
+    for r, a, b in zip(rr, ti, ts):          # plotted beside the sequential rows
+        r["ioc_il_us"], r["step_il_us"] = a, b
     print(f"\ninterleaved ({rounds} rounds, every chain once per round): " + ", ".join(
         f"N = {n}: IOC {a:.1f} us, step {b:.1f} us" for n, a, b in zip(N, ti, ts)))
     print(f"chain, interleaved: fitted exponent (N >= 8): step {fit_exponent(N, ts):.2f}, "
@@ -393,10 +395,14 @@ def plot(rows, path):
         N = [r["N"] for r in rr]
         ax = axes[0]
         for key, lab in (("step_us", "symplectic step (C)"), ("ioc_us", "IOC step (C)"),
-                         ("mj_us", "MuJoCo mj_step RK4"), ("pin_us", "Pinocchio ABA+RK4 (Python)")):
+                         ("mj_us", "MuJoCo mj_step RK4"), ("pin_us", "Pinocchio ABA+RK4 (Python)"),
+                         ("step_il_us", "symplectic step (C), interleaved"),
+                         ("ioc_il_us", "IOC step (C), interleaved")):
             v = [r.get(key, np.nan) for r in rr]
             if np.any(np.isfinite(v)):
-                ax.loglog(N, v, marker=mk, ls="-" if fam == "chain" else "--", label=f"{fam}: {lab}")
+                color = {"step": "C0", "ioc": "C1", "mj": "C2", "pin": "C3"}[key.split("_")[0]]
+                ax.loglog(N, v, marker=mk, color=color, label=f"{fam}: {lab}",
+                          ls=":" if key.endswith("_il_us") else "-" if fam == "chain" else "--")
         axes[1].loglog(N, [r["compile_s"] for r in rr], marker=mk, label=f"{fam}: compile time")
     from matplotlib.ticker import FixedLocator, NullLocator, ScalarFormatter
     ticks = sorted({r["N"] for r in rows if r["family"] in ("chain", "ladder") and "error" not in r})
@@ -470,7 +476,7 @@ def main():
     print(f"\nPinocchio: pin.aba on a 1-dof model from Python = {overhead:.2f} us per call "
           f"(the RK4 step makes 4 aba + 4 integrate calls: ~{8 * overhead:.1f} us of it is call overhead)")
     _fits(rows)
-    interleaved(rows, args.interleave_rounds)
+    interleaved(rows, args.interleave_rounds)     # before the plot, which draws its medians too
     out = Path(__file__).resolve().parents[1] / "results" / "bench" / "scaling.png"
     plot(rows, out)
     print(f"plot: {out}")
