@@ -12,7 +12,8 @@ internal plant); then it replays each loop's recorded states through its control
 step (``benchmarks/_replay.py``, one cold call per state), every (N, K) once per round for
 ``--rounds`` rounds, so that the machine's speed changes hit every N and K alike, and prints
 the median IOC step, its ratio to K = 0 (every iteration exact), the iterations, the largest
-difference of u and q from the K = 0 loop, and the cost exponent over N of each K.
+difference of u and q from the K = 0 loop, the IOC phases per iteration (a profiled pass per
+round: medians, so with K = 10 the lagged iterations') and the cost exponent over N of each K.
 
 Run: ``PYTHONPATH=src .venv/bin/python benchmarks/bench_posture_refresh.py [--n 8 16 32 64]
 [--refresh 0 1 10] [--t-final 0.3] [--rounds 5]`` (compiles the chain and its posture model
@@ -30,7 +31,7 @@ import numpy as np
 
 sys.path.insert(0, str(Path(__file__).parent))
 from _replay import replay_ioc  # noqa: E402
-from bench_scaling import ETA, fit_exponent  # noqa: E402
+from bench_scaling import ETA, fit_exponent, phase_medians  # noqa: E402
 
 
 def build(n: int, refresh: list[int], t_final: float):
@@ -62,7 +63,7 @@ def build(n: int, refresh: list[int], t_final: float):
                               check_eta=False)
         if res.status != "completed":
             raise RuntimeError(f"chain{n}, posture_refresh={k}: closed loop {res.status}")
-        runs.append(dict(k=k, ctrl=ctrl, res=res, times=[], its=[]))
+        runs.append(dict(k=k, ctrl=ctrl, res=res, times=[], its=[], phases=[]))
     return dict(n=n, m=cm.sizes.m, s0=s0, runs=runs, build_s=time.perf_counter() - t0)
 
 
@@ -84,6 +85,7 @@ def main():
             for r in b["runs"]:
                 rep = replay_ioc(r["ctrl"], r["res"], b["s0"])
                 r["times"] += rep["times"]; r["its"] += rep["iterations"]
+                r["phases"] += replay_ioc(r["ctrl"], r["res"], b["s0"], profile=True)["phases"]
     for b in builds:
         n = b["n"]
         base = b["runs"][0]
@@ -98,6 +100,9 @@ def main():
             print(f"  posture_refresh {r['k']:4d}: IOC step {t:8.1f} us ({t / t_base:4.2f}x)  "
                   f"iterations mean {np.mean(r['its']):.3f} max {max(r['its'])}  "
                   f"closed loop vs 0: max |du| {du:.1e} N m, max |dq| {dq:.1e}", flush=True)
+            ph = phase_medians(r["phases"])       # per iteration, median over the steps
+            print("      per iteration (us): " + "  ".join(f"{key} {v:.1f}" for key, v in ph.items()),
+                  flush=True)
     if len(args.n) > 1:
         print("cost exponent over N = " + ", ".join(map(str, args.n)) + ": " + ", ".join(
             f"posture_refresh {k}: {fit_exponent(args.n, medians[k]):.2f}" for k in args.refresh))

@@ -65,7 +65,7 @@ def _compare(lag, exact, m, tol_u):
     du = np.abs(lag[:, :m] - exact[:, :m]).max()
     dq = np.abs(lag[:, m:] - exact[:, m:]).max()
     assert du <= tol_u * np.abs(exact[:, :m]).max(), du
-    assert dq <= 1e-12 * max(1.0, np.abs(exact[:, m:]).max()), dq
+    assert dq <= 1e-14 * max(1.0, np.abs(exact[:, m:]).max()), dq
     assert np.abs(exact[:, :m]).max() > 0.1                 # the inputs are not trivial
     return du, dq
 
@@ -74,13 +74,13 @@ def _compare(lag, exact, m, tol_u):
 def test_lagged_posture_hessian_equals_exact_closed_loop(chain5, refresh):
     """posture_refresh = 1, 10 (the default) and never (only the third and later iterations
     of a step refresh): the same closed loop as the exact method to the Newton tolerance
-    (measured |du| <= 2.1e-13 of max |u|, |dq| <= 2.3e-16), the same iterations, and not the same bits (the
+    (measured |du| <= 2.1e-13 of max |u|, |dq| <= 2.3e-16; checked to 2e-12 and 1e-14), the same iterations, and not the same bits (the
     lagged path is taken)."""
     exact, its0, _, ctrl0 = _loop(chain5, posture_refresh=0)
     lag, its1, _, ctrl1 = _loop(chain5, posture_refresh=refresh)
     m = chain5.sizes.m
     assert ctrl1.sizes.r == 3 + m and ctrl1.posture_joints        # posture rows present
-    _compare(lag, exact, m, 1e-11)
+    _compare(lag, exact, m, 2e-12)
     assert its1 == its0
     assert not np.array_equal(lag, exact)
 
@@ -95,13 +95,13 @@ def test_lagged_step_meets_the_exact_qp(chain5):
     for t, st, x, u in states[5:]:
         d = ctrl.debug_qp(t, st, x=x)
         worst = max(worst, np.abs(d.u - u).max() / np.abs(u).max())
-    assert worst <= 1e-8, worst
+    assert worst <= 1e-9, worst
 
 
 def test_lagged_posture_with_limits_rate_and_velocity_terms(chain5):
     """Joint-limit rows (after the posture rows, exact), the input-rate term (R + S, S u_prev)
     and the velocity term (vd) with a lagged posture Hessian: the exact method's loop
-    (measured |du| <= 4.1e-11 of max |u|; J1's limit active)."""
+    (measured |du| <= 4.1e-11 of max |u|, |dq| <= 5.9e-16; J1's limit active)."""
     kw = dict(S_hat=1e-3, Qv_hat=1e2,
               joint_limits={"position": {"J1": (-0.001, 0.001), "J3": (-0.002, 0.002)}})
     exact, its0, _, ctrl0 = _loop(chain5, posture_refresh=0, **kw)
