@@ -764,33 +764,28 @@ static void assemble_qp(sioc_ws* ws, int r, const double* zeta2, const double* Q
     for (int a = b + 1; a < m; a++) H[a + b * m] = H[b + a * m];
 }
 
-/* ws->zo, Qo (leading dimension r - post_k) <- the rows of zeta2 and Q outside the posture
- * rows (and eo, vdo of e, vd when given) */
-static void posture_compact(sioc_ws* ws, int r, const double* zeta2, const double* Q,
-                            const double* e, const double* vd) {
-  const int r0 = ws->post_r0, k = ws->post_k, ro = r - k;
-  for (int i = 0, io = 0; i < r; i++) {
-    if (i >= r0 && i < r0 + k) continue;
-    for (int c = 0; c < SIOC_M; c++) ws->zo[io + c * ro] = zeta2[i + c * r];
-    for (int j = 0, jo = 0; j < r; j++) {
-      if (j >= r0 && j < r0 + k) continue;
-      ws->Qo[io + jo * ro] = Q[i + j * r]; jo++;
-    }
-    if (e) { ws->eo[io] = e[i]; ws->vdo[io] = vd[i]; }
-    io++;
+/* ws->zo, Qo, eo, vdo (leading dimension nr = (a1 - a0) + (b1 - b0)) <- the rows a0 .. a1-1
+ * and b0 .. b1-1 of zeta2, e, vd (r rows) and the block of Q on them; O(nr m + nr^2) */
+static void gather_rows(sioc_ws* ws, int r, int a0, int a1, int b0, int b1,
+                        const double* zeta2, const double* Q, const double* e, const double* vd) {
+  const int na = a1 - a0, nr = na + (b1 - b0);
+  for (int io = 0; io < nr; io++) {
+    const int i = io < na ? a0 + io : b0 + io - na;
+    for (int c = 0; c < SIOC_M; c++) ws->zo[io + c * nr] = zeta2[i + c * r];
+    for (int jo = 0; jo < nr; jo++) ws->Qo[io + jo * nr] = Q[i + (jo < na ? a0 + jo : b0 + jo - na) * r];
+    ws->eo[io] = e[i]; ws->vdo[io] = vd[i];
   }
 }
 
-/* ws->zo, Qo, eo, vdo (leading dimension post_k) <- the posture rows of zeta2, e, vd and
- * their block of Q */
+/* the rows outside the posture rows (r - post_k of them), and the posture rows (post_k) */
+static void posture_compact(sioc_ws* ws, int r, const double* zeta2, const double* Q,
+                            const double* e, const double* vd) {
+  gather_rows(ws, r, 0, ws->post_r0, ws->post_r0 + ws->post_k, r, zeta2, Q, e, vd);
+}
+
 static void posture_rows(sioc_ws* ws, int r, const double* zeta2, const double* Q,
                          const double* e, const double* vd) {
-  const int r0 = ws->post_r0, k = ws->post_k;
-  for (int i = 0; i < k; i++) {
-    for (int c = 0; c < SIOC_M; c++) ws->zo[i + c * k] = zeta2[r0 + i + c * r];
-    for (int j = 0; j < k; j++) ws->Qo[i + j * k] = Q[r0 + i + (r0 + j) * r];
-    ws->eo[i] = e[r0 + i]; ws->vdo[i] = vd[r0 + i];
-  }
+  gather_rows(ws, r, ws->post_r0, ws->post_r0 + ws->post_k, r, r, zeta2, Q, e, vd);
 }
 
 /* Posture part of a lagged iteration.  With y(u) = e - zeta2 u, the QP min 1/2 u'Hu - g'u
