@@ -9,6 +9,8 @@ spatial N-link chain once per form, in one process:
 * ``split``: the split straight-line factorization and solve (-O1 units, constant indices),
 * ``tables``: the table form with the terms as two int tables,
 * ``compact``: the table form with the terms as interleaved 16-bit pairs (``sioc_ct16``),
+* ``head``: the split straight-line code for the leading columns up to ``--head-terms`` Crout
+  terms (``sparse.HEAD_MAX_TERMS``), then the 16-bit table form (``sparse.c_lu_head_units``),
 
 runs one closed loop per form (the defaults, 0.2 s, internal plant), then replays the recorded
 states through each library's C IOC step (``benchmarks/_replay.py``, one cold call per state)
@@ -17,7 +19,7 @@ for ``--rounds`` rounds so that the machine's speed changes hit every form alike
 medians, the IOC phase split per iteration and the ratios to the form the thresholds pick.
 
 Run: ``PYTHONPATH=src .venv/bin/python benchmarks/bench_lu_in_loop.py [--n 32 64] [--rounds 3]``
-(compiles 3 libraries per N: minutes at N = 64; ``SIOC_CACHE_DIR`` is honoured).
+(compiles one library per form and N: minutes at N = 64; ``SIOC_CACHE_DIR`` is honoured).
 """
 from __future__ import annotations
 
@@ -33,12 +35,22 @@ sys.path.insert(0, str(Path(__file__).parent))
 from _replay import replay_ioc  # noqa: E402
 from bench_scaling import ETA, phase_medians  # noqa: E402
 
-FORMS = {"split": dict(split=10 ** 9, compact=False), "tables": dict(split=0, compact=False),
-         "compact": dict(split=0, compact=True),
+FORMS = {"split": dict(split=10 ** 9, compact=False), "tables": dict(split=0, compact=False, head=0),
+         "compact": dict(split=0, compact=True, head=0),
+         # the straight-line head (sparse.HEAD_MAX_TERMS, or --head-terms) and then the
+         # 16-bit tables
+         "head": dict(split=0, compact=True),
          # the Newton residual's code, each with the LU form the thresholds pick: one
          # straight-line function of the whole model, or per-shape functions of the pieces
          "straight": dict(shared=10 ** 12), "shared": dict(shared=0)}
-LU_FORMS = ("split", "tables", "compact")
+LU_FORMS = ("split", "tables", "compact", "head")
+
+
+def _form(form: str) -> dict:
+    """The thresholds of a form: FORMS[form], or for "head<T>" the head form with T terms."""
+    if form.startswith("head") and form[4:].isdigit():
+        return dict(FORMS["head"], head=int(form[4:]))
+    return FORMS[form]
 
 
 def build(n: int, form: str):
@@ -50,10 +62,11 @@ def build(n: int, form: str):
     from sioc.plants import InternalPlant
     from sioc.robots import spatial_chain
     from sioc.compiled import functions
-    keep = sparse.SPLIT_MAX_TERMS, sparse.COMPACT_TERMS, functions.SHARED_MIN_JNZ
-    sparse.SPLIT_MAX_TERMS = FORMS[form].get("split", keep[0])
-    sparse.COMPACT_TERMS = FORMS[form].get("compact", keep[1])
-    functions.SHARED_MIN_JNZ = FORMS[form].get("shared", keep[2])
+    keep = sparse.SPLIT_MAX_TERMS, sparse.COMPACT_TERMS, functions.SHARED_MIN_JNZ, sparse.HEAD_MAX_TERMS
+    sparse.SPLIT_MAX_TERMS = _form(form).get("split", keep[0])
+    sparse.COMPACT_TERMS = _form(form).get("compact", keep[1])
+    functions.SHARED_MIN_JNZ = _form(form).get("shared", keep[2])
+    sparse.HEAD_MAX_TERMS = _form(form).get("head", keep[3])
     try:
         t0 = time.perf_counter()
         with warnings.catch_warnings():
@@ -62,7 +75,7 @@ def build(n: int, form: str):
             lib = cm.library("midpoint")
         tc = time.perf_counter() - t0
     finally:
-        sparse.SPLIT_MAX_TERMS, sparse.COMPACT_TERMS, functions.SHARED_MIN_JNZ = keep
+        sparse.SPLIT_MAX_TERMS, sparse.COMPACT_TERMS, functions.SHARED_MIN_JNZ, sparse.HEAD_MAX_TERMS = keep
     s0 = consistent_initial_state(cm)
     y0 = np.asarray(cm.output(s0.q), dtype=float).ravel()
 
@@ -96,17 +109,26 @@ def main():
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--n", type=int, nargs="+", default=[32, 64])
     ap.add_argument("--rounds", type=int, default=3)
-    ap.add_argument("--forms", nargs="+", choices=list(FORMS), default=list(LU_FORMS),
+    ap.add_argument("--forms", nargs="+", default=list(LU_FORMS),
                     help="the LU forms (default), or 'straight shared': the Newton residual's "
-                         "code as one function or shared per piece shape")
+                         "code as one function or shared per piece shape; head<T>: the "
+                         "head form with a head of T terms")
+    ap.add_argument("--head-terms", type=int, default=None,
+                    help="Crout terms of the 'head' form's straight-line head (default: "
+                         "sparse.HEAD_MAX_TERMS)")
     args = ap.parse_args()
+    for f in args.forms:
+        if f not in FORMS and not (f.startswith("head") and f[4:].isdigit()):
+            ap.error(f"unknown form {f!r} (one of {', '.join(FORMS)}, or head<T>)")
+    if args.head_terms is not None:
+        FORMS["head"]["head"] = args.head_terms
     from sioc.compiled import functions
     for n in args.n:
         builds = [build(n, f) for f in args.forms]
         terms = builds[0]["terms"]
         if set(args.forms) <= set(LU_FORMS):
-            pick = ("split" if terms <= sparse.SPLIT_MAX_TERMS else "compact" if sparse.COMPACT_TERMS
-                    else "tables")
+            pick = ("split" if terms <= sparse.SPLIT_MAX_TERMS else "head" if sparse.HEAD_MAX_TERMS > 0
+                    else "compact" if sparse.COMPACT_TERMS else "tables")
         else:
             pick = "shared" if builds[0]["jnz"] > functions.SHARED_MIN_JNZ else "straight"
         pick = pick if pick in args.forms else args.forms[0]

@@ -217,7 +217,7 @@ def test_incremental_pivot_analysis_equals_the_dense_reference(request, name):
     assert np.array_equal(none.perm, sparse.diagonal_markowitz_dense(pat, []).perm)
 
 
-def _assert_same_lu_as_inline(cm, ref, straight_line: bool) -> None:
+def _assert_same_lu_as_inline(cm, ref, straight_line: bool, form: str | None = None) -> None:
     """The factorization in use in ``cm``'s library (straight-line or not, as given) has the
     left-looking form's L and U bits, the same pivot failures (a threshold of 2 fails a pivot)
     and the table form's factors and solve (trivially so when the table form is the one in
@@ -225,6 +225,7 @@ def _assert_same_lu_as_inline(cm, ref, straight_line: bool) -> None:
     lib, ws, F, J = _newton_system(cm)
     c = lib.sparse_factor_compare(ws, J)
     assert c["straight_line"] == straight_line and (c["code"], c["code_ll"], c["code_tab"]) == (0, 0, 0)
+    assert form is None or c["factor_form"] == form
     assert c["dL"] == 0.0 and c["dU"] == 0.0 and c["d_tab"] == 0.0 and c["d_solve"] == 0.0
     lib.set_solver(ws, "sparse", 2.0)
     c = lib.sparse_factor_compare(ws, J)
@@ -265,6 +266,7 @@ def test_table_form_lu_equals_the_inline_form(monkeypatch, compact):
     ref = compile_model(spatial_chain(5))
     monkeypatch.setattr(sparse, "STRAIGHT_LINE_MAX_TERMS", 100)
     monkeypatch.setattr(sparse, "SPLIT_MAX_TERMS", 100)
+    monkeypatch.setattr(sparse, "HEAD_MAX_TERMS", 0)
     monkeypatch.setattr(sparse, "COMPACT_TERMS", compact)
     cm = compile_model(spatial_chain(5))
     lib = cm.library("midpoint")
@@ -272,4 +274,28 @@ def test_table_form_lu_equals_the_inline_form(monkeypatch, compact):
     sym = lib.lib.sioc_symbolic
     text = sparse.c_tables(sparse.SparsePattern(sym.nx, *lib.jacobian_pattern), sym, {})
     assert ("SIOC_CT16" in text) == compact and ("sioc_ctl" in text) != compact
-    _assert_same_lu_as_inline(cm, ref, straight_line=False)
+    _assert_same_lu_as_inline(cm, ref, straight_line=False, form="tables")
+
+
+def test_straight_line_head_then_table_form_equals_the_inline_form(monkeypatch):
+    """Models beyond SPLIT_MAX_TERMS get the straight-line code for their leading columns up
+    to HEAD_MAX_TERMS Crout terms (split units, sparse.c_lu_head_units) and the table form
+    from the next column on.  Forced on the 5-link chain (thresholds 100, a head of half its
+    terms in parts of 200): the head ends inside the factorization, its units are built, and
+    the factors, the pivot failures and the trajectory are those of the other forms."""
+    from test_core_c import spatial_chain
+    from sioc.compiled import sparse
+    ref = compile_model(spatial_chain(5))
+    total = int(sparse.crout_terms(ref.library("midpoint").lib.sioc_symbolic).terms)
+    monkeypatch.setattr(sparse, "STRAIGHT_LINE_MAX_TERMS", 100)
+    monkeypatch.setattr(sparse, "SPLIT_MAX_TERMS", 100)
+    monkeypatch.setattr(sparse, "HEAD_MAX_TERMS", total // 2)
+    monkeypatch.setattr(sparse, "LU_PART_TERMS", 200)
+    cm = compile_model(spatial_chain(5))
+    lib = cm.library("midpoint")
+    sym = lib.lib.sioc_symbolic
+    _, _, cols = sparse.c_lu_head_units(sym, sparse.crout_terms(sym))
+    assert 0 < cols < sym.nx
+    units = list(lib.lib.sioc_generated_units)
+    assert sum(u.startswith("sioc_lu_f") for u in units) >= 2 and not any(u.startswith("sioc_lu_s") for u in units)
+    _assert_same_lu_as_inline(cm, ref, straight_line=False, form="head+tables")

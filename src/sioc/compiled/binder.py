@@ -605,12 +605,15 @@ class ModelLibrary:
         """The numeric factorizations of J (scipy.sparse on the library's pattern) against
         each other (``sioc_sparse_factor_compare`` in core.c): max |dL|, max |dU| between the
         one in use and the left-looking form, their return codes, the code of the table
-        form and its max difference from the one in use, whether that is straight-line, and
-        the max difference between the solve in use and its table form."""
+        form and its max difference from the one in use, whether that is straight-line
+        (``factor_form``: "straight-line", "head+tables" - the straight-line head of
+        sparse.c_lu_head_units, then the table form - or "tables"), and the max difference
+        between the solve in use and its table form."""
         out = np.zeros(8)
         _call(self._factor_compare, ws, self._pattern_values(J), out)
         return dict(dL=float(out[0]), dU=float(out[1]), code=int(out[2]), code_ll=int(out[3]),
-                    code_tab=int(out[4]), d_tab=float(out[5]), straight_line=bool(out[6]),
+                    code_tab=int(out[4]), d_tab=float(out[5]), straight_line=bool(out[6] == 1.0),
+                    factor_form=("tables", "straight-line", "head+tables")[int(out[6])],
                     d_solve=float(out[7]))
 
     #: modes of :meth:`set_ioc_mode` (the codes of csrc/core.c's SIOC_IOC_*)

@@ -308,6 +308,17 @@ LU_PART_TERMS = 6000
 #: on a slow VM, 2026-12-23 and -24)
 SPLIT_MAX_TERMS = 40000
 
+#: beyond SPLIT_MAX_TERMS, the leading columns of the factorization up to this many Crout terms
+#: are still emitted as split straight-line units (the "head"), and the table form continues
+#: from the first column after them (:func:`c_lu_head_units`); 0: the table form throughout.
+#: Side by side in one process (``benchmarks/bench_lu_in_loop.py --n 64 --forms compact head``,
+#: 2026-12-24, three runs of 3-5 rounds), the 64-link chain (70.5k terms, a head of 30k terms in
+#: 5 units): symplectic step 0.87-0.89x of the 16-bit tables throughout (804 -> 706 us), IOC step
+#: 0.99-1.06x (its factorization phase unchanged: between two IOC iterations the sensitivity and
+#: QP code run too, and the head's ~0.8 MB of code does not stay in cache); heads of 12k / 20k
+#: terms: step 0.95x / 1.00x, IOC 0.98x / 1.03x (one run)
+HEAD_MAX_TERMS = 30000
+
 #: the table form (beyond SPLIT_MAX_TERMS) reads its terms as interleaved 16-bit index pairs
 #: where L and U have at most 65535 nonzeros each (``sioc_ct16``, csrc/sparse.c)
 COMPACT_TERMS = True
@@ -444,6 +455,43 @@ def c_lu_units(sym: SymbolicLU, ct: CroutTerms, part_terms: int | None = None) -
     return "\n".join(pre), units
 
 
+def c_lu_head_units(sym: SymbolicLU, ct: CroutTerms, head_terms: int | None = None,
+                    part_terms: int | None = None) -> tuple[str, dict, int]:
+    """The leading columns 0 .. c-1 of the straight-line factorization (:func:`c_lu_units`'
+    factorization parts, the same operations in the same order) with at most ``head_terms``
+    (default :data:`HEAD_MAX_TERMS`) Crout terms and entries in all, for models beyond
+    SPLIT_MAX_TERMS: ``sparse_factor`` (csrc/sparse.c) runs them, then the table form from
+    column c on (``SIOC_FACTOR_HEAD_COLS``), so the factors are the table form's bits.  The
+    solve stays the table form.  Returns (prelude for the core unit: prototypes and
+    ``sioc_factor_head``, {file name: C text of each part}, c)."""
+    head_terms = HEAD_MAX_TERMS if head_terms is None else int(head_terms)
+    part_terms = LU_PART_TERMS if part_terms is None else int(part_terms)
+    w = _column_terms(sym, ct)
+    c = int(np.searchsorted(np.cumsum(w), head_terms, side="right"))
+    if c == 0:
+        return "", {}, 0
+    units, protos = {}, []
+    fparts = _parts(w[:c], part_terms)
+    for k, (a, b) in enumerate(fparts):
+        name = f"sioc_factor_part_{k}"
+        sig = (f"int {name}(const double* restrict J, double* restrict L, double* restrict U, "
+               "const double* restrict dp, double tau)")
+        body = ["  double cmax, r, piv, inv;"]
+        for j in range(a, b):
+            body += _factor_column_lines(sym, ct, j)
+        body += ["  (void)inv; (void)r; (void)cmax;", "  return 0;", "}", ""]
+        units[f"sioc_lu_f{k}.c"] = "\n".join(_FMS_PRELUDE + [sig + " {"] + body)
+        protos.append(sig + ";")
+    pre = [f"/* straight-line head of the LU, columns 0 .. {c - 1} (sioc.compiled.sparse.c_lu_head_units) */",
+           *protos, f"#define SIOC_FACTOR_HEAD_COLS {c}",
+           "static int sioc_factor_head(const double* restrict J, double* restrict L, "
+           "double* restrict U, const double* restrict dp, double tau) {",
+           "  int st;"]
+    pre += [f"  if ((st = sioc_factor_part_{k}(J, L, U, dp, tau))) return st;" for k in range(len(fparts))]
+    pre += ["  return 0;", "}", ""]
+    return "\n".join(pre), units, c
+
+
 def c_factor_code(sym: SymbolicLU, ct: CroutTerms) -> str:
     """``sioc_factor_gen``: the Crout factorization of :class:`CroutTerms` as straight-line
     C (every index a constant, each entry one nested fused multiply-subtract expression in
@@ -510,7 +558,12 @@ def c_tables(pat: SparsePattern, sym: SymbolicLU, units: dict | None = None) -> 
         pre, parts = c_lu_units(sym, ct)
         units.update(parts)
         out.append(pre)
-    elif compact:
+    elif units is not None and HEAD_MAX_TERMS > 0:
+        # the table form from the first column after a straight-line head
+        pre, parts, _ = c_lu_head_units(sym, ct)
+        units.update(parts)
+        out.append(pre)
+    if compact:
         # the table form's terms as interleaved 16-bit (L index, U index) pairs: one stream
         # of 4 bytes per term instead of two of 4 bytes each (the tables are what the table
         # form reads from memory; the same terms in the same order)

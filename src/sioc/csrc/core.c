@@ -569,8 +569,9 @@ int sioc_output_sensitivity(void* wsp, const double* qk, const double* pk, const
  * left-looking sparse_factor_ll, out[2], out[3] their return codes (0, or the failing
  * pivot + 1); out[4] the code of the table form sparse_factor_tab, out[5] max |difference|
  * of its L and U from the factorization in use, out[6] 1 if that is the straight-line
- * form, out[7] max |difference| between the solve in use and its table form.  Uses the
- * dense-LU buffer as scratch. */
+ * form, 2 if the straight-line head and the table form, 0 the table form, out[7] max
+ * |difference| between the solve in use and its table form.  Uses the dense-LU buffer as
+ * scratch. */
 int sioc_sparse_factor_compare(void* wsp, const double* Jnz, double* out) {
   sioc_ws* ws = (sioc_ws*)wsp;
   const double tau = ws->tau > 0.0 ? ws->tau : SIOC_PIVOT_TAU;
@@ -591,8 +592,10 @@ int sioc_sparse_factor_compare(void* wsp, const double* Jnz, double* out) {
   out[5] = 0.0;
   for (int q = 0; q < SIOC_LNZ; q++) { double d = fabs(ws->Lx[q] - L2[q]); if (!(d <= out[5])) out[5] = d; }
   for (int p = 0; p < SIOC_UNZ; p++) { double d = fabs(ws->Ux[p] - U2[p]); if (!(d <= out[5])) out[5] = d; }
-#ifdef SIOC_FACTOR_GEN
+#if defined(SIOC_FACTOR_GEN)
   out[6] = 1.0;
+#elif defined(SIOC_FACTOR_HEAD_COLS)
+  out[6] = 2.0;
 #else
   out[6] = 0.0;
 #endif

@@ -75,9 +75,9 @@ static void sparse_scale(const double* Jnz, double* d, double* r, int iters, int
   for (int t = sioc_ctp[e]; t < sioc_ctp[(e) + 1]; t++) v = SIOC_FMS(Lx[sioc_ctl[t]], Ux[sioc_ctu[t]], v)
 #endif
 
-static int sparse_factor_tab(const double* Jnz, double* Lx, double* Ux, const double* dp,
-                             double tau) {
-  for (int j = 0; j < SIOC_NX; j++) {
+static int sparse_factor_tab_from(const double* Jnz, double* Lx, double* Ux, const double* dp,
+                                  double tau, int j0) {
+  for (int j = j0; j < SIOC_NX; j++) {
     const int uend = sioc_up[j + 1] - 1;           /* diagonal entry of U(:, j) */
     for (int p = sioc_up[j]; p <= uend; p++) {
       const int a = sioc_ca[p];
@@ -103,14 +103,26 @@ static int sparse_factor_tab(const double* Jnz, double* Lx, double* Ux, const do
   return 0;
 }
 
+/* the table form of the whole factorization (columns j0 .. NX-1 of it: the columns before j0
+ * already factored, by the straight-line head) */
+static int sparse_factor_tab(const double* Jnz, double* Lx, double* Ux, const double* dp,
+                             double tau) {
+  return sparse_factor_tab_from(Jnz, Lx, Ux, dp, tau, 0);
+}
+
 /* The numeric factorization in use: the straight-line sioc_factor_gen emitted by
- * sioc.compiled.sparse.c_factor_code for models of up to STRAIGHT_LINE_MAX_TERMS terms (the
- * same operations with constant indices), else the table form; w: unused (NX scratch). */
+ * sioc.compiled.sparse.c_factor_code / c_lu_units for models of up to SPLIT_MAX_TERMS terms
+ * (the same operations with constant indices); beyond, the straight-line head of the first
+ * SIOC_FACTOR_HEAD_COLS columns (c_lu_head_units) and the table form from there, or the table
+ * form throughout; w: unused (NX scratch). */
 static int sparse_factor(const double* Jnz, double* Lx, double* Ux, double* w, const double* dp,
                          double tau) {
   (void)w;
-#ifdef SIOC_FACTOR_GEN
+#if defined(SIOC_FACTOR_GEN)
   return sioc_factor_gen(Jnz, Lx, Ux, dp, tau);
+#elif defined(SIOC_FACTOR_HEAD_COLS)
+  const int st = sioc_factor_head(Jnz, Lx, Ux, dp, tau);
+  return st ? st : sparse_factor_tab_from(Jnz, Lx, Ux, dp, tau, SIOC_FACTOR_HEAD_COLS);
 #else
   return sparse_factor_tab(Jnz, Lx, Ux, dp, tau);
 #endif
