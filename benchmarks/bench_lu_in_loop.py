@@ -33,7 +33,7 @@ import numpy as np
 
 sys.path.insert(0, str(Path(__file__).parent))
 from _replay import replay_ioc  # noqa: E402
-from bench_scaling import ETA, phase_medians  # noqa: E402
+from bench_scaling import ETA, phase_medians, yardstick  # noqa: E402
 
 FORMS = {"split": dict(split=10 ** 9, compact=False), "tables": dict(split=0, compact=False, head=0),
          "compact": dict(split=0, compact=True, head=0),
@@ -132,11 +132,13 @@ def main():
         else:
             pick = "shared" if builds[0]["jnz"] > functions.SHARED_MIN_JNZ else "straight"
         pick = pick if pick in args.forms else args.forms[0]
+        print(yardstick(), "(before the rounds)", flush=True)
         for _ in range(args.rounds):
             for b in builds:
                 time_steps(b)
                 b["ioc"] += replay_ioc(b["ctrl"], b["res"], b["s0"])["times"]
                 b["phases"] += replay_ioc(b["ctrl"], b["res"], b["s0"], profile=True)["phases"]
+        print(yardstick(), "(after the rounds)", flush=True)
         base = next(b for b in builds if b["form"] == pick)
         print(f"chain{n}: {terms} Crout terms, {builds[0]['jnz']} nonzeros of J; the thresholds pick "
               f"'{pick}' (SPLIT_MAX_TERMS {sparse.SPLIT_MAX_TERMS}, SHARED_MIN_JNZ "

@@ -31,7 +31,7 @@ import numpy as np
 
 sys.path.insert(0, str(Path(__file__).parent))
 from _replay import replay_ioc  # noqa: E402
-from bench_scaling import ETA, fit_exponent, phase_medians  # noqa: E402
+from bench_scaling import ETA, fit_exponent, phase_medians, yardstick  # noqa: E402
 
 
 def build(n: int, refresh: list[int], t_final: float):
@@ -78,6 +78,7 @@ def main():
         args.refresh = [0] + args.refresh
     medians = {k: [] for k in args.refresh}
     builds = [build(n, args.refresh, args.t_final) for n in args.n]
+    print(yardstick(), "(before the rounds)", flush=True)
     # every (N, K) pass in each round, so that the VM's speed changes (about 1.5x within a
     # minute on this machine) hit every N alike and the exponent is a side-by-side figure too
     for _ in range(args.rounds):
@@ -86,6 +87,7 @@ def main():
                 rep = replay_ioc(r["ctrl"], r["res"], b["s0"])
                 r["times"] += rep["times"]; r["its"] += rep["iterations"]
                 r["phases"] += replay_ioc(r["ctrl"], r["res"], b["s0"], profile=True)["phases"]
+    print(yardstick(), "(after the rounds)", flush=True)
     for b in builds:
         n = b["n"]
         base = b["runs"][0]

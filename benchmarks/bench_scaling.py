@@ -446,6 +446,17 @@ def opt_levels(k=16):
         fn.GEN_OPT_LEVEL = keep
 
 
+def yardstick() -> str:
+    """The VM's speed at this moment: median time of scipy's lu_factor of a 26 x 26 matrix (the
+    size of the serial arm's J; ``bench_step.py`` prints the same on the arm's J), 7.5 us on a
+    fast day of this 2-core VM and 2-6x that in its slow states."""
+    import timeit
+    import scipy.linalg as sla
+    A = np.random.default_rng(0).standard_normal((26, 26)) + 26.0 * np.eye(26)
+    t = np.median(timeit.repeat(lambda: sla.lu_factor(A, check_finite=False), number=500, repeat=9)) / 500
+    return f"yardstick: scipy lu_factor 26x26 {t * 1e6:.1f} us"
+
+
 def main():
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--max-n", type=int, default=64)
@@ -468,7 +479,7 @@ def main():
         return
     if not args.keep_cache:
         os.environ["SIOC_CACHE_DIR"] = tempfile.mkdtemp(prefix="sioc_bench_scaling_")
-    print(f"uptime: {os.popen('uptime').read().strip()}", flush=True)
+    print(f"uptime: {os.popen('uptime').read().strip()}; {yardstick()}", flush=True)
     if args.opt_levels:
         opt_levels()
         return
@@ -476,11 +487,13 @@ def main():
     print(f"\nPinocchio: pin.aba on a 1-dof model from Python = {overhead:.2f} us per call "
           f"(the RK4 step makes 4 aba + 4 integrate calls: ~{8 * overhead:.1f} us of it is call overhead)")
     _fits(rows)
+    print(yardstick(), flush=True)
     interleaved(rows, args.interleave_rounds)     # before the plot, which draws its medians too
+    print(yardstick(), flush=True)
     out = Path(__file__).resolve().parents[1] / "results" / "bench" / "scaling.png"
     plot(rows, out)
     print(f"plot: {out}")
-    print(f"uptime: {os.popen('uptime').read().strip()}")
+    print(f"uptime: {os.popen('uptime').read().strip()}; {yardstick()}")
 
 
 def parse_log(path):

@@ -59,7 +59,10 @@ def _copy_cache(src: Path, dst: Path) -> list[Path]:
     return sorted(dst.glob("*.so"))
 
 
-@pytest.mark.parametrize("damage", ["truncate", "garbage", "garbage+sidecar", "no sidecar"])
+# a truncated library is also the bad-input catalogue's case cache_truncated_library (default
+# suite); this one (~19 s cold) runs in the slow suite, which CI runs too
+@pytest.mark.parametrize("damage", [pytest.param("truncate", marks=pytest.mark.slow), "garbage",
+                                    "garbage+sidecar", "no sidecar"])
 def test_damaged_cache_entry_is_rebuilt(arm_cache, tmp_path, damage):
     cache, expected = arm_cache
     libs = _copy_cache(cache, tmp_path / "c")
