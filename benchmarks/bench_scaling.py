@@ -454,7 +454,14 @@ def yardstick() -> str:
     import scipy.linalg as sla
     A = np.random.default_rng(0).standard_normal((26, 26)) + 26.0 * np.eye(26)
     t = np.median(timeit.repeat(lambda: sla.lu_factor(A, check_finite=False), number=500, repeat=9)) / 500
-    return f"yardstick: scipy lu_factor 26x26 {t * 1e6:.1f} us"
+    # and a cache-bound one: the 64-link chain's loop works on ~2 MB of code and tables, and
+    # its phases slow down 2x at moments when the small LU above does not (the shared L3)
+    rng = np.random.default_rng(1)
+    v = rng.standard_normal(1 << 18)                     # 2 MB
+    idx = rng.integers(0, len(v), 1 << 16)
+    tg = np.median(timeit.repeat(lambda: v[idx].sum(), number=50, repeat=9)) / 50
+    return (f"yardstick: scipy lu_factor 26x26 {t * 1e6:.1f} us, gather of 65536 random "
+            f"doubles from 2 MB {tg * 1e6:.1f} us")
 
 
 def main():

@@ -43,9 +43,12 @@ def _controller(cm, **kw):
     return ctrl, s0
 
 
-def _loop(cm, steps=60, **kw):
-    """(u and q per step (steps, m + n), iterations, states, controller)"""
+def _loop(cm, steps=60, solver=None, **kw):
+    """(u and q per step (steps, m + n), iterations, states, controller); solver: the
+    controller's Newton solver (ModelLibrary.set_solver), default sparse"""
     ctrl, s0 = _controller(cm, **kw)
+    if solver is not None:
+        ctrl.lib.set_solver(ctrl._ws, solver)
     plant = SymplecticStepper(cm, StepOptions(eta=ETA, eps=1e-10))
     q, p, lam = s0.q.copy(), s0.p.copy(), s0.lam.copy()
     rows, its, states = [], [], []
@@ -83,6 +86,19 @@ def test_lagged_posture_hessian_equals_exact_closed_loop(chain5, refresh):
     _compare(lag, exact, m, 2e-12)
     assert its1 == its0
     assert not np.array_equal(lag, exact)
+
+
+def test_lagged_posture_hessian_with_the_dense_solver(chain5):
+    """With the dense partial-pivoting LU in the controller (the path of a fallback), the
+    lagged iterations solve the posture gradient's extra right-hand side by the dense
+    transposed solve: the same closed loop as the exact method with the same solver to 1e-10
+    of max |u| (measured 3.2e-11: this loop amplifies rounding differences from 1e-15 at the
+    first steps to ~1e-11 by the tenth - the exact method with the sparse and with the dense
+    solver differ by 3.5e-11 - and the lagged path rounds differently)."""
+    exact, its0, _, _ = _loop(chain5, steps=30, solver="dense", posture_refresh=0)
+    lag, its1, _, _ = _loop(chain5, steps=30, solver="dense", posture_refresh=10)
+    _compare(lag, exact, chain5.sizes.m, 1e-10)
+    assert its1 == its0 and not np.array_equal(lag, exact)
 
 
 def test_lagged_step_meets_the_exact_qp(chain5):

@@ -321,10 +321,19 @@ static void newton_solve_t(sioc_ws* ws, double* X, int nrhs, int ldx) {
 /* One block of output_sensitivity on the sparse LU: rows i0 .. i0+kb-1 of C (kb <= KB). */
 static inline __attribute__((always_inline)) void output_sensitivity_block(
     sioc_ws* ws, const double* C, int ldc, double* out, int ldo, int i0, int kb, int j1,
-    const int KB) {
+    const double* xv, double* xout, const int KB) {
   double* W = ws->wblk;
   memset(W, 0, sizeof(double) * SIOC_NX * KB);
   int j0 = SIOC_NX;
+  if (xv)                                       /* the extra right-hand side: lane kb */
+    for (int col = 0; col < SIOC_N; col++) {
+      const double v = xv[col];
+      if (v != 0.0) {
+        const int j = ws->ipcol[col];
+        W[j * KB + kb] = v;
+        if (j < j0) j0 = j;
+      }
+    }
 #ifdef SIOC_YQ_NNZ
   if (C == ws->Yq && ldc == SIOC_R) {      /* dy/dq: over its structural nonzeros */
     for (int t = 0; t < SIOC_YQ_NNZ; t++) {
@@ -359,6 +368,13 @@ static inline __attribute__((always_inline)) void output_sensitivity_block(
       for (int k = 0; k < kb; k++) oc[k] += b * wi[k];
     }
   }
+  if (xv)
+    for (int c = 0; c < SIOC_M; c++) {
+      double acc = xout[c];
+      for (int p = ws->bptr[c]; p < ws->bptr[c + 1]; p++)
+        acc += ws->bval[p] * W[(long)ws->iperm[ws->brow[p]] * KB + kb];
+      xout[c] = acc;
+    }
 }
 
 /* The output sensitivity zeta2 = C xi2 of eqs (36), (40) without forming xi2 = J^-1 B:
@@ -367,25 +383,33 @@ static inline __attribute__((always_inline)) void output_sensitivity_block(
  * row0), by `rows` transposed solves J^-T [C'; 0] (in blocks of SIOC_KB right-hand sides,
  * starting at the first nonzero of the block and stopping at the first row B touches),
  * then out = Z' B over the nonzeros of B (ws->bptr/brow/bval: B = ws->B in compressed
- * columns, set by build_B, which must have run for q_k).  J is factored in ws. */
+ * columns, set by build_B, which must have run for q_k).  J is factored in ws.
+ * xv (n, or NULL): one more right-hand side, solved in the lanes of the last block (where
+ * C's rows leave one free, as the 3 tracked rows of a 4-wide block do: no extra pass over
+ * L and U), xout (m) = B' J^-T [xv; 0]. */
 /* (not inlined: inlined into ioc_iteration, whose exact path then ran its blocked solves
  * 1.5x slower on the 64-link chain, 331 against 207 us per iteration) */
-static __attribute__((noinline)) void output_sensitivity(sioc_ws* ws, const double* C, int ldc,
-                                                         int row0, int rows, double* out,
-                                                         int ldo) {
+static __attribute__((noinline)) void output_sensitivity_x(sioc_ws* ws, const double* C, int ldc,
+                                                           int row0, int rows, double* out,
+                                                           int ldo, const double* xv,
+                                                           double* xout) {
   for (int c = 0; c < SIOC_M; c++)
     for (int i = 0; i < rows; i++) out[i + (long)c * ldo] = 0.0;
-  if (rows <= 0 || SIOC_M <= 0 || ws->bptr[SIOC_M] == 0) return;
+  if (xv)
+    for (int c = 0; c < SIOC_M; c++) xout[c] = 0.0;
+  const int tot = rows + (xv != NULL);
+  if (tot <= 0 || SIOC_M <= 0 || ws->bptr[SIOC_M] == 0) return;
   if (ws->use_dense) {
     double* z = ws->wz;
-    for (int i = 0; i < rows; i++) {
-      for (int k = 0; k < SIOC_N; k++) z[k] = C[row0 + i + (long)k * ldc];
+    for (int i = 0; i < tot; i++) {
+      for (int k = 0; k < SIOC_N; k++) z[k] = i < rows ? C[row0 + i + (long)k * ldc] : xv[k];
       for (int k = SIOC_N; k < SIOC_NX; k++) z[k] = 0.0;
       lu_solve_t(ws->J, ws->piv, z, SIOC_NX);
       for (int c = 0; c < SIOC_M; c++) {
         double sum = 0.0;
         for (int p = ws->bptr[c]; p < ws->bptr[c + 1]; p++) sum += ws->bval[p] * z[ws->brow[p]];
-        out[i + (long)c * ldo] = sum;
+        if (i < rows) out[i + (long)c * ldo] = sum;
+        else xout[c] = sum;
       }
     }
     return;
@@ -396,14 +420,22 @@ static __attribute__((noinline)) void output_sensitivity(sioc_ws* ws, const doub
     const int j = ws->iperm[ws->brow[p]];
     if (j < j1) j1 = j;
   }
-  for (int i = 0; i < rows; i += SIOC_KB) {
-    const int kb = rows - i < SIOC_KB ? rows - i : SIOC_KB;
+  for (int i = 0; i < tot; i += SIOC_KB) {
+    const int kt = tot - i < SIOC_KB ? tot - i : SIOC_KB;   /* lanes of this block */
+    const int ext = xv != NULL && i + kt == tot;            /* its last lane is xv */
+    const int kb = kt - ext;                                /* lanes of C's rows */
+    const double* x = ext ? xv : NULL;
     double* o = out + i;
-    if (kb == 1) output_sensitivity_block(ws, C, ldc, o, ldo, row0 + i, kb, j1, 1);
-    else if (kb <= 4) output_sensitivity_block(ws, C, ldc, o, ldo, row0 + i, kb, j1, 4);
-    else if (kb <= 8) output_sensitivity_block(ws, C, ldc, o, ldo, row0 + i, kb, j1, 8);
-    else output_sensitivity_block(ws, C, ldc, o, ldo, row0 + i, kb, j1, 16);
+    if (kt == 1) output_sensitivity_block(ws, C, ldc, o, ldo, row0 + i, kb, j1, x, xout, 1);
+    else if (kt <= 4) output_sensitivity_block(ws, C, ldc, o, ldo, row0 + i, kb, j1, x, xout, 4);
+    else if (kt <= 8) output_sensitivity_block(ws, C, ldc, o, ldo, row0 + i, kb, j1, x, xout, 8);
+    else output_sensitivity_block(ws, C, ldc, o, ldo, row0 + i, kb, j1, x, xout, 16);
   }
+}
+
+static void output_sensitivity(sioc_ws* ws, const double* C, int ldc, int row0, int rows,
+                               double* out, int ldo) {
+  output_sensitivity_x(ws, C, ldc, row0, rows, out, ldo, NULL, NULL);
 }
 
 static double norm2(const double* v, int N) {
@@ -797,9 +829,11 @@ static void posture_rows(sioc_ws* ws, int r, const double* zeta2, const double* 
  * H += Hp, g += that.  e_p - Zp u0 is the posture rows' e at u = u0 (ioc_iteration evaluates
  * them there: e holds it on the posture rows); Zp' v = B' J^-T [C_p' v; 0] takes one
  * transposed solve (Q has no entries between posture and other rows: checked by the
- * caller, sioc_set_posture_rows' contract).  Leaves that addition to g in ws->post_w. */
-static void posture_gradient(sioc_ws* ws, int r, const double* Q, const double* e) {
-  const int m = SIOC_M, n = SIOC_N, r0 = ws->post_r0, k = ws->post_k;
+ * caller, sioc_set_posture_rows' contract).  Leaves C_p' v in ws->post_c; the caller solves
+ * it in a free lane of the other rows' block (output_sensitivity_x, into ws->post_w, the
+ * addition to g but Hp u0). */
+static void posture_rhs(sioc_ws* ws, int r, const double* Q, const double* e) {
+  const int n = SIOC_N, r0 = ws->post_r0, k = ws->post_k;
   double* v = ws->post_v;                    /* Qp (e_p - Zp u0) - vd_p */
   for (int i = 0; i < k; i++) {
     double s = -ws->vd[r0 + i];
@@ -817,7 +851,6 @@ static void posture_gradient(sioc_ws* ws, int r, const double* Q, const double* 
   for (int col = 0; col < n; col++)
     for (int i = 0; i < k; i++) c[col] += ws->Yq[r0 + i + col * r] * v[i];
 #endif
-  output_sensitivity(ws, c, 1, 0, 1, ws->post_w, 1);
 }
 
 /* One IOC iteration (eqs 35-46) from x^(j): xi1 (eq 36) from the factorized Jacobian,
@@ -903,7 +936,8 @@ static int ioc_iteration(sioc_ws* ws, const double* qk, const double* pk, const 
   } else if (post > 0) {
     /* the rows outside the posture rows only (their posture rows keep the last exact ones) */
     const int r1 = ws->post_r0 + ws->post_k;
-    output_sensitivity(ws, ws->Yq, r, 0, ws->post_r0, zeta2, r);
+    posture_rhs(ws, r, Q, e);                /* e holds the posture rows' e at u0 */
+    output_sensitivity_x(ws, ws->Yq, r, 0, ws->post_r0, zeta2, r, ws->post_c, ws->post_w);
     output_sensitivity(ws, ws->Yq, r, r1, r - r1, zeta2 + r1, r);
     /* the other rows' zeta1 and e at u = 0: + zeta2_o u0 (the posture rows keep e at u0) */
     for (int i = 0; i < r; i++) {
@@ -912,7 +946,6 @@ static int ioc_iteration(sioc_ws* ws, const double* qk, const double* pk, const 
       for (int c = 0; c < m; c++) s += zeta2[i + c * r] * u0[c];
       ws->zeta1[i] += s; e[i] += s;
     }
-    posture_gradient(ws, r, Q, e);
   } else {
     output_sensitivity(ws, ws->Yq, r, 0, r, zeta2, r);
   }
@@ -920,7 +953,7 @@ static int ioc_iteration(sioc_ws* ws, const double* qk, const double* pk, const 
   if (post > 0) {
     /* lagged posture Hessian: H = zeta2_o' Q_o zeta2_o + R + Hp over the other rows o and
      * the cached Hp, and g such that the QP's gradient at u0 is the exact one (see
-     * posture_gradient), so a converged step solves the exact QP's KKT conditions */
+     * posture_rhs), so a converged step solves the exact QP's KKT conditions */
     posture_compact(ws, r, zeta2, Q, e, ws->vd);
     assemble_qp(ws, r - ws->post_k, ws->zo, ws->Qo, ws->eo, ws->vdo, R, H, g);
     for (int a = 0; a < m; a++) {
@@ -1157,7 +1190,7 @@ int sioc_set_ioc_guess(void* wsp, int mode) {
  * (r0 + k transposed solves and O(m^2 k) per iteration), is computed exactly at the first
  * iteration of every refresh-th step and at the third and later iterations of any step,
  * and reused in the other iterations, which then compute only the other rows of zeta2
- * plus one solve and one transposed solve for the exact gradient (posture_gradient).  A
+ * plus one solve and one transposed solve for the exact gradient (posture_rhs; the solve in a free lane of the other rows' block where there is one).  A
  * converged step then meets the exact QP's KKT conditions; only the iteration's path
  * changes.  Q must have no entries between the posture rows and the others.  k = 0 or
  * refresh = 0: off (every iteration exact, the default of a fresh workspace).  Forgets the
