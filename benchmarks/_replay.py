@@ -6,7 +6,8 @@ soft start, the reference rows and velocity targets of its options: ``_measured`
 the loop's order: state carried between steps in the workspace (the extrapolated initial
 guess, the pivot-test scale) is what the loop has.  :func:`replay_modes`: one timed call per
 state and pass (cold: the Python work between calls evicts the C code), one pass per
-sensitivity mode.  :func:`replay_warm`: repeated calls per state, each from a copy of the
+sensitivity mode.  :func:`replay_ioc_interleaved` / :func:`time_steps_interleaved`: several
+controllers / steppers state by state, for side-by-side comparisons.  :func:`replay_warm`: repeated calls per state, each from a copy of the
 workspace (warm, as the symplectic step is timed; small models only - restoring a workspace
 of megabytes flushes the caches).  Any options work: the paper's method and the defaults.
 """
@@ -65,6 +66,54 @@ def replay_ioc(ctrl, res, initial_state, *, mode: str = "auto", start: int = 0,
         ctrl._finish(st, t)
     lib.set_ioc_mode(ws, "auto")
     return out
+
+
+def replay_ioc_interleaved(items, *, profile: bool = False) -> list:
+    """:func:`replay_ioc` (mode "auto") of several controllers at once, state by state: for
+    each recorded step k every controller's call k in turn, so that a change of the machine's
+    speed within a pass (this VM's moves by 2x within seconds) hits every controller alike.
+    ``items``: (ctrl, res, initial_state) per controller (independent controllers, loops of
+    the same length); returns one :func:`replay_ioc` dict per item."""
+    pc = time.perf_counter_ns
+    outs = [{"times": [], "iterations": [], "pivots": [], "fallbacks": 0, "phases": []} for _ in items]
+    for ctrl, _, _ in items:
+        ctrl.lib.set_ioc_mode(ctrl._ws, "auto", profile=profile)
+        if profile:
+            ctrl.lib.ioc_profile(ctrl._ws, reset=True)
+    gens = [_prepared_steps(c, r, s0) for c, r, s0 in items]
+    for steps in zip(*gens):
+        for (ctrl, _, _), (k, t, f, args), out in zip(items, steps, outs):
+            t0 = pc(); st = f(*args); t1 = pc()
+            if profile:
+                out["phases"].append(ctrl.lib.ioc_profile(ctrl._ws, reset=True))
+            out["times"].append(t1 - t0)
+            out["iterations"].append(int(ctrl._info[0]))
+            out["pivots"].append(int(ctrl._info[3]))
+            out["fallbacks"] += int(ctrl._info[8])
+            ctrl._finish(st, t)
+    for ctrl, _, _ in items:
+        ctrl.lib.set_ioc_mode(ctrl._ws, "auto")
+    return outs
+
+
+def time_steps_interleaved(items, calls: int = 3) -> list:
+    """The symplectic step (``SymplecticStepper``'s C call) on the recorded states of several
+    loops at once, state by state: for each step k, ``calls`` timed calls of each stepper in
+    turn from the recorded (q_k, p_k), u_{k+1} and the multipliers its own last call left.
+    ``items``: (stepper, res, initial_state, m); returns a list of ns per item."""
+    pc = time.perf_counter_ns
+    outs = [[] for _ in items]
+    lams = [s0.lam.copy() for _, _, s0, _ in items]
+    n = min(len(res.t) for _, res, _, _ in items) - 1
+    for k in range(n):
+        for i, (st, res, _, m) in enumerate(items):
+            st._qk[:] = res.q[k]; st._pk[:] = res.p[k]; st._lk[:] = lams[i]
+            st._u[:m] = res.u[k + 1] if len(res.u) > k + 1 else 0.0
+            args = list(st._hot.args); args[4] = res.t[k]
+            for _ in range(calls):
+                a = pc(); st._hot.func(*args); outs[i].append(pc() - a)
+            lams[i] = st._l1.copy()
+    return outs
 
 
 def replay_warm(ctrl, res, initial_state, modes=("auto", "reference", "transposed"), *,

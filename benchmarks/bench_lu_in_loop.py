@@ -14,8 +14,9 @@ spatial N-link chain once per form, in one process:
 
 runs one closed loop per form (the defaults, 0.2 s, internal plant), then replays the recorded
 states through each library's C IOC step (``benchmarks/_replay.py``, one cold call per state)
-and times the symplectic step on the same states (3 calls per state), alternating the forms
-for ``--rounds`` rounds so that the machine's speed changes hit every form alike.  Prints the
+and times the symplectic step on the same states (3 calls per state), state by state with the
+forms in turn (``_replay.replay_ioc_interleaved`` / ``time_steps_interleaved``), for ``--rounds``
+rounds, so that the machine's speed changes hit every form alike.  Prints the
 medians, the IOC phase split per iteration and the ratios to the form the thresholds pick.
 
 Run: ``PYTHONPATH=src .venv/bin/python benchmarks/bench_lu_in_loop.py [--n 32 64] [--rounds 3]``
@@ -32,7 +33,7 @@ from pathlib import Path
 import numpy as np
 
 sys.path.insert(0, str(Path(__file__).parent))
-from _replay import replay_ioc  # noqa: E402
+from _replay import replay_ioc_interleaved, time_steps_interleaved  # noqa: E402
 from bench_scaling import ETA, phase_medians, yardstick  # noqa: E402
 
 FORMS = {"split": dict(split=10 ** 9, compact=False), "tables": dict(split=0, compact=False, head=0),
@@ -92,18 +93,6 @@ def build(n: int, form: str):
                 terms=terms, jnz=int(lib.jnz), ioc=[], phases=[], step=[])
 
 
-def time_steps(b) -> None:
-    st, res, m = b["stepper"], b["res"], b["m"]
-    lam = b["s0"].lam.copy()
-    for k in range(len(res.t) - 1):
-        st._qk[:] = res.q[k]; st._pk[:] = res.p[k]; st._lk[:] = lam
-        st._u[:m] = res.u[k + 1] if len(res.u) > k + 1 else 0.0
-        args = list(st._hot.args); args[4] = res.t[k]
-        for _ in range(3):
-            a = time.perf_counter_ns(); st._hot.func(*args); b["step"].append(time.perf_counter_ns() - a)
-        lam = st._l1.copy()
-
-
 def main():
     from sioc.compiled import sparse
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
@@ -133,16 +122,20 @@ def main():
             pick = "shared" if builds[0]["jnz"] > functions.SHARED_MIN_JNZ else "straight"
         pick = pick if pick in args.forms else args.forms[0]
         print(yardstick(), "(before the rounds)", flush=True)
-        for _ in range(args.rounds):
-            for b in builds:
-                time_steps(b)
-                b["ioc"] += replay_ioc(b["ctrl"], b["res"], b["s0"])["times"]
-                b["phases"] += replay_ioc(b["ctrl"], b["res"], b["s0"], profile=True)["phases"]
+        for _ in range(args.rounds):             # state by state, the forms in turn
+            for b, t in zip(builds, time_steps_interleaved([(b["stepper"], b["res"], b["s0"], b["m"])
+                                                            for b in builds])):
+                b["step"] += t
+            items = [(b["ctrl"], b["res"], b["s0"]) for b in builds]
+            for b, rep in zip(builds, replay_ioc_interleaved(items)):
+                b["ioc"] += rep["times"]
+            for b, rep in zip(builds, replay_ioc_interleaved(items, profile=True)):
+                b["phases"] += rep["phases"]
         print(yardstick(), "(after the rounds)", flush=True)
         base = next(b for b in builds if b["form"] == pick)
         print(f"chain{n}: {terms} Crout terms, {builds[0]['jnz']} nonzeros of J; the thresholds pick "
               f"'{pick}' (SPLIT_MAX_TERMS {sparse.SPLIT_MAX_TERMS}, SHARED_MIN_JNZ "
-              f"{functions.SHARED_MIN_JNZ}); {args.rounds} rounds alternating the forms", flush=True)
+              f"{functions.SHARED_MIN_JNZ}); {args.rounds} rounds, state by state", flush=True)
         for b in builds:
             st, ioc = np.median(b["step"]) / 1e3, np.median(b["ioc"]) / 1e3
             ph = phase_medians(b["phases"])
