@@ -73,7 +73,9 @@ def replay_ioc_interleaved(items, *, profile: bool = False) -> list:
     each recorded step k every controller's call k in turn, so that a change of the machine's
     speed within a pass (this VM's moves by 2x within seconds) hits every controller alike.
     ``items``: (ctrl, res, initial_state) per controller (independent controllers, loops of
-    the same length); returns one :func:`replay_ioc` dict per item."""
+    the same length); returns one :func:`replay_ioc` dict per item.  Who goes first rotates
+    from state to state: at N = 64 a call is up to 1.5x slower right after the Python side's
+    preparation than right after another call of the same library (its code still cached)."""
     pc = time.perf_counter_ns
     outs = [{"times": [], "iterations": [], "pivots": [], "fallbacks": 0, "phases": []} for _ in items]
     for ctrl, _, _ in items:
@@ -81,8 +83,10 @@ def replay_ioc_interleaved(items, *, profile: bool = False) -> list:
         if profile:
             ctrl.lib.ioc_profile(ctrl._ws, reset=True)
     gens = [_prepared_steps(c, r, s0) for c, r, s0 in items]
-    for steps in zip(*gens):
-        for (ctrl, _, _), (k, t, f, args), out in zip(items, steps, outs):
+    K = len(items)
+    for j, steps in enumerate(zip(*gens)):
+        for i in [(j + d) % K for d in range(K)]:   # who goes first rotates with the state
+            (ctrl, _, _), (_, t, f, args), out = items[i], steps[i], outs[i]
             t0 = pc(); st = f(*args); t1 = pc()
             if profile:
                 out["phases"].append(ctrl.lib.ioc_profile(ctrl._ws, reset=True))
@@ -105,8 +109,10 @@ def time_steps_interleaved(items, calls: int = 3) -> list:
     outs = [[] for _ in items]
     lams = [s0.lam.copy() for _, _, s0, _ in items]
     n = min(len(res.t) for _, res, _, _ in items) - 1
+    K = len(items)
     for k in range(n):
-        for i, (st, res, _, m) in enumerate(items):
+        for i in [(k + d) % K for d in range(K)]:   # who goes first rotates with the state
+            st, res, _, m = items[i]
             st._qk[:] = res.q[k]; st._pk[:] = res.p[k]; st._lk[:] = lams[i]
             st._u[:m] = res.u[k + 1] if len(res.u) > k + 1 else 0.0
             args = list(st._hot.args); args[4] = res.t[k]
