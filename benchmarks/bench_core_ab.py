@@ -31,7 +31,7 @@ import numpy as np
 
 sys.path.insert(0, str(Path(__file__).parent))
 from _replay import replay_ioc_interleaved, time_steps_interleaved  # noqa: E402
-from bench_scaling import ETA, phase_medians, yardstick  # noqa: E402
+from bench_scaling import ETA, phase_medians, yardstick, plant_eps  # noqa: E402
 
 ROOT = Path(__file__).resolve().parents[1]
 CSRC = ("core.c", "loop.c", "sparse.c", "denselu.c", "iocqp.c", "lemke.c", "post.c")
@@ -72,7 +72,7 @@ def build(n: int, texts: dict | None, head_terms: int | None = None):
 
             def ref(t):
                 return y0 + 0.03 * np.array([np.sin(3 * t), 1 - np.cos(3 * t), 0.5 * np.sin(2 * t)])[:len(y0)]
-            eps = 1e-10 if cm.sizes.n + cm.sizes.s <= 500 else 1e-9
+            eps = plant_eps(cm.sizes.n + cm.sizes.s)
             ctrl = SymplecticIOC(cm, ref, IOCOptions(eta=ETA, Q_hat=1e8, R_hat=1.0, u_min=-50.0, u_max=50.0))
             res = run_closed_loop(ctrl, InternalPlant(cm, StepOptions(eta=ETA, eps=eps)), 0.2,
                                   check_eta=False)

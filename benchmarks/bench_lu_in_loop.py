@@ -34,7 +34,7 @@ import numpy as np
 
 sys.path.insert(0, str(Path(__file__).parent))
 from _replay import replay_ioc_interleaved, time_steps_interleaved  # noqa: E402
-from bench_scaling import ETA, phase_medians, yardstick  # noqa: E402
+from bench_scaling import ETA, phase_medians, yardstick, plant_eps  # noqa: E402
 
 FORMS = {"split": dict(split=10 ** 9, compact=False), "tables": dict(split=0, compact=False, head=0),
          "compact": dict(split=0, compact=True, head=0),
@@ -82,7 +82,7 @@ def build(n: int, form: str):
 
     def ref(t):
         return y0 + 0.03 * np.array([np.sin(3 * t), 1 - np.cos(3 * t), 0.5 * np.sin(2 * t)])[:len(y0)]
-    eps = 1e-10 if cm.sizes.n + cm.sizes.s <= 500 else 1e-9
+    eps = plant_eps(cm.sizes.n + cm.sizes.s)
     with warnings.catch_warnings():
         warnings.simplefilter("ignore")
         ctrl = SymplecticIOC(cm, ref, IOCOptions(eta=ETA, Q_hat=1e8, R_hat=1.0, u_min=-50.0, u_max=50.0))

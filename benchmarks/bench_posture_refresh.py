@@ -31,7 +31,7 @@ import numpy as np
 
 sys.path.insert(0, str(Path(__file__).parent))
 from _replay import replay_ioc  # noqa: E402
-from bench_scaling import ETA, fit_exponent, phase_medians, yardstick  # noqa: E402
+from bench_scaling import ETA, fit_exponent, phase_medians, yardstick, plant_eps  # noqa: E402
 
 
 def build(n: int, refresh: list[int], t_final: float):
@@ -52,7 +52,7 @@ def build(n: int, refresh: list[int], t_final: float):
     def ref(t):
         return y0 + 0.03 * np.array([np.sin(3 * t), 1 - np.cos(3 * t), 0.5 * np.sin(2 * t)])[:len(y0)]
     # the plant's tolerance as bench_scaling.py: 1e-9 beyond 500 unknowns (rounding floor)
-    eps = 1e-10 if cm.sizes.n + cm.sizes.s <= 500 else 1e-9
+    eps = plant_eps(cm.sizes.n + cm.sizes.s)
     runs = []
     for k in refresh:
         with warnings.catch_warnings():

@@ -201,9 +201,7 @@ def measure_sioc(mdl, t_final=0.2):
     def ref(t):
         return y0 + amp * np.array([np.sin(3 * t), 1 - np.cos(3 * t), 0.5 * np.sin(2 * t)])[:r]
 
-    # the plant's Newton tolerance: 1e-10, but 1e-9 beyond nx = 500 unknowns, where the relative
-    # change of the iterate stalls at ~1.4e-10 from rounding (64-link chain: |F| = 2.5e-13)
-    eps = 1e-10 if out["nx"] <= 500 else 1e-9
+    eps = plant_eps(out["nx"])
     out["plant_eps"] = eps
     # the IOC step as sioc runs it: the defaults (end-point velocity term, soft start,
     # extrapolated initial guess) and, side by side, the paper's method; each recorded state
@@ -448,6 +446,14 @@ def opt_levels(k=16):
                   f"{ev:7.2f} us (min of 5)", flush=True)
     finally:
         fn.GEN_OPT_LEVEL = keep
+
+
+def plant_eps(nx: int) -> float:
+    """The plant's Newton tolerance in the benchmarks: 1e-10, but 1e-9 beyond 200 unknowns,
+    where the relative change of the iterate stalls at 1.1-1.5e-10 from rounding in some
+    steps (64-link chain: |F| = 2.5e-13; the 32-link chain's defaults loop at its 24th step:
+    |F| = 2.2e-13, change 1.15e-10; the 16-link chain in a scratch loop)."""
+    return 1e-10 if nx <= 200 else 1e-9
 
 
 def yardstick() -> str:

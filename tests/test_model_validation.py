@@ -502,6 +502,20 @@ def test_newton_iteration_cap_raises_convergence_error(arm, arm_state):
     assert exc.step == 7 and exc.time == pytest.approx(0.51) and exc.iterations == 1
     assert np.isfinite(exc.residual) and exc.residual > 0
     assert "step 7" in str(exc) and "0.51" in str(exc)
+    assert "rounding floor" not in str(exc)      # one iteration: far from converged
+
+
+def test_tolerance_below_the_rounding_floor_is_named(arm, arm_state):
+    """An eps the iteration cannot reach from rounding (the iterate stalls at relative changes
+    of ~1e-12 here, ~1e-10 on chains of hundreds of unknowns) ends in ConvergenceError, whose
+    message says the tolerance is probably too tight rather than leaving a diverging iteration
+    to be suspected."""
+    stepper = SymplecticStepper(arm, StepOptions(eta=0.01, eps=1e-17, max_iter=30))
+    with pytest.raises(ConvergenceError) as info:
+        stepper.step(arm_state.q, arm_state.p, arm_state.lam, 0.5, u=[5.0, -5.0], k=3)
+    msg = str(info.value)
+    assert "rounding floor" in msg and "eps = 1e-17" in msg and info.value.iterations == 30
+    assert info.value.residual < 1e-10
 
 
 def test_diverging_newton_raises_convergence_error(arm, arm_state):

@@ -249,10 +249,20 @@ class SymplecticStepper:
             qk_now = self._qk if row is None else self._traj[0][row].copy()
             self.model.check_constraint_rank(qk_now, t, step=k, time=t + o.eta)
         if st != 0:
+            hint = ""
+            if (self.status == StepStatus.NOT_CONVERGED and self.iterations >= o.max_iter
+                    and 0.0 < self._info[2] <= max(100.0 * o.eps, 1e-9)):
+                # the iterate stalls at a tiny change: the rounding floor of the solve (relative
+                # changes of 1e-12 on small chains, ~1e-10 on chains of hundreds of unknowns),
+                # not a diverging iteration
+                hint = ("; the iterate stalled at a relative change near this model's rounding "
+                        f"floor, so eps = {o.eps:.3g} is probably too tight (try a larger "
+                        "StepOptions.eps)")
             raise ConvergenceError(
                 f"symplectic step {k} (t = {t:.6g} s -> {t + o.eta:.6g} s) failed: "
                 f"{STATUS_MESSAGES[self.status]}; residual |F|_inf = {self._info[1]:.3e}, "
-                f"last relative change {self._info[2]:.3e} after {self.iterations} iterations",
+                f"last relative change {self._info[2]:.3e} after {self.iterations} iterations"
+                + hint,
                 step=k, time=t + o.eta, residual=float(self._info[1]), iterations=self.iterations)
         if self._rank_every:      # dropped rows must stay implied along the run (issue 10)
             self._since_rank += 1
