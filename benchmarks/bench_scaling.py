@@ -44,8 +44,7 @@ from sioc.robots import spatial_chain
 
 import sys
 sys.path.insert(0, str(Path(__file__).parent))
-from _replay import (median_us, replay_ioc, replay_ioc_interleaved, replay_modes,  # noqa: E402
-                     time_steps_interleaved)
+from _replay import median_us, replay_ioc, replay_modes  # noqa: E402
 
 ETA = 0.002
 
@@ -143,28 +142,28 @@ def time_steps(st, res, s0):
 
 
 def interleaved(rows, rounds: int) -> None:
-    """The IOC step (defaults) and the symplectic step of every chain again, side by side:
-    state by state, every chain's step k in turn (``_replay.replay_ioc_interleaved`` /
-    ``time_steps_interleaved``), for ``rounds`` rounds (the rows above are measured one model
-    after the other, minutes apart, and this VM's speed changes by 2x within seconds), and the
-    exponents of these side-by-side medians."""
+    """The IOC step (defaults) and the symplectic step of every chain again, every model's
+    pass (its recorded loop's states in order) once per round for ``rounds`` rounds (the rows
+    above are measured one model after the other, minutes apart, and this VM's speed changes
+    by 1.5-2x within a minute), and the exponents of these side-by-side medians.  Whole passes,
+    not state by state (``_replay.replay_ioc_interleaved``): between two calls of one model
+    the other models' calls would evict its code and data, and the small models' cost would
+    be that of cold calls (N = 2: 57 against 20 us), biasing the exponent low."""
     rr = [r for r in rows if r["family"] == "chain" and "_keep" in r]
     if rounds <= 0 or len(rr) < 2:
         return
     ioc, step = {r["N"]: [] for r in rr}, {r["N"]: [] for r in rr}
-    keeps = [r["_keep"] for r in rr]
     for _ in range(rounds):
-        reps = replay_ioc_interleaved([(k["ctrl"], k["res"], k["s0"]) for k in keeps])
-        steps = time_steps_interleaved([(k["stepper"], k["steps_res"], k["s0"], k["m"]) for k in keeps])
-        for r, rep, t in zip(rr, reps, steps):
-            ioc[r["N"]] += rep["times"]
-            step[r["N"]] += t
+        for r in rr:
+            k = r["_keep"]
+            ioc[r["N"]] += replay_ioc(k["ctrl"], k["res"], k["s0"])["times"]
+            step[r["N"]] += time_steps(k["stepper"], k["steps_res"], k["s0"])[0]
     N = [r["N"] for r in rr]
     ti = [median_us(ioc[n]) for n in N]
     ts = [median_us(step[n]) for n in N]
     for r, a, b in zip(rr, ti, ts):          # plotted beside the sequential rows
         r["ioc_il_us"], r["step_il_us"] = a, b
-    print(f"\ninterleaved ({rounds} rounds, state by state): " + ", ".join(
+    print(f"\ninterleaved ({rounds} rounds, every chain once per round): " + ", ".join(
         f"N = {n}: IOC {a:.1f} us, step {b:.1f} us" for n, a, b in zip(N, ti, ts)))
     print(f"chain, interleaved: fitted exponent (N >= 8): step {fit_exponent(N, ts):.2f}, "
           f"IOC {fit_exponent(N, ti):.2f}", flush=True)
