@@ -34,7 +34,7 @@ def _percentiles(ts):
 
 def bench(robot: str, reps: int, t_run: float) -> dict:
     from sioc import load_urdf
-    from sioc.controllers.ioc import IOCOptions, SymplecticIOC
+    from sioc.controllers.ioc import IOCOptions
     from sioc.experiments.track import track
     from sioc.interfaces import PlantState
     rel, frame, q0, locked = ROBOTS[robot]
