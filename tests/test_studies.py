@@ -264,11 +264,12 @@ def _cli(args, env):
                             stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
 
 
-@pytest.mark.slow      # ~20 s; CI runs it in make test-slow
+@pytest.mark.slow      # ~20-25 s; CI runs it in make test-slow
 def test_sigint_then_resume_completes_without_recomputing(tmp_path):
-    # 32 cases: with 16, a CI run on the loaded 2-core VM once saw its third row only when the
-    # workers had finished every case, and the SIGINT met a study already closing (exit 0)
-    spec_path = _write_spec(tmp_path, 32, 1.0)
+    # 32 cases of 2 s: with 16 of 1 s (~0.1 s of work each), a CI run on the loaded 2-core VM
+    # once saw its third row only when the workers had finished every case, and the SIGINT met
+    # a study already closing (exit 0)
+    spec_path = _write_spec(tmp_path, 32, 2.0)
     keys = {c.key() for c in load_spec(spec_path).cases()}
     out, trace = tmp_path / "out", tmp_path / "trace"
     env = {**os.environ, "PYTHONPATH": SRC + os.pathsep + os.environ.get("PYTHONPATH", ""),
