@@ -108,7 +108,8 @@ def test_simulate_interrupt_inside_a_chunk_keeps_the_steps_before(arm, monkeypat
 
 
 # ------------------------------------------------------------------ post-processing in C
-@pytest.mark.parametrize("model", ["arm", "all_joints"])
+# all_joints (30-34 s cold in CI) runs in the slow suite, which CI runs too; the arm stays here
+@pytest.mark.parametrize("model", ["arm", pytest.param("all_joints", marks=pytest.mark.slow)])
 def test_post_processing_in_c_matches_casadi(request, model):
     cm = request.getfixturevalue(model)
     st = consistent_initial_state(cm)            # all_joints: Phi_t = -0.1 cos(t) != 0 (rheonomic)
