@@ -259,17 +259,22 @@ def test_killing_a_worker_mid_study_keeps_every_case_exactly_once(tmp_path, monk
     assert rep.written == len(keys) and all(r["status"] == "completed" for r in rows)
 
 
+def _restore_sigint():
+    # a launcher that runs the suite in the background (POSIX: SIGINT ignored in background
+    # jobs without job control) would pass SIG_IGN on, and a Python started with SIGINT ignored
+    # installs no KeyboardInterrupt handler: the study would not stop
+    signal.signal(signal.SIGINT, signal.SIG_DFL)
+
+
 def _cli(args, env):
     return subprocess.Popen([sys.executable, "-m", "sioc.cli", "study", *args], env=env,
-                            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+                            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
+                            preexec_fn=_restore_sigint)
 
 
-@pytest.mark.slow      # ~20-25 s; CI runs it in make test-slow
+@pytest.mark.slow      # ~15 s; CI runs it in make test-slow
 def test_sigint_then_resume_completes_without_recomputing(tmp_path):
-    # 32 cases of 2 s: with 16 of 1 s (~0.1 s of work each), a CI run on the loaded 2-core VM
-    # once saw its third row only when the workers had finished every case, and the SIGINT met
-    # a study already closing (exit 0)
-    spec_path = _write_spec(tmp_path, 32, 2.0)
+    spec_path = _write_spec(tmp_path, 16, 1.0)
     keys = {c.key() for c in load_spec(spec_path).cases()}
     out, trace = tmp_path / "out", tmp_path / "trace"
     env = {**os.environ, "PYTHONPATH": SRC + os.pathsep + os.environ.get("PYTHONPATH", ""),

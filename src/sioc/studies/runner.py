@@ -23,7 +23,6 @@ a row is written once per key whatever happens.
 from __future__ import annotations
 
 import json
-import importlib
 import os
 import time
 import uuid
@@ -211,9 +210,6 @@ def run_study(spec, out, *, workers: int | None = None, scheduler: str | None = 
                 if bar is not None:
                     bar.update(1)
         elif pending:
-            # the row writer's pyarrow, imported before the cases start rather than at the first
-            # finished case (a second or more on a loaded machine, during which results queue up)
-            importlib.import_module("pyarrow.parquet")
             if client is None:
                 client, own = _client(workers, scheduler, retries)
                 own = (client, own)
