@@ -122,6 +122,21 @@ def time_steps_interleaved(items, calls: int = 3) -> list:
     return outs
 
 
+def interleaved_round(builds) -> None:
+    """One round of the side-by-side replays of several builds (dicts with ``ctrl``, ``res``,
+    ``s0``, ``stepper``, ``m``), state by state: the symplectic step (3 calls per state), the
+    IOC step, and the IOC step again with its phase profile; appends to each build's
+    ``step``, ``ioc`` (ns) and ``phases`` lists."""
+    for b, t in zip(builds, time_steps_interleaved([(b["stepper"], b["res"], b["s0"], b["m"])
+                                                    for b in builds])):
+        b["step"] += t
+    items = [(b["ctrl"], b["res"], b["s0"]) for b in builds]
+    for b, rep in zip(builds, replay_ioc_interleaved(items)):
+        b["ioc"] += rep["times"]
+    for b, rep in zip(builds, replay_ioc_interleaved(items, profile=True)):
+        b["phases"] += rep["phases"]
+
+
 def replay_warm(ctrl, res, initial_state, modes=("auto", "reference", "transposed"), *,
                 reps: int = 20, start: int = 0) -> dict:
     """{mode: [ns, ...]}: the warm C call - for each state k >= ``start`` (in the loop's order)

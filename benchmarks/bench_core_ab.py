@@ -30,7 +30,7 @@ from pathlib import Path
 import numpy as np
 
 sys.path.insert(0, str(Path(__file__).parent))
-from _replay import replay_ioc_interleaved, time_steps_interleaved  # noqa: E402
+from _replay import interleaved_round  # noqa: E402
 from bench_scaling import ETA, phase_medians, yardstick, plant_eps  # noqa: E402
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -95,15 +95,8 @@ def main():
         a, b = build(n, old), build(n, None, args.head_terms)
         print(yardstick(), "(before the rounds)", flush=True)
         both = (a, b)
-        for _ in range(args.rounds):             # state by state, A and B in turn
-            for x, t in zip(both, time_steps_interleaved([(x["stepper"], x["res"], x["s0"], x["m"])
-                                                          for x in both])):
-                x["step"] += t
-            items = [(x["ctrl"], x["res"], x["s0"]) for x in both]
-            for x, rep in zip(both, replay_ioc_interleaved(items)):
-                x["ioc"] += rep["times"]
-            for x, rep in zip(both, replay_ioc_interleaved(items, profile=True)):
-                x["phases"] += rep["phases"]
+        for _ in range(args.rounds):             # state by state, in turn
+            interleaved_round(both)
         print(yardstick(), "(after the rounds)", flush=True)
         du = float(np.abs(a["res"].u - b["res"].u).max())
         dq = float(np.abs(a["res"].q - b["res"].q).max())

@@ -33,7 +33,7 @@ from pathlib import Path
 import numpy as np
 
 sys.path.insert(0, str(Path(__file__).parent))
-from _replay import replay_ioc_interleaved, time_steps_interleaved  # noqa: E402
+from _replay import interleaved_round  # noqa: E402
 from bench_scaling import ETA, phase_medians, yardstick, plant_eps  # noqa: E402
 
 FORMS = {"split": dict(split=10 ** 9, compact=False), "tables": dict(split=0, compact=False, head=0),
@@ -122,15 +122,8 @@ def main():
             pick = "shared" if builds[0]["jnz"] > functions.SHARED_MIN_JNZ else "straight"
         pick = pick if pick in args.forms else args.forms[0]
         print(yardstick(), "(before the rounds)", flush=True)
-        for _ in range(args.rounds):             # state by state, the forms in turn
-            for b, t in zip(builds, time_steps_interleaved([(b["stepper"], b["res"], b["s0"], b["m"])
-                                                            for b in builds])):
-                b["step"] += t
-            items = [(b["ctrl"], b["res"], b["s0"]) for b in builds]
-            for b, rep in zip(builds, replay_ioc_interleaved(items)):
-                b["ioc"] += rep["times"]
-            for b, rep in zip(builds, replay_ioc_interleaved(items, profile=True)):
-                b["phases"] += rep["phases"]
+        for _ in range(args.rounds):             # state by state, in turn
+            interleaved_round(builds)
         print(yardstick(), "(after the rounds)", flush=True)
         base = next(b for b in builds if b["form"] == pick)
         print(f"chain{n}: {terms} Crout terms, {builds[0]['jnz']} nonzeros of J; the thresholds pick "

@@ -311,12 +311,12 @@ SPLIT_MAX_TERMS = 40000
 #: beyond SPLIT_MAX_TERMS, the leading columns of the factorization up to this many Crout terms
 #: are still emitted as split straight-line units (the "head"), and the table form continues
 #: from the first column after them (:func:`c_lu_head_units`); 0: the table form throughout.
-#: Side by side in one process (``benchmarks/bench_lu_in_loop.py --n 64 --forms compact head``,
-#: 2026-12-24, three runs of 3-5 rounds), the 64-link chain (70.5k terms, a head of 30k terms in
-#: 5 units): symplectic step 0.87-0.89x of the 16-bit tables throughout (804 -> 706 us), IOC step
-#: 0.99-1.06x (its factorization phase unchanged: between two IOC iterations the sensitivity and
-#: QP code run too, and the head's ~0.8 MB of code does not stay in cache); heads of 12k / 20k
-#: terms: step 0.95x / 1.00x, IOC 0.98x / 1.03x (one run)
+#: Side by side in one process, state by state with who goes first rotating
+#: (``benchmarks/bench_lu_in_loop.py --n 64 --forms compact head``, 2026-12-24, four runs of
+#: 5-10 rounds), the 64-link chain (70.5k terms, a head of 30k terms in 5 units): symplectic
+#: step 0.90-1.01x of the 16-bit tables throughout, IOC step 0.97-1.03x (its factorization
+#: phase unchanged: between two IOC iterations the sensitivity and QP code run too, and the
+#: head's ~0.8 MB of code does not stay in cache)
 HEAD_MAX_TERMS = 30000
 
 #: the table form (beyond SPLIT_MAX_TERMS) reads its terms as interleaved 16-bit index pairs
@@ -405,18 +405,10 @@ def _parts(weights, per_part: int) -> list:
     return out
 
 
-def c_lu_units(sym: SymbolicLU, ct: CroutTerms, part_terms: int | None = None) -> tuple[str, dict]:
-    """The straight-line factorization and solve of :func:`c_factor_code` and
-    :func:`c_solve_code` (the same operations in the same order, so the same bits) split into
-    functions of about ``part_terms`` (default :data:`LU_PART_TERMS`) Crout terms (factorization, by columns) or nonzeros
-    (solve, by columns of L and then of U), one translation unit each, for models too large
-    for one inline function.  Returns (prelude for the core unit: prototypes and the
-    ``sioc_factor_gen`` / ``sioc_solve_gen`` wrappers that call the parts in order,
-    {file name: C text of each part})."""
-    nx = sym.nx
-    part_terms = LU_PART_TERMS if part_terms is None else int(part_terms)
+def _factor_part_units(sym: SymbolicLU, ct: CroutTerms, fparts) -> tuple[dict, list]:
+    """The straight-line factorization of the column ranges ``fparts`` ([a, b) each), one
+    function ``sioc_factor_part_k`` per range in its own unit: ({file name: C text}, prototypes)."""
     units, protos = {}, []
-    fparts = _parts(_column_terms(sym, ct), part_terms)
     for k, (a, b) in enumerate(fparts):
         name = f"sioc_factor_part_{k}"
         sig = (f"int {name}(const double* restrict J, double* restrict L, double* restrict U, "
@@ -427,6 +419,21 @@ def c_lu_units(sym: SymbolicLU, ct: CroutTerms, part_terms: int | None = None) -
         body += ["  (void)inv; (void)r; (void)cmax;", "  return 0;", "}", ""]
         units[f"sioc_lu_f{k}.c"] = "\n".join(_FMS_PRELUDE + [sig + " {"] + body)
         protos.append(sig + ";")
+    return units, protos
+
+
+def c_lu_units(sym: SymbolicLU, ct: CroutTerms, part_terms: int | None = None) -> tuple[str, dict]:
+    """The straight-line factorization and solve of :func:`c_factor_code` and
+    :func:`c_solve_code` (the same operations in the same order, so the same bits) split into
+    functions of about ``part_terms`` (default :data:`LU_PART_TERMS`) Crout terms (factorization, by columns) or nonzeros
+    (solve, by columns of L and then of U), one translation unit each, for models too large
+    for one inline function.  Returns (prelude for the core unit: prototypes and the
+    ``sioc_factor_gen`` / ``sioc_solve_gen`` wrappers that call the parts in order,
+    {file name: C text of each part})."""
+    nx = sym.nx
+    part_terms = LU_PART_TERMS if part_terms is None else int(part_terms)
+    fparts = _parts(_column_terms(sym, ct), part_terms)
+    units, protos = _factor_part_units(sym, ct, fparts)
     # solve: L forward (column order), then U backward, in parts of about part_terms updates
     steps = _solve_steps(sym)
     w = [(sym.lp[j + 1] - sym.lp[j]) if kd == "L" else (sym.up[j + 1] - sym.up[j]) for kd, j in steps]
@@ -470,18 +477,8 @@ def c_lu_head_units(sym: SymbolicLU, ct: CroutTerms, head_terms: int | None = No
     c = int(np.searchsorted(np.cumsum(w), head_terms, side="right"))
     if c == 0:
         return "", {}, 0
-    units, protos = {}, []
     fparts = _parts(w[:c], part_terms)
-    for k, (a, b) in enumerate(fparts):
-        name = f"sioc_factor_part_{k}"
-        sig = (f"int {name}(const double* restrict J, double* restrict L, double* restrict U, "
-               "const double* restrict dp, double tau)")
-        body = ["  double cmax, r, piv, inv;"]
-        for j in range(a, b):
-            body += _factor_column_lines(sym, ct, j)
-        body += ["  (void)inv; (void)r; (void)cmax;", "  return 0;", "}", ""]
-        units[f"sioc_lu_f{k}.c"] = "\n".join(_FMS_PRELUDE + [sig + " {"] + body)
-        protos.append(sig + ";")
+    units, protos = _factor_part_units(sym, ct, fparts)
     pre = [f"/* straight-line head of the LU, columns 0 .. {c - 1} (sioc.compiled.sparse.c_lu_head_units) */",
            *protos, f"#define SIOC_FACTOR_HEAD_COLS {c}",
            "static int sioc_factor_head(const double* restrict J, double* restrict L, "
