@@ -148,3 +148,48 @@ def test_cli_track_writes_figures_and_results(tmp_path):
     from sioc.results import Result
     res = Result.load(out / "internal")
     assert res.y.shape[1] == 6
+
+
+def test_rates_at_a_kinematic_singularity_are_refused_or_bounded(arm):
+    """Stretched straight along x (theta = 0), the planar arm's tip cannot move along x:
+    kinematic_conditioning is at rounding level there (O(1) at THETA0), a rate along x raises
+    WorkspaceError naming the singularity, and a rate across the arm (which the stretched arm
+    can make) gives a bounded qdot that meets it; before, the least-squares solve returned
+    qdot ~ 1e9 from the ~1e-17 singular value (seen on the Kinova and the TriFinger's finger
+    of example-robot-data at their zero postures)."""
+    from sioc.compiled.inverse_kinematics import kinematic_conditioning, output_rates_to_velocities
+    from sioc.errors import WorkspaceError
+    cm, _, _ = arm
+    q_straight = joint_state(cm, np.zeros(3)).q
+    assert kinematic_conditioning(cm, q_straight) < 1e-12
+    assert kinematic_conditioning(cm, joint_state(cm, THETA0).q) > 1e-3
+    with pytest.raises(WorkspaceError, match="singular"):
+        output_rates_to_velocities(cm, q_straight, np.array([0.1, 0.0]))
+    qd = output_rates_to_velocities(cm, q_straight, np.array([0.0, 0.1]))
+    yq = np.array(cm.output_jacobian(q_straight))
+    assert np.abs(yq @ qd - [0.0, 0.1]).max() < 1e-12
+    assert np.abs(np.array(cm.constraint_jacobian(q_straight, 0.0)) @ qd).max() < 1e-12
+    assert np.abs(qd).max() < 10.0
+
+
+def test_track_refuses_a_start_at_a_kinematic_singularity():
+    """A spatial 3-link arm standing straight up at its zero posture: tracking its tip on a
+    circle from there is refused before any run (WorkspaceError naming the posture and
+    --q0), holding the pose is not; another start posture builds."""
+    from sioc.errors import WorkspaceError
+    from sioc.experiments.track import track_problem
+
+    def upright():
+        m = Model("t_upright_3link", gravity=(0.0, 0.0, -9.81))
+        z, prev = 0.0, None
+        for i, (L, axis) in enumerate(zip((0.3, 0.4, 0.3), ((0, 0, 1), (0, 1, 0), (0, 1, 0))), start=1):
+            m.add_body(RigidBody.cylinder(f"link{i}", 1.0, L, 0.02, (0.0, 0.0, z + L / 2), (1.0, 0.0, 0.0, 0.0)))
+            m.revolute(f"J{i}", prev, f"link{i}", point=(0.0, 0.0, z), axis=axis)
+            m.add_actuator(JointTorque(f"M{i}", joint=f"J{i}"))
+            prev, z = f"link{i}", z + L
+        return m
+    with pytest.raises(WorkspaceError, match=r"kinematic singularity of frame 'link3'.*--q0"):
+        track_problem(upright(), "link3", parts="position", path="circle")
+    track_problem(upright(), "link3", parts="position", path="hold")
+    pb = track_problem(upright(), "link3", parts="position", path="circle", q0=[0.0, 0.5, -1.0])
+    assert np.isfinite(pb.initial.qdot).all() and np.abs(pb.initial.qdot).max() < 10.0

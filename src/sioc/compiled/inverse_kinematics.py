@@ -17,7 +17,7 @@ from .functions import CompiledModel
 from .initial_state import check_vector
 from .joint_coordinates import model_cache, revolute_functions
 
-__all__ = ["inverse_kinematics", "output_rates_to_velocities", "ik_functions", "output_functions"]
+__all__ = ["inverse_kinematics", "kinematic_conditioning", "output_rates_to_velocities", "ik_functions", "output_functions"]
 
 
 def output_functions(cm: CompiledModel):
@@ -161,10 +161,62 @@ def inverse_kinematics(cm: CompiledModel, y_target, q_guess, t: float = 0.0, *, 
     return q
 
 
-def output_rates_to_velocities(cm: CompiledModel, q, y_dot, t: float = 0.0) -> np.ndarray:
-    """qdot (n,) with Phi_q qdot + Phi_t = 0 and y_q qdot = y_dot (minimum norm if underdetermined)."""
+def kinematic_conditioning(cm: CompiledModel, q, t: float = 0.0) -> float:
+    """sigma_min / sigma_max of the stacked kinematics [Phi_q; y_q] (s + r, n) at q, sigma_min
+    being its singular value at the expected rank min(n, rank Phi_q + r); 0 where that rank is
+    missing.  A kinematic singularity of the outputs (an arm stretched straight, a wrist with
+    two axes aligned) has it at rounding level (~1e-17): there some output direction cannot
+    be moved, and tracking a path through it asks for unbounded velocities and torques."""
+    q = check_vector(q, cm.sizes.n, "q")
+    J = np.vstack([np.array(cm.constraint_jacobian(q, t)), np.array(cm.output_jacobian(q))])
+    sv = np.linalg.svd(J, compute_uv=False)
+    k = min(cm.sizes.n, getattr(cm, "constraint_rank", cm.sizes.s) + cm.sizes.r)
+    if sv.size < k or not sv[0] > 0.0:
+        return 0.0
+    return float(sv[k - 1] / sv[0])
+
+
+def output_rates_to_velocities(cm: CompiledModel, q, y_dot, t: float = 0.0, *,
+                               cond_max: float = 1e8) -> np.ndarray:
+    """qdot (n,) with Phi_q qdot + Phi_t = 0 and y_q qdot = y_dot (minimum norm if underdetermined).
+
+    Parameters
+    ----------
+    cm : CompiledModel
+    q : array_like (n,)
+        Coordinates (m, Euler parameters).
+    y_dot : array_like (r,)
+        Output rates (m/s, rad/s).
+    t : float
+        Time (s) for rheonomic constraints.
+    cond_max : float
+        Singular values of [Phi_q; y_q] below sigma_max / cond_max are treated as zero
+        (truncated least squares), so that a near-singular configuration gives no huge qdot.
+
+    Raises
+    ------
+    WorkspaceError
+        When q is a kinematic singularity of the outputs (see :func:`kinematic_conditioning`)
+        and the rates cannot be met there: the truncated solution misses the equations by more
+        than 1e-9 of their size plus 1e-12 (m/s, rad/s: so that a rounding-level rate, e.g. the
+        finite-difference rate of a constant path, is no error).
+    """
     q = check_vector(q, cm.sizes.n, "q")
     y_dot = check_vector(y_dot, cm.sizes.r, "y_dot")
     J = np.vstack([np.array(cm.constraint_jacobian(q, t)), np.array(cm.output_jacobian(q))])
     Phi_t = np.array(cm.constraint_time_derivatives(q, t)[0]).ravel()
-    return np.linalg.lstsq(J, np.concatenate([-Phi_t, y_dot]), rcond=None)[0]
+    b = np.concatenate([-Phi_t, y_dot])
+    U, sv, Vt = np.linalg.svd(J, full_matrices=False)
+    keep = sv > (sv[0] / cond_max if sv.size else 0.0)
+    qd = Vt[keep].T @ ((U[:, keep].T @ b) / sv[keep])
+    k = min(cm.sizes.n, getattr(cm, "constraint_rank", cm.sizes.s) + cm.sizes.r)
+    if int(keep.sum()) < k:
+        resid = float(np.abs(J @ qd - b).max())
+        if resid > 1e-9 * float(np.abs(b).max()) + 1e-12:      # 1e-12 m/s (rad/s): rounding-level rates
+            ratio = sv[k - 1] / sv[0] if sv.size >= k else 0.0
+            raise WorkspaceError(
+                f"output rates y_dot = {np.array2string(y_dot, precision=6)} of model {cm.model.name!r} "
+                f"cannot be met at this configuration: the kinematics [Phi_q; y_q] is singular there "
+                f"(sigma_min/sigma_max = {ratio:.2e}, a kinematic singularity of the outputs; the rate "
+                f"equations are missed by {resid:.2e}); start from another configuration", time=float(t))
+    return qd

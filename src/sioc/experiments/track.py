@@ -25,7 +25,7 @@ import numpy as np
 
 from ..compiled import compile_model, consistent_initial_state
 from ..compiled.initial_state import InitialState
-from ..compiled.inverse_kinematics import output_rates_to_velocities
+from ..compiled.inverse_kinematics import kinematic_conditioning, output_rates_to_velocities
 from ..compiled.joint_reference import reference_derivatives
 from ..compiled.joint_space import joint_space_model
 from ..controllers.ioc import IOCOptions, SymplecticIOC
@@ -355,6 +355,17 @@ def track_problem(model, frame: str, *, parts: str = "pose", path: str = "circle
     else:
         pos = CirclePath3D.through(p_frame, radius, 1e300, normal)    # a constant point, numerically
     ref = PosePath(pos, R_frame) if parts == "pose" else pos
+    if path == "circle":
+        # a start at a kinematic singularity of the frame (e.g. an arm stretched straight at
+        # its zero posture) cannot move along the path: fail here, naming it, instead of a
+        # diverging run (holding such a pose is fine)
+        ratio = kinematic_conditioning(cm, q)
+        if ratio < 1e-8:
+            raise WorkspaceError(
+                f"model {model.name!r}: the start posture q0 = {np.array2string(theta0, precision=4)} rad "
+                f"(joints {list(js.joints)}) is a kinematic singularity of frame {frame!r} ({parts}): "
+                f"sigma_min/sigma_max of [Phi_q; y_q] = {ratio:.2e}, so the path's motion asks for unbounded "
+                "joint rates there; start from another posture (q0, sioc track --q0)", time=0.0)
     init = joint_state(cm, theta0, reference=ref)
     y0 = np.array(cm.output(init.q)).ravel()
     if np.abs(y0 - ref(0.0)).max() > 1e-9:
