@@ -3,7 +3,6 @@ pose tracking of imported robots (``sioc.experiments.track``, ``sioc track``).""
 from __future__ import annotations
 
 import json
-import warnings
 
 import numpy as np
 import pytest
