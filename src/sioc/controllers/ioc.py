@@ -232,6 +232,50 @@ class _PaddedReference(Reference):
         return np.concatenate([self.inner(t), self._zeros])
 
 
+class _PostureReference(Reference):
+    """The internal reference of the posture task: the user's y~ (r,) followed by the posture
+    joints' nominal (k,) - ``nominal(t)`` for a moving one (e.g. the path's least-change inverse
+    kinematics), else the controller's held array ``holder._posture_value`` (read at each call:
+    reset rewrites it).  ``derivative`` (order 1) is the parts' exact rates when the user's
+    reference and a moving nominal both have one (a held nominal's rate is zero), so that the
+    hot path evaluates y~ twice per step (value and rate) instead of three times for a central
+    difference.  ``user`` may be replaced by its generated C form (_compile_time_functions)."""
+
+    name = "posture"
+
+    def __init__(self, user: Reference, nominal, holder, k: int):
+        self.user, self.nominal, self._holder, self.k = user, nominal, holder, int(k)
+        self.size = user.size + self.k
+        self.name = f"{user.name} + posture"
+        self._zeros = np.zeros(self.k)
+        self._nominal_eval = (nominal._eval if isinstance(nominal, Reference)
+                              and type(nominal).__call__ is Reference.__call__ else nominal)
+        self.set_user(user)
+
+    def set_user(self, user: Reference) -> None:
+        """Use ``user`` (same values, e.g. its compiled form) for the first rows."""
+        self.user = user
+        self._user_eval = (user._eval if isinstance(user, Reference)
+                           and type(user).__call__ is Reference.__call__ else user)
+        du = getattr(user, "derivative", None)
+        dn = getattr(self.nominal, "derivative", None) if self.nominal is not None else None
+        if callable(du) and (self.nominal is None or callable(dn)):
+            self.derivative = self._derivative
+        else:
+            self.__dict__.pop("derivative", None)
+
+    def _derivative(self, t: float, order: int = 1) -> np.ndarray:
+        if order != 1:
+            raise OptionsError(f"the posture task's reference has the first derivative only, not order {order!r}")
+        du = np.asarray(self.user.derivative(t), float).ravel()
+        dn = self._zeros if self.nominal is None else np.asarray(self.nominal.derivative(t), float).ravel()
+        return np.concatenate([du, dn])
+
+    def _eval(self, t):
+        post = self._holder._posture_value if self.nominal is None else self._nominal_eval(t)
+        return np.concatenate([np.asarray(self._user_eval(t), float).ravel(), np.asarray(post, float).ravel()])
+
+
 class _CompiledReference(Reference):
     """The controller's internal reference as generated C (a
     :class:`sioc.compiled.time_function.CompiledTimeFunction`): values and the exact rate."""
@@ -629,12 +673,7 @@ class SymplecticIOC:
             Qvc[sz.r:, sz.r:] = o.posture_damping * np.eye(k)
             self._posture_value = (np.asarray(o.posture_nominal, dtype=float).copy()
                                    if o.posture_nominal is not None and self._posture_fun is None else np.zeros(k))
-            user_ref, r_user = self.reference, sz.r
-
-            def internal(t, _ref=user_ref, _self=self):
-                post = _self._posture_value if _self._posture_fun is None else _self._posture_fun(t)
-                return np.concatenate([_ref(t), post])
-            self._ref_internal = make_reference(internal, sz.r + k)
+            self._ref_internal = _PostureReference(self.reference, self._posture_fun, self, k)
             sz = model.sizes
         elif self.output_rank < sz.m:
             import warnings
@@ -802,6 +841,16 @@ class SymplecticIOC:
                     c.offset[r_user:r_user + k] = self._posture_value
                     self._posture_value = c.offset[r_user:r_user + k]
                 self._ref_internal = _CompiledReference(c, self._ref_internal.name)
+        else:
+            # a moving posture nominal (a spline, a callable) is evaluated in Python; the user's
+            # reference rows still run as generated C where they have a form
+            c = compile_time_function(lambda t, _u=self.reference: symbolic_of(_u, t), r_user,
+                                      what=f"reference {self.reference.name!r}")
+            post = self._ref_internal.inner if nl else self._ref_internal
+            if c is not None and isinstance(post, _PostureReference):
+                post.set_user(_CompiledReference(c, self.reference.name))
+                if nl:         # the padding forwards the rate it has now
+                    self._ref_internal = _PaddedReference(post, nl)
         self._compile_disturbance()
 
     def _compile_disturbance(self) -> None:
