@@ -195,7 +195,8 @@ def test_rates_at_a_kinematic_singularity_are_refused_or_bounded(arm):
 def test_track_refuses_a_start_at_a_kinematic_singularity():
     """A spatial 3-link arm standing straight up at its zero posture: tracking its tip on a
     circle from there is refused before any run (WorkspaceError naming the posture and
-    --q0), holding the pose is not; another start posture builds."""
+    --q0), holding the pose is not; another start posture builds; a frame that no posture can
+    move in every direction is named as such (generic rank), not as a bad start."""
     from sioc.errors import WorkspaceError
     from sioc.experiments.track import track_problem
 
@@ -211,5 +212,8 @@ def test_track_refuses_a_start_at_a_kinematic_singularity():
     with pytest.raises(WorkspaceError, match=r"kinematic singularity of frame 'link3'.*--q0"):
         track_problem(upright(), "link3", parts="position", path="circle")
     track_problem(upright(), "link3", parts="position", path="hold")
+    # link1's centre is on its own joint's axis: no posture moves it, which is not the start's fault
+    with pytest.raises(WorkspaceError, match=r"move frame 'link1' \(position, 3 rows\) in only 0 independent"):
+        track_problem(upright(), "link1", parts="position", path="circle")
     pb = track_problem(upright(), "link3", parts="position", path="circle", q0=[0.0, 0.5, -1.0])
     assert np.isfinite(pb.initial.qdot).all() and np.abs(pb.initial.qdot).max() < 10.0

@@ -123,10 +123,11 @@ class _DenseCall:
         return self.out
 
 
-def output_sensitivity(cm: CompiledModel, q=None, t: float = 0.0) -> np.ndarray:
+def output_sensitivity(cm: CompiledModel, q=None, t: float = 0.0, *, factors: bool = False):
     """S (r, m) = y_q d(qdd)/du at rest at q (default: the model's reference configuration): the
     constrained accelerations per unit input (KKT [[M, Phi_q^T], [Phi_q, 0]]) seen by the output.
-    zeta2 of eq (40) is S eta^2 / 2 to first order, so rank S is the rank of the one-step problem."""
+    zeta2 of eq (40) is S eta^2 / 2 to first order, so rank S is the rank of the one-step problem.
+    ``factors``: return (y_q (r, n), d(qdd)/du (n, m)) instead of their product."""
     from ..compiled.joint_coordinates import reference_configuration
     q = reference_configuration(cm) if q is None else np.asarray(q, float)
     M = np.array(cm.mass_matrix(q)); G = np.array(cm.constraint_jacobian(q, t)).reshape(-1, q.size)
@@ -134,12 +135,16 @@ def output_sensitivity(cm: CompiledModel, q=None, t: float = 0.0) -> np.ndarray:
     s = G.shape[0]
     K = np.block([[M, G.T], [G, np.zeros((s, s))]])
     acc = np.linalg.lstsq(K, np.vstack([B, np.zeros((s, B.shape[1]))]), rcond=None)[0][:q.size]
-    return np.array(cm.output_jacobian(q)).reshape(-1, q.size) @ acc
+    Yq = np.array(cm.output_jacobian(q)).reshape(-1, q.size)
+    if factors:
+        return Yq, acc
+    return Yq @ acc
 
 
 def output_sensitivity_rank(cm: CompiledModel, q=None, t: float = 0.0, rtol: float = 1e-9,
                             samples: int = 3, seed: int = 0) -> int:
-    """Numerical rank of :func:`output_sensitivity` (singular values above rtol * the largest).
+    """Numerical rank of :func:`output_sensitivity` (singular values above rtol * the largest
+    and above 1e-12 of the product of its factors' norms, the rounding level).
 
     With ``q`` None the generic rank: the largest over the reference configuration and
     ``samples`` seeded random configurations (q_ref + N(0, 0.05^2) projected onto Phi = 0), so
@@ -148,8 +153,12 @@ def output_sensitivity_rank(cm: CompiledModel, q=None, t: float = 0.0, rtol: flo
     from ..compiled.joint_coordinates import reference_configuration
 
     def rank(qq):
-        sv = np.linalg.svd(output_sensitivity(cm, qq, t), compute_uv=False)
-        return int(np.sum(sv > rtol * sv[0])) if sv.size and sv[0] > 0 else 0
+        Yq, acc = output_sensitivity(cm, qq, t, factors=True)
+        sv = np.linalg.svd(Yq @ acc, compute_uv=False)
+        # a singular value below 1e-12 of |y_q| |d(qdd)/du| (its bound) is rounding: an output
+        # no input moves (a point on its joint's axis) has rank 0, not the rank of the noise
+        floor = 1e-12 * np.linalg.norm(Yq, 2) * np.linalg.norm(acc, 2) if Yq.size and acc.size else 0.0
+        return int(np.sum((sv > rtol * sv[0]) & (sv > floor))) if sv.size and sv[0] > 0 else 0
     if q is not None:
         return rank(np.asarray(q, float))
     from ..compiled.joint_coordinates import model_cache

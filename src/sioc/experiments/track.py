@@ -361,6 +361,14 @@ def track_problem(model, frame: str, *, parts: str = "pose", path: str = "circle
         # diverging run (holding such a pose is fine)
         ratio = kinematic_conditioning(cm, q)
         if ratio < 1e-8:
+            from ..controllers.ioc import output_sensitivity_rank
+            g = output_sensitivity_rank(cm)
+            if g < min(cm.sizes.r, cm.sizes.m):
+                raise WorkspaceError(
+                    f"model {model.name!r}: the joints move frame {frame!r} ({parts}, {cm.sizes.r} rows) in only {g} "
+                    f"independent direction(s) at any posture (generic rank of its sensitivity to the "
+                    f"{cm.sizes.m} inputs; e.g. a frame on the last joint's axis), so a path of its "
+                    f"{cm.sizes.r} rows cannot be followed; track a frame the joints move in more directions", time=0.0)
             raise WorkspaceError(
                 f"model {model.name!r}: the start posture q0 = {np.array2string(theta0, precision=4)} rad "
                 f"(joints {list(js.joints)}) is a kinematic singularity of frame {frame!r} ({parts}): "
