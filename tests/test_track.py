@@ -213,7 +213,7 @@ def test_track_refuses_a_start_at_a_kinematic_singularity():
         track_problem(upright(), "link3", parts="position", path="circle")
     track_problem(upright(), "link3", parts="position", path="hold")
     # link1's centre is on its own joint's axis: no posture moves it, which is not the start's fault
-    with pytest.raises(WorkspaceError, match=r"move frame 'link1' \(position, 3 rows\) in only 0 independent"):
+    with pytest.raises(WorkspaceError, match=r"no posture of the joints moves frame 'link1'"):
         track_problem(upright(), "link1", parts="position", path="circle")
     pb = track_problem(upright(), "link3", parts="position", path="circle", q0=[0.0, 0.5, -1.0])
     assert np.isfinite(pb.initial.qdot).all() and np.abs(pb.initial.qdot).max() < 10.0

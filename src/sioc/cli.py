@@ -429,7 +429,7 @@ def build_parser() -> argparse.ArgumentParser:
     s.add_argument("--period", type=float, default=4.0, help="circle period [s]")
     s.add_argument("--normal", type=float, nargs=3, default=(0.0, 0.5, 1.0), metavar=("NX", "NY", "NZ"),
                    help="normal of the circle's plane (tilted)")
-    s.add_argument("--q0", type=float, nargs="+", help="start joint angles [rad]; None: the zero configuration")
+    s.add_argument("--q0", type=float, nargs="+", help="start joint coordinates (revolute [rad], prismatic [m], model order); None: the zero configuration")
     s.add_argument("--lock", action="append", metavar="JOINT", help="URDF joint to lock at zero (repeatable)")
     s.add_argument("--t-final", type=float, default=4.0, help="end time [s]")
     s.add_argument("--eta", type=float, default=0.002, help="sampling period [s]")

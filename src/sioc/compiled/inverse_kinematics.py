@@ -17,7 +17,7 @@ from .functions import CompiledModel
 from .initial_state import check_vector
 from .joint_coordinates import model_cache, revolute_functions
 
-__all__ = ["inverse_kinematics", "kinematic_conditioning", "output_rates_to_velocities", "ik_functions", "output_functions"]
+__all__ = ["inverse_kinematics", "kinematic_conditioning", "output_kinematic_rank", "output_rates_to_velocities", "ik_functions", "output_functions"]
 
 
 def output_functions(cm: CompiledModel):
@@ -54,7 +54,9 @@ def ik_functions(cm: CompiledModel) -> dict:
     n, r = sz.n, sz.r
     rows = sz.s + r
     square = rows == n and getattr(cm, "constraint_rank", sz.s) == sz.s
-    redundant = getattr(cm, "constraint_rank", sz.s) < sz.s or rows > n
+    # least squares (SVD) also where some output row is never movable (a planar arm's 3-D
+    # point): [Phi_q; y_q] is then singular everywhere and has no QR solve
+    redundant = getattr(cm, "constraint_rank", sz.s) < sz.s or rows > n or output_kinematic_rank(cm) < r
     q = cs.MX.sym("q", n); t = cs.MX.sym("t"); y = cs.MX.sym("y", r)
     yd = cs.MX.sym("yd", r); ydd = cs.MX.sym("ydd", r); fext = cs.MX.sym("fext", 3 * sz.nf)
     G = cs.vertcat(cm.constraints(q, t), cm.output(q) - y)
@@ -90,7 +92,8 @@ def _newton_step(cm, funcs, q, t, y):
 def _check_conditioning(cm, funcs, q, t, y_target, cond_max, target):
     _, J = funcs["G"](q, t, y_target)
     sv = np.linalg.svd(np.array(J), compute_uv=False)
-    k = min(cm.sizes.n, getattr(cm, "constraint_rank", cm.sizes.s) + cm.sizes.r)
+    # rows no posture moves (a planar arm's out-of-plane row) are no singularity
+    k = min(cm.sizes.n, getattr(cm, "constraint_rank", cm.sizes.s) + output_kinematic_rank(cm, t))
     if sv.size < k or sv[k - 1] < sv[0] / cond_max:
         smin = sv[k - 1] if sv.size >= k else 0.0
         raise WorkspaceError(f"target y = {target} of model {cm.model.name!r}: the kinematics "
@@ -161,16 +164,60 @@ def inverse_kinematics(cm: CompiledModel, y_target, q_guess, t: float = 0.0, *, 
     return q
 
 
-def kinematic_conditioning(cm: CompiledModel, q, t: float = 0.0) -> float:
+def _output_rank_at(cm: CompiledModel, q, t: float) -> int:
+    """Rank of y_q on the motions Z = null(Phi_q) at q (rtol 1e-9, floor 1e-12 |y_q|)."""
+    G = np.array(cm.constraint_jacobian(q, t)).reshape(-1, cm.sizes.n)
+    Yq = np.array(cm.output_jacobian(q)).reshape(-1, cm.sizes.n)
+    if G.size:
+        _, sv, Vt = np.linalg.svd(G)
+        Z = Vt[int(np.sum(sv > 1e-9 * max(1.0, sv.max()))):].T
+    else:
+        Z = np.eye(cm.sizes.n)
+    if not Yq.size or not Z.size:
+        return 0
+    sv = np.linalg.svd(Yq @ Z, compute_uv=False)
+    floor = 1e-12 * np.linalg.norm(Yq, 2)
+    return int(np.sum((sv > 1e-9 * sv[0]) & (sv > floor))) if sv[0] > 0 else 0
+
+
+def output_kinematic_rank(cm: CompiledModel, t: float = 0.0, *, samples: int = 3, seed: int = 0) -> int:
+    """The outputs' rank at a generic posture: the largest rank of y_q on the motions
+    (null(Phi_q)) over the reference configuration and ``samples`` seeded random postures
+    (q_ref + N(0, 0.05^2) projected onto Phi = 0); r when every row can be moved, less when
+    some can never be (a planar arm's out-of-plane row, a point on its joint's axis)."""
+    from .initial_state import project_positions
+    from .joint_coordinates import reference_configuration
+    memo = model_cache(cm).setdefault("output_kinematic_rank", {})
+    key = (float(t), int(samples), int(seed))
+    if key not in memo:
+        q0 = reference_configuration(cm)
+        best = _output_rank_at(cm, q0, t)
+        rng = np.random.default_rng(seed)
+        for _ in range(samples):
+            if best >= cm.sizes.r:
+                break
+            try:
+                qq = project_positions(cm, q0 + 0.05 * rng.standard_normal(q0.size), t)
+            except Exception:         # noqa: BLE001 - a failed projection says nothing about the rank
+                continue
+            best = max(best, _output_rank_at(cm, qq, t))
+        memo[key] = best
+    return memo[key]
+
+
+def kinematic_conditioning(cm: CompiledModel, q, t: float = 0.0, *, rank: int | None = None) -> float:
     """sigma_min / sigma_max of the stacked kinematics [Phi_q; y_q] (s + r, n) at q, sigma_min
-    being its singular value at the expected rank min(n, rank Phi_q + r); 0 where that rank is
-    missing.  A kinematic singularity of the outputs (an arm stretched straight, a wrist with
-    two axes aligned) has it at rounding level (~1e-17): there some output direction cannot
-    be moved, and tracking a path through it asks for unbounded velocities and torques."""
+    being its singular value at the expected rank min(n, rank Phi_q + rank), ``rank`` the
+    outputs' rank at a generic posture (default :func:`output_kinematic_rank`: r when every
+    row can be moved; a planar arm's 3-D point has 2); 0 where that rank is missing.  A kinematic singularity of the outputs (an
+    arm stretched straight, a wrist with two axes aligned) has it at rounding level
+    (~1e-17): there an output direction that other postures move cannot be moved, and
+    tracking a path through it asks for unbounded velocities and torques."""
     q = check_vector(q, cm.sizes.n, "q")
     J = np.vstack([np.array(cm.constraint_jacobian(q, t)), np.array(cm.output_jacobian(q))])
     sv = np.linalg.svd(J, compute_uv=False)
-    k = min(cm.sizes.n, getattr(cm, "constraint_rank", cm.sizes.s) + cm.sizes.r)
+    g = output_kinematic_rank(cm, t) if rank is None else int(rank)
+    k = min(cm.sizes.n, getattr(cm, "constraint_rank", cm.sizes.s) + g)
     if sv.size < k or not sv[0] > 0.0:
         return 0.0
     return float(sv[k - 1] / sv[0])

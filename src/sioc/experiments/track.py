@@ -25,9 +25,9 @@ import numpy as np
 
 from ..compiled import compile_model, consistent_initial_state
 from ..compiled.initial_state import InitialState
-from ..compiled.inverse_kinematics import kinematic_conditioning, output_rates_to_velocities
+from ..compiled.inverse_kinematics import kinematic_conditioning, output_kinematic_rank, output_rates_to_velocities
 from ..compiled.joint_reference import reference_derivatives
-from ..compiled.joint_space import joint_space_model
+from ..compiled.joint_space import joint_embedding
 from ..controllers.ioc import IOCOptions, SymplecticIOC
 from ..controllers.references import CirclePath3D, PosePath
 from ..errors import OptionsError, WorkspaceError
@@ -41,21 +41,23 @@ __all__ = ["joint_state", "run_tracking", "track", "track_problem", "TrackProble
 
 
 def joint_state(cm, theta, theta_dot=None, *, reference=None, t0: float = 0.0) -> InitialState:
-    """A consistent DAE state of a revolute tree from joint angles (rad, zero at the model's q0).
+    """A consistent DAE state of a tree of revolute and prismatic joints from joint coordinates
+    (rad or m, zero at the model's q0).
 
     Parameters
     ----------
     cm : CompiledModel
-        A tree of revolute joints (:class:`sioc.compiled.joint_space.JointSpaceModel`).
+        A tree of revolute and prismatic joints (:class:`sioc.compiled.joint_space.JointEmbedding`).
     theta : array_like (k,)
-        Joint angles (rad) of :func:`sioc.compiled.joint_coordinates.revolute_joints`.
+        Joint coordinates of ``JointEmbedding.joints`` (the revolute and prismatic joints in
+        model order): angles (rad) and slides (m).
     theta_dot : array_like (k,), optional
-        Joint rates (rad/s); default zero.  Exclusive with ``reference``.
+        Joint rates (rad/s, m/s); default zero.  Exclusive with ``reference``.
     reference : callable, optional
         y~(t) (r,): the velocities are then the minimum-norm qdot with y_q qdot = dy~/dt(t0)
         (5-point differences), so that a run starts on the path with the path's velocity.
     """
-    js = joint_space_model(cm)
+    js = joint_embedding(cm)
     theta = np.asarray(theta, dtype=float)
     if theta.shape != (js.k,):
         raise OptionsError(f"joint_state: theta must have {js.k} entries for the joints {list(js.joints)}, "
@@ -232,12 +234,23 @@ def nominal_posture(cm, reference, initial: InitialState, t_final: float, joints
     :class:`JointTrajectory` (not-a-knot cubic splines).  Used as the moving nominal of the
     posture task of a redundant robot, whose joints must move with the path.
     """
+    import casadi as cs
     from ..compiled.joint_reference import joint_space_reference
     from ..controllers.references import JointTrajectory
+    from ..model.imported import joint_coordinate
     grid = np.arange(0.0, t_final + 2 * dt, dt)
     jr = joint_space_reference(cm, reference, grid, q_guess=initial.q)
-    idx = [list(jr.joints).index(j) for j in joints]
-    return JointTrajectory(jr.t, jr.theta[:, idx], bc_type="not-a-knot")
+    # the coordinates the posture rows measure (JointOutput: rad or m, zero at q0), angles
+    # unwrapped along the path
+    model = cm.model
+    q = cs.SX.sym("q", cm.sizes.n)
+    kin = model.kinematics(q)
+    f = cs.Function("posture_coordinates", [q], [cs.vertcat(*[joint_coordinate(model, j, kin) for j in joints])])
+    theta = np.array(f.map(len(jr.t))(jr.q.T)).T.reshape(len(jr.t), len(joints))
+    for c, j in enumerate(joints):
+        if model.joint(j).kind == "revolute":
+            theta[:, c] = np.unwrap(theta[:, c])
+    return JointTrajectory(jr.t, theta, bc_type="not-a-knot")
 
 
 def public(summary: dict) -> dict:
@@ -338,7 +351,7 @@ def track_problem(model, frame: str, *, parts: str = "pose", path: str = "circle
                            "track adds the frame output itself")
     body, point, rot = _frame_of(model, frame)
     cm0 = compile_model(model)
-    js = joint_space_model(cm0)
+    js = joint_embedding(cm0)
     theta0 = np.zeros(js.k) if q0 is None else np.asarray(q0, dtype=float)
     if theta0.shape != (js.k,):
         raise OptionsError(f"q0 must have {js.k} entries (joints {list(js.joints)}), got shape {theta0.shape}")
@@ -359,18 +372,17 @@ def track_problem(model, frame: str, *, parts: str = "pose", path: str = "circle
         # a start at a kinematic singularity of the frame (e.g. an arm stretched straight at
         # its zero posture) cannot move along the path: fail here, naming it, instead of a
         # diverging run (holding such a pose is fine)
-        ratio = kinematic_conditioning(cm, q)
-        if ratio < 1e-8:
-            from ..controllers.ioc import output_sensitivity_rank
-            g = output_sensitivity_rank(cm)
-            if g < min(cm.sizes.r, cm.sizes.m):
-                raise WorkspaceError(
-                    f"model {model.name!r}: the joints move frame {frame!r} ({parts}, {cm.sizes.r} rows) in only {g} "
-                    f"independent direction(s) at any posture (generic rank of its sensitivity to the "
-                    f"{cm.sizes.m} inputs; e.g. a frame on the last joint's axis), so a path of its "
-                    f"{cm.sizes.r} rows cannot be followed; track a frame the joints move in more directions", time=0.0)
+        g = output_kinematic_rank(cm)         # the rows' rank at a generic posture
+        if g == 0:
             raise WorkspaceError(
-                f"model {model.name!r}: the start posture q0 = {np.array2string(theta0, precision=4)} rad "
+                f"model {model.name!r}: no posture of the joints moves frame {frame!r} ({parts}) (e.g. a "
+                "point on its own joint's axis), so no path can be followed; track another frame", time=0.0)
+        # rows no posture moves (a planar arm's out-of-plane row) are no singularity; a path
+        # that needs them fails below, where its start rate cannot be met
+        ratio = kinematic_conditioning(cm, q, rank=g)
+        if ratio < 1e-8:
+            raise WorkspaceError(
+                f"model {model.name!r}: the start posture q0 = {np.array2string(theta0, precision=4)} (rad, m) "
                 f"(joints {list(js.joints)}) is a kinematic singularity of frame {frame!r} ({parts}): "
                 f"sigma_min/sigma_max of [Phi_q; y_q] = {ratio:.2e}, so the path's motion asks for unbounded "
                 "joint rates there; start from another posture (q0, sioc track --q0)", time=0.0)
