@@ -31,7 +31,8 @@ def _tree_order(model, kinds=("revolute",)):
     """Parent joint of every body for a tree of joints of ``kinds`` rooted at the ground."""
     what = " and ".join(kinds)
     if model.constraints:
-        raise ModelError(f"model {model.name!r} has custom constraints: not an open chain of {what} joints")
+        raise ModelError(f"model {model.name!r} has custom constraints {[c.name for c in model.constraints]} "
+                         f"(e.g. a URDF mimic joint): not an open chain of {what} joints")
     parent = {}
     for j in model.joints:
         if j.kind not in kinds:

@@ -30,7 +30,7 @@ from ..compiled.joint_reference import reference_derivatives
 from ..compiled.joint_space import joint_embedding
 from ..controllers.ioc import IOCOptions, SymplecticIOC
 from ..controllers.references import CirclePath3D, PosePath
-from ..errors import OptionsError, WorkspaceError
+from ..errors import ModelError, OptionsError, WorkspaceError
 from ..integrators import StepOptions
 from ..model import FrameOutput, JointOutput
 from ..model import quaternion as quat
@@ -351,7 +351,11 @@ def track_problem(model, frame: str, *, parts: str = "pose", path: str = "circle
                            "track adds the frame output itself")
     body, point, rot = _frame_of(model, frame)
     cm0 = compile_model(model)
-    js = joint_embedding(cm0)
+    try:
+        js = joint_embedding(cm0)
+    except ModelError as exc:
+        raise ModelError(f"{exc}; track sets its start posture by joint coordinates: lock the other joints "
+                         "(locked_joints, sioc track --lock NAME), e.g. a gripper's mimic or closed-chain joints") from None
     theta0 = np.zeros(js.k) if q0 is None else np.asarray(q0, dtype=float)
     if theta0.shape != (js.k,):
         raise OptionsError(f"q0 must have {js.k} entries (joints {list(js.joints)}), got shape {theta0.shape}")
