@@ -257,6 +257,31 @@ def test_inconsistent_measurement_is_projected_as_on_the_full_path(arm):
     assert calls == [res.t[0], res.t[5]]
 
 
+def test_a_measurement_of_q_and_qdot_takes_the_hot_path(arm):
+    """A state with qdot and no momentum (encoders) takes the hot path too (p = M qdot after
+    the least-change velocity projection, as _measured computes it): only the first step on
+    the full path, and the same u as a full-path controller fed the same states, also with a
+    qdot slightly off Phi_q qdot + Phi_t = 0 (projected); q off the manifold still goes to the
+    full path."""
+    res, _ = _loop(SymplecticIOC, arm, Circle(), IOCOptions(), 0.05, paper_disturbance)
+    c1 = SymplecticIOC(arm, Circle(), IOCOptions(), disturbance=paper_disturbance)
+    c2 = FullPath(arm, Circle(), IOCOptions(), disturbance=paper_disturbance)
+    calls = _count_full_steps(c1)
+    st0 = consistent_initial_state(arm)
+    c1.reset(st0); c2.reset(st0)
+    for k in range(10):
+        q = res.q[k].copy()
+        qd = np.asarray(c2._velocities(q, res.p[k], res.t[k]), float).copy()
+        if k == 4:
+            qd += 1e-6 * np.arange(arm.sizes.n)          # off the velocity constraints
+        if k == 7:
+            q[0] += 1e-5                                 # off the manifold: full path
+        s = PlantState(res.t[k], q, qd, None)
+        u1, u2 = c1.step(res.t[k], s), c2.step(res.t[k], s)
+        np.testing.assert_allclose(u1, u2, rtol=U_RTOL, atol=U_RTOL * 50)
+    assert calls == [res.t[0], res.t[7]]
+
+
 class _Bad(Circle):
     """A circle whose value at t >= t_bad is ``bad`` (NaN or the wrong length)."""
 

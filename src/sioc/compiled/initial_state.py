@@ -24,6 +24,7 @@ the least-squares problems rank deficient.
 """
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 
 import numpy as np
@@ -123,14 +124,17 @@ def _min_norm(J: np.ndarray, r: np.ndarray) -> np.ndarray:
     about 8x faster than ``lstsq``'s SVD for the delta's 46 x 49 Phi_q; kept only when it
     solves the system to 1e-10 relative (checked), otherwise (a rank-deficient or
     ill-conditioned J) the SVD least-squares solution as without ``maps``."""
-    try:
-        x = J.T @ np.linalg.solve(J @ J.T, r)
-    except np.linalg.LinAlgError:
-        x = None
-    if x is None or not np.all(np.isfinite(x)) or \
-            np.abs(J @ x - r).max() > 1e-10 * max(np.abs(r).max(), 1e-300):
-        x = np.linalg.lstsq(J, r, rcond=None)[0]
-    return x
+    from scipy.linalg import lapack
+    # Cholesky of the SPD J J^T by LAPACK directly (numpy.linalg.solve's overhead was ~3x the
+    # work at these sizes: 62 -> ~20 us per projection on the TriFinger's 18 x 21 Phi_q)
+    c, y, info = lapack.dposv(J @ J.T, r, lower=True)
+    x = J.T @ y if info == 0 else None
+    if x is not None and math.isfinite(float(x.sum())):
+        e = J @ x
+        e -= r
+        if float(np.linalg.norm(e, np.inf)) <= 1e-10 * max(float(np.linalg.norm(r, np.inf)), 1e-300):
+            return x
+    return np.linalg.lstsq(J, r, rcond=None)[0]
 
 
 def project_positions(cm: CompiledModel, q0, t: float = 0.0, tol: float = 1e-13,

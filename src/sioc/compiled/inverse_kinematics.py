@@ -261,9 +261,16 @@ def output_rates_to_velocities(cm: CompiledModel, q, y_dot, t: float = 0.0, *,
         resid = float(np.abs(J @ qd - b).max())
         if resid > 1e-9 * float(np.abs(b).max()) + 1e-12:      # 1e-12 m/s (rad/s): rounding-level rates
             ratio = sv[k - 1] / sv[0] if sv.size >= k else 0.0
+            g = output_kinematic_rank(cm, t)
+            s_rank = getattr(cm, "constraint_rank", cm.sizes.s)
+            if int(keep.sum()) >= min(cm.sizes.n, s_rank + g):
+                why = (f"the joints move the {cm.sizes.r} output rows in only {g} independent direction(s) at "
+                       "any posture, and these rates need another; track rates in the directions they can move")
+            else:
+                why = (f"the kinematics [Phi_q; y_q] is singular there (sigma_min/sigma_max = {ratio:.2e}, a "
+                       "kinematic singularity of the outputs); start from another configuration")
             raise WorkspaceError(
                 f"output rates y_dot = {np.array2string(y_dot, precision=6)} of model {cm.model.name!r} "
-                f"cannot be met at this configuration: the kinematics [Phi_q; y_q] is singular there "
-                f"(sigma_min/sigma_max = {ratio:.2e}, a kinematic singularity of the outputs; the rate "
-                f"equations are missed by {resid:.2e}); start from another configuration", time=float(t))
+                f"cannot be met at this configuration (the rate equations are missed by {resid:.2e}): {why}",
+                time=float(t))
     return qd

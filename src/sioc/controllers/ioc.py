@@ -77,7 +77,7 @@ import numpy as np
 
 from ..compiled.binder import LOOP_PYTHON
 from ..compiled.functions import CompiledModel, compile_model
-from ..compiled.initial_state import (MAX_PROJECTION, InitialState, project_measurement,
+from ..compiled.initial_state import (MAX_PROJECTION, InitialState, _min_norm, project_measurement,
                                       project_velocities)
 from ..compiled.state_maps import state_maps
 from ..errors import ConstraintRankError, ConvergenceError, LCPError, MeasurementError, OptionsError, ShapeError
@@ -1229,6 +1229,8 @@ class SymplecticIOC:
         """
         if self._fast_measure and (self._soft is not None or not self._soft_opt):
             q, p = state.q, getattr(state, "p", None)
+            if p is None:
+                p = self._momentum_of(t, q, getattr(state, "qdot", None))
             # the hot path: float64 arrays of shape (n,) are copied as they are and checked in C
             # (finite, max |Phi| <= project_tol, sioc_ioc_checked_step); anything else, and a
             # measurement the C check hands back, goes through _measured (typed errors, projection)
@@ -1264,6 +1266,28 @@ class SymplecticIOC:
                     self._yref_time = saved[0]
                     np.copyto(self._yref, saved[1])
         return self._slow_step(t, state)
+
+    def _momentum_of(self, t: float, q, qd):
+        """p_k = M(q) qdot_k of a measurement that carries qdot only (encoders), as _measured
+        computes it (qdot projected onto Phi_q qdot + Phi_t = 0, least change; one evaluation
+        of the state maps), so that such a state takes the hot path too; None (the full path)
+        for anything else: not float64 arrays of shape (n,), non-finite, q off the manifold
+        (the full path projects it), no constraints."""
+        if not (type(q) is np.ndarray and type(qd) is np.ndarray and q.dtype == _F8 and qd.dtype == _F8
+                and q.shape == self._nshape and qd.shape == self._nshape):
+            return None
+        if not (math.isfinite(q.sum()) and math.isfinite(qd.sum())):
+            return None
+        if self._state_maps is None:
+            self._state_maps = (state_maps(self.model),)
+        maps = self._state_maps[0]
+        if maps is None:
+            return None
+        phi, J, Pt, M = maps(q, t)
+        if not np.abs(phi).max() <= self.options.project_tol:
+            return None
+        qd = qd - _min_norm(J, J @ qd + Pt)
+        return M @ qd
 
     def _slow_step(self, t: float, state) -> np.ndarray:
         """:meth:`step` through the full measurement processing (:meth:`_measured`)."""

@@ -415,7 +415,8 @@ def track(model, frame: str, *, path: str = "circle", radius: float = 0.1, perio
     Parameters
     ----------
     model : path or Model
-        A URDF / MJCF file or a sioc Model (a tree of revolute joints with JointTorque motors).
+        A URDF / MJCF file or a sioc Model (a tree of revolute and prismatic joints with
+        JointTorque motors; lock others, e.g. mimic joints, with ``locked_joints``).
     frame : str
         Name in ``model.frames`` (e.g. ``"tool0"``) or a body name.
     path : {"circle", "hold"}
@@ -423,8 +424,9 @@ def track(model, frame: str, *, path: str = "circle", radius: float = 0.1, perio
         the plane of normal ``normal`` (tilted by default) through its start point, at constant
         orientation; ``"hold"``: the start pose.
     q0 : array_like (k,), optional
-        Start posture: joint values (rad) of the revolute joints, zero = the file's zero
-        configuration (default).
+        Start posture: joint values (revolute rad, prismatic m, in model order), zero = the
+        file's zero configuration (default).  A start at a kinematic singularity of the frame
+        (an arm stretched straight, common at zero) is refused with a WorkspaceError.
     options : IOCOptions, optional
         Default: Q_hat = 1e13, Qv_hat = 0, R_hat = 1, eta = 2 ms, bounds = the model's
         ``input_bounds`` (a URDF's effort limits; +-inf where unbounded), the other fields the
