@@ -376,3 +376,26 @@ def test_posture_task_with_defaults_fast_equals_full(chain5):
     assert probe.posture_joints and probe.sizes.r > chain5.sizes.r
     calls = _three(chain5, ref, opts, 0.3)
     assert len(calls) == 1
+
+
+def test_post_momentum_is_m_qdot_and_the_velocity_residual(arm):
+    """sioc_post_momentum (csrc/post.c) against the state maps' M and Phi_q: p = M qdot to 1e-14
+    relative, r = max |Phi_q qdot + Phi_t| to 1e-14 (a consistent qdot: rounding level; a
+    perturbed one: the perturbation's residual)."""
+    from sioc.compiled.binder import PostVelocity
+    from sioc.compiled.postprocess import post_library
+    from sioc.compiled.state_maps import state_maps
+    pv = PostVelocity(post_library(arm))
+    maps = state_maps(arm)
+    st = consistent_initial_state(arm)
+    q, t = st.q, 0.3
+    qd = np.asarray(pv(q, st.p, t), float).copy()
+    rng = np.random.default_rng(5)
+    for v in (qd, qd + 1e-3 * rng.standard_normal(qd.size)):
+        p, r = pv.momentum(q, v, t)
+        _, J, Pt, M = maps(q, t)
+        assert np.abs(p - M @ v).max() <= 1e-14 * np.abs(M @ v).max()
+        assert abs(r - np.abs(J @ v + Pt).max()) <= 1e-14 * max(1.0, np.abs(J).max() * np.abs(v).max())
+    assert pv.momentum(q, qd, t)[1] < 1e-14
+    with pytest.raises(ShapeError):
+        pv.momentum(q[:3], qd, t)

@@ -941,6 +941,7 @@ class PostLibrary:
         words = (int(_typed(lib, "sioc_post_workspace_size", [])()) + 7) // 8
         self._ws = np.zeros(words)
         self._f = _typed(lib, "sioc_post_rows", [_vp, _i, _vp, _vp, _vp, _vp, _vp, _vp, _vp, _d, _vp])
+        self._mom = _typed(lib, "sioc_post_momentum", [_vp, _vp, _vp, _d, _vp, _vp])
         self._fb = np.zeros(1, dtype=np.intc)
         self.fallbacks = 0
 
@@ -978,6 +979,8 @@ class PostVelocity:
 
     def __init__(self, post: PostLibrary):
         self._f, n = post._f, post.n
+        self._mom_f = post._mom
+        self._pm, self._rm, self._vm = np.zeros(n), np.zeros(1), np.zeros(n)
         self._ws = np.zeros_like(post._ws)
         self._q, self._p, self._t = np.zeros((1, n)), np.zeros((1, n)), np.zeros(1)
         self._qd, self._fb = np.zeros((1, n)), np.zeros(1, dtype=np.intc)
@@ -985,6 +988,8 @@ class PostVelocity:
                       self._t.ctypes.data, self._qd.ctypes.data, None, None, None, 0.0,
                       self._fb.ctypes.data)
         self.qdot = self._qd[0]
+        self._ws_addr, self._q_addr = self._ws.ctypes.data, self._q.ctypes.data
+        self._vm_addr, self._pm_addr, self._rm_addr = self._vm.ctypes.data, self._pm.ctypes.data, self._rm.ctypes.data
 
     def __call__(self, q, p, t: float) -> np.ndarray:
         """qdot at (q (n,), p (n,), t s) (ShapeError for other shapes); NaN entries when the
@@ -1000,6 +1005,17 @@ class PostVelocity:
     def singular(self) -> bool:
         """The last call's KKT matrix was singular (its qdot is NaN)."""
         return bool(getattr(self, "_bad", 0))
+
+    def momentum(self, q, qdot, t: float):
+        """(p (n,), r) of a measured (q, qdot) at t (s): p = M(q) qdot and r = max |Phi_q qdot +
+        Phi_t| (kept rows), by ``sioc_post_momentum`` (ShapeError for other shapes than (n,)).
+        p is a reused buffer."""
+        q0 = self._q[0]
+        if np.shape(q) != q0.shape or np.shape(qdot) != q0.shape:
+            raise ShapeError(f"q and qdot must have shape {q0.shape}, got {np.shape(q)} and {np.shape(qdot)}")
+        q0[:] = q; self._vm[:] = qdot
+        self._mom_f(self._ws_addr, self._q_addr, self._vm_addr, float(t), self._pm_addr, self._rm_addr)
+        return self._pm, float(self._rm[0])
 
 
 # --------------------------------------------------------------------------- LCP library

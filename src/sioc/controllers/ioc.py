@@ -1278,6 +1278,15 @@ class SymplecticIOC:
             return None
         if not (math.isfinite(q.sum()) and math.isfinite(qd.sum())):
             return None
+        if self._post_velocity is None:
+            from ..compiled.binder import PostVelocity
+            from ..compiled.postprocess import post_library
+            self._post_velocity = PostVelocity(post_library(self.user_model))
+        p, r = self._post_velocity.momentum(q, qd, t)
+        if r <= 1e-14 * (1.0 + float(np.abs(qd).max())):
+            # consistent to rounding (a joint-space or simulated qdot): the projection's
+            # correction would be at rounding level too
+            return p.copy()
         if self._state_maps is None:
             self._state_maps = (state_maps(self.model),)
         maps = self._state_maps[0]

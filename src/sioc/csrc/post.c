@@ -121,3 +121,34 @@ int sioc_post_rows(void* wsp, int N, const double* Q, const double* P, const dou
   if (fallbacks) *fallbacks = fb;
   return singular;
 }
+
+/* The momentum of one measured state (q, qdot, t) that carries velocities (encoders): p = M(q)
+ * qdot (n) and the largest velocity-constraint residual |Phi_q qdot + Phi_t|_inf (kept rows)
+ * into *rmax, from the KKT values of sioc_post_kkt (M: K's leading n x n block, Phi_q: its
+ * lower-left s x n block; K's pattern in CCS, sioc_jp / sioc_ji of sparse.inc).  The caller
+ * decides what residual it accepts (SymplecticIOC: rounding level, else its full path
+ * projects qdot first).  Re-entrant on the caller's workspace; returns 0. */
+int sioc_post_momentum(void* wsp, const double* q, const double* qd, double t, double* p, double* rmax) {
+  sioc_post_ws* ws = (sioc_post_ws*)wsp;
+  const int n = SIOC_N, s = SIOC_S;
+  const double* arg[SIOC_POST_KKT_SZ_ARG];
+  double* res[SIOC_POST_KKT_SZ_RES];
+  double tk = t;
+  arg[0] = q; arg[1] = &tk; res[0] = ws->Knz; res[1] = ws->pt;
+  sioc_post_kkt(arg, res, ws->iw_kkt, ws->w_kkt, 0);
+  double* r = ws->b;                          /* s entries of scratch */
+  for (int i = 0; i < n; i++) p[i] = 0.0;
+  for (int i = 0; i < s; i++) r[i] = ws->pt[i];
+  for (int c = 0; c < n; c++) {
+    const double v = qd[c];
+    for (int k = sioc_jp[c]; k < sioc_jp[c + 1]; k++) {
+      const int i = sioc_ji[k];
+      if (i < n) p[i] += ws->Knz[k] * v;
+      else r[i - n] += ws->Knz[k] * v;
+    }
+  }
+  double m = 0.0;
+  for (int i = 0; i < s; i++) { const double a = fabs(r[i]); m = a > m ? a : (a == a ? m : a); }
+  *rmax = m;
+  return 0;
+}
