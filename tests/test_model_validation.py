@@ -503,6 +503,9 @@ def test_newton_iteration_cap_raises_convergence_error(arm, arm_state):
     assert np.isfinite(exc.residual) and exc.residual > 0
     assert "step 7" in str(exc) and "0.51" in str(exc)
     assert "rounding floor" not in str(exc)      # one iteration: far from converged
+    # a direct call without k names no step index (it said "symplectic step -1")
+    with pytest.raises(ConvergenceError, match=r"^symplectic step \(t = 0\.5 s") as info:
+        stepper.step(arm_state.q, arm_state.p, arm_state.lam, 0.5, u=[5.0, -5.0])
 
 
 def test_tolerance_below_the_rounding_floor_is_named(arm, arm_state):

@@ -182,7 +182,7 @@ class SymplecticStepper:
         fext : array_like (3*nf,), optional
             Point-force values; default: the model's forces at the midpoint time.
         k : int
-            Step index, only used in error messages.
+            Step index, only used in error messages (negative, the default: none is named).
 
         Raises
         ------
@@ -258,8 +258,9 @@ class SymplecticStepper:
                 hint = ("; the iterate stalled at a relative change near this model's rounding "
                         f"floor, so eps = {o.eps:.3g} is probably too tight (try a larger "
                         "StepOptions.eps)")
+            which = "symplectic step" if k < 0 else f"symplectic step {k}"    # k < 0: a direct call
             raise ConvergenceError(
-                f"symplectic step {k} (t = {t:.6g} s -> {t + o.eta:.6g} s) failed: "
+                f"{which} (t = {t:.6g} s -> {t + o.eta:.6g} s) failed: "
                 f"{STATUS_MESSAGES[self.status]}; residual |F|_inf = {self._info[1]:.3e}, "
                 f"last relative change {self._info[2]:.3e} after {self.iterations} iterations"
                 + hint,
