@@ -73,6 +73,29 @@ def test_no_form_means_no_generated_code():
         assert compile_time_function(lambda t: (t, None, ()), 1, what="bad form") is None
 
 
+def test_not_a_knot_joint_trajectory_is_generated_as_the_same_spline():
+    """A not-a-knot cubic JointTrajectory (track's posture nominal) has a form: CasADi's B-spline
+    of the same knots (non-uniform here) and values, which is SciPy's spline to rounding (1e-12 of
+    the values, 1e-9 of the rates at random times), held at the end values outside the knots with
+    a zero rate there; a clamped one, a quintic and one of 3 knots have none."""
+    rng = np.random.default_rng(2)
+    t = np.cumsum(rng.uniform(0.05, 0.2, 25)) - 0.05
+    W = np.c_[np.sin(3 * t), t ** 2, np.cos(t)]
+    jt = JointTrajectory(t, W, bc_type="not-a-knot")
+    c = compile_time_function(lambda s, _r=jt: symbolic_of(_r, s), 3)
+    assert c is not None
+    for s_ in rng.uniform(t[0], t[-1], 40):
+        assert np.abs(c.value(s_) - jt(s_)).max() <= 1e-12 * np.abs(W).max()
+        d = jt.derivative(s_)
+        assert np.abs(c.derivative(s_) - d).max() <= 1e-9 * np.abs(d).max()
+    for s_, end in ((t[0] - 1.0, W[0]), (t[-1] + 1.0, W[-1])):
+        assert np.abs(c.value(s_) - end).max() <= 1e-12 * np.abs(W).max()
+        assert np.abs(c.derivative(s_)).max() == 0.0
+    for other in (JointTrajectory(t, W), JointTrajectory(t, W, kind="quintic"),
+                  JointTrajectory(t[:3], W[:3], bc_type="not-a-knot")):
+        assert symbolic_of(other, None) is None
+
+
 def test_time_function_checks_and_evaluates():
     tf = TimeFunction(lambda t, p: [p[0] * t, p[1]], 2, params=(2.0, 3.0), name="lin")
     assert np.allclose(tf(1.5), [3.0, 3.0])                     # CasADi's evaluation (no numeric)

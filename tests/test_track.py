@@ -86,24 +86,27 @@ def test_planar_arm_target_with_the_default_posture_task(arm):
 
 
 @pytest.mark.slow      # builds the posture controller (compiled by the test above in a slow run)
-def test_a_moving_posture_nominal_gives_an_exact_rate_and_the_user_rows_in_c(arm):
-    """The posture task's internal reference with a spline nominal: its values are the user's
-    y~ then the nominal's; its rate is exact (against a central difference, 1e-7) - so the hot
-    path evaluates y~ twice per step, not three times - and the user's rows come from their
-    generated C form; a nominal without a rate gives no rate (the values are differenced)."""
+def test_a_moving_posture_nominal_runs_as_generated_c_with_its_exact_rate(arm):
+    """The posture task's internal reference with track's spline nominal (a not-a-knot
+    JointTrajectory, which has a symbolic form): every row is generated C - the user's y~ then
+    the nominal, to 1e-12 of the SciPy spline's values - with its exact rate (against a central
+    difference, 1e-7); a nominal without a form (a plain callable) is evaluated in Python with
+    the user's rows from their C form and no rate (the values are then differenced)."""
     cm, ref, init = arm
     nominal = nominal_posture(cm, ref, init, 1.2, ["J1", "J2", "J3"])
     ctrl = SymplecticIOC(cm, ref, IOCOptions(u_min=-60, u_max=60, posture_nominal=nominal))
     r = ctrl._ref_internal
-    assert type(r.user).__name__ == "_CompiledReference"
+    assert type(r).__name__ == "_CompiledReference" and ctrl._ref_c is not None
     h = 1e-5
     for t in (0.13, 0.71):
-        assert np.abs(r(t) - np.concatenate([ref(t), nominal(t)])).max() <= 1e-14
+        assert np.abs(r(t) - np.concatenate([ref(t), nominal(t)])).max() <= 1e-12
         fd = (r(t + h) - r(t - h)) / (2 * h)
         assert np.abs(r.derivative(t) - fd).max() <= 1e-7 * max(1.0, np.abs(fd).max())
     plain = SymplecticIOC(cm, ref, IOCOptions(u_min=-60, u_max=60, posture_nominal=lambda t: nominal(t)))
-    assert getattr(plain._ref_internal, "derivative", None) is None
-    assert np.abs(plain._ref_internal(0.4) - r(0.4)).max() <= 1e-14
+    rp = plain._ref_internal
+    assert type(rp.user).__name__ == "_CompiledReference"
+    assert getattr(rp, "derivative", None) is None
+    assert np.abs(rp(0.4) - r(0.4)).max() <= 1e-12
 
 
 # 29-44 s of a cold default suite (CI, 2026-12-24): slow suite

@@ -851,15 +851,30 @@ class SymplecticIOC:
                     self._posture_value = c.offset[r_user:r_user + k]
                 self._ref_internal = _CompiledReference(c, self._ref_internal.name)
         else:
-            # a moving posture nominal (a spline, a callable) is evaluated in Python; the user's
-            # reference rows still run as generated C where they have a form
-            c = compile_time_function(lambda t, _u=self.reference: symbolic_of(_u, t), r_user,
-                                      what=f"reference {self.reference.name!r}")
-            post = self._ref_internal.inner if nl else self._ref_internal
-            if c is not None and isinstance(post, _PostureReference):
-                post.set_user(_CompiledReference(c, self.reference.name))
-                if nl:         # the padding forwards the rate it has now
-                    self._ref_internal = _PaddedReference(post, nl)
+            # a moving posture nominal: with a form of its own (the not-a-knot JointTrajectory of
+            # track's nominal_posture) every row is generated C; else the nominal is evaluated in
+            # Python and the user's rows still run as generated C where they have a form
+            user, nominal = self.reference, self._posture_fun
+
+            def whole(t, _u=user, _n=nominal, _k=nl):
+                import casadi as cs
+                fu = symbolic_of(_u, t)
+                fn = symbolic_of(_n, t) if isinstance(_n, Reference) else None
+                if fu is None or fn is None:
+                    return None
+                return stack_symbolic([fu, fn] + ([(cs.SX.zeros(_k), cs.SX.zeros(0), ())] if _k else []))
+            c = compile_time_function(whole, sz.r, what=f"reference {user.name!r} + posture nominal")
+            if c is not None:
+                self._ref_c = c
+                self._ref_internal = _CompiledReference(c, self._ref_internal.name)
+            else:
+                c = compile_time_function(lambda t, _u=user: symbolic_of(_u, t), r_user,
+                                          what=f"reference {user.name!r}")
+                post = self._ref_internal.inner if nl else self._ref_internal
+                if c is not None and isinstance(post, _PostureReference):
+                    post.set_user(_CompiledReference(c, user.name))
+                    if nl:         # the padding forwards the rate it has now
+                        self._ref_internal = _PaddedReference(post, nl)
         self._compile_disturbance()
 
     def _compile_disturbance(self) -> None:

@@ -445,9 +445,27 @@ class JointTrajectory(Reference):
         self.kind = kind
         self.times = t
         self.size = W.shape[1]
+        self._bc = bc_type if kind == "cubic" else None
+        self._values = W.copy()
 
     def _eval(self, t):
         return self._spline(min(max(t, self.times[0]), self.times[-1]))
+
+    def symbolic(self, t):
+        """The not-a-knot cubic (``bc_type="not-a-knot"``, e.g. the posture nominal of
+        :func:`sioc.experiments.track.nominal_posture`) as CasADi's B-spline interpolant of the
+        same knots and values - the same spline (it agrees with SciPy's to rounding: 1e-13 in
+        value, 1e-11 in rate on a 200-knot test), clamped to the knot interval as ``_eval`` (the
+        rate zero outside, as ``derivative``); None for the other kinds and boundary conditions
+        and below 4 knots.  The knots and values are constants of the generated code: another
+        trajectory compiles its own (small, ~0.4 s)."""
+        if self.kind != "cubic" or not isinstance(self._bc, str) or self._bc != "not-a-knot" \
+                or self.times.size < 4:
+            return None
+        import casadi as cs
+        f = cs.interpolant("joint_trajectory", "bspline", [self.times], self._values.ravel(order="C"))
+        tc = cs.fmin(cs.fmax(t, float(self.times[0])), float(self.times[-1]))
+        return f(tc), cs.SX.zeros(0), np.zeros(0)
 
     def derivative(self, t: float, order: int = 1) -> np.ndarray:
         """d^order y~/dt^order at t (zero outside the knot interval)."""
