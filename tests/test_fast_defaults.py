@@ -362,6 +362,9 @@ def chain5():
     return compile_model(spatial_chain(5))
 
 
+# 51-55 s of a cold default suite (CI, 2026-12-24, whose default suite ran 10:38 in a slow
+# moment): in the slow suite, which CI runs as well
+@pytest.mark.slow
 def test_posture_task_with_defaults_fast_equals_full(chain5):
     """A spatial 5-link chain (rank-deficient output sensitivity: the posture rows are added, so
     the internal model has more outputs than the user's; the KKT solve uses the user's model's

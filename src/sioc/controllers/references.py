@@ -459,8 +459,8 @@ class JointTrajectory(Reference):
         rate zero outside, as ``derivative``); None for the other kinds and boundary conditions
         and below 4 knots.  The knots and values are constants of the generated code: another
         trajectory compiles its own (small, ~0.4 s)."""
-        if self.kind != "cubic" or not isinstance(self._bc, str) or self._bc != "not-a-knot" \
-                or self.times.size < 4:
+        bc = getattr(self, "_bc", None)        # None: an object pickled before the form existed
+        if self.kind != "cubic" or not isinstance(bc, str) or bc != "not-a-knot" or self.times.size < 4:
             return None
         import casadi as cs
         f = cs.interpolant("joint_trajectory", "bspline", [self.times], self._values.ravel(order="C"))
