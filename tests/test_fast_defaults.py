@@ -237,15 +237,22 @@ def test_bad_measurements_raise_the_typed_errors_with_defaults(arm):
     assert ctrl.k == 4                                 # no step was taken
 
 
-def test_inconsistent_measurement_is_projected_as_on_the_full_path(arm):
-    """A q slightly off the manifold is handed to the full path (projection, velocity from the
-    measured qdot); the next steps are on the hot path again; same u as a full-path controller."""
+def _hot_and_full(arm):
+    """A recorded 0.05 s default loop of the arm and two reset controllers fed its states by the
+    caller: the hot path (its full-path steps counted) and the full path."""
     res, _ = _loop(SymplecticIOC, arm, Circle(), IOCOptions(), 0.05, paper_disturbance)
     c1 = SymplecticIOC(arm, Circle(), IOCOptions(), disturbance=paper_disturbance)
     c2 = FullPath(arm, Circle(), IOCOptions(), disturbance=paper_disturbance)
     calls = _count_full_steps(c1)
     st0 = consistent_initial_state(arm)
     c1.reset(st0); c2.reset(st0)
+    return res, c1, c2, calls
+
+
+def test_inconsistent_measurement_is_projected_as_on_the_full_path(arm):
+    """A q slightly off the manifold is handed to the full path (projection, velocity from the
+    measured qdot); the next steps are on the hot path again; same u as a full-path controller."""
+    res, c1, c2, calls = _hot_and_full(arm)
     for k in range(8):
         q = res.q[k].copy()
         if k == 5:
@@ -263,12 +270,7 @@ def test_a_measurement_of_q_and_qdot_takes_the_hot_path(arm):
     the full path, and the same u as a full-path controller fed the same states, also with a
     qdot slightly off Phi_q qdot + Phi_t = 0 (projected); q off the manifold still goes to the
     full path."""
-    res, _ = _loop(SymplecticIOC, arm, Circle(), IOCOptions(), 0.05, paper_disturbance)
-    c1 = SymplecticIOC(arm, Circle(), IOCOptions(), disturbance=paper_disturbance)
-    c2 = FullPath(arm, Circle(), IOCOptions(), disturbance=paper_disturbance)
-    calls = _count_full_steps(c1)
-    st0 = consistent_initial_state(arm)
-    c1.reset(st0); c2.reset(st0)
+    res, c1, c2, calls = _hot_and_full(arm)
     for k in range(10):
         q = res.q[k].copy()
         qd = np.asarray(c2._velocities(q, res.p[k], res.t[k]), float).copy()

@@ -191,8 +191,11 @@ def test_rates_at_a_kinematic_singularity_are_refused_or_bounded(arm):
     qd = output_rates_to_velocities(cm, q_straight, np.array([0.0, 0.1]))
     yq = np.array(cm.output_jacobian(q_straight))
     assert np.abs(yq @ qd - [0.0, 0.1]).max() < 1e-12
-    assert np.abs(np.array(cm.constraint_jacobian(q_straight, 0.0)) @ qd).max() < 1e-12
-    assert np.abs(qd).max() < 10.0
+    Gq = np.array(cm.constraint_jacobian(q_straight, 0.0))
+    assert np.abs(Gq @ qd).max() < 1e-12
+    # the truncated minimum-norm solution: numpy's SVD least squares with the same cutoff
+    ref = np.linalg.lstsq(np.vstack([Gq, yq]), np.r_[np.zeros(Gq.shape[0]), 0.0, 0.1], rcond=1e-8)[0]
+    assert np.abs(qd - ref).max() <= 1e-12
 
 
 def test_track_refuses_a_start_at_a_kinematic_singularity():
@@ -219,4 +222,14 @@ def test_track_refuses_a_start_at_a_kinematic_singularity():
     with pytest.raises(WorkspaceError, match=r"no posture of the joints moves frame 'link1'"):
         track_problem(upright(), "link1", parts="position", path="circle")
     pb = track_problem(upright(), "link3", parts="position", path="circle", q0=[0.0, 0.5, -1.0])
-    assert np.isfinite(pb.initial.qdot).all() and np.abs(pb.initial.qdot).max() < 10.0
+    from sioc.compiled.joint_reference import reference_derivatives
+    _, yd, _ = reference_derivatives(pb.reference, 0.0)     # the start moves with the path
+    assert np.abs(np.array(pb.cm.output_jacobian(pb.initial.q)) @ pb.initial.qdot - yd).max() <= 1e-9 * np.abs(yd).max()
+    # coupled joint coordinates (a custom constraint, as a URDF mimic joint): no start posture by
+    # joint coordinates; the ModelError names the constraint and --lock
+    from sioc.errors import ModelError
+    from sioc.model.joints import CustomConstraint
+    coupled = upright()
+    coupled.add_constraint(CustomConstraint("link3_in_plane", lambda kin, t: [kin.point("link3", (0.0, 0.0, 0.0))[0]], 1))
+    with pytest.raises(ModelError, match=r"link3_in_plane.*--lock"):
+        track_problem(coupled, "link3", parts="position", path="circle")

@@ -17,7 +17,7 @@ from .functions import CompiledModel
 from .initial_state import check_vector
 from .joint_coordinates import model_cache, revolute_functions
 
-__all__ = ["inverse_kinematics", "kinematic_conditioning", "output_kinematic_rank", "output_rates_to_velocities", "ik_functions", "output_functions"]
+__all__ = ["inverse_kinematics", "kinematic_conditioning", "output_kinematic_rank", "generic_rank", "output_rates_to_velocities", "ik_functions", "output_functions"]
 
 
 def output_functions(cm: CompiledModel):
@@ -89,15 +89,11 @@ def _newton_step(cm, funcs, q, t, y):
     return G, np.linalg.lstsq(np.array(J), G, rcond=None)[0]
 
 
-def _check_conditioning(cm, funcs, q, t, y_target, cond_max, target):
-    _, J = funcs["G"](q, t, y_target)
-    sv = np.linalg.svd(np.array(J), compute_uv=False)
-    # rows no posture moves (a planar arm's out-of-plane row) are no singularity
-    k = min(cm.sizes.n, getattr(cm, "constraint_rank", cm.sizes.s) + output_kinematic_rank(cm, t))
-    if sv.size < k or sv[k - 1] < sv[0] / cond_max:
-        smin = sv[k - 1] if sv.size >= k else 0.0
+def _check_conditioning(cm, q, t, cond_max, target):
+    ratio = kinematic_conditioning(cm, q, t)
+    if ratio < 1.0 / cond_max:
         raise WorkspaceError(f"target y = {target} of model {cm.model.name!r}: the kinematics "
-                             f"[Phi_q; y_q] is singular there (sigma_min/sigma_max = {smin / sv[0]:.2e}); "
+                             f"[Phi_q; y_q] is singular there (sigma_min/sigma_max = {ratio:.2e}); "
                              "the target is at the workspace boundary", time=float(t))
 
 
@@ -160,7 +156,7 @@ def inverse_kinematics(cm: CompiledModel, y_target, q_guess, t: float = 0.0, *, 
                              f"[Phi; y - y_target] stopped at max residual {res:.3e} after {max_iter} "
                              "iterations", time=float(t))
     if check_singular:
-        _check_conditioning(cm, funcs, q, t, y_target, cond_max, target)
+        _check_conditioning(cm, q, t, cond_max, target)
     return q
 
 
@@ -180,29 +176,38 @@ def _output_rank_at(cm: CompiledModel, q, t: float) -> int:
     return int(np.sum((sv > 1e-9 * sv[0]) & (sv > floor))) if sv[0] > 0 else 0
 
 
-def output_kinematic_rank(cm: CompiledModel, t: float = 0.0, *, samples: int = 3, seed: int = 0) -> int:
-    """The outputs' rank at a generic posture: the largest rank of y_q on the motions
-    (null(Phi_q)) over the reference configuration and ``samples`` seeded random postures
-    (q_ref + N(0, 0.05^2) projected onto Phi = 0); r when every row can be moved, less when
-    some can never be (a planar arm's out-of-plane row, a point on its joint's axis)."""
+def generic_rank(cm: CompiledModel, rank_at, full: int, memo_key: tuple, t: float = 0.0, *,
+                 samples: int = 3, seed: int = 0) -> int:
+    """The largest ``rank_at(q)`` over the reference configuration and ``samples`` seeded random
+    postures (q_ref + N(0, 0.05^2) projected onto Phi = 0), stopping at ``full``, so that a
+    singular reference configuration (a stretched arm) does not lower it; memoized per model
+    under ``memo_key`` (deterministic: a study builds many controllers of one model)."""
     from .initial_state import project_positions
     from .joint_coordinates import reference_configuration
-    memo = model_cache(cm).setdefault("output_kinematic_rank", {})
-    key = (float(t), int(samples), int(seed))
+    memo = model_cache(cm).setdefault("generic_rank", {})
+    key = (*memo_key, float(t), int(samples), int(seed))
     if key not in memo:
         q0 = reference_configuration(cm)
-        best = _output_rank_at(cm, q0, t)
+        best = rank_at(q0)
         rng = np.random.default_rng(seed)
         for _ in range(samples):
-            if best >= cm.sizes.r:
+            if best >= full:
                 break
             try:
                 qq = project_positions(cm, q0 + 0.05 * rng.standard_normal(q0.size), t)
             except Exception:         # noqa: BLE001 - a failed projection says nothing about the rank
                 continue
-            best = max(best, _output_rank_at(cm, qq, t))
+            best = max(best, rank_at(qq))
         memo[key] = best
     return memo[key]
+
+
+def output_kinematic_rank(cm: CompiledModel, t: float = 0.0, *, samples: int = 3, seed: int = 0) -> int:
+    """The outputs' rank at a generic posture (:func:`generic_rank` of the rank of y_q on the
+    motions null(Phi_q)): r when every row can be moved, less when some can never be (a planar
+    arm's out-of-plane row, a point on its joint's axis)."""
+    return generic_rank(cm, lambda q: _output_rank_at(cm, q, t), cm.sizes.r, ("output_kinematic",), t,
+                        samples=samples, seed=seed)
 
 
 def kinematic_conditioning(cm: CompiledModel, q, t: float = 0.0, *, rank: int | None = None) -> float:
@@ -260,14 +265,13 @@ def output_rates_to_velocities(cm: CompiledModel, q, y_dot, t: float = 0.0, *,
     if int(keep.sum()) < k:
         resid = float(np.abs(J @ qd - b).max())
         if resid > 1e-9 * float(np.abs(b).max()) + 1e-12:      # 1e-12 m/s (rad/s): rounding-level rates
-            ratio = sv[k - 1] / sv[0] if sv.size >= k else 0.0
             g = output_kinematic_rank(cm, t)
-            s_rank = getattr(cm, "constraint_rank", cm.sizes.s)
-            if int(keep.sum()) >= min(cm.sizes.n, s_rank + g):
+            if int(keep.sum()) >= min(cm.sizes.n, getattr(cm, "constraint_rank", cm.sizes.s) + g):
                 why = (f"the joints move the {cm.sizes.r} output rows in only {g} independent direction(s) at "
                        "any posture, and these rates need another; track rates in the directions they can move")
             else:
-                why = (f"the kinematics [Phi_q; y_q] is singular there (sigma_min/sigma_max = {ratio:.2e}, a "
+                why = (f"the kinematics [Phi_q; y_q] is singular there (sigma_min/sigma_max = "
+                       f"{kinematic_conditioning(cm, q, t, rank=g):.2e}, a "
                        "kinematic singularity of the outputs); start from another configuration")
             raise WorkspaceError(
                 f"output rates y_dot = {np.array2string(y_dot, precision=6)} of model {cm.model.name!r} "

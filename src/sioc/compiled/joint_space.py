@@ -24,20 +24,18 @@ from .cfunction import CFunction
 from .functions import CompiledModel
 from .joint_coordinates import model_cache, reference_configuration, revolute_functions, revolute_joints
 
-__all__ = ["JointSpaceModel", "joint_space_model", "joint_space_expressions", "JointEmbedding", "joint_embedding"]
+__all__ = ["JointSpaceModel", "joint_space_model", "joint_space_expressions"]
 
 
-def _tree_order(model, kinds=("revolute",)):
-    """Parent joint of every body for a tree of joints of ``kinds`` rooted at the ground."""
-    what = " and ".join(kinds)
+def _tree_order(model):
+    """Parent joint of every body for a tree of revolute joints rooted at the ground."""
     if model.constraints:
-        raise ModelError(f"model {model.name!r} has custom constraints {[c.name for c in model.constraints]} "
-                         f"(e.g. a URDF mimic joint): not an open chain of {what} joints")
+        raise ModelError(f"model {model.name!r} has custom constraints: not an open revolute chain")
     parent = {}
     for j in model.joints:
-        if j.kind not in kinds:
+        if j.kind != "revolute":
             raise ModelError(f"model {model.name!r}: joint {j.name!r} is {j.kind}; the joint-space "
-                             f"model needs a tree of {what} joints (use the DAE-based controllers)")
+                             "model needs a tree of revolute joints (use the DAE-based controllers)")
         if j.body_j in parent:
             raise ModelError(f"model {model.name!r}: body {j.body_j!r} has two parent joints "
                              "(closed kinematic loop); the joint-space model needs an open chain")
@@ -45,7 +43,7 @@ def _tree_order(model, kinds=("revolute",)):
     names = [b.name for b in model.bodies]
     missing = [b for b in names if b not in parent]
     if missing:
-        raise ModelError(f"model {model.name!r}: bodies {missing} have no {what} parent joint")
+        raise ModelError(f"model {model.name!r}: bodies {missing} have no revolute parent joint")
     order, placed = [], {None}
     while len(order) < len(names):
         progress = False
@@ -53,16 +51,14 @@ def _tree_order(model, kinds=("revolute",)):
             if b not in placed and parent[b].body_i in placed:
                 order.append(b); placed.add(b); progress = True
         if not progress:
-            raise ModelError(f"model {model.name!r}: the {what} joints do not form a tree rooted at the ground")
+            raise ModelError(f"model {model.name!r}: the revolute joints do not form a tree rooted at the ground")
     return order, parent
 
 
-def _embedding(model, q_ref, theta, cs, kinds=("revolute",)):
-    """q(theta) as a CasADi column for a tree of ``kinds`` joints (see module docstring): a
-    revolute joint rotates body j about its axis by theta (rad), a prismatic one moves it along
-    its axis by theta (m) from the reference configuration, without relative rotation."""
-    order, parent = _tree_order(model, kinds)
-    index = {j.name: i for i, j in enumerate(x for x in model.joints if x.kind in kinds)}
+def _embedding(model, q_ref, theta, cs):
+    """q(theta) as a CasADi column for a revolute tree (see module docstring)."""
+    order, parent = _tree_order(model)
+    index = {j.name: i for i, j in enumerate(x for x in model.joints if x.kind == "revolute")}
     pose = {None: (cs.DM.zeros(3, 1), cs.DM([1.0, 0.0, 0.0, 0.0]), None)}
     ref = {}
     for b in range(len(model.bodies)):
@@ -78,23 +74,11 @@ def _embedding(model, q_ref, theta, cs, kinds=("revolute",)):
         conj = np.array([e_i0[0], -e_i0[1], -e_i0[2], -e_i0[3]])
         e_c = np.asarray(quat.product(cs.DM(conj), cs.DM(e_j0))).ravel()          # e_i0^* (x) e_j0
         ax = np.asarray(j.axis_i, float)
+        e_rot = cs.vertcat(cs.cos(th / 2), cs.sin(th / 2) * ax[0], cs.sin(th / 2) * ax[1], cs.sin(th / 2) * ax[2])
+        e_j = quat.product(quat.product(e_i, e_rot), cs.DM(e_c))
         A_i = quat.rotation_matrix(e_i) if j.body_i is not None else cs.DM.eye(3)
-        p_i = np.asarray(j.point_i, float)
-        if j.kind == "prismatic":
-            # P_j - P_i = (s0 + theta) A_i axis_i (rows 3-4 of the joint), s0 its value at q_ref
-            e_j = quat.product(e_i, cs.DM(e_c))
-            A_i0 = np.eye(3) if j.body_i is None else np.asarray(quat.rotation_matrix(ref[j.body_i][1]), float)
-            r_i0 = np.zeros(3) if j.body_i is None else ref[j.body_i][0]
-            P_i0 = r_i0 + A_i0 @ p_i
-            P_j0 = ref[body][0] + np.asarray(quat.rotation_matrix(e_j0), float) @ np.asarray(j.point_j, float)
-            s0 = float((P_j0 - P_i0) @ (A_i0 @ ax))
-            p_i = cs.DM(p_i) + (s0 + th) * cs.DM(ax)
-        else:
-            e_rot = cs.vertcat(cs.cos(th / 2), cs.sin(th / 2) * ax[0], cs.sin(th / 2) * ax[1], cs.sin(th / 2) * ax[2])
-            e_j = quat.product(quat.product(e_i, e_rot), cs.DM(e_c))
-            p_i = cs.DM(p_i)
         A_j = quat.rotation_matrix(e_j)
-        r_j = r_i + cs.mtimes(A_i, p_i) - cs.mtimes(A_j, cs.DM(np.asarray(j.point_j, float)))
+        r_j = r_i + cs.mtimes(A_i, cs.DM(np.asarray(j.point_i, float))) - cs.mtimes(A_j, cs.DM(np.asarray(j.point_j, float)))
         pose[body] = (r_j, e_j, None)
         blocks[body] = cs.vertcat(r_j, e_j)
     return cs.vertcat(*[blocks[b.name] for b in model.bodies])
@@ -288,58 +272,6 @@ class JointSpaceModel:
         """(q, qdot) (n,), (n,) of a joint state x = (theta, theta_dot)."""
         q, qd, _ = self.embedding(x[:self.k], x[self.k:])
         return np.array(q).ravel(), np.array(qd).ravel()
-
-
-#: joint kinds of :class:`JointEmbedding`
-EMBEDDING_KINDS = ("revolute", "prismatic")
-
-
-class JointEmbedding:
-    """The joint coordinates of an open tree of revolute and prismatic joints rooted at the
-    ground (kinematics only, no dynamics): q(theta), qdot = dq/dtheta theta_dot.
-
-    Attributes
-    ----------
-    cm : CompiledModel
-    joints : tuple of str
-        The revolute and prismatic joints in model order: theta (rad for revolute, m for
-        prismatic), zero at :func:`reference_configuration`.
-    kinds : tuple of str
-        Their kinds.
-    k : int
-        Number of joints.
-    function : casadi.Function
-        (theta, theta_dot) -> (q, qdot).
-    """
-
-    def __init__(self, cm: CompiledModel):
-        import casadi as cs
-        model = cm.model
-        _tree_order(model, EMBEDDING_KINDS)
-        self.cm = cm
-        js = [j for j in model.joints if j.kind in EMBEDDING_KINDS]
-        self.joints = tuple(j.name for j in js)
-        self.kinds = tuple(j.kind for j in js)
-        self.k = k = len(js)
-        self.q_ref = reference_configuration(cm)
-        th = cs.SX.sym("theta", k); thd = cs.SX.sym("theta_dot", k)
-        q = _embedding(model, self.q_ref, th, cs, EMBEDDING_KINDS)
-        self.function = cs.Function("joint_embedding", [th, thd], [q, cs.mtimes(cs.jacobian(q, th), thd)])
-
-    def dae_from_state(self, x):
-        """(q, qdot) (n,), (n,) of a joint state x = (theta, theta_dot) (2k,)."""
-        x = np.asarray(x, dtype=float).ravel()
-        q, qd = self.function(x[:self.k], x[self.k:])
-        return np.array(q).ravel(), np.array(qd).ravel()
-
-
-def joint_embedding(cm: CompiledModel) -> JointEmbedding:
-    """The (cached) :class:`JointEmbedding` of ``cm``; ModelError if its joints are not an open
-    tree of revolute and prismatic joints."""
-    c = model_cache(cm)
-    if "joint_embedding" not in c:
-        c["joint_embedding"] = JointEmbedding(cm)
-    return c["joint_embedding"]
 
 
 def joint_space_model(cm: CompiledModel) -> JointSpaceModel:

@@ -148,9 +148,9 @@ def output_sensitivity_rank(cm: CompiledModel, q=None, t: float = 0.0, rtol: flo
 
     With ``q`` None the generic rank: the largest over the reference configuration and
     ``samples`` seeded random configurations (q_ref + N(0, 0.05^2) projected onto Phi = 0), so
-    that a singular reference configuration (a stretched arm) does not lower it."""
-    from ..compiled.initial_state import project_positions
-    from ..compiled.joint_coordinates import reference_configuration
+    that a singular reference configuration (a stretched arm) does not lower it
+    (:func:`sioc.compiled.inverse_kinematics.generic_rank`)."""
+    from ..compiled.inverse_kinematics import generic_rank
 
     def rank(qq):
         Yq, acc = output_sensitivity(cm, qq, t, factors=True)
@@ -161,24 +161,8 @@ def output_sensitivity_rank(cm: CompiledModel, q=None, t: float = 0.0, rtol: flo
         return int(np.sum((sv > rtol * sv[0]) & (sv > floor))) if sv.size and sv[0] > 0 else 0
     if q is not None:
         return rank(np.asarray(q, float))
-    from ..compiled.joint_coordinates import model_cache
-    memo = model_cache(cm).setdefault("output_sensitivity_rank", {})
-    key = (float(t), float(rtol), int(samples), int(seed))
-    if key in memo:                     # deterministic: once per model (a study builds many controllers)
-        return memo[key]
-    q0 = reference_configuration(cm)
-    best = rank(q0)
-    rng = np.random.default_rng(seed)
-    for _ in range(samples):
-        if best >= min(cm.sizes.r, cm.sizes.m):
-            break
-        try:
-            qq = project_positions(cm, q0 + 0.05 * rng.standard_normal(q0.size), t)
-        except Exception:         # a projection that fails says nothing about the rank
-            continue
-        best = max(best, rank(qq))
-    memo[key] = best
-    return best
+    return generic_rank(cm, rank, min(cm.sizes.r, cm.sizes.m), ("output_sensitivity", float(rtol)), t,
+                        samples=samples, seed=seed)
 
 
 def posture_joints(model) -> list[str]:

@@ -27,8 +27,8 @@ from ..compiled import compile_model, consistent_initial_state
 from ..compiled.initial_state import InitialState
 from ..compiled.inverse_kinematics import kinematic_conditioning, output_kinematic_rank, output_rates_to_velocities
 from ..compiled.joint_reference import reference_derivatives
-from ..compiled.joint_space import joint_embedding
 from ..controllers.ioc import IOCOptions, SymplecticIOC
+from ..dynamics import coordinate_joints, state_from_joint_coordinates
 from ..controllers.references import CirclePath3D, PosePath
 from ..errors import ModelError, OptionsError, WorkspaceError
 from ..integrators import StepOptions
@@ -47,23 +47,23 @@ def joint_state(cm, theta, theta_dot=None, *, reference=None, t0: float = 0.0) -
     Parameters
     ----------
     cm : CompiledModel
-        A tree of revolute and prismatic joints (:class:`sioc.compiled.joint_space.JointEmbedding`).
+        A tree of revolute, prismatic and fixed joints (:func:`sioc.dynamics.state_from_joint_coordinates`).
     theta : array_like (k,)
-        Joint coordinates of ``JointEmbedding.joints`` (the revolute and prismatic joints in
-        model order): angles (rad) and slides (m).
+        Joint coordinates of :func:`sioc.dynamics.coordinate_joints` (the revolute and prismatic
+        joints in model order): angles (rad) and slides (m).
     theta_dot : array_like (k,), optional
         Joint rates (rad/s, m/s); default zero.  Exclusive with ``reference``.
     reference : callable, optional
         y~(t) (r,): the velocities are then the minimum-norm qdot with y_q qdot = dy~/dt(t0)
         (5-point differences), so that a run starts on the path with the path's velocity.
     """
-    js = joint_embedding(cm)
+    joints = coordinate_joints(cm)
     theta = np.asarray(theta, dtype=float)
-    if theta.shape != (js.k,):
-        raise OptionsError(f"joint_state: theta must have {js.k} entries for the joints {list(js.joints)}, "
+    if theta.shape != (len(joints),):
+        raise OptionsError(f"joint_state: theta must have {len(joints)} entries for the joints {list(joints)}, "
                            f"got shape {theta.shape}")
-    thd = np.zeros(js.k) if theta_dot is None else np.asarray(theta_dot, dtype=float)
-    q, qd = js.dae_from_state(np.concatenate([theta, thd]))
+    thd = np.zeros(len(joints)) if theta_dot is None else np.asarray(theta_dot, dtype=float)
+    q, qd = state_from_joint_coordinates(cm, theta, thd)
     if reference is not None:
         if theta_dot is not None:
             raise OptionsError("joint_state: give theta_dot or reference, not both")
@@ -351,15 +351,15 @@ def track_problem(model, frame: str, *, parts: str = "pose", path: str = "circle
                            "track adds the frame output itself")
     body, point, rot = _frame_of(model, frame)
     cm0 = compile_model(model)
+    joints = coordinate_joints(cm0)
+    theta0 = np.zeros(len(joints)) if q0 is None else np.asarray(q0, dtype=float)
+    if theta0.shape != (len(joints),):
+        raise OptionsError(f"q0 must have {len(joints)} entries (joints {list(joints)}), got shape {theta0.shape}")
     try:
-        js = joint_embedding(cm0)
+        q, _ = state_from_joint_coordinates(cm0, theta0)
     except ModelError as exc:
         raise ModelError(f"{exc}; track sets its start posture by joint coordinates: lock the other joints "
                          "(locked_joints, sioc track --lock NAME), e.g. a gripper's mimic or closed-chain joints") from None
-    theta0 = np.zeros(js.k) if q0 is None else np.asarray(q0, dtype=float)
-    if theta0.shape != (js.k,):
-        raise OptionsError(f"q0 must have {js.k} entries (joints {list(js.joints)}), got shape {theta0.shape}")
-    q, _ = js.dae_from_state(np.concatenate([theta0, np.zeros(js.k)]))
     i = cm0.model.body_index(body)
     e = q[7 * i + 3:7 * i + 7]
     R_frame = quat.rotation_matrix(e / np.linalg.norm(e)) @ rot
@@ -387,7 +387,7 @@ def track_problem(model, frame: str, *, parts: str = "pose", path: str = "circle
         if ratio < 1e-8:
             raise WorkspaceError(
                 f"model {model.name!r}: the start posture q0 = {np.array2string(theta0, precision=4)} (rad, m) "
-                f"(joints {list(js.joints)}) is a kinematic singularity of frame {frame!r} ({parts}): "
+                f"(joints {list(joints)}) is a kinematic singularity of frame {frame!r} ({parts}): "
                 f"sigma_min/sigma_max of [Phi_q; y_q] = {ratio:.2e}, so the path's motion asks for unbounded "
                 "joint rates there; start from another posture (q0, sioc track --q0)", time=0.0)
     init = joint_state(cm, theta0, reference=ref)
