@@ -150,7 +150,8 @@ def _figure(res, controller, cm, summary, path: Path, title: str) -> Path:
         for i, j in enumerate(controller.posture_joints):
             ax.plot(t, full[:, i] - nominal[:, i], lw=1, label=j)
         ax.axhline(0.1, color="k", ls="--", lw=0.6); ax.axhline(-0.1, color="k", ls="--", lw=0.6)
-        ax.set_ylabel("posture - nominal (rad)\n(dashed: +-0.1)")
+        slide = any(controller.model.model.joint(j).kind == "prismatic" for j in controller.posture_joints)
+        ax.set_ylabel(f"posture - nominal ({'rad, m' if slide else 'rad'})\n(dashed: +-0.1)")
         ax.legend(fontsize=6, ncol=4)
         ax.grid(True, alpha=0.3)
     axes[-1].set_xlabel("t (s)")
