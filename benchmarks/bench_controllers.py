@@ -60,7 +60,7 @@ def main(argv=None) -> int:
     from sioc.controllers.references import Circle, Helix
     from sioc.experiments.closed_loop import run_closed_loop
     from sioc.experiments.comparison import DELTA_CONTROLLERS, SERIAL_CONTROLLERS, _make
-    from sioc.experiments.serial import paper_disturbance
+    from sioc.robots import paper_disturbance
     from sioc.integrators import StepOptions
     from sioc.plants import InternalPlant
     from sioc.robots import delta_robot, serial_arm

@@ -35,7 +35,7 @@ def bench(robot: str, integrator: str = "RK4", substeps: int = 10, t_final: floa
     from sioc.controllers.ioc import IOCOptions, SymplecticIOC
     from sioc.controllers.references import Circle, Helix
     from sioc.experiments.closed_loop import run_closed_loop
-    from sioc.experiments.serial import paper_disturbance
+    from sioc.robots import paper_disturbance
     from sioc.plants.mujoco_plant import MujocoPlant
     from sioc.robots import delta_robot, serial_arm
 

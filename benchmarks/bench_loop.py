@@ -60,7 +60,7 @@ def main(argv=None):
     from sioc.controllers.ioc import IOCOptions, SymplecticIOC
     from sioc.controllers.references import Circle
     from sioc.experiments.closed_loop import run_closed_loop
-    from sioc.experiments.serial import paper_disturbance
+    from sioc.robots import paper_disturbance
     from sioc.integrators import StepOptions, SymplecticStepper, simulate
     sim_mod = importlib.import_module("sioc.integrators.simulate")
     from sioc.interfaces import PlantState

@@ -147,7 +147,7 @@ def main(argv=None):
     from sioc.compiled import compile_model
     from sioc.controllers.ioc import IOCOptions
     from sioc.controllers.references import Circle, Helix
-    from sioc.experiments.serial import paper_disturbance
+    from sioc.robots import paper_disturbance
     from sioc.robots import delta_robot, serial_arm
 
     out = {"load_before": _load()}

@@ -28,7 +28,7 @@ def main(argv=None) -> int:
     from sioc.controllers.ioc import IOCOptions, SymplecticIOC
     from sioc.controllers.references import Circle, Helix
     from sioc.experiments.closed_loop import run_closed_loop
-    from sioc.experiments.serial import paper_disturbance
+    from sioc.robots import paper_disturbance
     from sioc.integrators import StepOptions
     from sioc.plants import InternalPlant
     from sioc.robots import delta_robot, serial_arm

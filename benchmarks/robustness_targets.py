@@ -63,7 +63,7 @@ def chain_reference(cm):
 def robots():
     from sioc.compiled import compile_model
     from sioc.controllers.references import Circle, Helix
-    from sioc.experiments.serial import paper_disturbance
+    from sioc.robots import paper_disturbance
     from sioc.robots import delta_robot, serial_arm, spatial_chain
     chain = compile_model(spatial_chain(3))
     chain_ref, chain_q = chain_reference(chain)

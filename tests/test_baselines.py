@@ -25,7 +25,8 @@ from sioc.controllers.references import CallableReference, Circle, Helix
 from sioc.controllers.registry import PeerUnavailableError, controller_names, make_controller
 from sioc.errors import ModelError, OptionsError, WorkspaceError
 from sioc.experiments.closed_loop import run_closed_loop
-from sioc.experiments.serial import circle_inverse_dynamics, paper_disturbance
+from sioc.experiments.serial import circle_inverse_dynamics
+from sioc.robots import paper_disturbance
 from sioc.integrators import StepOptions
 from sioc.plants import InternalPlant
 from sioc.plants.joint_space import JointSpacePlant

@@ -21,12 +21,11 @@ from sioc.controllers.ioc import IOCOptions, SymplecticIOC
 from sioc.controllers.references import Circle
 from sioc.errors import ConvergenceError, MeasurementError, RunFailure
 from sioc.experiments.closed_loop import compiled_pairing, run_closed_loop
-from sioc.experiments.serial import paper_disturbance
 from sioc.integrators import StepOptions, simulate, velocities_from_momenta
 from sioc.integrators.simulate import energies, outputs
 from sioc.interfaces import PlantState
 from sioc.plants import InternalPlant
-from sioc.robots import serial_arm
+from sioc.robots import paper_disturbance, serial_arm
 from sioc.testing import all_joints_model
 
 simulate_module = importlib.import_module("sioc.integrators.simulate")

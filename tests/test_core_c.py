@@ -19,11 +19,10 @@ from sioc.controllers.ioc import IOCOptions, SymplecticIOC
 from sioc.controllers.references import Circle, Helix
 from sioc.errors import CompilationError, OptionsError, ShapeError
 from sioc.experiments.closed_loop import run_closed_loop
-from sioc.experiments.serial import paper_disturbance
 from sioc.integrators import StepOptions, SymplecticStepper
 from sioc.integrators.symplectic import StepStatus
 from sioc.plants import InternalPlant
-from sioc.robots import spatial_chain
+from sioc.robots import paper_disturbance, spatial_chain
 
 ROOT = Path(__file__).resolve().parents[1]
 

@@ -10,7 +10,7 @@ from sioc.controllers.ioc import IOCOptions, SymplecticIOC
 from sioc.controllers.references import Circle, Helix
 from sioc.errors import OptionsError
 from sioc.experiments.closed_loop import run_closed_loop
-from sioc.experiments.serial import paper_disturbance
+from sioc.robots import paper_disturbance
 from sioc.integrators import StepOptions
 from sioc.plants import InternalPlant
 from sioc.studies.case import PerturbedPlant

@@ -20,7 +20,7 @@ from sioc.controllers.ioc import IOCOptions, SymplecticIOC
 from sioc.controllers.references import Circle, Helix, JointTrajectory, Reference
 from sioc.errors import MeasurementError, ShapeError
 from sioc.experiments.closed_loop import run_closed_loop
-from sioc.experiments.serial import paper_disturbance
+from sioc.robots import paper_disturbance
 from sioc.integrators import StepOptions
 from sioc.interfaces import PlantState
 from sioc.plants import InternalPlant

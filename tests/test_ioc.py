@@ -8,7 +8,8 @@ from sioc.controllers.references import Circle, Helix, RandomPath, make_referenc
 from sioc.errors import ConvergenceError, MeasurementError, OptionsError, ShapeError
 from sioc.experiments.closed_loop import run_closed_loop
 from sioc.experiments.metrics import tracking_stats
-from sioc.experiments.serial import circle_inverse_dynamics, paper_disturbance, run_ioc
+from sioc.experiments.serial import circle_inverse_dynamics, run_ioc
+from sioc.robots import paper_disturbance
 from sioc.integrators import StepOptions
 from sioc.plants import InternalPlant
 

@@ -223,7 +223,7 @@ class _Hold:
 def test_plant_matches_internal_simulation_open_loop(models):
     """Uncontrolled serial arm with the eq (55) disturbance: MuJoCo RK4 at 0.2 ms against
     the symplectic scheme at 0.2 ms over 0.5 s (both second order or better)."""
-    from sioc.experiments.serial import paper_disturbance
+    from sioc.robots import paper_disturbance
     from sioc.integrators import StepOptions, simulate
     cm = models["relative"]
     plant = MujocoPlant(cm, disturbance=paper_disturbance, substeps=10)

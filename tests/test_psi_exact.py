@@ -6,10 +6,9 @@ import pytest
 from sioc.compiled import compile_model
 from sioc.controllers.ioc import IOCOptions, SymplecticIOC
 from sioc.controllers.references import Circle
-from sioc.experiments.serial import paper_disturbance
 from sioc.integrators import StepOptions
 from sioc.plants.internal import InternalPlant
-from sioc.robots import serial_arm
+from sioc.robots import paper_disturbance, serial_arm
 
 
 @pytest.fixture(scope="module")

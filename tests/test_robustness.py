@@ -12,7 +12,7 @@ from sioc.controllers.ioc import IOCOptions, SymplecticIOC
 from sioc.controllers.references import Circle
 from sioc.errors import OptionsError
 from sioc.experiments.closed_loop import run_closed_loop
-from sioc.experiments.serial import paper_disturbance
+from sioc.robots import paper_disturbance
 from sioc.integrators import StepOptions
 from sioc.integrators.symplectic import StepStatus
 from sioc.plants import InternalPlant

@@ -102,7 +102,7 @@ def test_ioc_method_selects_the_preset_explicitly():
     from sioc.controllers.ioc import IOCOptions, SymplecticIOC
     from sioc.controllers.references import Circle
     from sioc.experiments.closed_loop import run_closed_loop
-    from sioc.experiments.serial import paper_disturbance
+    from sioc.robots import paper_disturbance
     from sioc.integrators import StepOptions
     from sioc.plants import InternalPlant
     from sioc.studies.case import compiled_model
@@ -235,7 +235,7 @@ def test_cosim_robustness_cases_from_the_spec_equal_the_hand_loop(tmp_path):
     from sioc.controllers.ioc import IOCOptions
     from sioc.controllers.references import Circle
     from sioc.experiments.cosim import run_mujoco, run_robustness_study
-    from sioc.experiments.serial import paper_disturbance
+    from sioc.robots import paper_disturbance
     from sioc.robots import serial_arm
     spec, cases, rep = run_robustness_study("serial_arm", tmp_path / "study", t_final=0.1, window_s=0.0)
     assert list(cases) == ["masses +10%", "masses -10%", "noise 1e-5 m", "actuator 80%", "friction"]

@@ -13,7 +13,7 @@ from sioc.controllers.references import Circle
 from sioc.errors import (ConvergenceError, OptionsError, RunFailure, RunInputError, RunMeasurementError,
                          ShapeError)
 from sioc.experiments.closed_loop import run_closed_loop
-from sioc.experiments.serial import paper_disturbance
+from sioc.robots import paper_disturbance
 from sioc.integrators import StepOptions, simulate, velocities_from_momenta
 from sioc.integrators.simulate import ETA_OMEGA_MAX, ETA_OMEGA_WARN, natural_frequency_max
 from sioc.interfaces import PlantState, Status

@@ -170,7 +170,7 @@ def test_case_row_matches_the_closed_loop_and_unavailable_peer_is_skipped():
     from sioc.controllers.ioc import IOCOptions, SymplecticIOC
     from sioc.controllers.references import Circle
     from sioc.experiments.closed_loop import run_closed_loop
-    from sioc.experiments.serial import paper_disturbance
+    from sioc.robots import paper_disturbance
     from sioc.integrators import StepOptions
     from sioc.plants import InternalPlant
     p = CaseParams(t_final=0.1)

@@ -12,10 +12,9 @@ from sioc.controllers.references import (CallableReference, Circle, CirclePath3D
                                          JointTrajectory, PosePath, StackedReference, TimeFunction, symbolic_of)
 from sioc.errors import OptionsError, ShapeError
 from sioc.experiments.closed_loop import run_closed_loop
-from sioc.experiments.serial import paper_disturbance
 from sioc.integrators import StepOptions
 from sioc.plants import InternalPlant
-from sioc.robots import spatial_chain
+from sioc.robots import paper_disturbance, spatial_chain
 
 TIMES = (0.0, 0.37, 1.9, 12.25)
 REFS = {

@@ -29,12 +29,12 @@ from ..errors import SiocError
 from ..integrators import StepOptions
 from ..plants import InternalPlant
 from ..results import atomic_write_text
-from ..robots import delta_robot, serial_arm
+from ..robots import delta_robot, paper_disturbance, serial_arm
 from . import plots
 from .closed_loop import run_closed_loop
 from .tables import fmt, markdown_table, write_csv
 from .metrics import control_stats, tracking_stats
-from .serial import PAPER_TABLE_I, PAPER_TABLE_II, paper_disturbance
+from .serial import PAPER_TABLE_I, PAPER_TABLE_II
 
 __all__ = ["compare_serial", "compare_delta", "PAPER_CPU_S", "SERIAL_CONTROLLERS", "DELTA_CONTROLLERS"]
 

@@ -35,7 +35,7 @@ from ..integrators import StepOptions
 from ..plants import InternalPlant
 from ..plants.mujoco_plant import MujocoPlant
 from ..results import atomic_write_text
-from ..robots import delta_robot, serial_arm
+from ..robots import delta_robot, paper_disturbance, serial_arm
 from . import plots
 from .closed_loop import run_closed_loop
 from .uncontrolled import prepare_output_dir
@@ -484,7 +484,6 @@ def cosim_serial(out, *, quick: bool = False, progress: bool = True, integrator:
         noise 1e-5 m, actuators at 80 %, 0.5 N m dry friction at both joints) in this process,
         into ``<out>/robustness_study`` (needs the default MuJoCo integrator and substeps).
     """
-    from .serial import paper_disturbance
     _require_mujoco()
     out = prepare_output_dir(out)
     T = 4.5 if quick else 20.0

@@ -5,25 +5,24 @@
 from __future__ import annotations
 
 import json
-import math
 from pathlib import Path
 
 import numpy as np
 
 from ..compiled import compile_model
 from ..controllers.ioc import IOCOptions, SymplecticIOC
-from ..controllers.references import Circle, RandomPath, TimeFunction
+from ..controllers.references import Circle, RandomPath
 from ..integrators import StepOptions, simulate
 from ..plants import InternalPlant
 from ..results import atomic_write_text
-from ..robots import serial_arm
+from ..robots import paper_disturbance, serial_arm
 from . import plots
 from .closed_loop import run_closed_loop
 from .tables import markdown_table, write_csv
 from .metrics import (chatter_index, control_stats, iteration_histogram, paper_eq57_rms, rms,
                       tracking_stats)
 
-__all__ = ["reproduce_serial", "paper_disturbance", "circle_inverse_dynamics", "PAPER_TABLE_I",
+__all__ = ["reproduce_serial", "circle_inverse_dynamics", "PAPER_TABLE_I",
            "PAPER_TABLE_II", "run_ioc", "run_weight_sweep_study"]
 
 #: Paper Table I (tracking errors, 1e-3 m) and Table II (inputs, N m), IOC column
@@ -35,21 +34,6 @@ PAPER_TABLE_II = {"IOC": {"M1": {"rms": 10.31, "max": 14.24, "min": -15.24}, "M2
                   "NMPC1": {"M1": {"rms": 20.59, "max": 28.44, "min": -30.44}, "M2": {"rms": 6.98, "max": 9.86, "min": -9.86}},
                   "NMPC2": {"M1": {"rms": 20.47, "max": 28.39, "min": -30.40}, "M2": {"rms": 7.04, "max": 9.84, "min": -9.83}},
                   "PID": {"M1": {"rms": 20.94, "max": 30.49, "min": -20.18}, "M2": {"rms": 2.47, "max": 3.85, "min": -3.96}}}
-
-
-def _paper_disturbance_value(t: float) -> np.ndarray:
-    return np.array((math.sin(t), 1.0 - math.cos(t)))
-
-
-def _paper_disturbance_form(t, p):
-    import casadi as cs
-    return cs.vertcat(cs.sin(t), 1.0 - cs.cos(t))
-
-
-#: Eq (55): sigma(t) = (sin t, 1 - cos t) N m at the joints; a TimeFunction, so that the IOC's
-#: C step evaluates it itself (``paper_disturbance(t)`` returns the (2,) array)
-paper_disturbance = TimeFunction(_paper_disturbance_form, 2, numeric=_paper_disturbance_value,
-                                 name="eq (55) disturbance")
 
 
 def circle_inverse_dynamics(t, *, actuation="relative", mass=2.0, length=1.0, radius=0.01, g=9.8,

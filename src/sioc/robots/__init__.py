@@ -1,4 +1,5 @@
-"""The paper's robots as plain model data, and a registry by name."""
+"""The paper's robots as plain model data (and the serial arm's disturbance of eq 55), and a
+registry by name."""
 from __future__ import annotations
 
 import inspect
@@ -8,7 +9,7 @@ from ..errors import ModelError
 
 from .chain import spatial_chain
 from .delta import DELTA_GEOMETRY, DELTA_TABLE_III, delta_robot
-from .serial_arm import SERIAL_ARM_Q0, serial_arm
+from .serial_arm import SERIAL_ARM_Q0, paper_disturbance, serial_arm
 from .spatial3 import spatial_arm3
 
 ROBOTS: dict[str, Callable] = {"serial_arm": serial_arm, "delta": delta_robot}
@@ -16,7 +17,7 @@ ROBOTS: dict[str, Callable] = {"serial_arm": serial_arm, "delta": delta_robot}
 #: test's registry): the studies accept them as ``robot``
 TEST_ROBOTS: dict[str, Callable] = {"spatial3": spatial_arm3}
 
-__all__ = ["serial_arm", "SERIAL_ARM_Q0", "delta_robot", "DELTA_TABLE_III", "DELTA_GEOMETRY", "ROBOTS", "get_robot", "spatial_chain",
+__all__ = ["serial_arm", "SERIAL_ARM_Q0", "paper_disturbance", "delta_robot", "DELTA_TABLE_III", "DELTA_GEOMETRY", "ROBOTS", "get_robot", "spatial_chain",
            "spatial_arm3", "TEST_ROBOTS"]
 
 

@@ -17,21 +17,40 @@ at joint J1, M2 between bar 1 and bar 2 at joint J2 (:class:`JointTorque`).
 ``"absolute"``: M1 and M2 are torques from the ground on bar 1 and bar 2
 (:class:`BodyTorque`); the paper's Table II NMPC column matches this layout.
 Positive torques turn counter-clockwise about +Z.  The disturbances of eq (55)
-act on the joints (relative), sigma1 at J1 and sigma2 at J2.
+act on the joints (relative), sigma1 at J1 and sigma2 at J2; :data:`paper_disturbance` is
+their time course sigma(t).
 """
 from __future__ import annotations
 
+import math
 from typing import Literal
 
 import numpy as np
 
+from ..controllers.references import TimeFunction
 from ..errors import ModelError
 from ..model import (BodyTorque, JointDamping, JointTorque, Model, PointOutput, Revolute,
                      RigidBody)
 
-__all__ = ["serial_arm", "SERIAL_ARM_Q0"]
+__all__ = ["serial_arm", "SERIAL_ARM_Q0", "paper_disturbance"]
 
 SERIAL_ARM_Q0 = np.array([0.5, 0, 0, -0.7071, 0, 0.7071, 0, 1, 0.5, 0, -0.5, 0.5, 0.5, 0.5])
+
+
+def _paper_disturbance_value(t: float) -> np.ndarray:
+    return np.array((math.sin(t), 1.0 - math.cos(t)))
+
+
+def _paper_disturbance_form(t, p):
+    import casadi as cs
+    return cs.vertcat(cs.sin(t), 1.0 - cs.cos(t))
+
+
+#: Eq (55): sigma(t) = (sin t, 1 - cos t) N m at the joints (the disturbance inputs sigma1,
+#: sigma2 of ``serial_arm(disturbances=True)``); a TimeFunction, so that the IOC's C step
+#: evaluates it itself (``paper_disturbance(t)`` returns the (2,) array)
+paper_disturbance = TimeFunction(_paper_disturbance_form, 2, numeric=_paper_disturbance_value,
+                                 name="eq (55) disturbance")
 
 
 def serial_arm(*, actuation: Literal["relative", "absolute"] = "relative",

@@ -177,7 +177,7 @@ class PerturbedPlant:
 
 def _paper_disturbance(robot):
     if robot == "serial_arm":
-        from ..experiments.serial import paper_disturbance
+        from ..robots import paper_disturbance
         return paper_disturbance
     return None
 
