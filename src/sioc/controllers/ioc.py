@@ -1465,7 +1465,7 @@ class SymplecticIOC:
             raise OptionsError("the exact psi Jacobian (sioc.analysis.psi) knows the input bounds only, not the "
                                "joint-limit rows of joint_limits; use exact=False (finite differences)")
         if exact:
-            from ..analysis.psi import psi_jacobian_at
+            from .psi import psi_jacobian_at
             out = self.lib.ioc_debug(self._ws, self._qk, self._pk, x0, t, o.eta, self._yref, self._sig,
                                      self._fext, self._Qf, self._Rf, self._lo, self._hi, self._Qvf,
                                      self._yref_k)

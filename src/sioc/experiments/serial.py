@@ -161,7 +161,7 @@ def _fig_spectral(out, res, t0, t1):
     ax.plot(res.t[m], res.spectral_radius[m], ".", ms=2)
     ax.axhline(1.0, color="r", ls="--", lw=1, label="unit circle")
     ax.set_yscale("log"); ax.set_xlabel("t [s]"); ax.set_ylabel("max |eig(d psi / dx)| [-]")
-    # exact Jacobian (implicit function theorem + CasADi AD, sioc.analysis.psi), not finite
+    # exact Jacobian (implicit function theorem + CasADi AD, sioc.controllers.psi), not finite
     # differences, whose noise (~1e-5 .. 1e-3) exceeds the true radius of ~2e-5
     ax.set_title("Fig 4: spectral radius of the closed-loop map psi at each step (Remark 2, exact Jacobian)")
     ax.legend(); ax.grid(alpha=0.3)
