@@ -112,7 +112,7 @@ def test_symplecticity_defects():
     """README: defect 1.0e-5 -> 2.1e-8 for eta = 16 -> 2 ms (slope 2.99); the `start`
     variant <= 1.1e-13; both slope 0.99 under damping."""
     from sioc.analysis.symplecticity import defect_table
-    table = defect_table()
+    table = defect_table(arm=lambda c: serial_arm(joint_damping=c))
     d = {(v, c, e): x for v, c, e, x in table.rows}
     assert d[("midpoint", 0.0, 0.016)] <= 3 * 1.0e-5
     assert d[("midpoint", 0.0, 0.002)] <= 3 * 2.1e-8

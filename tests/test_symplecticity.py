@@ -140,6 +140,26 @@ def test_defect_table(arm, damped_arm):
     assert "slope" in tab.format()
 
 
+def test_defect_table_builds_missing_models_with_the_arm_it_is_given(arm):
+    """The analysis names no robot (issue 24): a damping without a model needs ``arm``."""
+    with pytest.raises(OptionsError, match="pass arm"):
+        defect_table((0.008,), dampings=(0.0, 0.5), models={0.0: arm})
+    built = []
+
+    def builder(c):
+        from sioc.robots import serial_arm
+        built.append(c)
+        return serial_arm(joint_damping=c)
+    tab = defect_table((0.008,), arm=builder, dampings=(0.0, 0.5), variants=("start",), models={0.0: arm})
+    assert built == [0.5] and len(tab.rows) == 2
+
+
+def test_arm_sweep_needs_an_arm_builder():
+    from sioc.analysis.closed_loop import arm_sweep
+    with pytest.raises(OptionsError, match="builder"):
+        arm_sweep("serial_arm")
+
+
 # ---------------------------------------------------------------- S is the exact Jacobian
 @pytest.mark.parametrize("variant", ["start", "midpoint"])
 @pytest.mark.parametrize("damped", [False, True])

@@ -298,7 +298,8 @@ def _print_summary(summary: dict, args) -> None:
 
 def _cmd_symplecticity(args):
     from .analysis.symplecticity import defect_table
-    table = defect_table()
+    from .robots import serial_arm
+    table = defect_table(arm=lambda c: serial_arm(joint_damping=c))
     print("Symplecticity defect max|S^T J S - J| of the serial arm's step map on the constraint")
     print("manifold (joint-angle chart, exact AD Jacobian; theta = (0.4, 1.1) rad,")
     print("theta_dot = (1.5, -2.0) rad/s):")

@@ -60,6 +60,10 @@ Two models of the loop controller + plant over one sampling period eta:
    scalar model.
 
 :func:`draw_figure` writes ``closed_loop_eigenvalues.png``.
+
+The analysis knows no particular robot: :func:`arm_sweep` and :func:`draw_figure` take the arm
+as a builder, e.g. ``lambda f: serial_arm(disturbances=False, mass=2.0 * f)`` for the paper's
+serial arm (:mod:`sioc.robots` sits above :mod:`sioc.analysis` in the package's layers).
 """
 from __future__ import annotations
 
@@ -251,9 +255,13 @@ def arm_loop_jacobian(cm_ctrl, cm_plant, options, reference, t: float, *, delay:
 
 
 # ----------------------------------------------------------------------------- figure
-def draw_figure(out, *, arm_points: bool = True) -> dict:
+def draw_figure(out, *, arm=None) -> dict:
     """Eigenvalues of the linearized loop against Q_hat/R_hat, Qd_hat, Qv_hat, mass error
-    and delay; writes ``closed_loop_eigenvalues.png`` in ``out`` and returns the data."""
+    and delay; writes ``closed_loop_eigenvalues.png`` in ``out`` and returns the data.
+
+    ``arm``: the arm builder of :func:`arm_sweep` (e.g. ``lambda f: serial_arm(disturbances=False,
+    mass=2.0 * f)``); panel (f), the arm's spectral radius against the mass error, is drawn
+    when it is given (else left empty)."""
     import matplotlib
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
@@ -322,8 +330,8 @@ def draw_figure(out, *, arm_points: bool = True) -> dict:
     a.set_title("(e) poles at gain 1e3 (o paper, x Qd)")
     a.legend(fontsize=6, ncol=2)
     a = ax[1, 2]
-    if arm_points:
-        arm = arm_sweep()
+    if arm is not None:
+        arm = arm_sweep(arm)
         data["arm"] = arm
         for key, mk in (("paper", "o-"), ("robust", "s--")):
             pts = arm[key]
@@ -337,8 +345,10 @@ def draw_figure(out, *, arm_points: bool = True) -> dict:
         a.axhline(1.0, color="k", lw=0.8)
         a.set_xlabel("plant mass error [%]")
         a.set_ylabel("spectral radius of the linearized arm loop [-]")
-        a.set_title("(f) serial arm, Q/R = 1e13, t = 2 s")
+        a.set_title("(f) the arm, Q/R = 1e13, t = 2 s")
         a.legend(fontsize=7)
+    else:
+        a.set_axis_off()
     fig.suptitle("Closed loop of the one-step IOC law: the -1 mode and its damping (issue 12)")
     fig.tight_layout()
     path = out / "closed_loop_eigenvalues.png"
@@ -348,21 +358,37 @@ def draw_figure(out, *, arm_points: bool = True) -> dict:
     return data
 
 
-def arm_sweep(mass_errors=(-0.2, -0.1, 0.0, 0.1, 0.2), Q_hat: float = 1e13, t: float = 2.0) -> dict:
+def arm_sweep(arm, mass_errors=(-0.2, -0.1, 0.0, 0.1, 0.2), Q_hat: float = 1e13, t: float = 2.0, *,
+              reference=None) -> dict:
     """Spectral radius of :func:`arm_loop_jacobian` for the paper's method and the defaults
     (IOCOptions.robust) over plant mass errors (and with a one-step delay at 0 and -20 %,
-    without and with the controller's delay compensation)."""
+    without and with the controller's delay compensation).
+
+    Parameters
+    ----------
+    arm : callable
+        ``arm(f)`` builds the arm (without disturbance inputs) with its masses scaled by
+        ``f = 1 + mass error``; ``arm(1.0)`` is the controller's model.  The paper's serial
+        arm: ``lambda f: sioc.robots.serial_arm(disturbances=False, mass=2.0 * f)``.
+    mass_errors : sequence of float
+    Q_hat : float
+    t : float
+        Time (s) of the state on the tracking trajectory.
+    reference : Reference, optional
+        The tracked path (default :class:`~sioc.controllers.references.Circle`, eq 54).
+    """
     from ..compiled import compile_model
     from ..controllers.ioc import IOCOptions
     from ..controllers.references import Circle
-    from ..robots import serial_arm
-    cm = compile_model(serial_arm(disturbances=False))
-    ref = Circle()
+    if not callable(arm):
+        raise OptionsError(f"arm_sweep: arm must be a builder f -> Model (masses scaled by f), got {arm!r}")
+    cm = compile_model(arm(1.0))
+    ref = Circle() if reference is None else reference
     out = {"paper": [], "robust": [], "delay": {"paper": [], "robust": []},
            "delay_compensated": {"paper": [], "robust": []}}
     opts = {"paper": IOCOptions.paper(Q_hat=Q_hat), "robust": IOCOptions.robust(Q_hat=Q_hat)}
     for dm in mass_errors:
-        cmp = cm if dm == 0 else compile_model(serial_arm(disturbances=False, mass=2.0 * (1 + dm)))
+        cmp = cm if dm == 0 else compile_model(arm(1.0 + dm))
         for key, o in opts.items():
             r = arm_loop_jacobian(cm, cmp, o, ref, t)
             out[key].append({"mass_error": dm, "radius": r.radius})

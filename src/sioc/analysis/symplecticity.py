@@ -576,17 +576,22 @@ class DefectTable:
         return self.format()
 
 
-def defect_table(etas=(0.016, 0.008, 0.004, 0.002), *, dampings=(0.0, 0.5), variants=VARIANTS,
+def defect_table(etas=(0.016, 0.008, 0.004, 0.002), *, arm=None, dampings=(0.0, 0.5), variants=VARIANTS,
                  theta=(0.4, 1.1), theta_dot=(1.5, -2.0), chart: str = "joint",
                  models: dict | None = None) -> DefectTable:
-    """Symplecticity defects of the serial arm for several step lengths, variants and dampings.
+    """Symplecticity defects of a planar serial arm for several step lengths, variants and dampings.
 
     Parameters
     ----------
     etas : sequence of float
         Step lengths (s).
+    arm : callable, optional
+        ``arm(c)`` builds the arm with joint damping ``c`` (a planar chain of revolute
+        joints about Z, as :func:`joint_chart_step` needs); the paper's serial arm:
+        ``lambda c: sioc.robots.serial_arm(joint_damping=c)`` (what ``sioc symplecticity``
+        uses).  Needed for every damping that ``models`` lacks.
     dampings : sequence of float
-        Joint damping coefficients (N m s/rad) of ``serial_arm(joint_damping=c)``.
+        Joint damping coefficients (N m s/rad) passed to ``arm``.
     variants : sequence of str
     theta, theta_dot : array_like (2,)
         The state (joint angles, rates).
@@ -602,12 +607,14 @@ def defect_table(etas=(0.016, 0.008, 0.004, 0.002), *, dampings=(0.0, 0.5), vari
         is zero).
     """
     from ..compiled import compile_model
-    from ..robots import serial_arm
     models = dict(models or {})
     rows, slopes = [], {}
     for c in dampings:
         if c not in models:
-            models[c] = compile_model(serial_arm(joint_damping=c))
+            if arm is None:
+                raise OptionsError(f"defect_table: no model for damping {c!r}; pass arm (a builder c -> Model, "
+                                   "e.g. lambda c: serial_arm(joint_damping=c)) or models={damping: CompiledModel}")
+            models[c] = compile_model(arm(c))
         cm = models[c]
         for v in variants:
             ds = [symplecticity_defect(cm, theta, theta_dot, e, v, chart=chart) for e in etas]
