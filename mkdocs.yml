@@ -23,6 +23,7 @@ nav:
       - Controllers: api/controllers.md
       - Plants: api/plants.md
       - Experiments: api/experiments.md
+      - Paper reproductions: api/reproduce.md
       - Results and interfaces: api/results.md
       - Errors: api/errors.md
       - Command line: api/cli.md

@@ -59,7 +59,7 @@ def main(argv=None) -> int:
     from sioc.compiled import compile_model
     from sioc.controllers.references import Circle, Helix
     from sioc.experiments.closed_loop import run_closed_loop
-    from sioc.experiments.comparison import DELTA_CONTROLLERS, SERIAL_CONTROLLERS, _make
+    from sioc.reproduce.comparison import DELTA_CONTROLLERS, SERIAL_CONTROLLERS, _make
     from sioc.robots import paper_disturbance
     from sioc.integrators import StepOptions
     from sioc.plants import InternalPlant

@@ -41,7 +41,7 @@ def bench(robot: str, integrator: str = "RK4", substeps: int = 10, t_final: floa
 
     if robot == "serial_arm":
         cm = compile_model(serial_arm())
-        # the paper's method: the co-simulation of the paper's runs (sioc.experiments.cosim)
+        # the paper's method: the co-simulation of the paper's runs (sioc.reproduce.cosim)
         opts, ref, dist, bound, T = IOCOptions.paper(), Circle(), paper_disturbance, 50.0, t_final or 3.0
     else:
         cm = compile_model(delta_robot(variant="translational"))

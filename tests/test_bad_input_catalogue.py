@@ -474,7 +474,7 @@ def _nan_meta_ok(meta):
 
 
 def _csv_quoting(ctx):
-    from sioc.experiments.tables import write_csv
+    from sioc.reproduce.tables import write_csv
     p = ctx.dir("csv") / "table.csv"
     header = ["controller", "rms X", "rms Y", "max", "plant"]
     write_csv(p, header, [["IOC tuned (Q=4e12, Qv=3e7)", 1.0, 2.0, 3.0, "internal"]])

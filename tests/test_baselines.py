@@ -2,7 +2,7 @@
 
 Independent references: the planar forward kinematics and Pinocchio model of
 ``tests/_arm_reference.py``, the closed-form circle torques of
-:func:`sioc.experiments.serial.circle_inverse_dynamics`, and the symplectic DAE plant.
+:func:`sioc.reproduce.serial.circle_inverse_dynamics`, and the symplectic DAE plant.
 """
 from __future__ import annotations
 
@@ -25,7 +25,7 @@ from sioc.controllers.references import CallableReference, Circle, Helix
 from sioc.controllers.registry import PeerUnavailableError, controller_names, make_controller
 from sioc.errors import ModelError, OptionsError, WorkspaceError
 from sioc.experiments.closed_loop import run_closed_loop
-from sioc.experiments.serial import circle_inverse_dynamics
+from sioc.reproduce.serial import circle_inverse_dynamics
 from sioc.robots import paper_disturbance
 from sioc.integrators import StepOptions
 from sioc.plants import InternalPlant
@@ -249,7 +249,7 @@ def test_registry_acados_outside_peer_env_names_make_target(arm):
 # ------------------------------------------------------------------ experiment (slow)
 @pytest.mark.slow
 def test_compare_serial_quick_writes_tables_and_figures(tmp_path):
-    from sioc.experiments.comparison import compare_serial
+    from sioc.reproduce.comparison import compare_serial
     s = compare_serial(tmp_path, quick=True, plants=("internal",), disturbance_known=(True,), progress=False)
     cfg = s["configs"]["internal_known"]["controllers"]
     assert set(cfg) == {"IOC", "PD+gravity", "PD+ID", "NMPC1", "NMPC2"}
@@ -260,7 +260,7 @@ def test_compare_serial_quick_writes_tables_and_figures(tmp_path):
 
 @pytest.mark.slow
 def test_compare_delta_quick(tmp_path):
-    from sioc.experiments.comparison import compare_delta
+    from sioc.reproduce.comparison import compare_delta
     s = compare_delta(tmp_path, quick=True, controllers=("IOC", "NMPC2", "PD+gravity"), progress=False)
     cfg = s["variants"]["translational"]["controllers"]
     assert all(c["bound_violations"] == 0 for c in cfg.values())

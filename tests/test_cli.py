@@ -111,11 +111,11 @@ def test_reproduce_all_runs_every_part(tmp_path, monkeypatch, capsys):
     """`reproduce all` runs uncontrolled, both reproductions (with baselines), both
     co-simulations and the MuJoCo Fig 7 analogue, each in its own folder of <out>/all."""
     import sioc.cli as cli
-    import sioc.experiments.comparison as cmp
-    import sioc.experiments.cosim as co
-    import sioc.experiments.delta as dl
-    import sioc.experiments.serial as ser
-    import sioc.experiments.uncontrolled as unc
+    import sioc.reproduce.comparison as cmp
+    import sioc.reproduce.cosim as co
+    import sioc.reproduce.delta as dl
+    import sioc.reproduce.serial as ser
+    import sioc.reproduce.uncontrolled as unc
     calls = []
 
     def fake(tag):

@@ -134,7 +134,7 @@ def test_completed_marker_lists_the_run(tmp_path, capsys):
 
 
 def test_interrupted_and_failed_runs_are_marked(tmp_path, monkeypatch, capsys):
-    import sioc.experiments.uncontrolled as unc
+    import sioc.reproduce.uncontrolled as unc
 
     def interrupted(out, **kw):
         assert run_status(out) == "running"        # marker exists while the run works
@@ -158,7 +158,7 @@ def test_interrupted_and_failed_runs_are_marked(tmp_path, monkeypatch, capsys):
 @pytest.mark.parametrize("exc", [sioc.ModelError("bad mass"), sioc.CompilationError("gcc said\nno"),
                                  sioc.LCPError("ray", status="LCP_RAY"), ResultFileError("x.npz: bad")])
 def test_any_sioc_error_is_one_line(tmp_path, monkeypatch, capsys, exc):
-    import sioc.experiments.uncontrolled as unc
+    import sioc.reproduce.uncontrolled as unc
 
     def boom(out, **kw):
         raise exc
@@ -172,7 +172,7 @@ def test_any_sioc_error_is_one_line(tmp_path, monkeypatch, capsys, exc):
 
 # ------------------------------------------------------------------ --out
 def _no_simulation(monkeypatch):
-    import sioc.experiments.uncontrolled as unc
+    import sioc.reproduce.uncontrolled as unc
     monkeypatch.setattr(unc, "run_uncontrolled", lambda *a, **k: pytest.fail("simulation ran"))
 
 
@@ -245,8 +245,8 @@ def test_overwrite_refuses_a_live_run(tmp_path, monkeypatch, capsys):
 
 def test_reproduce_run_dirs_are_per_target(tmp_path, monkeypatch):
     """`reproduce serial` then `reproduce delta` into the same --out is not a conflict."""
-    import sioc.experiments.serial as ser
-    import sioc.experiments.delta as dl
+    import sioc.reproduce.serial as ser
+    import sioc.reproduce.delta as dl
 
     def fake(out, **kw):
         out.mkdir(parents=True, exist_ok=True)

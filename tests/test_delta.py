@@ -5,7 +5,7 @@ import pytest
 from sioc.compiled import consistent_initial_state
 from sioc.controllers.references import Helix
 from sioc.errors import ModelError
-from sioc.experiments.delta import (holding_torques, holding_torques_virtual_work, reachable_until,
+from sioc.reproduce.delta import (holding_torques, holding_torques_virtual_work, reachable_until,
                                     run_delta_ioc)
 from sioc.experiments.metrics import iteration_histogram
 from sioc.robots import DELTA_TABLE_III, delta_robot

@@ -364,7 +364,7 @@ def test_forward_dynamics_with_dropped_rows_equals_full_system(which, request):
 
 
 def test_delta_holding_torques_readme_and_virtual_work(delta_tr):
-    from sioc.experiments.delta import holding_torques, holding_torques_virtual_work
+    from sioc.reproduce.delta import holding_torques, holding_torques_virtual_work
     st = consistent_initial_state(delta_tr)
     res = dy.holding_torques(delta_tr, st.q)
     assert np.allclose(res.u, [9.3562, 7.3333, 5.7034], rtol=0, atol=5e-5)      # README
@@ -381,7 +381,7 @@ def test_delta_paper_variant_cannot_hold_itself(delta_paper):
 
 @pytest.mark.parametrize("which", ["fourbar", "fivebar"])
 def test_loop_holding_torques_equal_virtual_work(which, request):
-    from sioc.experiments.delta import holding_torques_virtual_work
+    from sioc.reproduce.delta import holding_torques_virtual_work
     cm = request.getfixturevalue(which)
     q = consistent_initial_state(cm).q
     res = dy.holding_torques(cm, q)

@@ -8,7 +8,7 @@ from sioc.controllers.references import Circle, Helix, RandomPath, make_referenc
 from sioc.errors import ConvergenceError, MeasurementError, OptionsError, ShapeError
 from sioc.experiments.closed_loop import run_closed_loop
 from sioc.experiments.metrics import tracking_stats
-from sioc.experiments.serial import circle_inverse_dynamics, run_ioc
+from sioc.reproduce.serial import circle_inverse_dynamics, run_ioc
 from sioc.robots import paper_disturbance
 from sioc.integrators import StepOptions
 from sioc.plants import InternalPlant
@@ -170,7 +170,7 @@ def test_velocity_term_ends_startup_saturation_and_keeps_accuracy(arm):
     """Extension beyond the paper: Qv damps the greedy law; Table I accuracy without
     start-up saturation after 1 s (the paper's weights saturate until ~2.2 s)."""
     from sioc.experiments.metrics import chatter_index
-    from sioc.experiments.serial import TUNED_WEIGHTS, _last_saturated
+    from sioc.reproduce.serial import TUNED_WEIGHTS, _last_saturated
     res = run_ioc(arm, Circle(), t_final=5.0, **TUNED_WEIGHTS)
     ts = tracking_stats(res, 4.0, 5.0)
     assert ts["X"]["rms_m"] <= 5e-6 and ts["Y"]["rms_m"] <= 1e-5

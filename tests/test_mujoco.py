@@ -301,7 +301,7 @@ def test_short_ioc_cosimulation_delta(models):
 
 
 def test_cosim_delta_quick_writes_tables_figures_renderings(tmp_path):
-    from sioc.experiments.cosim import cosim_delta
+    from sioc.reproduce.cosim import cosim_delta
     s = cosim_delta(tmp_path, quick=True, variants=("translational",), robustness=False, progress=False)
     run = s["runs"]["translational"]
     assert run["mujoco"]["status"] == "completed" and run["mujoco_meets_targets"]

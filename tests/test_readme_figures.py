@@ -19,7 +19,7 @@ import pytest
 from sioc import compile_model, consistent_initial_state, delta_robot, serial_arm
 from sioc.controllers.references import Circle, Helix
 from sioc.experiments.metrics import control_stats, tracking_stats
-from sioc.experiments.serial import circle_inverse_dynamics, run_ioc
+from sioc.reproduce.serial import circle_inverse_dynamics, run_ioc
 
 T0, T1 = 4.0, 20.0
 
@@ -95,7 +95,7 @@ def test_delta_holding_torques_and_workspace():
     """README: holding torques 9.3562, 7.3333, 5.7034 N m at q0 (translational); q0 from
     Table III projected with correction 1.4e-3; the helix leaves the workspace at 19.02 s;
     `paper` variant: unbalanced generalized force 1.25 N at q0."""
-    from sioc.experiments.delta import holding_torques, reachable_until
+    from sioc.reproduce.delta import holding_torques, reachable_until
     cm = compile_model(delta_robot(variant="translational"))
     st = consistent_initial_state(cm)
     u, resid = holding_torques(cm, st.q)
@@ -127,7 +127,7 @@ def test_symplecticity_defects():
 def test_serial_weights_and_unknown_disturbance():
     """README: disturbance unknown 1.51e-5 / 2.70e-5 m; Q/R = 1e13 gives 1.44e-6 / 2.69e-6 m;
     tuned weights (Q = 4e12, Qv = 3e7) 3.60e-6 / 6.73e-6 m, last saturated step 0.74 s."""
-    from sioc.experiments.serial import TUNED_WEIGHTS
+    from sioc.reproduce.serial import TUNED_WEIGHTS
     cm = compile_model(serial_arm())
     for kw, (fx, fy) in ((dict(disturbance_known=False), (1.51e-5, 2.70e-5)), (dict(Q_hat=1e13), (1.44e-6, 2.69e-6)),
                          (TUNED_WEIGHTS, (3.60e-6, 6.73e-6))):
@@ -143,7 +143,7 @@ def test_serial_weights_and_unknown_disturbance():
 def test_delta_translational_helix():
     """README: max error after 1 s 8.9e-7 m, 3 Newton iterations at every step after 1 s,
     max |u| 195.4 N m (start-up), max |Phi| 4.4e-16."""
-    from sioc.experiments.delta import run_delta_ioc
+    from sioc.reproduce.delta import run_delta_ioc
     cm = compile_model(delta_robot(variant="translational"))
     res = run_delta_ioc(cm, t_final=15.0)
     w = res.t >= 1.0
@@ -159,7 +159,7 @@ def test_delta_paper_variant_fails_at_1_14_s():
     """README: the `paper` variant (gravity -Z) fails at 1.14 s: the platform tips over (the
     README says the moment moves with rounding: 1.31 s before the automatic sensitivity mode
     and the mirrored H of the IOC QP changed the arithmetic order)."""
-    from sioc.experiments.delta import run_delta_ioc
+    from sioc.reproduce.delta import run_delta_ioc
     res = run_delta_ioc(compile_model(delta_robot(variant="paper")), t_final=3.0)
     assert res.status != "completed"
     assert res.t[-1] == pytest.approx(1.14, abs=0.05)
@@ -169,7 +169,7 @@ def test_delta_paper_variant_fails_at_1_14_s():
 def test_mujoco_delta_ioc_and_pd(tmp_path):
     """README: MuJoCo plant, delta, IOC max error after 1 s 8.94e-7 m; PD with the paper's
     gains does not track (about 0.7 m on the internal plant; > 0.1 m here)."""
-    from sioc.experiments.cosim import cosim_delta_controllers
+    from sioc.reproduce.cosim import cosim_delta_controllers
     s = cosim_delta_controllers(tmp_path, t_final=3.0, controllers=("IOC", "PD+gravity"), progress=False)
     assert s["controllers"]["IOC"]["max_error_after_1s_m"] <= 3 * 8.94e-7
     assert s["controllers"]["IOC"]["max_abs_u_Nm"] <= 200.0

@@ -14,7 +14,7 @@ import numpy as np
 import pytest
 
 from sioc.errors import ResultFileError
-from sioc.experiments.tables import write_csv
+from sioc.reproduce.tables import write_csv
 from sioc.results import Result
 
 import sioc

@@ -222,7 +222,7 @@ def test_first_input_from_on_path_start_is_below_the_path_peak(arm):
     plant = InternalPlant(arm, StepOptions(eta=0.002, eps=1e-10), disturbance=paper_disturbance,
                           initial_state=init)
     res = run_closed_loop(ctrl, plant, 0.1, disturbance=paper_disturbance)
-    from sioc.experiments.serial import circle_inverse_dynamics
+    from sioc.reproduce.serial import circle_inverse_dynamics
     peak = np.abs(circle_inverse_dynamics(np.linspace(0.0, 2 * np.pi, 2001))).max()   # one period
     assert np.abs(res.u[1]).max() <= 1.05 * peak
     # and close to the path's own torque (closed-form inverse dynamics; the rest is the O(eta)

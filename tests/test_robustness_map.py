@@ -234,7 +234,7 @@ def test_cosim_robustness_cases_from_the_spec_equal_the_hand_loop(tmp_path):
     from sioc.compiled import compile_model
     from sioc.controllers.ioc import IOCOptions
     from sioc.controllers.references import Circle
-    from sioc.experiments.cosim import run_mujoco, run_robustness_study
+    from sioc.reproduce.cosim import run_mujoco, run_robustness_study
     from sioc.robots import paper_disturbance
     from sioc.robots import serial_arm
     spec, cases, rep = run_robustness_study("serial_arm", tmp_path / "study", t_final=0.1, window_s=0.0)
@@ -253,9 +253,9 @@ def test_cosim_robustness_cases_from_the_spec_equal_the_hand_loop(tmp_path):
 
 def test_weight_sweep_cases_equal_the_reproductions_run_ioc(tmp_path):
     """Each case of the shipped serial_weight_sweep spec is the reproduction's former hand-loop
-    run (:func:`sioc.experiments.serial.run_ioc`, paper's method plus Qv_hat): same error."""
+    run (:func:`sioc.reproduce.serial.run_ioc`, paper's method plus Qv_hat): same error."""
     from sioc.controllers.references import Circle
-    from sioc.experiments.serial import run_ioc
+    from sioc.reproduce.serial import run_ioc
     from sioc.studies.case import compiled_model
     spec = load_spec(shipped_spec("serial_weight_sweep")).with_base(t_final=0.2, window_s=0.0)
     cm = compiled_model("serial_arm")

@@ -234,7 +234,7 @@ def _cmd_info(args):
 
 
 def _cmd_simulate(args):
-    from .experiments.uncontrolled import run_uncontrolled
+    from .reproduce.uncontrolled import run_uncontrolled
     out = run_uncontrolled(args.run_dir, t_final=args.t_final, eta=args.eta, variant=args.variant,
                            progress=not args.quiet)
     return _report(args, out)
@@ -243,11 +243,11 @@ def _cmd_simulate(args):
 def _reproduce(target: str, out: Path, *, quick: bool, progress: bool, baselines: bool) -> dict:
     """One paper reproduction (IOC runs, then the baselines side by side) into ``out``."""
     if target == "serial_arm":
-        from .experiments.comparison import compare_serial as compare
-        from .experiments.serial import reproduce_serial as reproduce
+        from .reproduce.comparison import compare_serial as compare
+        from .reproduce.serial import reproduce_serial as reproduce
     else:
-        from .experiments.comparison import compare_delta as compare
-        from .experiments.delta import reproduce_delta as reproduce
+        from .reproduce.comparison import compare_delta as compare
+        from .reproduce.delta import reproduce_delta as reproduce
     summary = reproduce(out, quick=quick, progress=progress)
     if baselines:
         summary["baselines"] = compare(out / "baselines", quick=quick, progress=progress)
@@ -255,7 +255,7 @@ def _reproduce(target: str, out: Path, *, quick: bool, progress: bool, baselines
 
 
 def _cmd_demo(args):
-    from .experiments.demo import run_demo, summary_lines
+    from .reproduce.demo import run_demo, summary_lines
     print(f"sioc demo: uncontrolled arm, serial arm, delta robot, MuJoCo delta into {args.run_dir} "
           "(1-3 min) ...", flush=True)
     summary = run_demo(args.run_dir, progress=not args.quiet)
@@ -266,8 +266,8 @@ def _cmd_demo(args):
 def _reproduce_all(out: Path, *, quick: bool, progress: bool, baselines: bool) -> dict:
     """Every reproduction into ``out``: uncontrolled arm, serial arm and delta (with the
     baselines), both co-simulations, the Fig 7 analogue in MuJoCo with NMPC2."""
-    from .experiments.cosim import cosim_delta, cosim_delta_controllers, cosim_serial
-    from .experiments.uncontrolled import run_uncontrolled
+    from .reproduce.cosim import cosim_delta, cosim_delta_controllers, cosim_serial
+    from .reproduce.uncontrolled import run_uncontrolled
     summary = {"uncontrolled": run_uncontrolled(out / "uncontrolled", t_final=20.0, progress=progress)}
     for target in ROBOT_NAMES:
         summary[_RUN_DIR[target]] = _reproduce(target, out / _RUN_DIR[target], quick=quick,
@@ -316,7 +316,7 @@ def _check_mujoco(args):
 
 
 def _cmd_cosim(args):
-    from .experiments.cosim import cosim_delta, cosim_serial
+    from .reproduce.cosim import cosim_delta, cosim_serial
     if args.robot == "serial_arm":
         summary = cosim_serial(args.run_dir, quick=args.quick, progress=not args.quiet)
     else:

@@ -28,7 +28,7 @@ with two motors on one joint the rank is m - 1 and the least-norm u shares the t
 The residual |Z^T (A u - b)| is the generalized force the inputs cannot produce (zero
 when the motion is feasible; the paper's delta variant cannot hold itself statically).
 This is the same minimizer as the least squares of [A, -Phi_q^T] (u, lambda) = b when u
-is unique, which is what ``experiments/delta.py`` and ``controllers/pd.py`` computed.
+is unique, which is what ``reproduce/delta.py`` and ``controllers/pd.py`` computed.
 """
 from __future__ import annotations
 

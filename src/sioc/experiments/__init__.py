@@ -1,19 +1,13 @@
-"""Experiments: closed loops, metrics, tables, figures and the paper's reproductions.
+"""Experiments: the generic closed loop, metrics, figures and ``sioc track``.
 
 * :func:`run_closed_loop` - run any controller against any plant for ``t_final``
   seconds and return a :class:`sioc.Result`.
-* Metrics (:func:`tracking_stats`, :func:`control_stats`, :func:`rms`, ...) and
-  Markdown / CSV tables.
-* Reproductions, each writing figures, tables and ``summary.json`` into a folder
-  (the CLI commands call them): :func:`~sioc.experiments.serial.reproduce_serial`
-  (paper sec. V.A), :func:`~sioc.experiments.delta.reproduce_delta` (sec. V.B),
-  :func:`~sioc.experiments.comparison.compare_serial` /
-  :func:`~sioc.experiments.comparison.compare_delta` (baselines side by side),
-  :func:`~sioc.experiments.cosim.cosim_serial` / :func:`~sioc.experiments.cosim.cosim_delta`
-  (MuJoCo virtual experiment), :func:`~sioc.experiments.demo.run_demo` (``sioc demo``).
+* Metrics (:func:`tracking_stats`, :func:`control_stats`, :func:`rms`, ...).
+* :mod:`sioc.experiments.plots` - matplotlib helpers (mechanism skeletons, animations).
+* :mod:`sioc.experiments.track` - track a path with any model file (``sioc track``).
 
-The reproduction modules are imported on first use (they pull in matplotlib and,
-for co-simulation, MuJoCo), so ``import sioc.experiments`` stays fast.
+The paper's reproductions, built on these, are in :mod:`sioc.reproduce` (one layer up,
+above :mod:`sioc.studies`).
 """
 from .closed_loop import check_pairing, run_closed_loop
 from .metrics import control_stats, rms, tracking_stats

@@ -18,7 +18,7 @@ a row is written once per key whatever happens.
 
 ``executor="inprocess"`` runs the cases one after the other in the calling process instead
 (no cluster to start: for a handful of cases, e.g. the robustness cases of
-:mod:`sioc.experiments.cosim`); a case that raises is re-run ``retries`` times there too.
+:mod:`sioc.reproduce.cosim`); a case that raises is re-run ``retries`` times there too.
 """
 from __future__ import annotations
 

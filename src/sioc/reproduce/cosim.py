@@ -36,11 +36,11 @@ from ..plants import InternalPlant
 from ..plants.mujoco_plant import MujocoPlant
 from ..results import atomic_write_text
 from ..robots import delta_robot, paper_disturbance, serial_arm
-from . import plots
-from .closed_loop import run_closed_loop
-from .uncontrolled import prepare_output_dir
+from ..experiments import plots
+from ..experiments.closed_loop import run_closed_loop
+from ..experiments.metrics import control_stats, tracking_stats
 from .tables import fmt, markdown_table
-from .metrics import control_stats, tracking_stats
+from .uncontrolled import prepare_output_dir
 
 __all__ = ["cosim_serial", "cosim_delta", "cosim_delta_controllers", "FIG7_MUJOCO_CONTROLLERS", "run_pair", "render_scene",
            "ROBUSTNESS_SPECS", "run_robustness_study", "PAPER_DELTA_VIRTUAL_ERROR_M"]
@@ -712,7 +712,7 @@ def cosim_delta(out, *, quick: bool = False, variants=("translational", "paper")
     return summary
 
 
-#: controllers of the Fig 7 analogue in MuJoCo (labels of :mod:`sioc.experiments.comparison`)
+#: controllers of the Fig 7 analogue in MuJoCo (labels of :mod:`sioc.reproduce.comparison`)
 FIG7_MUJOCO_CONTROLLERS = ("IOC", "NMPC2", "PD+gravity")
 
 
@@ -721,7 +721,7 @@ def cosim_delta_controllers(out, *, t_final: float = 15.0, controllers=FIG7_MUJO
     """Fig 7 analogue of the virtual experiment: IOC, NMPC2 and PD on the MuJoCo delta.
 
     The paper's Fig 7 shows IOC, NMPC2 and PID in its V-rep experiment; here each
-    controller (the paper's tuning, :mod:`sioc.experiments.comparison`: Q = 1e13 I3,
+    controller (the paper's tuning, :mod:`sioc.reproduce.comparison`: Q = 1e13 I3,
     R = I3, |u| <= 200 N m; PD Kd = 30 I3, Kp = 1.3e4 diag(5, 1, 1) with gravity
     feedforward) runs through ``step()`` against :class:`MujocoPlant` (translational
     variant, helix of eq 58, ``t_final`` s).  Errors are those of the true MuJoCo state.

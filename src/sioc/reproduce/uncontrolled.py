@@ -11,7 +11,7 @@ from ..errors import OptionsError
 from ..integrators import StepOptions, simulate
 from ..results import atomic_write_text
 from ..robots import serial_arm
-from .plots import plot_energy_constraints
+from ..experiments.plots import plot_energy_constraints
 
 __all__ = ["run_uncontrolled", "prepare_output_dir"]
 

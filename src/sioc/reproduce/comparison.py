@@ -30,11 +30,11 @@ from ..integrators import StepOptions
 from ..plants import InternalPlant
 from ..results import atomic_write_text
 from ..robots import delta_robot, paper_disturbance, serial_arm
-from . import plots
-from .closed_loop import run_closed_loop
-from .tables import fmt, markdown_table, write_csv
-from .metrics import control_stats, tracking_stats
+from ..experiments import plots
+from ..experiments.closed_loop import run_closed_loop
+from ..experiments.metrics import control_stats, tracking_stats
 from .serial import PAPER_TABLE_I, PAPER_TABLE_II
+from .tables import fmt, markdown_table, write_csv
 
 __all__ = ["compare_serial", "compare_delta", "PAPER_CPU_S", "SERIAL_CONTROLLERS", "DELTA_CONTROLLERS"]
 

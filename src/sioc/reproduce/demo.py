@@ -15,8 +15,8 @@ It writes ``index.md`` (every figure and table of the run, linked relative to it
 ``summary.json`` and the figures into one folder, and returns the summary dict.
 
 Every IOC run of the demo reproduces a paper result, so it runs the paper's method
-(:meth:`sioc.controllers.ioc.IOCOptions.paper`, through :func:`sioc.experiments.serial.run_ioc`,
-:func:`sioc.experiments.delta.run_delta_ioc` and :mod:`sioc.experiments.comparison`), not the
+(:meth:`sioc.controllers.ioc.IOCOptions.paper`, through :func:`sioc.reproduce.serial.run_ioc`,
+:func:`sioc.reproduce.delta.run_delta_ioc` and :mod:`sioc.reproduce.comparison`), not the
 IOCOptions defaults (which add the robust extensions of issue 12).
 """
 from __future__ import annotations
@@ -36,7 +36,7 @@ DEMO_MUJOCO_T = 6.0
 
 
 def _fig_circle(out, res, unc):
-    from . import plots
+    from ..experiments import plots
     p = plots.plt()
     fig, ax = p.subplots(figsize=(6.2, 6.2))
     ax.plot(res.y_ref[:, 0], res.y_ref[:, 1], "k--", lw=1.2, label="reference (eq 54)")
@@ -61,7 +61,7 @@ def run_demo(out, *, progress: bool = True, mujoco_t_final: float = DEMO_MUJOCO_
     from ..integrators import StepOptions, simulate
     from ..robots import delta_robot, serial_arm
     from . import cosim, delta, serial
-    from .metrics import control_stats, tracking_stats
+    from ..experiments.metrics import control_stats, tracking_stats
     from .uncontrolled import prepare_output_dir, run_uncontrolled
 
     out = prepare_output_dir(out)

@@ -16,11 +16,11 @@ from ..integrators import StepOptions, simulate
 from ..plants import InternalPlant
 from ..results import atomic_write_text
 from ..robots import paper_disturbance, serial_arm
-from . import plots
-from .closed_loop import run_closed_loop
+from ..experiments import plots
+from ..experiments.closed_loop import run_closed_loop
+from ..experiments.metrics import (chatter_index, control_stats, iteration_histogram, paper_eq57_rms, rms,
+                                   tracking_stats)
 from .tables import markdown_table, write_csv
-from .metrics import (chatter_index, control_stats, iteration_histogram, paper_eq57_rms, rms,
-                      tracking_stats)
 
 __all__ = ["reproduce_serial", "circle_inverse_dynamics", "PAPER_TABLE_I",
            "PAPER_TABLE_II", "run_ioc", "run_weight_sweep_study"]

@@ -22,9 +22,9 @@ from ..model import quaternion as quat
 from ..plants import InternalPlant
 from ..results import atomic_write_text
 from ..robots import delta_robot
-from . import plots
-from .closed_loop import run_closed_loop
-from .metrics import control_stats, iteration_histogram, tracking_stats
+from ..experiments import plots
+from ..experiments.closed_loop import run_closed_loop
+from ..experiments.metrics import control_stats, iteration_histogram, tracking_stats
 
 __all__ = ["reproduce_delta", "holding_torques", "holding_torques_virtual_work", "reachable_until",
            "run_delta_ioc", "platform_rotation_deg", "bar_spin_deg"]
