@@ -1,14 +1,22 @@
 """sioc: symplectic instantaneous optimal control of robots modelled as multibody DAEs.
 
-Layers (each depends only on the ones before it)::
+Layers (each imports only from itself and the ones before it; ``tests/test_layers.py`` checks
+every import against this order)::
 
+    sioc.errors       the exception hierarchy; then sioc.results, sioc.interfaces
     sioc.model        bodies, joints, forces, outputs -> Model (plain data)
     sioc.compiled     Model -> CompiledModel: CasADi AD functions + generated C
     sioc.dynamics     forward / inverse dynamics, holding torques, joint coordinates
+                      (with sioc.lcp, the standalone LCP / QP, and sioc.testing)
     sioc.integrators  the symplectic step (eqs 9-18, 30-34) and an open-loop simulator
     sioc.controllers  the symplectic IOC (eqs 35-53), baselines
     sioc.plants       internal DAE plant, MuJoCo co-simulation
-    sioc.experiments  closed loops, metrics, tables, figures; sioc.cli
+    sioc.analysis     symplecticity and linearized closed loop of any model
+    sioc.robots       the paper's robots (plain data) and eq (55)'s disturbance
+    sioc.experiments  the generic closed loop, metrics, plots, sioc track
+    sioc.studies      parameter sweeps / Monte-Carlo studies
+    sioc.reproduce    the paper's reproductions (sec. V)
+    sioc.cli          the command line; then this module
 
 The names most programs need are re-exported here (``from sioc import Model,
 compile_model, SymplecticIOC, IOCOptions, InternalPlant, run_closed_loop, Circle``);
