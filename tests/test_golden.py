@@ -1,0 +1,69 @@
+"""Golden closed loops: the controller's inputs on recorded states equal those of the main of
+2026-12-25 (before the controller's restructuring, issue 24) to 1e-12 relative.
+
+Every combination of {paper method, defaults} x {no limits, joint limits} x {no delay,
+delay 1} x {no posture, posture} on the serial arm (default suite) and on the delta, the
+UR5 and the Panda (slow suite); the grid and the recorder are ``tests/golden/``.  The states
+are fed in the recorded order to a fresh controller, so its history (warm starts, the soft
+start's offset, the pending inputs of the delay) is the recorded one's.
+"""
+from __future__ import annotations
+
+import pathlib
+import sys
+
+import numpy as np
+import pytest
+
+sys.path.insert(0, str(pathlib.Path(__file__).resolve().parent / "golden"))
+import cases  # noqa: E402
+
+from sioc.interfaces import PlantState  # noqa: E402
+
+DATA = pathlib.Path(__file__).resolve().parent / "data" / "golden"
+RTOL = 1e-12
+
+
+def _params():
+    out = []
+    for case in cases.all_cases():
+        marks = [pytest.mark.slow] if case[0] != "serial_arm" else []
+        out.append(pytest.param(case, id=cases.case_name(*case), marks=marks))
+    return out
+
+
+def replay(case):
+    """(inputs of a fresh controller on the recorded states, the recording); a recording that
+    ended in an error (its last input row NaN) must fail with the same error type there."""
+    rec = np.load(DATA / f"{cases.case_name(*case)}.npz")
+    ctrl, plant = cases.build(*case)
+    error = str(rec["error"])
+    U = []
+    for k in range(len(rec["t"])):
+        p = rec["p"][k]
+        st = PlantState(float(rec["t"][k]), rec["q"][k].copy(), rec["qdot"][k].copy(),
+                        None if np.isnan(p).all() else p.copy())
+        if k == 0:
+            ctrl.reset(st)
+        if error and k == len(rec["t"]) - 1:
+            with pytest.raises(Exception) as info:
+                ctrl.step(st.t, st)
+            assert type(info.value).__name__ == error
+            U.append(np.full(rec["u"].shape[1], np.nan))
+        else:
+            U.append(ctrl.step(st.t, st))
+    return np.array(U), rec
+
+
+@pytest.mark.parametrize("case", _params())
+def test_inputs_equal_the_recorded_main(case):
+    if case[0] in ("ur5", "panda"):
+        pytest.importorskip("yourdfpy")
+    U, rec = replay(case)
+    gold = rec["u"]
+    assert U.shape == gold.shape
+    if str(rec["error"]):
+        U, gold = U[:-1], gold[:-1]
+    scale = np.maximum(1.0, np.abs(gold).max(axis=1))
+    rel = np.abs(U - gold).max(axis=1) / scale
+    assert rel.max() <= RTOL, (f"step {int(rel.argmax())}: relative difference {rel.max():.2e}")
