@@ -547,3 +547,38 @@ def test_limits_take_the_full_step_path(arm):
     plant = InternalPlant(arm, StepOptions(eta=ctrl.options.eta))
     assert not ctrl._fast_measure
     assert "joint_limits" in compiled_pairing(ctrl, plant)
+
+
+def test_velocity_limit_bounds_with_a_delay_follow_the_predicted_state(arm):
+    """With input_delay_steps = d the step solved is t_{k+d} -> t_{k+d+1}, so the velocity and
+    look-ahead bounds on theta_{k+d+1} come from the predicted theta_{k+d}, thetadot_{k+d}
+    (an independent prediction here: SymplecticStepper with the pending input, velocities by
+    velocities_from_momenta, theta by the joint-coordinate outputs)."""
+    from sioc.compiled import compile_model, consistent_initial_state
+    from sioc.controllers.ioc import with_joint_outputs
+    lim = StateLimits(position={"J1": (-0.5, 0.45), "J2": (-0.3, 0.3)}, velocity={"J1": 0.2, "J2": 0.4})
+    opts = IOCOptions(u_min=-50.0, u_max=50.0, joint_limits=lim, input_delay_steps=1)
+    ctrl = SymplecticIOC(arm, Circle(), opts)
+    plant = InternalPlant(arm, StepOptions(eta=opts.eta, eps=1e-10), initial_state=consistent_initial_state(arm))
+    st = plant.reset()
+    ctrl.reset(st)
+    stepper = SymplecticStepper(arm, StepOptions(eta=opts.eta, eps=opts.eps, max_iter=opts.max_iter))
+    theta_of = compile_model(with_joint_outputs(arm.model, ["J1", "J2"], "chk"))
+    u_pend, lam = np.zeros(arm.sizes.m), np.zeros(arm.sizes.s)
+    for k in range(30):
+        lam_k = ctrl._lk.copy()
+        u = ctrl.step(st.t, st)
+        pred = stepper.step(st.q, st.p, lam_k, st.t, u_pend)     # the pending input, zero at first
+        qd = velocities_from_momenta(arm, pred.q, pred.p, st.t + opts.eta)[0]
+        y, Y = np.array(theta_of.output(pred.q)).ravel(), np.array(theta_of.output_jacobian(pred.q))
+        r0 = arm.sizes.r
+        theta, thetadot = y[r0:], Y[r0:] @ qd
+        mid = theta + 0.5 * opts.eta * thetadot
+        vmax = np.array([0.2, 0.4])
+        lo = np.maximum(np.maximum([-0.5, -0.3], mid - 0.5 * opts.eta * vmax), 0.5 * (np.array([-0.5, -0.3]) + mid))
+        hi = np.minimum(np.minimum([0.45, 0.3], mid + 0.5 * opts.eta * vmax), 0.5 * (np.array([0.45, 0.3]) + mid))
+        got_lo, got_hi = ctrl.limit_bounds
+        np.testing.assert_allclose(got_lo, lo, rtol=0, atol=1e-12)
+        np.testing.assert_allclose(got_hi, hi, rtol=0, atol=1e-12)
+        u_pend = u
+        st = plant.advance(u)

@@ -1,7 +1,7 @@
 """Record the golden closed loops of :mod:`cases` (run once on the main of 2026-12-25, before
 the controller's restructuring; ``tests/test_golden.py`` replays them).
 
-    PYTHONPATH=src:tests .venv/bin/python tests/golden/record.py [robot ...]
+    PYTHONPATH=src:tests .venv/bin/python tests/golden/record.py [robot or part of a case name ...]
 
 For each case: the internal plant from its initial state, the controller stepped STEPS times;
 the states it was given (t, q, qdot, p) and the inputs it returned are saved to
@@ -44,10 +44,10 @@ def record(case) -> dict:
 
 
 def main(argv):
-    robots = argv or list(cases.ROBOTS)
+    """argv: robot names or parts of case names (default: every case)."""
     OUT.mkdir(parents=True, exist_ok=True)
     for case in cases.all_cases():
-        if case[0] not in robots:
+        if argv and not any(a == case[0] or a in cases.case_name(*case) for a in argv):
             continue
         rec = record(case)
         name = cases.case_name(*case)

@@ -987,7 +987,8 @@ class SymplecticIOC:
             M = np.array(self._M(q)) if maps is None else maps(q, t)[3]
             np.copyto(self._pk, M @ qd)
         np.copyto(self._qk, q)
-        if self._lim_vel:
+        if self._lim_vel and not self._delay:
+            # (with a delay the bounds follow the predicted state, _predict)
             # thetadot_k from the measured qdot (the plant's velocity; projected above when p
             # was not used), recovered from p only if the state carries no qdot
             qd_l = qd
@@ -1325,9 +1326,14 @@ class SymplecticIOC:
             q, p, lam = r.q, r.p, r.lam
         t1 = t + d * eta
         np.copyto(self._qk, q); np.copyto(self._pk, p); np.copyto(self._lk, lam)
-        if self._endpoint_term or (o.soft_start > 0 and self.k == 0):
+        if self._endpoint_term or (o.soft_start > 0 and self.k == 0) or self._lim_vel:
             qd = self._velocities(q, p, t1)
-            self._ydot_k[:] = self._C_dense(q)[0] @ qd
+            if self._endpoint_term or (o.soft_start > 0 and self.k == 0):
+                self._ydot_k[:] = self._C_dense(q)[0] @ qd
+            if self._lim_vel:
+                # the bounds of the step the problem solves, t_{k+d} -> t_{k+d+1}: from the
+                # predicted theta_{k+d}, thetadot_{k+d} (not the measured ones d steps earlier)
+                self._velocity_limits(q, qd)
         return t1
 
     def _solve(self, t: float) -> np.ndarray:
