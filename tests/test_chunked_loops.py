@@ -107,6 +107,38 @@ def test_simulate_interrupt_inside_a_chunk_keeps_the_steps_before(arm, monkeypat
 
 
 # ------------------------------------------------------------------ post-processing in C
+def _casadi_post(cm, q, p, t):
+    """The post-processing through the CasADi functions and LAPACK (the independent reference)."""
+    qd = velocities_from_momenta(cm, q, p, t)
+    T, V = energies(cm, q, qd)
+    return {"qdot": qd, "kinetic": T, "potential": V, "energy": T + V, "y": outputs(cm, q)}
+
+
+def _close_to_rounding(cm, got: dict, ref: dict, q, t):
+    """C against CasADi / LAPACK to rounding: the same expressions in another arithmetic order.
+
+    qdot solves the KKT system K [qdot; mu] = [p; -Phi_t]: each backward-stable solve is
+    within gamma kappa of the exact one (gamma = (n + s) eps, kappa the largest 2-norm condition
+    number of K over the rows), so the two within 2 gamma kappa max|qdot|; the kinetic energy,
+    quadratic in qdot, within twice that relative to its scale plus its own evaluation; the
+    potential energy and the outputs (no solve) within 32 ulps of their scale."""
+    n, s = cm.sizes.n, cm.sizes.s
+    kappa = 1.0
+    for qk, tk in zip(q, t):
+        M = np.array(cm.mass_matrix(qk)).reshape(n, n)
+        G = np.array(cm.constraint_jacobian(qk, tk)).reshape(s, n)
+        kappa = max(kappa, np.linalg.cond(np.block([[M, G.T], [G, np.zeros((s, s))]])))
+    eps = np.finfo(float).eps
+    rel = 2 * (n + s) * eps * kappa
+    tol = {"qdot": rel, "kinetic": 2 * rel + 32 * eps, "potential": 32 * eps, "y": 32 * eps}
+    tol["energy"] = tol["kinetic"] + tol["potential"]
+    for k, r in tol.items():
+        x, y = got[k], ref[k]
+        assert x.shape == y.shape and np.all(np.isfinite(x)), k
+        err = np.abs(x - y).max()
+        assert err <= r * max(1.0, np.abs(y).max()), (k, err, r, kappa)
+
+
 # all_joints (30-34 s cold in CI) runs in the slow suite, which CI runs too; the arm stays here
 @pytest.mark.parametrize("model", ["arm", pytest.param("all_joints", marks=pytest.mark.slow)])
 def test_post_processing_in_c_matches_casadi(request, model):
@@ -115,35 +147,63 @@ def test_post_processing_in_c_matches_casadi(request, model):
     res = simulate(cm, st.t + 0.25, initial_state=st, options=StepOptions(eta=0.005, eps=1e-10),
                    inputs=(lambda t: np.full(cm.sizes.m, 0.5)), chunked=False, check_eta=False)
     N = len(res.t)
-    qd, T, V, y = np.full((N, cm.sizes.n), np.nan), np.full(N, np.nan), np.full(N, np.nan), \
-        np.full((N, cm.sizes.r), np.nan)
-    bad = postprocess_rows(cm, res.q, res.p, res.t, qdot=qd, kinetic=T, potential=V, y=y)
-    ref_qd = velocities_from_momenta(cm, res.q, res.p, res.t)
-    ref_T, ref_V = energies(cm, res.q, ref_qd)
-    ref_y = outputs(cm, res.q)
+    got = {"qdot": np.full((N, cm.sizes.n), np.nan), "kinetic": np.full(N, np.nan),
+           "potential": np.full(N, np.nan), "y": np.full((N, cm.sizes.r), np.nan)}
+    bad = postprocess_rows(cm, res.q, res.p, res.t, **got)
     assert bad == 0
-    scale = max(1.0, np.abs(ref_qd).max())
-    assert np.abs(qd - ref_qd).max() <= 1e-12 * scale
-    assert np.abs(T - ref_T).max() <= 1e-12 * max(1.0, np.abs(ref_T).max())
-    assert np.abs(V - ref_V).max() <= 1e-12 * max(1.0, np.abs(ref_V).max())
-    assert np.abs(y - ref_y).max() <= 1e-13 * max(1.0, np.abs(ref_y).max())
+    got["energy"] = got["kinetic"] + got["potential"]
+    _close_to_rounding(cm, got, _casadi_post(cm, res.q, res.p, res.t), res.q, res.t)
     # the momenta are the model's: M qdot + Phi_q' mu = p with Phi_q qdot = -Phi_t
     k = N // 2
+    qd = got["qdot"]
     G = np.array(cm.constraint_jacobian(res.q[k], res.t[k])).reshape(-1, cm.sizes.n)
     Pt = np.array(cm.constraint_time_derivatives(res.q[k], res.t[k])[0]).ravel()
-    assert np.abs(G @ qd[k] + Pt).max() <= 1e-10 * scale
+    assert np.abs(G @ qd[k] + Pt).max() <= 1e-10 * max(1.0, np.abs(qd).max())
 
 
-def test_long_simulate_post_processes_in_c(arm, monkeypatch):
-    """Runs of POST_C_ROWS samples or more use the C post-processing, shorter ones CasADi."""
-    monkeypatch.setattr(simulate_module, "POST_C_ROWS", 50)
-    a = simulate(arm, 0.2, inputs=_inputs)
-    monkeypatch.setattr(simulate_module, "POST_C_ROWS", 10 ** 9)
-    b = simulate(arm, 0.2, inputs=_inputs)
-    _same(a, b, TRAJECTORY)
-    for k in ("qdot", "kinetic", "potential", "energy", "y"):
-        x, y = getattr(a, k), getattr(b, k)
-        assert np.abs(x - y).max() <= 1e-12 * max(1.0, np.abs(y).max()), k
+@pytest.mark.parametrize("variant", ["midpoint", "start"])
+def test_simulate_post_processes_every_run_in_c(arm, variant):
+    """Every run length post-processes in the generated C of the model library the steps ran on
+    (no threshold, no CasADi in the run): the record is that of the library's sioc_post_rows bit
+    for bit and agrees with the CasADi / LAPACK functions to rounding."""
+    from sioc.compiled.postprocess import post_library
+    for t_final in (0.002, 0.2):                 # 2 and 101 samples
+        res = simulate(arm, t_final, inputs=_inputs, disturbance=paper_disturbance,
+                       options=StepOptions(variant=variant))
+        N = len(res.t)
+        assert res.status == "completed" and N == round(t_final / 0.002) + 1
+        post = post_library(arm, variant)
+        assert post.lib is arm.library(variant).lib      # the run's own library, no second one
+        got = {"qdot": np.full((N, arm.sizes.n), np.nan), "kinetic": np.full(N, np.nan),
+               "potential": np.full(N, np.nan), "y": np.full((N, arm.sizes.r), np.nan)}
+        assert post.rows(res.q, res.p, res.t, **got) == 0
+        for k in got:
+            assert np.array_equal(getattr(res, k), got[k]), k
+        assert np.array_equal(res.energy, res.kinetic + res.potential)
+        _close_to_rounding(arm, {k: getattr(res, k) for k in ("qdot", "kinetic", "potential", "energy", "y")},
+                           _casadi_post(arm, res.q, res.p, res.t), res.q, res.t)
+
+
+def test_post_processing_of_a_model_from_its_posture_copy(arm):
+    """A model whose own library is not loaded takes the post-processing of a loaded copy with
+    appended outputs (the IOC's posture copy: the same M, Phi, U), its y the copy's first r
+    rows, without building a library of its own; the same to rounding as the CasADi functions."""
+    from sioc.compiled.postprocess import post_library
+    from sioc.robots import serial_arm
+    res = simulate(arm, 0.2, inputs=_inputs, disturbance=paper_disturbance)
+    cm = compile_model(serial_arm())
+    ctrl = SymplecticIOC(cm, Circle(), IOCOptions.paper(posture=True))
+    assert ctrl.model is not cm and ctrl.model.sizes.r > cm.sizes.r
+    post = post_library(cm)
+    assert post.lib is ctrl.lib.lib and not any(k[0] == "lib" for k in cm._libs)
+    N = len(res.t)
+    got = {"qdot": np.empty((N, cm.sizes.n)), "kinetic": np.empty(N), "potential": np.empty(N),
+           "y": np.empty((N, cm.sizes.r))}
+    assert post.rows(res.q, res.p, res.t, **got) == 0
+    got["energy"] = got["kinetic"] + got["potential"]
+    _close_to_rounding(cm, got, _casadi_post(cm, res.q, res.p, res.t), res.q, res.t)
+    for k in ("qdot", "kinetic", "potential", "y"):      # the same code as the arm's own library
+        assert np.array_equal(got[k], getattr(res, k)), k
 
 
 # ------------------------------------------------------------------ closed loop

@@ -640,8 +640,13 @@ class CompiledModel:
         return pieces
 
     def library(self, variant: str = "midpoint"):
-        """The compiled model library for ``variant``: generated model code + the C core,
-        bound with checked signatures (:class:`sioc.compiled.binder.ModelLibrary`).
+        """The compiled model library for ``variant``: generated model code + the C core +
+        the post-processing of trajectories (:mod:`sioc.compiled.postprocess`), bound with
+        checked signatures (:class:`sioc.compiled.binder.ModelLibrary`).
+
+        A copy with appended outputs (``compile_model(..., base=...)``) registers its library
+        with its base, whose post-processing may use it (same M, Phi, U; see
+        :func:`sioc.compiled.postprocess.post_library`).
 
         Raises
         ------
@@ -653,6 +658,8 @@ class CompiledModel:
             from .binder import ModelLibrary
             raw = _build_c_library(self, variant)
             self._libs[key] = ModelLibrary(raw, self.sizes, variant, self.model.name)
+            if self._base is not None:
+                self._base._libs.setdefault(("copy_lib",), self._libs[key])
         return self._libs[key]
 
 
@@ -771,6 +778,10 @@ def _build_c_library(cm: CompiledModel, variant: str) -> ctypes.CDLL:
     ``sioc_sizes`` reports what the code really computes (checked at load against
     ``cm.sizes``).
 
+    The library also holds the post-processing of trajectories (velocities from momenta,
+    energies, outputs per row: the unit ``sioc_post.c`` of :mod:`sioc.compiled.postprocess`,
+    the same in both variants, its object cached for reuse like the generated units).
+
     Scaling choices (issue 11, measured in ``benchmarks/bench_scaling.py`` and
     ``benchmarks/bench_compile.py``):
 
@@ -791,7 +802,7 @@ def _build_c_library(cm: CompiledModel, variant: str) -> ctypes.CDLL:
       run time.
     """
     import casadi as cs
-    from . import codegen, sparse
+    from . import codegen, postprocess, sparse
     step = _step_code(cm, variant)
     n, s, m, d, nf = step["sizes"]
     q = cs.SX.sym("q", n)
@@ -824,10 +835,11 @@ def _build_c_library(cm: CompiledModel, variant: str) -> ctypes.CDLL:
                "lemke.inc": cbuild.core_source("lemke.c")}
     sources.update(code.units)
     sources.update(lu_units)
+    sources.update(postprocess.post_sources(cm))      # the same unit in both variants: shared
     flags = {u: (f"-{_unit_opt_level(t)}",) for u, t in code.units.items()}
     flags.update({u: (f"-{sparse.LU_UNIT_OPT_LEVEL}",) for u in lu_units})
     lib = cbuild.build_library(sources, f"sioc_{cm.model.name}_{variant}", unit_flags=flags,
-                               share=tuple(code.units) + tuple(lu_units))
+                               share=tuple(code.units) + tuple(lu_units) + (postprocess.POST_UNIT,))
     lib.sioc_generated_bytes = (sum(len(t) for t in code.units.values())
                                 + sum(len(t) for t in lu_units.values()) + len(text))
     lib.sioc_generated_units = {u: len(t) for u, t in {**code.units, **lu_units}.items()}

@@ -27,8 +27,8 @@ import time
 import numpy as np
 
 from ..errors import MeasurementError, OptionsError, RunFailure, RunInputError, ShapeError
-from ..integrators.simulate import (POST_C_ROWS, allocate, as_run_failure, check_step_size, failure_metadata,
-                                    finish_run, outputs, steps_between)
+from ..integrators.simulate import (allocate, as_run_failure, check_step_size, failure_metadata,
+                                    finish_run, steps_between)
 from ..interfaces import Controller, Plant, Status, StepStats, disturbance_value
 from ..results import Result
 
@@ -414,11 +414,9 @@ def run_closed_loop(controller, plant, t_final: float, *, reference=None, distur
     wall = time.perf_counter() - wall
     sl = slice(0, last + 1)
     y = A["y"][sl]
-    if last + 1 >= POST_C_ROWS:           # generated C (sioc.compiled.postprocess)
-        from ..compiled.postprocess import postprocess_rows
-        postprocess_rows(cm, Q[sl], None, t[sl], y=y)
-    else:
-        outputs(cm, Q[sl], out=y)
+    # generated C, in the plant model's library (sioc.compiled.postprocess.post_library)
+    from ..compiled.postprocess import postprocess_rows
+    postprocess_rows(cm, Q[sl], None, t[sl], y=y)
     yref, sig, err = A["y_ref"][sl], A["sigma"][sl], A["error"][sl]
     try:       # the record of the reference and disturbance (also checked, at the sample times)
         if ref is not None:

@@ -8,8 +8,9 @@ Run semantics shared with :func:`sioc.experiments.run_closed_loop`:
   instead, with the same partial Result as ``exc.result``.
 * A KeyboardInterrupt during the steps is re-raised (so Ctrl-C still stops a script) with the
   partial Result attached as ``exc.result`` (status ``"interrupted"``).
-* Post-processing (velocities from momenta, energies, outputs) runs in fixed-size chunks into
-  preallocated arrays: memory is O(1) per step beyond the stored trajectory.  The whole
+* Post-processing (velocities from momenta, energies, outputs) writes into preallocated arrays
+  (in C on a fixed workspace; the CasADi functions of this module in fixed-size chunks): memory
+  is O(1) per step beyond the stored trajectory.  The whole
   trajectory is allocated before the first step; if it does not fit, an
   :class:`~sioc.errors.OptionsError` naming the size and a shorter run is raised up front.
 * The steps run in C in chunks of :data:`STEP_CHUNK` (``sioc_step_rows`` of ``csrc/loop.c``: the
@@ -17,8 +18,9 @@ Run semantics shared with :func:`sioc.experiments.run_closed_loop`:
   ``chunked=False`` takes one call per step).  The callables (inputs, disturbance, point forces)
   of a chunk are evaluated before it; a failure is still reported at its exact step.  A
   KeyboardInterrupt arriving during a chunk's C call keeps the trajectory up to the chunk's
-  first step.  Runs of at least :data:`POST_C_ROWS` samples post-process in generated C
-  (:mod:`sioc.compiled.postprocess`).
+  first step.  The post-processing runs in generated C, part of the model's library
+  (:mod:`sioc.compiled.postprocess`; :func:`velocities_from_momenta`, :func:`energies` and
+  :func:`outputs` compute the same through CasADi and LAPACK, to rounding).
 * A step length that the linearized dynamics cannot resolve (``eta * omega_max`` large, see
   :func:`check_step_size`) warns or is refused before any step runs.
 """
@@ -41,7 +43,7 @@ from ..results import Result
 from .symplectic import StepOptions, SymplecticStepper
 
 __all__ = ["simulate", "velocities_from_momenta", "energies", "outputs", "natural_frequency_max",
-           "check_step_size", "ETA_OMEGA_WARN", "ETA_OMEGA_MAX", "CHUNK", "STEP_CHUNK", "POST_C_ROWS",
+           "check_step_size", "ETA_OMEGA_WARN", "ETA_OMEGA_MAX", "CHUNK", "STEP_CHUNK",
            "failure_metadata",
            "as_run_failure", "steps_between", "allocate", "finish_run"]
 
@@ -51,11 +53,6 @@ CHUNK = 2048
 #: steps per call of the C loop of :func:`simulate` (``sioc_step_rows``): the interpreter runs
 #: between chunks only (a KeyboardInterrupt is seen there, i.e. within STEP_CHUNK steps)
 STEP_CHUNK = 512
-
-#: runs with at least this many samples post-process in generated C
-#: (:mod:`sioc.compiled.postprocess`, a second small library compiled once per model); shorter
-#: ones through the CasADi functions (no compilation)
-POST_C_ROWS = 4096
 
 #: eta * omega_max above which :func:`check_step_size` warns (RuntimeWarning) ...
 ETA_OMEGA_WARN = 0.05
@@ -522,13 +519,10 @@ def simulate(cm: CompiledModel, t_final: float, *, options: StepOptions | None =
     last = N if (failure is None and interrupt is None) else k  # index of the last valid sample
     sl = slice(0, last + 1)
     qd, T, V, y = A["qdot"][sl], A["kinetic"][sl], A["potential"][sl], A["y"][sl]
-    if last + 1 >= POST_C_ROWS:          # generated C (compiled once per model), see postprocess
-        from ..compiled.postprocess import postprocess_rows
-        postprocess_rows(cm, Q[sl], P[sl], t[sl], qdot=qd, kinetic=T, potential=V, y=y)
-    else:
-        velocities_from_momenta(cm, Q[sl], P[sl], t[sl], out=qd)
-        energies(cm, Q[sl], qd, out=(T, V))
-        outputs(cm, Q[sl], out=y)
+    # generated C in the model library the steps ran on (sioc.compiled.postprocess)
+    from ..compiled.postprocess import postprocess_rows
+    postprocess_rows(cm, Q[sl], P[sl], t[sl], qdot=qd, kinetic=T, potential=V, y=y,
+                     variant=options.variant)
     E = A["energy"][sl]
     np.add(T, V, out=E)
     status = (Status.COMPLETED if failure is None and interrupt is None

@@ -59,9 +59,10 @@ class InternalPlant:
         self.phi_max = 0.0
         self.iterations = 0
         self.k = 0
-        # qdot from (q, p) after each advance: the sparse KKT solve of the model's generated
-        # post-processing library (built once per model, cached), with this plant's own workspace
-        self._velocity = PostVelocity(post_library(model)) if model.sizes.s else None
+        # qdot from (q, p) after each advance: the sparse KKT solve of the generated
+        # post-processing in the stepper's model library, with this plant's own workspace
+        self._velocity = (PostVelocity(post_library(model, self.step_options.variant))
+                          if model.sizes.s else None)
 
     @property
     def stats(self) -> StepStats:
