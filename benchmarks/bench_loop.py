@@ -18,7 +18,15 @@ with the ratios the issue's targets name (simulate <= 1.2x the bare C step; IOC 
 Python <= 1.5x the IOC C step).  The load average (``/proc/loadavg``) is printed before and
 after: the machine is shared, so compare ratios measured in one run.
 
-Run: ``PYTHONPATH=src .venv/bin/python benchmarks/bench_loop.py [--steps N] [--repeats R] [--json FILE]``.
+With ``--chain N [N ...]`` it times instead, per spatial N-link chain (:func:`sioc.robots.spatial_chain`,
+the chain of ``bench_scaling.py``), ``simulate`` of ``--chain-seconds`` s (default 1 s, eta = 2 ms:
+500 steps) from rest under constant inputs (``check_eta=False``: eta omega_max is 0.09 / 0.14 at 32 / 64
+links), the whole call against its stepping loop alone
+(``metadata["wall_time_s"]``) of the same runs, medians over ``--repeats`` runs, and the ratio
+(issue 24: the post-processing of a short run costs next to nothing in C).
+
+Run: ``PYTHONPATH=src .venv/bin/python benchmarks/bench_loop.py [--steps N] [--repeats R] [--json FILE]``
+or ``... bench_loop.py --chain 32 64 [--chain-seconds 1] [--repeats R]``.
 """
 from __future__ import annotations
 
@@ -48,13 +56,56 @@ def _median_call_us(fun, reps: int, warm: int = 200) -> float:
     return float(np.median(ts) / 1e3)
 
 
+def chain_simulate(ns, seconds: float, repeats: int, eta: float = 0.002) -> dict:
+    """simulate of ``seconds`` s on spatial N-link chains: whole call and stepping loop per run."""
+    from sioc.compiled import compile_model, consistent_initial_state
+    from sioc.integrators import StepOptions, simulate
+    from sioc.robots import spatial_chain
+    out = {"load_before": _load()}
+    opts = StepOptions(eta=eta)
+    for k in ns:
+        cm = compile_model(spatial_chain(k))
+        st0 = consistent_initial_state(cm)
+        u = np.full(cm.sizes.m, 0.05)
+
+        def run(t_final):
+            c0 = time.perf_counter()
+            res = simulate(cm, t_final, options=opts, initial_state=st0, inputs=lambda t: u, check_eta=False)
+            total = time.perf_counter() - c0
+            assert res.status == "completed", res.message
+            return total, res.metadata["wall_time_s"], len(res.t) - 1
+        run(10 * eta)                                  # build and load the library outside the timings
+        rows = [run(seconds) for _ in range(repeats)]
+        N = rows[0][2]
+        tot = float(np.median([r[0] for r in rows]))
+        loop = float(np.median([r[1] for r in rows]))
+        out[f"chain{k}"] = {"n": cm.sizes.n, "s": cm.sizes.s, "steps": N, "total_ms": 1e3 * tot,
+                            "loop_ms": 1e3 * loop, "ratio": tot / loop, "runs": rows}
+        print(f"chain{k} (n = {cm.sizes.n}, s = {cm.sizes.s}): simulate {seconds:g} s, eta = {eta} s ({N} steps), "
+              f"median of {repeats} runs: whole call {1e3 * tot:8.2f} ms ({1e3 * tot / N:.3f} ms per step), "
+              f"stepping loop {1e3 * loop:8.2f} ms ({1e3 * loop / N:.3f} ms per step); ratio {tot / loop:.3f}"
+              "   target <= 1.5", flush=True)
+    out["load_after"] = _load()
+    print(f"load average before {out['load_before']}, after {out['load_after']}")
+    return out
+
+
 def main(argv=None):
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--steps", type=int, default=20000, help="steps of each simulate run")
     ap.add_argument("--repeats", type=int, default=5)
     ap.add_argument("--loop-seconds", type=float, default=2.0, help="closed-loop run length (s)")
     ap.add_argument("--json", default=None)
+    ap.add_argument("--chain", type=int, nargs="+", default=None,
+                    help="time simulate on spatial chains of these sizes instead (see the docstring)")
+    ap.add_argument("--chain-seconds", type=float, default=1.0, help="simulated time of each chain run (s)")
     args = ap.parse_args(argv)
+    if args.chain:
+        out = chain_simulate(args.chain, args.chain_seconds, args.repeats)
+        if args.json:
+            with open(args.json, "w") as fh:
+                json.dump(out, fh, indent=2)
+        return out
     from sioc.compiled import compile_model, consistent_initial_state
     from sioc.compiled.postprocess import post_library, postprocess_rows
     from sioc.controllers.ioc import IOCOptions, SymplecticIOC
@@ -132,7 +183,7 @@ def main(argv=None):
             rows.call(k0, sim_mod.STEP_CHUNK)
             per_chunk.append((time.perf_counter() - c0) / sim_mod.STEP_CHUNK)
     out["c_chunk_loop_median_chunk_us"] = 1e6 * float(np.median(per_chunk))
-    Ns = sim_mod.POST_C_ROWS + 4          # still post-processed in C
+    Ns = 4100                             # short runs (4100 steps each)
     short = []
     for _ in range(4 * args.repeats + 1):
         c0 = time.perf_counter()
