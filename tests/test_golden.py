@@ -67,3 +67,30 @@ def test_inputs_equal_the_recorded_main(case):
     scale = np.maximum(1.0, np.abs(gold).max(axis=1))
     rel = np.abs(U - gold).max(axis=1) / scale
     assert rel.max() <= RTOL, (f"step {int(rel.argmax())}: relative difference {rel.max():.2e}")
+
+
+@pytest.mark.parametrize("case", _params())
+def test_the_c_entry_equals_the_full_python_path_bit_for_bit(case):
+    """step() (one C entry per step: sioc_ioc_checked_step, or sioc_ioc_endpoint_step with the
+    end-point terms, the limit bounds that follow the state and the delay's prediction) and the
+    full Python path (_slow_step: measurement processing, the prediction by SymplecticStepper)
+    give the same inputs to the bit, and step() takes the C entry on every step after the soft
+    start's first."""
+    if case[0] in ("ur5", "panda"):
+        pytest.importorskip("yourdfpy")
+    rec = np.load(DATA / f"{cases.case_name(*case)}.npz")
+    fast, _ = cases.build(*case)
+    full, _ = cases.build(*case)
+    python_steps = []
+    inner = fast._slow_step
+    fast._slow_step = lambda t, st: python_steps.append(t) or inner(t, st)
+    n = len(rec["t"]) - (1 if str(rec["error"]) else 0)
+    for k in range(n):
+        st = PlantState(float(rec["t"][k]), rec["q"][k].copy(), rec["qdot"][k].copy(), rec["p"][k].copy())
+        if k == 0:
+            fast.reset(st)
+            full.reset(st)
+        u_fast, u_full = fast.step(st.t, st), full._slow_step(st.t, st)
+        assert np.array_equal(u_fast, u_full), (k, u_fast - u_full)
+    first = 1 if fast.options.soft_start > 0 else 0
+    assert len(python_steps) == first, python_steps

@@ -538,15 +538,24 @@ def test_default_off_is_the_paper_method(arm):
     assert c0.limit_relaxations == 0
 
 
-def test_limits_take_the_full_step_path(arm):
-    """The joint-limit rows need the measured velocity every step (:meth:`_velocity_limits`),
-    so neither the C-checked hot path of ``step()`` nor the chunked closed loop may skip it."""
+def test_limits_take_the_c_entry_and_the_chunked_loop_refuses_them(arm):
+    """The joint-limit bounds follow the measured velocity every step: step() computes them in
+    its C entry (sioc_ioc_endpoint_step; the full path only for the soft start's first step),
+    with the same bits as the full path (tests/test_golden.py); the chunked closed loop does not
+    compute them and refuses the pairing."""
     from sioc.experiments.closed_loop import compiled_pairing
     lim = StateLimits(position={"J1": (-0.5, 0.45)})
     ctrl = SymplecticIOC(arm, Circle(), IOCOptions.paper(joint_limits=lim))
     plant = InternalPlant(arm, StepOptions(eta=ctrl.options.eta))
-    assert not ctrl._fast_measure
     assert "joint_limits" in compiled_pairing(ctrl, plant)
+    python_steps = []
+    inner = ctrl._slow_step
+    ctrl._slow_step = lambda t, st: python_steps.append(t) or inner(t, st)
+    st = plant.reset()
+    ctrl.reset(st)
+    for _ in range(5):
+        st = plant.advance(ctrl.step(st.t, st))
+    assert python_steps == [] and ctrl.limit_bounds is not None
 
 
 def test_velocity_limit_bounds_with_a_delay_follow_the_predicted_state(arm):

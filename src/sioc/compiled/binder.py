@@ -273,10 +273,23 @@ class EndpointArgs(ctypes.Structure):
     the end-point velocity term (see :meth:`ModelLibrary.ioc_endpoint_step_call`)."""
 
     _fields_ = ([(nm, _vp) for nm in ("step", "post_fn", "post_ws", "RW", "Av", "Ad", "Aa", "e0",
-                                      "ed0", "yref", "yref_k", "qdot", "ydot", "rows", "post_fb")]
+                                      "ed0", "yref", "yref_k", "qdot", "ydot", "rows", "post_fb", "ext")]
                 + [(nm, TimeFnArgs) for nm in ("ref", "dist")]
                 + [(nm, _d) for nm in ("t0", "Ts", "h")]
-                + [(nm, _i) for nm in ("soft", "rate_derivative", "y0_raw", "lookahead")])
+                + [(nm, _i) for nm in ("soft", "rate_derivative", "y0_raw", "lookahead", "endpoint")])
+
+
+class StepTermsArgs(ctypes.Structure):
+    """Mirror of ``sioc_ioc_ext`` in csrc/loop.c: the known input delay's prediction and the
+    joint-limit bounds that follow the state, computed inside ``sioc_ioc_endpoint_step``
+    (filled by :meth:`ModelLibrary.step_terms`)."""
+
+    _fields_ = ([(nm, _vp) for nm in ("pred_ws", "pend", "psig", "pfx", "pq", "pp", "pl", "pq1", "pl1",
+                                      "pp1", "pinfo", "lim_lo0", "lim_hi0", "half_vmax", "qdm", "lim_lo",
+                                      "lim_hi")]
+                + [(nm, _d) for nm in ("pred_eps", "relax")]
+                + [(nm, _i) for nm in ("delay", "head", "pred_maxit", "known", "nl", "r0", "lim_vel",
+                                       "lim_lookahead", "meas", "pred_status")])
 
 
 class EndpointCall:
@@ -834,7 +847,7 @@ class ModelLibrary:
         return StructCall(f, s, (ioc_hot._keep, ref_fn, dist_fn))
 
     def ioc_endpoint_step_call(self, checked: "StructCall", post: "PostLibrary", *, rows_in, Av, Ad, Aa, e0, ed0, qdot, ydot, rows,
-                               ref_fn=None, dist_fn=None) -> "EndpointCall":
+                               ref_fn=None, dist_fn=None, terms=None) -> "EndpointCall":
         """``sioc_ioc_endpoint_step`` (csrc/loop.c): the checked IOC step ``checked`` (from
         :meth:`ioc_checked_step_call`) with the end-point velocity term's data computed in C from
         the measured state: qdot_k by the sparse KKT solve of ``post`` (the model's
@@ -850,7 +863,9 @@ class ModelLibrary:
         the returned call's ``args``.  ``ref_fn`` (r entries, with its rate) / ``dist_fn`` (d
         entries): :class:`sioc.compiled.time_function.CompiledTimeFunction` that the C entry
         evaluates itself (the reference rows into ``rows_in``, sigma(t_k + eta/2) into the step's
-        sigma), kept alive by the call; None: the caller writes those values before each call."""
+        sigma), kept alive by the call; None: the caller writes those values before each call.
+        ``terms``: a :class:`StepTermsArgs` of :meth:`step_terms` (delay, limit bounds), None:
+        none; the caller keeps it and its buffers alive."""
         if not isinstance(checked, StructCall):
             raise ShapeError("ioc_endpoint_step_call needs a call built by ioc_checked_step_call")
         if (post.n, post.s) != (self.sizes.n, self.sizes.s):
@@ -874,6 +889,7 @@ class ModelLibrary:
                         ("ed0", ed0), ("qdot", qdot), ("ydot", ydot), ("rows", rows), ("post_fb", fb)):
             setattr(e, nm, arr.ctypes.data)
         e.yref, e.yref_k = checked.args.yref, checked.args.yref_k
+        e.ext = 0 if terms is None else ctypes.addressof(terms)
         for nm, fn, size in (("ref", ref_fn, r), ("dist", dist_fn, self.sizes.d)):
             if fn is not None and (fn.size != size or (nm == "ref" and not fn.rate)):
                 raise ShapeError(f"{nm}_fn: a generated function of {fn.size} entries (rate {fn.rate}), "
@@ -882,6 +898,85 @@ class ModelLibrary:
         f = _typed(self.lib, "sioc_ioc_endpoint_step", [ctypes.POINTER(EndpointArgs), _d])
         return EndpointCall(f, e, checked, (post, post_ws, fb, rows_in, Av, Ad, Aa, e0, ed0,
                                             qdot, ydot, rows, ref_fn, dist_fn))
+
+    def step_terms(self, *, delay: int = 0, pend=None, psig=None, pfx=None, pred_ws=None,
+                   pred_eps: float = 1e-7, pred_maxit: int = 50, known: bool = False,
+                   limits=None) -> tuple:
+        """The :class:`StepTermsArgs` of ``sioc_ioc_endpoint_step`` and the buffers it points to
+        (keep both alive; pass the first to :meth:`ioc_endpoint_step_call` as ``terms``).
+
+        ``delay`` d >= 0 with ``pend`` (d, m) the pending inputs (a ring; ``args.head`` is its
+        oldest row), ``psig`` (d, max(1, d_sigma)) sigma rows the caller fills when the C side
+        has no generated disturbance (``known``: the internal model includes sigma), ``pfx``
+        (d, 3 nf) point forces (None when nf = 0), ``pred_ws`` the predictor's own workspace
+        (:meth:`workspace`), ``pred_eps`` / ``pred_maxit`` its Newton settings.  ``limits``:
+        None, or (r0, lo0, hi0, half_vmax, lookahead, relax, lo, hi, qdm) - the first output row
+        of the nl joint coordinates, their static bounds (nl,), (eta/2) vmax (nl,), the look-ahead
+        flag, the relaxation weight, the (nl,) buffers the bounds of each step go to and an (n,)
+        buffer for the measured velocity (used while ``args.meas`` = 1)."""
+        sz = self.sizes
+        t = StepTermsArgs()
+        keep = []
+
+        def ptr(a, shape, nm):
+            if not (isinstance(a, np.ndarray) and a.dtype == np.float64 and a.shape == shape
+                    and a.flags.c_contiguous):
+                raise ShapeError(f"{nm}: need a C-contiguous float64 array of shape {shape}, got "
+                                 f"{type(a).__name__} {getattr(a, 'dtype', '')} {getattr(a, 'shape', '')}")
+            keep.append(a)
+            return a.ctypes.data
+
+        if delay:
+            check_buffer(pred_ws, self.workspace_words, "predictor workspace")
+            keep.append(pred_ws)
+            t.pred_ws = pred_ws.ctypes.data
+            t.pend = ptr(pend, (delay, sz.m), "pend")
+            t.psig = ptr(psig, (delay, max(1, sz.d)), "psig")
+            if sz.nf:
+                t.pfx = ptr(pfx, (delay, 3 * sz.nf), "pfx")
+            for nm, k in (("pq", sz.n), ("pp", sz.n), ("pl", max(1, sz.s)), ("pq1", sz.n),
+                          ("pl1", max(1, sz.s)), ("pp1", sz.n), ("pinfo", 8)):
+                setattr(t, nm, ptr(np.zeros(k), (k,), nm))
+            t.delay, t.pred_eps, t.pred_maxit, t.known = int(delay), float(pred_eps), int(pred_maxit), int(known)
+        if limits is not None:
+            r0, lo0, hi0, half_vmax, lookahead, relax, lo, hi, qdm = limits
+            nl = lo0.shape[0]
+            t.qdm = ptr(qdm, (sz.n,), "qdm")
+            if not (0 <= r0 and r0 + nl == sz.r):
+                raise ShapeError(f"limit rows {r0}..{r0 + nl} must be the last of the {sz.r} outputs")
+            for nm, a in (("lim_lo0", lo0), ("lim_hi0", hi0), ("half_vmax", half_vmax), ("lim_lo", lo),
+                          ("lim_hi", hi)):
+                setattr(t, nm, ptr(a, (nl,), nm))
+            t.nl, t.r0, t.lim_vel, t.lim_lookahead, t.relax = nl, int(r0), 1, int(bool(lookahead)), float(relax)
+        return t, tuple(keep)
+
+    def output_rate_call(self, ws, q: np.ndarray, qd: np.ndarray, ydot: np.ndarray):
+        """``f()``: ``sioc_output_rate`` - ydot (r,) = dy/dq(q) qd from the buffers ``q``, ``qd``
+        (n,), the computation of ``sioc_ioc_endpoint_step`` (scratch: workspace ``ws``)."""
+        check_buffer(ws, self.workspace_words, "workspace")
+        for a, nm, k in ((q, "q", self.sizes.n), (qd, "qd", self.sizes.n), (ydot, "ydot", self.sizes.r)):
+            check_buffer(a, k, nm)
+        f = _typed(self.lib, "sioc_output_rate", [_vp, _vp, _vp, _vp], _i)
+        args = (ws.ctypes.data, q.ctypes.data, qd.ctypes.data, ydot.ctypes.data)
+
+        def output_rate(_f=f, _a=args, _keep=(ws, q, qd, ydot)) -> int:
+            return _f(*_a)
+        return output_rate
+
+    def limit_bounds_call(self, ws, terms: "StepTermsArgs", q: np.ndarray, qd: np.ndarray, eta: float):
+        """``f()`` -> 0 or -1: ``sioc_state_limit_bounds`` - the joint-limit bounds of ``terms``
+        (:meth:`step_terms` with ``limits``) from the state in the buffers ``q``, ``qd`` (n,),
+        into the workspace ``ws`` and the terms' bound buffers (the computation of
+        ``sioc_ioc_endpoint_step``, for the controller's full path)."""
+        check_buffer(ws, self.workspace_words, "workspace")
+        for a, nm in ((q, "q"), (qd, "qd")):
+            check_buffer(a, self.sizes.n, nm)
+        f = _typed(self.lib, "sioc_state_limit_bounds", [_vp, _vp, _vp, _vp, _d], _i)
+        args = (ws.ctypes.data, ctypes.addressof(terms), q.ctypes.data, qd.ctypes.data, float(eta))
+
+        def limit_bounds(_f=f, _a=args, _keep=(ws, terms, q, qd)) -> int:
+            return _f(*_a)
+        return limit_bounds
 
     def input_rate_call(self, ws, Su_prev: np.ndarray):
         """``f()`` copying ``Su_prev`` (m,) = S u_prev of the input-rate term into workspace ``ws``

@@ -734,7 +734,9 @@ class SymplecticIOC:
         self._state_maps = None          # (state_maps(model),) once a measurement needs it
         self._post_velocity = None       # PostVelocity of _velocities, built on first use
         self._M_dense = _DenseCall(model.mass_matrix)
-        self._C_dense = _DenseCall(model.output_jacobian)
+        # ydot = dy/dq(q) qdot by the C entry's own computation (sioc_output_rate)
+        self._or_q, self._or_qd = np.zeros(sz.n), np.zeros(sz.n)
+        self._output_rate = self.lib.output_rate_call(self._ws, self._or_q, self._or_qd, self._ydot_k)
         o = self.options
         # sioc_ioc_step with its buffer addresses resolved once (see sioc.compiled.binder)
         self._hot_plain = self.lib.ioc_step_call(
@@ -759,7 +761,6 @@ class SymplecticIOC:
         self._hot = self.lib.ioc_checked_step_call(self._hot_plain, float(o.project_tol),
                                                    ref_fn=self._ref_c if self._chk_rows_c else None,
                                                    dist_fn=self._dist_c)
-        self._fast_measure = self.limits is None and not int(o.input_delay_steps)
         self._soft_opt = o.soft_start > 0
         self._ep = None
         self.lib.set_ioc_guess(self._ws, o.initial_guess)
@@ -785,15 +786,9 @@ class SymplecticIOC:
             if self._set_limits() != 0:                          # pragma: no cover - checked above
                 raise OptionsError(f"joint limits rejected by the C core: {lim}")
             self._lim_vel = lim.has_velocity or lim.lookahead     # bounds that follow the state
-            self._theta_k = np.zeros(len(lim.joints))
-            self._thetadot_k = np.zeros(len(lim.joints))
-            self._mid, self._tmp = np.zeros(len(lim.joints)), np.zeros(len(lim.joints))
             if self._lim_vel:
                 self._half_vmax = 0.5 * eta * lim.vmax           # rad or m (inf: no limit)
-                self._qbuf = np.zeros(sz.n)
-                self._ybuf = np.zeros(max(1, sz.r))
-                self._Ybuf = np.zeros((max(1, sz.r), sz.n), order="F")
-                self._eval_out = self.lib.output_call(self._ws, self._qbuf, self._ybuf, self._Ybuf)
+                self._lb_q, self._lb_qd = np.zeros(sz.n), np.zeros(sz.n)
         # known input delay: the inputs issued and not yet applied (a ring, oldest at _head) and
         # the symplectic step of the controller's own model that predicts the state at t_{k+d}
         self._delay = int(o.input_delay_steps)
@@ -804,6 +799,16 @@ class SymplecticIOC:
             from ..integrators.symplectic import StepOptions, SymplecticStepper
             self._predictor = SymplecticStepper(model, StepOptions(eta=o.eta, eps=o.eps, max_iter=o.max_iter,
                                                                    variant=o.variant))
+        # the C entry of every step that needs the measured velocity or a prediction:
+        # sioc_ioc_endpoint_step with the end-point terms, the limit bounds that follow the
+        # state and the delay's prediction (_endpoint_call); else sioc_ioc_checked_step (_hot)
+        self._use_ep = self._endpoint_term or self._lim_vel or bool(self._delay)
+        self._ep_terms = None
+        if self._lim_vel or self._delay:
+            self._ep_terms, self._ep_terms_keep = self._step_terms()
+        if self._lim_vel:       # the C entry's bound computation, for the full path
+            self._limit_bounds = self.lib.limit_bounds_call(self._ws, self._ep_terms, self._lb_q,
+                                                            self._lb_qd, eta)
         self.k = 0
         self.projections = 0
 
@@ -891,6 +896,11 @@ class SymplecticIOC:
             self._ep.args.dist.set(None if self._dist_c is None else self._dist_c.c_entry())
             self._ep._keep = self._ep._keep + (self._dist_c,)
             self._ep_sigma_c = self._dist_c is not None
+            if self._delay:
+                sz = self.sizes
+                known = bool(sz.d and self.options.disturbance_known and fun is not None)
+                self._ep_terms.known = int(known)
+                self._ep_psig_py = known and self._dist_c is None
 
     # ------------------------------------------------------------------ interface
     @property
@@ -932,6 +942,8 @@ class SymplecticIOC:
         self._soft = None
         self._pend[:] = 0.0
         self._head = 0
+        if self._ep_terms is not None:
+            self._ep_terms.head = 0
         if self._rate_term:
             self._gS[:] = 0.0
             np.copyto(self._Rf, self.R)
@@ -1002,7 +1014,7 @@ class SymplecticIOC:
         if self._endpoint_term or (self.options.soft_start > 0 and self.k == 0):
             if p is not None and not projected:      # the momentum was used (a given qdot is not)
                 qd = self._velocities(q, self._pk, t)
-            self._ydot_k[:] = self._C_dense(q)[0] @ qd
+            self._set_output_rate(q, qd)
 
     def _velocities(self, q: np.ndarray, p: np.ndarray, t: float) -> np.ndarray:
         """qdot (n,) from (q, p): [M Phi_q^T; Phi_q 0] [qdot; mu] = [p; -Phi_t], by the
@@ -1032,6 +1044,12 @@ class SymplecticIOC:
                 "Jacobian lost rank or M is singular", step=self.k, time=t)
         return qd.copy()
 
+    def _set_output_rate(self, q: np.ndarray, qd: np.ndarray) -> None:
+        """ydot_k = dy/dq(q) qd (r,) into the controller's buffer (the C entry's arithmetic)."""
+        np.copyto(self._or_q, q)
+        np.copyto(self._or_qd, qd)
+        self._output_rate()
+
     def _velocity_limits(self, q: np.ndarray, qd: np.ndarray) -> None:
         """Bounds on theta(q_{k+1}) (rad or m) from the measured theta_k = theta(q_k) and
         thetadot_k = Theta_q(q_k) qdot_k (module :mod:`sioc.controllers.limits`; qdot_k is the
@@ -1044,24 +1062,9 @@ class SymplecticIOC:
           (lo + mid)/2 <= theta_{k+1} <= (hi + mid)/2,
         * velocity: |thetadot_{k+1}| <= vmax, i.e. mid - (eta/2) vmax <= theta_{k+1} <= mid + (eta/2) vmax.
         """
-        np.copyto(self._qbuf, q)
-        self._eval_out()
-        r0, r = self._r_task, self.sizes.r
-        np.copyto(self._theta_k, self._ybuf[r0:r])
-        np.dot(self._Ybuf[r0:r], qd, out=self._thetadot_k)
-        lim, mid, tmp = self.limits, self._mid, self._tmp
-        np.multiply(self._thetadot_k, 0.5 * self.options.eta, out=mid)
-        mid += self._theta_k
-        np.subtract(mid, self._half_vmax, out=tmp)
-        np.maximum(lim.lo, tmp, out=self._lim_lo)
-        np.add(mid, self._half_vmax, out=tmp)
-        np.minimum(lim.hi, tmp, out=self._lim_hi)
-        if lim.lookahead:
-            np.add(lim.lo, mid, out=tmp); tmp *= 0.5
-            np.maximum(self._lim_lo, tmp, out=self._lim_lo)
-            np.add(lim.hi, mid, out=tmp); tmp *= 0.5
-            np.minimum(self._lim_hi, tmp, out=self._lim_hi)
-        if self._set_limits() != 0:
+        np.copyto(self._lb_q, q)
+        np.copyto(self._lb_qd, qd)
+        if self._limit_bounds() != 0:        # sioc_state_limit_bounds (csrc/loop.c)
             raise MeasurementError(f"joint-limit bounds from the measured state are not numbers: "
                                    f"[{self._lim_lo}, {self._lim_hi}]")
 
@@ -1132,12 +1135,14 @@ class SymplecticIOC:
                 ep = self.lib.ioc_endpoint_step_call(
                     self._hot, post, rows_in=self._ep_RW, Av=self._ep_A[0], Ad=self._ep_A[1],
                     Aa=self._ep_A[2], e0=self._ep_e0, ed0=self._ep_ed0, qdot=self._ep_qdot,
-                    ydot=self._ydot_k, rows=self._ep_rows, ref_fn=self._ref_c, dist_fn=self._dist_c)
+                    ydot=self._ydot_k, rows=self._ep_rows, ref_fn=self._ref_c, dist_fn=self._dist_c,
+                    terms=self._ep_terms)
             except Exception:        # noqa: BLE001 - no C entry: the full path computes the same
                 self._ep = False
                 return None
             a = ep.args
             a.Ts, a.h, a.lookahead = float(self.options.soft_start), 1e-5, int(self._lookahead_term)
+            a.endpoint = int(self._endpoint_term)
             self._ep_soft = ()               # the soft start copied into the C arguments (none yet)
             self._ep_y0_raw = 0
             d = getattr(self._ref_internal, "derivative", None)
@@ -1152,6 +1157,31 @@ class SymplecticIOC:
             self._ep_RW3 = self._ep_RW.reshape(-1)[:3 * sz.r]      # view of rows 0-2
             self._ep = ep
         return self._ep or None
+
+    def _step_terms(self):
+        """The delay's prediction and the limit bounds that follow the state as data of the C
+        entry (:meth:`sioc.compiled.binder.ModelLibrary.step_terms`); (args, buffers kept)."""
+        sz, o = self.sizes, self.options
+        kw = {}
+        self._ep_psig_py = False
+        if self._delay:
+            d = self._delay
+            known = bool(sz.d and o.disturbance_known and self.disturbance is not None)
+            self._ep_psig = np.zeros((d, max(1, sz.d)))
+            self._ep_pfx = np.zeros((d, 3 * sz.nf)) if sz.nf else None
+            self._ep_psig_py = known and self._dist_c is None
+            kw.update(delay=d, pend=self._pend, psig=self._ep_psig, pfx=self._ep_pfx,
+                      pred_ws=self.lib.workspace(), pred_eps=o.eps, pred_maxit=o.max_iter, known=known)
+        self._ep_meas = 0
+        if self._lim_vel:
+            lim = self.limits
+            self._ep_qdm = np.zeros(sz.n)
+            kw["limits"] = (self._r_task, np.ascontiguousarray(lim.lo, dtype=float),
+                            np.ascontiguousarray(lim.hi, dtype=float), self._half_vmax, lim.lookahead,
+                            lim.relax, self._lim_lo, self._lim_hi, self._ep_qdm)
+        args, keep = self.lib.step_terms(**kw)
+        args.head = self._head
+        return args, keep
 
     def _endpoint_rows(self, t: float) -> None:
         """The raw reference rows of ``sioc_ioc_endpoint_step`` for the step from t_k = ``t`` (s):
@@ -1227,10 +1257,18 @@ class SymplecticIOC:
         ------
         MeasurementError, ConvergenceError, LCPError
         """
-        if self._fast_measure and (self._soft is not None or not self._soft_opt):
+        if self._soft is not None or not self._soft_opt:
             q, p = state.q, getattr(state, "p", None)
             if p is None:
                 p = self._momentum_of(t, q, getattr(state, "qdot", None))
+            elif self._lim_vel and not self._delay and self._ep_terms is not None:
+                # the limit bounds take the measured qdot where the state has both (_measured)
+                qd = getattr(state, "qdot", None)
+                meas = int(type(qd) is np.ndarray and qd.dtype == _F8 and qd.shape == self._nshape)
+                if meas:
+                    self._ep_qdm[...] = qd
+                if meas != self._ep_meas:
+                    self._ep_terms.meas = self._ep_meas = meas
             # the hot path: float64 arrays of shape (n,) are copied as they are and checked in C
             # (finite, max |Phi| <= project_tol, sioc_ioc_checked_step); anything else, and a
             # measurement the C check hands back, goes through _measured (typed errors, projection)
@@ -1238,20 +1276,26 @@ class SymplecticIOC:
                     and q.shape == self._nshape and p.shape == self._nshape):
                 self._qk[...] = q
                 self._pk[...] = p
-                if self._endpoint_term:
-                    # sioc_ioc_endpoint_step leaves y~ untouched when it hands the step back
+                if self._use_ep:
+                    # sioc_ioc_endpoint_step leaves y~ untouched when it hands the step back;
+                    # with a delay it solves the step from t1 = t + d eta (the predicted state)
                     ep = self._ep if self._ep else self._endpoint_call()
                     st = LOOP_PYTHON
                     if ep is not None:
+                        t1 = t + self._delay * self.options.eta if self._delay else t
                         try:
-                            self._endpoint_rows(t)
-                            self._prepare_model(t, True, self._ep_sigma_c)
+                            if self._delay:
+                                self._delay_rows(t)
+                            self._endpoint_rows(t1)
+                            self._prepare_model(t1, True, self._ep_sigma_c)
                             st = self._ep_func(self._ep_ref, t)
                         except Exception:    # noqa: BLE001 - the full path below raises it in order
                             st = LOOP_PYTHON
                     if st != LOOP_PYTHON:
-                        self._yref_time = t + self.options.eta
-                        return self._finish(st, t)
+                        self._yref_time = t1 + self.options.eta
+                        if self._delay:
+                            self._head = self._ep_terms.head
+                        return self._finish(st, t1)
                     return self._slow_step(t, state)
                 # the velocity term reads the previous reference: restore it for the full path
                 saved = (self._yref_time, self._yref.copy()) if self._velocity_term else None
@@ -1308,7 +1352,23 @@ class SymplecticIOC:
         if self._delay:
             self._pend[self._head] = u
             self._head = (self._head + 1) % self._delay
+            if self._ep_terms is not None:
+                self._ep_terms.head = self._head
         return u
+
+    def _delay_rows(self, t: float) -> None:
+        """The rows of the C prediction (sioc_ioc_endpoint_step with a delay) that Python
+        provides: sigma(t_j + eta/2) of the known disturbance when it has no generated form, the
+        point forces of the internal model, t_j = t + j eta (as :meth:`_predict`)."""
+        sz, eta = self.sizes, self.options.eta
+        if self._ep_psig_py:
+            for j in range(self._delay):
+                tj = t + j * eta
+                self._ep_psig[j, :sz.d] = disturbance_value(self._dist_fun, tj + eta / 2, sz.d,
+                                                            owner="IOC delay prediction", step=self.k)
+        if sz.nf:
+            for j in range(self._delay):
+                self._ep_pfx[j] = self.model.point_force_values(t + j * eta + eta / 2)
 
     def _predict(self, t: float) -> float:
         """Replace the measured (q_k, p_k, lambda_k) at t by the internal model's prediction at
@@ -1329,7 +1389,7 @@ class SymplecticIOC:
         if self._endpoint_term or (o.soft_start > 0 and self.k == 0) or self._lim_vel:
             qd = self._velocities(q, p, t1)
             if self._endpoint_term or (o.soft_start > 0 and self.k == 0):
-                self._ydot_k[:] = self._C_dense(q)[0] @ qd
+                self._set_output_rate(q, qd)
             if self._lim_vel:
                 # the bounds of the step the problem solves, t_{k+d} -> t_{k+d+1}: from the
                 # predicted theta_{k+d}, thetadot_{k+d} (not the measured ones d steps earlier)

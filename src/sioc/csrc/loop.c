@@ -254,6 +254,36 @@ int sioc_ioc_loop_rows(sioc_loop* a) {
 typedef int (*sioc_post_rows_fn)(void*, int, const double*, const double*, const double*,
                                  double*, double*, double*, double*, double, int*);
 
+/* The terms of the step beyond the end-point data (NULL: none), see sioc_ioc_endpoint_step.
+ *
+ * Known input delay (delay = d > 0, SymplecticIOC._predict): before the step the measured
+ * (q_k, p_k, lambda_k) is replaced by the internal model's prediction at t_k + d eta: d calls
+ * of sioc_step on the predictor's own workspace pred_ws with the pending inputs pend (d, m; a
+ * ring, oldest at row head), sigma(t_j + eta/2) by dist.fn when given (known = 1), else the
+ * caller's rows psig (d, d1) (known = 0: zero), the point forces pfx (d, 3 nf; NULL when nf =
+ * 0); the step is then solved from there.  On success u is stored in row head, head advances.
+ *
+ * Joint limits whose bounds follow the state (lim_vel = 1, SymplecticIOC._velocity_limits):
+ * the last nl output rows (from r0) are joint coordinates theta; from theta_k = y(q_k)[r0..]
+ * and thetadot_k = ydot_k[r0..] at the state the step starts from (the predicted one with a
+ * delay; without one, meas = 1: thetadot_k = dy/dq(q_k)[r0..] qdm, the measured velocity the
+ * caller copied to qdm, as _measured prefers it to the one recovered from p_k), mid = theta_k + (eta/2) thetadot_k, the bounds on theta_{k+1}
+ *   lo = max(lo0, mid - half_vmax), hi = min(hi0, mid + half_vmax)   [velocity]
+ *   lo = max(lo, (lo0 + mid)/2), hi = min(hi, (hi0 + mid)/2)         [look-ahead, lim_lookahead]
+ * go to the workspace (sioc_set_state_limits, relax) and to lim_lo / lim_hi. */
+typedef struct {
+  void* pred_ws;
+  double* pend;
+  const double *psig, *pfx;
+  double *pq, *pp, *pl, *pq1, *pl1, *pp1, *pinfo;     /* scratch: n, n, s1, n, s1, n, 8 */
+  const double *lim_lo0, *lim_hi0, *half_vmax, *qdm;
+  double *lim_lo, *lim_hi;
+  double pred_eps, relax;
+  int delay, head, pred_maxit, known;
+  int nl, r0, lim_vel, lim_lookahead, meas;
+  int pred_status;              /* out: status of the failing predictor step (0: none) */
+} sioc_ioc_ext;
+
 typedef struct {
   sioc_ioc_args* step;           /* the checked step's arguments (tk, yref, yref_k written here) */
   void* post_fn;
@@ -262,11 +292,13 @@ typedef struct {
   const double *Av, *Ad, *Aa, *e0, *ed0;
   double *yref, *yref_k, *qdot, *ydot, *rows;   /* rows: (5, r) scratch, the blended rows */
   int* post_fb;
+  sioc_ioc_ext* ext;             /* delay, state-dependent limit bounds; NULL: none */
   /* ref.fn != NULL: the reference rows RW are evaluated here (y~ and its exact rate by the
    * generated code, which the Python side also calls); dist.fn != NULL: sigma(t_k + eta/2) */
   sioc_timefn ref, dist;
   double t0, Ts, h;
-  int soft, rate_derivative, y0_raw, lookahead;
+  /* endpoint = 0: no end-point or look-ahead term, the core's velocity target is y~_k itself */
+  int soft, rate_derivative, y0_raw, lookahead, endpoint;
 } sioc_ioc_ep_args;
 
 /* the reference rows of the caller's _endpoint_rows, by the generated y~(t): same times,
@@ -307,25 +339,125 @@ static void soft_blend(const sioc_ioc_ep_args* a, const double* y, double t, dou
   for (int i = 0; i < r; i++) out[i] = y[i] + w * (a->e0[i] + a->ed0[i] * dt);
 }
 
+/* y(q) and dy/dq(q) into the workspace's yk, Yk, and ydot = dy/dq(q) qdot (r,): the one
+ * computation of the output rate (sioc_ioc_endpoint_step, and SymplecticIOC's full path
+ * through sioc_output_rate) */
+__attribute__((optimize("fp-contract=off")))
+static void output_rate(sioc_ws* ws, const double* q, const double* qdot, double* ydot) {
+  const int r = SIOC_R, n = SIOC_N;
+  (void)n;
+  eval_output_ws(ws, q, ws->yk, ws->Yk);
+#ifdef SIOC_YQ_NNZ
+  /* over dy/dq's structural nonzeros (columns ascending: each row summed in the order of
+   * the dense loop below) */
+  for (int i = 0; i < r; i++) ydot[i] = 0.0;
+  for (int t = 0; t < SIOC_YQ_NNZ; t++)
+    ydot[sioc_yq_row[t]] += ws->Yk[sioc_yq_row[t] + sioc_yq_col[t] * r] * qdot[sioc_yq_col[t]];
+#else
+  for (int i = 0; i < r; i++) {
+    double acc = 0.0;
+    for (int j = 0; j < n; j++) acc += ws->Yk[i + j * r] * qdot[j];
+    ydot[i] = acc;
+  }
+#endif
+}
+
+int sioc_output_rate(void* wsp, const double* q, const double* qdot, double* ydot) {
+  output_rate((sioc_ws*)wsp, q, qdot, ydot);
+  return 0;
+}
+
+/* The delay's prediction (sioc_ioc_ext): d symplectic steps from the measured state at tk,
+ * the result in x->pq, pp, pl.  Returns 0, or the failing step's status. */
+static int predict_delay(const sioc_ioc_ep_args* a, sioc_ioc_ext* x, double tk) {
+  sioc_ioc_args* s = a->step;
+  const int d = x->delay;
+  const double eta = s->eta;
+  double sig[SIOC_D1];
+  memcpy(x->pq, s->qk, sizeof(double) * SIOC_N);
+  memcpy(x->pp, s->pk, sizeof(double) * SIOC_N);
+  memcpy(x->pl, s->lamk, sizeof(double) * SIOC_S);
+  for (int j = 0; j < d; j++) {
+    const double tj = tk + j * eta;
+    if (SIOC_D > 0) {
+      if (x->known && a->dist.fn) {
+        if (timefn_eval(&a->dist, tj + eta / 2)) return SIOC_NONFINITE;
+        memcpy(sig, a->dist.y, sizeof(double) * SIOC_D);
+      } else if (x->known) {
+        memcpy(sig, x->psig + (long)j * SIOC_D1, sizeof(double) * SIOC_D);
+      } else {
+        memset(sig, 0, sizeof(sig));
+      }
+      if (!all_finite(sig, SIOC_D)) return SIOC_NONFINITE;
+    }
+    const double* u = x->pend + (long)((x->head + j) % d) * SIOC_M;
+    const int st = sioc_step(x->pred_ws, x->pq, x->pp, x->pl, tj, eta, u, sig,
+                             x->pfx ? x->pfx + (long)j * 3 * SIOC_NF : 0, x->pred_eps,
+                             x->pred_maxit, 0, x->pq1, x->pl1, x->pp1, x->pinfo);
+    if (st != SIOC_OK) return st;
+    memcpy(x->pq, x->pq1, sizeof(double) * SIOC_N);
+    memcpy(x->pp, x->pp1, sizeof(double) * SIOC_N);
+    memcpy(x->pl, x->pl1, sizeof(double) * SIOC_S);
+  }
+  return SIOC_OK;
+}
+
+/* The bounds on theta_{k+1} from theta_k = ws->yk[r0..] and thetadot_k = ws->Yk[r0..] qd
+ * (the output and its Jacobian at q_k already in the workspace), into the workspace and
+ * lim_lo / lim_hi; -1 when qd is not finite or the workspace rejects them.  The one
+ * implementation of the bounds: sioc_ioc_endpoint_step and SymplecticIOC._velocity_limits
+ * (sioc_state_limit_bounds) both call it, so either path gives the same bits. */
+__attribute__((optimize("fp-contract=off")))
+static int limit_bounds(sioc_ioc_ext* x, sioc_ws* ws, const double* qd, double eta) {
+  const double he = 0.5 * eta;
+  if (!all_finite(qd, SIOC_N)) return -1;
+  for (int i = 0; i < x->nl; i++) {
+    double td = 0.0;
+    for (int j = 0; j < SIOC_N; j++) td += ws->Yk[x->r0 + i + j * SIOC_R] * qd[j];
+    const double mid = td * he + ws->yk[x->r0 + i];
+    double lo = mid - x->half_vmax[i], hi = mid + x->half_vmax[i];
+    lo = x->lim_lo0[i] >= lo ? x->lim_lo0[i] : lo;
+    hi = x->lim_hi0[i] <= hi ? x->lim_hi0[i] : hi;
+    if (x->lim_lookahead) {
+      const double l2 = (x->lim_lo0[i] + mid) * 0.5, h2 = (x->lim_hi0[i] + mid) * 0.5;
+      lo = lo >= l2 ? lo : l2;
+      hi = hi <= h2 ? hi : h2;
+    }
+    x->lim_lo[i] = lo; x->lim_hi[i] = hi;
+  }
+  return sioc_set_state_limits(ws, x->nl, x->lim_lo, x->lim_hi, x->relax);
+}
+
 __attribute__((optimize("fp-contract=off")))
 int sioc_ioc_endpoint_step(const sioc_ioc_ep_args* a, double tk) {
   sioc_ioc_args* s = a->step;
-  s->tk = tk;
   sioc_ws* ws = (sioc_ws*)s->ws;
+  sioc_ioc_ext* x = a->ext;
   const int r = SIOC_R, n = SIOC_N;
   const int nrows = a->lookahead ? 5 : 4;
   int rate_d = a->rate_derivative;
+  /* the measurement (Python's _measured projects or raises) */
+  if (!all_finite(s->qk, n) || !all_finite(s->pk, n)) return SIOC_LOOP_PYTHON;
+  if (eval_phi_max(ws, s->qk, tk) > s->project_tol) return SIOC_LOOP_PYTHON;
+  /* the state the step starts from: the measured one, or the delay's prediction (copied to
+   * the step's qk, pk, lamk once the step is taken; a step handed back leaves them measured) */
+  const double *qk = s->qk, *pk = s->pk, *lamk = s->lamk;
+  if (x && x->delay > 0) {
+    x->pred_status = predict_delay(a, x, tk);
+    if (x->pred_status != SIOC_OK) return SIOC_LOOP_PYTHON;
+    tk = tk + x->delay * s->eta;
+    qk = x->pq; pk = x->pp; lamk = x->pl;
+  }
+  s->tk = tk;
   if (a->dist.fn) {
     if (timefn_eval(&a->dist, tk + s->eta / 2)) return SIOC_LOOP_PYTHON;
     memcpy(s->sigma, a->dist.y, sizeof(double) * SIOC_D);
   }
   if (a->ref.fn && (rate_d = endpoint_rows_c(a, tk, s->eta)) < 0) return SIOC_LOOP_PYTHON;
-  if (!all_finite(s->qk, n) || !all_finite(s->pk, n) || !all_finite(s->sigma, SIOC_D))
-    return SIOC_LOOP_PYTHON;
+  if (!all_finite(s->sigma, SIOC_D)) return SIOC_LOOP_PYTHON;
   for (int k = 0; k < nrows; k++)
     if ((k != 2 || !rate_d) && (k != 3 || a->y0_raw) && !all_finite(a->RW + k * r, r))
       return SIOC_LOOP_PYTHON;
-  if (eval_phi_max(ws, s->qk, s->tk) > s->project_tol) return SIOC_LOOP_PYTHON;
   /* the targets */
   double* y1 = a->rows;                 /* y~_{k+1} */
   double* rate = a->rows + r;           /* ydot~_{k+1} */
@@ -347,25 +479,16 @@ int sioc_ioc_endpoint_step(const sioc_ioc_ep_args* a, double tk) {
   for (int i = 0; i < r; i++) if (!isfinite(y1[i]) || !isfinite(rate[i]) || !isfinite(y0[i]))
     return SIOC_LOOP_PYTHON;
   /* qdot_k, ydot_k from the measured state */
-  const int bad = ((sioc_post_rows_fn)a->post_fn)(a->post_ws, 1, s->qk, s->pk, &tk, a->qdot,
+  const int bad = ((sioc_post_rows_fn)a->post_fn)(a->post_ws, 1, qk, pk, &tk, a->qdot,
                                                   0, 0, 0, 0.0, a->post_fb);
   if (bad || !all_finite(a->qdot, n)) return SIOC_LOOP_PYTHON;
-  eval_output_ws(ws, s->qk, ws->yk, ws->Yk);
-#ifdef SIOC_YQ_NNZ
-  /* over dy/dq's structural nonzeros (columns ascending: each row summed in the order of
-   * the dense loop below) */
-  for (int i = 0; i < r; i++) a->ydot[i] = 0.0;
-  for (int t = 0; t < SIOC_YQ_NNZ; t++)
-    a->ydot[sioc_yq_row[t]] += ws->Yk[sioc_yq_row[t] + sioc_yq_col[t] * r] * a->qdot[sioc_yq_col[t]];
-#else
-  for (int i = 0; i < r; i++) {
-    double acc = 0.0;
-    for (int j = 0; j < n; j++) acc += ws->Yk[i + j * r] * a->qdot[j];
-    a->ydot[i] = acc;
-  }
-#endif
+  output_rate(ws, qk, a->qdot, a->ydot);
+  if (x && x->lim_vel &&
+      limit_bounds(x, ws, x->meas && x->delay == 0 ? x->qdm : a->qdot, s->eta))
+    return SIOC_LOOP_PYTHON;
   /* the effective y~_k (SymplecticIOC._velocity_target) */
-  for (int i = 0; i < r; i++) {
+  if (!a->endpoint) memcpy(a->yref_k, y0, sizeof(double) * r);
+  else for (int i = 0; i < r; i++) {
     double sv = 0.0, sd = 0.0;
     for (int j = 0; j < r; j++) {
       sv += a->Av[i * r + j] * (y1[j] - y0[j]);
@@ -373,7 +496,7 @@ int sioc_ioc_endpoint_step(const sioc_ioc_ep_args* a, double tk) {
     }
     a->yref_k[i] = (y1[i] - sv) - sd;
   }
-  if (a->lookahead) {
+  if (a->endpoint && a->lookahead) {
     for (int i = 0; i < r; i++) {
       double sa = 0.0;
       for (int j = 0; j < r; j++) sa += a->Aa[i * r + j] * ((y2[j] - ws->yk[j]) + s->eta * a->ydot[j]);
@@ -381,7 +504,28 @@ int sioc_ioc_endpoint_step(const sioc_ioc_ep_args* a, double tk) {
     }
   }
   memcpy(a->yref, y1, sizeof(double) * r);
-  return sioc_ioc_step(s->ws, s->qk, s->pk, s->lamk, s->tk, s->eta, s->yref, s->sigma, s->fext,
-                       s->Q, s->R, s->umin, s->umax, s->eps, s->maxit, s->want_phi, s->q1,
-                       s->lam1, s->p1, s->u, s->info, s->Qv, s->yref_k);
+  if (qk != s->qk) {
+    memcpy((double*)s->qk, qk, sizeof(double) * SIOC_N);
+    memcpy((double*)s->pk, pk, sizeof(double) * SIOC_N);
+    memcpy((double*)s->lamk, lamk, sizeof(double) * SIOC_S);
+  }
+  const int st = sioc_ioc_step(s->ws, s->qk, s->pk, s->lamk, s->tk, s->eta, s->yref, s->sigma,
+                               s->fext, s->Q, s->R, s->umin, s->umax, s->eps, s->maxit,
+                               s->want_phi, s->q1, s->lam1, s->p1, s->u, s->info, s->Qv,
+                               s->yref_k);
+  if (st == SIOC_OK && x && x->delay > 0) {
+    memcpy(x->pend + (long)x->head * SIOC_M, s->u, sizeof(double) * SIOC_M);
+    x->head = (x->head + 1) % x->delay;
+  }
+  return st;
+}
+
+/* The joint-limit bounds of SymplecticIOC._velocity_limits (its full path) from q (n,) and
+ * qd (n,): the output at q into the workspace, then limit_bounds.  Returns 0 or -1. */
+int sioc_state_limit_bounds(void* wsp, void* ext, const double* q, const double* qd, double eta) {
+  sioc_ws* ws = (sioc_ws*)wsp;
+  sioc_ioc_ext* x = (sioc_ioc_ext*)ext;
+  if (!x || !x->lim_vel) return -1;
+  eval_output_ws(ws, q, ws->yk, ws->Yk);
+  return limit_bounds(x, ws, qd, eta);
 }
