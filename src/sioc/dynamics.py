@@ -42,7 +42,7 @@ from .compiled.joint_coordinates import model_cache, reference_configuration
 from .errors import ConstraintRankError, ModelError, ShapeError
 from .model import quaternion as quat
 
-__all__ = ["ForwardDynamics", "InverseDynamics", "JointCoordinates", "forward_dynamics",
+__all__ = ["ForwardDynamics", "InverseDynamics", "JointCoordinates", "forward_dynamics", "joint_embedding",
            "inverse_dynamics", "holding_torques", "inverse_dynamics_function", "joint_coordinates",
            "coordinate_joints", "state_from_joint_coordinates"]
 
@@ -614,6 +614,15 @@ def _embedding_function(cm, reference):
     out = cs.Function("sioc_tree_embedding", [th, thd], [qx, cs.mtimes(cs.jacobian(qx, th), thd)])
     c[key] = out
     return out
+
+
+def joint_embedding(cm: CompiledModel, *, reference=None):
+    """The map (q_joint (k,), qd_joint (k,)) -> (q (n,), qdot (n,)) of
+    :func:`state_from_joint_coordinates` as a CasADi Function (memoized per model and
+    reference), e.g. to generate C for a controller fed joint encoders.  ModelError for a
+    model that is not a tree of revolute / prismatic / fixed joints."""
+    _check_cm(cm)
+    return _embedding_function(cm, reference)
 
 
 def state_from_joint_coordinates(cm: CompiledModel, q_joint, qd_joint=None, *, reference=None):

@@ -5,6 +5,7 @@ nothing from them), so both layers and :func:`sioc.experiments.run_closed_loop`
 agree on exactly one definition of
 
 * :class:`PlantState` - a measured state at t_k: q (n,), qdot (n,), optional momentum p (n,);
+* :class:`JointState` - a measured state in joint coordinates (encoders): q_joint (k,), qd_joint (k,);
 * :class:`Controller` - ``reset(state)``, ``step(t_k, state) -> u_{k+1}`` (m,), plus the
   attributes the closed loop reads (``name``, ``reference``, ``u_min``, ``u_max``, ``eta``,
   ``stats``);
@@ -25,7 +26,7 @@ import numpy as np
 
 from .errors import RunInputError
 
-__all__ = ["PlantState", "Controller", "Plant", "Status", "StepStats", "disturbance_value"]
+__all__ = ["PlantState", "JointState", "Controller", "Plant", "Status", "StepStats", "disturbance_value"]
 
 
 class Status(str, enum.Enum):
@@ -45,6 +46,19 @@ class Status(str, enum.Enum):
 
     def __str__(self) -> str:  # "completed", not "Status.COMPLETED"
         return self.value
+
+
+@dataclass(frozen=True)
+class JointState:
+    """A measured state in joint coordinates at time t (s), as a robot's encoders give it:
+    q_joint (k,) (rad for revolute, m for prismatic joints) and qd_joint (k,) (rad/s, m/s), in
+    the order of :func:`sioc.dynamics.coordinate_joints`, zero at the model's reference
+    configuration.  :class:`~sioc.controllers.SymplecticIOC` takes it in ``step`` and ``reset``
+    next to a :class:`PlantState` (tree robots)."""
+
+    t: float
+    q_joint: np.ndarray
+    qd_joint: np.ndarray
 
 
 @dataclass(frozen=True)

@@ -289,7 +289,9 @@ class StepTermsArgs(ctypes.Structure):
                                       "lim_hi")]
                 + [(nm, _d) for nm in ("pred_eps", "relax")]
                 + [(nm, _i) for nm in ("delay", "head", "pred_maxit", "known", "nl", "r0", "lim_vel",
-                                       "lim_lookahead", "meas", "pred_status")])
+                                       "lim_lookahead", "meas", "pred_status")]
+                + [(nm, _vp) for nm in ("jfn", "jarg", "jres", "jiw", "jw", "mom_fn", "mom_ws", "jq", "jqd")]
+                + [("joint", _i)])
 
 
 class EndpointCall:
@@ -901,7 +903,7 @@ class ModelLibrary:
 
     def step_terms(self, *, delay: int = 0, pend=None, psig=None, pfx=None, pred_ws=None,
                    pred_eps: float = 1e-7, pred_maxit: int = 50, known: bool = False,
-                   limits=None) -> tuple:
+                   limits=None, qdm=None, joint=None) -> tuple:
         """The :class:`StepTermsArgs` of ``sioc_ioc_endpoint_step`` and the buffers it points to
         (keep both alive; pass the first to :meth:`ioc_endpoint_step_call` as ``terms``).
 
@@ -910,10 +912,14 @@ class ModelLibrary:
         has no generated disturbance (``known``: the internal model includes sigma), ``pfx``
         (d, 3 nf) point forces (None when nf = 0), ``pred_ws`` the predictor's own workspace
         (:meth:`workspace`), ``pred_eps`` / ``pred_maxit`` its Newton settings.  ``limits``:
-        None, or (r0, lo0, hi0, half_vmax, lookahead, relax, lo, hi, qdm) - the first output row
-        of the nl joint coordinates, their static bounds (nl,), (eta/2) vmax (nl,), the look-ahead
-        flag, the relaxation weight, the (nl,) buffers the bounds of each step go to and an (n,)
-        buffer for the measured velocity (used while ``args.meas`` = 1)."""
+        None, or (r0, lo0, hi0, half_vmax, lookahead, relax, lo, hi) - the first output row of
+        the nl joint coordinates, their static bounds (nl,), (eta/2) vmax (nl,), the look-ahead
+        flag, the relaxation weight and the (nl,) buffers the bounds of each step go to.
+        ``qdm``: an (n,) buffer for the measured velocity (used while ``args.meas`` = 1 or
+        ``args.joint`` = 1).  ``joint``: None, or (embedding, post) - the generated tree embedding
+        (a :class:`GeneratedFunction` (theta, theta_dot) -> (q, qdot); the caller writes its
+        inputs) and the :class:`PostLibrary` whose ``sioc_post_momentum`` gives p = M qdot
+        (a workspace of its own here); joint-coordinate measurements while ``args.joint`` = 1."""
         sz = self.sizes
         t = StepTermsArgs()
         keep = []
@@ -939,16 +945,37 @@ class ModelLibrary:
                 setattr(t, nm, ptr(np.zeros(k), (k,), nm))
             t.delay, t.pred_eps, t.pred_maxit, t.known = int(delay), float(pred_eps), int(pred_maxit), int(known)
         if limits is not None:
-            r0, lo0, hi0, half_vmax, lookahead, relax, lo, hi, qdm = limits
+            r0, lo0, hi0, half_vmax, lookahead, relax, lo, hi = limits
             nl = lo0.shape[0]
-            t.qdm = ptr(qdm, (sz.n,), "qdm")
             if not (0 <= r0 and r0 + nl == sz.r):
                 raise ShapeError(f"limit rows {r0}..{r0 + nl} must be the last of the {sz.r} outputs")
             for nm, a in (("lim_lo0", lo0), ("lim_hi0", hi0), ("half_vmax", half_vmax), ("lim_lo", lo),
                           ("lim_hi", hi)):
                 setattr(t, nm, ptr(a, (nl,), nm))
             t.nl, t.r0, t.lim_vel, t.lim_lookahead, t.relax = nl, int(r0), 1, int(bool(lookahead)), float(relax)
+        if qdm is not None:
+            t.qdm = ptr(qdm, (sz.n,), "qdm")
+        if joint is not None:
+            keep += list(self.bind_joint_terms(t, *joint, qdm))
         return t, tuple(keep)
+
+    def bind_joint_terms(self, t: "StepTermsArgs", emb: "GeneratedFunction", post: "PostLibrary",
+                         qdm: np.ndarray) -> tuple:
+        """Fill the joint-coordinate fields of ``t`` (see :meth:`step_terms`): the embedding's C
+        entry, ``post``'s ``sioc_post_momentum`` on a workspace of its own; ``qdm`` must be the
+        terms' measured-velocity buffer.  Returns what the caller keeps alive."""
+        sz = self.sizes
+        if (post.n, post.s) != (sz.n, sz.s) or emb.outputs[0].size != sz.n or emb.outputs[1].size != sz.n \
+                or t.qdm != qdm.ctypes.data:
+            raise ShapeError(f"joint-coordinate terms need the terms' qdm and an embedding / post library "
+                             f"of n = {sz.n}")
+        e = emb.c_entry()
+        t.jfn, t.jarg, t.jres, t.jiw, t.jw = e["fn"], e["arg"], e["res"], e["iw"], e["w"]
+        t.jq, t.jqd = e["out0"], e["out1"]
+        mom_ws = np.zeros_like(post._ws)
+        t.mom_fn = ctypes.cast(post.lib.sioc_post_momentum, _vp).value
+        t.mom_ws = mom_ws.ctypes.data
+        return (emb, post, mom_ws)
 
     def output_rate_call(self, ws, q: np.ndarray, qd: np.ndarray, ydot: np.ndarray):
         """``f()``: ``sioc_output_rate`` - ydot (r,) = dy/dq(q) qd from the buffers ``q``, ``qd``

@@ -82,7 +82,7 @@ from ..compiled.initial_state import (MAX_PROJECTION, InitialState, _min_norm, p
 from ..compiled.state_maps import state_maps
 from ..errors import ConstraintRankError, ConvergenceError, LCPError, MeasurementError, OptionsError, ShapeError
 from ..integrators.symplectic import STATUS_MESSAGES, StepStatus, validate_step_settings
-from ..interfaces import StepStats, disturbance_value
+from ..interfaces import JointState, StepStats, disturbance_value
 from .base import PlantState, as_bounds, as_weight_matrix, check_bounds
 from .limits import ResolvedLimits, StateLimits, as_state_limits, resolve_limits
 from .references import Reference, make_reference
@@ -668,7 +668,9 @@ class SymplecticIOC:
                                    if o.posture_nominal is not None and self._posture_fun is None else np.zeros(k))
             self._ref_internal = _PostureReference(self.reference, self._posture_fun, self, k)
             sz = model.sizes
-        elif self.output_rank < sz.m:
+        else:
+            self._check_posture_settings_unused(model, sz)
+        if not self.posture_joints and self.output_rank < sz.m:
             import warnings
             warnings.warn(f"model {model.model.name!r}: the output sensitivity has rank {self.output_rank} < "
                           f"m = {sz.m} inputs and the posture task is off: {sz.m - self.output_rank} input "
@@ -680,7 +682,7 @@ class SymplecticIOC:
         self._r_task = sz.r              # output rows with a cost (user outputs, posture)
         if self.limits is not None:
             nl = len(self.limits.joints)
-            model = compile_model(with_joint_outputs(model.model, self.limits.joints, "limit"))
+            model = compile_model(with_joint_outputs(model.model, self.limits.joints, "limit"), base=model)
             Qc = np.pad(Qc, ((0, nl), (0, nl)))
             Qvc = np.pad(Qvc, ((0, nl), (0, nl)))
             self._ref_internal = _PaddedReference(make_reference(self._ref_internal, sz.r), nl)
@@ -689,6 +691,11 @@ class SymplecticIOC:
         self.sizes = sz
         self._disturbance = disturbance
         self._compile_time_functions()
+        if np.any(self.Qa != 0) and not callable(getattr(self._ref_internal, "derivative", None)):
+            raise OptionsError(f"Qa_hat (the look-ahead output term) needs the reference's rate, and the "
+                               f"reference {getattr(self.reference, 'name', type(reference).__name__)!r} has none "
+                               "(a Reference with a derivative or a symbolic form, e.g. Circle, CirclePath3D, a "
+                               "TimeFunction): give one or set Qa_hat=0")
         self.lib = model.library(self.options.variant)
         self._ws = self.lib.workspace()      # own C workspace: controllers may run in threads
         eta = self.options.eta
@@ -803,14 +810,29 @@ class SymplecticIOC:
         # sioc_ioc_endpoint_step with the end-point terms, the limit bounds that follow the
         # state and the delay's prediction (_endpoint_call); else sioc_ioc_checked_step (_hot)
         self._use_ep = self._endpoint_term or self._lim_vel or bool(self._delay)
-        self._ep_terms = None
-        if self._lim_vel or self._delay:
-            self._ep_terms, self._ep_terms_keep = self._step_terms()
+        self._ep_qdm = np.zeros(sz.n)        # the measured velocity of the C entry
+        self._ep_terms, self._ep_terms_keep = self._step_terms()
+        self._joint = None                   # the joint-coordinate measurement, on first use
         if self._lim_vel:       # the C entry's bound computation, for the full path
             self._limit_bounds = self.lib.limit_bounds_call(self._ws, self._ep_terms, self._lb_q,
                                                             self._lb_qd, eta)
         self.k = 0
         self.projections = 0
+
+    def _check_posture_settings_unused(self, model, sz) -> None:
+        """OptionsError naming both settings when posture weights or a nominal are given but the
+        posture task is off (``posture=False``, or ``"auto"`` on a model with no redundancy)."""
+        import dataclasses
+        o = self.options
+        defaults = {f.name: f.default for f in dataclasses.fields(IOCOptions)}
+        given = [nm for nm in ("posture_weight", "posture_damping", "posture_refresh")
+                 if getattr(o, nm) != defaults[nm]] + (["posture_nominal"] if o.posture_nominal is not None else [])
+        if given:
+            why = ("posture=False" if o.posture is False else
+                   f"posture='auto' and model {model.model.name!r} has no redundancy (output rank "
+                   f"{self.output_rank} = m = {sz.m})")
+            raise OptionsError(f"{', '.join(given)} given but the posture task is off ({why}): drop "
+                               f"{'it' if len(given) == 1 else 'them'} or set posture=True")
 
     def _compile_time_functions(self) -> None:
         """The internal reference y~(t) (with its exact rate) and the known disturbance sigma(t)
@@ -930,8 +952,12 @@ class SymplecticIOC:
         return StepStats(iterations=self.iterations, pivots=self.pivots, relaxations=self.relaxations,
                          projections=self.projections, fallbacks=int(self._info[8]))
 
-    def reset(self, state: PlantState | InitialState) -> None:
+    def reset(self, state: PlantState | InitialState | JointState) -> None:
         """Start a run at ``state`` (lambda guess from an InitialState if given)."""
+        if type(state) is JointState:
+            th, thd, *_ = self._joint_terms()
+            th[...], thd[...] = self._joint_arrays(state)
+            state = self._embedded(state.t, th, thd)
         self.k = 0
         lam = getattr(state, "lam", None)
         self._lk[:] = 0.0 if lam is None else lam
@@ -1173,12 +1199,12 @@ class SymplecticIOC:
             kw.update(delay=d, pend=self._pend, psig=self._ep_psig, pfx=self._ep_pfx,
                       pred_ws=self.lib.workspace(), pred_eps=o.eps, pred_maxit=o.max_iter, known=known)
         self._ep_meas = 0
+        kw["qdm"] = self._ep_qdm
         if self._lim_vel:
             lim = self.limits
-            self._ep_qdm = np.zeros(sz.n)
             kw["limits"] = (self._r_task, np.ascontiguousarray(lim.lo, dtype=float),
                             np.ascontiguousarray(lim.hi, dtype=float), self._half_vmax, lim.lookahead,
-                            lim.relax, self._lim_lo, self._lim_hi, self._ep_qdm)
+                            lim.relax, self._lim_lo, self._lim_hi)
         args, keep = self.lib.step_terms(**kw)
         args.head = self._head
         return args, keep
@@ -1257,11 +1283,13 @@ class SymplecticIOC:
         ------
         MeasurementError, ConvergenceError, LCPError
         """
+        if type(state) is JointState:
+            return self._joint_step(t, state)
         if self._soft is not None or not self._soft_opt:
             q, p = state.q, getattr(state, "p", None)
             if p is None:
                 p = self._momentum_of(t, q, getattr(state, "qdot", None))
-            elif self._lim_vel and not self._delay and self._ep_terms is not None:
+            elif self._lim_vel and not self._delay:
                 # the limit bounds take the measured qdot where the state has both (_measured)
                 qd = getattr(state, "qdot", None)
                 meas = int(type(qd) is np.ndarray and qd.dtype == _F8 and qd.shape == self._nshape)
@@ -1310,6 +1338,89 @@ class SymplecticIOC:
                     self._yref_time = saved[0]
                     np.copyto(self._yref, saved[1])
         return self._slow_step(t, state)
+
+    # ------------------------------------------------------------------ joint-coordinate states
+    def _joint_terms(self):
+        """The tree embedding (q_joint, qd_joint) -> (q, qdot) of the model as generated C
+        (:func:`sioc.dynamics.joint_embedding`, built on first use) bound into the C entry's
+        terms; (its input buffers theta, theta_dot, joint names)."""
+        if self._joint is None:
+            from ..compiled.cfunction import CFunction
+            from ..compiled.postprocess import post_library
+            from ..dynamics import coordinate_joints, joint_embedding
+            from ..errors import ModelError
+            try:
+                f = joint_embedding(self.user_model)
+            except ModelError as exc:
+                raise MeasurementError(f"joint-coordinate measurements: {exc}") from None
+            emb = CFunction(f, "sioc_tree_embedding")
+            names = tuple(coordinate_joints(self.user_model))
+            keep = self.lib.bind_joint_terms(self._ep_terms, emb._bind, post_library(self.user_model),
+                                             self._ep_qdm)
+            th, thd = emb._bind.inputs
+            self._joint = (th, thd, names, emb, keep)
+        return self._joint
+
+    def _joint_arrays(self, state):
+        """(q_joint, qd_joint) of a JointState as float64 (k,) arrays; MeasurementError naming
+        the joints for a wrong length or non-finite entries."""
+        names = self._joint_terms()[2]
+        k = len(names)
+        out = []
+        for nm, v in (("q_joint", state.q_joint), ("qd_joint", state.qd_joint)):
+            try:
+                a = np.asarray(v, dtype=float)
+            except (TypeError, ValueError):
+                raise MeasurementError(f"measured {nm} must be numbers, got {type(v).__name__}") from None
+            if a.shape != (k,):
+                raise MeasurementError(f"measured {nm} must have shape ({k},) (joints {list(names)}), got {a.shape}")
+            bad = ~np.isfinite(a)
+            if bad.any():
+                raise MeasurementError(f"measured {nm} at t = {state.t} is not finite at joint(s) "
+                                       f"{[names[i] for i in np.flatnonzero(bad)]}")
+            out.append(a)
+        return out[0], out[1]
+
+    def _joint_step(self, t: float, state) -> np.ndarray:
+        """:meth:`step` for a :class:`~sioc.interfaces.JointState`: the embedding, p = M qdot and
+        the IOC step in the one C entry (sioc_ioc_endpoint_step); the full path (the soft start's
+        first step, a step the entry hands back) takes the same generated embedding's (q, qdot)."""
+        th, thd, names, _, _ = self._joint or self._joint_terms()
+        jq, jqd = state.q_joint, state.qd_joint
+        if not (type(jq) is np.ndarray and type(jqd) is np.ndarray and jq.dtype == _F8 and jqd.dtype == _F8
+                and jq.shape == th.shape and jqd.shape == th.shape
+                and math.isfinite(jq.sum()) and math.isfinite(jqd.sum())):
+            jq, jqd = self._joint_arrays(state)
+        th[...] = jq
+        thd[...] = jqd
+        if self._soft is not None or not self._soft_opt:
+            ep = self._ep if self._ep else self._endpoint_call()
+            if ep is not None:
+                t1 = t + self._delay * self.options.eta if self._delay else t
+                terms = self._ep_terms
+                terms.joint = 1
+                try:
+                    if self._delay:
+                        self._delay_rows(t)
+                    self._endpoint_rows(t1)
+                    self._prepare_model(t1, True, self._ep_sigma_c)
+                    st = self._ep_func(self._ep_ref, t)
+                except Exception:    # noqa: BLE001 - the full path below raises it in order
+                    st = LOOP_PYTHON
+                finally:
+                    terms.joint = 0
+                if st != LOOP_PYTHON:
+                    self._yref_time = t1 + self.options.eta
+                    if self._delay:
+                        self._head = terms.head
+                    return self._finish(st, t1)
+        return self._slow_step(t, self._embedded(t, th, thd))
+
+    def _embedded(self, t: float, th, thd) -> PlantState:
+        """The (q, qdot) state of the joint coordinates in the embedding's input buffers."""
+        emb = self._joint[3]
+        q, qd = emb(th, thd)
+        return PlantState(t, np.array(q, dtype=float).ravel(), np.array(qd, dtype=float).ravel())
 
     def _momentum_of(self, t: float, q, qd):
         """p_k = M(q) qdot_k of a measurement that carries qdot only (encoders), as _measured

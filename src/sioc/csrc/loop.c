@@ -270,7 +270,10 @@ typedef int (*sioc_post_rows_fn)(void*, int, const double*, const double*, const
  * caller copied to qdm, as _measured prefers it to the one recovered from p_k), mid = theta_k + (eta/2) thetadot_k, the bounds on theta_{k+1}
  *   lo = max(lo0, mid - half_vmax), hi = min(hi0, mid + half_vmax)   [velocity]
  *   lo = max(lo, (lo0 + mid)/2), hi = min(hi, (hi0 + mid)/2)         [look-ahead, lim_lookahead]
- * go to the workspace (sioc_set_state_limits, relax) and to lim_lo / lim_hi. */
+ * go to the workspace (sioc_set_state_limits, relax) and to lim_lo / lim_hi.
+ * Joint-coordinate measurements (joint = 1): see the fields below. */
+typedef int (*sioc_post_momentum_fn)(void*, const double*, const double*, double, double*, double*);
+
 typedef struct {
   void* pred_ws;
   double* pend;
@@ -282,6 +285,14 @@ typedef struct {
   int delay, head, pred_maxit, known;
   int nl, r0, lim_vel, lim_lookahead, meas;
   int pred_status;              /* out: status of the failing predictor step (0: none) */
+  /* joint-coordinate measurements (joint = 1): the generated tree embedding jfn (CasADi's
+   * fn(arg, res, iw, w, 0); the caller wrote theta, theta_dot into its input buffers) gives
+   * q (jq) and qdot (jqd); p = M(q) qdot by sioc_post_momentum (mom_fn on mom_ws), accepted
+   * when the velocity-constraint residual is at rounding level (else the caller projects);
+   * qdot is the measured velocity of the limit bounds (meas) */
+  void *jfn, *jarg, *jres, *jiw, *jw, *mom_fn, *mom_ws;
+  const double *jq, *jqd;
+  int joint;
 } sioc_ioc_ext;
 
 typedef struct {
@@ -437,6 +448,18 @@ int sioc_ioc_endpoint_step(const sioc_ioc_ep_args* a, double tk) {
   const int nrows = a->lookahead ? 5 : 4;
   int rate_d = a->rate_derivative;
   /* the measurement (Python's _measured projects or raises) */
+  if (x && x->joint) {
+    if (((sioc_casadi_fn)x->jfn)((const double**)x->jarg, (double**)x->jres, (long long*)x->jiw,
+                                 (double*)x->jw, 0))
+      return SIOC_LOOP_PYTHON;
+    if (!all_finite(x->jq, n) || !all_finite(x->jqd, n)) return SIOC_LOOP_PYTHON;
+    memcpy((double*)s->qk, x->jq, sizeof(double) * n);
+    memcpy(x->qdm, x->jqd, sizeof(double) * n);
+    double rmax = 0.0, vmax = 0.0;
+    ((sioc_post_momentum_fn)x->mom_fn)(x->mom_ws, s->qk, x->qdm, tk, (double*)s->pk, &rmax);
+    for (int i = 0; i < n; i++) { const double v = fabs(x->qdm[i]); vmax = v > vmax ? v : vmax; }
+    if (!(rmax <= 1e-14 * (1.0 + vmax))) return SIOC_LOOP_PYTHON;
+  }
   if (!all_finite(s->qk, n) || !all_finite(s->pk, n)) return SIOC_LOOP_PYTHON;
   if (eval_phi_max(ws, s->qk, tk) > s->project_tol) return SIOC_LOOP_PYTHON;
   /* the state the step starts from: the measured one, or the delay's prediction (copied to
@@ -484,7 +507,7 @@ int sioc_ioc_endpoint_step(const sioc_ioc_ep_args* a, double tk) {
   if (bad || !all_finite(a->qdot, n)) return SIOC_LOOP_PYTHON;
   output_rate(ws, qk, a->qdot, a->ydot);
   if (x && x->lim_vel &&
-      limit_bounds(x, ws, x->meas && x->delay == 0 ? x->qdm : a->qdot, s->eta))
+      limit_bounds(x, ws, (x->meas || x->joint) && x->delay == 0 ? x->qdm : a->qdot, s->eta))
     return SIOC_LOOP_PYTHON;
   /* the effective y~_k (SymplecticIOC._velocity_target) */
   if (!a->endpoint) memcpy(a->yref_k, y0, sizeof(double) * r);

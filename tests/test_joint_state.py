@@ -1,0 +1,71 @@
+"""A controller fed joint encoders: SymplecticIOC.step(t, JointState(t, q_joint, qd_joint)).
+
+The tree embedding (q_joint, qd_joint) -> (q, qdot) (:func:`sioc.dynamics.joint_embedding`) is
+generated C and runs inside the controller's one C entry with p = M qdot; checked against the
+same states given as (q, qdot) and against :func:`sioc.dynamics.state_from_joint_coordinates`
+(CasADi), and for the typed errors of bad encoder values.
+"""
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from sioc.compiled import consistent_initial_state
+from sioc.controllers.ioc import IOCOptions, SymplecticIOC
+from sioc.controllers.limits import StateLimits
+from sioc.controllers.references import Circle, Helix
+from sioc.dynamics import coordinate_joints, joint_coordinates, state_from_joint_coordinates
+from sioc.errors import MeasurementError
+from sioc.integrators import StepOptions
+from sioc.interfaces import JointState, PlantState
+from sioc.plants import InternalPlant
+
+OPTIONS = {
+    "defaults": IOCOptions(),
+    "paper": IOCOptions.paper(),
+    "limits+delay": IOCOptions(joint_limits=StateLimits(position={"J1": (-0.5, 0.45)}, velocity={"J2": 0.5}),
+                               input_delay_steps=1),
+}
+
+
+@pytest.mark.parametrize("name", list(OPTIONS))
+def test_joint_states_take_the_c_entry_and_match_the_dae_states(arm, name):
+    opts = OPTIONS[name]
+    plant = InternalPlant(arm, StepOptions(eta=opts.eta, eps=1e-10), initial_state=consistent_initial_state(arm))
+    by_joint, by_dae = SymplecticIOC(arm, Circle(), opts), SymplecticIOC(arm, Circle(), opts)
+    python_steps = []
+    inner = by_joint._slow_step
+    by_joint._slow_step = lambda t, st: python_steps.append(t) or inner(t, st)
+    st = plant.reset()
+    for k in range(60):
+        jc = joint_coordinates(arm, st.q, st.qdot)
+        js = JointState(st.t, jc.position, jc.velocity)
+        # the generated embedding against CasADi's
+        q, qd = state_from_joint_coordinates(arm, js.q_joint, js.qd_joint)
+        if k == 0:
+            by_joint.reset(js)
+            by_dae.reset(PlantState(st.t, q, qd))
+        u = by_joint.step(st.t, js)
+        u_ref = by_dae.step(st.t, PlantState(st.t, q, qd))
+        np.testing.assert_allclose(u, u_ref, rtol=0, atol=1e-9 * max(1.0, np.abs(u_ref).max()))
+        st = plant.advance(u)
+    assert len(python_steps) == (1 if opts.soft_start > 0 else 0)
+
+
+def test_bad_encoder_values_are_typed_errors_naming_the_joints(arm):
+    ctrl = SymplecticIOC(arm, Circle(), IOCOptions())
+    names = list(coordinate_joints(arm))
+    k = len(names)
+    with pytest.raises(MeasurementError, match=r"shape \(2,\).*J1"):
+        ctrl.step(0.0, JointState(0.0, np.zeros(k + 1), np.zeros(k + 1)))
+    bad = np.zeros(k); bad[1] = np.nan
+    with pytest.raises(MeasurementError, match=names[1]):
+        ctrl.step(0.0, JointState(0.0, bad, np.zeros(k)))
+    with pytest.raises(MeasurementError, match="qd_joint.*" + names[0]):
+        ctrl.step(0.0, JointState(0.0, np.zeros(k), np.array([np.inf] + [0.0] * (k - 1))))
+
+
+def test_joint_states_of_a_closed_chain_are_refused(delta_tr):
+    ctrl = SymplecticIOC(delta_tr, Helix(), IOCOptions(Q_hat=1e13, u_min=-200.0, u_max=200.0))
+    with pytest.raises(MeasurementError, match="tree"):
+        ctrl.step(0.0, JointState(0.0, np.zeros(3), np.zeros(3)))
