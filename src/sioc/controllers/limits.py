@@ -252,6 +252,28 @@ class ResolvedLimits:
         return bool(np.any(np.isfinite(self.vmax)))
 
 
+def _check_within_model_range(model, joints, lo, hi) -> None:
+    """OptionsError naming both when a given position limit reaches outside the joint range a
+    model file gave (``model.joint_limits``; models without one are not checked)."""
+    table = getattr(model, "joint_limits", None)
+    if not isinstance(table, Mapping):
+        return
+    for i, j in enumerate(joints):
+        m = table.get(j)
+        if m is None:
+            continue
+        mlo, mhi = float(m.lower), float(m.upper)
+        if getattr(m, "kind", None) == "revolute":          # a continuous range (+-2 pi): no bound
+            mlo = mlo if mlo >= -math.pi else -math.inf
+            mhi = mhi if mhi <= math.pi else math.inf
+        if (math.isfinite(mlo) and math.isfinite(lo[i]) and lo[i] < mlo) or \
+                (math.isfinite(mhi) and math.isfinite(hi[i]) and hi[i] > mhi):
+            src = getattr(model, "source", None) or "the model file"
+            raise OptionsError(f"joint_limits: joint {j!r} position limits ({lo[i]:g}, {hi[i]:g}) reach outside "
+                               f"the joint's range ({mlo:g}, {mhi:g}) in {src} (model.joint_limits): the file's "
+                               "range bounds the joint already; give limits within it (or joint_limits='model')")
+
+
 def resolve_limits(value, model) -> ResolvedLimits | None:
     """Check ``joint_limits`` (normalized by :func:`as_state_limits`) against ``model`` (a Model):
     every joint exists and is revolute or prismatic, revolute bounds within [-pi, pi].
@@ -283,5 +305,7 @@ def resolve_limits(value, model) -> ResolvedLimits | None:
         lo[i], hi[i] = a, b
     for name, v in lim.velocity:
         vmax[joints.index(name)] = v
+    if not isinstance(value, str):
+        _check_within_model_range(model, joints, lo, hi)
     return ResolvedLimits(tuple(joints), lo, hi, vmax, lim.relax,
                           lim.lookahead and bool(np.any(np.isfinite(lo) | np.isfinite(hi))))
