@@ -7,8 +7,7 @@ each recorded loop (``tests/data/golden``; after its first steps) the controller
 the loop up to that state, is timed interleaved, each call separately:
 
 * ``step()``: the whole public step (checks, the C entry, status handling);
-* ``entry``: the C entry step() calls (``sioc_ioc_endpoint_step`` or ``sioc_ioc_checked_step``)
-  alone, after the same Python-side preparation: with a delay it includes the prediction's
+* ``entry``: the C entry step() calls (``sioc_ioc_endpoint_step``) alone, after the same Python-side preparation: with a delay it includes the prediction's
   symplectic steps, i.e. the C step with the same options;
 * ``core``: the C IOC step ``sioc_ioc_step`` alone on the same state, already processed by
   the full path (``_measured``, the delay's prediction, ``_prepare``): the IOC iteration only.
@@ -73,16 +72,12 @@ def bench_case(case, reps: int, nstates: int = 12):
             # the C entry step() calls, on the same state with the same Python-side preparation
             ctrl._qk[...] = st.q
             ctrl._pk[...] = st.p
-            if ctrl._use_ep:
-                t1 = st.t + ctrl._delay * ctrl.options.eta
-                if ctrl._delay:
-                    ctrl._delay_rows(st.t)
-                ctrl._endpoint_rows(t1)
-                ctrl._prepare_model(t1, True, ctrl._ep_sigma_c)
-                entry = ctrl._ep
-            else:
-                ctrl._prepare(st.t, checked_in_c=True)
-                entry = ctrl._hot
+            t1 = st.t + ctrl._delay * ctrl.options.eta
+            if ctrl._delay:
+                ctrl._delay_rows(st.t)
+            ctrl._endpoint_rows(t1)
+            ctrl._prepare_model(t1, True, ctrl._ep_sigma_c)
+            entry = ctrl._ep
             for _ in range(reps):
                 ctrl._qk[...] = st.q
                 ctrl._pk[...] = st.p

@@ -806,10 +806,9 @@ class SymplecticIOC:
             from ..integrators.symplectic import StepOptions, SymplecticStepper
             self._predictor = SymplecticStepper(model, StepOptions(eta=o.eta, eps=o.eps, max_iter=o.max_iter,
                                                                    variant=o.variant))
-        # the C entry of every step that needs the measured velocity or a prediction:
-        # sioc_ioc_endpoint_step with the end-point terms, the limit bounds that follow the
-        # state and the delay's prediction (_endpoint_call); else sioc_ioc_checked_step (_hot)
-        self._use_ep = self._endpoint_term or self._lim_vel or bool(self._delay)
+        # the one C entry of step() for every option (sioc_ioc_endpoint_step, _endpoint_call):
+        # the end-point terms, the limit bounds that follow the state, the delay's prediction
+        # and joint-coordinate measurements are data of its arguments (_step_terms)
         self._ep_qdm = np.zeros(sz.n)        # the measured velocity of the C entry
         self._ep_terms, self._ep_terms_keep = self._step_terms()
         self._joint = None                   # the joint-coordinate measurement, on first use
@@ -1163,9 +1162,14 @@ class SymplecticIOC:
                     Aa=self._ep_A[2], e0=self._ep_e0, ed0=self._ep_ed0, qdot=self._ep_qdot,
                     ydot=self._ydot_k, rows=self._ep_rows, ref_fn=self._ref_c, dist_fn=self._dist_c,
                     terms=self._ep_terms)
-            except Exception:        # noqa: BLE001 - no C entry: the full path computes the same
+            except Exception as exc:        # noqa: BLE001 - no C entry: the full path computes the same
+                import warnings
+                warnings.warn(f"IOC on model {self.model.model.name!r}: its C step entry could not be built "
+                              f"({type(exc).__name__}: {exc}); every step runs the Python path",
+                              RuntimeWarning, stacklevel=4)
                 self._ep = False
                 return None
+            self._warn_python_callables()
             a = ep.args
             a.Ts, a.h, a.lookahead = float(self.options.soft_start), 1e-5, int(self._lookahead_term)
             a.endpoint = int(self._endpoint_term)
@@ -1183,6 +1187,22 @@ class SymplecticIOC:
             self._ep_RW3 = self._ep_RW.reshape(-1)[:3 * sz.r]      # view of rows 0-2
             self._ep = ep
         return self._ep or None
+
+    def _warn_python_callables(self) -> None:
+        """One RuntimeWarning when a user callable without a symbolic form makes Python run in
+        every step (the reference rows, the known disturbance, the posture nominal)."""
+        sz, o = self.sizes, self.options
+        slow = []
+        if self._ref_c is None:
+            slow.append(f"reference {getattr(self.reference, 'name', type(self.reference).__name__)!r}"
+                        + (" / posture nominal" if self.posture_joints and self._posture_fun is not None else ""))
+        if sz.d and o.disturbance_known and self.disturbance is not None and self._dist_c is None:
+            slow.append(f"disturbance {getattr(self.disturbance, 'name', type(self.disturbance).__name__)!r}")
+        if slow:
+            import warnings
+            warnings.warn(f"IOC: {' and '.join(slow)} ha{'ve' if len(slow) > 1 else 's'} no symbolic form, so "
+                          "Python evaluates it in every step (the rest runs in C); a Reference / TimeFunction "
+                          "with `symbolic` keeps the whole step in C", RuntimeWarning, stacklevel=5)
 
     def _step_terms(self):
         """The delay's prediction and the limit bounds that follow the state as data of the C
@@ -1234,7 +1254,12 @@ class SymplecticIOC:
         rate_d = int(self._ep_derivative is not None and self._rate_exact(t1))   # as _reference_rate
         if rate_d != self._ep_rate_d:
             self._ep.args.rate_derivative = self._ep_rate_d = rate_d
-        if self._ep_rate_d:                 # as _reference_rate
+        if not self._endpoint_term:         # the target (and y~_k) only
+            y1 = ev(float(t1))
+            if len(y1) != r:
+                raise ShapeError("reference shape")
+            RW[0] = y1
+        elif self._ep_rate_d:               # as _reference_rate
             y1 = ev(float(t1))
             if len(y1) != r:
                 raise ShapeError("reference shape")   # the full path names it
@@ -1298,46 +1323,42 @@ class SymplecticIOC:
                 if meas != self._ep_meas:
                     self._ep_terms.meas = self._ep_meas = meas
             # the hot path: float64 arrays of shape (n,) are copied as they are and checked in C
-            # (finite, max |Phi| <= project_tol, sioc_ioc_checked_step); anything else, and a
-            # measurement the C check hands back, goes through _measured (typed errors, projection)
+            # (finite, max |Phi| <= project_tol); anything else, and a measurement the C entry
+            # hands back, goes through _measured (typed errors, projection)
             if (type(q) is np.ndarray and type(p) is np.ndarray and q.dtype == _F8 and p.dtype == _F8
                     and q.shape == self._nshape and p.shape == self._nshape):
                 self._qk[...] = q
                 self._pk[...] = p
-                if self._use_ep:
-                    # sioc_ioc_endpoint_step leaves y~ untouched when it hands the step back;
-                    # with a delay it solves the step from t1 = t + d eta (the predicted state)
-                    ep = self._ep if self._ep else self._endpoint_call()
-                    st = LOOP_PYTHON
-                    if ep is not None:
-                        t1 = t + self._delay * self.options.eta if self._delay else t
-                        try:
-                            if self._delay:
-                                self._delay_rows(t)
-                            self._endpoint_rows(t1)
-                            self._prepare_model(t1, True, self._ep_sigma_c)
-                            st = self._ep_func(self._ep_ref, t)
-                        except Exception:    # noqa: BLE001 - the full path below raises it in order
-                            st = LOOP_PYTHON
-                    if st != LOOP_PYTHON:
-                        self._yref_time = t1 + self.options.eta
-                        if self._delay:
-                            self._head = self._ep_terms.head
-                        return self._finish(st, t1)
-                    return self._slow_step(t, state)
-                # the velocity term reads the previous reference: restore it for the full path
-                saved = (self._yref_time, self._yref.copy()) if self._velocity_term else None
-                try:
-                    self._prepare(t, checked_in_c=True)
-                    st = self._hot(t)
-                except Exception:        # noqa: BLE001 - the full path below raises it in order
-                    st = LOOP_PYTHON
-                if st != LOOP_PYTHON:
-                    return self._finish(st, t)
-                if saved is not None:
-                    self._yref_time = saved[0]
-                    np.copyto(self._yref, saved[1])
+                u = self._entry_step(t)
+                if u is not None:
+                    return u
         return self._slow_step(t, state)
+
+    def _entry_step(self, t: float):
+        """The step from t_k = ``t`` by the controller's one C entry (``sioc_ioc_endpoint_step``,
+        csrc/loop.c) on the measurement in its buffers (q_k, p_k, or the joint coordinates);
+        the Python side evaluates only what has no generated form (reference rows, sigma, point
+        forces, the input-rate term).  Returns u, or None when the entry hands the step back
+        (the full path then processes the measurement: projection, typed errors); with a delay
+        the step is solved from t1 = t + d eta (the predicted state)."""
+        ep = self._ep if self._ep else self._endpoint_call()
+        if ep is None:
+            return None
+        t1 = t + self._delay * self.options.eta if self._delay else t
+        try:
+            if self._delay:
+                self._delay_rows(t)
+            self._endpoint_rows(t1)
+            self._prepare_model(t1, True, self._ep_sigma_c)
+            st = self._ep_func(self._ep_ref, t)
+        except Exception:    # noqa: BLE001 - the full path raises it in order
+            return None
+        if st == LOOP_PYTHON:
+            return None
+        self._yref_time = t1 + self.options.eta
+        if self._delay:
+            self._head = self._ep_terms.head
+        return self._finish(st, t1)
 
     # ------------------------------------------------------------------ joint-coordinate states
     def _joint_terms(self):
@@ -1394,26 +1415,14 @@ class SymplecticIOC:
         th[...] = jq
         thd[...] = jqd
         if self._soft is not None or not self._soft_opt:
-            ep = self._ep if self._ep else self._endpoint_call()
-            if ep is not None:
-                t1 = t + self._delay * self.options.eta if self._delay else t
-                terms = self._ep_terms
-                terms.joint = 1
-                try:
-                    if self._delay:
-                        self._delay_rows(t)
-                    self._endpoint_rows(t1)
-                    self._prepare_model(t1, True, self._ep_sigma_c)
-                    st = self._ep_func(self._ep_ref, t)
-                except Exception:    # noqa: BLE001 - the full path below raises it in order
-                    st = LOOP_PYTHON
-                finally:
-                    terms.joint = 0
-                if st != LOOP_PYTHON:
-                    self._yref_time = t1 + self.options.eta
-                    if self._delay:
-                        self._head = terms.head
-                    return self._finish(st, t1)
+            terms = self._ep_terms
+            terms.joint = 1
+            try:
+                u = self._entry_step(t)
+            finally:
+                terms.joint = 0
+            if u is not None:
+                return u
         return self._slow_step(t, self._embedded(t, th, thd))
 
     def _embedded(self, t: float, th, thd) -> PlantState:

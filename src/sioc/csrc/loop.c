@@ -322,7 +322,9 @@ static int endpoint_rows_c(const sioc_ioc_ep_args* a, double tk, double eta) {
   const int rd = !a->soft || t1 - a->h >= a->t0 + a->Ts;    /* SymplecticIOC._rate_exact */
   int bad = timefn_eval(&a->ref, t1);
   memcpy(RW, a->ref.y, sizeof(double) * r);
-  if (rd) {
+  if (!a->endpoint) {
+    /* no end-point term: the target and (velocity term) y~_k only */
+  } else if (rd) {
     memcpy(RW + r, a->ref.yd, sizeof(double) * r);
   } else {
     bad |= timefn_eval(&a->ref, t1 + a->h);
@@ -447,6 +449,8 @@ int sioc_ioc_endpoint_step(const sioc_ioc_ep_args* a, double tk) {
   const int r = SIOC_R, n = SIOC_N;
   const int nrows = a->lookahead ? 5 : 4;
   int rate_d = a->rate_derivative;
+  /* the measured velocity is needed by the end-point terms and the limit bounds only */
+  const int need_qdot = a->endpoint || (x && x->lim_vel);
   /* the measurement (Python's _measured projects or raises) */
   if (x && x->joint) {
     if (((sioc_casadi_fn)x->jfn)((const double**)x->jarg, (double**)x->jres, (long long*)x->jiw,
@@ -479,7 +483,8 @@ int sioc_ioc_endpoint_step(const sioc_ioc_ep_args* a, double tk) {
   if (a->ref.fn && (rate_d = endpoint_rows_c(a, tk, s->eta)) < 0) return SIOC_LOOP_PYTHON;
   if (!all_finite(s->sigma, SIOC_D)) return SIOC_LOOP_PYTHON;
   for (int k = 0; k < nrows; k++)
-    if ((k != 2 || !rate_d) && (k != 3 || a->y0_raw) && !all_finite(a->RW + k * r, r))
+    if ((k != 2 || !rate_d) && (k != 3 || a->y0_raw) && (a->endpoint || k == 0 || k == 3) &&
+        !all_finite(a->RW + k * r, r))
       return SIOC_LOOP_PYTHON;
   /* the targets */
   double* y1 = a->rows;                 /* y~_{k+1} */
@@ -489,7 +494,9 @@ int sioc_ioc_endpoint_step(const sioc_ioc_ep_args* a, double tk) {
   double* y2 = a->rows + 4 * r;         /* y~(t_k + 2 eta) */
   const double t1 = s->tk + s->eta;
   soft_blend(a, a->RW, t1, y1);
-  if (rate_d) {
+  if (!a->endpoint) {
+    for (int i = 0; i < r; i++) rate[i] = 0.0;      /* unused */
+  } else if (rate_d) {
     memcpy(rate, a->RW + r, sizeof(double) * r);
   } else {
     soft_blend(a, a->RW + r, t1 + a->h, rate);
@@ -498,14 +505,16 @@ int sioc_ioc_endpoint_step(const sioc_ioc_ep_args* a, double tk) {
   }
   if (a->y0_raw) soft_blend(a, a->RW + 3 * r, s->tk, y0);
   else memcpy(y0, a->yref, sizeof(double) * r);      /* the previous step's y~_{k+1} */
-  if (a->lookahead) soft_blend(a, a->RW + 4 * r, s->tk + 2.0 * s->eta, y2);
+  if (a->endpoint && a->lookahead) soft_blend(a, a->RW + 4 * r, s->tk + 2.0 * s->eta, y2);
   for (int i = 0; i < r; i++) if (!isfinite(y1[i]) || !isfinite(rate[i]) || !isfinite(y0[i]))
     return SIOC_LOOP_PYTHON;
   /* qdot_k, ydot_k from the measured state */
-  const int bad = ((sioc_post_rows_fn)a->post_fn)(a->post_ws, 1, qk, pk, &tk, a->qdot,
-                                                  0, 0, 0, 0.0, a->post_fb);
-  if (bad || !all_finite(a->qdot, n)) return SIOC_LOOP_PYTHON;
-  output_rate(ws, qk, a->qdot, a->ydot);
+  if (need_qdot) {
+    const int bad = ((sioc_post_rows_fn)a->post_fn)(a->post_ws, 1, qk, pk, &tk, a->qdot,
+                                                    0, 0, 0, 0.0, a->post_fb);
+    if (bad || !all_finite(a->qdot, n)) return SIOC_LOOP_PYTHON;
+    output_rate(ws, qk, a->qdot, a->ydot);
+  }
   if (x && x->lim_vel &&
       limit_bounds(x, ws, (x->meas || x->joint) && x->delay == 0 ? x->qdm : a->qdot, s->eta))
     return SIOC_LOOP_PYTHON;
