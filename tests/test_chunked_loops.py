@@ -2,7 +2,7 @@
 
 * ``simulate``: steps in chunks of ``sioc_step_rows`` (csrc/loop.c) against one C call per
   step (``chunked=False``): bit-identical trajectories, the same failures at the same step.
-* ``run_closed_loop``: SymplecticIOC + InternalPlant in chunks of ``sioc_ioc_loop_rows`` against
+* ``run_closed_loop``: SymplecticIOC + InternalPlant in chunks of ``sioc_rollout_rows`` against
   the generic protocol loop (``chunked=False``): bit-identical records (except the timing
   ``cpu_s``), the same failures; the steps that need Python inside a chunked run (projection,
   spectral radius, a raising callable) and the pairs it does not support.
@@ -299,17 +299,23 @@ def test_chunked_closed_loop_failures_are_the_generic_failures(arm, case):
 def test_pairs_the_chunked_loop_does_not_support_use_the_generic_loop(arm):
     c, p = _pair(arm, ioc=dict(S_hat=1e-3))
     assert "S_hat" in compiled_pairing(c, p)
-    c, p = _pair(arm, ioc=dict(soft_start=0.5, Qd_hat=None))
-    assert "Qd_hat" in compiled_pairing(c, p)
+    c, p = _pair(arm)
+    c.disturbance = lambda t: np.zeros(arm.sizes.d)        # no symbolic form: Python every step
+    assert "disturbance" in compiled_pairing(c, p)
 
     class Sub(SymplecticIOC):
-        pass
+        def step(self, t, state):
+            return super().step(t, state)
     assert "Sub" in compiled_pairing(Sub(arm, Circle(), IOCOptions.paper()), p)
-    # and the robust options give the same run with chunked on or off (both generic)
+
+    class Same(SymplecticIOC):         # inherits step(): its C entry is the same
+        pass
+    assert compiled_pairing(Same(arm, Circle(), IOCOptions.paper()), p) is None
+    # the robust options (end-point term, soft start) run in chunks with the generic loop's bits
     c1, p1 = _pair(arm, ioc=dict(Qd_hat=None, soft_start=0.2))
     c2, p2 = _pair(arm, ioc=dict(Qd_hat=None, soft_start=0.2))
     a = run_closed_loop(c1, p1, 0.1, chunked=True)
-    assert a.metadata["loop"] == "generic"
+    assert a.metadata["loop"] == "chunked"
     _same(a, run_closed_loop(c2, p2, 0.1), RECORD)
 
 
@@ -336,7 +342,7 @@ def test_ioc_step_hot_path_equals_the_full_measurement_path(arm):
         q = res.q[3].copy(); q[2] = np.nan
         c1.step(res.t[3], PlantState(res.t[3], q, np.zeros(arm.sizes.n), res.p[3]))
     with pytest.raises(ConvergenceError):       # the C status still raises the typed error
-        c1._hot = lambda t: 1
+        c1._ep_func = lambda args, t: 1        # the C entry reports "not converged"
         c1.step(res.t[4], PlantState(res.t[4], res.q[4], np.zeros(arm.sizes.n), res.p[4]))
 
 

@@ -94,3 +94,22 @@ def test_the_c_entry_equals_the_full_python_path_bit_for_bit(case):
         assert np.array_equal(u_fast, u_full), (k, u_fast - u_full)
     first = 1 if fast.options.soft_start > 0 else 0
     assert len(python_steps) == first, python_steps
+
+
+@pytest.mark.parametrize("case", _params())
+def test_the_chunked_loop_equals_the_generic_loop_bit_for_bit(case):
+    """run_closed_loop in chunks of C steps (the rollout contract: the controller's C entry and
+    the plant's sioc_step, no private fields) gives the generic loop's run to the bit, for every
+    option combination (MuJoCo's rollout is tested against its Python loop the same way)."""
+    from sioc.experiments.closed_loop import compiled_pairing, run_closed_loop
+    if case[0] in ("ur5", "panda"):
+        pytest.importorskip("yourdfpy")
+    c1, p1 = cases.build(*case)
+    c2, p2 = cases.build(*case)
+    assert compiled_pairing(c1, p1) is None
+    generic = run_closed_loop(c1, p1, 0.3)
+    chunked = run_closed_loop(c2, p2, 0.3, chunked=True)
+    assert chunked.metadata["loop"] == "chunked" and generic.metadata["loop"] == "generic"
+    assert chunked.status == generic.status
+    for name in ("u", "q", "p", "y", "iterations", "pivots", "relaxations", "phi_max", "bound_violations"):
+        assert np.array_equal(getattr(chunked, name), getattr(generic, name), equal_nan=True), name

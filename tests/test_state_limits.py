@@ -538,16 +538,16 @@ def test_default_off_is_the_paper_method(arm):
     assert c0.limit_relaxations == 0
 
 
-def test_limits_take_the_c_entry_and_the_chunked_loop_refuses_them(arm):
+def test_limits_take_the_c_entry_in_step_and_in_the_chunked_loop(arm):
     """The joint-limit bounds follow the measured velocity every step: step() computes them in
     its C entry (sioc_ioc_endpoint_step; the full path only for the soft start's first step),
-    with the same bits as the full path (tests/test_golden.py); the chunked closed loop does not
-    compute them and refuses the pairing."""
+    with the same bits as the full path (tests/test_golden.py), and the chunked closed loop runs
+    the same entry."""
     from sioc.experiments.closed_loop import compiled_pairing
     lim = StateLimits(position={"J1": (-0.5, 0.45)})
     ctrl = SymplecticIOC(arm, Circle(), IOCOptions.paper(joint_limits=lim))
     plant = InternalPlant(arm, StepOptions(eta=ctrl.options.eta))
-    assert "joint_limits" in compiled_pairing(ctrl, plant)
+    assert compiled_pairing(ctrl, plant) is None
     python_steps = []
     inner = ctrl._slow_step
     ctrl._slow_step = lambda t, st: python_steps.append(t) or inner(t, st)

@@ -26,7 +26,7 @@ import numpy as np
 
 from .errors import RunInputError
 
-__all__ = ["PlantState", "JointState", "Controller", "Plant", "Status", "StepStats", "disturbance_value"]
+__all__ = ["PlantState", "JointState", "ControllerEntry", "Controller", "Plant", "Status", "StepStats", "disturbance_value"]
 
 
 class Status(str, enum.Enum):
@@ -59,6 +59,25 @@ class JointState:
     t: float
     q_joint: np.ndarray
     qd_joint: np.ndarray
+
+
+@dataclass(frozen=True)
+class ControllerEntry:
+    """A controller's step as a C entry, for a closed loop run in C (the rollout contract of
+    :mod:`sioc.experiments.closed_loop`; MuJoCo's ``rollout`` is the model).
+
+    ``args`` is the address of the entry's argument struct (``sioc_ioc_endpoint_step`` of
+    ``library``); the loop writes the measured q_k, p_k into the buffers ``q``, ``p`` (n,) and
+    reads u_{k+1} from ``u`` (m,) after each call, exactly as the controller's ``step`` does;
+    ``keep`` holds what keeps the struct and its buffers alive.  The controller's
+    ``rollout_begin`` / ``rollout_end`` / ``rollout_fail`` bracket each chunk."""
+
+    library: Any
+    args: int
+    keep: Any
+    q: np.ndarray
+    p: np.ndarray
+    u: np.ndarray
 
 
 @dataclass(frozen=True)

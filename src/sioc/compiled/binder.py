@@ -40,7 +40,7 @@ import numpy as np
 from ..errors import CompilationError, ShapeError
 
 __all__ = ["vec", "mat", "ivec", "HotCall", "ModelLibrary", "LCPLibrary", "RpropLibrary",
-           "GeneratedFunction", "check_buffer", "StepRows", "LoopArgs", "IOCLoop", "PostLibrary",
+           "GeneratedFunction", "check_buffer", "StepRows", "RolloutArgs", "Rollout", "PostLibrary",
            "IOCArgs", "StructCall",
            "LOOP_PYTHON", "LOOP_BAD_U", "WHO"]
 
@@ -313,47 +313,45 @@ class EndpointCall:
         return self.func(self._ref, t)
 
 
-class LoopArgs(ctypes.Structure):
-    """Mirror of ``sioc_loop`` in csrc/loop.c (pointers, then doubles, then ints)."""
+class RolloutArgs(ctypes.Structure):
+    """Mirror of ``sioc_rollout`` in csrc/loop.c (pointers, then doubles, then ints)."""
 
     _fields_ = ([(nm, _vp) for nm in (
-        "cws", "Qw", "Rw", "lo", "hi", "Qv", "cqk", "cpk", "clk", "cq1", "cl1", "cp1", "cu", "cinfo",
-        "yref", "yrefk", "csig", "cfx", "pfn", "pws", "pqk", "ppk", "plk", "pq1", "pl1", "pp1", "pu",
-        "pinfo", "plam", "ptime", "psig", "pfx", "t", "Qr", "Pr", "Ur", "phi", "cpu", "its", "piv",
-        "rel")]
-        + [(nm, _d) for nm in ("eta", "eps", "project_tol", "peta", "peps")]
-        + [(nm, _i) for nm in ("maxit", "pmaxit", "substeps", "ps", "pd1", "pf1", "cd1", "cf1", "k0",
-                               "nsteps", "done", "who", "sub", "pits")])
+        "centry", "pfn", "pws", "pqk", "ppk", "plk", "pq1", "pl1", "pp1", "pu", "pinfo", "plam", "ptime",
+        "psig", "pfx", "t", "Qr", "Pr", "Ur", "phi", "cpu", "its", "piv", "rel")]
+        + [(nm, _d) for nm in ("peta", "peps", "yref_time")]
+        + [(nm, _i) for nm in ("pmaxit", "substeps", "ps", "pd1", "pf1", "k0", "nsteps", "done", "who",
+                               "sub", "pits")])
 
 
-class IOCLoop:
-    """``sioc_ioc_loop_rows`` (csrc/loop.c): chunks of the closed loop SymplecticIOC + InternalPlant.
+class Rollout:
+    """``sioc_rollout_rows`` (csrc/loop.c): chunks of a closed loop in C - a controller's C
+    entry (the address of its ``sioc_ioc_endpoint_step`` arguments, from the controller's
+    rollout contract) and a plant library's ``sioc_step`` (from the plant's).
 
-    ``ctrl`` / ``plant`` buffers (dicts of float64 arrays, see the callers in
-    :mod:`sioc.experiments.closed_loop`), the chunk rows and the run's records are checked
-    here (dtype, contiguity, size) and kept alive; the plant's ``sioc_step`` is called through
-    its address in the plant's library.  :meth:`call` returns (status, done, who, sub, pits)."""
+    ``plant`` buffers (dict of float64 arrays: the stepper's pqk, ppk, plk, pq1, pl1, pp1, pu,
+    pinfo and the state's plam), the chunk rows (ptime, psig, pfx) and the run's records are
+    checked here (dtype, contiguity, size) and kept alive.  :meth:`call` returns
+    (status, done, who, sub, pits); ``args.yref_time`` is the controller's time of its last
+    target (in and out)."""
 
-    _CTRL = ("Qw", "Rw", "lo", "hi", "Qv", "cqk", "cpk", "clk", "cq1", "cl1", "cp1", "cu", "cinfo")
     _PLANT = ("pqk", "ppk", "plk", "pq1", "pl1", "pp1", "pu", "pinfo", "plam")
 
-    def __init__(self, clib: "ModelLibrary", cws, ctrl: dict, plib: "ModelLibrary", pws, plant: dict,
+    def __init__(self, clib: "ModelLibrary", centry: int, keep, plib: "ModelLibrary", pws, plant: dict,
                  chunk_rows: dict, records: dict, scalars: dict):
         dc, dp = clib._dims, plib._dims
-        n, s, m, r = dc["n"], dc["s"], dc["m"], dc["r"]
+        n, m = dc["n"], dc["m"]
         if dp["n"] != n or dp["m"] != m:
             raise ShapeError(f"plant library has n = {dp['n']}, m = {dp['m']}; controller n = {n}, m = {m}")
-        check_buffer(cws, clib.workspace_words, "controller workspace")
         check_buffer(pws, plib.workspace_words, "plant workspace")
-        sizes = {"Qw": r * r, "Rw": m * m, "lo": m, "hi": m, "Qv": r * r, "cqk": n, "cpk": n, "clk": s,
-                 "cq1": n, "cl1": s, "cp1": n, "cu": m, "cinfo": 10,
-                 "pqk": n, "ppk": n, "plk": dp["s"], "pq1": n, "pl1": dp["s"], "pp1": n,
+        sizes = {"pqk": n, "ppk": n, "plk": dp["s"], "pq1": n, "pl1": dp["s"], "pp1": n,
                  "pu": dp["m1"], "pinfo": 8, "plam": dp["s"]}
-        for key, a in list(ctrl.items()) + list(plant.items()):
-            check_buffer(a, sizes[key], key)
+        if sorted(plant) != sorted(self._PLANT):
+            raise ShapeError(f"plant buffers {sorted(plant)}, need {sorted(self._PLANT)}")
+        for key, arr in plant.items():
+            check_buffer(arr, sizes[key], key)
         ch = int(scalars["chunk"]); sub = int(scalars["substeps"])
-        widths = {"yref": (ch, r), "yrefk": (ch, r), "csig": (ch, dc["d1"]), "cfx": (ch, dc["f1"]),
-                  "ptime": (ch * sub + 1, 1), "psig": (ch * sub, dp["d1"]), "pfx": (ch * sub, dp["f1"])}
+        widths = {"ptime": (ch * sub + 1, 1), "psig": (ch * sub, dp["d1"]), "pfx": (ch * sub, dp["f1"])}
         for key, (rows, w) in widths.items():
             _rows_ok(chunk_rows[key], rows, w, key)
         N1 = records["t"].shape[0]
@@ -362,18 +360,17 @@ class IOCLoop:
                            ("its", 1, np.int32), ("piv", 1, np.int32), ("rel", 1, np.int32)):
             _rows_ok(records[key], N1, w, key, dt)
         self.rows, self.chunk = N1, ch
-        a = self.args = LoopArgs()
-        a.cws, a.pws = cws.ctypes.data, pws.ctypes.data
-        for table in (ctrl, plant, chunk_rows, records):
+        a = self.args = RolloutArgs()
+        a.centry, a.pws = int(centry), pws.ctypes.data
+        for table in (plant, chunk_rows, records):
             for key, arr in table.items():
                 setattr(a, key, arr.ctypes.data)
         a.pfn = ctypes.cast(plib.lib["sioc_step"], _vp).value
-        a.eta, a.eps, a.project_tol = scalars["eta"], scalars["eps"], scalars["project_tol"]
         a.peta, a.peps = scalars["peta"], scalars["peps"]
-        a.maxit, a.pmaxit, a.substeps = int(scalars["maxit"]), int(scalars["pmaxit"]), sub
-        a.ps, a.pd1, a.pf1, a.cd1, a.cf1 = dp["s"], dp["d1"], dp["f1"], dc["d1"], dc["f1"]
-        self._keep = (cws, pws, ctrl, plant, chunk_rows, records, plib)
-        self._f = _typed(clib.lib, "sioc_ioc_loop_rows", [ctypes.POINTER(LoopArgs)])
+        a.pmaxit, a.substeps = int(scalars["pmaxit"]), sub
+        a.ps, a.pd1, a.pf1 = dp["s"], dp["d1"], dp["f1"]
+        self._keep = (keep, pws, plant, chunk_rows, records, plib)
+        self._f = _typed(clib.lib, "sioc_rollout_rows", [ctypes.POINTER(RolloutArgs)])
         self._ref = ctypes.byref(a)
 
     def call(self, k0: int, nsteps: int) -> tuple[int, int, int, int, int]:

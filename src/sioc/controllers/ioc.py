@@ -69,6 +69,7 @@ for the interval [t_{k+d}, t_{k+d+1}] - a Smith-predictor form of the paper's la
 """
 from __future__ import annotations
 
+import ctypes
 import math
 from dataclasses import dataclass
 from typing import Literal
@@ -82,7 +83,7 @@ from ..compiled.initial_state import (MAX_PROJECTION, InitialState, _min_norm, p
 from ..compiled.state_maps import state_maps
 from ..errors import ConstraintRankError, ConvergenceError, LCPError, MeasurementError, OptionsError, ShapeError
 from ..integrators.symplectic import STATUS_MESSAGES, StepStatus, validate_step_settings
-from ..interfaces import JointState, StepStats, disturbance_value
+from ..interfaces import ControllerEntry, JointState, StepStats, disturbance_value
 from .base import PlantState, as_bounds, as_weight_matrix, check_bounds
 from .limits import ResolvedLimits, StateLimits, as_state_limits, resolve_limits
 from .references import Reference, make_reference
@@ -1229,6 +1230,73 @@ class SymplecticIOC:
         args.head = self._head
         return args, keep
 
+    def _sync_soft(self) -> None:
+        """The soft start's (t0, e0, edot0) into the C entry's arguments (when it changed)."""
+        if self._soft is self._ep_soft:
+            return
+        a = self._ep.args
+        if self._soft is None:
+            a.soft = 0
+        else:
+            a.t0 = self._soft[0]; self._ep_e0[:] = self._soft[1]; self._ep_ed0[:] = self._soft[2]
+            a.soft = 1
+        self._ep_soft = self._soft
+        self._ep_rate_d = -1
+
+    # ------------------------------------------------------------------ rollout contract
+    def rollout_reason(self) -> str | None:
+        """None when a chunked closed loop (:mod:`sioc.experiments.closed_loop`) can run this
+        controller's steps in C through :meth:`rollout_entry` - the same C entry ``step()``
+        calls, so the same bits - else the reason: Python is needed in every step for a
+        reference or known disturbance without a symbolic form, point forces of the internal
+        model, or the input-rate term (S_hat)."""
+        sz, o = self.sizes, self.options
+        if type(self).step is not SymplecticIOC.step:
+            return f"{type(self).__name__} overrides step(), which a loop in C would bypass"
+        if self._rate_term:
+            return "the IOC uses the input-rate term S_hat (u_prev in Python)"
+        if self._ref_c is None:
+            return "the reference has no symbolic form (evaluated in Python)"
+        if sz.d and o.disturbance_known and self.disturbance is not None and self._dist_c is None:
+            return "the known disturbance has no symbolic form (evaluated in Python)"
+        if sz.nf:
+            return "the internal model has point forces (evaluated in Python)"
+        if (self._ep if self._ep else self._endpoint_call()) is None:
+            return "the controller's C entry could not be built"
+        return None
+
+    def rollout_entry(self) -> ControllerEntry:
+        """The declared C entry of this controller for a chunked loop (see
+        :class:`~sioc.interfaces.ControllerEntry`); only when :meth:`rollout_reason` is None."""
+        ep = self._ep if self._ep else self._endpoint_call()
+        return ControllerEntry(library=self.lib, args=ctypes.addressof(ep.args), keep=ep,
+                               q=self._qk, p=self._pk, u=self._u)
+
+    def rollout_ready(self) -> bool:
+        """Whether the next step can run in the C entry (false before the soft start's first
+        step, which measures the start offset in Python)."""
+        return self._soft is not None or not self._soft_opt
+
+    def rollout_begin(self) -> float:
+        """Before a chunk: the Python side's state into the entry's arguments; returns the time
+        (s) of the last target y~ (NaN: none), which the chunk continues."""
+        self._sync_soft()
+        return math.nan if self._yref_time is None else float(self._yref_time)
+
+    def rollout_end(self, completed: int, yref_time: float) -> None:
+        """After a chunk of ``completed`` steps whose last target was at ``yref_time`` (s)."""
+        self.k += int(completed)
+        if completed:
+            self._yref_time = float(yref_time)
+        if self._delay:
+            self._head = self._ep_terms.head
+
+    def rollout_fail(self, status: int, t: float) -> None:
+        """Raise the typed error of the C entry's failing ``status`` for the step from ``t`` (s)."""
+        t1 = t + self._delay * self.options.eta if self._delay else t
+        self._yref_time = t1 + self.options.eta
+        self._finish(int(status), t1)
+
     def _endpoint_rows(self, t: float) -> None:
         """The raw reference rows of ``sioc_ioc_endpoint_step`` for the step from t_k = ``t`` (s):
         the values _prepare / _velocity_target / _reference_rate evaluate, before the soft
@@ -1236,14 +1304,7 @@ class SymplecticIOC:
         ``derivative`` at t_k + eta), y~(t_k) unless the previous step left it, y~(t_k + 2 eta)."""
         RW = self._ep_RW
         if self._soft is not self._ep_soft:
-            a = self._ep.args
-            if self._soft is None:
-                a.soft = 0
-            else:
-                a.t0 = self._soft[0]; self._ep_e0[:] = self._soft[1]; self._ep_ed0[:] = self._soft[2]
-                a.soft = 1
-            self._ep_soft = self._soft
-            self._ep_rate_d = -1
+            self._sync_soft()
         if self._ep_rows_c:                 # the C entry evaluates the rows (same code as _target)
             y0_raw = int(self._yref_time != t)
             if y0_raw != self._ep_y0_raw:

@@ -11,17 +11,17 @@
  * or runs that step itself.  No allocation, no static data.
  */
 
-/* the step must be taken by the Python driver (see sioc_ioc_loop_rows, sioc_ioc_checked_step) */
+/* the step must be taken by the Python driver (see sioc_rollout_rows, sioc_ioc_endpoint_step) */
 #define SIOC_LOOP_PYTHON 100
 /* the IOC returned a non-finite input (the closed loop reports a RunInputError) */
 #define SIOC_LOOP_BAD_U 101
 
-/* who ended a closed-loop chunk (sioc_loop.who) */
+/* who ended a closed-loop chunk (sioc_rollout.who) */
 #define SIOC_WHO_NONE 0
 #define SIOC_WHO_MEASUREMENT 1   /* step k0 + done needs the Python controller (projection) */
 #define SIOC_WHO_CONTROLLER 2    /* the IOC step failed (status in the return value) */
 #define SIOC_WHO_INPUT 3         /* the IOC's u is not finite */
-#define SIOC_WHO_PLANT 4         /* the plant step failed at substep sioc_loop.sub */
+#define SIOC_WHO_PLANT 4         /* the plant step failed at substep sioc_rollout.sub */
 
 static int all_finite(const double* v, int n) {
   for (int i = 0; i < n; i++) if (!isfinite(v[i])) return 0;
@@ -124,103 +124,12 @@ typedef int (*sioc_step_fn)(void*, const double*, const double*, const double*, 
                             const double*, const double*, const double*, double, int, int,
                             double*, double*, double*, double*);
 
-/* A chunk of the closed loop IOC + internal plant (sioc.experiments.run_closed_loop).
- * Pointers first, then doubles, then ints (mirrored by sioc.compiled.binder.LoopArgs). */
-typedef struct {
-  /* controller: the SymplecticIOC's workspace, weights and own buffers */
-  void* cws;
-  const double *Qw, *Rw, *lo, *hi, *Qv;
-  double *cqk, *cpk, *clk, *cq1, *cl1, *cp1, *cu, *cinfo;
-  /* per-step rows of the chunk (row i: step k0 + i): y~(t_k + eta) (r), the effective
-   * y~_k of the velocity term (r), sigma (d1), point forces (f1) of the internal model */
-  const double *yref, *yrefk, *csig, *cfx;
-  /* plant: its library's sioc_step, workspace and the stepper's buffers */
-  void* pfn;
-  void* pws;
-  double *pqk, *ppk, *plk, *pq1, *pl1, *pp1, *pu, *pinfo;
-  double* plam;                 /* lambda of the plant state (ps) */
-  /* per-substep rows (row i * substeps + j): time, sigma (pd1), point forces (pf1) */
-  const double *ptime, *psig, *pfx;
-  /* records of the run (row k of arrays of N + 1 rows) */
-  const double* t;
-  double *Qr, *Pr, *Ur, *phi, *cpu;
-  int *its, *piv, *rel;
-  /* scalars */
-  double eta, eps, project_tol, peta, peps;
-  int maxit, pmaxit, substeps, ps, pd1, pf1, cd1, cf1;
-  int k0, nsteps;
-  /* outputs */
-  int done, who, sub, pits;
-} sioc_loop;
-
 static double loop_now(void) {
   struct timespec ts;
   clock_gettime(CLOCK_MONOTONIC, &ts);
   return ts.tv_sec + 1e-9 * ts.tv_nsec;
 }
 
-/* Steps k0 .. k0 + nsteps - 1 of the closed loop: per step k, what run_closed_loop does with a
- * SymplecticIOC (controller.step: the measurement checks of _measured on q_k = Qr[k],
- * p_k = Pr[k], the IOC step from the controller's lambda warm start, lambda_k <- lambda_{k+1})
- * and an InternalPlant (advance: `substeps` sioc_step calls of the plant library with u held),
- * recording U[k+1], iterations, pivots, relaxations, cpu (controller time, s), phi_max and the
- * plant's q, p in rows k + 1.  Returns SIOC_OK or the status that ended the chunk early
- * (a->who says whose; SIOC_LOOP_PYTHON for a measurement the Python controller must take),
- * a->done = completed steps. */
-int sioc_ioc_loop_rows(sioc_loop* a) {
-  const int n = SIOC_N, s = SIOC_S, m = SIOC_M, r = SIOC_R;
-  sioc_step_fn plant_step = (sioc_step_fn)a->pfn;
-  int st = SIOC_OK, i = 0;
-  a->who = SIOC_WHO_NONE; a->sub = 0;
-  for (i = 0; i < a->nsteps; i++) {
-    const long k = (long)a->k0 + i;
-    const double tk = a->t[k];
-    double* qk = a->Qr + k * n;
-    double* pk = a->Pr + k * n;
-    const double c0 = loop_now();
-    /* controller.step: the measurement */
-    if (!all_finite(qk, n) || !all_finite(pk, n) ||
-        eval_phi_max((sioc_ws*)a->cws, qk, tk) > a->project_tol) {
-      st = SIOC_LOOP_PYTHON; a->who = SIOC_WHO_MEASUREMENT; break;
-    }
-    memcpy(a->cqk, qk, sizeof(double) * n);
-    memcpy(a->cpk, pk, sizeof(double) * n);
-    st = sioc_ioc_step(a->cws, a->cqk, a->cpk, a->clk, tk, a->eta, a->yref + (long)i * r,
-                       a->csig + (long)i * a->cd1, a->cfx + (long)i * a->cf1, a->Qw, a->Rw,
-                       a->lo, a->hi, a->eps, a->maxit, 1, a->cq1, a->cl1, a->cp1, a->cu,
-                       a->cinfo, a->Qv, a->yrefk + (long)i * r);
-    if (st != SIOC_OK) { a->who = SIOC_WHO_CONTROLLER; break; }
-    memcpy(a->clk, a->cl1, sizeof(double) * s);       /* warm start of lambda */
-    a->cpu[k + 1] = loop_now() - c0;
-    if (!all_finite(a->cu, m)) { st = SIOC_LOOP_BAD_U; a->who = SIOC_WHO_INPUT; break; }
-    memcpy(a->Ur + (k + 1) * m, a->cu, sizeof(double) * m);
-    a->its[k + 1] = (int)a->cinfo[0];
-    a->piv[k + 1] = (int)a->cinfo[3];
-    a->rel[k + 1] = (int)a->cinfo[5];
-    /* plant.advance(u): substeps with u held, as SymplecticStepper.step copies them */
-    int pits = 0;
-    for (int j = 0; j < a->substeps; j++) {
-      const long row = (long)i * a->substeps + j;
-      memcpy(a->pqk, j == 0 ? qk : a->pq1, sizeof(double) * n);
-      memcpy(a->ppk, j == 0 ? pk : a->pp1, sizeof(double) * n);
-      memcpy(a->plk, j == 0 ? a->plam : a->pl1, sizeof(double) * a->ps);
-      memcpy(a->pu, a->cu, sizeof(double) * m);
-      st = plant_step(a->pws, a->pqk, a->ppk, a->plk, a->ptime[row], a->peta, a->pu,
-                      a->psig + row * a->pd1, a->pfx + row * a->pf1, a->peps, a->pmaxit, 1,
-                      a->pq1, a->pl1, a->pp1, a->pinfo);
-      if (st != SIOC_OK) { a->who = SIOC_WHO_PLANT; a->sub = j; break; }
-      pits += (int)a->pinfo[0];
-    }
-    if (st != SIOC_OK) break;
-    memcpy(a->Qr + (k + 1) * n, a->pq1, sizeof(double) * n);
-    memcpy(a->Pr + (k + 1) * n, a->pp1, sizeof(double) * n);
-    memcpy(a->plam, a->pl1, sizeof(double) * a->ps);
-    a->phi[k + 1] = a->pinfo[3];
-    a->pits = pits;
-  }
-  a->done = i;
-  return st;
-}
 
 /* ------------------------------------------------------------------ end-point velocity term
  * sioc_ioc_checked_step for the IOC's end-point output-velocity term (Qd_hat, the default of
@@ -560,4 +469,84 @@ int sioc_state_limit_bounds(void* wsp, void* ext, const double* q, const double*
   if (!x || !x->lim_vel) return -1;
   eval_output_ws(ws, q, ws->yk, ws->Yk);
   return limit_bounds(x, ws, qd, eta);
+}
+
+/* A chunk of a closed loop in C (sioc.experiments.rollout): the controller's one C entry
+ * (sioc_ioc_endpoint_step on its own arguments, exactly as SymplecticIOC.step calls it) and a
+ * plant library's sioc_step (InternalPlant.advance: substeps with u held), step by step in the
+ * generic loop's order, on rows of the run's records.  What the controller's Python side does
+ * around its entry is done here too: y0_raw from the time of the last target (yref_time, in/out,
+ * as SymplecticIOC._endpoint_rows), the lambda warm start (as _finish).  A step the entry hands
+ * back (SIOC_LOOP_PYTHON: a measurement to project) ends the chunk before it (who =
+ * measurement), a failing step ends it at that step (who = controller / input / plant).
+ * Pointers, then doubles, then ints (mirrored by sioc.compiled.binder.RolloutArgs). */
+typedef struct {
+  sioc_ioc_ep_args* centry;
+  void* pfn;
+  void* pws;
+  double *pqk, *ppk, *plk, *pq1, *pl1, *pp1, *pu, *pinfo;
+  double* plam;                 /* lambda of the plant state (ps) */
+  const double *ptime, *psig, *pfx;
+  const double* t;
+  double *Qr, *Pr, *Ur, *phi, *cpu;
+  int *its, *piv, *rel;
+  double peta, peps, yref_time;
+  int pmaxit, substeps, ps, pd1, pf1;
+  int k0, nsteps;
+  int done, who, sub, pits;
+} sioc_rollout;
+
+int sioc_rollout_rows(sioc_rollout* a) {
+  sioc_ioc_ep_args* e = a->centry;
+  sioc_ioc_args* c = e->step;
+  const int n = SIOC_N, m = SIOC_M;
+  const int d = e->ext ? e->ext->delay : 0;
+  sioc_step_fn plant_step = (sioc_step_fn)a->pfn;
+  int st = SIOC_OK, i = 0;
+  a->who = SIOC_WHO_NONE; a->sub = 0;
+  for (i = 0; i < a->nsteps; i++) {
+    const long k = (long)a->k0 + i;
+    const double tk = a->t[k];
+    double* qk = a->Qr + k * n;
+    double* pk = a->Pr + k * n;
+    const double c0 = loop_now();
+    /* controller.step(t_k, state) */
+    const double t1 = d ? tk + d * c->eta : tk;
+    e->y0_raw = a->yref_time != t1;
+    memcpy((double*)c->qk, qk, sizeof(double) * n);
+    memcpy((double*)c->pk, pk, sizeof(double) * n);
+    st = sioc_ioc_endpoint_step(e, tk);
+    if (st == SIOC_LOOP_PYTHON) { a->who = SIOC_WHO_MEASUREMENT; break; }
+    if (st != SIOC_OK) { a->who = SIOC_WHO_CONTROLLER; break; }
+    a->yref_time = t1 + c->eta;
+    memcpy((double*)c->lamk, c->lam1, sizeof(double) * SIOC_S);    /* warm start of lambda */
+    a->cpu[k + 1] = loop_now() - c0;
+    if (!all_finite(c->u, m)) { st = SIOC_LOOP_BAD_U; a->who = SIOC_WHO_INPUT; break; }
+    memcpy(a->Ur + (k + 1) * m, c->u, sizeof(double) * m);
+    a->its[k + 1] = (int)c->info[0];
+    a->piv[k + 1] = (int)c->info[3];
+    a->rel[k + 1] = (int)c->info[5];
+    /* plant.advance(u): substeps with u held, as SymplecticStepper.step copies them */
+    int pits = 0;
+    for (int j = 0; j < a->substeps; j++) {
+      const long row = (long)i * a->substeps + j;
+      memcpy(a->pqk, j == 0 ? qk : a->pq1, sizeof(double) * n);
+      memcpy(a->ppk, j == 0 ? pk : a->pp1, sizeof(double) * n);
+      memcpy(a->plk, j == 0 ? a->plam : a->pl1, sizeof(double) * a->ps);
+      memcpy(a->pu, c->u, sizeof(double) * m);
+      st = plant_step(a->pws, a->pqk, a->ppk, a->plk, a->ptime[row], a->peta, a->pu,
+                      a->psig + row * a->pd1, a->pfx + row * a->pf1, a->peps, a->pmaxit, 1,
+                      a->pq1, a->pl1, a->pp1, a->pinfo);
+      if (st != SIOC_OK) { a->who = SIOC_WHO_PLANT; a->sub = j; break; }
+      pits += (int)a->pinfo[0];
+    }
+    if (st != SIOC_OK) break;
+    memcpy(a->Qr + (k + 1) * n, a->pq1, sizeof(double) * n);
+    memcpy(a->Pr + (k + 1) * n, a->pp1, sizeof(double) * n);
+    memcpy(a->plam, a->pl1, sizeof(double) * a->ps);
+    a->phi[k + 1] = a->pinfo[3];
+    a->pits = pits;
+  }
+  a->done = i;
+  return st;
 }

@@ -9,15 +9,19 @@ returns the partial Result with status ``"failed"`` and ``metadata["failure"]`` 
 ``raise_on_failure=True``), a KeyboardInterrupt is re-raised with the partial Result (status
 ``"interrupted"``) as ``exc.result``.
 
-A :class:`~sioc.controllers.ioc.SymplecticIOC` on an :class:`~sioc.plants.InternalPlant` runs in
-chunks of :data:`LOOP_CHUNK` steps inside C (``sioc_ioc_loop_rows``, ``csrc/loop.c``) when
-:func:`compiled_pairing` allows it: the callables of a chunk (reference, disturbances, point
-forces) are evaluated first, in the generic loop's order, then the C loop takes the steps on the
-controller's and the plant's own buffers and workspaces and the objects' state is written back.
-The records are those of the generic loop bit for bit (tests/test_chunked_loops.py) except
-``cpu_s`` (the controller's time measured in C); a step the C loop cannot take like the generic
-loop - a measurement to project, a callable that raises, a spectral-radius sample - runs through
-the generic code between chunks.  The chunked loop is opt-in (``chunked=True``).
+A controller and a plant that follow the rollout contract (``rollout_entry`` & co.:
+:class:`~sioc.controllers.ioc.SymplecticIOC` for every option combination whose callables have
+a symbolic form, :class:`~sioc.plants.InternalPlant`) run in chunks of :data:`LOOP_CHUNK` steps
+inside C (``sioc_rollout_rows``, ``csrc/loop.c``) when :func:`compiled_pairing` allows it: the
+plant's callables of a chunk (disturbance, point forces) are evaluated first, in the generic
+loop's order, then the C loop calls the controller's own C entry (the call its ``step()``
+makes) and the plant's ``sioc_step`` on the declared buffers of :class:`~sioc.interfaces.ControllerEntry`
+and :class:`~sioc.plants.internal.PlantEntry`, and the objects take their state back through
+``rollout_end``.  The records are those of the generic loop bit for bit (tests/test_golden.py,
+tests/test_chunked_loops.py) except ``cpu_s`` (the controller's time measured in C); a step the
+C loop cannot take like the generic loop - the soft start's first step, a measurement to
+project, a callable that raises, a spectral-radius sample - runs through the generic code
+between chunks.  The chunked loop is opt-in (``chunked=True``).
 """
 from __future__ import annotations
 
@@ -41,32 +45,31 @@ LOOP_CHUNK = 256
 def compiled_pairing(controller, plant) -> str | None:
     """None if ``run_closed_loop`` can run this pair in chunks of C steps, else the reason.
 
-    Supported: exactly a :class:`~sioc.controllers.ioc.SymplecticIOC` (not a subclass, whose
-    ``step`` may differ) on exactly an :class:`~sioc.plants.InternalPlant`, with the paper's
-    method or the velocity weight Qv_hat; not the extensions that need Python per step (the
-    posture task, the end-point velocity term Qd_hat, the soft start, the input-rate term
-    S_hat, the joint-limit rows), not a plant model whose dropped constraint rows are rank-checked every
-    RANK_CHECK_EVERY steps, and equal n and m of the two models.  Steps whose measurement must
-    be projected, steps whose callables raise and steps recording the spectral radius run
-    through the generic code inside a chunked run."""
-    from ..controllers.ioc import SymplecticIOC
-    from ..plants.internal import InternalPlant
-    if type(controller) is not SymplecticIOC:
-        return f"controller is a {type(controller).__name__}, not a SymplecticIOC"
-    if type(plant) is not InternalPlant:
-        return f"plant is a {type(plant).__name__}, not an InternalPlant"
-    c = controller
-    for flag, what in ((bool(c.posture_joints), "posture task"), (c._endpoint_term, "Qd_hat"),
-                       (c.options.soft_start > 0, "soft_start"), (c._rate_term, "S_hat"),
-                       (c.limits is not None, "joint_limits")):
-        if flag:
-            return f"the IOC uses {what}"
-    if plant.model.dropped_rows:
-        return "the plant model has dropped constraint rows (periodic rank check)"
-    cs_, ps_ = c.model.sizes, plant.model.sizes
-    if (cs_.n, cs_.m) != (ps_.n, ps_.m):
-        return f"controller model n, m = {cs_.n, cs_.m}, plant model {ps_.n, ps_.m}"
+    The pair must follow the rollout contract: a controller with ``rollout_reason`` /
+    ``rollout_entry`` / ``rollout_ready`` / ``rollout_begin`` / ``rollout_end`` /
+    ``rollout_fail`` (:class:`~sioc.controllers.ioc.SymplecticIOC`: every option combination
+    whose references and disturbances have a symbolic form, see its ``rollout_reason``) and a
+    plant with ``rollout_reason`` / ``rollout_entry`` / ``rollout_end``
+    (:class:`~sioc.plants.InternalPlant`), of equal n and m.  Steps whose measurement must be
+    projected, the soft start's first step, steps whose callables raise and steps recording the
+    spectral radius run through the generic code inside a chunked run."""
+    for obj, names, what in ((controller, _ROLLOUT_CONTROLLER, "controller"), (plant, _ROLLOUT_PLANT, "plant")):
+        missing = [nm for nm in names if not callable(getattr(obj, nm, None))]
+        if missing:
+            return f"{what} {type(obj).__name__} has no rollout contract ({', '.join(missing)})"
+    for obj in (controller, plant):
+        why = obj.rollout_reason()
+        if why is not None:
+            return why
+    cl, pl = controller.rollout_entry().library, plant.rollout_entry().library
+    if (cl.sizes.n, cl.sizes.m) != (pl.sizes.n, pl.sizes.m):
+        return f"controller model n, m = {cl.sizes.n, cl.sizes.m}, plant model {pl.sizes.n, pl.sizes.m}"
     return None
+
+
+_ROLLOUT_CONTROLLER = ("rollout_reason", "rollout_entry", "rollout_ready", "rollout_begin", "rollout_end",
+                       "rollout_fail")
+_ROLLOUT_PLANT = ("rollout_reason", "rollout_entry", "rollout_end")
 
 
 def _compiled_pairing(controller, plant) -> bool:
@@ -82,72 +85,50 @@ class _StepFailure(Exception):
 
 
 class _CompiledLoop:
-    """Chunks of the closed loop SymplecticIOC + InternalPlant in C (``sioc_ioc_loop_rows``).
+    """Chunks of a closed loop in C (``sioc_rollout_rows``) through the rollout contract.
 
-    Per chunk: :meth:`prepare` evaluates, in Python and in the generic loop's order, every
-    callable of steps k .. b-1 into rows (the controller's y~(t_k + eta), effective y~_k,
-    sigma and point forces; the plant's substep times, sigma and point forces), stopping at the
-    first step whose callable raises; :meth:`run` runs the steps in C on the controller's and
-    the plant stepper's own buffers and workspaces, then writes the objects' state back
-    (controller k, lambda warm start, counters, reference rows; plant q, p, lambda, t, k)."""
+    The controller's :class:`~sioc.interfaces.ControllerEntry` (its one C step entry, the
+    call ``step()`` makes) and the plant's :class:`~sioc.plants.internal.PlantEntry` (its
+    stepper's ``sioc_step`` and buffers); per chunk :meth:`prepare` evaluates the plant's
+    callables (substep times, sigma, point forces) in the generic loop's order, stopping at the
+    first that raises, and :meth:`run` runs the steps in C, then hands the objects their state
+    through ``rollout_end``.  No private field of either is read."""
 
     def __init__(self, controller, plant, t: np.ndarray, A: dict, chunk: int = LOOP_CHUNK):
-        from ..compiled.binder import IOCLoop
+        from ..compiled.binder import Rollout
         c, p = controller, plant
         self.c, self.p, self.t, self.A = c, p, t, A
         self.chunk = ch = int(chunk)
-        cs_, ps_ = c.sizes, p.model.sizes
-        self.sub = sub = p.substeps
-        stp = p.stepper
-        self.YR = np.zeros((ch, cs_.r)); self.YK = np.zeros((ch, cs_.r))
-        self.CS = np.zeros((ch, max(1, cs_.d))); self.CF = np.zeros((ch, max(1, 3 * cs_.nf)))
+        ce, pe = c.rollout_entry(), p.rollout_entry()
+        ps_ = pe.library.sizes
+        self.sub = sub = pe.substeps
         self.PT = np.zeros(ch * sub + 1)
         self.PS = np.zeros((ch * sub, max(1, ps_.d))); self.PF = np.zeros((ch * sub, max(1, 3 * ps_.nf)))
         self.plam = np.zeros(ps_.s)
-        o, so = c.options, stp.options
-        self.loop = IOCLoop(
-            c.lib, c._ws,
-            dict(Qw=c._Qf, Rw=c._Rf, lo=c._lo, hi=c._hi, Qv=c._Qvf, cqk=c._qk, cpk=c._pk, clk=c._lk,
-                 cq1=c._q1, cl1=c._l1, cp1=c._p1, cu=c._u, cinfo=c._info),
-            stp.lib, stp._ws,
-            dict(pqk=stp._qk, ppk=stp._pk, plk=stp._lk, pq1=stp._q1, pl1=stp._l1, pp1=stp._p1,
-                 pu=stp._u, pinfo=stp._info, plam=self.plam),
-            dict(yref=self.YR, yrefk=self.YK, csig=self.CS, cfx=self.CF, ptime=self.PT, psig=self.PS,
-                 pfx=self.PF),
+        self.loop = Rollout(
+            ce.library, ce.args, ce, pe.library, pe.workspace, dict(pe.buffers, plam=self.plam),
+            dict(ptime=self.PT, psig=self.PS, pfx=self.PF),
             dict(t=t, Qr=A["q"], Pr=A["p"], Ur=A["u"], phi=A["phi_max"], cpu=A["cpu_s"],
                  its=A["iterations"], piv=A["pivots"], rel=A["relaxations"]),
-            dict(chunk=ch, substeps=sub, eta=float(o.eta), eps=float(o.eps),
-                 project_tol=float(o.project_tol), peta=float(so.eta), peps=float(so.eps),
-                 maxit=o.max_iter, pmaxit=so.max_iter))
+            dict(chunk=ch, substeps=sub, peta=float(pe.eta), peps=float(pe.eps), pmaxit=pe.max_iter))
+        self.pe = pe
         self.lo = np.asarray(c.u_min, float); self.hi = np.asarray(c.u_max, float)
+
+    def ready(self) -> bool:
+        """Whether the controller's next step can run in C (else the generic loop takes it)."""
+        return self.c.rollout_ready()
 
     def prepare(self, k0: int, b: int):
         """Rows of steps k0 .. b-1: (j, pending) with rows filled for k0 .. j-1 and ``pending``
         the exception (or KeyboardInterrupt) raised by a callable of step j (None if j == b)."""
-        c, p, t = self.c, self.p, self.t
-        o, cs_, ps_ = c.options, c.sizes, p.model.sizes
-        eta, h, sub = o.eta, p.step_options.eta, self.sub
-        prev_time, prev_y = c._yref_time, c._yref
+        p, pe = self.p, self.pe
+        ps_ = pe.library.sizes
+        h, sub = pe.eta, self.sub
         self.PT[0] = pt = p.t
         j = k0
         try:
             for j in range(k0, b):
                 i = j - k0
-                tk = t[j]
-                if c._velocity_term:          # as SymplecticIOC._prepare
-                    yk = prev_y.copy() if prev_time == tk else c._target(tk)
-                    self.YR[i] = c._target(tk + eta)
-                    self.YK[i] = c._velocity_target(tk, self.YR[i], yk)
-                    prev_time, prev_y = tk + eta, self.YR[i]
-                else:
-                    self.YR[i] = c._target(tk + eta)
-                    self.YK[i] = c._yref_k
-                if cs_.d:
-                    self.CS[i, :cs_.d] = (disturbance_value(c._dist_fun, tk + eta / 2, cs_.d,
-                                                            owner="IOC internal model", step=c.k + i)
-                                          if o.disturbance_known and c.disturbance is not None else 0.0)
-                if cs_.nf:
-                    self.CF[i, :3 * cs_.nf] = c.model.point_force_values(tk + eta / 2)
                 for s in range(sub):          # as InternalPlant.advance / SymplecticStepper.step
                     row = i * sub + s
                     self.PS[row] = 0.0
@@ -167,31 +148,17 @@ class _CompiledLoop:
         """Steps k0 .. j-1 in C; returns the next step (j, or the step whose measurement needs
         the Python controller); a failing step raises :class:`_StepFailure`."""
         from ..compiled.binder import WHO
-        c, p, stp = self.c, self.p, self.p.stepper
+        c, p = self.c, self.p
         np.copyto(self.plam, p.lam)
+        self.loop.args.yref_time = c.rollout_begin()
         st, done, who, sub, pits = self.loop.call(k0, j - k0)
-        eta = c.options.eta
-        # controller: steps attempted (its buffers hold the last one) and completed
-        attempted = done + (1 if who in (WHO["controller"], WHO["input"], WHO["plant"]) else 0)
         completed = done + (1 if who in (WHO["input"], WHO["plant"]) else 0)
-        if attempted:
-            i = attempted - 1
-            np.copyto(c._yref, self.YR[i]); np.copyto(c._yref_k, self.YK[i])
-            c._yref_time = self.t[k0 + i] + eta
-            np.copyto(c._sig, self.CS[i]); np.copyto(c._fext, self.CF[i])
-        if completed:
-            c.k += completed    # (its iterations/pivots/relaxations read c._info; u_prev: only the
-                                # input-rate term reads it, not supported here)
-        # plant: completed steps
+        c.rollout_end(completed, self.loop.args.yref_time)
         U = self.A["u"]
-        if done:
+        if done:                             # the plant: completed steps
             kk = k0 + done
-            p.q, p.p, p.lam = self.A["q"][kk].copy(), self.A["p"][kk].copy(), self.plam.copy()
-            p.t = float(self.PT[done * self.sub])
-            p.k += done
-            p.phi_max = float(self.A["phi_max"][kk])
-            p.iterations = pits
-            stp.iterations, stp.status = int(stp._info[0]), 0
+            p.rollout_end(self.A["q"][kk], self.A["p"][kk], self.plam, float(self.PT[done * self.sub]), done,
+                          float(self.A["phi_max"][kk]), pits)
             rows = slice(k0 + 1, kk + 1)
             self.A["bound_violations"][rows] = np.sum((U[rows] > self.hi) | (U[rows] < self.lo), axis=1)
         k = k0 + done
@@ -200,15 +167,13 @@ class _CompiledLoop:
         t = self.t
         try:
             if who == WHO["controller"]:
-                c._finish(st, t[k])                 # raises the IOC's typed error
+                c.rollout_fail(st, t[k])            # raises the IOC's typed error
             elif who == WHO["input"]:
-                raise RunInputError(f"controller {c.name!r} returned u of shape {c._u.shape} with "
+                raise RunInputError(f"controller {c.name!r} returned u of shape {U[k + 1].shape} with "
                                     f"non-finite entries at t = {t[k]:.6g} s", source="controller",
-                                    step=k, time=t[k] + eta)
+                                    step=k, time=t[k] + c.eta)
             else:                                   # the plant's substep `sub` of step k
-                p.q, p.p, p.lam = stp._qk.copy(), stp._pk.copy(), stp._lk.copy()
-                p.t = float(self.PT[(done) * self.sub + sub])
-                stp._checked(st, p.t, p.k)          # raises the stepper's typed error
+                p.rollout_fail(st, float(self.PT[done * self.sub + sub]))   # raises the stepper's error
             raise RuntimeError(f"C closed loop ended step {k} with status {st} ({who}) but no error")
         except (RunFailure, ShapeError, MeasurementError) as exc:
             raise _StepFailure(exc, k) from None
@@ -279,9 +244,10 @@ def run_closed_loop(controller, plant, t_final: float, *, reference=None, distur
         with status ``degraded`` and a message naming the row, the time and the value
         (``metadata["degraded"]`` holds them).  None (default): no criterion.
     chunked : bool
-        Opt in to the chunked C loop: a :class:`~sioc.controllers.ioc.SymplecticIOC` on an
-        :class:`~sioc.plants.InternalPlant` runs in chunks of C steps (``sioc_ioc_loop_rows`` of
-        ``csrc/loop.c``) when the pair supports it (:func:`compiled_pairing`; otherwise the
+        Opt in to the chunked C loop: a controller and a plant with the rollout contract (a
+        :class:`~sioc.controllers.ioc.SymplecticIOC` on an :class:`~sioc.plants.InternalPlant`)
+        run in chunks of C steps (``sioc_rollout_rows`` of ``csrc/loop.c``) when the pair
+        supports it (:func:`compiled_pairing`; otherwise the
         generic loop runs), with the generic loop's results.  ``cpu_s`` is then the
         controller's time measured in C, not the Python ``step()`` call the generic loop times
         (so do not compare it with other controllers' ``cpu_s``); ``metadata["loop"]`` says
@@ -379,6 +345,10 @@ def run_closed_loop(controller, plant, t_final: float, *, reference=None, distur
         else:
             every = int(spectral_radius_every or 0)
             while k < N:
+                if not loop.ready():       # e.g. the soft start's first step: in Python
+                    generic_step(k)
+                    k += 1
+                    continue
                 b = min(N, k + loop.chunk)
                 if every:                  # the steps recording the spectral radius run in Python
                     b = min(b, -(-k // every) * every)

@@ -209,6 +209,20 @@ class SymplecticStepper:
         return StepResult(self._q1.copy(), self._l1.copy(), self._p1.copy(), self.iterations,
                           float(self._info[3]))
 
+    def c_buffers(self) -> tuple:
+        """(workspace, buffers) of this stepper's C step ``sioc_step`` for a loop run in C: its
+        own workspace and the dict of its buffers pqk, ppk, plk (q_k, p_k, lambda_k), pq1, pl1,
+        pp1 (the step's result), pu (u), pinfo (8 doubles), which that loop reads and writes as
+        :meth:`step` does (see :mod:`sioc.experiments.closed_loop`)."""
+        return self._ws, dict(pqk=self._qk, ppk=self._pk, plk=self._lk, pq1=self._q1, pl1=self._l1,
+                              pp1=self._p1, pu=self._u, pinfo=self._info)
+
+    def check_status(self, status: int, t: float, k: int) -> float:
+        """The end of a C step from t_k = ``t`` of status ``status`` whose info is in this
+        stepper's buffers (a step a loop in C took): counters, the typed error of a failing step
+        (ConvergenceError, ConstraintRankError), the periodic rank check; returns max |Phi|."""
+        return self._checked(int(status), float(t), int(k))
+
     def bind_trajectory(self, Q: np.ndarray, P: np.ndarray, L: np.ndarray) -> None:
         """Step on rows of trajectory arrays Q, P (N+1, n) and L (N+1, s) owned by the
         caller: :meth:`_raw` with ``row=k`` advances row k to row k + 1 in place (the

@@ -1,6 +1,10 @@
 """The internal DAE plant: the model advanced by the paper's symplectic scheme."""
 from __future__ import annotations
 
+from dataclasses import dataclass
+
+import numpy as np
+
 from ..compiled.functions import CompiledModel
 from ..compiled.initial_state import InitialState, consistent_initial_state
 from ..compiled.binder import PostVelocity
@@ -10,7 +14,24 @@ from ..errors import ConstraintRankError, OptionsError
 from ..integrators.symplectic import StepOptions, SymplecticStepper
 from ..interfaces import PlantState, StepStats, disturbance_value
 
-__all__ = ["InternalPlant"]
+__all__ = ["InternalPlant", "PlantEntry"]
+
+
+@dataclass(frozen=True)
+class PlantEntry:
+    """A plant's step as C for a closed loop run in C (the rollout contract of
+    :mod:`sioc.experiments.closed_loop`): ``library``'s ``sioc_step`` on ``workspace`` with the
+    stepper's ``buffers`` (see :meth:`sioc.integrators.SymplecticStepper.c_buffers`),
+    ``substeps`` steps of ``eta`` (s) per sampling period with u held, Newton ``eps``,
+    ``max_iter``."""
+
+    library: object
+    workspace: np.ndarray
+    buffers: dict
+    substeps: int
+    eta: float
+    eps: float
+    max_iter: int
 
 
 class InternalPlant:
@@ -91,6 +112,38 @@ class InternalPlant:
         self.iterations = its
         self.k += 1
         return self.measured_state()
+
+    # ------------------------------------------------------------------ rollout contract
+    def rollout_reason(self) -> str | None:
+        """None when a closed loop in C (:mod:`sioc.experiments.closed_loop`) can take this
+        plant's steps (its stepper's ``sioc_step``), else why not."""
+        if self.model.dropped_rows:
+            return "the plant model has dropped constraint rows (periodic rank check)"
+        return None
+
+    def rollout_entry(self) -> "PlantEntry":
+        """The declared C step of this plant (see :class:`PlantEntry`)."""
+        ws, buffers = self.stepper.c_buffers()
+        o = self.step_options
+        return PlantEntry(library=self.stepper.lib, workspace=ws, buffers=buffers, substeps=self.substeps,
+                          eta=o.eta, eps=o.eps, max_iter=o.max_iter)
+
+    def rollout_end(self, q, p, lam, t: float, steps: int, phi_max: float, iterations: int) -> None:
+        """After ``steps`` sampling periods a loop in C took: the state (q, p, lambda) at t (s)."""
+        self.q, self.p, self.lam = np.array(q, dtype=float), np.array(p, dtype=float), np.array(lam, dtype=float)
+        self.t = float(t)
+        self.k += int(steps)
+        self.phi_max = float(phi_max)
+        self.iterations = int(iterations)
+        self.stepper.iterations, self.stepper.status = int(self.stepper.c_buffers()[1]["pinfo"][0]), 0
+
+    def rollout_fail(self, status: int, t: float) -> None:
+        """Raise the typed error of the stepper's failing C step from ``t`` (s): the state it
+        started from is in the stepper's buffers."""
+        ws, b = self.stepper.c_buffers()
+        self.q, self.p, self.lam = b["pqk"].copy(), b["ppk"].copy(), b["plk"].copy()
+        self.t = float(t)
+        self.stepper.check_status(status, t, self.k)
 
     def measured_state(self) -> PlantState:
         """The current state as :meth:`advance` returns it: t (s), copies of q, p and
