@@ -456,12 +456,12 @@ def simulate(cm: CompiledModel, t_final: float, *, options: StepOptions | None =
         if nf:
             fx_row[:] = cm.point_force_values(tk + eta / 2)
 
+    fx_one = np.zeros(3 * nf)
+
     def one_step(k: int) -> None:
-        """Step k through the per-step path (SymplecticStepper._raw on rows k -> k + 1)."""
-        prepare(k, stepper._fext[:3 * nf])
-        stepper._u[:m] = U[k + 1]
-        stepper._sig[:d] = S[k + 1]
-        phi[k + 1] = stepper._raw(t[k], k, row=k)
+        """Step k through the per-step path (SymplecticStepper.step_row on rows k -> k + 1)."""
+        prepare(k, fx_one)
+        phi[k + 1] = stepper.step_row(k, t[k], U[k + 1], S[k + 1], fx_one)
         its[k + 1] = stepper.iterations
 
     # The steps run in C in chunks of STEP_CHUNK (csrc/loop.c, sioc_step_rows: the same C step
@@ -496,8 +496,7 @@ def simulate(cm: CompiledModel, t_final: float, *, options: StepOptions | None =
                     code, done = rows.call(k, j - k)
                     if code != 0:                 # step k + done failed: report it as _raw does
                         k += done
-                        np.copyto(stepper._info, rows.info)
-                        stepper._checked(code, t[k], k, row=k)
+                        stepper.check_row_status(code, t[k], k, rows.info)
                 k = j
                 if pending is not None:
                     if isinstance(pending, KeyboardInterrupt):

@@ -223,6 +223,25 @@ class SymplecticStepper:
         (ConvergenceError, ConstraintRankError), the periodic rank check; returns max |Phi|."""
         return self._checked(int(status), float(t), int(k))
 
+    def step_row(self, k: int, t: float, u=None, sigma=None, fext=None) -> float:
+        """Step k on the rows of :meth:`bind_trajectory` (row k -> k + 1) from t_k = ``t`` (s) with
+        u (m,), sigma (d,) and the point forces (3 nf,) as given (already checked; None: zero);
+        the typed error of a failing step as :meth:`step`; returns max |Phi(q_{k+1})|."""
+        sz = self.sizes
+        if sz.m:
+            self._u[:sz.m] = 0.0 if u is None else u
+        if sz.d:
+            self._sig[:sz.d] = 0.0 if sigma is None else sigma
+        if sz.nf:
+            self._fext[:3 * sz.nf] = 0.0 if fext is None else fext
+        return self._raw(t, k, row=k)
+
+    def check_row_status(self, status: int, t: float, k: int, info: np.ndarray) -> float:
+        """:meth:`check_status` for step k of a chunk on the rows of :meth:`bind_trajectory`
+        (``info`` (8,): that step's info, e.g. :attr:`sioc.compiled.binder.StepRows.info`)."""
+        np.copyto(self._info, info)
+        return self._checked(int(status), float(t), int(k), row=int(k))
+
     def bind_trajectory(self, Q: np.ndarray, P: np.ndarray, L: np.ndarray) -> None:
         """Step on rows of trajectory arrays Q, P (N+1, n) and L (N+1, s) owned by the
         caller: :meth:`_raw` with ``row=k`` advances row k to row k + 1 in place (the
