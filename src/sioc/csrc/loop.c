@@ -350,52 +350,48 @@ static int limit_bounds(sioc_ioc_ext* x, sioc_ws* ws, const double* qd, double e
   return sioc_set_state_limits(ws, x->nl, x->lim_lo, x->lim_hi, x->relax);
 }
 
+/* A joint-coordinate measurement (ext joint = 1): the generated embedding's q, qdot into the
+ * step's qk and qdm, p = M(q) qdot into pk; -1 (hand back) on a failure or a velocity residual
+ * above rounding level. */
 __attribute__((optimize("fp-contract=off")))
-int sioc_ioc_endpoint_step(const sioc_ioc_ep_args* a, double tk) {
-  sioc_ioc_args* s = a->step;
-  sioc_ws* ws = (sioc_ws*)s->ws;
-  sioc_ioc_ext* x = a->ext;
-  const int r = SIOC_R, n = SIOC_N;
-  const int nrows = a->lookahead ? 5 : 4;
+static int entry_joint_state(sioc_ioc_args* s, sioc_ioc_ext* x, double tk) {
+  const int n = SIOC_N;
+  if (((sioc_casadi_fn)x->jfn)((const double**)x->jarg, (double**)x->jres, (long long*)x->jiw,
+                               (double*)x->jw, 0))
+    return -1;
+  if (!all_finite(x->jq, n) || !all_finite(x->jqd, n)) return -1;
+  memcpy((double*)s->qk, x->jq, sizeof(double) * n);
+  memcpy(x->qdm, x->jqd, sizeof(double) * n);
+  double rmax = 0.0, vmax = 0.0;
+  ((sioc_post_momentum_fn)x->mom_fn)(x->mom_ws, s->qk, x->qdm, tk, (double*)s->pk, &rmax);
+  for (int i = 0; i < n; i++) { const double v = fabs(x->qdm[i]); vmax = v > vmax ? v : vmax; }
+  return rmax <= 1e-14 * (1.0 + vmax) ? 0 : -1;
+}
+
+/* sigma(t_k + eta/2) and the reference rows at t_k = tk (generated, or the caller's RW),
+ * checked finite; returns the rate flag (exact derivative), or -1 (hand back). */
+__attribute__((optimize("fp-contract=off")))
+static int entry_inputs(const sioc_ioc_ep_args* a, sioc_ioc_args* s, double tk) {
+  const int r = SIOC_R, nrows = a->lookahead ? 5 : 4;
   int rate_d = a->rate_derivative;
-  /* the measured velocity is needed by the end-point terms and the limit bounds only */
-  const int need_qdot = a->endpoint || (x && x->lim_vel);
-  /* the measurement (Python's _measured projects or raises) */
-  if (x && x->joint) {
-    if (((sioc_casadi_fn)x->jfn)((const double**)x->jarg, (double**)x->jres, (long long*)x->jiw,
-                                 (double*)x->jw, 0))
-      return SIOC_LOOP_PYTHON;
-    if (!all_finite(x->jq, n) || !all_finite(x->jqd, n)) return SIOC_LOOP_PYTHON;
-    memcpy((double*)s->qk, x->jq, sizeof(double) * n);
-    memcpy(x->qdm, x->jqd, sizeof(double) * n);
-    double rmax = 0.0, vmax = 0.0;
-    ((sioc_post_momentum_fn)x->mom_fn)(x->mom_ws, s->qk, x->qdm, tk, (double*)s->pk, &rmax);
-    for (int i = 0; i < n; i++) { const double v = fabs(x->qdm[i]); vmax = v > vmax ? v : vmax; }
-    if (!(rmax <= 1e-14 * (1.0 + vmax))) return SIOC_LOOP_PYTHON;
-  }
-  if (!all_finite(s->qk, n) || !all_finite(s->pk, n)) return SIOC_LOOP_PYTHON;
-  if (eval_phi_max(ws, s->qk, tk) > s->project_tol) return SIOC_LOOP_PYTHON;
-  /* the state the step starts from: the measured one, or the delay's prediction (copied to
-   * the step's qk, pk, lamk once the step is taken; a step handed back leaves them measured) */
-  const double *qk = s->qk, *pk = s->pk, *lamk = s->lamk;
-  if (x && x->delay > 0) {
-    x->pred_status = predict_delay(a, x, tk);
-    if (x->pred_status != SIOC_OK) return SIOC_LOOP_PYTHON;
-    tk = tk + x->delay * s->eta;
-    qk = x->pq; pk = x->pp; lamk = x->pl;
-  }
-  s->tk = tk;
   if (a->dist.fn) {
-    if (timefn_eval(&a->dist, tk + s->eta / 2)) return SIOC_LOOP_PYTHON;
+    if (timefn_eval(&a->dist, tk + s->eta / 2)) return -1;
     memcpy(s->sigma, a->dist.y, sizeof(double) * SIOC_D);
   }
-  if (a->ref.fn && (rate_d = endpoint_rows_c(a, tk, s->eta)) < 0) return SIOC_LOOP_PYTHON;
-  if (!all_finite(s->sigma, SIOC_D)) return SIOC_LOOP_PYTHON;
+  if (a->ref.fn && (rate_d = endpoint_rows_c(a, tk, s->eta)) < 0) return -1;
+  if (!all_finite(s->sigma, SIOC_D)) return -1;
   for (int k = 0; k < nrows; k++)
     if ((k != 2 || !rate_d) && (k != 3 || a->y0_raw) && (a->endpoint || k == 0 || k == 3) &&
         !all_finite(a->RW + k * r, r))
-      return SIOC_LOOP_PYTHON;
-  /* the targets */
+      return -1;
+  return rate_d;
+}
+
+/* The blended targets into a->rows: y~_{k+1} (row 0), ydot~_{k+1} (1), y~_k (3), y~(t_k +
+ * 2 eta) (4, look-ahead); -1 when one is not finite. */
+__attribute__((optimize("fp-contract=off")))
+static int entry_targets(const sioc_ioc_ep_args* a, const sioc_ioc_args* s, int rate_d) {
+  const int r = SIOC_R;
   double* y1 = a->rows;                 /* y~_{k+1} */
   double* rate = a->rows + r;           /* ydot~_{k+1} */
   double* ym = a->rows + 2 * r;         /* scratch: the blended row 2 */
@@ -416,9 +412,58 @@ int sioc_ioc_endpoint_step(const sioc_ioc_ep_args* a, double tk) {
   else memcpy(y0, a->yref, sizeof(double) * r);      /* the previous step's y~_{k+1} */
   if (a->endpoint && a->lookahead) soft_blend(a, a->RW + 4 * r, s->tk + 2.0 * s->eta, y2);
   for (int i = 0; i < r; i++) if (!isfinite(y1[i]) || !isfinite(rate[i]) || !isfinite(y0[i]))
-    return SIOC_LOOP_PYTHON;
-  /* qdot_k, ydot_k from the measured state */
-  if (need_qdot) {
+    return -1;
+  return 0;
+}
+
+/* The effective y~_k of the core's velocity term (SymplecticIOC._velocity_target) from the
+ * targets in a->rows, ydot_k and y(q_k) (ws->yk). */
+__attribute__((optimize("fp-contract=off")))
+static void entry_velocity_target(const sioc_ioc_ep_args* a, const sioc_ws* ws, double eta) {
+  const int r = SIOC_R;
+  const double *y1 = a->rows, *rate = a->rows + r, *y0 = a->rows + 3 * r, *y2 = a->rows + 4 * r;
+  if (!a->endpoint) { memcpy(a->yref_k, y0, sizeof(double) * r); return; }
+  for (int i = 0; i < r; i++) {
+    double sv = 0.0, sd = 0.0;
+    for (int j = 0; j < r; j++) {
+      sv += a->Av[i * r + j] * (y1[j] - y0[j]);
+      sd += a->Ad[i * r + j] * (a->ydot[j] + rate[j]);
+    }
+    a->yref_k[i] = (y1[i] - sv) - sd;
+  }
+  if (a->lookahead) {
+    for (int i = 0; i < r; i++) {
+      double sa = 0.0;
+      for (int j = 0; j < r; j++) sa += a->Aa[i * r + j] * ((y2[j] - ws->yk[j]) + eta * a->ydot[j]);
+      a->yref_k[i] -= sa;
+    }
+  }
+}
+
+__attribute__((optimize("fp-contract=off")))
+int sioc_ioc_endpoint_step(const sioc_ioc_ep_args* a, double tk) {
+  sioc_ioc_args* s = a->step;
+  sioc_ws* ws = (sioc_ws*)s->ws;
+  sioc_ioc_ext* x = a->ext;
+  const int n = SIOC_N;
+  /* the measurement (Python's _measured projects or raises) */
+  if (x && x->joint && entry_joint_state(s, x, tk)) return SIOC_LOOP_PYTHON;
+  if (!all_finite(s->qk, n) || !all_finite(s->pk, n)) return SIOC_LOOP_PYTHON;
+  if (eval_phi_max(ws, s->qk, tk) > s->project_tol) return SIOC_LOOP_PYTHON;
+  /* the state the step starts from: the measured one, or the delay's prediction (copied to
+   * the step's qk, pk, lamk once the step is taken; a step handed back leaves them measured) */
+  const double *qk = s->qk, *pk = s->pk, *lamk = s->lamk;
+  if (x && x->delay > 0) {
+    x->pred_status = predict_delay(a, x, tk);
+    if (x->pred_status != SIOC_OK) return SIOC_LOOP_PYTHON;
+    tk = tk + x->delay * s->eta;
+    qk = x->pq; pk = x->pp; lamk = x->pl;
+  }
+  s->tk = tk;
+  const int rate_d = entry_inputs(a, s, tk);
+  if (rate_d < 0 || entry_targets(a, s, rate_d)) return SIOC_LOOP_PYTHON;
+  /* qdot_k, ydot_k from the measured state: for the end-point terms and the limit bounds */
+  if (a->endpoint || (x && x->lim_vel)) {
     const int bad = ((sioc_post_rows_fn)a->post_fn)(a->post_ws, 1, qk, pk, &tk, a->qdot,
                                                     0, 0, 0, 0.0, a->post_fb);
     if (bad || !all_finite(a->qdot, n)) return SIOC_LOOP_PYTHON;
@@ -427,24 +472,8 @@ int sioc_ioc_endpoint_step(const sioc_ioc_ep_args* a, double tk) {
   if (x && x->lim_vel &&
       limit_bounds(x, ws, (x->meas || x->joint) && x->delay == 0 ? x->qdm : a->qdot, s->eta))
     return SIOC_LOOP_PYTHON;
-  /* the effective y~_k (SymplecticIOC._velocity_target) */
-  if (!a->endpoint) memcpy(a->yref_k, y0, sizeof(double) * r);
-  else for (int i = 0; i < r; i++) {
-    double sv = 0.0, sd = 0.0;
-    for (int j = 0; j < r; j++) {
-      sv += a->Av[i * r + j] * (y1[j] - y0[j]);
-      sd += a->Ad[i * r + j] * (a->ydot[j] + rate[j]);
-    }
-    a->yref_k[i] = (y1[i] - sv) - sd;
-  }
-  if (a->endpoint && a->lookahead) {
-    for (int i = 0; i < r; i++) {
-      double sa = 0.0;
-      for (int j = 0; j < r; j++) sa += a->Aa[i * r + j] * ((y2[j] - ws->yk[j]) + s->eta * a->ydot[j]);
-      a->yref_k[i] -= sa;
-    }
-  }
-  memcpy(a->yref, y1, sizeof(double) * r);
+  entry_velocity_target(a, ws, s->eta);
+  memcpy(a->yref, a->rows, sizeof(double) * SIOC_R);
   if (qk != s->qk) {
     memcpy((double*)s->qk, qk, sizeof(double) * SIOC_N);
     memcpy((double*)s->pk, pk, sizeof(double) * SIOC_N);
