@@ -15,7 +15,7 @@ from sioc.controllers.ioc import IOCOptions, SymplecticIOC
 from sioc.controllers.limits import StateLimits
 from sioc.controllers.references import Circle, Helix
 from sioc.dynamics import coordinate_joints, joint_coordinates, state_from_joint_coordinates
-from sioc.errors import MeasurementError
+from sioc.errors import MeasurementError, OptionsError
 from sioc.integrators import StepOptions
 from sioc.interfaces import JointState, PlantState
 from sioc.plants import InternalPlant
@@ -69,3 +69,19 @@ def test_joint_states_of_a_closed_chain_are_refused(delta_tr):
     ctrl = SymplecticIOC(delta_tr, Helix(), IOCOptions(Q_hat=1e13, u_min=-200.0, u_max=200.0))
     with pytest.raises(MeasurementError, match="tree"):
         ctrl.step(0.0, JointState(0.0, np.zeros(3), np.zeros(3)))
+
+
+def test_run_closed_loop_feeds_joint_states(arm):
+    from sioc.experiments.closed_loop import run_closed_loop
+    runs = {}
+    for feed in ("state", "joint"):
+        ctrl = SymplecticIOC(arm, Circle(), IOCOptions())
+        plant = InternalPlant(arm, StepOptions(eta=ctrl.options.eta, eps=1e-10))
+        runs[feed] = run_closed_loop(ctrl, plant, 0.4, measurement=feed)
+    a, b = runs["state"], runs["joint"]
+    assert a.status == b.status == "completed"
+    # the same loop up to the rounding of the joint-coordinate round trip
+    assert np.abs(a.u - b.u).max() <= 1e-6 * np.abs(a.u).max()
+    assert np.abs(a.error - b.error).max() <= 1e-9
+    with pytest.raises(OptionsError, match="measurement"):
+        run_closed_loop(SymplecticIOC(arm, Circle(), IOCOptions()), InternalPlant(arm), 0.1, measurement="encoders")

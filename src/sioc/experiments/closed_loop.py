@@ -72,6 +72,18 @@ _ROLLOUT_CONTROLLER = ("rollout_reason", "rollout_entry", "rollout_ready", "roll
 _ROLLOUT_PLANT = ("rollout_reason", "rollout_entry", "rollout_end")
 
 
+def _joint_feed(plant):
+    """state -> JointState(t, q_joint, qd_joint) of the plant's model (its joint coordinates)."""
+    from ..dynamics import joint_coordinates
+    from ..interfaces import JointState
+    cm = plant.model
+
+    def feed(state):
+        jc = joint_coordinates(cm, state.q, state.qdot)
+        return JointState(float(state.t), np.asarray(jc.position, float), np.asarray(jc.velocity, float))
+    return feed
+
+
 def _compiled_pairing(controller, plant) -> bool:
     return compiled_pairing(controller, plant) is None
 
@@ -210,7 +222,7 @@ def run_closed_loop(controller, plant, t_final: float, *, reference=None, distur
                     desc: str | None = None, metadata: dict | None = None,
                     raise_on_failure: bool = False, check_eta: bool = True,
                     error_threshold: float | None = None, error_after: float = 0.0,
-                    chunked: bool = False) -> Result:
+                    chunked: bool = False, measurement: str = "state") -> Result:
     """Run ``controller`` against ``plant`` from the plant's initial state to ``t_final``.
 
     Parameters
@@ -252,6 +264,10 @@ def run_closed_loop(controller, plant, t_final: float, *, reference=None, distur
         controller's time measured in C, not the Python ``step()`` call the generic loop times
         (so do not compare it with other controllers' ``cpu_s``); ``metadata["loop"]`` says
         which loop ran (``"chunked"`` or ``"generic"``).  Default False.
+    measurement : {"state", "joint"}
+        What the controller is fed: the plant's DAE state (default), or its joint coordinates
+        and rates (:class:`~sioc.interfaces.JointState`, as a robot's encoders give them; tree
+        robots; :func:`sioc.dynamics.joint_coordinates` of the plant's state), the generic loop.
 
     Returns
     -------
@@ -297,8 +313,11 @@ def run_closed_loop(controller, plant, t_final: float, *, reference=None, distur
     cpu.fill(np.nan); rho.fill(np.nan)
     lo = np.asarray(controller.u_min, float)
     hi = np.asarray(controller.u_max, float)
+    if measurement not in ("state", "joint"):
+        raise OptionsError(f"measurement must be 'state' or 'joint', got {measurement!r}")
+    feed = _joint_feed(plant) if measurement == "joint" else None
     state = plant.reset()
-    controller.reset(init)
+    controller.reset(init if feed is None else feed(state))
     Q[0] = state.q
     P[0] = state.p if state.p is not None else np.nan
     phi[0] = plant.phi_max
@@ -315,8 +334,9 @@ def run_closed_loop(controller, plant, t_final: float, *, reference=None, distur
         nonlocal state
         if state is None:                 # after a chunk of C steps
             state = plant.measured_state()
+        fed = state if feed is None else feed(state)
         c0 = time.perf_counter()
-        u = controller.step(t[k], state)
+        u = controller.step(t[k], fed)
         cpu[k + 1] = time.perf_counter() - c0
         u = np.asarray(u, dtype=float)
         if u.shape != (m,) or not np.all(np.isfinite(u)):
@@ -334,7 +354,8 @@ def run_closed_loop(controller, plant, t_final: float, *, reference=None, distur
         P[k + 1] = state.p if state.p is not None else np.nan
         phi[k + 1] = plant.phi_max
 
-    loop = _CompiledLoop(controller, plant, t, A) if chunked and _compiled_pairing(controller, plant) else None
+    loop = (_CompiledLoop(controller, plant, t, A) if chunked and feed is None and _compiled_pairing(controller, plant)
+            else None)
     wall = time.perf_counter()
     try:
         if loop is None:
