@@ -15,6 +15,7 @@ nav:
   - Concepts: concepts.md
   - Tutorials: tutorials.md
   - Paper vs sioc: paper-vs-sioc.md
+  - Performance: performance.md
   - API reference:
       - Top level (sioc): api/sioc.md
       - Model: api/model.md

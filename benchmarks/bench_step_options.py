@@ -39,7 +39,7 @@ DATA = ROOT / "tests" / "data" / "golden"
 
 def bench_case(case, reps: int, nstates: int = 12):
     from sioc.dynamics import joint_coordinates
-    from sioc.errors import ModelError
+    from sioc.errors import MeasurementError, ModelError
     from sioc.interfaces import JointState, PlantState
     rec = np.load(DATA / f"{cases.case_name(*case)}.npz")
     ctrl, _ = cases.build(*case)
@@ -49,7 +49,8 @@ def bench_case(case, reps: int, nstates: int = 12):
         jc = joint_coordinates(ctrl.user_model, rec["q"], rec["qdot"])
         joints = [JointState(float(rec["t"][k]), jc.position[k].copy(), jc.velocity[k].copy())
                   for k in range(len(rec["t"]))]
-    except ModelError:
+        ctrl._joint_terms()               # the embedding (trees only)
+    except (ModelError, MeasurementError):
         joints = None
     picks = set(np.linspace(10, len(states) - 1, nstates).astype(int).tolist())
     slow = [0]
