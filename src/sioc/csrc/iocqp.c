@@ -28,9 +28,10 @@
  *    inputs exactly at their bounds; the free inputs are re-solved from the same
  *    optimality condition, H_FF u_F = g_F - H_FA u_A (Cholesky; the same u as eq 46
  *    u = u_unc - K1 (beta_u - beta_l), with the backward error of one dense solve).
- * 5. The result is verified against the KKT conditions of the QP: free inputs within
- *    their bounds (up to 1e-9 of the problem's input scale, then clipped), and the
- *    multipliers mu_a = s_a (g - H u)_a of active bounds >= -1e-9 (|H| |u| + |g|)_a.
+ * 5. The result is verified against the KKT conditions of the QP (qp_kkt, shared with the
+ *    rows QP below): free inputs within their bounds (up to 1e-9 of the problem's input
+ *    scale, then clipped), and the multipliers mu_a = s_a (g - H u)_a of active bounds
+ *    >= -1e-9 (|H| |u| + |g|)_a.
  * 6. If Lemke did not end with a solution, or its active set fails the check, a primal
  *    active-set method (finite for positive definite H) is run from clip(u_unc)
  *    and verified the same way.  Since the QP is feasible whenever u_min <= u_max, no
@@ -130,6 +131,36 @@ static void qp_chol_solve(const double* Lc, int k, double* b)
     }
 }
 
+/* The part both QPs begin with: the box data checked (g, H finite, no NaN bound, lo <= hi,
+ * lo < +inf, hi > -inf: else SIOC_LCP_INVALID), the Cholesky Lc (m x m) of the symmetric part
+ * of H (not positive definite: SIOC_SINGULAR_H), u_unc = H^-1 g (not finite: SIOC_SINGULAR_H)
+ * and *uscale, the input scale of the problem (max |u_unc|, |finite bounds|; the scale of the
+ * primal tolerance of qp_kkt).  Returns SIOC_OK or the error. */
+static int qp_begin(int m, const double* H, const double* g, const double* lo, const double* hi,
+                    double* Lc, double* uunc, double* uscale)
+{
+    for (int a = 0; a < m; ++a) {
+        if (!isfinite(g[a]) || isnan(lo[a]) || isnan(hi[a]) || lo[a] > hi[a]) return SIOC_LCP_INVALID;
+        if (lo[a] == INFINITY || hi[a] == -INFINITY) return SIOC_LCP_INVALID;
+    }
+    for (int k = 0; k < m * m; ++k) if (!isfinite(H[k])) return SIOC_LCP_INVALID;
+    for (int a = 0; a < m; ++a)        /* symmetric part of H */
+        for (int b = 0; b < m; ++b) Lc[a + b * m] = 0.5 * (H[a + b * m] + H[b + a * m]);
+    if (qp_chol(Lc, m)) return SIOC_SINGULAR_H;
+    memcpy(uunc, g, sizeof(double) * m);
+    qp_chol_solve(Lc, m, uunc);
+    for (int a = 0; a < m; ++a) if (!isfinite(uunc[a])) return SIOC_SINGULAR_H;
+    double us = 0.0;
+    for (int a = 0; a < m; ++a) {
+        double t = fabs(uunc[a]);
+        if (isfinite(lo[a]) && fabs(lo[a]) > t) t = fabs(lo[a]);
+        if (isfinite(hi[a]) && fabs(hi[a]) > t) t = fabs(hi[a]);
+        if (t > us) us = t;
+    }
+    *uscale = us;
+    return SIOC_OK;
+}
+
 typedef struct {
     int m;
     const double *H, *g, *lo, *hi;
@@ -164,10 +195,22 @@ static int qp_solve_free(const qp_ctx* c, const int* state, double* ustar)
     return 0;
 }
 
-/* Primal part of the KKT checks: u finite, free inputs within their bounds (clipped when
- * within tolerance of one).  Returns 1 on a violation. */
-static int qp_clip_free(int m, const double* lo, const double* hi, double uscale,
-                        const int* state, double* u)
+/* The KKT check of both QPs at u on an active set: state[a] +1 / -1 (input at its upper /
+ * lower bound) or 0 (free); the rows QP also passes its rows (act[j] = 1: general row j is
+ * active with multiplier beta[j]; sidx: the ns active ones).  Checked to SIOC_QP_KKT_TOL of
+ * each scale: u finite, free inputs within their bounds (clipped within 1e-9 uscale of one),
+ * the multiplier s_a (g - H u)_a of each active bound (with rows: s_a (2 (g - H u) -
+ * A_S' beta_S)_a) >= 0 unless lo = hi, inactive general rows satisfied, active ones' beta >= 0.
+ * mu (may be NULL): the box multipliers s_a (g - H u)_a (0 if free).  Returns 0 if optimal. */
+typedef struct {
+    int L;                  /* rows (box and general); A: L x m, row j is a_j' u <= b_j */
+    const double *A, *b, *beta;
+    const int *kind, *act, *sidx;   /* kind[j]: |kind| <= m a box row; act, sidx as above */
+    int ns;
+} qp_kkt_rows;
+
+static int qp_kkt(int m, const double* H, const double* g, const double* lo, const double* hi,
+                  double uscale, const int* state, double* u, double* mu, const qp_kkt_rows* rows)
 {
     const double tb = SIOC_QP_KKT_TOL * uscale;
     for (int a = 0; a < m; ++a) {
@@ -176,23 +219,43 @@ static int qp_clip_free(int m, const double* lo, const double* hi, double uscale
         if (u[a] > hi[a]) { if (u[a] - hi[a] > tb) return 1; u[a] = hi[a]; }
         if (u[a] < lo[a]) { if (lo[a] - u[a] > tb) return 1; u[a] = lo[a]; }
     }
-    return 0;
-}
-
-/* KKT check of u (state: active set).  Clips free inputs within tolerance of a bound.
- * Returns 0 if u is verified optimal.  mu receives s_a (g - H u)_a (0 for free). */
-static int qp_verify(const qp_ctx* c, const int* state, double* u, double* mu)
-{
-    const int m = c->m;
-    if (qp_clip_free(m, c->lo, c->hi, c->uscale, state, u)) return 1;
+    /* dual: the multiplier of each active bound >= 0 */
+    const int ns = rows ? rows->ns : 0, L = rows ? rows->L : 0;
+    double dscale = 0.0;
     for (int a = 0; a < m; ++a) {
-        double r = c->g[a], sc = fabs(c->g[a]);
-        for (int b = 0; b < m; ++b) { r -= c->H[a + b * m] * u[b]; sc += fabs(c->H[a + b * m] * u[b]); }
-        const double tg = SIOC_QP_KKT_TOL * sc;
-        if (state[a] == 0) { mu[a] = 0.0; continue; }     /* free: r = 0 by construction */
-        mu[a] = state[a] > 0 ? r : -r;
-        if (c->lo[a] == c->hi[a]) continue;                  /* fixed input: any sign */
-        if (mu[a] < -tg) return 1;
+        double r = g[a], sc = fabs(g[a]);
+        for (int bb = 0; bb < m; ++bb) { r -= H[a + bb * m] * u[bb]; sc += fabs(H[a + bb * m] * u[bb]); }
+        if (rows) {
+            r *= 2.0; sc *= 2.0;
+            for (int q = 0; q < ns; ++q) {
+                const int j = rows->sidx[q];
+                r -= rows->A[j + a * L] * rows->beta[j];
+                sc += fabs(rows->A[j + a * L] * rows->beta[j]);
+            }
+        }
+        if (sc > dscale) dscale = sc;
+        if (!state[a]) { if (mu) mu[a] = 0.0; continue; }     /* free: r = 0 by construction */
+        const double mua = state[a] > 0 ? r : -r;
+        if (mu) mu[a] = mua;
+        if (lo[a] == hi[a]) continue;                        /* fixed input: any sign */
+        if (mua < -SIOC_QP_KKT_TOL * sc) return 1;
+    }
+    /* general rows: inactive ones satisfied, active multipliers >= 0 */
+    for (int j = 0; j < L; ++j) {
+        if (abs(rows->kind[j]) <= m) continue;
+        double amax = 0.0, au = 0.0, asc = 0.0;
+        for (int a = 0; a < m; ++a) {
+            const double t = rows->A[j + a * L];
+            if (fabs(t) > amax) amax = fabs(t);
+            au += t * u[a]; asc += fabs(t);
+        }
+        if (rows->act[j]) {
+            if (!isfinite(rows->beta[j])) return 1;
+            if (rows->beta[j] * amax < -SIOC_QP_KKT_TOL * dscale) return 1;
+        } else {
+            const double tol = SIOC_QP_KKT_TOL * (fabs(rows->b[j]) + asc * uscale);
+            if (au - rows->b[j] > tol) return 1;
+        }
     }
     return 0;
 }
@@ -243,7 +306,7 @@ static int qp_active_set(const qp_ctx* c, const double* uunc, int* state, double
             const double rel = mua / (sc > 0.0 ? sc : 1.0);
             if (rel < -SIOC_QP_KKT_TOL * 0.01 && rel < wv) { wv = rel; worst = a; }
         }
-        if (worst < 0) return qp_verify(c, state, u, mu);
+        if (worst < 0) return qp_kkt(m, c->H, c->g, c->lo, c->hi, c->uscale, state, u, mu, 0);
         state[worst] = 0;
     }
     return 1;
@@ -254,11 +317,6 @@ int sioc_ioc_qp(int m, const double* H, const double* g, const double* lo, const
 {
     info[0] = 0.0; info[1] = 0.0; info[2] = 0.0; info[3] = -1.0; info[4] = 0.0;
     if (m <= 0) return SIOC_LCP_INVALID;
-    for (int a = 0; a < m; ++a) {
-        if (!isfinite(g[a]) || isnan(lo[a]) || isnan(hi[a]) || lo[a] > hi[a]) return SIOC_LCP_INVALID;
-        if (lo[a] == INFINITY || hi[a] == -INFINITY) return SIOC_LCP_INVALID;
-    }
-    for (int k = 0; k < m * m; ++k) if (!isfinite(H[k])) return SIOC_LCP_INVALID;
     const int L2 = 2 * m;
     double* Lc = work;                 /* m*m Cholesky of H */
     double* K1 = Lc + m * m;           /* m*m */
@@ -277,23 +335,11 @@ int sioc_ioc_qp(int m, const double* H, const double* g, const double* lo, const
     int* freeidx = state + m;          /* m */
     int* liwork = freeidx + m;         /* 3 (2m) */
 
-    for (int a = 0; a < m; ++a)        /* symmetric part of H */
-        for (int b = 0; b < m; ++b) Lc[a + b * m] = 0.5 * (H[a + b * m] + H[b + a * m]);
-    if (qp_chol(Lc, m)) return SIOC_SINGULAR_H;
-    memcpy(uunc, g, sizeof(double) * m);
-    qp_chol_solve(Lc, m, uunc);
-    for (int a = 0; a < m; ++a) if (!isfinite(uunc[a])) return SIOC_SINGULAR_H;
-    for (int k = 0; k < L2; ++k) z[k] = 0.0;
-
     qp_ctx c;
     c.m = m; c.H = H; c.g = g; c.lo = lo; c.hi = hi; c.Hf = Hf; c.rhs = rhs; c.freeidx = freeidx;
-    c.uscale = 0.0;
-    for (int a = 0; a < m; ++a) {
-        double t = fabs(uunc[a]);
-        if (isfinite(lo[a]) && fabs(lo[a]) > t) t = fabs(lo[a]);
-        if (isfinite(hi[a]) && fabs(hi[a]) > t) t = fabs(hi[a]);
-        if (t > c.uscale) c.uscale = t;
-    }
+    const int st0 = qp_begin(m, H, g, lo, hi, Lc, uunc, &c.uscale);
+    if (st0 != SIOC_OK) return st0;
+    for (int k = 0; k < L2; ++k) z[k] = 0.0;
 
     int inside = 1;
     for (int a = 0; a < m; ++a) if (uunc[a] > hi[a] || uunc[a] < lo[a]) { inside = 0; break; }
@@ -348,7 +394,7 @@ int sioc_ioc_qp(int m, const double* H, const double* g, const double* lo, const
             if (state[aj] && state[aj] != sj && lo[aj] != hi[aj]) ok = 0;
             state[aj] = sj;
         }
-        if (ok && !qp_solve_free(&c, state, u) && !qp_verify(&c, state, u, mu)) {
+        if (ok && !qp_solve_free(&c, state, u) && !qp_kkt(m, H, g, lo, hi, c.uscale, state, u, mu, 0)) {
             for (int j = 0; j < L; ++j) {
                 const int aj = abs(rows[j]) - 1;
                 z[rows[j] > 0 ? aj : aj + m] = D[j] * zl[j];
@@ -461,7 +507,7 @@ static int qpr_chol_rel(double* A, int k)
  * regularization c_j (0: hard), kind[j] = box input + 1 (upper), -(input + 1) (lower), or
  * m + 1 + i (upper of general row i), -(m + 1 + i) (lower). */
 typedef struct {
-    int m, L, p;
+    int m, L;
     const double *H, *g, *lo, *hi;
     const double* A;     /* L x m, column-major, leading dimension L */
     const double* b;     /* L */
@@ -546,42 +592,30 @@ static int qpr_resolve_verify(const qpr_ctx* c, const int* state, const int* act
         }
     }
     for (int i = 0; i < nf; ++i) u[c->fidx[i]] = u0[i];
-    /* primal: free inputs within their bounds (clipped within tolerance) */
-    if (qp_clip_free(m, c->lo, c->hi, c->uscale, state, u)) return 1;
-    /* dual: the multiplier s_a (2 (g - H u) - A_S' beta_S)_a of each active bound >= 0 */
-    double dscale = 0.0;
-    for (int a = 0; a < m; ++a) {
-        double r = c->g[a], sc = fabs(c->g[a]);
-        for (int bb = 0; bb < m; ++bb) { r -= c->H[a + bb * m] * u[bb]; sc += fabs(c->H[a + bb * m] * u[bb]); }
-        r *= 2.0; sc *= 2.0;
-        for (int q = 0; q < ns; ++q) {
-            const int j = c->sidx[q];
-            r -= c->A[j + a * L] * c->beta[j];
-            sc += fabs(c->A[j + a * L] * c->beta[j]);
-        }
-        if (sc > dscale) dscale = sc;
-        if (!state[a] || c->lo[a] == c->hi[a]) continue;
-        const double mu = state[a] > 0 ? r : -r;
-        if (mu < -SIOC_QP_KKT_TOL * sc) return 1;
+    const qp_kkt_rows rows = {L, c->A, c->b, c->beta, c->kind, act, c->sidx, ns};
+    return qp_kkt(m, c->H, c->g, c->lo, c->hi, c->uscale, state, u, 0, &rows);
+}
+
+/* The active set of an LCP or dual active-set solution (row j active: zl[j] > 0, or inS[j]
+ * with zl NULL) as box states and active general rows, re-solved and verified.  Returns 0 if
+ * verified; 1 if not, or if both bounds of an input (lo < hi) are active. */
+static int qpr_from_active(const qpr_ctx* c, const double* zl, const int* inS, int* state, int* act,
+                           double* u)
+{
+    const int m = c->m;
+    int ok = 1;
+    for (int a = 0; a < m; ++a) state[a] = 0;
+    for (int j = 0; j < c->L; ++j) {
+        act[j] = 0;
+        if (zl ? !(zl[j] > 0.0) : !inS[j]) continue;
+        const int kj = c->kind[j], ix = abs(kj) - 1;
+        if (ix < m) {
+            const int sj = kj > 0 ? 1 : -1;
+            if (state[ix] && state[ix] != sj && c->lo[ix] != c->hi[ix]) ok = 0;
+            state[ix] = sj;
+        } else act[j] = 1;
     }
-    /* general rows: inactive ones satisfied, active multipliers >= 0 */
-    for (int j = 0; j < L; ++j) {
-        if (abs(c->kind[j]) <= m) continue;
-        double amax = 0.0, au = 0.0, asc = 0.0;
-        for (int a = 0; a < m; ++a) {
-            const double t = c->A[j + a * L];
-            if (fabs(t) > amax) amax = fabs(t);
-            au += t * u[a]; asc += fabs(t);
-        }
-        if (act[j]) {
-            if (!isfinite(c->beta[j])) return 1;
-            if (c->beta[j] * amax < -SIOC_QP_KKT_TOL * dscale) return 1;
-        } else {
-            const double tol = SIOC_QP_KKT_TOL * (fabs(c->b[j]) + asc * c->uscale);
-            if (au - c->b[j] > tol) return 1;
-        }
-    }
-    return 0;
+    return !ok || qpr_resolve_verify(c, state, act, u);
 }
 
 /* Goldfarb-Idnani dual active-set method for  min 1/2 v'P v + cv' v  s.t.  R v <= rb
@@ -703,11 +737,6 @@ int sioc_ioc_qp_rows(int m, const double* H, const double* g, const double* lo, 
         return sioc_ioc_qp(m, H, g, lo, hi, max_pivots, u, uunc, z, info, work, iwork);
     }
     if (m <= 0 || ldg < p || !(relax > 0.0) || !isfinite(relax)) return SIOC_LCP_INVALID;
-    for (int a = 0; a < m; ++a) {
-        if (!isfinite(g[a]) || isnan(lo[a]) || isnan(hi[a]) || lo[a] > hi[a]) return SIOC_LCP_INVALID;
-        if (lo[a] == INFINITY || hi[a] == -INFINITY) return SIOC_LCP_INVALID;
-    }
-    for (int k = 0; k < m * m; ++k) if (!isfinite(H[k])) return SIOC_LCP_INVALID;
     for (int i = 0; i < p; ++i) {
         if (isnan(glo[i]) || isnan(ghi[i]) || glo[i] == INFINITY || ghi[i] == -INFINITY) return SIOC_LCP_INVALID;
         for (int a = 0; a < m; ++a) if (!isfinite(G[i + a * ldg])) return SIOC_LCP_INVALID;
@@ -743,12 +772,9 @@ int sioc_ioc_qp_rows(int m, const double* H, const double* g, const double* lo, 
     int* inS = act + Lmax;                   /* Lmax */
     int* liwork = inS + Lmax;                /* 3 Lmax */
 
-    for (int a = 0; a < m; ++a)
-        for (int bb = 0; bb < m; ++bb) Lc[a + bb * m] = 0.5 * (H[a + bb * m] + H[bb + a * m]);
-    if (qp_chol(Lc, m)) return SIOC_SINGULAR_H;
-    memcpy(uunc, g, sizeof(double) * m);
-    qp_chol_solve(Lc, m, uunc);
-    for (int a = 0; a < m; ++a) if (!isfinite(uunc[a])) return SIOC_SINGULAR_H;
+    double uscale = 0.0;
+    const int st0 = qp_begin(m, H, g, lo, hi, Lc, uunc, &uscale);
+    if (st0 != SIOC_OK) return st0;
     for (int k = 0; k < 2 * m + 2 * p; ++k) z[k] = 0.0;
 
     /* rows: box upper, box lower, general upper, general lower (finite, nonzero) */
@@ -787,15 +813,9 @@ int sioc_ioc_qp_rows(int m, const double* H, const double* g, const double* lo, 
     info[1] = L;
 
     qpr_ctx c;
-    c.m = m; c.L = L; c.p = p; c.H = H; c.g = g; c.lo = lo; c.hi = hi; c.A = A; c.b = b; c.c = 0;
+    c.m = m; c.L = L; c.H = H; c.g = g; c.lo = lo; c.hi = hi; c.A = A; c.b = b; c.c = 0;
     c.kind = kind; c.K = Kk; c.rhs = rhs; c.beta = beta; c.fidx = fidx; c.sidx = sidx;
-    c.uscale = 0.0;
-    for (int a = 0; a < m; ++a) {
-        double t = fabs(uunc[a]);
-        if (isfinite(lo[a]) && fabs(lo[a]) > t) t = fabs(lo[a]);
-        if (isfinite(hi[a]) && fabs(hi[a]) > t) t = fabs(hi[a]);
-        if (t > c.uscale) c.uscale = t;
-    }
+    c.uscale = uscale;
 
     /* the unconstrained optimum, if it satisfies every row */
     int inside = 1;
@@ -858,21 +878,7 @@ int sioc_ioc_qp_rows(int m, const double* H, const double* g, const double* lo, 
         const int lst = sioc_lemke(L, Ms, lam, zl, wl, max_pivots, lwork, liwork, &piv_n);
         total_piv += piv_n;
         info[3] = lst;
-        if (lst == 0) {
-            int ok = 1;
-            for (int a = 0; a < m; ++a) state[a] = 0;
-            for (int j = 0; j < L; ++j) {
-                act[j] = 0;
-                if (!(zl[j] > 0.0)) continue;
-                const int kj = kind[j], ix = abs(kj) - 1;
-                if (ix < m) {
-                    const int sj = kj > 0 ? 1 : -1;
-                    if (state[ix] && state[ix] != sj && lo[ix] != hi[ix]) ok = 0;
-                    state[ix] = sj;
-                } else act[j] = 1;
-            }
-            if (ok && !qpr_resolve_verify(&c, state, act, u)) method = 1;
-        }
+        if (lst == 0 && !qpr_from_active(&c, zl, 0, state, act, u)) method = 1;
         if (!method) {
             /* dual active set on (u) or, relaxed, on (u, s) with s one slack per general row */
             const int ns = pass ? L - Lbox : 0;
@@ -890,21 +896,7 @@ int sioc_ioc_qp_rows(int m, const double* H, const double* g, const double* lo, 
             int its = 0;
             const int gst = qpr_dual_active_set(nv, P, cv, L, R, b, vv, lam, inS, gwork, sidx, &its);
             info[4] += its;
-            if (gst == 0) {
-                int ok = 1;
-                for (int a = 0; a < m; ++a) state[a] = 0;
-                for (int j = 0; j < L; ++j) {
-                    act[j] = 0;
-                    if (!inS[j]) continue;
-                    const int kj = kind[j], ix = abs(kj) - 1;
-                    if (ix < m) {
-                        const int sj = kj > 0 ? 1 : -1;
-                        if (state[ix] && state[ix] != sj && lo[ix] != hi[ix]) ok = 0;
-                        state[ix] = sj;
-                    } else act[j] = 1;
-                }
-                if (ok && !qpr_resolve_verify(&c, state, act, u)) method = 2;
-            }
+            if (gst == 0 && !qpr_from_active(&c, 0, inS, state, act, u)) method = 2;
         }
     }
     info[0] = total_piv;
