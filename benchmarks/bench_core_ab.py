@@ -22,6 +22,7 @@ Run: ``PYTHONPATH=src .venv/bin/python benchmarks/bench_core_ab.py --rev 2cffe9e
 from __future__ import annotations
 
 import argparse
+import os
 import subprocess
 import sys
 import warnings
@@ -32,6 +33,8 @@ import numpy as np
 sys.path.insert(0, str(Path(__file__).parent))
 from _replay import interleaved_round  # noqa: E402
 from bench_scaling import ETA, phase_medians, yardstick, plant_eps  # noqa: E402
+
+os.environ.setdefault("SIOC_DIAGNOSTICS", "1")   # the diagnostics build of the model libraries (bench_phase, ioc_profile, ...)
 
 ROOT = Path(__file__).resolve().parents[1]
 CSRC = ("core.c", "loop.c", "sparse.c", "denselu.c", "iocqp.c", "lemke.c", "post.c")

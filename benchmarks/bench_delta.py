@@ -21,6 +21,8 @@ import numpy as np
 sys.path.insert(0, str(Path(__file__).parent))
 from _replay import median_us, replay_ioc, replay_modes, replay_warm  # noqa: E402
 
+os.environ.setdefault("SIOC_DIAGNOSTICS", "1")   # the diagnostics build of the model libraries (bench_phase, ioc_profile, ...)
+
 
 def phase_medians(profiles) -> dict:
     """Median over the profiled IOC steps of each phase's time per iteration (us)."""

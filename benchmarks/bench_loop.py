@@ -33,9 +33,12 @@ from __future__ import annotations
 import argparse
 import importlib
 import json
+import os
 import time
 
 import numpy as np
+
+os.environ.setdefault("SIOC_DIAGNOSTICS", "1")   # the diagnostics build of the model libraries (bench_phase, ioc_profile, ...)
 
 
 def _load() -> str:

@@ -16,6 +16,8 @@ import sys
 
 import numpy as np
 
+os.environ.setdefault("SIOC_DIAGNOSTICS", "1")   # the diagnostics build of the model libraries (bench_phase, ioc_profile, ...)
+
 
 def main(argv=None):
     from sioc.compiled import compile_model, consistent_initial_state, sparse

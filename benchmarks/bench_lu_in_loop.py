@@ -25,6 +25,7 @@ Run: ``PYTHONPATH=src .venv/bin/python benchmarks/bench_lu_in_loop.py [--n 32 64
 from __future__ import annotations
 
 import argparse
+import os
 import sys
 import time
 import warnings
@@ -35,6 +36,8 @@ import numpy as np
 sys.path.insert(0, str(Path(__file__).parent))
 from _replay import interleaved_round  # noqa: E402
 from bench_scaling import ETA, phase_medians, yardstick, plant_eps  # noqa: E402
+
+os.environ.setdefault("SIOC_DIAGNOSTICS", "1")   # the diagnostics build of the model libraries (bench_phase, ioc_profile, ...)
 
 FORMS = {"split": dict(split=10 ** 9, compact=False), "tables": dict(split=0, compact=False, head=0),
          "compact": dict(split=0, compact=True, head=0),

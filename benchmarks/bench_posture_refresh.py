@@ -22,6 +22,7 @@ per N: about a minute at N = 64; ``SIOC_CACHE_DIR`` is honoured).
 from __future__ import annotations
 
 import argparse
+import os
 import sys
 import time
 import warnings
@@ -32,6 +33,8 @@ import numpy as np
 sys.path.insert(0, str(Path(__file__).parent))
 from _replay import replay_ioc  # noqa: E402
 from bench_scaling import ETA, fit_exponent, phase_medians, yardstick, plant_eps  # noqa: E402
+
+os.environ.setdefault("SIOC_DIAGNOSTICS", "1")   # the diagnostics build of the model libraries (bench_phase, ioc_profile, ...)
 
 
 def build(n: int, refresh: list[int], t_final: float):

@@ -46,6 +46,8 @@ import sys
 sys.path.insert(0, str(Path(__file__).parent))
 from _replay import median_us, replay_ioc, replay_modes  # noqa: E402
 
+os.environ.setdefault("SIOC_DIAGNOSTICS", "1")   # the diagnostics build of the model libraries (bench_phase, ioc_profile, ...)
+
 ETA = 0.002
 
 

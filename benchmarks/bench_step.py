@@ -20,6 +20,8 @@ from pathlib import Path
 
 import numpy as np
 
+os.environ.setdefault("SIOC_DIAGNOSTICS", "1")   # the diagnostics build of the model libraries (bench_phase, ioc_profile, ...)
+
 
 def median_us(fun, reps=20000, warm=500):
     for _ in range(warm):

@@ -267,3 +267,40 @@ def test_build_jobs_must_be_positive(monkeypatch, value):
     monkeypatch.setenv("SIOC_BUILD_JOBS", value)
     with pytest.raises(CompilationError, match="SIOC_BUILD_JOBS"):
         cbuild.build_jobs()
+
+
+def test_diagnostics_entry_points_only_in_the_diagnostics_build(arm, monkeypatch):
+    """The benchmarks' entry points (csrc/diagnostics.c) are compiled into the diagnostics build
+    of a model library only (CompiledModel.library(..., diagnostics=True), or SIOC_DIAGNOSTICS=1
+    for every library built meanwhile), which is cached beside the user's library under a key of
+    its own and steps to the same bits."""
+    import numpy as np
+    from sioc.compiled import consistent_initial_state
+    from sioc.compiled.binder import _has
+    from sioc.integrators import StepOptions
+    from sioc.integrators.symplectic import SymplecticStepper
+    monkeypatch.delenv("SIOC_DIAGNOSTICS", raising=False)
+    lib, diag = arm.library("midpoint"), arm.library("midpoint", diagnostics=True)
+    assert lib.lib._name != diag.lib._name and "_diag_" in Path(diag.lib._name).name
+    assert not lib.diagnostics and diag.diagnostics
+    for name in ("sioc_bench_phase", "sioc_ioc_profile", "sioc_sparse_factor_compare", "sioc_lu_solve",
+                 "sioc_noop"):
+        assert _has(diag.lib, name) and not _has(lib.lib, name), name
+    ws = lib.workspace()
+    with pytest.raises(CompilationError, match="diagnostics build"):
+        lib.noop()
+    with pytest.raises(CompilationError, match="diagnostics build"):
+        lib.set_ioc_mode(ws, "auto", profile=True)
+    assert diag.noop() == 0
+    s0 = consistent_initial_state(arm)
+    runs = []
+    for flag in ("0", "1"):
+        monkeypatch.setenv("SIOC_DIAGNOSTICS", flag)
+        st = SymplecticStepper(arm, StepOptions(eta=0.002, eps=1e-10))
+        assert st.lib is (diag if flag == "1" else lib)
+        q, p, lam = s0.q.copy(), s0.p.copy(), s0.lam.copy()
+        for k in range(20):
+            r = st.step(q, p, lam, 0.002 * k, u=np.array([0.3, -0.2]))
+            q, p, lam = r.q, r.p, r.lam
+        runs.append(np.concatenate([q, p, lam]))
+    assert np.array_equal(runs[0], runs[1])

@@ -22,7 +22,7 @@ sys.path.insert(0, str(Path(__file__).parent))
 from sioc.compiled import compile_model, consistent_initial_state  # noqa: E402
 from sioc.controllers.base import PlantState  # noqa: E402
 from sioc.controllers.ioc import IOCOptions, SymplecticIOC  # noqa: E402
-from sioc.errors import ShapeError  # noqa: E402
+from sioc.errors import CompilationError, ShapeError  # noqa: E402
 from sioc.integrators import StepOptions  # noqa: E402
 from sioc.integrators.symplectic import SymplecticStepper  # noqa: E402
 from sioc.robots import spatial_chain  # noqa: E402
@@ -222,8 +222,16 @@ def test_auto_mode_picks_the_mode_with_fewer_solves(request, name):
     assert its_auto == its_ref and np.array_equal(auto, ref)
 
 
-def test_profile_counts_iterations(delta_tr):
+def test_profile_counts_iterations(delta_tr, monkeypatch):
+    """The IOC phase profile (diagnostics build: SIOC_DIAGNOSTICS=1 gives the controller that
+    library) times every phase of every iteration; a user's library has no profiler."""
+    ctrl, _ = _controller(delta_tr, "transposed")
+    assert not ctrl.lib.diagnostics
+    with pytest.raises(CompilationError, match="diagnostics build"):
+        ctrl.lib.set_ioc_mode(ctrl._ws, "transposed", profile=True)
+    monkeypatch.setenv("SIOC_DIAGNOSTICS", "1")
     ctrl, s0 = _controller(delta_tr, "transposed")
+    assert ctrl.lib.diagnostics
     ctrl.lib.set_ioc_mode(ctrl._ws, "transposed", profile=True)
     ctrl.lib.ioc_profile(ctrl._ws, reset=True)
     ctrl.step(0.0, PlantState(0.0, s0.q, np.zeros(delta_tr.sizes.n), s0.p))

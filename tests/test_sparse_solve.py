@@ -116,8 +116,8 @@ def test_forced_fallback_is_counted_and_exact(chain5):
     assert fbs >= 3
 
 
-def _newton_system(cm):
-    lib = cm.library("midpoint")
+def _newton_system(cm, diagnostics: bool = False):
+    lib = cm.library("midpoint", diagnostics=diagnostics)
     ws = lib.workspace()
     s0 = consistent_initial_state(cm)
     rng = np.random.default_rng(0)
@@ -180,8 +180,9 @@ def test_crout_factor_equals_left_looking(request, name):
     """The numeric factorization in Crout form (straight-line code for these small models,
     dot products over the compile-time term tables otherwise) gives the same L and U, to
     the last bit, as the left-looking scatter form it replaced, and all accept the same
-    static pivots; the straight-line solve gives the bits of the table form."""
-    lib, ws, F, J = _newton_system(request.getfixturevalue(name))
+    static pivots; the straight-line solve gives the bits of the table form (the diagnostics
+    build has the comparison forms)."""
+    lib, ws, F, J = _newton_system(request.getfixturevalue(name), diagnostics=True)
     c = lib.sparse_factor_compare(ws, J)
     assert c["straight_line"]
     assert (c["code"], c["code_ll"], c["code_tab"]) == (0, 0, 0)
@@ -222,7 +223,7 @@ def _assert_same_lu_as_inline(cm, ref, straight_line: bool, form: str | None = N
     left-looking form's L and U bits, the same pivot failures (a threshold of 2 fails a pivot)
     and the table form's factors and solve (trivially so when the table form is the one in
     use), and 20 symplectic steps give the trajectory bits of ``ref`` (the inline form)."""
-    lib, ws, F, J = _newton_system(cm)
+    lib, ws, F, J = _newton_system(cm, diagnostics=True)
     c = lib.sparse_factor_compare(ws, J)
     assert c["straight_line"] == straight_line and (c["code"], c["code_ll"], c["code_tab"]) == (0, 0, 0)
     assert form is None or c["factor_form"] == form

@@ -90,6 +90,15 @@ def _typed(lib: ctypes.CDLL, name: str, argtypes, restype=_i):
     return f
 
 
+def _has(lib: ctypes.CDLL, name: str) -> bool:
+    """Whether ``lib`` exports the symbol ``name``."""
+    try:
+        lib[name]
+    except AttributeError:
+        return False
+    return True
+
+
 def _call(f, *args):
     """Call a typed C function; a rejected argument becomes a ShapeError naming it."""
     try:
@@ -448,9 +457,6 @@ class ModelLibrary:
                                     vec(nx), mat(nx, nx)])
         self._eval_inputs = _typed(lib, "sioc_eval_inputs", [W, vec(n), mat(n, m1), mat(n, d1)])
         self._eval_output = _typed(lib, "sioc_eval_output", [W, vec(n), vec(r1), mat(r1, n)])
-        self._lu_solve = _typed(lib, "sioc_lu_solve", [W, mat(nx, nx), vec(nx)])
-        self._bench = _typed(lib, "sioc_bench_phase",
-                             [W, _i, _i, vec(n), vec(n), vec(nx), _d, _d, vec(d1), vec(f1)], _d)
         self._phi_typed = _typed(lib, "sioc_phi_max", [W, vec(n), _d], _d)
         ioc_common = [W, vec(n), vec(n), vec(nx), _d, _d, vec(r1), vec(d1), vec(f1),
                       mat(r1, r1), mat(m1, m1), vec(m1), vec(m1)]
@@ -461,7 +467,6 @@ class ModelLibrary:
         self._set_limits = _typed(lib, "sioc_set_state_limits", [W, _i, vec(r1), vec(r1), _d])
         self._set_limits_raw = _typed(lib, "sioc_set_state_limits", [_vp, _i, _vp, _vp, _d])
         self._output_raw = _typed(lib, "sioc_eval_output", [_vp, _vp, _vp, _vp])
-        self.noop = _typed(lib, "sioc_noop", [])
         # sparse Newton solve (csrc/sparse.c; tables from sioc.compiled.sparse)
         sz = np.zeros(3, dtype=np.intc)
         _typed(lib, "sioc_sparse_sizes", [ivec(3)])(sz)
@@ -479,8 +484,18 @@ class ModelLibrary:
         self._set_ioc_mode = _typed(lib, "sioc_set_ioc_mode", [W, _i, _i])
         self._set_ioc_guess = _typed(lib, "sioc_set_ioc_guess", [W, _i])
         self._set_posture_rows = _typed(lib, "sioc_set_posture_rows", [W, _i, _i, _i])
-        self._factor_compare = _typed(lib, "sioc_sparse_factor_compare", [W, vec(self.jnz), vec(8)])
-        self._ioc_profile = _typed(lib, "sioc_ioc_profile", [W, vec(8), _i])
+        #: the diagnostics build (csrc/diagnostics.c: :meth:`bench_phase`, :meth:`ioc_profile`,
+        #: :meth:`sparse_factor_compare`, :meth:`lu_solve`, :meth:`noop`), see
+        #: :meth:`sioc.compiled.functions.CompiledModel.library`
+        self.diagnostics = _has(lib, "sioc_bench_phase")
+        if self.diagnostics:
+            self._lu_solve = _typed(lib, "sioc_lu_solve", [W, mat(nx, nx), vec(nx)])
+            self._bench = _typed(lib, "sioc_bench_phase",
+                                 [W, _i, _i, vec(n), vec(n), vec(nx), _d, _d, vec(d1), vec(f1)], _d)
+            self._factor_compare = _typed(lib, "sioc_sparse_factor_compare", [W, vec(self.jnz), vec(8)])
+            self._ioc_profile = _typed(lib, "sioc_ioc_profile", [W, vec(8), _i])
+            #: the empty C call ``sioc_noop`` (the cost of a ctypes call)
+            self.noop = _typed(lib, "sioc_noop", [])
         cp, rows, perm = (np.zeros(nx + 1, dtype=np.intc), np.zeros(self.jnz, dtype=np.intc),
                           np.zeros(nx, dtype=np.intc))
         pcol = np.zeros(nx, dtype=np.intc)
@@ -496,6 +511,16 @@ class ModelLibrary:
         self._ioc_raw = _typed(lib, "sioc_ioc_step", [_vp, _vp, _vp, _vp, _d, _d] + [_vp] * 7
                                + [_d, _i, _i] + [_vp] * 7)
         self._phi_raw = _typed(lib, "sioc_phi_max", [_vp, _vp, _d], _d)
+
+    def _need_diagnostics(self, what: str) -> None:
+        if not self.diagnostics:
+            raise CompilationError(f"{self.name}: {what} is in the diagnostics build of the model library "
+                                   "only: CompiledModel.library(variant, diagnostics=True), or set "
+                                   "SIOC_DIAGNOSTICS=1 before the library is built")
+
+    def noop(self) -> int:
+        """The empty C call ``sioc_noop`` (diagnostics build; replaced by the C function there)."""
+        self._need_diagnostics("sioc_noop")
 
     # ------------------------------------------------------------------ workspaces
     def workspace(self) -> np.ndarray:
@@ -620,7 +645,8 @@ class ModelLibrary:
         form and its max difference from the one in use, whether that is straight-line
         (``factor_form``: "straight-line", "head+tables" - the straight-line head of
         sparse.c_lu_head_units, then the table form - or "tables"), and the max difference
-        between the solve in use and its table form."""
+        between the solve in use and its table form; diagnostics build)."""
+        self._need_diagnostics("sparse_factor_compare")
         out = np.zeros(8)
         _call(self._factor_compare, ws, self._pattern_values(J), out)
         return dict(dL=float(out[0]), dU=float(out[1]), code=int(out[2]), code_ll=int(out[3]),
@@ -637,10 +663,13 @@ class ModelLibrary:
         m solves, as before issue 11's IOC scaling), or ``"auto"`` (the default of a fresh
         workspace: the reference for m <= 3 inputs, else the transposed solves, whose
         blocks of 16 right-hand sides cost less than m single solves; see csrc/core.c).
-        ``profile``: time the phases of every IOC iteration (see :meth:`ioc_profile`)."""
+        ``profile``: time the phases of every IOC iteration (see :meth:`ioc_profile`;
+        diagnostics build only)."""
         modes = self.IOC_MODES
         if mode not in modes:
             raise ValueError(f"IOC mode must be one of {sorted(modes)}, got {mode!r}")
+        if profile:
+            self._need_diagnostics("the IOC phase profile")
         check_buffer(ws, self.workspace_words, "workspace")
         _call(self._set_ioc_mode, ws, modes[mode], int(bool(profile)))
 
@@ -676,7 +705,9 @@ class ModelLibrary:
 
     def ioc_profile(self, ws, reset: bool = True) -> dict:
         """Accumulated time (ns) per IOC phase since the last reset (needs
-        ``set_ioc_mode(..., profile=True)``) and the number of iterations timed."""
+        ``set_ioc_mode(..., profile=True)``; diagnostics build) and the number of iterations
+        timed."""
+        self._need_diagnostics("ioc_profile")
         out = np.zeros(8)
         _call(self._ioc_profile, ws, out, int(bool(reset)))
         d = {k: float(v) for k, v in zip(self.IOC_PHASES, out[:7])}
@@ -685,14 +716,17 @@ class ModelLibrary:
 
     def lu_solve(self, ws, J, b) -> np.ndarray:
         """Solve J x = b (J (n+s, n+s), b (n+s,)) by the core's dense LU: (status, x),
-        status 0 or 3 (singular)."""
+        status 0 or 3 (singular); diagnostics build."""
+        self._need_diagnostics("lu_solve")
         Jf = np.array(J, dtype=float, order="F")
         x = np.array(b, dtype=float)
         st = _call(self._lu_solve, ws, Jf, x)
         return st, x
 
     def bench_phase(self, ws, kind, reps, qk, pk, x, tk, eta, sigma=None, fext=None) -> float:
-        """Mean time (ns) of one phase inside C (0: F, J evaluation; 1: LU factor + solve)."""
+        """Mean time (ns) of one phase inside C (``sioc_bench_phase`` in csrc/diagnostics.c:
+        0 F, J evaluation; 1 LU factor + solve; ...; diagnostics build)."""
+        self._need_diagnostics("bench_phase")
         dm = self._dims
         sig = _padded(sigma, dm["d"], dm["d1"], "sigma")
         fe = _padded(fext, 3 * dm["nf"], dm["f1"], "fext")

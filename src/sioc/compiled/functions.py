@@ -639,10 +639,18 @@ class CompiledModel:
             pieces.append((C + [n + k for k in R], cs.vertcat(-factor * imp[C], f3[R])))
         return pieces
 
-    def library(self, variant: str = "midpoint"):
+    def library(self, variant: str = "midpoint", diagnostics: bool | None = None):
         """The compiled model library for ``variant``: generated model code + the C core +
         the post-processing of trajectories (:mod:`sioc.compiled.postprocess`), bound with
         checked signatures (:class:`sioc.compiled.binder.ModelLibrary`).
+
+        ``diagnostics``: the diagnostics build (``-DSIOC_DIAGNOSTICS``: the same library plus
+        the entry points of the benchmarks and of the LU-form tests, ``sioc_bench_phase``,
+        ``sioc_ioc_profile`` and the IOC phase profile, ``sioc_sparse_factor_compare`` with the
+        comparison form of the LU, ``sioc_lu_solve``, ``sioc_noop``; csrc/diagnostics.c);
+        None: the environment variable ``SIOC_DIAGNOSTICS`` decides (set by the benchmarks), so
+        the libraries of controllers and steppers built meanwhile are diagnostics builds too.
+        Both builds are cached side by side (the flag is part of the cache key).
 
         A copy with appended outputs (``compile_model(..., base=...)``) registers its library
         with its base, whose post-processing may use it (same M, Phi, U; see
@@ -653,14 +661,22 @@ class CompiledModel:
         CompilationError
             If the library's compiled sizes (``sioc_sizes``) differ from :attr:`sizes`.
         """
-        key = ("lib", variant)
+        diag = diagnostics_requested() if diagnostics is None else bool(diagnostics)
+        key = ("lib", variant) if not diag else ("lib", variant, "diagnostics")
         if key not in self._libs:
             from .binder import ModelLibrary
-            raw = _build_c_library(self, variant)
+            raw = _build_c_library(self, variant, diag)
             self._libs[key] = ModelLibrary(raw, self.sizes, variant, self.model.name)
             if self._base is not None:
                 self._base._libs.setdefault(("copy_lib",), self._libs[key])
         return self._libs[key]
+
+
+def diagnostics_requested() -> bool:
+    """Whether ``$SIOC_DIAGNOSTICS`` asks for the diagnostics build of model libraries (set
+    and not one of "", "0", "false", "no", "off"; see :meth:`CompiledModel.library`)."""
+    import os
+    return os.environ.get("SIOC_DIAGNOSTICS", "").strip().lower() not in ("", "0", "false", "no", "off")
 
 
 #: gcc optimisation level of the large generated units (see _build_c_library; measured in
@@ -770,8 +786,10 @@ def _step_code(cm: CompiledModel, variant: str) -> dict:
     return out
 
 
-def _build_c_library(cm: CompiledModel, variant: str) -> ctypes.CDLL:
-    """Generate and compile the model library of ``cm`` for ``variant``.
+def _build_c_library(cm: CompiledModel, variant: str, diagnostics: bool = False) -> ctypes.CDLL:
+    """Generate and compile the model library of ``cm`` for ``variant`` (``diagnostics``: its
+    diagnostics build, see :meth:`CompiledModel.library`: the core unit compiled with
+    ``-DSIOC_DIAGNOSTICS`` and csrc/diagnostics.c; every other unit the same objects).
 
     Everything comes from what the CompiledModel holds (its CasADi functions), never from
     the Model builder, and the size macros are read off the generated functions, so
@@ -826,7 +844,7 @@ def _build_c_library(cm: CompiledModel, variant: str) -> ctypes.CDLL:
             + "\n/* ---- sparse Newton matrix (sioc.compiled.sparse) ---- */\n"
             + sparse.c_tables(pattern, symbolic, lu_units))
     sources = {"model.c": text + '#include "lemke.inc"\n#include "iocqp.inc"\n#include "core.inc"\n'
-                          '#include "loop.inc"\n',
+                          '#include "loop.inc"\n' + ('#include "diagnostics.inc"\n' if diagnostics else ""),
                "core.inc": cbuild.core_source("core.c"),
                "loop.inc": cbuild.core_source("loop.c"),
                "sparse.inc": cbuild.core_source("sparse.c"),
@@ -838,7 +856,11 @@ def _build_c_library(cm: CompiledModel, variant: str) -> ctypes.CDLL:
     sources.update(postprocess.post_sources(cm))      # the same unit in both variants: shared
     flags = {u: (f"-{_unit_opt_level(t)}",) for u, t in code.units.items()}
     flags.update({u: (f"-{sparse.LU_UNIT_OPT_LEVEL}",) for u in lu_units})
-    lib = cbuild.build_library(sources, f"sioc_{cm.model.name}_{variant}", unit_flags=flags,
+    if diagnostics:
+        sources["diagnostics.inc"] = cbuild.core_source("diagnostics.c")
+        flags["model.c"] = ("-DSIOC_DIAGNOSTICS",)
+    lib = cbuild.build_library(sources, f"sioc_{cm.model.name}_{variant}" + ("_diag" if diagnostics else ""),
+                               unit_flags=flags,
                                share=tuple(code.units) + tuple(lu_units) + (postprocess.POST_UNIT,))
     lib.sioc_generated_bytes = (sum(len(t) for t in code.units.values())
                                 + sum(len(t) for t in lu_units.values()) + len(text))

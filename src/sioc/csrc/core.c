@@ -18,7 +18,7 @@
 #include <math.h>
 #include <string.h>
 #include <time.h>
-#if defined(__x86_64__) || defined(__i386__)
+#if defined(SIOC_DIAGNOSTICS) && (defined(__x86_64__) || defined(__i386__))
 #include <x86intrin.h>                    /* __rdtsc of the phase profile */
 #endif
 
@@ -62,7 +62,7 @@
  * 16, the last one of 1, 4, 8 or 16 (the inner loops are fixed-length vector operations;
  * 16 keeps four independent 4-wide accumulations in flight) */
 #define SIOC_KB 16
-/* IOC phases timed when profiling is on (sioc_set_ioc_mode, sioc_ioc_profile) */
+/* IOC phases timed when profiling is on (diagnostics build: sioc_set_ioc_mode, sioc_ioc_profile) */
 #define SIOC_NPROF 8
 
 int sioc_lemke_work_size(int n);
@@ -80,8 +80,10 @@ typedef struct {
   int scale_warm;                    /* dscale holds the scale of an earlier J (warm start) */
   double tau;
   int ioc_mode;                      /* SIOC_IOC_AUTO, _REFERENCE or _TRANSPOSED */
+#ifdef SIOC_DIAGNOSTICS
   int profile;                       /* accumulate the phase times of ioc_iteration */
   double prof[SIOC_NPROF], prof_last, prof_iters, tick_ns;
+#endif
   double dscale[SIOC_NX], dperm[SIOC_NX];
   double F[SIOC_NX];
   double Jnz[SIOC_JNZ];              /* J (eq 34), CCS values on the pattern sioc_jp/ji */
@@ -469,9 +471,11 @@ static void build_B(sioc_ws* ws, double eta, int dense) {
   }
 }
 
-/* phase timer of ioc_iteration (only when ws->profile is set): the time-stamp counter on
- * x86-64 (clock_gettime costs ~0.3 us per call on this sandboxed machine, more than some
- * phases), converted to ns by ws->tick_ns (calibrated by sioc_set_ioc_mode) */
+#ifdef SIOC_DIAGNOSTICS
+/* phase timer of ioc_iteration (diagnostics build, only when ws->profile is set): the
+ * time-stamp counter on x86-64 (clock_gettime costs ~0.3 us per call on this sandboxed
+ * machine, more than some phases), converted to ns by ws->tick_ns (calibrated by
+ * sioc_set_ioc_mode) */
 static double now_ns(void) {
   struct timespec t;
   clock_gettime(CLOCK_MONOTONIC, &t);
@@ -487,6 +491,7 @@ static void prof_mark(sioc_ws* ws, int phase) {
   const double t = prof_ticks();
   if (phase >= 0) ws->prof[phase] += t - ws->prof_last;
   ws->prof_last = t;
+  if (phase == SIOC_NPROF - 2) ws->prof_iters += 1.0;     /* the iteration's last phase */
 }
 /* ticks of prof_ticks per ns, over a 2 ms busy wait */
 static double prof_calibrate(void) {
@@ -496,6 +501,9 @@ static double prof_calibrate(void) {
   const double c1 = prof_ticks();
   return (c1 - c0) / (t1 - t0);
 }
+#else
+#define prof_mark(ws, phase) ((void)0)
+#endif
 
 /* ------------------------------------------------------------------ exported API */
 /* Sizes compiled into this library: n, s, m, r, d, nf, variant (1 = start). */
@@ -507,8 +515,6 @@ int sioc_sizes(int* out) {
 
 /* Bytes of one workspace (allocate with 8-byte alignment, e.g. a float64 array). */
 int sioc_workspace_size(void) { return (int)sizeof(sioc_ws); }
-
-int sioc_noop(void) { return 0; }
 
 int sioc_eval_newton(void* wsp, const double* qk, const double* pk, const double* x, double tk,
                      double eta, const double* sigma, const double* fext, double* F, double* J) {
@@ -596,75 +602,20 @@ int sioc_output_sensitivity(void* wsp, const double* qk, const double* pk, const
   return 0;
 }
 
-/* Both numeric factorizations of J (CCS values Jnz) with the workspace's threshold:
- * out[0], out[1] max |difference| of L and of U between the Crout sparse_factor and the
- * left-looking sparse_factor_ll, out[2], out[3] their return codes (0, or the failing
- * pivot + 1); out[4] the code of the table form sparse_factor_tab, out[5] max |difference|
- * of its L and U from the factorization in use, out[6] 1 if that is the straight-line
- * form, 2 if the straight-line head and the table form, 0 the table form, out[7] max
- * |difference| between the solve in use and its table form.  Uses the dense-LU buffer as
- * scratch. */
-int sioc_sparse_factor_compare(void* wsp, const double* Jnz, double* out) {
-  sioc_ws* ws = (sioc_ws*)wsp;
-  const double tau = ws->tau > 0.0 ? ws->tau : SIOC_PIVOT_TAU;
-  memcpy(ws->Jnz, Jnz, sizeof(double) * SIOC_JNZ);
-  sparse_scale(ws->Jnz, ws->dscale, ws->wcol, 6, 0);
-  for (int j = 0; j < SIOC_NX; j++) ws->dperm[j] = ws->dscale[sioc_perm[j]];
-  double* L2 = ws->J;
-  double* U2 = ws->J + SIOC_LNZ;
-  memset(ws->Lx, 0, sizeof(ws->Lx)); memset(ws->Ux, 0, sizeof(ws->Ux));
-  memset(L2, 0, sizeof(double) * (SIOC_LNZ + SIOC_UNZ));
-  out[2] = sparse_factor(ws->Jnz, ws->Lx, ws->Ux, ws->wcol, ws->dperm, tau);
-  out[3] = sparse_factor_ll(ws->Jnz, L2, U2, ws->wcol, ws->dperm, tau);
-  out[0] = out[1] = 0.0;
-  for (int q = 0; q < SIOC_LNZ; q++) { double d = fabs(ws->Lx[q] - L2[q]); if (!(d <= out[0])) out[0] = d; }
-  for (int p = 0; p < SIOC_UNZ; p++) { double d = fabs(ws->Ux[p] - U2[p]); if (!(d <= out[1])) out[1] = d; }
-  /* and the table form against the one in use (the straight-line form, if any) */
-  out[4] = sparse_factor_tab(ws->Jnz, L2, U2, ws->dperm, tau);
-  out[5] = 0.0;
-  for (int q = 0; q < SIOC_LNZ; q++) { double d = fabs(ws->Lx[q] - L2[q]); if (!(d <= out[5])) out[5] = d; }
-  for (int p = 0; p < SIOC_UNZ; p++) { double d = fabs(ws->Ux[p] - U2[p]); if (!(d <= out[5])) out[5] = d; }
-#if defined(SIOC_FACTOR_GEN)
-  out[6] = 1.0;
-#elif defined(SIOC_FACTOR_HEAD_COLS)
-  out[6] = 2.0;
-#else
-  out[6] = 0.0;
-#endif
-  /* the solve in use against its table form, on b = (1, 2, ..., NX) */
-  out[7] = 0.0;
-  if (out[2] == 0.0) {
-    double* b1 = ws->dx; double* b2 = ws->bu;
-    for (int i = 0; i < SIOC_NX; i++) b1[i] = b2[i] = 1.0 + i;
-    sparse_solve(ws->Lx, ws->Ux, b1, ws->wcol);
-    sparse_solve_tab(ws->Lx, ws->Ux, b2, ws->wcol);
-    for (int i = 0; i < SIOC_NX; i++) { double d = fabs(b1[i] - b2[i]); if (!(d <= out[7])) out[7] = d; }
-  }
-  ws->scaled = 0;
-  return 0;
-}
-
 /* IOC sensitivity mode of a workspace: 0 automatic (default), 1 the reference (xi2 =
  * J^-1 B by m solves), 2 transposed solves (see SIOC_IOC_AUTO); profile != 0 accumulates
- * the phase times of every IOC iteration (read by sioc_ioc_profile). */
+ * the phase times of every IOC iteration (read by sioc_ioc_profile; diagnostics build only,
+ * else -2). */
 int sioc_set_ioc_mode(void* wsp, int mode, int profile) {
   sioc_ws* ws = (sioc_ws*)wsp;
   if (mode != SIOC_IOC_AUTO && mode != SIOC_IOC_TRANSPOSED && mode != SIOC_IOC_REFERENCE) return -1;
+#ifdef SIOC_DIAGNOSTICS
   ws->ioc_mode = mode; ws->profile = profile != 0;
   if (ws->profile && !(ws->tick_ns > 0.0)) ws->tick_ns = prof_calibrate();
-  return 0;
-}
-
-/* Accumulated phase times (ns) of the IOC iterations since the last reset: out[0] model
- * evaluation F, J; [1] factorization; [2] xi1 solve, output evaluation and zeta1;
- * [3] zeta2; [4] QP assembly (QZ, H, g); [5] the QP (iocqp.c); [6] state update; [7]
- * iterations timed.  reset != 0 clears them. */
-int sioc_ioc_profile(void* wsp, double* out, int reset) {
-  sioc_ws* ws = (sioc_ws*)wsp;
-  const double f = ws->tick_ns > 0.0 ? 1.0 / ws->tick_ns : 0.0;
-  for (int k = 0; k < 7; k++) out[k] = ws->prof[k] * f;
-  out[7] = ws->prof_iters;
-  if (reset) { memset(ws->prof, 0, sizeof(ws->prof)); ws->prof_iters = 0.0; }
+#else
+  if (profile) return -2;
+  ws->ioc_mode = mode;
+#endif
   return 0;
 }
 
@@ -676,13 +627,6 @@ int sioc_eval_inputs(void* wsp, const double* q, double* A, double* W) {
 
 int sioc_eval_output(void* wsp, const double* q, double* y, double* Yq) {
   eval_output((sioc_ws*)wsp, q, y, Yq);
-  return 0;
-}
-
-int sioc_lu_solve(void* wsp, double* J, double* b) {
-  sioc_ws* ws = (sioc_ws*)wsp;
-  if (lu_factor(J, ws->piv, SIOC_NX)) return SIOC_SINGULAR;
-  lu_solve(J, ws->piv, b, SIOC_NX);
   return 0;
 }
 
@@ -1034,7 +978,6 @@ static int ioc_iteration(sioc_ws* ws, const double* qk, const double* pk, const 
     for (int i = 0; i < N; i++) xnew[i] -= bu[i];
   }
   prof_mark(ws, 6);
-  if (ws->profile) ws->prof_iters += 1.0;
   return SIOC_OK;
 }
 
@@ -1255,72 +1198,6 @@ int sioc_ioc_debug(void* wsp, const double* qk, const double* pk, const double* 
   memcpy(qpinfo, ws->qpinfo, sizeof(double) * 8);
   memcpy(zeta1, ws->zeta1, sizeof(double) * SIOC_R);
   return st;
-}
-
-/* Benchmark helper: mean time (ns) of `reps` calls of one phase inside C, free of
- * interpreter overhead.  kind 0: model evaluation (F, J); 1: the Newton solve in use
- * (sparse LU factor + solve unless it falls back); 2: dense LU factor + solve; 3: zeta2 =
- * C J^-1 B by output_sensitivity (C = dy/dq at x, B at qk, J factored once); 4: the same
- * zeta2 by the reference (m solves for xi2, then C xi2); 5: sparse numeric factorization
- * only; 6: sparse solve only; 7: the Ruiz scaling of J (once per step); 8: the
- * left-looking factorization sparse_factor_ll (reference of 5); 9: the table form of the
- * Crout factorization (5 is the straight-line form where the model has one); 10: the table
- * form of the sparse solve (6 is the straight-line form where the model has one). */
-double sioc_bench_phase(void* wsp, int kind, int reps, const double* qk, const double* pk,
-                        const double* x, double tk, double eta, const double* sigma,
-                        const double* fext) {
-  sioc_ws* ws = (sioc_ws*)wsp;
-  struct timespec t0, t1;
-  eval_newton(ws, qk, pk, x, tk, eta, sigma, fext, ws->F, ws->Jnz);
-  ws->scaled = 0;
-  if (kind >= 3) {
-    eval_inputs_nz(ws, qk);
-    build_B(ws, eta, 1);
-    eval_output_ws(ws, x, ws->y, ws->Yq);
-    newton_factor(ws);
-  }
-  clock_gettime(CLOCK_MONOTONIC, &t0);
-  for (int k = 0; k < reps; k++) {
-    if (kind == 0) {
-      eval_newton(ws, qk, pk, x, tk, eta, sigma, fext, ws->F, ws->Jnz);
-    } else if (kind == 1) {
-      newton_factor(ws);
-      for (int i = 0; i < SIOC_NX; i++) ws->dx[i] = ws->F[i];
-      newton_solve(ws, ws->dx);
-    } else if (kind == 2) {
-      sparse_to_dense(ws->Jnz, ws->J);
-      lu_factor(ws->J, ws->piv, SIOC_NX);
-      for (int i = 0; i < SIOC_NX; i++) ws->dx[i] = ws->F[i];
-      lu_solve(ws->J, ws->piv, ws->dx, SIOC_NX);
-    } else if (kind == 3) {
-      output_sensitivity(ws, ws->Yq, SIOC_R, 0, SIOC_R, ws->zeta2, SIOC_R);
-    } else if (kind == 5) {
-      sparse_factor(ws->Jnz, ws->Lx, ws->Ux, ws->wcol, ws->dperm, SIOC_PIVOT_TAU);
-    } else if (kind == 6) {
-      for (int i = 0; i < SIOC_NX; i++) ws->dx[i] = ws->F[i];
-      sparse_solve(ws->Lx, ws->Ux, ws->dx, ws->wcol);
-    } else if (kind == 8) {
-      sparse_factor_ll(ws->Jnz, ws->Lx, ws->Ux, ws->wcol, ws->dperm, SIOC_PIVOT_TAU);
-    } else if (kind == 10) {
-      for (int i = 0; i < SIOC_NX; i++) ws->dx[i] = ws->F[i];
-      sparse_solve_tab(ws->Lx, ws->Ux, ws->dx, ws->wcol);
-    } else if (kind == 9) {
-      sparse_factor_tab(ws->Jnz, ws->Lx, ws->Ux, ws->dperm, SIOC_PIVOT_TAU);
-    } else if (kind == 7) {
-      sparse_scale(ws->Jnz, ws->dscale, ws->wcol, 6, 0);
-    } else if (kind == 4) {
-      memcpy(ws->xi2, ws->B, sizeof(double) * SIOC_NX * SIOC_M);
-      for (int c = 0; c < SIOC_M; c++) newton_solve(ws, ws->xi2 + c * SIOC_NX);
-      for (int i = 0; i < SIOC_R; i++)
-        for (int c = 0; c < SIOC_M; c++) {
-          double s2 = 0.0;
-          for (int q = 0; q < SIOC_N; q++) s2 += ws->Yq[i + q * SIOC_R] * ws->xi2[q + c * SIOC_NX];
-          ws->zeta2[i + c * SIOC_R] = s2;
-        }
-    }
-  }
-  clock_gettime(CLOCK_MONOTONIC, &t1);
-  return ((t1.tv_sec - t0.tv_sec) * 1e9 + (t1.tv_nsec - t0.tv_nsec)) / (double)reps;
 }
 
 /* max |Phi(q, t)| (used to decide whether a measured q needs projecting). */
