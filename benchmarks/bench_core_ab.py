@@ -12,8 +12,9 @@ Prints the medians, the IOC phases per iteration, the ratios B / A, and how far 
 is from A's (the same bits unless the change is meant to round differently).
 
 Only revisions whose C functions the working tree's binder can load are comparable (the C API
-has to be the same); the straight-line head of the LU (``sparse.HEAD_MAX_TERMS``) is switched
-off for A when its ``sparse.c`` predates it.
+has to be the same), and whose ``sparse.c`` reads the LU that the working tree's
+``sioc.compiled.sparse`` emits (the two forms of issue 24: ``SIOC_FACTOR_GEN_COLS``); the model
+libraries are the diagnostics builds (the IOC phase profile).
 
 Run: ``PYTHONPATH=src .venv/bin/python benchmarks/bench_core_ab.py --rev 2cffe9e [--n 64] [--rounds 5]
 [--head-terms 0]``
@@ -37,15 +38,17 @@ from bench_scaling import ETA, phase_medians, yardstick, plant_eps  # noqa: E402
 os.environ.setdefault("SIOC_DIAGNOSTICS", "1")   # the diagnostics build of the model libraries (bench_phase, ioc_profile, ...)
 
 ROOT = Path(__file__).resolve().parents[1]
-CSRC = ("core.c", "loop.c", "sparse.c", "denselu.c", "iocqp.c", "lemke.c", "post.c")
+CSRC = ("core.c", "loop.c", "sparse.c", "denselu.c", "iocqp.c", "lemke.c", "post.c", "diagnostics.c")
 
 
 def sources_at(rev: str) -> dict:
-    """{file name: text} of the C core at git revision ``rev``."""
+    """{file name: text} of the C core at git revision ``rev`` (the files it has)."""
     out = {}
     for name in CSRC:
-        out[name] = subprocess.run(["git", "show", f"{rev}:src/sioc/csrc/{name}"], cwd=ROOT,
-                                   check=True, capture_output=True, text=True).stdout
+        proc = subprocess.run(["git", "show", f"{rev}:src/sioc/csrc/{name}"], cwd=ROOT,
+                              capture_output=True, text=True)
+        if proc.returncode == 0:
+            out[name] = proc.stdout
     return out
 
 
@@ -61,9 +64,10 @@ def build(n: int, texts: dict | None, head_terms: int | None = None):
     from sioc.robots import spatial_chain
     keep_src, keep_head = cbuild.core_source, sparse.HEAD_MAX_TERMS
     if texts is not None:
+        if "SIOC_FACTOR_GEN_COLS" not in texts["sparse.c"]:
+            raise SystemExit("--rev predates the LU tables the working tree emits (issue 24's two "
+                             "forms): its sparse.c cannot be compiled with them")
         cbuild.core_source = lambda name: texts[name] if name in texts else keep_src(name)
-        if "SIOC_FACTOR_HEAD_COLS" not in texts["sparse.c"]:
-            sparse.HEAD_MAX_TERMS = 0
     if head_terms is not None:
         sparse.HEAD_MAX_TERMS = head_terms
     try:

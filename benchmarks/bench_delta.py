@@ -69,7 +69,7 @@ def main():
         # phases inside C: min over 200 interleaved samples of 20 calls (robust to the
         # preemptions of a shared machine)
         kinds = {0: "model evaluation F, J", 5: "LU factorization (in use)", 9: "LU, Crout table form",
-                 8: "LU, left-looking form", 6: "sparse solve", 7: "Ruiz scaling (per step)",
+                 6: "sparse solve", 7: "Ruiz scaling (per step)",
                  3: "zeta2 transposed", 4: "zeta2 reference (m solves)", 2: "dense LU + solve"}
         best = {k: np.inf for k in kinds}
         for _ in range(200):

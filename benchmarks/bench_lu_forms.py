@@ -5,7 +5,8 @@ interpreter in the loop; best of 30 samples of 50 calls, interleaved): the numer
 factorization in use (straight-line C: inline up to ``STRAIGHT_LINE_MAX_TERMS`` Crout terms,
 split into units up to ``SPLIT_MAX_TERMS``) against the term-table form on the same J, the
 solve in use against its table form, and the model evaluation of F and J for scale.  Also
-checks that the forms give the same bits (``sparse_factor_compare``).
+checks that the forms give the same bits (``sparse_factor_compare``).  The model libraries are
+the diagnostics builds (``SIOC_DIAGNOSTICS``), which hold the table form of small models too.
 
 Run: ``PYTHONPATH=src .venv/bin/python benchmarks/bench_lu_forms.py [N ...]`` (default 8 16 32 64).
 """
@@ -44,7 +45,7 @@ def main(argv=None):
                 best[N][k] = min(best[N][k], lib.bench_phase(ws, k, 50, q, p, x, 0.0, 0.002) / 1e3)
     for N, (lib, ws, q, p, x, c, terms) in libs.items():
         form = ("inline straight-line" if terms <= sparse.STRAIGHT_LINE_MAX_TERMS else
-                "split straight-line" if terms <= sparse.SPLIT_MAX_TERMS else "term tables")
+                "split straight-line" if c["straight_line"] else c["factor_form"])
         b = best[N]
         print(f"chain{N}: {terms} Crout terms ({form}); same bits as the table form: "
               f"{c['d_tab'] == 0.0 and c['d_solve'] == 0.0}; "

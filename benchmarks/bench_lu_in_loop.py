@@ -7,10 +7,9 @@ QP run between two factorizations, and on large models the straight-line form's 
 spatial N-link chain once per form, in one process:
 
 * ``split``: the split straight-line factorization and solve (-O1 units, constant indices),
-* ``tables``: the table form with the terms as two int tables,
-* ``compact``: the table form with the terms as interleaved 16-bit pairs (``sioc_ct16``),
+* ``tables``: the table form, the terms as interleaved 16-bit pairs (``sioc_ct``),
 * ``head``: the split straight-line code for the leading columns up to ``--head-terms`` Crout
-  terms (``sparse.HEAD_MAX_TERMS``), then the 16-bit table form (``sparse.c_lu_head_units``),
+  terms (``sparse.HEAD_MAX_TERMS``), then the table form (``sparse.straight_line_columns``),
 
 runs one closed loop per form (the defaults, 0.2 s, internal plant), then replays the recorded
 states through each library's C IOC step (``benchmarks/_replay.py``, one cold call per state)
@@ -39,15 +38,13 @@ from bench_scaling import ETA, phase_medians, yardstick, plant_eps  # noqa: E402
 
 os.environ.setdefault("SIOC_DIAGNOSTICS", "1")   # the diagnostics build of the model libraries (bench_phase, ioc_profile, ...)
 
-FORMS = {"split": dict(split=10 ** 9, compact=False), "tables": dict(split=0, compact=False, head=0),
-         "compact": dict(split=0, compact=True, head=0),
-         # the straight-line head (sparse.HEAD_MAX_TERMS, or --head-terms) and then the
-         # 16-bit tables
-         "head": dict(split=0, compact=True),
+FORMS = {"split": dict(split=10 ** 9), "tables": dict(split=0, head=0),
+         # the straight-line head (sparse.HEAD_MAX_TERMS, or --head-terms) and then the tables
+         "head": dict(split=0),
          # the Newton residual's code, each with the LU form the thresholds pick: one
          # straight-line function of the whole model, or per-shape functions of the pieces
          "straight": dict(shared=10 ** 12), "shared": dict(shared=0)}
-LU_FORMS = ("split", "tables", "compact", "head")
+LU_FORMS = ("split", "tables", "head")
 
 
 def _form(form: str) -> dict:
@@ -66,11 +63,10 @@ def build(n: int, form: str):
     from sioc.plants import InternalPlant
     from sioc.robots import spatial_chain
     from sioc.compiled import functions
-    keep = sparse.SPLIT_MAX_TERMS, sparse.COMPACT_TERMS, functions.SHARED_MIN_JNZ, sparse.HEAD_MAX_TERMS
+    keep = sparse.SPLIT_MAX_TERMS, functions.SHARED_MIN_JNZ, sparse.HEAD_MAX_TERMS
     sparse.SPLIT_MAX_TERMS = _form(form).get("split", keep[0])
-    sparse.COMPACT_TERMS = _form(form).get("compact", keep[1])
-    functions.SHARED_MIN_JNZ = _form(form).get("shared", keep[2])
-    sparse.HEAD_MAX_TERMS = _form(form).get("head", keep[3])
+    functions.SHARED_MIN_JNZ = _form(form).get("shared", keep[1])
+    sparse.HEAD_MAX_TERMS = _form(form).get("head", keep[2])
     try:
         t0 = time.perf_counter()
         with warnings.catch_warnings():
@@ -79,7 +75,7 @@ def build(n: int, form: str):
             lib = cm.library("midpoint")
         tc = time.perf_counter() - t0
     finally:
-        sparse.SPLIT_MAX_TERMS, sparse.COMPACT_TERMS, functions.SHARED_MIN_JNZ, sparse.HEAD_MAX_TERMS = keep
+        sparse.SPLIT_MAX_TERMS, functions.SHARED_MIN_JNZ, sparse.HEAD_MAX_TERMS = keep
     s0 = consistent_initial_state(cm)
     y0 = np.asarray(cm.output(s0.q), dtype=float).ravel()
 
@@ -120,7 +116,7 @@ def main():
         terms = builds[0]["terms"]
         if set(args.forms) <= set(LU_FORMS):
             pick = ("split" if terms <= sparse.SPLIT_MAX_TERMS else "head" if sparse.HEAD_MAX_TERMS > 0
-                    else "compact" if sparse.COMPACT_TERMS else "tables")
+                    else "tables")
         else:
             pick = "shared" if builds[0]["jnz"] > functions.SHARED_MIN_JNZ else "straight"
         pick = pick if pick in args.forms else args.forms[0]

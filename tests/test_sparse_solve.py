@@ -176,21 +176,19 @@ def test_stale_scale_never_causes_a_fallback(request, name):
 
 
 @pytest.mark.parametrize("name", MODELS)
-def test_crout_factor_equals_left_looking(request, name):
-    """The numeric factorization in Crout form (straight-line code for these small models,
-    dot products over the compile-time term tables otherwise) gives the same L and U, to
-    the last bit, as the left-looking scatter form it replaced, and all accept the same
-    static pivots; the straight-line solve gives the bits of the table form (the diagnostics
-    build has the comparison forms)."""
+def test_straight_line_lu_equals_the_table_form(request, name):
+    """The numeric factorization in use (straight-line code for these small models) gives the
+    same L and U, to the last bit, as the table form of the Crout factorization (dot products
+    over the compile-time term tables, in a small model's diagnostics build only), both accept
+    the same static pivots, and the straight-line solve gives the bits of the table form's."""
     lib, ws, F, J = _newton_system(request.getfixturevalue(name), diagnostics=True)
     c = lib.sparse_factor_compare(ws, J)
     assert c["straight_line"]
-    assert (c["code"], c["code_ll"], c["code_tab"]) == (0, 0, 0)
-    assert c["dL"] == 0.0 and c["dU"] == 0.0 and c["d_tab"] == 0.0
-    assert c["d_solve"] == 0.0             # straight-line solve = its table form
+    assert (c["code"], c["code_tab"]) == (0, 0)
+    assert c["d_tab"] == 0.0 and c["d_solve"] == 0.0
     lib.set_solver(ws, "sparse", 2.0)     # tau > 1: the first pivot with an L column fails
     c = lib.sparse_factor_compare(ws, J)
-    assert c["code"] == c["code_ll"] == c["code_tab"] > 0
+    assert c["code"] == c["code_tab"] > 0
 
 
 @pytest.mark.parametrize("name", MODELS)
@@ -220,17 +218,17 @@ def test_incremental_pivot_analysis_equals_the_dense_reference(request, name):
 
 def _assert_same_lu_as_inline(cm, ref, straight_line: bool, form: str | None = None) -> None:
     """The factorization in use in ``cm``'s library (straight-line or not, as given) has the
-    left-looking form's L and U bits, the same pivot failures (a threshold of 2 fails a pivot)
-    and the table form's factors and solve (trivially so when the table form is the one in
-    use), and 20 symplectic steps give the trajectory bits of ``ref`` (the inline form)."""
+    table form's factors, pivot failures (a threshold of 2 fails a pivot) and solve (trivially
+    so when the table form is the one in use), and 20 symplectic steps give the trajectory
+    bits of ``ref`` (the inline form)."""
     lib, ws, F, J = _newton_system(cm, diagnostics=True)
     c = lib.sparse_factor_compare(ws, J)
-    assert c["straight_line"] == straight_line and (c["code"], c["code_ll"], c["code_tab"]) == (0, 0, 0)
+    assert c["straight_line"] == straight_line and (c["code"], c["code_tab"]) == (0, 0)
     assert form is None or c["factor_form"] == form
-    assert c["dL"] == 0.0 and c["dU"] == 0.0 and c["d_tab"] == 0.0 and c["d_solve"] == 0.0
+    assert c["d_tab"] == 0.0 and c["d_solve"] == 0.0
     lib.set_solver(ws, "sparse", 2.0)
     c = lib.sparse_factor_compare(ws, J)
-    assert c["code"] == c["code_ll"] == c["code_tab"] > 0
+    assert c["code"] == c["code_tab"] > 0
     a, fa = _run_stepper(cm, "sparse", steps=20)
     b, fb = _run_stepper(ref, "sparse", steps=20)
     assert fa == fb == 0 and np.array_equal(a, b)
@@ -239,9 +237,9 @@ def _assert_same_lu_as_inline(cm, ref, straight_line: bool, form: str | None = N
 def test_split_straight_line_lu_equals_the_table_form(monkeypatch):
     """Models beyond STRAIGHT_LINE_MAX_TERMS Crout terms get the straight-line factorization
     and solve split into -O1 translation units of about LU_PART_TERMS terms
-    (sparse.c_lu_units).  Forced here on the 5-link chain (threshold 100, parts of 400 terms,
-    so several units of each): the same L, U and solution bits as the table form, the same
-    pivot failures, and the same symplectic trajectory as a library with the inline form."""
+    (sparse.c_straight_line).  Forced here on the 5-link chain (threshold 100, parts of 400
+    terms, so several units of each): the same L, U and solution bits as the table form, the
+    same pivot failures, and the same symplectic trajectory as a library with the inline form."""
     from test_core_c import spatial_chain
     from sioc.compiled import sparse
     ref = compile_model(spatial_chain(5))
@@ -254,35 +252,38 @@ def test_split_straight_line_lu_equals_the_table_form(monkeypatch):
     _assert_same_lu_as_inline(cm, ref, straight_line=True)
 
 
-@pytest.mark.parametrize("compact", [True, False])
-def test_table_form_lu_equals_the_inline_form(monkeypatch, compact):
+@pytest.mark.parametrize("short", [True, False])
+def test_table_form_lu_equals_the_inline_form(monkeypatch, short):
     """Models beyond SPLIT_MAX_TERMS Crout terms get the table form of the factorization and
-    solve, its terms as interleaved 16-bit index pairs (``sioc_ct16``) where L and U have at
-    most 65535 nonzeros each (COMPACT_TERMS), else as two int tables.  Forced here on the
-    5-link chain (thresholds 100): the generator emits the form asked for, the factors equal
-    the left-looking form's bits, the pivot failures are the same, and the symplectic
-    trajectory is the one of the library with the inline straight-line form."""
+    solve, its terms as interleaved 16-bit index pairs where L and U have at most
+    CT16_MAX_NNZ nonzeros each, else 32-bit pairs.  Forced here on the 5-link chain
+    (thresholds 100): the generator emits the tables for every build and the index width
+    asked for, the factors equal the table form's bits, the pivot failures are the same, and
+    the symplectic trajectory is the one of the library with the inline straight-line form."""
     from test_core_c import spatial_chain
     from sioc.compiled import sparse
     ref = compile_model(spatial_chain(5))
     monkeypatch.setattr(sparse, "STRAIGHT_LINE_MAX_TERMS", 100)
     monkeypatch.setattr(sparse, "SPLIT_MAX_TERMS", 100)
     monkeypatch.setattr(sparse, "HEAD_MAX_TERMS", 0)
-    monkeypatch.setattr(sparse, "COMPACT_TERMS", compact)
+    if not short:
+        monkeypatch.setattr(sparse, "CT16_MAX_NNZ", 0)
     cm = compile_model(spatial_chain(5))
     lib = cm.library("midpoint")
     assert not any(u.startswith("sioc_lu_") for u in lib.lib.sioc_generated_units)
     sym = lib.lib.sioc_symbolic
     text = sparse.c_tables(sparse.SparsePattern(sym.nx, *lib.jacobian_pattern), sym, {})
-    assert ("SIOC_CT16" in text) == compact and ("sioc_ctl" in text) != compact
+    assert "SIOC_FACTOR_GEN_COLS" not in text and "SIOC_DIAGNOSTICS" not in text
+    assert ("static const unsigned short sioc_ct[" in text) == short
+    assert ("static const int sioc_ct[" in text) != short
     _assert_same_lu_as_inline(cm, ref, straight_line=False, form="tables")
 
 
 def test_straight_line_head_then_table_form_equals_the_inline_form(monkeypatch):
     """Models beyond SPLIT_MAX_TERMS get the straight-line code for their leading columns up
-    to HEAD_MAX_TERMS Crout terms (split units, sparse.c_lu_head_units) and the table form
-    from the next column on.  Forced on the 5-link chain (thresholds 100, a head of half its
-    terms in parts of 200): the head ends inside the factorization, its units are built, and
+    to HEAD_MAX_TERMS Crout terms (split units, sparse.straight_line_columns) and the table
+    form from the next column on.  Forced on the 5-link chain (thresholds 100, a head of half
+    its terms in parts of 200): the head ends inside the factorization, its units are built, and
     the factors, the pivot failures and the trajectory are those of the other forms."""
     from test_core_c import spatial_chain
     from sioc.compiled import sparse
@@ -295,8 +296,22 @@ def test_straight_line_head_then_table_form_equals_the_inline_form(monkeypatch):
     cm = compile_model(spatial_chain(5))
     lib = cm.library("midpoint")
     sym = lib.lib.sioc_symbolic
-    _, _, cols = sparse.c_lu_head_units(sym, sparse.crout_terms(sym))
-    assert 0 < cols < sym.nx
+    cols, split = sparse.straight_line_columns(sym, sparse.crout_terms(sym))
+    assert 0 < cols < sym.nx and split
     units = list(lib.lib.sioc_generated_units)
     assert sum(u.startswith("sioc_lu_f") for u in units) >= 2 and not any(u.startswith("sioc_lu_s") for u in units)
     _assert_same_lu_as_inline(cm, ref, straight_line=False, form="head+tables")
+
+
+def test_small_models_emit_the_table_form_for_the_diagnostics_build_only():
+    """Where the straight-line form covers the whole LU (every model up to SPLIT_MAX_TERMS
+    Crout terms) the term tables are emitted inside #ifdef SIOC_DIAGNOSTICS: a user's library
+    has one form of the LU, the diagnostics build both for their comparison."""
+    from test_core_c import spatial_chain
+    from sioc.compiled import sparse
+    lib = compile_model(spatial_chain(3)).library("midpoint")
+    sym = lib.lib.sioc_symbolic
+    text = sparse.c_tables(sparse.SparsePattern(sym.nx, *lib.jacobian_pattern), sym, {})
+    assert "SIOC_SOLVE_GEN" in text and f"SIOC_FACTOR_GEN_COLS {sym.nx}\n" in text
+    head, _, rest = text.partition("#ifdef SIOC_DIAGNOSTICS\n")
+    assert "sioc_ct[" not in head and "sioc_ct[" in rest and rest.endswith("#endif\n")

@@ -492,7 +492,7 @@ class ModelLibrary:
             self._lu_solve = _typed(lib, "sioc_lu_solve", [W, mat(nx, nx), vec(nx)])
             self._bench = _typed(lib, "sioc_bench_phase",
                                  [W, _i, _i, vec(n), vec(n), vec(nx), _d, _d, vec(d1), vec(f1)], _d)
-            self._factor_compare = _typed(lib, "sioc_sparse_factor_compare", [W, vec(self.jnz), vec(8)])
+            self._factor_compare = _typed(lib, "sioc_sparse_factor_compare", [W, vec(self.jnz), vec(5)])
             self._ioc_profile = _typed(lib, "sioc_ioc_profile", [W, vec(8), _i])
             #: the empty C call ``sioc_noop`` (the cost of a ctypes call)
             self.noop = _typed(lib, "sioc_noop", [])
@@ -639,20 +639,20 @@ class ModelLibrary:
         return int(st), out[:rows, :dm["m"]].copy(), int(fb[0])
 
     def sparse_factor_compare(self, ws, J) -> dict:
-        """The numeric factorizations of J (scipy.sparse on the library's pattern) against
-        each other (``sioc_sparse_factor_compare`` in core.c): max |dL|, max |dU| between the
-        one in use and the left-looking form, their return codes, the code of the table
-        form and its max difference from the one in use, whether that is straight-line
-        (``factor_form``: "straight-line", "head+tables" - the straight-line head of
-        sparse.c_lu_head_units, then the table form - or "tables"), and the max difference
-        between the solve in use and its table form; diagnostics build)."""
+        """The factorization in use of J (scipy.sparse on the library's pattern) against the
+        table form (``sioc_sparse_factor_compare``, diagnostics build): their return codes
+        (``code``, ``code_tab``), the max |difference| of their L and U (``d_tab``), the form in
+        use (``factor_form``: "straight-line", "head+tables" - the straight-line columns of
+        sparse.straight_line_columns, then the table form - or "tables"; ``straight_line``:
+        the first) and the max difference between the solve in use and the table form's
+        (``d_solve``)."""
         self._need_diagnostics("sparse_factor_compare")
-        out = np.zeros(8)
+        out = np.zeros(5)
         _call(self._factor_compare, ws, self._pattern_values(J), out)
-        return dict(dL=float(out[0]), dU=float(out[1]), code=int(out[2]), code_ll=int(out[3]),
-                    code_tab=int(out[4]), d_tab=float(out[5]), straight_line=bool(out[6] == 1.0),
-                    factor_form=("tables", "straight-line", "head+tables")[int(out[6])],
-                    d_solve=float(out[7]))
+        return dict(code=int(out[0]), code_tab=int(out[1]), d_tab=float(out[2]),
+                    straight_line=bool(out[3] == 1.0),
+                    factor_form=("tables", "straight-line", "head+tables")[int(out[3])],
+                    d_solve=float(out[4]))
 
     #: modes of :meth:`set_ioc_mode` (the codes of csrc/core.c's SIOC_IOC_*)
     IOC_MODES = {"auto": 0, "reference": 1, "transposed": 2}

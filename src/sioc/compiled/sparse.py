@@ -2,10 +2,18 @@
 
 Once per model: the sparsity pattern of J (CasADi, compressed column storage), a
 fill-reducing symmetric ordering with *static* diagonal pivots, and the symbolic LU
-pattern of the permuted matrix, emitted as C tables (:func:`c_tables`).  At each Newton
-iteration the C core (``csrc/core.c``, ``sparse_factor``) refactorizes numerically on these
-tables without allocation and checks every static pivot against its column; a small pivot
-sends that iteration to the dense partial-pivoting LU (counted as a fallback).
+pattern of the permuted matrix, emitted as C (:func:`c_tables`).  At each Newton iteration
+the C core (``csrc/sparse.c``, ``sparse_factor``) refactorizes numerically on this pattern
+without allocation and checks every static pivot against its column; a small pivot sends
+that iteration to the dense partial-pivoting LU (counted as a fallback).
+
+The numeric factorization is emitted in two forms, the same operations in the same order
+(the same bits): straight-line C with constant indices (:func:`c_straight_line`: the whole
+LU of models up to :data:`SPLIT_MAX_TERMS` Crout terms, inline or in units of their own;
+beyond, the leading columns up to :data:`HEAD_MAX_TERMS` terms) and the Crout term tables
+(:func:`crout_terms`) for the columns after those (:func:`straight_line_columns`).  Where the
+straight-line code covers everything the tables are emitted for the diagnostics build only
+(``SIOC_DIAGNOSTICS``: the comparison of the forms, ``benchmarks/bench_lu_forms.py``).
 
 J is a saddle-point matrix ``[[Jqq, Jql], [Jlq, 0]]``: the multiplier block has a
 structurally zero diagonal.  The ordering therefore only picks a node whose diagonal is
@@ -86,11 +94,6 @@ class SymbolicLU:
         return self.perm if self.pcol is None else self.pcol
 
     @property
-    def fill(self) -> int:
-        """Nonzeros of L + U (L's unit diagonal not counted)."""
-        return int(self.lp[-1] + self.up[-1])
-
-    @property
     def flops(self) -> int:
         """Multiply-adds of one numeric factorization."""
         lcount = np.diff(self.lp)
@@ -126,16 +129,6 @@ def minimum_degree(pat: SparsePattern) -> np.ndarray:
         alive[best] = False
         order.append(best)
     return np.asarray(order, dtype=np.int64)
-
-
-def reverse_cuthill_mckee(pat: SparsePattern) -> np.ndarray:
-    """SciPy's RCM on the symmetrized pattern (a baseline; may violate the static-pivot
-    rule, in which case :func:`symbolic_lu` reports it)."""
-    import scipy.sparse as sps
-    from scipy.sparse.csgraph import reverse_cuthill_mckee as rcm
-    A = sps.csc_matrix((np.ones(pat.nnz), pat.rows, pat.colptr), shape=(pat.nx, pat.nx))
-    A = (A + A.T).tocsr()
-    return np.asarray(rcm(A, symmetric_mode=True), dtype=np.int64)
 
 
 def symbolic_lu(pat: SparsePattern, perm: np.ndarray, ordering: str = "custom") -> SymbolicLU:
@@ -192,9 +185,9 @@ def analyze(pat: SparsePattern, samples=()) -> SymbolicLU:
     the given samples (dense values; none: plain :func:`minimum_degree`).
 
     Diagonal (symmetric) pivots are what survives a motion: coordinate pivots are
-    mass-matrix entries (~M/eta), multiplier pivots Schur complements.  The unsymmetric
-    :func:`markowitz` sequence has less fill (chain of 8: 1321 vs 1618 nonzeros) but
-    pivots on constraint-gradient entries such as 2 e_i of a unit quaternion, which vanish
+    mass-matrix entries (~M/eta), multiplier pivots Schur complements.  An unsymmetric
+    Markowitz sequence (threshold partial pivoting, MA48-style; removed) had less fill (chain
+    of 8: 1321 vs 1618 nonzeros) but pivoted on constraint-gradient entries such as 2 e_i of a unit quaternion, which vanish
     when the body turns (Panda: every factorization fell back).  The price of diagonal
     pivots is growth at the quaternion rows, whose coordinate block is singular along e:
     scaled pivot / column ratios down to 1.7e-5 and |L||U| ~ 3e5 against 4 for partial
@@ -204,22 +197,6 @@ def analyze(pat: SparsePattern, samples=()) -> SymbolicLU:
     if not len(samples):
         return symbolic_lu(pat, minimum_degree(pat), "minimum degree")
     return diagonal_markowitz(pat, samples)
-
-
-def fill_report(pat: SparsePattern, values: np.ndarray | None = None) -> dict[str, dict]:
-    """Fill (nnz of L+U) and flops of natural, RCM and minimum-degree orderings, for the
-    benchmark; an ordering without a valid static pivot sequence is reported as None."""
-    out = {}
-    for name, fn in (("natural", lambda p: np.arange(p.nx)), ("rcm", reverse_cuthill_mckee),
-                     ("minimum degree", minimum_degree)):
-        try:
-            sym = symbolic_lu(pat, fn(pat), name)
-            out[name] = {"fill": sym.fill, "flops": sym.flops}
-        except CompilationError:
-            out[name] = None
-    sym = markowitz(pat, values)
-    out["markowitz"] = {"fill": sym.fill, "flops": sym.flops}
-    return out
 
 
 def _c_array(ctype: str, name: str, vals) -> str:
@@ -238,10 +215,10 @@ class CroutTerms:
 
     (then L entries are divided by the pivot), where A_entry is ``Jnz[asrc]`` or 0 (``a = -1``),
     entries e are numbered U first (e = p) then L (e = UNZ + q), and each entry's terms come in
-    ascending elimination step k: the order in which the left-looking scatter algorithm
-    (``sparse_factor_ll`` in csrc/sparse.c) subtracts them, so both give the same bits.  The
-    dot-product form has no scatter into a work vector, so the only dependencies are those of
-    the elimination itself and independent entries overlap in the processor.
+    ascending elimination step k (the order of the left-looking scatter algorithm this form
+    replaced).  The dot-product form has no scatter into a work vector, so the only
+    dependencies are those of the elimination itself and independent entries overlap in the
+    processor.
     """
 
     a: np.ndarray      # (UNZ + LNZ,) index into J's nonzeros, or -1
@@ -283,15 +260,20 @@ def crout_terms(sym: SymbolicLU) -> CroutTerms:
     return CroutTerms(a, tp, tl, tu)
 
 
-#: largest number of Crout terms for which the numeric factorization is emitted as
-#: straight-line C (:func:`c_factor_code`); larger models use the term tables
+# The two forms of the numeric factorization the library runs (module docstring): the
+# straight-line form (every index a constant, :func:`straight_line_columns` columns of it)
+# and the term tables (``sparse_factor_tab`` of csrc/sparse.c) for the columns after them.
+# Both give the same bits (the same operations in the same order, every multiply-subtract an
+# explicit fma).
+
+#: largest number of Crout terms for which the whole factorization and solve are emitted as
+#: straight-line C inline in the core unit; larger models split it into units (below)
 STRAIGHT_LINE_MAX_TERMS = 12000
 
 
-#: Crout terms per generated function of the split straight-line LU of larger models
-#: (:func:`c_lu_units`): each part is its own translation unit, compiled in parallel at
-#: :data:`LU_UNIT_OPT_LEVEL` (gcc's time on one straight-line function grows faster than
-#: its length)
+#: Crout terms per generated function of the split straight-line LU of larger models: each
+#: part is its own translation unit, compiled in parallel at :data:`LU_UNIT_OPT_LEVEL` (gcc's
+#: time on one straight-line function grows faster than its length)
 LU_PART_TERMS = 6000
 
 #: largest number of Crout terms for which the split straight-line LU is emitted; beyond it the
@@ -310,18 +292,18 @@ SPLIT_MAX_TERMS = 40000
 
 #: beyond SPLIT_MAX_TERMS, the leading columns of the factorization up to this many Crout terms
 #: are still emitted as split straight-line units (the "head"), and the table form continues
-#: from the first column after them (:func:`c_lu_head_units`); 0: the table form throughout.
+#: from the first column after them; 0: the table form throughout.
 #: Side by side in one process, state by state with who goes first rotating
-#: (``benchmarks/bench_lu_in_loop.py --n 64 --forms compact head``, 2026-12-24, four runs of
+#: (``benchmarks/bench_lu_in_loop.py --n 64 --forms tables head``, 2026-12-24, four runs of
 #: 5-10 rounds), the 64-link chain (70.5k terms, a head of 30k terms in 5 units): symplectic
 #: step 0.90-1.01x of the 16-bit tables throughout, IOC step 0.97-1.03x (its factorization
 #: phase unchanged: between two IOC iterations the sensitivity and QP code run too, and the
 #: head's ~0.8 MB of code does not stay in cache)
 HEAD_MAX_TERMS = 30000
 
-#: the table form (beyond SPLIT_MAX_TERMS) reads its terms as interleaved 16-bit index pairs
-#: where L and U have at most 65535 nonzeros each (``sioc_ct16``, csrc/sparse.c)
-COMPACT_TERMS = True
+#: the table form reads its terms as interleaved (L index, U index) pairs, 16-bit where L and
+#: U have at most this many nonzeros each (4 bytes per term), else 32-bit
+CT16_MAX_NNZ = 0xFFFF
 
 #: gcc optimisation level of the split LU units (the inline form of the small models is
 #: compiled with the core at -O3); the factors are the same bits at every level (every
@@ -337,7 +319,9 @@ _FMS_PRELUDE = ["#include <math.h>",
 
 
 def _factor_column_lines(sym: SymbolicLU, ct: CroutTerms, j: int) -> list:
-    """Straight-line C of column j of the Crout factorization (see :func:`c_factor_code`)."""
+    """Straight-line C of column j of the Crout factorization: each entry one nested fused
+    multiply-subtract expression over its terms in order, then the threshold test of the pivot
+    (the operations of ``sparse_factor_tab`` in csrc/sparse.c with constant indices)."""
     unz = int(sym.up[-1])
 
     def expr(e):
@@ -371,7 +355,7 @@ def _solve_steps(sym: SymbolicLU) -> list:
 
 
 def _solve_step_lines(sym: SymbolicLU, step) -> list:
-    """Straight-line C of one column step of the solve (see :func:`c_solve_code`)."""
+    """Straight-line C of one column step of the solve (``sparse_solve_tab`` of csrc/sparse.c)."""
     kind, j = step
     if kind == "L":
         return [f"  w[{int(sym.li[p])}] = SIOC_GEN_FMS(L[{p}], w[{j}], w[{int(sym.li[p])}]);"
@@ -405,168 +389,116 @@ def _parts(weights, per_part: int) -> list:
     return out
 
 
-def _factor_part_units(sym: SymbolicLU, ct: CroutTerms, fparts) -> tuple[dict, list]:
-    """The straight-line factorization of the column ranges ``fparts`` ([a, b) each), one
-    function ``sioc_factor_part_k`` per range in its own unit: ({file name: C text}, prototypes)."""
+def straight_line_columns(sym: SymbolicLU, ct: CroutTerms, split: bool = True) -> tuple[int, bool]:
+    """(c, in units): the factorization's columns 0 .. c-1 are straight-line code, the others
+    the table form (``c == nx``: the solve is straight-line too).  Up to
+    :data:`STRAIGHT_LINE_MAX_TERMS` Crout terms everything, inline in the core unit; else, where
+    the library takes extra units (``split``), everything up to :data:`SPLIT_MAX_TERMS` and
+    beyond it the columns of the first :data:`HEAD_MAX_TERMS` terms, in units of about
+    :data:`LU_PART_TERMS`; else nothing."""
+    if ct.terms <= STRAIGHT_LINE_MAX_TERMS:
+        return sym.nx, False
+    if not split:
+        return 0, False
+    if ct.terms <= SPLIT_MAX_TERMS:
+        return sym.nx, True
+    if HEAD_MAX_TERMS <= 0:
+        return 0, True
+    return int(np.searchsorted(np.cumsum(_column_terms(sym, ct)), HEAD_MAX_TERMS, side="right")), True
+
+
+def c_straight_line(sym: SymbolicLU, ct: CroutTerms, cols: int, split: bool) -> tuple[str, dict]:
+    """The straight-line form of columns 0 .. cols-1 of the factorization (``sioc_factor_gen``,
+    ``SIOC_FACTOR_GEN_COLS``) and, when ``cols == nx``, of the solve (``sioc_solve_gen``,
+    ``SIOC_SOLVE_GEN``; gather, L forward and U backward substitution in column order, scatter),
+    the operations of the table form in the same order (so the same bits) with constant indices.
+    ``split``: as functions of about :data:`LU_PART_TERMS` terms (factorization, by columns) or
+    updates (solve) in translation units of their own, which the returned wrappers call in order.
+    Returns (C text for the core unit, {unit file name: C text})."""
+    nx = sym.nx
+    if cols <= 0:
+        return "", {}
+    full = cols == nx
+    fsig = ("(const double* restrict J, double* restrict L, double* restrict U, "
+            "const double* restrict dp, double tau)")
+    ssig = "(const double* restrict L, const double* restrict U, double* restrict w)"
+    gather = "  " + " ".join(f"w[{j}] = b[{int(sym.perm[j])}];" for j in range(nx))
+    scatter = "  " + " ".join(f"b[{int(sym.colperm[j])}] = w[{j}];" for j in range(nx))
+    head = [f"/* straight-line LU, columns 0 .. {cols - 1} (sioc.compiled.sparse.c_straight_line) */",
+            f"#define SIOC_FACTOR_GEN_COLS {cols}"] + (["#define SIOC_SOLVE_GEN 1"] if full else [])
+    fdecl = "static int sioc_factor_gen" + fsig + " {"
+    sdecl = ("static void sioc_solve_gen(const double* restrict L, const double* restrict U, "
+             "double* restrict b, double* restrict w) {")
+    if not split:
+        lines = _FMS_PRELUDE + head + [fdecl, "  double cmax, r, piv, inv;"]
+        for j in range(cols):
+            lines += _factor_column_lines(sym, ct, j)
+        lines += ["  (void)inv; (void)r;", "  return 0;", "}"]
+        if full:
+            lines += [sdecl, gather]
+            for step in _solve_steps(sym):
+                lines += _solve_step_lines(sym, step)
+            lines += [scatter, "}"]
+        return "\n".join(lines) + "\n", {}
     units, protos = {}, []
+    fparts = _parts(_column_terms(sym, ct)[:cols], LU_PART_TERMS)
     for k, (a, b) in enumerate(fparts):
-        name = f"sioc_factor_part_{k}"
-        sig = (f"int {name}(const double* restrict J, double* restrict L, double* restrict U, "
-               "const double* restrict dp, double tau)")
         body = ["  double cmax, r, piv, inv;"]
         for j in range(a, b):
             body += _factor_column_lines(sym, ct, j)
         body += ["  (void)inv; (void)r; (void)cmax;", "  return 0;", "}", ""]
+        sig = f"int sioc_factor_part_{k}" + fsig
         units[f"sioc_lu_f{k}.c"] = "\n".join(_FMS_PRELUDE + [sig + " {"] + body)
         protos.append(sig + ";")
-    return units, protos
-
-
-def c_lu_units(sym: SymbolicLU, ct: CroutTerms, part_terms: int | None = None) -> tuple[str, dict]:
-    """The straight-line factorization and solve of :func:`c_factor_code` and
-    :func:`c_solve_code` (the same operations in the same order, so the same bits) split into
-    functions of about ``part_terms`` (default :data:`LU_PART_TERMS`) Crout terms (factorization, by columns) or nonzeros
-    (solve, by columns of L and then of U), one translation unit each, for models too large
-    for one inline function.  Returns (prelude for the core unit: prototypes and the
-    ``sioc_factor_gen`` / ``sioc_solve_gen`` wrappers that call the parts in order,
-    {file name: C text of each part})."""
-    nx = sym.nx
-    part_terms = LU_PART_TERMS if part_terms is None else int(part_terms)
-    fparts = _parts(_column_terms(sym, ct), part_terms)
-    units, protos = _factor_part_units(sym, ct, fparts)
-    # solve: L forward (column order), then U backward, in parts of about part_terms updates
-    steps = _solve_steps(sym)
-    w = [(sym.lp[j + 1] - sym.lp[j]) if kd == "L" else (sym.up[j + 1] - sym.up[j]) for kd, j in steps]
-    sparts = _parts(w, part_terms)
-    for k, (a, b) in enumerate(sparts):
-        name = f"sioc_solve_part_{k}"
-        sig = f"void {name}(const double* restrict L, const double* restrict U, double* restrict w)"
-        body = []
-        for step in steps[a:b]:
-            body += _solve_step_lines(sym, step)
-        units[f"sioc_lu_s{k}.c"] = "\n".join(_FMS_PRELUDE + [sig + " {"] + body + ["}", ""])
-        protos.append(sig + ";")
-    pre = ["/* split straight-line LU (sioc.compiled.sparse.c_lu_units) */", *protos,
-           "#define SIOC_FACTOR_GEN 1",
-           "static int sioc_factor_gen(const double* restrict J, double* restrict L, "
-           "double* restrict U, const double* restrict dp, double tau) {",
-           "  int st;"]
-    pre += [f"  if ((st = sioc_factor_part_{k}(J, L, U, dp, tau))) return st;" for k in range(len(fparts))]
-    pre += ["  return 0;", "}",
-            "#define SIOC_SOLVE_GEN 1",
-            "static void sioc_solve_gen(const double* restrict L, const double* restrict U, "
-            "double* restrict b, double* restrict w) {",
-            "  " + " ".join(f"w[{j}] = b[{int(sym.perm[j])}];" for j in range(nx))]
-    pre += [f"  sioc_solve_part_{k}(L, U, w);" for k in range(len(sparts))]
-    pre += ["  " + " ".join(f"b[{int(sym.colperm[j])}] = w[{j}];" for j in range(nx)), "}", ""]
-    return "\n".join(pre), units
-
-
-def c_lu_head_units(sym: SymbolicLU, ct: CroutTerms, head_terms: int | None = None,
-                    part_terms: int | None = None) -> tuple[str, dict, int]:
-    """The leading columns 0 .. c-1 of the straight-line factorization (:func:`c_lu_units`'
-    factorization parts, the same operations in the same order) with at most ``head_terms``
-    (default :data:`HEAD_MAX_TERMS`) Crout terms and entries in all, for models beyond
-    SPLIT_MAX_TERMS: ``sparse_factor`` (csrc/sparse.c) runs them, then the table form from
-    column c on (``SIOC_FACTOR_HEAD_COLS``), so the factors are the table form's bits.  The
-    solve stays the table form.  Returns (prelude for the core unit: prototypes and
-    ``sioc_factor_head``, {file name: C text of each part}, c)."""
-    head_terms = HEAD_MAX_TERMS if head_terms is None else int(head_terms)
-    part_terms = LU_PART_TERMS if part_terms is None else int(part_terms)
-    w = _column_terms(sym, ct)
-    c = int(np.searchsorted(np.cumsum(w), head_terms, side="right"))
-    if c == 0:
-        return "", {}, 0
-    fparts = _parts(w[:c], part_terms)
-    units, protos = _factor_part_units(sym, ct, fparts)
-    pre = [f"/* straight-line head of the LU, columns 0 .. {c - 1} (sioc.compiled.sparse.c_lu_head_units) */",
-           *protos, f"#define SIOC_FACTOR_HEAD_COLS {c}",
-           "static int sioc_factor_head(const double* restrict J, double* restrict L, "
-           "double* restrict U, const double* restrict dp, double tau) {",
-           "  int st;"]
-    pre += [f"  if ((st = sioc_factor_part_{k}(J, L, U, dp, tau))) return st;" for k in range(len(fparts))]
-    pre += ["  return 0;", "}", ""]
-    return "\n".join(pre), units, c
-
-
-def c_factor_code(sym: SymbolicLU, ct: CroutTerms) -> str:
-    """``sioc_factor_gen``: the Crout factorization of :class:`CroutTerms` as straight-line
-    C (every index a constant, each entry one nested fused multiply-subtract expression in
-    the terms' order; the same operations as ``sparse_factor`` in csrc/sparse.c, so the
-    same factors), with the same threshold test per pivot.  Without the index loads of the
-    table form it runs about twice as fast on the delta robot (benchmarks/bench_delta.py)."""
-    lines = _FMS_PRELUDE + [
-        "#define SIOC_FACTOR_GEN 1",
-        "static int sioc_factor_gen(const double* restrict J, double* restrict L, "
-        "double* restrict U, const double* restrict dp, double tau) {",
-        "  double cmax, r, piv, inv;"]
-    for j in range(sym.nx):
-        lines += _factor_column_lines(sym, ct, j)
-    lines += ["  (void)inv; (void)r;", "  return 0;", "}", ""]
-    return "\n".join(lines)
-
-
-def c_solve_code(sym: SymbolicLU) -> str:
-    """``sioc_solve_gen``: ``sparse_solve`` of csrc/sparse.c (J x = b in place by the LU of
-    P J Q: gather, L forward and U backward substitution in column (push) order, scatter)
-    as straight-line C with constant indices, the same operations in the same order."""
-    nx = sym.nx
-    lines = ["#define SIOC_SOLVE_GEN 1",
-             "static void sioc_solve_gen(const double* restrict L, const double* restrict U, "
-             "double* restrict b, double* restrict w) {"]
-    lines.append("  " + " ".join(f"w[{j}] = b[{int(sym.perm[j])}];" for j in range(nx)))
-    for step in _solve_steps(sym):
-        lines += _solve_step_lines(sym, step)
-    lines.append("  " + " ".join(f"b[{int(sym.colperm[j])}] = w[{j}];" for j in range(nx)))
-    lines += ["}", ""]
-    return "\n".join(lines)
+    sparts = []
+    if full:
+        steps = _solve_steps(sym)
+        w = [(sym.lp[j + 1] - sym.lp[j]) if kd == "L" else (sym.up[j + 1] - sym.up[j]) for kd, j in steps]
+        sparts = _parts(w, LU_PART_TERMS)
+        for k, (a, b) in enumerate(sparts):
+            body = []
+            for step in steps[a:b]:
+                body += _solve_step_lines(sym, step)
+            sig = f"void sioc_solve_part_{k}" + ssig
+            units[f"sioc_lu_s{k}.c"] = "\n".join(_FMS_PRELUDE + [sig + " {"] + body + ["}", ""])
+            protos.append(sig + ";")
+    lines = head + protos + [fdecl, "  int st;"]
+    lines += [f"  if ((st = sioc_factor_part_{k}(J, L, U, dp, tau))) return st;" for k in range(len(fparts))]
+    lines += ["  return 0;", "}"]
+    if full:
+        lines += [sdecl, gather] + [f"  sioc_solve_part_{k}(L, U, w);" for k in range(len(sparts))]
+        lines += [scatter, "}"]
+    return "\n".join(lines) + "\n", units
 
 
 def c_tables(pat: SparsePattern, sym: SymbolicLU, units: dict | None = None) -> str:
-    """C definitions of the pattern of J and its symbolic LU (read by ``csrc/core.c``):
-    SIOC_JNZ, SIOC_LNZ, SIOC_UNZ, SIOC_NT and the const int tables sioc_jp/ji (J, CCS),
-    sioc_perm (row order), sioc_pcol (column order), sioc_lp/li, sioc_up/ui,
-    sioc_ap/ai/asrc, the Crout terms sioc_ca/ctp/ctl/ctu (:class:`CroutTerms`; for the table
-    form with at most 65535 nonzeros in L and in U, ctl/ctu as the interleaved 16-bit pairs
-    sioc_ct16 instead, :data:`COMPACT_TERMS`) and, up to
-    STRAIGHT_LINE_MAX_TERMS terms, the straight-line factorization and solve
-    (:func:`c_factor_code`, :func:`c_solve_code`).  With ``units`` (a dict), larger models up
-    to :data:`SPLIT_MAX_TERMS` get the straight-line code too, split into translation units
-    added to ``units`` (:func:`c_lu_units`; compile them at :data:`LU_UNIT_OPT_LEVEL`)."""
+    """C definitions of the pattern of J and its LU (read by csrc/sparse.c): SIOC_JNZ, SIOC_LNZ,
+    SIOC_UNZ and the const int tables sioc_jp/ji (J, CCS), sioc_perm (row order), sioc_pcol
+    (column order), sioc_lp/li (L), sioc_up/ui (U); the straight-line form of the leading
+    :func:`straight_line_columns` columns (:func:`c_straight_line`; with ``units``, a dict,
+    larger models get it in translation units added to ``units``: compile them at
+    :data:`LU_UNIT_OPT_LEVEL`) and the term tables of the table form (``SIOC_CT_TABLES``:
+    sioc_ca, sioc_ctp and the pairs sioc_ct of :class:`CroutTerms`) where it runs the other
+    columns; where it runs none, the tables only in the diagnostics build (``SIOC_DIAGNOSTICS``,
+    for the comparison of the two forms)."""
     ct = crout_terms(sym)
-    out = [f"#define SIOC_SPARSE 1\n#define SIOC_JNZ {max(1, pat.nnz)}\n",
-           f"#define SIOC_LNZ {max(1, int(sym.lp[-1]))}\n#define SIOC_UNZ {max(1, int(sym.up[-1]))}\n",
-           f"#define SIOC_NT {max(1, ct.terms)}\n"]
+    out = [f"#define SIOC_JNZ {max(1, pat.nnz)}\n",
+           f"#define SIOC_LNZ {max(1, int(sym.lp[-1]))}\n#define SIOC_UNZ {max(1, int(sym.up[-1]))}\n"]
     out += [_c_array("int", "sioc_jp", pat.colptr), _c_array("int", "sioc_ji", pat.rows),
             _c_array("int", "sioc_perm", sym.perm), _c_array("int", "sioc_pcol", sym.colperm),
             _c_array("int", "sioc_lp", sym.lp), _c_array("int", "sioc_li", sym.li),
-            _c_array("int", "sioc_up", sym.up), _c_array("int", "sioc_ui", sym.ui),
-            _c_array("int", "sioc_ap", sym.ap), _c_array("int", "sioc_ai", sym.ai),
-            _c_array("int", "sioc_asrc", sym.asrc),
-            _c_array("int", "sioc_ca", ct.a), _c_array("int", "sioc_ctp", ct.tp)]
-    compact = (ct.terms > STRAIGHT_LINE_MAX_TERMS and (units is None or ct.terms > SPLIT_MAX_TERMS)
-               and COMPACT_TERMS and max(int(sym.lp[-1]), int(sym.up[-1])) <= 0xFFFF)
-    if not compact:
-        out += [_c_array("int", "sioc_ctl", ct.tl), _c_array("int", "sioc_ctu", ct.tu)]
-    if ct.terms <= STRAIGHT_LINE_MAX_TERMS:
-        out.append(c_factor_code(sym, ct))
-        out.append(c_solve_code(sym))
-    elif units is not None and ct.terms <= SPLIT_MAX_TERMS:
-        pre, parts = c_lu_units(sym, ct)
+            _c_array("int", "sioc_up", sym.up), _c_array("int", "sioc_ui", sym.ui)]
+    cols, split = straight_line_columns(sym, ct, units is not None)
+    code, parts = c_straight_line(sym, ct, cols, split)
+    if units is not None:
         units.update(parts)
-        out.append(pre)
-    elif units is not None and HEAD_MAX_TERMS > 0:
-        # the table form from the first column after a straight-line head
-        pre, parts, _ = c_lu_head_units(sym, ct)
-        units.update(parts)
-        out.append(pre)
-    if compact:
-        # the table form's terms as interleaved 16-bit (L index, U index) pairs: one stream
-        # of 4 bytes per term instead of two of 4 bytes each (the tables are what the table
-        # form reads from memory; the same terms in the same order)
-        pairs = np.empty(2 * ct.terms, dtype=np.int64)
-        pairs[0::2], pairs[1::2] = ct.tl, ct.tu
-        out.append("#define SIOC_CT16 1\n" + _c_array("unsigned short", "sioc_ct16", pairs))
+    out.append(code)
+    pairs = np.empty(2 * ct.terms, dtype=np.int64)
+    pairs[0::2], pairs[1::2] = ct.tl, ct.tu
+    short = max(int(sym.lp[-1]), int(sym.up[-1])) <= CT16_MAX_NNZ
+    tables = ("#define SIOC_CT_TABLES 1\n" + _c_array("int", "sioc_ca", ct.a) + _c_array("int", "sioc_ctp", ct.tp)
+              + _c_array("unsigned short" if short else "int", "sioc_ct", pairs))
+    out.append(tables if cols < sym.nx else "#ifdef SIOC_DIAGNOSTICS\n" + tables + "#endif\n")
     return "".join(out)
 
 
@@ -580,105 +512,6 @@ def ruiz_scale(A: np.ndarray, iters: int = 6) -> np.ndarray:
         r = np.maximum(S.max(axis=0), S.max(axis=1))
         d = np.where((r > 0) & np.isfinite(r), d / np.sqrt(np.where(r > 0, r, 1.0)), d)
     return d
-
-
-def markowitz(pat: SparsePattern, values: np.ndarray | None = None, u: float = 0.1,
-              diagonal: bool = False) -> SymbolicLU:
-    """Static pivot sequence by Markowitz search with threshold partial pivoting on the
-    equilibrated J at a representative point (``values``: dense nx x nx J there; None:
-    structure only), the classical MA48-style analysis: at each step the entry of least
-    Markowitz cost (r_i - 1)(c_j - 1) among those with |a_ij| >= u max_i |a_ij| (scaled)
-    is the pivot.  Row and column orders differ, which a saddle-point J needs: the unit
-    quaternion rows of J have a (nearly) singular coordinate block, so no symmetric order
-    with diagonal pivots is stable (measured: |L||U| ~ 3e5 vs 4 for partial pivoting).
-    O(nx^3) numpy work on a dense copy, once per model."""
-    nx = pat.nx
-    S = np.zeros((nx, nx), dtype=bool)
-    for c in range(nx):
-        S[pat.rows[pat.colptr[c]:pat.colptr[c + 1]], c] = True
-    if values is None:
-        V = S.astype(float)
-    else:
-        d = ruiz_scale(values)
-        V = np.where(S, values, 0.0) * d[:, None] * d[None, :]
-    V = V.copy()
-    eye = np.eye(nx, dtype=bool)
-    prow, pcol = np.empty(nx, dtype=np.int64), np.empty(nx, dtype=np.int64)
-    lrows, ucols = [], []
-    for k in range(nx):
-        rc = S.sum(axis=1)
-        cc = S.sum(axis=0)
-        A = np.abs(V) * S
-        cmax = A.max(axis=0)
-        ok = S & (A >= u * cmax[None, :]) & (A > 0)
-        if diagonal:
-            ok &= eye
-            if not ok.any():               # no diagonal passes: the largest relative one
-                dv = np.where(np.diag(S), np.diag(A) / np.where(cmax > 0, cmax, 1.0), -1.0)
-                if dv.max() > 0:
-                    ok = eye & (np.arange(nx)[:, None] == int(np.argmax(dv)))
-        if not ok.any():
-            ok = S
-            if not ok.any():
-                raise CompilationError("the Newton matrix is structurally singular (no pivot "
-                                       f"left at step {k} of {nx})")
-        cost = np.where(ok, (rc[:, None] - 1) * (cc[None, :] - 1), np.iinfo(np.int64).max)
-        best = cost.min()
-        cand = np.argwhere(cost == best)
-        # tie-break: the largest scaled entry relative to its column
-        rel = A[cand[:, 0], cand[:, 1]] / np.where(cmax[cand[:, 1]] > 0, cmax[cand[:, 1]], 1.0)
-        p, q = (int(v) for v in cand[int(np.argmax(rel))])
-        R = np.flatnonzero(S[:, q])
-        C = np.flatnonzero(S[p, :])
-        Ro = R[R != p]
-        Co = C[C != q]
-        if V[p, q] != 0.0 and len(Ro) and len(Co):
-            V[np.ix_(Ro, Co)] -= np.outer(V[Ro, q] / V[p, q], V[p, Co])
-        S[np.ix_(Ro, Co)] = True
-        prow[k], pcol[k] = p, q
-        lrows.append(Ro)
-        ucols.append(C)
-        S[p, :] = False
-        S[:, q] = False
-        V[p, :] = 0.0
-        V[:, q] = 0.0
-    return _tables_from_sequence(pat, prow, pcol, lrows, ucols,
-                                 "diagonal markowitz" if diagonal else "markowitz")
-
-
-def _tables_from_sequence(pat, prow, pcol, lrows, ucols, ordering) -> SymbolicLU:
-    nx = pat.nx
-    posr = np.empty(nx, dtype=np.int64); posr[prow] = np.arange(nx)
-    posc = np.empty(nx, dtype=np.int64); posc[pcol] = np.arange(nx)
-    lp = np.zeros(nx + 1, dtype=np.int64)
-    li = []
-    for k in range(nx):
-        rows = sorted(int(posr[i]) for i in lrows[k])
-        li += rows
-        lp[k + 1] = lp[k] + len(rows)
-    ucol_rows: list[list[int]] = [[] for _ in range(nx)]
-    for k in range(nx):
-        for j in ucols[k]:
-            ucol_rows[int(posc[j])].append(k)
-    up = np.zeros(nx + 1, dtype=np.int64)
-    ui = []
-    for j in range(nx):
-        rows = sorted(ucol_rows[j])
-        if not rows or rows[-1] != j:
-            raise CompilationError("internal: U column without its diagonal")
-        ui += rows
-        up[j + 1] = up[j] + len(rows)
-    ap = np.zeros(nx + 1, dtype=np.int64)
-    ai, asrc = [], []
-    for j in range(nx):
-        c = int(pcol[j])
-        ent = sorted((int(posr[pat.rows[e]]), e) for e in range(pat.colptr[c], pat.colptr[c + 1]))
-        ai += [r for r, _ in ent]
-        asrc += [e for _, e in ent]
-        ap[j + 1] = ap[j] + len(ent)
-    return SymbolicLU(nx, np.asarray(prow), lp, np.asarray(li, dtype=np.int64), up,
-                      np.asarray(ui, dtype=np.int64), ap, np.asarray(ai, dtype=np.int64),
-                      np.asarray(asrc, dtype=np.int64), ordering, np.asarray(pcol))
 
 
 def diagonal_markowitz(pat: SparsePattern, samples, u: float = 1e-5) -> SymbolicLU:

@@ -28,14 +28,11 @@ int sioc_ioc_profile(void* wsp, double* out, int reset) {
   return 0;
 }
 
-/* Both numeric factorizations of J (CCS values Jnz) with the workspace's threshold:
- * out[0], out[1] max |difference| of L and of U between the Crout sparse_factor and the
- * left-looking sparse_factor_ll, out[2], out[3] their return codes (0, or the failing
- * pivot + 1); out[4] the code of the table form sparse_factor_tab, out[5] max |difference|
- * of its L and U from the factorization in use, out[6] 1 if that is the straight-line
- * form, 2 if the straight-line head and the table form, 0 the table form, out[7] max
- * |difference| between the solve in use and its table form.  Uses the dense-LU buffer as
- * scratch. */
+/* The factorization in use against the table form on J (CCS values Jnz) with the workspace's
+ * threshold (the two forms of sparse.c): out[0], out[1] their return codes (0, or the failing
+ * pivot + 1), out[2] max |difference| of their L and U, out[3] the form in use (1 straight-line,
+ * 2 straight-line columns then the table form, 0 the table form), out[4] max |difference|
+ * between the solve in use and the table form's.  Uses the dense-LU buffer as scratch. */
 int sioc_sparse_factor_compare(void* wsp, const double* Jnz, double* out) {
   sioc_ws* ws = (sioc_ws*)wsp;
   const double tau = ws->tau > 0.0 ? ws->tau : SIOC_PIVOT_TAU;
@@ -46,45 +43,38 @@ int sioc_sparse_factor_compare(void* wsp, const double* Jnz, double* out) {
   double* U2 = ws->J + SIOC_LNZ;
   memset(ws->Lx, 0, sizeof(ws->Lx)); memset(ws->Ux, 0, sizeof(ws->Ux));
   memset(L2, 0, sizeof(double) * (SIOC_LNZ + SIOC_UNZ));
-  out[2] = sparse_factor(ws->Jnz, ws->Lx, ws->Ux, ws->wcol, ws->dperm, tau);
-  out[3] = sparse_factor_ll(ws->Jnz, L2, U2, ws->wcol, ws->dperm, tau);
-  out[0] = out[1] = 0.0;
-  for (int q = 0; q < SIOC_LNZ; q++) { double d = fabs(ws->Lx[q] - L2[q]); if (!(d <= out[0])) out[0] = d; }
-  for (int p = 0; p < SIOC_UNZ; p++) { double d = fabs(ws->Ux[p] - U2[p]); if (!(d <= out[1])) out[1] = d; }
-  /* and the table form against the one in use (the straight-line form, if any) */
-  out[4] = sparse_factor_tab(ws->Jnz, L2, U2, ws->dperm, tau);
-  out[5] = 0.0;
-  for (int q = 0; q < SIOC_LNZ; q++) { double d = fabs(ws->Lx[q] - L2[q]); if (!(d <= out[5])) out[5] = d; }
-  for (int p = 0; p < SIOC_UNZ; p++) { double d = fabs(ws->Ux[p] - U2[p]); if (!(d <= out[5])) out[5] = d; }
-#if defined(SIOC_FACTOR_GEN)
-  out[6] = 1.0;
-#elif defined(SIOC_FACTOR_HEAD_COLS)
-  out[6] = 2.0;
+  out[0] = sparse_factor(ws->Jnz, ws->Lx, ws->Ux, ws->wcol, ws->dperm, tau);
+  out[1] = sparse_factor_tab(ws->Jnz, L2, U2, ws->dperm, tau, 0);
+  out[2] = 0.0;
+  for (int q = 0; q < SIOC_LNZ; q++) { double d = fabs(ws->Lx[q] - L2[q]); if (!(d <= out[2])) out[2] = d; }
+  for (int p = 0; p < SIOC_UNZ; p++) { double d = fabs(ws->Ux[p] - U2[p]); if (!(d <= out[2])) out[2] = d; }
+#if !defined(SIOC_FACTOR_GEN_COLS)
+  out[3] = 0.0;
+#elif defined(SIOC_SOLVE_GEN)
+  out[3] = 1.0;
 #else
-  out[6] = 0.0;
+  out[3] = 2.0;
 #endif
-  /* the solve in use against its table form, on b = (1, 2, ..., NX) */
-  out[7] = 0.0;
-  if (out[2] == 0.0) {
+  /* the solve in use against the table form, on b = (1, 2, ..., NX) */
+  out[4] = 0.0;
+  if (out[0] == 0.0) {
     double* b1 = ws->dx; double* b2 = ws->bu;
     for (int i = 0; i < SIOC_NX; i++) b1[i] = b2[i] = 1.0 + i;
     sparse_solve(ws->Lx, ws->Ux, b1, ws->wcol);
     sparse_solve_tab(ws->Lx, ws->Ux, b2, ws->wcol);
-    for (int i = 0; i < SIOC_NX; i++) { double d = fabs(b1[i] - b2[i]); if (!(d <= out[7])) out[7] = d; }
+    for (int i = 0; i < SIOC_NX; i++) { double d = fabs(b1[i] - b2[i]); if (!(d <= out[4])) out[4] = d; }
   }
   ws->scaled = 0;
   return 0;
 }
 
-/* Benchmark helper: mean time (ns) of `reps` calls of one phase inside C, free of
- * interpreter overhead.  kind 0: model evaluation (F, J); 1: the Newton solve in use
- * (sparse LU factor + solve unless it falls back); 2: dense LU factor + solve; 3: zeta2 =
- * C J^-1 B by output_sensitivity (C = dy/dq at x, B at qk, J factored once); 4: the same
- * zeta2 by the reference (m solves for xi2, then C xi2); 5: sparse numeric factorization
- * only; 6: sparse solve only; 7: the Ruiz scaling of J (once per step); 8: the
- * left-looking factorization sparse_factor_ll (reference of 5); 9: the table form of the
- * Crout factorization (5 is the straight-line form where the model has one); 10: the table
- * form of the sparse solve (6 is the straight-line form where the model has one). */
+/* Mean time (ns) of `reps` calls of one phase inside C, free of interpreter overhead.
+ * kind 0: model evaluation (F, J); 1: the Newton solve in use (sparse LU factor + solve unless
+ * it falls back); 2: dense LU factor + solve; 3: zeta2 = C J^-1 B by output_sensitivity
+ * (C = dy/dq at x, B at qk, J factored once); 4: the same zeta2 by the reference (m solves for
+ * xi2, then C xi2); 5: sparse numeric factorization only; 6: sparse solve only; 7: the Ruiz
+ * scaling of J (once per step); 9: the table form of the factorization (5 is the form in use);
+ * 10: the table form of the sparse solve (6 is the form in use). */
 double sioc_bench_phase(void* wsp, int kind, int reps, const double* qk, const double* pk,
                         const double* x, double tk, double eta, const double* sigma,
                         const double* fext) {
@@ -118,13 +108,11 @@ double sioc_bench_phase(void* wsp, int kind, int reps, const double* qk, const d
     } else if (kind == 6) {
       for (int i = 0; i < SIOC_NX; i++) ws->dx[i] = ws->F[i];
       sparse_solve(ws->Lx, ws->Ux, ws->dx, ws->wcol);
-    } else if (kind == 8) {
-      sparse_factor_ll(ws->Jnz, ws->Lx, ws->Ux, ws->wcol, ws->dperm, SIOC_PIVOT_TAU);
     } else if (kind == 10) {
       for (int i = 0; i < SIOC_NX; i++) ws->dx[i] = ws->F[i];
       sparse_solve_tab(ws->Lx, ws->Ux, ws->dx, ws->wcol);
     } else if (kind == 9) {
-      sparse_factor_tab(ws->Jnz, ws->Lx, ws->Ux, ws->dperm, SIOC_PIVOT_TAU);
+      sparse_factor_tab(ws->Jnz, ws->Lx, ws->Ux, ws->dperm, SIOC_PIVOT_TAU, 0);
     } else if (kind == 7) {
       sparse_scale(ws->Jnz, ws->dscale, ws->wcol, 6, 0);
     } else if (kind == 4) {

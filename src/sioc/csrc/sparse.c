@@ -1,18 +1,15 @@
 /* sioc sparse Newton solve: numeric LU of Pr J Pc on a static pattern (see
- * sioc.compiled.sparse: Markowitz pivot sequence with threshold partial pivoting on the
- * equilibrated J at the model's q0, symbolic factorization, once per model at compile
- * time; row order sioc_perm, column order sioc_pcol).  Included after the generated model
- * code, which defines the tables sioc_jp/ji (J in CCS), sioc_perm, sioc_lp/li (L, strict
- * lower, unit diagonal), sioc_up/ui (U, diagonal last), sioc_ap/ai/asrc (scatter map of the
- * permuted J) and the sizes SIOC_NX, SIOC_JNZ, SIOC_LNZ, SIOC_UNZ.
+ * sioc.compiled.sparse: diagonal pivot sequence with a threshold test on the equilibrated J
+ * at sample configurations, symbolic factorization, once per model at compile time; row
+ * order sioc_perm, column order sioc_pcol).  Included after the generated model code, which
+ * defines the tables sioc_jp/ji (J in CCS), sioc_perm, sioc_pcol, sioc_lp/li (L, strict
+ * lower, unit diagonal), sioc_up/ui (U, diagonal last), the straight-line code and / or the
+ * term tables of the factorization (below) and the sizes SIOC_NX, SIOC_JNZ, SIOC_LNZ, SIOC_UNZ.
  *
- * Left-looking (Gilbert-Peierls order with a known pattern): column j of the permuted J is
- * scattered into the dense work vector w, updated by the columns k < j of L in U's pattern
- * of column j (ascending k is a topological order), then split into U(:, j) and L(:, j).
  * No allocation: the values live in caller-owned arrays.  Each static pivot is checked by
  * the threshold partial-pivoting test on the symmetrically equilibrated matrix D J D
- * (D from sparse_scale): tau d_i |w_i| <= d_j |u_jj| for every i in L's pattern of column
- * j, i.e. every multiplier of the scaled LU is at most 1/tau.  A failing (or zero, or
+ * (D from sparse_scale): tau d_i |a_ij| <= d_j |u_jj| for every i in L's pattern of column
+ * j (a_ij: the entry of L before its division by the pivot), i.e. every multiplier of the scaled LU is at most 1/tau.  A failing (or zero, or
  * non-finite) pivot returns j + 1 and the caller falls back to the dense
  * partial-pivoting LU.  The scaling matters: J is a saddle-point matrix whose coordinate
  * block is ~M/eta and whose constraint blocks are ~eta Phi_q, so the unscaled test would
@@ -55,34 +52,30 @@ static void sparse_scale(const double* Jnz, double* d, double* r, int iters, int
   }
 }
 
-/* Numeric LU on the static pattern in Crout (dot-product) form, on the term tables
- * sioc_ca/ctp/ctl/ctu of sioc.compiled.sparse.crout_terms: column by column, each U entry
- * (rows ascending, the pivot last) and then each L entry is its J value minus its terms
- * L_ik U_kj in ascending k, the L entries divided by the pivot.  The same operations in
- * the same order as the left-looking sparse_factor_ll below (so the same factors, both with
- * fused multiply-subtracts), without its scatter into a work vector, whose store-to-load
- * chains made it latency bound.  Returns 0 on success, j + 1 if pivot j fails the
- * threshold test (or is not finite).  dp: the scale d in the row order
- * (dp[i] = d[sioc_perm[i]]). */
-/* the terms of entry e: (L index, U index) pairs from the interleaved 16-bit table where
- * the model has one (sioc.compiled.sparse.COMPACT_TERMS), else the two int tables */
-#ifdef SIOC_CT16
-#define SIOC_TERMS(e, v) \
-  for (int t = sioc_ctp[e]; t < sioc_ctp[(e) + 1]; t++) \
-    v = SIOC_FMS(Lx[sioc_ct16[2 * t]], Ux[sioc_ct16[2 * t + 1]], v)
-#else
-#define SIOC_TERMS(e, v) \
-  for (int t = sioc_ctp[e]; t < sioc_ctp[(e) + 1]; t++) v = SIOC_FMS(Lx[sioc_ctl[t]], Ux[sioc_ctu[t]], v)
-#endif
-
-static int sparse_factor_tab_from(const double* Jnz, double* Lx, double* Ux, const double* dp,
-                                  double tau, int j0) {
+/* The numeric LU on the static pattern comes in two forms, the same operations in the same
+ * order (so the same factors, both with fused multiply-subtracts):
+ * - the straight-line form sioc_factor_gen / sioc_solve_gen with constant indices
+ *   (sioc.compiled.sparse.c_straight_line): the whole factorization and solve up to
+ *   sparse.SPLIT_MAX_TERMS Crout terms, beyond it the first SIOC_FACTOR_GEN_COLS columns;
+ * - the table form: Crout (dot-product) form on the term tables sioc_ca / sioc_ctp / sioc_ct of
+ *   sioc.compiled.sparse.crout_terms (SIOC_CT_TABLES): column by column, each U entry (rows
+ *   ascending, the pivot last) and then each L entry is its J value minus its terms L_ik U_kj
+ *   in ascending k, the L entries divided by the pivot.  No scatter into a work vector, whose
+ *   store-to-load chains made the left-looking form it replaced latency bound.  The terms are
+ *   interleaved (L index, U index) pairs, 16-bit where L and U fit.  It runs the columns
+ *   after the straight-line ones; a model without them has the tables only in the diagnostics
+ *   build (SIOC_DIAGNOSTICS: sioc_sparse_factor_compare, sioc_bench_phase).
+ * The factorization returns 0 on success, j + 1 if pivot j fails the threshold test (or is
+ * not finite).  dp: the scale d in the row order (dp[i] = d[sioc_perm[i]]). */
+#ifdef SIOC_CT_TABLES
+static int sparse_factor_tab(const double* Jnz, double* Lx, double* Ux, const double* dp,
+                             double tau, int j0) {
   for (int j = j0; j < SIOC_NX; j++) {
     const int uend = sioc_up[j + 1] - 1;           /* diagonal entry of U(:, j) */
     for (int p = sioc_up[j]; p <= uend; p++) {
       const int a = sioc_ca[p];
       double v = a >= 0 ? Jnz[a] : 0.0;
-      SIOC_TERMS(p, v);
+      for (int t = sioc_ctp[p]; t < sioc_ctp[p + 1]; t++) v = SIOC_FMS(Lx[sioc_ct[2 * t]], Ux[sioc_ct[2 * t + 1]], v);
       Ux[p] = v;
     }
     double cmax = 0.0;
@@ -90,7 +83,7 @@ static int sparse_factor_tab_from(const double* Jnz, double* Lx, double* Ux, con
       const int e = SIOC_UNZ + q;
       const int a = sioc_ca[e];
       double v = a >= 0 ? Jnz[a] : 0.0;
-      SIOC_TERMS(e, v);
+      for (int t = sioc_ctp[e]; t < sioc_ctp[e + 1]; t++) v = SIOC_FMS(Lx[sioc_ct[2 * t]], Ux[sioc_ct[2 * t + 1]], v);
       Lx[q] = v;
       const double r = fabs(v) * dp[sioc_li[q]];
       cmax = r > cmax ? r : (r == r ? cmax : r);  /* max, NaN sticks */
@@ -102,66 +95,25 @@ static int sparse_factor_tab_from(const double* Jnz, double* Lx, double* Ux, con
   }
   return 0;
 }
+#endif
 
-/* the table form of the whole factorization (columns j0 .. NX-1 of it: the columns before j0
- * already factored, by the straight-line head) */
-static int sparse_factor_tab(const double* Jnz, double* Lx, double* Ux, const double* dp,
-                             double tau) {
-  return sparse_factor_tab_from(Jnz, Lx, Ux, dp, tau, 0);
-}
-
-/* The numeric factorization in use: the straight-line sioc_factor_gen emitted by
- * sioc.compiled.sparse.c_factor_code / c_lu_units for models of up to SPLIT_MAX_TERMS terms
- * (the same operations with constant indices); beyond, the straight-line head of the first
- * SIOC_FACTOR_HEAD_COLS columns (c_lu_head_units) and the table form from there, or the table
- * form throughout; w: unused (NX scratch). */
+/* The numeric factorization in use: the straight-line columns, then the table form (w: unused
+ * NX scratch). */
 static int sparse_factor(const double* Jnz, double* Lx, double* Ux, double* w, const double* dp,
                          double tau) {
   (void)w;
-#if defined(SIOC_FACTOR_GEN)
+#if !defined(SIOC_FACTOR_GEN_COLS)
+  return sparse_factor_tab(Jnz, Lx, Ux, dp, tau, 0);
+#elif defined(SIOC_SOLVE_GEN)                      /* straight-line throughout */
   return sioc_factor_gen(Jnz, Lx, Ux, dp, tau);
-#elif defined(SIOC_FACTOR_HEAD_COLS)
-  const int st = sioc_factor_head(Jnz, Lx, Ux, dp, tau);
-  return st ? st : sparse_factor_tab_from(Jnz, Lx, Ux, dp, tau, SIOC_FACTOR_HEAD_COLS);
 #else
-  return sparse_factor_tab(Jnz, Lx, Ux, dp, tau);
+  const int st = sioc_factor_gen(Jnz, Lx, Ux, dp, tau);
+  return st ? st : sparse_factor_tab(Jnz, Lx, Ux, dp, tau, SIOC_FACTOR_GEN_COLS);
 #endif
 }
 
-/* The left-looking (Gilbert-Peierls) form of sparse_factor on the same pattern, scattering
- * into the dense work vector w; kept as the reference of the equality test and the
- * benchmark (sioc_sparse_factor_compare, sioc_bench_phase kind 8). */
-static int sparse_factor_ll(const double* Jnz, double* Lx, double* Ux, double* w, const double* dp,
-                            double tau) {
-  for (int j = 0; j < SIOC_NX; j++) {
-    for (int p = sioc_up[j]; p < sioc_up[j + 1]; p++) w[sioc_ui[p]] = 0.0;
-    for (int p = sioc_lp[j]; p < sioc_lp[j + 1]; p++) w[sioc_li[p]] = 0.0;
-    for (int p = sioc_ap[j]; p < sioc_ap[j + 1]; p++) w[sioc_ai[p]] = Jnz[sioc_asrc[p]];
-    const int uend = sioc_up[j + 1] - 1;           /* diagonal entry of U(:, j) */
-    for (int p = sioc_up[j]; p < uend; p++) {
-      const int k = sioc_ui[p];
-      const double ukj = w[k];
-      Ux[p] = ukj;
-      if (ukj != 0.0) {
-        for (int q = sioc_lp[k]; q < sioc_lp[k + 1]; q++) w[sioc_li[q]] = SIOC_FMS(Lx[q], ukj, w[sioc_li[q]]);
-      }
-    }
-    const double piv = w[j];
-    double cmax = 0.0;
-    for (int p = sioc_lp[j]; p < sioc_lp[j + 1]; p++) {
-      const int i = sioc_li[p];
-      const double a = fabs(w[i]) * dp[i];
-      if (!(a <= cmax)) cmax = a;
-    }
-    if (!(fabs(piv) * dp[j] >= tau * cmax) || !(fabs(piv) > 0.0) || !isfinite(piv)) return j + 1;
-    Ux[uend] = piv;
-    const double inv = 1.0 / piv;
-    for (int p = sioc_lp[j]; p < sioc_lp[j + 1]; p++) Lx[p] = w[sioc_li[p]] * inv;
-  }
-  return 0;
-}
-
 /* Solves J x = b in place: (Pr J Pc)(Pc' x) = Pr b  (w: NX scratch); the table form */
+#if !defined(SIOC_SOLVE_GEN) || defined(SIOC_DIAGNOSTICS)
 static void sparse_solve_tab(const double* Lx, const double* Ux, double* b, double* w) {
   for (int j = 0; j < SIOC_NX; j++) w[j] = b[sioc_perm[j]];
   for (int j = 0; j < SIOC_NX; j++) {
@@ -175,9 +127,9 @@ static void sparse_solve_tab(const double* Lx, const double* Ux, double* b, doub
   }
   for (int j = 0; j < SIOC_NX; j++) b[sioc_pcol[j]] = w[j];
 }
+#endif
 
-/* The solve in use: the straight-line sioc_solve_gen (sioc.compiled.sparse.c_solve_code,
- * the same operations with constant indices) where the model has one, else the table form */
+/* The solve in use: the straight-line sioc_solve_gen where the model has it, else the table form */
 static void sparse_solve(const double* Lx, const double* Ux, double* b, double* w) {
 #ifdef SIOC_SOLVE_GEN
   sioc_solve_gen(Lx, Ux, b, w);
