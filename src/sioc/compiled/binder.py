@@ -466,7 +466,6 @@ class ModelLibrary:
             mat(r1, m1), vec(r1), vec(r1), vec(nx), vec(8), vec(r1)])
         self._set_limits = _typed(lib, "sioc_set_state_limits", [W, _i, vec(r1), vec(r1), _d])
         self._set_limits_raw = _typed(lib, "sioc_set_state_limits", [_vp, _i, _vp, _vp, _d])
-        self._output_raw = _typed(lib, "sioc_eval_output", [_vp, _vp, _vp, _vp])
         # sparse Newton solve (csrc/sparse.c; tables from sioc.compiled.sparse)
         sz = np.zeros(3, dtype=np.intc)
         _typed(lib, "sioc_sparse_sizes", [ivec(3)])(sz)
@@ -526,13 +525,6 @@ class ModelLibrary:
     def workspace(self) -> np.ndarray:
         """A fresh workspace (float64 buffer) for one caller; never share it across threads."""
         return np.zeros(self.workspace_words)
-
-    def _check(self, arrays: dict, shapes: dict) -> None:
-        for key, a in arrays.items():
-            want = shapes[key]
-            if not isinstance(a, np.ndarray) or a.dtype != np.float64 or a.shape != want:
-                got = a.shape if isinstance(a, np.ndarray) else type(a).__name__
-                raise ShapeError(f"{self.name}: {key} must be a float64 array of shape {want}, got {got}")
 
     # ------------------------------------------------------------------ typed calls
     def eval_newton(self, ws, qk, pk, x, tk, eta, sigma=None, fext=None):
@@ -796,22 +788,6 @@ class ModelLibrary:
             return _f(_w, _n, _l, _h, _r)
         return set_state_limits
 
-    def output_call(self, ws, q: np.ndarray, y: np.ndarray, Yq: np.ndarray):
-        """``f()`` evaluating y(q) (r,) and dy/dq (r, n, column-major) into the given buffers
-        (``sioc_eval_output``, addresses resolved once, buffers kept alive by ``f``)."""
-        dm = self._dims
-        r1 = max(1, dm["r"])
-        check_buffer(ws, self.workspace_words, "workspace")
-        check_buffer(q, dm["n"], "q"); check_buffer(y, r1, "y"); check_buffer(Yq, r1 * dm["n"], "Yq")
-        if Yq.ndim != 2 or not Yq.flags.f_contiguous:
-            raise ShapeError("Yq must be a column-major (r, n) matrix")
-        f, a = self._output_raw, (ws.ctypes.data, q.ctypes.data, y.ctypes.data, Yq.ctypes.data)
-
-        def eval_output(_f=f, _a=a, _keep=(ws, q, y, Yq)) -> int:
-            return _f(*_a)
-        return eval_output
-
-    # ------------------------------------------------------------------ hot calls
     def step_call(self, ws, qk, pk, lamk, u, sigma, fext, q1, lam1, p1, info, *, eta, eps,
                   max_iter, want_phi=1) -> HotCall:
         """Pre-resolved ``sioc_step`` on the given buffers; call it with t_k."""

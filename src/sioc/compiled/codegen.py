@@ -88,10 +88,6 @@ class GeneratedCode:
     def newton_pieces(self) -> int:
         return self.shared.get("sioc_gen_newton", (0, 0))[1]
 
-    @property
-    def generated_bytes(self) -> int:
-        return sum(len(t) for t in self.units.values()) + len(self.core_prelude)
-
 
 def _dump(unit: str, funcs) -> str:
     """C text of ``funcs`` for translation unit ``unit`` (CasADi names its exported helpers
