@@ -42,3 +42,16 @@ def test_state_limits_outside_the_model_files_range():
     ok = resolve_limits(StateLimits(position={"panda_joint1": (lo + 0.1, hi - 0.1)}, velocity={"panda_joint2": 1.0}),
                         panda)
     assert ok.joints == ("panda_joint1", "panda_joint2")
+
+
+def test_options_by_group_are_the_flat_options():
+    from sioc.controllers.ioc_options import IOCWeights, MeasurementPolicy, PostureTask, SolverSettings
+    o = IOCOptions.of(weights=IOCWeights(Q_hat=1e13, Qd_hat=0.0), bounds=(-200.0, 200.0),
+                      posture=PostureTask(mode=True, weight=1e6), measurement=MeasurementPolicy(project_tol=1e-6),
+                      solver=SolverSettings(eps=1e-8, initial_guess="paper"), input_delay_steps=1)
+    assert o == IOCOptions(Q_hat=1e13, Qd_hat=0.0, u_min=-200.0, u_max=200.0, posture=True, posture_weight=1e6,
+                           project_tol=1e-6, eps=1e-8, initial_guess="paper", input_delay_steps=1)
+    assert o.weights.Q_hat == 1e13 and o.posture_task.weight == 1e6 and o.solver.eps == 1e-8
+    assert IOCOptions.of() == IOCOptions()
+    with pytest.raises(OptionsError, match="initial_guess"):      # the groups are checked by the options
+        IOCOptions.of(solver=SolverSettings(initial_guess="guess"))

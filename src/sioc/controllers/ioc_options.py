@@ -37,7 +37,8 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass
-from typing import Literal
+from collections.abc import Callable, Mapping
+from typing import TYPE_CHECKING, Literal
 
 import numpy as np
 
@@ -47,7 +48,13 @@ from ..integrators.symplectic import validate_step_settings
 from .base import as_bounds, as_weight_matrix, check_bounds
 from .limits import as_state_limits
 
-__all__ = ["IOCOptions", "QD_RATIO", "PAPER_METHOD", "ROBUST_METHOD", "weight_matrix"]
+if TYPE_CHECKING:
+    from numpy.typing import ArrayLike
+
+    from .limits import StateLimits
+
+__all__ = ["IOCOptions", "IOCWeights", "PostureTask", "MeasurementPolicy", "SolverSettings", "QD_RATIO",
+           "PAPER_METHOD", "ROBUST_METHOD", "weight_matrix"]
 
 
 def weight_matrix(value, size: int, name: str, *, definite: bool = False) -> np.ndarray:
@@ -243,31 +250,31 @@ class IOCOptions:
     defaults explicitly.
     """
 
-    Q_hat: object = 1e12
-    R_hat: object = 1.0
-    u_min: object = -50.0
-    u_max: object = 50.0
+    Q_hat: ArrayLike = 1e12
+    R_hat: ArrayLike = 1.0
+    u_min: ArrayLike = -50.0
+    u_max: ArrayLike = 50.0
     eta: float = 0.002
     eps: float = 1e-7
     max_iter: int = 50
     disturbance_known: bool = True
     variant: Literal["midpoint", "start"] = "midpoint"
     project_tol: float = 1e-7
-    Qv_hat: object = 0.0
+    Qv_hat: ArrayLike = 0.0
     max_projection: float = MAX_PROJECTION
     allow_large_projection: bool = False
-    posture: object = "auto"
+    posture: Literal["auto"] | bool = "auto"
     posture_weight: float = 1e8
     posture_damping: float = 1e3
-    posture_nominal: object = None
+    posture_nominal: ArrayLike | Callable[[float], ArrayLike] | None = None
     posture_refresh: int = 10
-    S_hat: object = 0.0
-    Qd_hat: object = None
-    Qa_hat: object = 0.0
+    S_hat: ArrayLike = 0.0
+    Qd_hat: ArrayLike | None = None
+    Qa_hat: ArrayLike = 0.0
     soft_start: float = 1.0
     input_delay_steps: int = 0
-    joint_limits: object = None
-    initial_guess: str = "extrapolate"
+    joint_limits: StateLimits | Literal["model"] | Mapping | None = None
+    initial_guess: Literal["extrapolate", "paper"] = "extrapolate"
 
     def __post_init__(self):
         validate_step_settings(self.eta, self.eps, self.max_iter, self.variant)
@@ -323,6 +330,46 @@ class IOCOptions:
                 raise OptionsError(f"posture_nominal must be a finite 1-D array (rad or m), got "
                                    f"{self.posture_nominal!r}")
 
+    # ------------------------------------------------------------------ the settings by group
+    @property
+    def weights(self) -> "IOCWeights":
+        """The cost terms: Q_hat, R_hat and the extensions' weights (Qv_hat, S_hat, Qd_hat, Qa_hat)."""
+        return IOCWeights(self.Q_hat, self.R_hat, self.Qv_hat, self.S_hat, self.Qd_hat, self.Qa_hat)
+
+    @property
+    def posture_task(self) -> "PostureTask":
+        """The posture task's settings (redundant actuation)."""
+        return PostureTask(self.posture, self.posture_weight, self.posture_damping, self.posture_nominal,
+                           self.posture_refresh)
+
+    @property
+    def measurement(self) -> "MeasurementPolicy":
+        """What the controller does with a measured state off the constraint manifold."""
+        return MeasurementPolicy(self.project_tol, self.max_projection, self.allow_large_projection)
+
+    @property
+    def solver(self) -> "SolverSettings":
+        """The step's Newton settings (eq 51's eps, the cap), scheme variant and initial guess."""
+        return SolverSettings(self.eta, self.eps, self.max_iter, self.variant, self.initial_guess)
+
+    @classmethod
+    def of(cls, *, weights: "IOCWeights | None" = None, bounds=None, posture: "PostureTask | None" = None,
+           joint_limits=None, input_delay_steps: int = 0, soft_start: float | None = None,
+           measurement: "MeasurementPolicy | None" = None, solver: "SolverSettings | None" = None,
+           disturbance_known: bool = True) -> "IOCOptions":
+        """Options from their groups (each None: the defaults); ``bounds`` = (u_min, u_max).
+        ``IOCOptions(...)`` with the flat keywords is the same object (the documented shorthand)."""
+        kw: dict = {"joint_limits": joint_limits, "input_delay_steps": input_delay_steps,
+                    "disturbance_known": disturbance_known}
+        if soft_start is not None:
+            kw["soft_start"] = soft_start
+        if bounds is not None:
+            kw["u_min"], kw["u_max"] = bounds
+        for group in (weights, posture, measurement, solver):
+            if group is not None:
+                kw.update(group.as_options())
+        return cls(**kw)
+
     @classmethod
     def paper(cls, **kw) -> "IOCOptions":
         """Options of the paper's method (every extension off), other fields from ``kw``."""
@@ -363,3 +410,63 @@ class IOCOptions:
             raise OptionsError(f"inputs {np.flatnonzero(lo == hi).tolist()} have u_min == u_max (a fixed input "
                                "makes the LCP degenerate): model it as a known disturbance instead")
         return Q, R, lo, hi, Qv
+
+
+@dataclass(frozen=True)
+class IOCWeights:
+    """The cost terms of :class:`IOCOptions` (see there for each weight and its units)."""
+
+    Q_hat: ArrayLike = 1e12
+    R_hat: ArrayLike = 1.0
+    Qv_hat: ArrayLike = 0.0
+    S_hat: ArrayLike = 0.0
+    Qd_hat: ArrayLike | None = None
+    Qa_hat: ArrayLike = 0.0
+
+    def as_options(self) -> dict:
+        return {"Q_hat": self.Q_hat, "R_hat": self.R_hat, "Qv_hat": self.Qv_hat, "S_hat": self.S_hat,
+                "Qd_hat": self.Qd_hat, "Qa_hat": self.Qa_hat}
+
+
+@dataclass(frozen=True)
+class PostureTask:
+    """The posture task of :class:`IOCOptions` (``mode`` is its ``posture`` field)."""
+
+    mode: Literal["auto"] | bool = "auto"
+    weight: float = 1e8
+    damping: float = 1e3
+    nominal: ArrayLike | Callable[[float], ArrayLike] | None = None
+    refresh: int = 10
+
+    def as_options(self) -> dict:
+        return {"posture": self.mode, "posture_weight": self.weight, "posture_damping": self.damping,
+                "posture_nominal": self.nominal, "posture_refresh": self.refresh}
+
+
+@dataclass(frozen=True)
+class MeasurementPolicy:
+    """How :class:`IOCOptions` treats measurements off the constraint manifold."""
+
+    project_tol: float = 1e-7
+    max_projection: float = MAX_PROJECTION
+    allow_large_projection: bool = False
+
+    def as_options(self) -> dict:
+        return {"project_tol": self.project_tol, "max_projection": self.max_projection,
+                "allow_large_projection": self.allow_large_projection}
+
+
+@dataclass(frozen=True)
+class SolverSettings:
+    """The step settings of :class:`IOCOptions`: eta (s), eq (51)'s eps, the Newton cap, the
+    scheme variant and the initial guess of the iteration."""
+
+    eta: float = 0.002
+    eps: float = 1e-7
+    max_iter: int = 50
+    variant: Literal["midpoint", "start"] = "midpoint"
+    initial_guess: Literal["extrapolate", "paper"] = "extrapolate"
+
+    def as_options(self) -> dict:
+        return {"eta": self.eta, "eps": self.eps, "max_iter": self.max_iter, "variant": self.variant,
+                "initial_guess": self.initial_guess}
