@@ -129,7 +129,12 @@ def test_posture_copy_shares_the_step_code(chains):
     ctrl = SymplecticIOC(single, lambda t: y0, IOCOptions(eta=ETA))
     post = ctrl.model
     assert post is not single and post._base is single and post.sizes.r == single.sizes.r + 5
-    assert post._libs == {("lib", "midpoint"): post.library("midpoint")}    # nothing regenerated
+    # nothing of the step regenerated: the copy holds its library and the text of its
+    # post-processing unit (its own output function); the KKT pattern and pivot analysis of that
+    # unit, like the step code, are the base model's
+    assert set(post._libs) == {("lib", "midpoint"), ("post_code",)}
+    assert post._libs[("lib", "midpoint")] is post.library("midpoint")
+    assert ("post_kkt",) in single._libs and ("post_kkt",) not in post._libs
     assert single._libs[("step_code", "midpoint")] is not None
     a, b = single.library("midpoint"), post.library("midpoint")
     wa, wb = a.workspace(), b.workspace()
