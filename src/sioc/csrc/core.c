@@ -815,60 +815,70 @@ static void posture_rhs(sioc_ws* ws, int r, const double* Q, const double* e) {
  * build_B must have run for q_k (B's nonzeros; the dense ws->B in the reference mode)
  * and ws->vd hold the velocity term.  Leaves H, g, u_unc, z, zeta2,
  * e and the QP's u in ws (read by sioc_ioc_debug). */
-static int ioc_iteration(sioc_ws* ws, const double* qk, const double* pk, const double* x,
-                         double tk, double eta, const double* sigma, const double* fext,
-                         const double* yref, const double* Q, const double* R,
-                         const double* umin, const double* umax, double alpha,
-                         const double* uprev, double* xnew, double* u, int* pivots,
-                         int* fallbacks, int* limit_relaxed, double* resnorm, int post,
-                         const double* u0) {
+/* The fixed data of one IOC step (sioc_ioc_step, sioc_ioc_psi, sioc_ioc_debug): the measured
+ * state at t_k, the step length, the internal model's sigma and point forces, the target and
+ * the QP's weights and bounds. */
+typedef struct {
+  const double *qk, *pk, *sigma, *fext, *yref, *Q, *R, *umin, *umax;
+  double tk, eta;
+} ioc_data;
+
+/* Counters of the iterations of one step. */
+typedef struct {
+  int pivots, fallbacks, limit_relaxed;
+  double resnorm;
+} ioc_counts;
+
+/* Phase 1 of an iteration: F and its Jacobian at x^(j), factorized; xi1 = x - J^-1 F in xnew
+ * (lagged posture Hessian, post > 0: x - J^-1 (F + B u0), the state at u = u0); the output
+ * linearized at q^(j): zeta1 = y + C dx, e = zeta1 - y~. */
+static int iter_linearize(sioc_ws* ws, const ioc_data* d, const double* x, double* xnew, int post,
+                          const double* u0, ioc_counts* c) {
   const int N = SIOC_NX, n = SIOC_N, m = SIOC_M, r = SIOC_R;
-  const int reference = SIOC_IOC_USE_REFERENCE(ws);
-  double* zeta2 = ws->zeta2; double* e = ws->e;
-  double* H = ws->H; double* g = ws->g;
-  /* post (sioc_set_posture_rows): > 0 lagged posture Hessian, 0 exact refreshing it, < 0
-   * exact without the cache (also without posture rows and in the reference mode) */
-  if (reference || ws->post_k <= 0) post = -1;
-  else if (post > 0 && (!ws->post_valid || !u0)) post = 0;
+  (void)n;
+  double* e = ws->e;
   prof_mark(ws, -1);
-  eval_newton(ws, qk, pk, x, tk, eta, sigma, fext, ws->F, ws->Jnz);
+  eval_newton(ws, d->qk, d->pk, x, d->tk, d->eta, d->sigma, d->fext, ws->F, ws->Jnz);
   prof_mark(ws, 0);
-  *resnorm = norm_inf(ws->F, N);
-  if (!isfinite(*resnorm)) return SIOC_NONFINITE;
+  c->resnorm = norm_inf(ws->F, N);
+  if (!isfinite(c->resnorm)) return SIOC_NONFINITE;
   if (newton_factor(ws)) return SIOC_SINGULAR;
   prof_mark(ws, 1);
-  /* xi1 = x - J^-1 F, stored in xnew (lagged posture Hessian: x - J^-1 (F + B u0), the
-   * state at u = u0, and zeta1, e below at u0 as well) */
   for (int i = 0; i < N; i++) ws->dx[i] = -ws->F[i];
   if (post > 0)
-    for (int c = 0; c < m; c++)
-      for (int p = ws->bptr[c]; p < ws->bptr[c + 1]; p++) ws->dx[ws->brow[p]] -= ws->bval[p] * u0[c];
+    for (int cc = 0; cc < m; cc++)
+      for (int p = ws->bptr[cc]; p < ws->bptr[cc + 1]; p++) ws->dx[ws->brow[p]] -= ws->bval[p] * u0[cc];
   newton_solve(ws, ws->dx);
   for (int i = 0; i < N; i++) xnew[i] = x[i] + ws->dx[i];
-  /* output linearization at q^(j) */
   eval_output_ws(ws, x, ws->y, ws->Yq);
-  {                                        /* zeta1 = y + C dx, column by column */
-    double* restrict z1 = ws->zeta1;
-    for (int i = 0; i < r; i++) z1[i] = ws->y[i];
+  double* restrict z1 = ws->zeta1;         /* zeta1 = y + C dx, column by column */
+  for (int i = 0; i < r; i++) z1[i] = ws->y[i];
 #ifdef SIOC_YQ_NNZ
-    /* over the structural nonzeros of C = dy/dq (columns ascending, as the dense loop: the
-     * same sums, without the r n - nnz products by zero) */
-    for (int t = 0; t < SIOC_YQ_NNZ; t++) {
-      const int i = sioc_yq_row[t], k = sioc_yq_col[t];
-      z1[i] += ws->Yq[i + k * r] * ws->dx[k];
-    }
-#else
-    for (int k = 0; k < n; k++) {
-      const double dk = ws->dx[k];
-      const double* restrict yk = ws->Yq + k * r;
-      for (int i = 0; i < r; i++) z1[i] += yk[i] * dk;
-    }
-#endif
-    for (int i = 0; i < r; i++) e[i] = z1[i] - yref[i];
+  /* over the structural nonzeros of C = dy/dq (columns ascending, as the dense loop: the
+   * same sums, without the r n - nnz products by zero) */
+  for (int t = 0; t < SIOC_YQ_NNZ; t++) {
+    const int i = sioc_yq_row[t], k = sioc_yq_col[t];
+    z1[i] += ws->Yq[i + k * r] * ws->dx[k];
   }
+#else
+  for (int k = 0; k < n; k++) {
+    const double dk = ws->dx[k];
+    const double* restrict yk = ws->Yq + k * r;
+    for (int i = 0; i < r; i++) z1[i] += yk[i] * dk;
+  }
+#endif
+  for (int i = 0; i < r; i++) e[i] = z1[i] - d->yref[i];
   prof_mark(ws, 2);
+  return SIOC_OK;
+}
+
+/* Phase 2: zeta2 = C xi2 (eq 40) - by xi2 = J^-1 B in the reference mode, by transposed
+ * solves otherwise; with the lagged posture Hessian (post > 0) only the rows outside the
+ * posture rows, whose zeta1 and e move back to u = 0. */
+static void iter_sensitivity(sioc_ws* ws, const ioc_data* d, int reference, int post, const double* u0) {
+  const int N = SIOC_NX, n = SIOC_N, m = SIOC_M, r = SIOC_R;
+  double* zeta2 = ws->zeta2; double* e = ws->e;
   if (reference) {
-    /* xi2 = J^-1 B, zeta2 = C xi2 */
     memcpy(ws->xi2, ws->B, sizeof(double) * N * m);
     for (int c = 0; c < m; c++) newton_solve(ws, ws->xi2 + c * N);
     for (int i = 0; i < r; i++)
@@ -878,13 +888,11 @@ static int ioc_iteration(sioc_ws* ws, const double* qk, const double* pk, const 
         zeta2[i + c * r] = s2;
       }
   } else if (post > 0) {
-    /* the rows outside the posture rows only (their posture rows keep the last exact ones) */
     const int r1 = ws->post_r0 + ws->post_k;
-    posture_rhs(ws, r, Q, e);                /* e holds the posture rows' e at u0 */
+    posture_rhs(ws, r, d->Q, e);             /* e holds the posture rows' e at u0 */
     output_sensitivity_x(ws, ws->Yq, r, 0, ws->post_r0, zeta2, r, ws->post_c, ws->post_w);
     output_sensitivity(ws, ws->Yq, r, r1, r - r1, zeta2 + r1, r);
-    /* the other rows' zeta1 and e at u = 0: + zeta2_o u0 (the posture rows keep e at u0) */
-    for (int i = 0; i < r; i++) {
+    for (int i = 0; i < r; i++) {            /* the other rows' zeta1, e at u = 0: + zeta2_o u0 */
       if (i >= ws->post_r0 && i < r1) continue;
       double s = 0.0;
       for (int c = 0; c < m; c++) s += zeta2[i + c * r] * u0[c];
@@ -894,12 +902,17 @@ static int ioc_iteration(sioc_ws* ws, const double* qk, const double* pk, const 
     output_sensitivity(ws, ws->Yq, r, 0, r, zeta2, r);
   }
   prof_mark(ws, 3);
+}
+
+/* Phase 3: the QP's H and g - lagged posture Hessian (post > 0: H = zeta2_o' Q_o zeta2_o + R
+ * + Hp over the other rows o and the cached Hp, g such that the gradient at u0 is the exact
+ * one, see posture_rhs), exact refreshing the cache (post == 0 with posture rows), or plain. */
+static void iter_assemble(sioc_ws* ws, const ioc_data* d, int post, const double* u0) {
+  const int m = SIOC_M, r = SIOC_R;
+  double *H = ws->H, *g = ws->g, *zeta2 = ws->zeta2, *e = ws->e;
   if (post > 0) {
-    /* lagged posture Hessian: H = zeta2_o' Q_o zeta2_o + R + Hp over the other rows o and
-     * the cached Hp, and g such that the QP's gradient at u0 is the exact one (see
-     * posture_rhs), so a converged step solves the exact QP's KKT conditions */
-    posture_compact(ws, r, zeta2, Q, e, ws->vd);
-    assemble_qp(ws, r - ws->post_k, ws->zo, ws->Qo, ws->eo, ws->vdo, R, H, g);
+    posture_compact(ws, r, zeta2, d->Q, e, ws->vd);
+    assemble_qp(ws, r - ws->post_k, ws->zo, ws->Qo, ws->eo, ws->vdo, d->R, H, g);
     for (int a = 0; a < m; a++) {
       double s = g[a] + ws->post_w[a];
       for (int b = 0; b < m; b++) s += ws->Hp[a + b * m] * u0[b];
@@ -907,25 +920,31 @@ static int ioc_iteration(sioc_ws* ws, const double* qk, const double* pk, const 
     }
     for (int a = 0; a < m * m; a++) H[a] += ws->Hp[a];
   } else if (post == 0 && ws->post_k > 0) {
-    /* exact, refreshing the cache: H = (zeta2_o' Q_o zeta2_o + R) + Hp with
-     * Hp = zeta2_p' Q_p zeta2_p, g likewise from the two groups of rows */
-    posture_rows(ws, r, zeta2, Q, e, ws->vd);
+    posture_rows(ws, r, zeta2, d->Q, e, ws->vd);
     assemble_qp(ws, ws->post_k, ws->zo, ws->Qo, ws->eo, ws->vdo, 0, ws->Hp, ws->post_w);
-    posture_compact(ws, r, zeta2, Q, e, ws->vd);
-    assemble_qp(ws, r - ws->post_k, ws->zo, ws->Qo, ws->eo, ws->vdo, R, H, g);
+    posture_compact(ws, r, zeta2, d->Q, e, ws->vd);
+    assemble_qp(ws, r - ws->post_k, ws->zo, ws->Qo, ws->eo, ws->vdo, d->R, H, g);
     for (int a = 0; a < m; a++) g[a] += ws->post_w[a];
     for (int a = 0; a < m * m; a++) H[a] += ws->Hp[a];
     ws->post_valid = 1; ws->post_age = 0;
   } else {
-    assemble_qp(ws, r, zeta2, Q, e, ws->vd, R, H, g);
+    assemble_qp(ws, r, zeta2, d->Q, e, ws->vd, d->R, H, g);
   }
   prof_mark(ws, 4);
+}
+
+/* Phase 4: the QP (eqs 48-50 by Lemke, with the joint-limit rows when set) and u: the QP's,
+ * or the safeguard's relaxed update u_prev + alpha (u_QP - u_prev) (a convex combination: the
+ * bounds hold exactly).  With joint limits and the input update frozen (alpha = 0) the
+ * objective of the first frozen iteration is kept and the limit rows re-linearized, so the
+ * step still ends with the limits met at the converged state. */
+static int iter_qp(sioc_ws* ws, const ioc_data* d, double alpha, const double* uprev, double* u,
+                   ioc_counts* c) {
+  const int m = SIOC_M, r = SIOC_R;
+  double *H = ws->H, *g = ws->g;
   int st;
   const int frozen = ws->nlim > 0 && alpha == 0.0 && uprev && ws->qp_frozen < 2;
   if (frozen) {
-    /* input update frozen by the safeguard (sioc_ioc_step) with joint limits: keep the
-     * objective of the first frozen iteration but re-linearize the limit rows, so that the
-     * step still ends with the limits met at the converged state (u within its bounds) */
     if (ws->qp_frozen) {
       memcpy(H, ws->Hfz, sizeof(double) * m * m); memcpy(g, ws->gfz, sizeof(double) * m);
     } else {
@@ -941,26 +960,30 @@ static int ioc_iteration(sioc_ws* ws, const double* qk, const double* pk, const 
       ws->glo[i] = ws->zeta1[r0 + i] - ws->lim_hi[i];
       ws->ghi[i] = ws->zeta1[r0 + i] - ws->lim_lo[i];
     }
-    st = sioc_ioc_qp_rows(m, H, g, umin, umax, ws->nlim, zeta2 + r0, r, ws->glo, ws->ghi,
+    st = sioc_ioc_qp_rows(m, H, g, d->umin, d->umax, ws->nlim, ws->zeta2 + r0, r, ws->glo, ws->ghi,
                           ws->lim_relax, 0, ws->uqp, ws->uunc, ws->z, ws->qpinfo, ws->qp_work,
                           ws->qp_iwork);
-    if (ws->qpinfo[5] != 0.0) ++*limit_relaxed;
+    if (ws->qpinfo[5] != 0.0) ++c->limit_relaxed;
   } else {
-    st = sioc_ioc_qp(m, H, g, umin, umax, 0, ws->uqp, ws->uunc, ws->z, ws->qpinfo,
+    st = sioc_ioc_qp(m, H, g, d->umin, d->umax, 0, ws->uqp, ws->uunc, ws->z, ws->qpinfo,
                      ws->qp_work, ws->qp_iwork);
   }
   prof_mark(ws, 5);
-  *pivots += (int)ws->qpinfo[0];
-  if (ws->qpinfo[2] == 2.0) ++*fallbacks;
+  c->pivots += (int)ws->qpinfo[0];
+  if (ws->qpinfo[2] == 2.0) ++c->fallbacks;
   if (st != SIOC_OK) return st;
   for (int a = 0; a < m; a++) {
     double s = ws->uqp[a];
-    /* safeguard (not in the paper): relaxed input update u = u_prev + alpha (u_QP - u_prev),
-     * a convex combination, so the bounds still hold exactly */
     if (alpha < 1.0 && uprev && !frozen) s = (alpha > 0.0) ? uprev[a] + alpha * (s - uprev[a]) : uprev[a];
     u[a] = s;
   }
-  /* x^(j+1) = xi1 - xi2 u  (eq 35) */
+  return SIOC_OK;
+}
+
+/* Phase 5: x^(j+1) = xi1 - xi2 u (eq 35); xi2 u = J^-1 (B u) (lagged: xi2 (u - u0)). */
+static void iter_state(sioc_ws* ws, int reference, int post, const double* u, const double* u0,
+                       double* xnew) {
+  const int N = SIOC_NX, m = SIOC_M;
   if (reference) {
     for (int c = 0; c < m; c++) {
       const double uc = u[c];
@@ -968,7 +991,7 @@ static int ioc_iteration(sioc_ws* ws, const double* qk, const double* pk, const 
       for (int i = 0; i < N; i++) xnew[i] -= col[i] * uc;
     }
   } else {
-    double* bu = ws->bu;                   /* xi2 u = J^-1 (B u); lagged: xi2 (u - u0) */
+    double* bu = ws->bu;
     for (int i = 0; i < N; i++) bu[i] = 0.0;
     for (int c = 0; c < m; c++) {
       const double uc = post > 0 ? u[c] - u0[c] : u[c];
@@ -978,6 +1001,25 @@ static int ioc_iteration(sioc_ws* ws, const double* qk, const double* pk, const 
     for (int i = 0; i < N; i++) xnew[i] -= bu[i];
   }
   prof_mark(ws, 6);
+}
+
+/* One IOC iteration j at t_{k+1} (section IV): linearize at x^(j), zeta2, the QP, u, x^(j+1).
+ * post (sioc_set_posture_rows): > 0 lagged posture Hessian, 0 exact refreshing it, < 0 exact
+ * without the cache (also without posture rows and in the reference mode); u0 the input the
+ * lagged Hessian linearizes at.  Leaves H, g, u_unc, z, zeta2, e, zeta1 in the workspace. */
+static int ioc_iteration(sioc_ws* ws, const ioc_data* d, const double* x, double alpha,
+                         const double* uprev, double* xnew, double* u, ioc_counts* c, int post,
+                         const double* u0) {
+  const int reference = SIOC_IOC_USE_REFERENCE(ws);
+  if (reference || ws->post_k <= 0) post = -1;
+  else if (post > 0 && (!ws->post_valid || !u0)) post = 0;
+  const int st = iter_linearize(ws, d, x, xnew, post, u0, c);
+  if (st != SIOC_OK) return st;
+  iter_sensitivity(ws, d, reference, post, u0);
+  iter_assemble(ws, d, post, u0);
+  const int qst = iter_qp(ws, d, alpha, uprev, u, c);
+  if (qst != SIOC_OK) return qst;
+  iter_state(ws, reference, post, u, u0, xnew);
   return SIOC_OK;
 }
 
@@ -1032,26 +1074,16 @@ int sioc_set_state_limits(void* wsp, int nl, const double* lo, const double* hi,
  * active-set fallback instead of Lemke (see iocqp.c), info[8] dense-LU fallbacks of the
  * sparse Newton solve (pivot threshold), info[9] QPs whose joint-limit rows were relaxed
  * (incompatible with the input bounds, see sioc_ioc_qp_rows).  info: 10 doubles. */
-int sioc_ioc_step(void* wsp, const double* qk, const double* pk, const double* lamk, double tk,
-                  double eta, const double* yref, const double* sigma, const double* fext,
-                  const double* Q, const double* R, const double* umin, const double* umax,
-                  double eps, int maxit, int want_phi,
-                  double* q1, double* lam1, double* p1, double* u, double* info,
-                  const double* Qv, const double* yref_k) {
-  sioc_ws* ws = (sioc_ws*)wsp;
-  eval_inputs_nz(ws, qk);
-  build_B(ws, eta, SIOC_IOC_USE_REFERENCE(ws));
-  set_velocity_term(ws, qk, Qv, yref_k);
+/* x^(0) of the IOC iteration into ws->x: (q_k, lambda_k) (the paper), or with the
+ * extrapolated guess (sioc_set_ioc_guess) (q_k + d, lambda_k), d = q_{k+1} - q_k of the
+ * workspace's last converged step, when this q_k continues it: |q_k - q_{k+1}^last| <= |d| / 2
+ * (inf-norms; a closed loop whose plant differs a little from the model), else x_k (e.g. the
+ * same q_k again, a jump, another trajectory).  Forgets the last step. */
+static void ioc_initial_guess(sioc_ws* ws, const double* qk, const double* lamk) {
   double* x = ws->x;
-  double* xn = ws->xn;
-  double* uprev = ws->uprev;
   memcpy(x, qk, sizeof(double) * SIOC_N);
   memcpy(x + SIOC_N, lamk, sizeof(double) * SIOC_S);
   if (ws->guess_mode && ws->guess_valid) {
-    /* x^(0) = (q_k + d, lambda_k) with d = q_{k+1} - q_k of the workspace's last converged
-     * step (the paper: x^(0) = x_k), when this q_k continues it: |q_k - q_{k+1}^last| <=
-     * |d| / 2 (inf-norms; a closed loop whose plant differs a little from the model), else
-     * x_k (e.g. the same q_k again, a jump, another trajectory) */
     double dn = 0.0, jn = 0.0;
     for (int i = 0; i < SIOC_N; i++) {
       const double d = fabs(ws->guess_q1[i] - ws->guess_qk[i]), j = fabs(qk[i] - ws->guess_q1[i]);
@@ -1061,10 +1093,52 @@ int sioc_ioc_step(void* wsp, const double* qk, const double* pk, const double* l
       for (int i = 0; i < SIOC_N; i++) x[i] = qk[i] + (ws->guess_q1[i] - ws->guess_qk[i]);
   }
   ws->guess_valid = 0;
+}
+
+/* The end of sioc_ioc_step: info, q1, lam1 and (converged) p1, max |Phi(q1)|, and the
+ * workspace's memory of this step (the extrapolated guess, the posture rows' u). */
+static void ioc_finish(sioc_ws* ws, const ioc_data* d, int status, int it, double rel, double alpha,
+                       int relaxations, const ioc_counts* c, const double* u, int want_phi,
+                       double* q1, double* lam1, double* p1, double* info) {
+  const double* x = ws->x;
+  info[0] = it; info[1] = c->resnorm; info[2] = rel; info[3] = c->pivots; info[4] = 0.0;
+  info[5] = relaxations; info[6] = alpha; info[7] = c->fallbacks; info[8] = ws->lu_fallbacks;
+  info[9] = c->limit_relaxed;
+  memcpy(q1, x, sizeof(double) * SIOC_N);
+  memcpy(lam1, x + SIOC_N, sizeof(double) * SIOC_S);
+  if (status == SIOC_OK) {
+    eval_momentum(ws, d->qk, d->pk, x, d->tk, d->eta, d->sigma, d->fext, p1);
+    if (want_phi) info[4] = eval_phi_max(ws, q1, d->tk + d->eta);
+    memcpy(ws->guess_qk, d->qk, sizeof(double) * SIOC_N);
+    memcpy(ws->guess_q1, q1, sizeof(double) * SIOC_N);
+    ws->guess_valid = 1;
+    memcpy(ws->post_u, u, sizeof(double) * SIOC_M);
+    ws->post_uvalid = 1;
+  } else {
+    ws->post_uvalid = 0;
+  }
+  ws->post_age++;
+}
+
+int sioc_ioc_step(void* wsp, const double* qk, const double* pk, const double* lamk, double tk,
+                  double eta, const double* yref, const double* sigma, const double* fext,
+                  const double* Q, const double* R, const double* umin, const double* umax,
+                  double eps, int maxit, int want_phi,
+                  double* q1, double* lam1, double* p1, double* u, double* info,
+                  const double* Qv, const double* yref_k) {
+  sioc_ws* ws = (sioc_ws*)wsp;
+  const ioc_data dat = {qk, pk, sigma, fext, yref, Q, R, umin, umax, tk, eta};
+  ioc_counts cnt = {0, 0, 0, NAN};
+  eval_inputs_nz(ws, qk);
+  build_B(ws, eta, SIOC_IOC_USE_REFERENCE(ws));
+  set_velocity_term(ws, qk, Qv, yref_k);
+  double* x = ws->x;
+  double* xn = ws->xn;
+  double* uprev = ws->uprev;
+  ioc_initial_guess(ws, qk, lamk);
   ws->lu_fallbacks = 0; ws->scaled = 0; ws->qp_frozen = 0;
-  int status = SIOC_NOT_CONVERGED, it = 0, pivots = 0, relaxations = 0, fallbacks = 0;
-  int limit_relaxed = 0;
-  double res = NAN, rel = NAN, rel_prev = INFINITY, alpha = 1.0;
+  int status = SIOC_NOT_CONVERGED, it = 0, relaxations = 0;
+  double rel = NAN, rel_prev = INFINITY, alpha = 1.0;
   for (it = 1; it <= maxit; it++) {
     /* posture rows (sioc_set_posture_rows): the cached Hp at the first iteration of a step
      * within post_refresh steps of the last refresh (u0: the last step's u) and at the
@@ -1072,9 +1146,7 @@ int sioc_ioc_step(void* wsp, const double* qk, const double* pk, const double* l
     int post = 0; const double* u0 = 0;
     if (it == 1 && ws->post_uvalid && ws->post_age < ws->post_refresh) { post = 1; u0 = ws->post_u; }
     else if (it == 2) { post = 1; u0 = uprev; }
-    int st = ioc_iteration(ws, qk, pk, x, tk, eta, sigma, fext, yref, Q, R, umin, umax,
-                           alpha, it > 1 ? uprev : 0, xn, u, &pivots, &fallbacks,
-                           &limit_relaxed, &res, post, u0);
+    int st = ioc_iteration(ws, &dat, x, alpha, it > 1 ? uprev : 0, xn, u, &cnt, post, u0);
     if (st != SIOC_OK) { status = st; break; }
     memcpy(uprev, u, sizeof(double) * SIOC_M);
     double nd = 0.0, nx = 0.0;
@@ -1091,29 +1163,13 @@ int sioc_ioc_step(void* wsp, const double* qk, const double* pk, const double* l
     /* last resort: freeze u (alpha = 0) and finish with plain Newton on the dynamics, so the
      * step returns an admissible input with a converged, dynamically consistent state (with
      * joint limits: first the objective only is frozen and the limit rows stay live, see
-     * ioc_iteration; from 3/4 of the cap on u itself, e.g. when relaxed rows keep moving it) */
+     * iter_qp; from 3/4 of the cap on u itself, e.g. when relaxed rows keep moving it) */
     if (it >= maxit / 2 && alpha > 0.0) { alpha = 0.0; relaxations++; }
     if (ws->nlim > 0 && it >= (3 * maxit) / 4 && ws->qp_frozen < 2) { ws->qp_frozen = 2; relaxations++; }
     rel_prev = rel;
   }
   if (it > maxit) it = maxit;
-  info[0] = it; info[1] = res; info[2] = rel; info[3] = pivots; info[4] = 0.0;
-  info[5] = relaxations; info[6] = alpha; info[7] = fallbacks; info[8] = ws->lu_fallbacks;
-  info[9] = limit_relaxed;
-  memcpy(q1, x, sizeof(double) * SIOC_N);
-  memcpy(lam1, x + SIOC_N, sizeof(double) * SIOC_S);
-  if (status == SIOC_OK) {
-    eval_momentum(ws, qk, pk, x, tk, eta, sigma, fext, p1);
-    if (want_phi) info[4] = eval_phi_max(ws, q1, tk + eta);
-    memcpy(ws->guess_qk, qk, sizeof(double) * SIOC_N);
-    memcpy(ws->guess_q1, q1, sizeof(double) * SIOC_N);
-    ws->guess_valid = 1;
-    memcpy(ws->post_u, u, sizeof(double) * SIOC_M);
-    ws->post_uvalid = 1;
-  } else {
-    ws->post_uvalid = 0;
-  }
-  ws->post_age++;
+  ioc_finish(ws, &dat, status, it, rel, alpha, relaxations, &cnt, u, want_phi, q1, lam1, p1, info);
   return status;
 }
 
@@ -1152,13 +1208,13 @@ int sioc_ioc_psi(void* wsp, const double* qk, const double* pk, const double* x,
                  const double* Q, const double* R, const double* umin, const double* umax,
                  double* xnew, double* u, const double* Qv, const double* yref_k) {
   sioc_ws* ws = (sioc_ws*)wsp;
-  int piv = 0, fb = 0, lr = 0; double res = 0.0;
+  ioc_counts cnt = {0, 0, 0, 0.0};
+  const ioc_data dat = {qk, pk, sigma, fext, yref, Q, R, umin, umax, tk, eta};
   ws->scaled = 0;
   eval_inputs_nz(ws, qk);
   build_B(ws, eta, SIOC_IOC_USE_REFERENCE(ws));
   set_velocity_term(ws, qk, Qv, yref_k);
-  return ioc_iteration(ws, qk, pk, x, tk, eta, sigma, fext, yref, Q, R, umin, umax, 1.0, 0,
-                       xnew, u, &piv, &fb, &lr, &res, -1, 0);
+  return ioc_iteration(ws, &dat, x, 1.0, 0, xnew, u, &cnt, -1, 0);
 }
 
 /* Debug entry point: one IOC iteration from the iterate x (as sioc_ioc_psi) exposing the
@@ -1180,13 +1236,13 @@ int sioc_ioc_debug(void* wsp, const double* qk, const double* pk, const double* 
   memset(ws->uunc, 0, sizeof(ws->uunc)); memset(ws->z, 0, sizeof(ws->z));
   memset(ws->uqp, 0, sizeof(ws->uqp));
   double ubuf[SIOC_M1];
-  int piv = 0, fb = 0, lr = 0; double res = 0.0;
+  ioc_counts cnt = {0, 0, 0, 0.0};
+  const ioc_data dat = {qk, pk, sigma, fext, yref, Q, R, umin, umax, tk, eta};
   ws->scaled = 0;
   eval_inputs_nz(ws, qk);
   build_B(ws, eta, SIOC_IOC_USE_REFERENCE(ws));
   set_velocity_term(ws, qk, Qv, yref_k);
-  const int st = ioc_iteration(ws, qk, pk, x, tk, eta, sigma, fext, yref, Q, R, umin, umax,
-                               1.0, 0, xnew, ubuf, &piv, &fb, &lr, &res, -1, 0);
+  const int st = ioc_iteration(ws, &dat, x, 1.0, 0, xnew, ubuf, &cnt, -1, 0);
   memcpy(H, ws->H, sizeof(double) * SIOC_M * SIOC_M);
   memcpy(g, ws->g, sizeof(double) * SIOC_M);
   memcpy(uunc, ws->uunc, sizeof(double) * SIOC_M);
