@@ -40,7 +40,7 @@ import numpy as np
 from ..errors import CompilationError, ShapeError
 
 __all__ = ["vec", "mat", "ivec", "HotCall", "ModelLibrary", "LCPLibrary", "RpropLibrary",
-           "GeneratedFunction", "check_buffer", "StepRows", "RolloutArgs", "Rollout", "PostLibrary",
+           "GeneratedFunction", "check_buffer", "StepInfo", "IOCStepInfo", "StepRows", "RolloutArgs", "Rollout", "PostLibrary",
            "IOCArgs", "StructCall",
            "LOOP_PYTHON", "LOOP_BAD_U", "WHO"]
 
@@ -238,6 +238,22 @@ class StepRows:
         a[12], a[13] = int(k0), int(nsteps)
         st = self._f(*a)
         return int(st), int(self._done[0])
+
+
+class StepInfo(ctypes.Structure):
+    """Mirror of ``sioc_step_info`` (csrc/core.c): the record of one symplectic step, as named
+    fields over the stepper's 8-double info buffer (``StepInfo.from_buffer(info)``)."""
+
+    _fields_ = [(nm, _d) for nm in ("iterations", "residual", "rel_change", "phi_max", "lu_fallbacks",
+                                    "spare0", "spare1", "spare2")]
+
+
+class IOCStepInfo(ctypes.Structure):
+    """Mirror of ``sioc_ioc_info`` (csrc/core.c): the record of one IOC step, as named fields
+    over the controller's 10-double info buffer (``IOCStepInfo.from_buffer(info)``)."""
+
+    _fields_ = [(nm, _d) for nm in ("iterations", "residual", "rel_change", "pivots", "phi_max", "relaxations",
+                                    "alpha", "qp_fallbacks", "lu_fallbacks", "limit_relaxed")]
 
 
 class TimeFnArgs(ctypes.Structure):

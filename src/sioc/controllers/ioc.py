@@ -49,6 +49,7 @@ import math
 
 import numpy as np
 
+from ..compiled.binder import IOCStepInfo
 from ..compiled.functions import CompiledModel
 from ..compiled.initial_state import InitialState, _min_norm, project_measurement, project_velocities
 from ..compiled.state_maps import state_maps
@@ -160,7 +161,8 @@ class SymplecticIOC(IOCEntry, IOCAnalysis):
         self._u = np.zeros(sz.m)
         self._sig, self._fext = np.zeros(max(1, sz.d)), np.zeros(max(1, 3 * sz.nf))
         self._sig_d = self._sig[:sz.d]          # view of the d entries of the C buffer
-        self._info = np.zeros(10)   # info[8]: LU fallbacks (sioc_ioc_step)
+        self._info = np.zeros(10)                       # the C step's record (sioc_ioc_info)
+        self._rec = IOCStepInfo.from_buffer(self._info)  # ... by name
         self._M, self._M_dense = model.mass_matrix, _DenseCall(model.mass_matrix)
         self._state_maps = None          # (state_maps(model),) once a measurement needs it
         self._post_velocity = None       # PostVelocity of _velocities, built on first use
@@ -242,17 +244,17 @@ class SymplecticIOC(IOCEntry, IOCAnalysis):
     @property
     def iterations(self) -> int:
         """Newton iterations of the last step (its C status record, info[0])."""
-        return int(self._info[0])
+        return int(self._rec.iterations)
 
     @property
     def pivots(self) -> int:
         """Lemke pivots of the last step (info[3])."""
-        return int(self._info[3])
+        return int(self._rec.pivots)
 
     @property
     def relaxations(self) -> int:
         """Relaxations of the last step (info[5])."""
-        return int(self._info[5])
+        return int(self._rec.relaxations)
 
     @property
     def eta(self) -> float:
@@ -264,7 +266,7 @@ class SymplecticIOC(IOCEntry, IOCAnalysis):
         """Counters of the last step (Newton iterations, Lemke pivots, relaxations) and the
         number of measured states projected since ``reset``."""
         return StepStats(iterations=self.iterations, pivots=self.pivots, relaxations=self.relaxations,
-                         projections=self.projections, fallbacks=int(self._info[8]))
+                         projections=self.projections, fallbacks=int(self._rec.lu_fallbacks))
 
     def reset(self, state: PlantState | InitialState | JointState) -> None:
         """Start a run at ``state`` (lambda guess from an InitialState if given)."""
@@ -634,13 +636,13 @@ class SymplecticIOC(IOCEntry, IOCAnalysis):
             if status == StepStatus.SINGULAR:     # a rank change of Phi_q names the joints
                 self.model.check_constraint_rank(self._qk, t, step=k, time=t + eta)
             msg = (f"IOC step {k} (t = {t:.6g} s -> {t + eta:.6g} s) failed: {STATUS_MESSAGES[status]}; "
-                   f"residual |F|_inf = {self._info[1]:.3e}, last relative change {self._info[2]:.3e} "
+                   f"residual |F|_inf = {self._rec.residual:.3e}, last relative change {self._rec.rel_change:.3e} "
                    f"after {self.iterations} iterations")
             if status in (StepStatus.LCP_RAY, StepStatus.LCP_PIVOT_LIMIT, StepStatus.LCP_INVALID,
                           StepStatus.LCP_NUMERICAL, StepStatus.BOUND_VIOLATION):
-                raise LCPError(msg, step=k, time=t + eta, status=status.name, residual=float(self._info[1]),
+                raise LCPError(msg, step=k, time=t + eta, status=status.name, residual=float(self._rec.residual),
                                iterations=self.iterations)
-            raise ConvergenceError(msg, step=k, time=t + eta, residual=float(self._info[1]),
+            raise ConvergenceError(msg, step=k, time=t + eta, residual=float(self._rec.residual),
                                    iterations=self.iterations)
         self._lk[...] = self._l1        # warm start of lambda for the next step
         if self._rate_term:             # u_prev is read by the input-rate term only
@@ -660,13 +662,13 @@ class SymplecticIOC(IOCEntry, IOCAnalysis):
 
     @property
     def phi_max(self) -> float:
-        return float(self._info[4])
+        return float(self._rec.phi_max)
 
     @property
     def limit_relaxations(self) -> int:
         """QPs of the last step whose joint-limit rows had to be relaxed (incompatible with the
         input bounds, see :mod:`sioc.controllers.limits`; 0 on normal steps and without limits)."""
-        return int(self._info[9])
+        return int(self._rec.limit_relaxed)
 
     @property
     def limit_bounds(self):
@@ -681,4 +683,4 @@ class SymplecticIOC(IOCEntry, IOCAnalysis):
     def qp_fallbacks(self) -> int:
         """QPs of the last step solved by the verified active-set fallback instead of Lemke
         (see ``sioc/csrc/iocqp.c``; 0 on normal steps)."""
-        return int(self._info[7])
+        return int(self._rec.qp_fallbacks)

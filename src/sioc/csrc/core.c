@@ -630,12 +630,35 @@ int sioc_eval_output(void* wsp, const double* q, double* y, double* Yq) {
   return 0;
 }
 
+/* The result records of a step, as named fields over the caller's double buffer (info):
+ * sioc_step writes a sioc_step_info (8 doubles), sioc_ioc_step a sioc_ioc_info (10 doubles);
+ * mirrored by sioc.compiled.binder.StepInfo / IOCStepInfo. */
+typedef struct {
+  double iterations;       /* Newton iterations */
+  double residual;         /* inf-norm of F^ at the last evaluated iterate */
+  double rel_change;       /* last relative change of the iterate */
+  double phi_max;          /* max |Phi(q_{k+1})| (if want_phi) */
+  double lu_fallbacks;     /* dense-LU fallbacks of the sparse Newton solve */
+  double spare[3];
+} sioc_step_info;
+
+typedef struct {
+  double iterations;       /* Newton iterations */
+  double residual;         /* inf-norm of F at the last iterate (without B u) */
+  double rel_change;       /* last relative change of the iterate */
+  double pivots;           /* Lemke pivots (sum over the iterations) */
+  double phi_max;          /* max |Phi(q_{k+1})| (if want_phi) */
+  double relaxations;      /* safeguard relaxations of the input update */
+  double alpha;            /* the final relaxation factor */
+  double qp_fallbacks;     /* QPs solved by the verified active-set fallback (iocqp.c) */
+  double lu_fallbacks;     /* dense-LU fallbacks of the sparse Newton solve */
+  double limit_relaxed;    /* QPs whose joint-limit rows were relaxed */
+} sioc_ioc_info;
+
 /* One symplectic step (q_k, p_k) -> (q_{k+1}, lambda_{k+1}, p_{k+1}) for a given u_{k+1}:
  * Newton on F^ = F + B(q_k) u (eqs 30-33) from x^(0) = (q_k, lambda_k), convergence
  * test (51) ||x^(j+1) - x^(j)|| / ||x^(j+1)|| < eps, then the momentum update.
- * info[0] iterations, info[1] inf-norm of F^ at the last evaluated iterate,
- * info[2] last relative change, info[3] max |Phi(q_{k+1})| (if want_phi),
- * info[4] dense-LU fallbacks of the sparse Newton solve (pivot threshold).  info: 8. */
+ * info: a sioc_step_info (8 doubles). */
 int sioc_step(void* wsp, const double* qk, const double* pk, const double* lamk, double tk,
               double eta, const double* u, const double* sigma, const double* fext, double eps,
               int maxit, int want_phi, double* q1, double* lam1, double* p1, double* info) {
@@ -668,12 +691,14 @@ int sioc_step(void* wsp, const double* qk, const double* pk, const double* lamk,
     if (rel < eps) { status = SIOC_OK; break; }
   }
   if (it > maxit) it = maxit;
-  info[0] = it; info[1] = res; info[2] = rel; info[3] = 0.0; info[4] = ws->lu_fallbacks;
+  sioc_step_info* rec = (sioc_step_info*)info;
+  rec->iterations = it; rec->residual = res; rec->rel_change = rel; rec->phi_max = 0.0;
+  rec->lu_fallbacks = ws->lu_fallbacks;
   memcpy(q1, x, sizeof(double) * SIOC_N);
   memcpy(lam1, x + SIOC_N, sizeof(double) * SIOC_S);
   if (status == SIOC_OK) {
     eval_momentum(ws, qk, pk, x, tk, eta, sigma, fext, p1);
-    if (want_phi) info[3] = eval_phi_max(ws, q1, tk + eta);
+    if (want_phi) rec->phi_max = eval_phi_max(ws, q1, tk + eta);
   }
   return status;
 }
@@ -1067,13 +1092,6 @@ int sioc_set_state_limits(void* wsp, int nl, const double* lo, const double* hi,
   return 0;
 }
 
-/* Full IOC step at t_{k+1} = tk + eta (Newton iteration with the IOC inside).
- * info[0] iterations, info[1] inf-norm of F at the last iterate (without B u),
- * info[2] last relative change, info[3] LCP pivots (sum), info[4] max |Phi(q_{k+1})|,
- * info[5] relaxations, info[6] final alpha, info[7] QPs solved by the verified
- * active-set fallback instead of Lemke (see iocqp.c), info[8] dense-LU fallbacks of the
- * sparse Newton solve (pivot threshold), info[9] QPs whose joint-limit rows were relaxed
- * (incompatible with the input bounds, see sioc_ioc_qp_rows).  info: 10 doubles. */
 /* x^(0) of the IOC iteration into ws->x: (q_k, lambda_k) (the paper), or with the
  * extrapolated guess (sioc_set_ioc_guess) (q_k + d, lambda_k), d = q_{k+1} - q_k of the
  * workspace's last converged step, when this q_k continues it: |q_k - q_{k+1}^last| <= |d| / 2
@@ -1101,14 +1119,16 @@ static void ioc_finish(sioc_ws* ws, const ioc_data* d, int status, int it, doubl
                        int relaxations, const ioc_counts* c, const double* u, int want_phi,
                        double* q1, double* lam1, double* p1, double* info) {
   const double* x = ws->x;
-  info[0] = it; info[1] = c->resnorm; info[2] = rel; info[3] = c->pivots; info[4] = 0.0;
-  info[5] = relaxations; info[6] = alpha; info[7] = c->fallbacks; info[8] = ws->lu_fallbacks;
-  info[9] = c->limit_relaxed;
+  sioc_ioc_info* rec = (sioc_ioc_info*)info;
+  rec->iterations = it; rec->residual = c->resnorm; rec->rel_change = rel; rec->pivots = c->pivots;
+  rec->phi_max = 0.0; rec->relaxations = relaxations; rec->alpha = alpha;
+  rec->qp_fallbacks = c->fallbacks; rec->lu_fallbacks = ws->lu_fallbacks;
+  rec->limit_relaxed = c->limit_relaxed;
   memcpy(q1, x, sizeof(double) * SIOC_N);
   memcpy(lam1, x + SIOC_N, sizeof(double) * SIOC_S);
   if (status == SIOC_OK) {
     eval_momentum(ws, d->qk, d->pk, x, d->tk, d->eta, d->sigma, d->fext, p1);
-    if (want_phi) info[4] = eval_phi_max(ws, q1, d->tk + d->eta);
+    if (want_phi) rec->phi_max = eval_phi_max(ws, q1, d->tk + d->eta);
     memcpy(ws->guess_qk, d->qk, sizeof(double) * SIOC_N);
     memcpy(ws->guess_q1, q1, sizeof(double) * SIOC_N);
     ws->guess_valid = 1;
@@ -1120,6 +1140,8 @@ static void ioc_finish(sioc_ws* ws, const ioc_data* d, int status, int it, doubl
   ws->post_age++;
 }
 
+/* Full IOC step at t_{k+1} = tk + eta (Newton iteration with the IOC inside).
+ * info: a sioc_ioc_info (10 doubles). */
 int sioc_ioc_step(void* wsp, const double* qk, const double* pk, const double* lamk, double tk,
                   double eta, const double* yref, const double* sigma, const double* fext,
                   const double* Q, const double* R, const double* umin, const double* umax,

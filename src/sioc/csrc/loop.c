@@ -32,7 +32,7 @@ static int all_finite(const double* v, int n) {
  * from rows k of Q (N+1, n), P (N+1, n), L (N+1, s) to rows k + 1, at t_k = t[k], with
  * u_{k+1} = U[k + 1] (N+1, m; NULL when m = 0), sigma = S[k + 1] (N+1, d; NULL when d = 0)
  * and the point forces FX[k - k0] (nsteps, 3 nf; NULL when nf = 0), exactly as one
- * sioc_step per step.  Writes phi[k + 1] (info[3]) and its[k + 1] (iterations) of each
+ * sioc_step per step.  Writes phi[k + 1] (phi_max) and its[k + 1] (iterations) of each
  * completed step.  Returns SIOC_OK or the status of the first failing step, *done = the
  * number of completed steps; info (8) holds the last (failing) step's info. */
 int sioc_step_rows(void* wsp, double* Q, double* P, double* L, const double* t,
@@ -47,8 +47,8 @@ int sioc_step_rows(void* wsp, double* Q, double* P, double* L, const double* t,
                    FX ? FX + (long)i * 3 * SIOC_NF : 0, eps, maxit, want_phi,
                    Q + (k + 1) * SIOC_N, L + (k + 1) * SIOC_S, P + (k + 1) * SIOC_N, info);
     if (st != SIOC_OK) break;
-    phi[k + 1] = info[3];
-    its[k + 1] = (int)info[0];
+    phi[k + 1] = ((const sioc_step_info*)info)->phi_max;
+    its[k + 1] = (int)((const sioc_step_info*)info)->iterations;
   }
   *done = i;
   return st;
@@ -552,9 +552,10 @@ int sioc_rollout_rows(sioc_rollout* a) {
     a->cpu[k + 1] = loop_now() - c0;
     if (!all_finite(c->u, m)) { st = SIOC_LOOP_BAD_U; a->who = SIOC_WHO_INPUT; break; }
     memcpy(a->Ur + (k + 1) * m, c->u, sizeof(double) * m);
-    a->its[k + 1] = (int)c->info[0];
-    a->piv[k + 1] = (int)c->info[3];
-    a->rel[k + 1] = (int)c->info[5];
+    const sioc_ioc_info* rec = (const sioc_ioc_info*)c->info;
+    a->its[k + 1] = (int)rec->iterations;
+    a->piv[k + 1] = (int)rec->pivots;
+    a->rel[k + 1] = (int)rec->relaxations;
     /* plant.advance(u): substeps with u held, as SymplecticStepper.step copies them */
     int pits = 0;
     for (int j = 0; j < a->substeps; j++) {
@@ -567,13 +568,13 @@ int sioc_rollout_rows(sioc_rollout* a) {
                       a->psig + row * a->pd1, a->pfx + row * a->pf1, a->peps, a->pmaxit, 1,
                       a->pq1, a->pl1, a->pp1, a->pinfo);
       if (st != SIOC_OK) { a->who = SIOC_WHO_PLANT; a->sub = j; break; }
-      pits += (int)a->pinfo[0];
+      pits += (int)((const sioc_step_info*)a->pinfo)->iterations;
     }
     if (st != SIOC_OK) break;
     memcpy(a->Qr + (k + 1) * n, a->pq1, sizeof(double) * n);
     memcpy(a->Pr + (k + 1) * n, a->pp1, sizeof(double) * n);
     memcpy(a->plam, a->pl1, sizeof(double) * a->ps);
-    a->phi[k + 1] = a->pinfo[3];
+    a->phi[k + 1] = ((const sioc_step_info*)a->pinfo)->phi_max;
     a->pits = pits;
   }
   a->done = i;

@@ -18,6 +18,7 @@ from typing import Literal
 
 import numpy as np
 
+from ..compiled.binder import StepInfo
 from ..compiled.functions import VARIANTS, CompiledModel, check_time
 from ..compiled.initial_state import check_vector
 from ..errors import ConvergenceError, OptionsError, ShapeError
@@ -153,7 +154,8 @@ class SymplecticStepper:
         self._u = np.zeros(max(1, sz.m)); self._sig = np.zeros(max(1, sz.d))
         self._fext = np.zeros(max(1, 3 * sz.nf))
         self._q1 = np.zeros(sz.n); self._l1 = np.zeros(sz.s); self._p1 = np.zeros(sz.n)
-        self._info = np.zeros(8)
+        self._info = np.zeros(8)                      # the C step's record (sioc_step_info)
+        self._rec = StepInfo.from_buffer(self._info)   # ... by name
         self.iterations = 0
         self.status = StepStatus.OK
         self._rank_every = RANK_CHECK_EVERY if model.dropped_rows else 0
@@ -207,7 +209,7 @@ class SymplecticStepper:
                                       else check_vector(fext, 3 * sz.nf, "fext"))
         self._raw(t, k)
         return StepResult(self._q1.copy(), self._l1.copy(), self._p1.copy(), self.iterations,
-                          float(self._info[3]))
+                          float(self._rec.phi_max))
 
     def c_buffers(self) -> tuple:
         """(workspace, buffers) of this stepper's C step ``sioc_step`` for a loop run in C: its
@@ -276,7 +278,7 @@ class SymplecticStepper:
         :func:`sioc.experiments.run_closed_loop` for the step they stopped at): the counters,
         the typed error of a failing step, the periodic rank check; returns max |Phi(q_{k+1})|."""
         o = self.options
-        self.iterations = int(self._info[0])
+        self.iterations = int(self._rec.iterations)
         self.status = StepStatus(st)
         if st == StepStatus.SINGULAR:   # a rank change of Phi_q names the joints (ConstraintRankError)
             qk_now = self._qk if row is None else self._traj[0][row].copy()
@@ -284,7 +286,7 @@ class SymplecticStepper:
         if st != 0:
             hint = ""
             if (self.status == StepStatus.NOT_CONVERGED and self.iterations >= o.max_iter
-                    and 0.0 < self._info[2] <= max(100.0 * o.eps, 1e-9)):
+                    and 0.0 < self._rec.rel_change <= max(100.0 * o.eps, 1e-9)):
                 # the iterate stalls at a tiny change: the rounding floor of the solve (relative
                 # changes of 1e-12 on small chains, ~1e-10 on chains of hundreds of unknowns),
                 # not a diverging iteration
@@ -294,14 +296,14 @@ class SymplecticStepper:
             which = "symplectic step" if k < 0 else f"symplectic step {k}"    # k < 0: a direct call
             raise ConvergenceError(
                 f"{which} (t = {t:.6g} s -> {t + o.eta:.6g} s) failed: "
-                f"{STATUS_MESSAGES[self.status]}; residual |F|_inf = {self._info[1]:.3e}, "
-                f"last relative change {self._info[2]:.3e} after {self.iterations} iterations"
+                f"{STATUS_MESSAGES[self.status]}; residual |F|_inf = {self._rec.residual:.3e}, "
+                f"last relative change {self._rec.rel_change:.3e} after {self.iterations} iterations"
                 + hint,
-                step=k, time=t + o.eta, residual=float(self._info[1]), iterations=self.iterations)
+                step=k, time=t + o.eta, residual=float(self._rec.residual), iterations=self.iterations)
         if self._rank_every:      # dropped rows must stay implied along the run (issue 10)
             self._since_rank += 1
             if self._since_rank >= self._rank_every:
                 self._since_rank = 0
                 q_new = self._q1 if row is None else self._traj[0][row + 1].copy()
                 self.model.check_constraint_rank(q_new, t + o.eta, step=k, time=t + o.eta)
-        return float(self._info[3])
+        return float(self._rec.phi_max)
