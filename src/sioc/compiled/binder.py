@@ -423,50 +423,16 @@ class LibrarySizes:
     variant: str
 
 
-class ModelLibrary:
-    """Typed binding of one model library (model code + C core).
+class _CoreUnit:
+    """The binding of ``csrc/core.c`` (with the sparse LU of ``sparse.c``) in a model library:
+    the symplectic step and the IOC step (typed calls for tests and analysis, pre-bound hot
+    calls), the Newton solves, the workspace settings.  A part of :class:`ModelLibrary`."""
 
-    Parameters
-    ----------
-    lib : ctypes.CDLL
-        The loaded library.
-    sizes : object with n, s, m, r, d, nf
-        The CompiledModel's sizes; checked against ``sioc_sizes`` of the library.
-    variant : {"midpoint", "start"}
-        Scheme variant the library must have been built for.
-    name : str
-        Model name (for messages).
-
-    Raises
-    ------
-    CompilationError
-        If the library's compiled sizes differ from ``sizes`` (a model changed after
-        ``compile_model``, or a stale library).
-    """
-
-    def __init__(self, lib: ctypes.CDLL, sizes, variant: str, name: str = "model"):
-        self.lib = lib
-        self.name = name
-        f = _typed(lib, "sioc_sizes", [ivec(8)])
-        out = np.zeros(8, dtype=np.intc)
-        f(out)
-        got = LibrarySizes(*(int(v) for v in out[:6]), "start" if out[6] else "midpoint")
-        want = LibrarySizes(int(sizes.n), int(sizes.s), int(sizes.m), int(sizes.r), int(sizes.d),
-                            int(sizes.nf), variant)
-        if got != want:
-            raise CompilationError(
-                f"model {name!r}: the compiled C library has sizes {got} but the CompiledModel "
-                f"has {want}; the model was changed after compile_model (compile it again)")
-        self.sizes = want
-        n, s, m, r, d, nf = want.n, want.s, want.m, want.r, want.d, want.nf
-        self.nx = nx = n + s
-        m1, d1, f1, r1 = max(1, m), max(1, d), max(1, 3 * nf), max(1, r)
-        self._dims = dict(n=n, s=s, m=m, r=r, d=d, nf=nf, m1=m1, d1=d1, f1=f1)
-        nbytes = int(_typed(lib, "sioc_workspace_size", [])())
-        if nbytes <= 0:
-            raise CompilationError(f"model {name!r}: sioc_workspace_size returned {nbytes}")
-        self.workspace_words = (nbytes + 7) // 8
-        W = vec(self.workspace_words)
+    def _bind_core(self, lib: ctypes.CDLL, W) -> None:
+        """The typed and the raw (hot) entry points of core.c and the sparse LU's pattern."""
+        dm = self._dims
+        n, s, m, r, d, nf, m1, d1, f1 = (dm[k] for k in ("n", "s", "m", "r", "d", "nf", "m1", "d1", "f1"))
+        nx, r1 = self.nx, max(1, r)
         # typed (non-hot) entry points
         self._eval_newton = _typed(lib, "sioc_eval_newton",
                                    [W, vec(n), vec(n), vec(nx), _d, _d, vec(d1), vec(f1),
@@ -499,18 +465,6 @@ class ModelLibrary:
         self._set_ioc_mode = _typed(lib, "sioc_set_ioc_mode", [W, _i, _i])
         self._set_ioc_guess = _typed(lib, "sioc_set_ioc_guess", [W, _i])
         self._set_posture_rows = _typed(lib, "sioc_set_posture_rows", [W, _i, _i, _i])
-        #: the diagnostics build (csrc/diagnostics.c: :meth:`bench_phase`, :meth:`ioc_profile`,
-        #: :meth:`sparse_factor_compare`, :meth:`lu_solve`, :meth:`noop`), see
-        #: :meth:`sioc.compiled.functions.CompiledModel.library`
-        self.diagnostics = _has(lib, "sioc_bench_phase")
-        if self.diagnostics:
-            self._lu_solve = _typed(lib, "sioc_lu_solve", [W, mat(nx, nx), vec(nx)])
-            self._bench = _typed(lib, "sioc_bench_phase",
-                                 [W, _i, _i, vec(n), vec(n), vec(nx), _d, _d, vec(d1), vec(f1)], _d)
-            self._factor_compare = _typed(lib, "sioc_sparse_factor_compare", [W, vec(self.jnz), vec(5)])
-            self._ioc_profile = _typed(lib, "sioc_ioc_profile", [W, vec(8), _i])
-            #: the empty C call ``sioc_noop`` (the cost of a ctypes call)
-            self.noop = _typed(lib, "sioc_noop", [])
         cp, rows, perm = (np.zeros(nx + 1, dtype=np.intc), np.zeros(self.jnz, dtype=np.intc),
                           np.zeros(nx, dtype=np.intc))
         pcol = np.zeros(nx, dtype=np.intc)
@@ -527,22 +481,10 @@ class ModelLibrary:
                                + [_d, _i, _i] + [_vp] * 7)
         self._phi_raw = _typed(lib, "sioc_phi_max", [_vp, _vp, _d], _d)
 
-    def _need_diagnostics(self, what: str) -> None:
-        if not self.diagnostics:
-            raise CompilationError(f"{self.name}: {what} is in the diagnostics build of the model library "
-                                   "only: CompiledModel.library(variant, diagnostics=True), or set "
-                                   "SIOC_DIAGNOSTICS=1 before the library is built")
-
-    def noop(self) -> int:
-        """The empty C call ``sioc_noop`` (diagnostics build; replaced by the C function there)."""
-        self._need_diagnostics("sioc_noop")
-
-    # ------------------------------------------------------------------ workspaces
     def workspace(self) -> np.ndarray:
         """A fresh workspace (float64 buffer) for one caller; never share it across threads."""
         return np.zeros(self.workspace_words)
 
-    # ------------------------------------------------------------------ typed calls
     def eval_newton(self, ws, qk, pk, x, tk, eta, sigma=None, fext=None):
         """(F (n+s,), J (n+s, n+s)) of eq (30) without the input term and eq (34)."""
         dm = self._dims
@@ -646,25 +588,6 @@ class ModelLibrary:
                    rows, Cf.shape[0], out, fb)
         return int(st), out[:rows, :dm["m"]].copy(), int(fb[0])
 
-    def sparse_factor_compare(self, ws, J) -> dict:
-        """The factorization in use of J (scipy.sparse on the library's pattern) against the
-        table form (``sioc_sparse_factor_compare``, diagnostics build): their return codes
-        (``code``, ``code_tab``), the max |difference| of their L and U (``d_tab``), the form in
-        use (``factor_form``: "straight-line", "head+tables" - the straight-line columns of
-        sparse.straight_line_columns, then the table form - or "tables"; ``straight_line``:
-        the first) and the max difference between the solve in use and the table form's
-        (``d_solve``)."""
-        self._need_diagnostics("sparse_factor_compare")
-        out = np.zeros(5)
-        _call(self._factor_compare, ws, self._pattern_values(J), out)
-        return dict(code=int(out[0]), code_tab=int(out[1]), d_tab=float(out[2]),
-                    straight_line=bool(out[3] == 1.0),
-                    factor_form=("tables", "straight-line", "head+tables")[int(out[3])],
-                    d_solve=float(out[4]))
-
-    #: modes of :meth:`set_ioc_mode` (the codes of csrc/core.c's SIOC_IOC_*)
-    IOC_MODES = {"auto": 0, "reference": 1, "transposed": 2}
-
     def set_ioc_mode(self, ws, mode: str = "auto", profile: bool = False) -> None:
         """How the IOC iterations of workspace ``ws`` get zeta2 = C J^-1 B: ``"transposed"``
         (r transposed solves and one solve of J^-1 (B u)), ``"reference"`` (xi2 = J^-1 B by
@@ -710,36 +633,6 @@ class ModelLibrary:
 
     #: phases of :meth:`ioc_profile`
     IOC_PHASES = ("eval_F_J", "factor", "xi1_output", "zeta2", "qp_assembly", "qp", "update")
-
-    def ioc_profile(self, ws, reset: bool = True) -> dict:
-        """Accumulated time (ns) per IOC phase since the last reset (needs
-        ``set_ioc_mode(..., profile=True)``; diagnostics build) and the number of iterations
-        timed."""
-        self._need_diagnostics("ioc_profile")
-        out = np.zeros(8)
-        _call(self._ioc_profile, ws, out, int(bool(reset)))
-        d = {k: float(v) for k, v in zip(self.IOC_PHASES, out[:7])}
-        d["iterations"] = int(out[7])
-        return d
-
-    def lu_solve(self, ws, J, b) -> np.ndarray:
-        """Solve J x = b (J (n+s, n+s), b (n+s,)) by the core's dense LU: (status, x),
-        status 0 or 3 (singular); diagnostics build."""
-        self._need_diagnostics("lu_solve")
-        Jf = np.array(J, dtype=float, order="F")
-        x = np.array(b, dtype=float)
-        st = _call(self._lu_solve, ws, Jf, x)
-        return st, x
-
-    def bench_phase(self, ws, kind, reps, qk, pk, x, tk, eta, sigma=None, fext=None) -> float:
-        """Mean time (ns) of one phase inside C (``sioc_bench_phase`` in csrc/diagnostics.c:
-        0 F, J evaluation; 1 LU factor + solve; ...; diagnostics build)."""
-        self._need_diagnostics("bench_phase")
-        dm = self._dims
-        sig = _padded(sigma, dm["d"], dm["d1"], "sigma")
-        fe = _padded(fext, 3 * dm["nf"], dm["f1"], "fext")
-        return float(_call(self._bench, ws, int(kind), int(reps), _v(qk), _v(pk), _v(x), float(tk),
-                                 float(eta), sig, fe))
 
     def phi_max(self, ws, q, t) -> float:
         """max |Phi(q, t)|."""
@@ -836,6 +729,40 @@ class ModelLibrary:
         return HotCall(self._ioc_raw, [ws, qk, pk, lamk, 0.0, float(eta), yref, sigma, fext, Q, R,
                                        lo, hi, float(eps), int(max_iter), int(want_phi), q1, lam1,
                                        p1, u, info, Qv, yref_k], time_index=4)
+
+    def input_rate_call(self, ws, Su_prev: np.ndarray):
+        """``f()`` copying ``Su_prev`` (m,) = S u_prev of the input-rate term into workspace ``ws``
+        (``sioc_set_input_rate``); both buffers are checked here and kept alive by ``f``."""
+        check_buffer(ws, self.workspace_words, "workspace")
+        if not (isinstance(Su_prev, np.ndarray) and Su_prev.dtype == np.float64 and Su_prev.ndim == 1
+                and Su_prev.flags.c_contiguous and Su_prev.size >= max(1, self.sizes.m)):
+            raise ShapeError(f"S u_prev must be a contiguous float64 vector of {self.sizes.m} entries")
+        f = _typed(self.lib, "sioc_set_input_rate", [_vp, _vp], _i)
+        w, a = ws.ctypes.data, Su_prev.ctypes.data
+
+        def set_input_rate(_f=f, _w=w, _a=a, _keep=(ws, Su_prev)) -> int:
+            return _f(_w, _a)
+        return set_input_rate
+
+    def phi_max_call(self, ws):
+        """``f(q, t) -> max |Phi(q, t)|`` on workspace ``ws``; q must be a float64 array of
+        shape (n,) (the caller has checked its shape and finiteness); a non-contiguous q
+        is copied."""
+        check_buffer(ws, self.workspace_words, "workspace")
+        f, w = self._phi_raw, ws.ctypes.data
+
+        def phi_max(q: np.ndarray, t: float, _f=f, _w=w, _keep=ws) -> float:
+            if not q.flags.c_contiguous:
+                q = np.ascontiguousarray(q)
+            return _f(_w, q.ctypes.data, t)
+        return phi_max
+
+
+class _LoopUnit:
+    """The binding of ``csrc/loop.c`` in a model library: the chunked open-loop steps, the
+    controller's C entry (``sioc_ioc_endpoint_step``) and its terms, the output rate and the
+    limit bounds it computes (the chunked closed loop is :class:`Rollout`).  A part of
+    :class:`ModelLibrary`."""
 
     def step_rows_call(self, ws, Q, P, L, t, U, S, FX, phi, its, *, eta, eps, max_iter,
                        want_phi=1) -> StepRows:
@@ -1028,32 +955,136 @@ class ModelLibrary:
             return _f(*_a)
         return limit_bounds
 
-    def input_rate_call(self, ws, Su_prev: np.ndarray):
-        """``f()`` copying ``Su_prev`` (m,) = S u_prev of the input-rate term into workspace ``ws``
-        (``sioc_set_input_rate``); both buffers are checked here and kept alive by ``f``."""
-        check_buffer(ws, self.workspace_words, "workspace")
-        if not (isinstance(Su_prev, np.ndarray) and Su_prev.dtype == np.float64 and Su_prev.ndim == 1
-                and Su_prev.flags.c_contiguous and Su_prev.size >= max(1, self.sizes.m)):
-            raise ShapeError(f"S u_prev must be a contiguous float64 vector of {self.sizes.m} entries")
-        f = _typed(self.lib, "sioc_set_input_rate", [_vp, _vp], _i)
-        w, a = ws.ctypes.data, Su_prev.ctypes.data
 
-        def set_input_rate(_f=f, _w=w, _a=a, _keep=(ws, Su_prev)) -> int:
-            return _f(_w, _a)
-        return set_input_rate
+class _DiagnosticsUnit:
+    """The binding of ``csrc/diagnostics.c``, compiled into the diagnostics build of a model
+    library only (benchmarks, profiling).  A part of :class:`ModelLibrary`."""
 
-    def phi_max_call(self, ws):
-        """``f(q, t) -> max |Phi(q, t)|`` on workspace ``ws``; q must be a float64 array of
-        shape (n,) (the caller has checked its shape and finiteness); a non-contiguous q
-        is copied."""
-        check_buffer(ws, self.workspace_words, "workspace")
-        f, w = self._phi_raw, ws.ctypes.data
+    def _bind_diagnostics(self, lib: ctypes.CDLL, W) -> None:
+        """The entry points of the diagnostics build (present only there)."""
+        dm = self._dims
+        n, nx, d1, f1 = dm["n"], self.nx, dm["d1"], dm["f1"]
+        #: the diagnostics build (csrc/diagnostics.c: :meth:`bench_phase`, :meth:`ioc_profile`,
+        #: :meth:`sparse_factor_compare`, :meth:`lu_solve`, :meth:`noop`), see
+        #: :meth:`sioc.compiled.functions.CompiledModel.library`
+        self.diagnostics = _has(lib, "sioc_bench_phase")
+        if self.diagnostics:
+            self._lu_solve = _typed(lib, "sioc_lu_solve", [W, mat(nx, nx), vec(nx)])
+            self._bench = _typed(lib, "sioc_bench_phase",
+                                 [W, _i, _i, vec(n), vec(n), vec(nx), _d, _d, vec(d1), vec(f1)], _d)
+            self._factor_compare = _typed(lib, "sioc_sparse_factor_compare", [W, vec(self.jnz), vec(5)])
+            self._ioc_profile = _typed(lib, "sioc_ioc_profile", [W, vec(8), _i])
+            #: the empty C call ``sioc_noop`` (the cost of a ctypes call)
+            self.noop = _typed(lib, "sioc_noop", [])
 
-        def phi_max(q: np.ndarray, t: float, _f=f, _w=w, _keep=ws) -> float:
-            if not q.flags.c_contiguous:
-                q = np.ascontiguousarray(q)
-            return _f(_w, q.ctypes.data, t)
-        return phi_max
+    def _need_diagnostics(self, what: str) -> None:
+        if not self.diagnostics:
+            raise CompilationError(f"{self.name}: {what} is in the diagnostics build of the model library "
+                                   "only: CompiledModel.library(variant, diagnostics=True), or set "
+                                   "SIOC_DIAGNOSTICS=1 before the library is built")
+
+    def noop(self) -> int:
+        """The empty C call ``sioc_noop`` (diagnostics build; replaced by the C function there)."""
+        self._need_diagnostics("sioc_noop")
+
+    def sparse_factor_compare(self, ws, J) -> dict:
+        """The factorization in use of J (scipy.sparse on the library's pattern) against the
+        table form (``sioc_sparse_factor_compare``, diagnostics build): their return codes
+        (``code``, ``code_tab``), the max |difference| of their L and U (``d_tab``), the form in
+        use (``factor_form``: "straight-line", "head+tables" - the straight-line columns of
+        sparse.straight_line_columns, then the table form - or "tables"; ``straight_line``:
+        the first) and the max difference between the solve in use and the table form's
+        (``d_solve``)."""
+        self._need_diagnostics("sparse_factor_compare")
+        out = np.zeros(5)
+        _call(self._factor_compare, ws, self._pattern_values(J), out)
+        return dict(code=int(out[0]), code_tab=int(out[1]), d_tab=float(out[2]),
+                    straight_line=bool(out[3] == 1.0),
+                    factor_form=("tables", "straight-line", "head+tables")[int(out[3])],
+                    d_solve=float(out[4]))
+
+    #: modes of :meth:`set_ioc_mode` (the codes of csrc/core.c's SIOC_IOC_*)
+    IOC_MODES = {"auto": 0, "reference": 1, "transposed": 2}
+
+    def ioc_profile(self, ws, reset: bool = True) -> dict:
+        """Accumulated time (ns) per IOC phase since the last reset (needs
+        ``set_ioc_mode(..., profile=True)``; diagnostics build) and the number of iterations
+        timed."""
+        self._need_diagnostics("ioc_profile")
+        out = np.zeros(8)
+        _call(self._ioc_profile, ws, out, int(bool(reset)))
+        d = {k: float(v) for k, v in zip(self.IOC_PHASES, out[:7])}
+        d["iterations"] = int(out[7])
+        return d
+
+    def lu_solve(self, ws, J, b) -> np.ndarray:
+        """Solve J x = b (J (n+s, n+s), b (n+s,)) by the core's dense LU: (status, x),
+        status 0 or 3 (singular); diagnostics build."""
+        self._need_diagnostics("lu_solve")
+        Jf = np.array(J, dtype=float, order="F")
+        x = np.array(b, dtype=float)
+        st = _call(self._lu_solve, ws, Jf, x)
+        return st, x
+
+    def bench_phase(self, ws, kind, reps, qk, pk, x, tk, eta, sigma=None, fext=None) -> float:
+        """Mean time (ns) of one phase inside C (``sioc_bench_phase`` in csrc/diagnostics.c:
+        0 F, J evaluation; 1 LU factor + solve; ...; diagnostics build)."""
+        self._need_diagnostics("bench_phase")
+        dm = self._dims
+        sig = _padded(sigma, dm["d"], dm["d1"], "sigma")
+        fe = _padded(fext, 3 * dm["nf"], dm["f1"], "fext")
+        return float(_call(self._bench, ws, int(kind), int(reps), _v(qk), _v(pk), _v(x), float(tk),
+                                 float(eta), sig, fe))
+
+
+class ModelLibrary(_CoreUnit, _LoopUnit, _DiagnosticsUnit):
+    """Typed binding of one model library (model code + C core): one part per C unit
+    (:class:`_CoreUnit`, :class:`_LoopUnit`, :class:`_DiagnosticsUnit`; the post-processing
+    unit is :class:`PostLibrary`).
+
+    Parameters
+    ----------
+    lib : ctypes.CDLL
+        The loaded library.
+    sizes : object with n, s, m, r, d, nf
+        The CompiledModel's sizes; checked against ``sioc_sizes`` of the library.
+    variant : {"midpoint", "start"}
+        Scheme variant the library must have been built for.
+    name : str
+        Model name (for messages).
+
+    Raises
+    ------
+    CompilationError
+        If the library's compiled sizes differ from ``sizes`` (a model changed after
+        ``compile_model``, or a stale library).
+    """
+
+    def __init__(self, lib: ctypes.CDLL, sizes, variant: str, name: str = "model"):
+        self.lib = lib
+        self.name = name
+        f = _typed(lib, "sioc_sizes", [ivec(8)])
+        out = np.zeros(8, dtype=np.intc)
+        f(out)
+        got = LibrarySizes(*(int(v) for v in out[:6]), "start" if out[6] else "midpoint")
+        want = LibrarySizes(int(sizes.n), int(sizes.s), int(sizes.m), int(sizes.r), int(sizes.d),
+                            int(sizes.nf), variant)
+        if got != want:
+            raise CompilationError(
+                f"model {name!r}: the compiled C library has sizes {got} but the CompiledModel "
+                f"has {want}; the model was changed after compile_model (compile it again)")
+        self.sizes = want
+        n, s, m, r, d, nf = want.n, want.s, want.m, want.r, want.d, want.nf
+        self.nx = n + s
+        m1, d1, f1 = max(1, m), max(1, d), max(1, 3 * nf)
+        self._dims = dict(n=n, s=s, m=m, r=r, d=d, nf=nf, m1=m1, d1=d1, f1=f1)
+        nbytes = int(_typed(lib, "sioc_workspace_size", [])())
+        if nbytes <= 0:
+            raise CompilationError(f"model {name!r}: sioc_workspace_size returned {nbytes}")
+        self.workspace_words = (nbytes + 7) // 8
+        W = vec(self.workspace_words)
+        self._bind_core(lib, W)
+        self._bind_diagnostics(lib, W)
 
 
 def _v(a) -> np.ndarray:
