@@ -360,7 +360,7 @@ class SymplecticIOC(IOCEntry, IOCAnalysis):
 
     def _velocities(self, q: np.ndarray, p: np.ndarray, t: float) -> np.ndarray:
         """qdot (n,) from (q, p): [M Phi_q^T; Phi_q 0] [qdot; mu] = [p; -Phi_t], by the
-        post-processing library's sparse KKT solve (:class:`sioc.compiled.binder.PostVelocity`,
+        post-processing unit's sparse KKT solve (in the model's library) (:class:`sioc.compiled.binder.PostVelocity`,
         the solve the C hot path uses; built on first use); M qdot = p without constraints.
 
         Raises

@@ -26,7 +26,7 @@ class IOCEntry:
 
     def _endpoint_call(self):
         """The C entry of the end-point velocity term (``sioc_ioc_endpoint_step``) bound to this
-        controller's buffers, with a post-processing library of the model for the KKT solve of
+        controller's buffers, with the post-processing unit of the model's library for the KKT solve of
         qdot_k (:mod:`sioc.compiled.postprocess`, built and cached on first use; its own
         workspace here); None when it cannot be built (every step then takes the full path)."""
         if self._ep is None:
