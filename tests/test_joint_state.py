@@ -65,9 +65,31 @@ def test_bad_encoder_values_are_typed_errors_naming_the_joints(arm):
         ctrl.step(0.0, JointState(0.0, np.zeros(k), np.array([np.inf] + [0.0] * (k - 1))))
 
 
-def test_joint_states_of_a_closed_chain_are_refused(delta_tr):
-    ctrl = SymplecticIOC(delta_tr, Helix(), IOCOptions(Q_hat=1e13, u_min=-200.0, u_max=200.0))
-    with pytest.raises(MeasurementError, match="tree"):
+def test_joint_states_of_a_closed_chain_by_its_forward_kinematics(delta_tr, delta_paper):
+    """The delta's actuated joints determine its state: ClosedChainJointMap (Newton on Phi = 0,
+    theta(q) = q_joint) gives back the plant's q, qdot, and the controller fed joint states
+    gives the inputs of the controller fed the DAE states (to the map's rounding, amplified by
+    the gain).  The paper variant (9 degrees of freedom, 3 joint coordinates) is refused."""
+    from sioc.dynamics import ClosedChainJointMap
+    opts = IOCOptions(Q_hat=1e13, u_min=-200.0, u_max=200.0)
+    plant = InternalPlant(delta_tr, StepOptions(eta=opts.eta, eps=1e-10))
+    by_joint, by_dae = SymplecticIOC(delta_tr, Helix(), opts), SymplecticIOC(delta_tr, Helix(), opts)
+    jmap = ClosedChainJointMap(delta_tr)
+    st = plant.reset()
+    for k in range(40):
+        jc = joint_coordinates(delta_tr, st.q, st.qdot)
+        q, qd = jmap(jc.position, jc.velocity, st.t)
+        assert np.abs(q - st.q).max() < 1e-10 and np.abs(qd - st.qdot).max() < 1e-10
+        js = JointState(st.t, jc.position, jc.velocity)
+        if k == 0:
+            with pytest.warns(RuntimeWarning, match="closed chain"):
+                by_joint.reset(js)
+            by_dae.reset(st)
+        u, u_ref = by_joint.step(st.t, js), by_dae.step(st.t, PlantState(st.t, st.q, st.qdot))
+        np.testing.assert_allclose(u, u_ref, rtol=0, atol=1e-6 * max(1.0, np.abs(u_ref).max()))
+        st = plant.advance(u_ref)
+    ctrl = SymplecticIOC(delta_paper, Helix(), opts)
+    with pytest.raises(MeasurementError, match="degrees of freedom"):
         ctrl.step(0.0, JointState(0.0, np.zeros(3), np.zeros(3)))
 
 

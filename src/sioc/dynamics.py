@@ -39,10 +39,10 @@ import numpy as np
 
 from .compiled.functions import RANK_CHECK_RTOL, RANK_RTOL, CompiledModel, check_vector
 from .compiled.joint_coordinates import model_cache, reference_configuration
-from .errors import ConstraintRankError, ModelError, ShapeError
+from .errors import ConstraintRankError, MeasurementError, ModelError, ShapeError
 from .model import quaternion as quat
 
-__all__ = ["ForwardDynamics", "InverseDynamics", "JointCoordinates", "forward_dynamics", "joint_embedding",
+__all__ = ["ForwardDynamics", "InverseDynamics", "JointCoordinates", "forward_dynamics", "joint_embedding", "ClosedChainJointMap",
            "inverse_dynamics", "holding_torques", "inverse_dynamics_function", "joint_coordinates",
            "coordinate_joints", "state_from_joint_coordinates"]
 
@@ -623,6 +623,70 @@ def joint_embedding(cm: CompiledModel, *, reference=None):
     model that is not a tree of revolute / prismatic / fixed joints."""
     _check_cm(cm)
     return _embedding_function(cm, reference)
+
+
+class ClosedChainJointMap:
+    """(q_joint (k,), qd_joint (k,)) -> (q (n,), qdot (n,)) of a closed chain whose joint
+    coordinates determine its state (k = the degrees of freedom, e.g. a parallel robot's
+    actuated joints): Newton on Phi(q, t) = 0, theta(q) = q_joint (the forward kinematics),
+    from the last solution (first: the reference configuration), then
+    [Phi_q; Theta_q] qdot = [-Phi_t; qd_joint].  Phi, Phi_q, Phi_t, theta and Theta_q are one
+    generated C function (:class:`sioc.compiled.cfunction.CFunction`); the Newton steps are
+    dense solves.
+
+    Raises
+    ------
+    ModelError
+        For a model whose coordinate joints do not match its degrees of freedom.
+    MeasurementError
+        (on a call) when Newton does not converge or the map is singular there (a singular
+        configuration of the chain, or joint values it cannot reach).
+    """
+
+    def __init__(self, cm: CompiledModel, *, tol: float = 1e-12, max_iter: int = 30, reference=None):
+        _check_cm(cm)
+        import casadi as cs
+        from .compiled.cfunction import CFunction
+        self.joints = coordinate_joints(cm)
+        if len(self.joints) != cm.sizes.dof:
+            raise ModelError(f"model {cm.model.name!r}: its {len(self.joints)} joint coordinates {list(self.joints)} "
+                             f"do not determine its {cm.sizes.dof} degrees of freedom, so joint values cannot "
+                             "be mapped to a state (measure the state, or lock the other joints)")
+        n = cm.sizes.n
+        q, t = cs.SX.sym("q", n), cs.SX.sym("t")
+        th = _joint_functions(cm, reference)(q, cs.SX.zeros(n), cs.SX.zeros(n))[0]
+        phi = cm.constraints(q, t)
+        G = cs.vertcat(phi, th)
+        A = cs.jacobian(G, q)
+        pt = cm.constraint_time_derivatives(q, t)[0]
+        self._f = CFunction(cs.Function("sioc_loop_map", [q, t], [G, cs.densify(A), cs.densify(pt)]),
+                            "sioc_loop_map")
+        self._s = cm.sizes.s
+        self._q = _reference_q(cm, reference)[0].copy()
+        self.tol, self.max_iter = float(tol), int(max_iter)
+
+    def __call__(self, q_joint, qd_joint, t: float = 0.0):
+        s = self._s
+        target = np.concatenate([np.zeros(s), np.asarray(q_joint, float)])
+        q = self._q.copy()
+        for _ in range(self.max_iter):
+            G, A, _ = self._f(q, float(t))
+            res = np.asarray(G, float).ravel() - target
+            if np.abs(res).max() <= self.tol:
+                break
+            try:
+                q = q - np.linalg.solve(np.asarray(A, float), res)
+            except np.linalg.LinAlgError:
+                raise MeasurementError(f"joint values {np.asarray(q_joint).tolist()} (joints {list(self.joints)}): "
+                                       "the closed chain's map is singular there") from None
+        else:
+            raise MeasurementError(f"joint values {np.asarray(q_joint).tolist()} (joints {list(self.joints)}): the "
+                                   f"forward kinematics did not converge (residual {np.abs(res).max():.2e})")
+        G, A, pt = self._f(q, float(t))
+        rhs = np.concatenate([-np.asarray(pt, float).ravel(), np.asarray(qd_joint, float)])
+        qd = np.linalg.solve(np.asarray(A, float), rhs)
+        self._q = q.copy()
+        return q, qd
 
 
 def state_from_joint_coordinates(cm: CompiledModel, q_joint, qd_joint=None, *, reference=None):

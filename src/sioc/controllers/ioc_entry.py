@@ -265,14 +265,33 @@ class IOCEntry:
             from ..errors import ModelError
             try:
                 f = joint_embedding(self.user_model)
-            except ModelError as exc:
-                raise MeasurementError(f"joint-coordinate measurements: {exc}") from None
+            except ModelError as tree_exc:
+                return self._loop_joint_terms(tree_exc)
             emb = CFunction(f, "sioc_tree_embedding")
             names = tuple(coordinate_joints(self.user_model))
             keep = self.lib.bind_joint_terms(self._ep_terms, emb._bind, post_library(self.user_model),
                                              self._ep_qdm)
             th, thd = emb._bind.inputs
             self._joint = (th, thd, names, emb, keep)
+        return self._joint
+
+    def _loop_joint_terms(self, tree_exc):
+        """Joint-coordinate measurements of a closed chain: the forward kinematics of
+        :class:`sioc.dynamics.ClosedChainJointMap` (generated C functions, Newton in Python; one
+        RuntimeWarning), then the (q, qdot) path of step(); MeasurementError naming why when the
+        joint coordinates do not determine the state."""
+        import warnings
+        from ..dynamics import ClosedChainJointMap
+        from ..errors import ModelError
+        try:
+            jmap = ClosedChainJointMap(self.user_model)
+        except ModelError as exc:
+            raise MeasurementError(f"joint-coordinate measurements: {tree_exc}; and as a closed chain: {exc}") from None
+        warnings.warn(f"model {self.user_model.model.name!r} is a closed chain: its joint-coordinate measurements "
+                      "are mapped to the state by a Newton solve in Python before the C step (trees run it in C)",
+                      RuntimeWarning, stacklevel=4)
+        k = len(jmap.joints)
+        self._joint = (np.zeros(k), np.zeros(k), tuple(jmap.joints), jmap, None)
         return self._joint
 
     def _joint_arrays(self, state):
@@ -307,6 +326,8 @@ class IOCEntry:
             jq, jqd = self._joint_arrays(state)
         th[...] = jq
         thd[...] = jqd
+        if self._joint[4] is None:           # a closed chain: the state by its forward kinematics
+            return self.step(t, self._embedded(t, th, thd))
         if self._soft is not None or not self._soft_opt:
             terms = self._ep_terms
             terms.joint = 1
@@ -321,7 +342,7 @@ class IOCEntry:
     def _embedded(self, t: float, th, thd) -> PlantState:
         """The (q, qdot) state of the joint coordinates in the embedding's input buffers."""
         emb = self._joint[3]
-        q, qd = emb(th, thd)
+        q, qd = emb(th, thd, t) if self._joint[4] is None else emb(th, thd)
         return PlantState(t, np.array(q, dtype=float).ravel(), np.array(qd, dtype=float).ravel())
 
     def _delay_rows(self, t: float) -> None:
