@@ -13,6 +13,7 @@ nav:
   - Home: index.md
   - Getting started: getting-started.md
   - Concepts: concepts.md
+  - Your own robot: own-robot.md
   - Tutorials: tutorials.md
   - Paper vs sioc: paper-vs-sioc.md
   - Performance: performance.md

@@ -279,26 +279,16 @@ LU_PART_TERMS = 6000
 #: largest number of Crout terms for which the split straight-line LU is emitted; beyond it the
 #: term tables.  The straight-line code is about 28 bytes of machine code per term: beyond
 #: ~40k terms (~1 MB, twice this machine's 512 kB L2 per core) it no longer stays in cache
-#: between the iterations, where the model code (1.6 MB for the 64-link chain) runs too, and
-#: the table form (4-byte indices streamed in order) is faster inside the iteration although
-#: it is ~2x slower in a tight loop (``benchmarks/bench_lu_forms.py``).  Side by side in one
-#: process (``benchmarks/bench_lu_in_loop.py``, 2026-12-24, a slow VM), symplectic step / IOC
-#: step, split straight-line vs 16-bit tables: 32 links (33.9k terms) 682 vs 985 us / 1881 vs
-#: 1959 us; 64 links (70.5k terms) 3088 vs 1130 us / 2780 vs 2344 us.  gcc's time grows with
-#: the code too (a ladder of 8 four-bar loops, 130k terms, took 143 s to compile; the 64-link
-#: chain compiled in 66.1 s with the split units, 34.3 s with the tables: ``bench_scaling.py``
-#: on a slow VM, 2026-12-23 and -24)
+#: between the iterations, where the model code runs too, and the table form (indices streamed
+#: in order) is faster inside the iteration although it is ~2x slower in a tight loop; gcc's
+#: time grows with the straight-line code too.  Measurements: docs/performance.md ("LU forms").
 SPLIT_MAX_TERMS = 40000
 
 #: beyond SPLIT_MAX_TERMS, the leading columns of the factorization up to this many Crout terms
 #: are still emitted as split straight-line units (the "head"), and the table form continues
-#: from the first column after them; 0: the table form throughout.
-#: Side by side in one process, state by state with who goes first rotating
-#: (``benchmarks/bench_lu_in_loop.py --n 64 --forms tables head``, 2026-12-24, four runs of
-#: 5-10 rounds), the 64-link chain (70.5k terms, a head of 30k terms in 5 units): symplectic
-#: step 0.90-1.01x of the 16-bit tables throughout, IOC step 0.97-1.03x (its factorization
-#: phase unchanged: between two IOC iterations the sensitivity and QP code run too, and the
-#: head's ~0.8 MB of code does not stay in cache)
+#: from the first column after them; 0: the table form throughout.  Inside the IOC iteration
+#: the head's code does not stay in cache (the sensitivity and QP code run between two
+#: factorizations), so it gains little there (docs/performance.md, "LU forms").
 HEAD_MAX_TERMS = 30000
 
 #: the table form reads its terms as interleaved (L index, U index) pairs, 16-bit where L and
