@@ -88,6 +88,11 @@ def test_joint_states_of_a_closed_chain_by_its_forward_kinematics(delta_tr, delt
         u, u_ref = by_joint.step(st.t, js), by_dae.step(st.t, PlantState(st.t, st.q, st.qdot))
         np.testing.assert_allclose(u, u_ref, rtol=0, atol=1e-6 * max(1.0, np.abs(u_ref).max()))
         st = plant.advance(u_ref)
+    with pytest.raises(MeasurementError, match="did not converge"):     # joint values it cannot reach
+        jmap(np.array([3.0, 3.0, 3.0]), np.zeros(3))
+    jc = joint_coordinates(delta_tr, st.q, st.qdot)
+    q, _ = jmap(jc.position, jc.velocity, st.t)         # the map recovers after a failure
+    assert np.abs(q - st.q).max() < 1e-10
     ctrl = SymplecticIOC(delta_paper, Helix(), opts)
     with pytest.raises(MeasurementError, match="degrees of freedom"):
         ctrl.step(0.0, JointState(0.0, np.zeros(3), np.zeros(3)))
@@ -107,3 +112,6 @@ def test_run_closed_loop_feeds_joint_states(arm):
     assert np.abs(a.error - b.error).max() <= 1e-9
     with pytest.raises(OptionsError, match="measurement"):
         run_closed_loop(SymplecticIOC(arm, Circle(), IOCOptions()), InternalPlant(arm), 0.1, measurement="encoders")
+    from sioc.controllers.pd import PDController
+    with pytest.raises(OptionsError, match="joint states"):      # a controller that takes (q, qdot) only
+        run_closed_loop(PDController(arm, Circle()), InternalPlant(arm), 0.1, measurement="joint")

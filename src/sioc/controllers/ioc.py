@@ -97,6 +97,8 @@ class SymplecticIOC(IOCEntry, IOCAnalysis):
     """
 
     name = "IOC"
+    #: step() and reset() take a :class:`~sioc.interfaces.JointState` (joint encoders)
+    accepts_joint_state = True
 
     def __init__(self, model: CompiledModel, reference, options: IOCOptions | None = None,
                  disturbance=None):

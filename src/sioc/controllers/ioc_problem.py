@@ -16,7 +16,10 @@ from .limits import resolve_limits
 from .references import Reference, make_reference
 
 if TYPE_CHECKING:
+    from collections.abc import Callable
+
     from .ioc_options import IOCOptions
+    from .limits import ResolvedLimits
 
 __all__ = ["IOCProblem", "output_sensitivity", "output_sensitivity_rank", "posture_joints", "with_posture_outputs",
            "with_joint_outputs"]
@@ -273,9 +276,9 @@ class IOCProblem:
     u_min: np.ndarray
     u_max: np.ndarray
     posture_joints: tuple
-    posture_fun: object
-    posture_nominal0: object
-    limits: object
+    posture_fun: Callable[[float], np.ndarray] | None
+    posture_nominal0: np.ndarray | None
+    limits: ResolvedLimits | None
     r_task: int
     Qc: np.ndarray
     Qvc: np.ndarray
@@ -290,7 +293,7 @@ class IOCProblem:
     velocity_term: bool
     rate_term: bool
     lim_vel: bool
-    half_vmax: object
+    half_vmax: np.ndarray | None
     delay: int
 
     @property

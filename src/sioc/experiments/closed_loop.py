@@ -315,6 +315,9 @@ def run_closed_loop(controller, plant, t_final: float, *, reference=None, distur
     hi = np.asarray(controller.u_max, float)
     if measurement not in ("state", "joint"):
         raise OptionsError(f"measurement must be 'state' or 'joint', got {measurement!r}")
+    if measurement == "joint" and not getattr(controller, "accepts_joint_state", False):
+        raise OptionsError(f"measurement='joint': controller {controller.name!r} does not take joint states "
+                           "(sioc.interfaces.JointState; SymplecticIOC does)")
     feed = _joint_feed(plant) if measurement == "joint" else None
     state = plant.reset()
     controller.reset(init if feed is None else feed(state))
